@@ -1,0 +1,133 @@
+//! Hand-written readers of the lab's file formats (MTS 793, MTS TestSuite, plain delimited text,
+//! LabVIEW `.lvm`, headerless encoder text), each turning raw bytes into SI channels.
+
+use serde::Serialize;
+use std::path::Path;
+
+use crate::rig::RigConfig;
+
+/// Which of the known layouts a file was written in.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Layout {
+    /// MTS 793 (MPT / Basic TestWare) export with a locale signature line.
+    Mts793,
+    /// MTS TestSuite export (`File Path:` / `Test:` header lines).
+    TestSuite,
+    /// Plain delimited text with one header row.
+    Plain,
+    /// LabVIEW Measurement File.
+    Lvm,
+    /// Headerless encoder text (time, angle) from "Write To Spreadsheet File".
+    EncoderText,
+}
+
+impl Layout {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Layout::Mts793 => "mts793",
+            Layout::TestSuite => "test_suite",
+            Layout::Plain => "plain",
+            Layout::Lvm => "lvm",
+            Layout::EncoderText => "encoder_text",
+        }
+    }
+}
+
+/// Text encoding the file was decoded from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Encoding {
+    Utf8,
+    Utf8Bom,
+    /// Latin-1 / Windows-1252.
+    Latin1,
+}
+
+/// What a channel is to the bench model.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Role {
+    /// Time since the start of acquisition, s.
+    Time,
+    /// Measured terminal displacement `S`, m.
+    Displacement,
+    /// Measured force `F`, N.
+    Force,
+    /// Command / set-point channel (displacement command in m, or force command in N).
+    Command,
+    /// Flywheel angle `theta`, rad.
+    EncoderAngle,
+    /// Anything else (dates, counts, other transducers): kept in the catalog, not used by the model.
+    Other,
+}
+
+/// One column of a file, converted to SI.
+#[derive(Debug, Clone, Serialize)]
+pub struct Channel {
+    /// Name as written in the file, trailing white space removed.
+    pub name: String,
+    /// Unit as written in the file (empty when the file gives none).
+    pub unit: String,
+    pub role: Role,
+    /// SI unit of `values` (`s`, `m`, `N`, `rad`, or the original unit for `Other`).
+    pub si_unit: String,
+    /// Factor that took the original numbers to SI (`values = raw * si_scale`).
+    pub si_scale: f64,
+    /// The samples, in SI.
+    #[serde(skip)]
+    pub values: Vec<f64>,
+}
+
+/// Everything one file holds, as `benchproc inspect` shows it.
+#[derive(Debug, Clone, Serialize)]
+pub struct ParsedFile {
+    pub layout: Layout,
+    pub encoding: Encoding,
+    /// `.` or `,`.
+    pub decimal_separator: char,
+    pub channels: Vec<Channel>,
+    /// Number of rows of the time series (all blocks concatenated).
+    pub rows: usize,
+    /// Number of data blocks (MTS acquisition blocks, LVM segments) that make up the time series.
+    pub blocks: usize,
+    /// Sample rate measured from the time column (median interval), if there is one.
+    pub sample_rate_hz: Option<f64>,
+    pub t_start_s: Option<f64>,
+    pub t_end_s: Option<f64>,
+    /// Everything unusual that was handled, each naming the line it concerns.
+    pub warnings: Vec<String>,
+}
+
+/// A file that cannot be read, with the line and what was expected there.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("{path}{}: {message}", line.map(|l| format!(":{l}")).unwrap_or_default())]
+pub struct ParseError {
+    pub path: String,
+    /// 1-based line number, when the problem is on one line.
+    pub line: Option<usize>,
+    pub message: String,
+}
+
+impl ParsedFile {
+    /// The channel with the given role, if any (the first one).
+    pub fn channel(&self, role: Role) -> Option<&Channel> {
+        self.channels.iter().find(|c| c.role == role)
+    }
+}
+
+/// Read one file of any known layout. The layout is decided by content, not by extension.
+pub fn parse_bytes(path: &Path, bytes: &[u8], rig: &RigConfig) -> Result<ParsedFile, ParseError> {
+    let _ = (path, bytes, rig);
+    todo!("format detection and parsers")
+}
+
+/// Read one file from disk.
+pub fn parse_file(path: &Path, rig: &RigConfig) -> Result<ParsedFile, ParseError> {
+    let bytes = std::fs::read(path).map_err(|e| ParseError {
+        path: path.display().to_string(),
+        line: None,
+        message: format!("cannot read file: {e}"),
+    })?;
+    parse_bytes(path, &bytes, rig)
+}

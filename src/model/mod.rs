@@ -1,0 +1,6 @@
+//! The reference bench model of model.md: one place for the equations that synth simulates,
+//! fit identifies and report overlays.
+
+pub mod params;
+
+pub use params::{DeviceParams, VmiParams};

@@ -1,0 +1,1 @@
+//! The catalog: one row per input file with its hash, layout, run fields, channels, status.

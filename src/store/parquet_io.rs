@@ -1,0 +1,1 @@
+//! Reading and writing take series as Parquet.

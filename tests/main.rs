@@ -1,0 +1,3 @@
+//! Integration tests of benchproc: one binary, one module per topic.
+
+mod common;
