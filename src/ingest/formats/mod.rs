@@ -2,9 +2,22 @@
 //! LabVIEW `.lvm`, headerless encoder text), each turning raw bytes into SI channels.
 
 use serde::Serialize;
+use std::collections::BTreeMap;
 use std::path::Path;
 
 use crate::rig::RigConfig;
+
+mod blocks;
+mod detect;
+mod encoder_text;
+mod lvm;
+mod mts793;
+mod plain;
+mod roles;
+pub mod text;
+pub mod units;
+
+pub use text::LineEnding;
 
 /// Which of the known layouts a file was written in.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize)]
@@ -97,6 +110,52 @@ pub struct ParsedFile {
     pub t_end_s: Option<f64>,
     /// Everything unusual that was handled, each naming the line it concerns.
     pub warnings: Vec<String>,
+    /// How the lines end (`crlf`, `lf`, ...).
+    pub line_ending: LineEnding,
+    /// UI language of an MTS 793 export (`ENU`, `DEU`), when its signature is not masked.
+    pub language: Option<String>,
+    /// Header entries: MTS signature, TestSuite `Test:`/`Date:` lines, LVM file header keys.
+    pub metadata: BTreeMap<String, String>,
+    /// The blocks (MTS acquisitions, LVM segments) that make up the time series, in order.
+    pub segments: Vec<Segment>,
+    /// Blocks recognised but kept out of the time series (peak/valley summaries, other channel sets).
+    pub summary_blocks: Vec<SummaryBlock>,
+    /// Decisions taken that are not anomalies (angle unit from values, dropped duplicate time
+    /// columns, comment column counts, skipped sections).
+    pub notes: Vec<String>,
+}
+
+/// One block of the time series.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Segment {
+    /// Line of the block's tag line / segment header (1-based).
+    pub line: usize,
+    /// Tag of the block (`Cyclic Acquisition`, `Datenerfassung`, `segment 1`, ...).
+    pub label: String,
+    /// Index of the block's first row in the time series.
+    pub first_row: usize,
+    pub rows: usize,
+    pub t_start_s: Option<f64>,
+    pub t_end_s: Option<f64>,
+}
+
+/// A block kept out of the time series, with its values as written (not converted to SI).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct SummaryBlock {
+    pub line: usize,
+    pub label: String,
+    /// Why it is not part of the time series.
+    pub reason: String,
+    pub rows: usize,
+    pub channels: Vec<SummaryChannel>,
+}
+
+/// A column of a [`SummaryBlock`], raw values in the file's unit.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct SummaryChannel {
+    pub name: String,
+    pub unit: String,
+    pub values: Vec<f64>,
 }
 
 /// A file that cannot be read, with the line and what was expected there.
@@ -117,9 +176,22 @@ impl ParsedFile {
 }
 
 /// Read one file of any known layout. The layout is decided by content, not by extension.
+///
+/// Never panics; a file that cannot be read gives a [`ParseError`] naming the line and what was
+/// expected there.
 pub fn parse_bytes(path: &Path, bytes: &[u8], rig: &RigConfig) -> Result<ParsedFile, ParseError> {
-    let _ = (path, bytes, rig);
-    todo!("format detection and parsers")
+    let err = |f: blocks::Fail| ParseError { path: path.display().to_string(), line: f.line, message: f.message };
+    let text = text::decode(bytes);
+    let layout = detect::detect(&text).map_err(err)?;
+    let assembled = match layout {
+        Layout::Mts793 => mts793::parse(&text, rig),
+        Layout::TestSuite => plain::parse(&text, Layout::TestSuite),
+        Layout::Plain => plain::parse(&text, Layout::Plain),
+        Layout::Lvm => lvm::parse(&text, rig),
+        Layout::EncoderText => encoder_text::parse(&text, rig),
+    }
+    .map_err(err)?;
+    blocks::finish(assembled, text.encoding, text.line_ending, rig).map_err(err)
 }
 
 /// Read one file from disk.

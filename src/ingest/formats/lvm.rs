@@ -1,0 +1,392 @@
+//! LabVIEW Measurement Files (`.lvm`): file header keys, segments with their own header
+//! (`Channels`, `Samples`, `Y_Unit_Label`, `X0`, `Delta_X`), a names row ending in `Comment`, data.
+//!
+//! `X_Columns` `No`: the x column is empty and time is `X0 + i * Delta_X`; `One`: one time column;
+//! `Multi`: one time column per channel (the first is the time, identical copies are dropped).
+
+use crate::rig::RigConfig;
+
+use super::blocks::{Assembled, Collector, Fail};
+use super::text::{self, to_string, Cursor, Sep, Text};
+use super::{Encoding, Layout};
+
+const END_OF_HEADER: &[u8] = b"***End_of_Header***";
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum XColumns {
+    No,
+    One,
+    Multi,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Col {
+    X,
+    Y(usize),
+    Comment,
+}
+
+fn split(line: &[u8], sep: Sep) -> Vec<&[u8]> {
+    let c = if sep == Sep::Comma { b',' } else { b'\t' };
+    line.split(|&b| b == c).map(text::trim).collect()
+}
+
+fn key_value(line: &[u8], enc: Encoding) -> (String, String) {
+    let t = text::trim(line);
+    let i = t.iter().position(|&b| b == b'\t' || b == b',').unwrap_or(t.len());
+    let k = to_string(text::trim(&t[..i]), enc);
+    let v = if i < t.len() { to_string(text::trim(&t[i + 1..]), enc) } else { String::new() };
+    // a value followed by tab padding
+    let v = v.split('\t').next().unwrap_or("").trim().to_string();
+    (k, v)
+}
+
+fn is_number(f: &[u8], dec: u8) -> bool {
+    text::parse_field(f, dec).is_some()
+}
+
+/// A header number written with either separator (LVM 0.92 mixes them).
+fn header_number(s: &str, dec: u8) -> Option<f64> {
+    let other = if dec == b'.' { b',' } else { b'.' };
+    text::parse_field(s.as_bytes(), dec).or_else(|| text::parse_field(s.as_bytes(), other))
+}
+
+/// Is this line a data row (first field a number, or empty with a number after it)?
+fn is_data_row(fields: &[&[u8]], dec: u8) -> bool {
+    match fields {
+        [first, ..] if is_number(first, dec) => true,
+        [first, second, ..] if first.is_empty() => is_number(second, dec),
+        _ => false,
+    }
+}
+
+/// One segment's header entries: key and the values after it, by position.
+struct SegHeader {
+    entries: Vec<(String, Vec<String>)>,
+}
+
+impl SegHeader {
+    fn values(&self, key: &str) -> Option<&[String]> {
+        self.entries.iter().find(|(k, _)| k.eq_ignore_ascii_case(key)).map(|(_, v)| v.as_slice())
+    }
+    /// The value of `key` for channel `k` (Multi: every second field), falling back to the first.
+    fn get(&self, key: &str, k: usize, x: XColumns) -> Option<&str> {
+        let v = self.values(key)?;
+        let idx = if x == XColumns::Multi { 2 * k } else { k };
+        v.get(idx).filter(|s| !s.is_empty()).or_else(|| v.iter().find(|s| !s.is_empty())).map(String::as_str)
+    }
+}
+
+/// Read an LVM file.
+pub(crate) fn parse(t: &Text<'_>, _rig: &RigConfig) -> Result<Assembled, Fail> {
+    let buf: &[u8] = &t.body;
+    let enc = t.encoding;
+    let mut cur = Cursor::new(buf);
+    cur.skip_blank();
+    let (first_line, _) = cur.next_line().ok_or_else(|| Fail::file("empty file"))?;
+    let mut a = Assembled::new(Layout::Lvm, b'.');
+    let mut closed = false;
+    while let Some((_, l)) = cur.next_line() {
+        let tl = text::trim(l);
+        if tl.starts_with(END_OF_HEADER) {
+            closed = true;
+            break;
+        }
+        if tl.is_empty() {
+            continue;
+        }
+        let (k, v) = key_value(l, enc);
+        a.metadata.entry(k).or_insert(v);
+    }
+    if !closed {
+        return Err(Fail::at(first_line, "LVM file header is not closed: expected a line `***End_of_Header***`"));
+    }
+    let meta = |k: &str| a.metadata.get(k).map(String::as_str);
+    let sep = match meta("Separator") {
+        None | Some("Tab") => Sep::Tab,
+        Some("Comma") => Sep::Comma,
+        Some(other) => return Err(Fail::file(format!("LVM header: Separator `{other}`: expected `Tab` or `Comma`"))),
+    };
+    let xcols = match meta("X_Columns") {
+        None | Some("One") => XColumns::One,
+        Some("No") => XColumns::No,
+        Some("Multi") => XColumns::Multi,
+        Some(other) => return Err(Fail::file(format!("LVM header: X_Columns `{other}`: expected `No`, `One` or `Multi`"))),
+    };
+    let declared_dec = match meta("Decimal_Separator") {
+        None => None,
+        Some(".") => Some(b'.'),
+        Some(",") => Some(b','),
+        Some(other) => return Err(Fail::file(format!("LVM header: Decimal_Separator `{other}`: expected `.` or `,`"))),
+    };
+    let writer = meta("Writer_Version").unwrap_or("?").to_string();
+    // data rows decide the decimal separator when the header does not (old writers)
+    let inferred = {
+        let mut c = Cursor { buf, pos: cur.pos, line: 0 };
+        let mut sample = Vec::new();
+        while let Some((_, l)) = c.next_line() {
+            let f = split(l, sep);
+            if is_data_row(&f, b'.') || is_data_row(&f, b',') {
+                sample.push(l);
+                if sample.len() >= 200 {
+                    break;
+                }
+            }
+        }
+        text::infer_decimal(sample.into_iter(), sep)
+    };
+    let dec = match (declared_dec, inferred) {
+        (Some(d), Some(i)) if d != i => {
+            a.warnings.push(format!(
+                "LVM header declares Decimal_Separator `{}` but the data use `{}`; using `{}`",
+                d as char, i as char, i as char
+            ));
+            i
+        }
+        (Some(d), _) => d,
+        (None, i) => {
+            let d = i.unwrap_or(b'.');
+            a.notes.push(format!(
+                "no Decimal_Separator key (LVM writer version {writer}): `{}` inferred from the data rows",
+                d as char
+            ));
+            d
+        }
+    };
+    a.decimal_separator = dec;
+
+    let mut col = Collector::default();
+    let mut seg_no = 0;
+    loop {
+        cur.skip_blank();
+        if cur.at_end() {
+            break;
+        }
+        seg_no += 1;
+        let seg_line = cur.line;
+        let label = format!("segment {seg_no}");
+        // segment header
+        let mut hdr = SegHeader { entries: Vec::new() };
+        loop {
+            let Some((n, l)) = cur.next_line() else {
+                return Err(Fail::at(seg_line, format!("{label}: header not closed: expected `***End_of_Header***`")));
+            };
+            if text::trim(l).starts_with(END_OF_HEADER) {
+                break;
+            }
+            if text::is_blank(l) {
+                continue;
+            }
+            let f = split(l, sep);
+            if hdr.entries.is_empty() && (is_data_row(&f, dec) || f[0].is_empty()) {
+                return Err(Fail::at(
+                    n,
+                    format!("expected a segment header (`Channels`, `Samples`, ... `***End_of_Header***`), found `{}`", text::show(l)),
+                ));
+            }
+            hdr.entries.push((to_string(f[0], enc), f[1..].iter().map(|v| to_string(v, enc)).collect()));
+        }
+        let nch: usize = hdr
+            .get("Channels", 0, XColumns::One)
+            .and_then(|v| v.parse().ok())
+            .ok_or_else(|| Fail::at(seg_line, format!("{label}: expected `Channels` with a count in the segment header")))?;
+
+        // names row (optional)
+        let mut names_row: Option<(usize, Vec<String>)> = None;
+        if let Some((l, _)) = cur.peek() {
+            let f = split(l, sep);
+            if !text::is_blank(l) && !is_data_row(&f, dec) && !f[0].eq_ignore_ascii_case(b"Channels") {
+                let n = cur.line;
+                cur.next_line();
+                let mut names: Vec<String> = f.iter().map(|v| to_string(v, enc)).collect();
+                while names.last().is_some_and(|s| s.is_empty()) {
+                    names.pop();
+                }
+                names_row = Some((n, names));
+            }
+        }
+        let (layout, y_names): (Vec<Col>, Vec<String>) = match &names_row {
+            Some((_, names)) => {
+                let mut lay = Vec::new();
+                let mut ys = Vec::new();
+                for (i, n) in names.iter().enumerate() {
+                    if i + 1 == names.len() && n.eq_ignore_ascii_case("Comment") {
+                        lay.push(Col::Comment);
+                    } else if n.eq_ignore_ascii_case("X_Value") {
+                        lay.push(Col::X);
+                    } else {
+                        lay.push(Col::Y(ys.len()));
+                        ys.push(n.clone());
+                    }
+                }
+                (lay, ys)
+            }
+            None => {
+                let mut lay = Vec::new();
+                let mut ys = Vec::new();
+                for k in 0..nch {
+                    if xcols == XColumns::Multi || k == 0 {
+                        lay.push(Col::X);
+                    }
+                    lay.push(Col::Y(k));
+                    ys.push(format!("Untitled {}", k + 1));
+                }
+                (lay, ys)
+            }
+        };
+        let ny = y_names.len();
+        if ny != nch {
+            a.warnings.push(format!("line {seg_line}: {label} declares {nch} channels but its names row lists {ny}"));
+        }
+        let nx = layout.iter().filter(|c| **c == Col::X).count();
+        if xcols != XColumns::No && nx == 0 {
+            return Err(Fail::at(seg_line, format!("{label}: X_Columns {xcols:?} but no `X_Value` column in the names row")));
+        }
+
+        // rows
+        let first_row_line = cur.line;
+        let mut ys: Vec<Vec<f64>> = vec![Vec::new(); ny];
+        let mut xs: Vec<Vec<f64>> = vec![Vec::new(); nx];
+        let mut comments: Vec<String> = Vec::new();
+        let needed = layout.iter().rposition(|c| !matches!(c, Col::Comment)).map_or(0, |i| i + 1);
+        while let Some((l, _)) = cur.peek() {
+            if text::is_blank(l) {
+                break;
+            }
+            let f = split(l, sep);
+            if !is_data_row(&f, dec) {
+                break;
+            }
+            let n = cur.line;
+            let (_, next) = cur.peek().expect("peeked");
+            if f.len() < needed {
+                if cur.rest_is_blank_from(next) {
+                    a.warnings.push(format!(
+                        "line {n}: last row is incomplete (`{}`): dropped, the complete rows before it kept",
+                        text::show(l)
+                    ));
+                    cur.pos = buf.len();
+                    break;
+                }
+                return Err(Fail::at(
+                    n,
+                    format!("expected {needed} fields separated by {}, found {}: `{}`", sep.describe(), f.len(), text::show(l)),
+                ));
+            }
+            let mut row_y: Vec<f64> = Vec::with_capacity(ny);
+            let mut row_x: Vec<f64> = Vec::with_capacity(nx);
+            for (ci, kind) in layout.iter().enumerate() {
+                let field = f.get(ci).copied().unwrap_or(b"");
+                let what = match kind {
+                    Col::Comment => {
+                        if !field.is_empty() {
+                            comments.push(to_string(field, enc));
+                        }
+                        continue;
+                    }
+                    Col::X if xcols == XColumns::No => continue,
+                    Col::X => "X_Value".to_string(),
+                    Col::Y(k) => y_names[*k].clone(),
+                };
+                let Some(v) = text::parse_field(field, dec) else {
+                    let dname = if dec == b',' { "decimal comma" } else { "decimal point" };
+                    return Err(Fail::at(
+                        n,
+                        format!("expected a number ({dname}) in field {} (`{what}`), found `{}`", ci + 1, text::show(field)),
+                    ));
+                };
+                match kind {
+                    Col::X => row_x.push(v),
+                    _ => row_y.push(v),
+                }
+            }
+            for (c, v) in ys.iter_mut().zip(row_y) {
+                c.push(v);
+            }
+            for (c, v) in xs.iter_mut().zip(row_x) {
+                c.push(v);
+            }
+            cur.next_line();
+        }
+        let rows = ys.first().map_or(0, Vec::len).max(xs.first().map_or(0, Vec::len));
+
+        // time column
+        let x_dim = hdr.get("X_Dimension", 0, xcols).unwrap_or("Time");
+        let x_is_time = x_dim.eq_ignore_ascii_case("time");
+        let time: Vec<f64> = if xcols == XColumns::No {
+            let x0 = hdr.get("X0", 0, xcols).and_then(|s| header_number(s, dec));
+            let dx = hdr.get("Delta_X", 0, xcols).and_then(|s| header_number(s, dec));
+            let (Some(x0), Some(dx)) = (x0, dx) else {
+                return Err(Fail::at(seg_line, format!("{label}: X_Columns No needs numeric `X0` and `Delta_X` in the segment header")));
+            };
+            // time = X0 + i * Delta_X (LVM format, X_Columns No)
+            (0..rows).map(|i| x0 + i as f64 * dx).collect()
+        } else {
+            xs.first().cloned().unwrap_or_default()
+        };
+        let mut names = vec!["X_Value".to_string()];
+        let mut units = vec![if x_is_time { "s".to_string() } else { String::new() }];
+        let mut values = vec![time];
+        for (k, (name, v)) in y_names.iter().zip(ys).enumerate() {
+            let unit = hdr
+                .get("Y_Unit_Label", k, xcols)
+                .map(str::to_string)
+                .unwrap_or_else(|| super::units::split_name_unit(name).1);
+            names.push(name.clone());
+            units.push(unit);
+            values.push(v);
+        }
+        if xs.len() > 1 {
+            let mut dropped = 0;
+            for (j, x) in xs.iter().enumerate().skip(1) {
+                if *x == xs[0] {
+                    dropped += 1;
+                } else {
+                    let of = y_names.get(j).map_or(String::new(), |n| format!(" ({n})"));
+                    a.warnings.push(format!(
+                        "line {first_row_line}: {label}: time column {} differs from the first; kept as a separate channel",
+                        j + 1
+                    ));
+                    names.push(format!("X_Value{of}"));
+                    units.push(units[0].clone());
+                    values.push(x.clone());
+                }
+            }
+            if dropped > 0 {
+                a.notes.push(format!(
+                    "{label}: X_Columns Multi: {dropped} time column{} identical to the first dropped",
+                    if dropped == 1 { "" } else { "s" }
+                ));
+            }
+        }
+        if !comments.is_empty() {
+            let mut distinct: Vec<(String, usize)> = Vec::new();
+            for c in &comments {
+                match distinct.iter_mut().find(|d| &d.0 == c) {
+                    Some(d) => d.1 += 1,
+                    None => distinct.push((c.clone(), 1)),
+                }
+            }
+            let list: Vec<String> = distinct.iter().take(5).map(|(c, n)| format!("`{c}` x{n}")).collect();
+            a.notes.push(format!(
+                "{label}: `Comment` column holds text on {} of {rows} rows (ignored): {}",
+                comments.len(),
+                list.join(", ")
+            ));
+        }
+        let declared = hdr.get("Samples", 0, xcols).and_then(|s| s.parse::<usize>().ok());
+        let target = col.begin(seg_line, &label, names, units, None, declared, rows);
+        let table = col.table(target);
+        table.anchor(first_row_line);
+        for (c, v) in table.cols.iter_mut().zip(values) {
+            c.extend(v);
+        }
+    }
+    if col.is_empty() {
+        return Err(Fail::file("LVM file without any segment: expected a segment header after the file header"));
+    }
+    let (series, kept) = col.finish();
+    a.series = series.unwrap_or_default();
+    a.kept_out = kept;
+    Ok(a)
+}

@@ -1,0 +1,213 @@
+//! Delimited text with a header: plain tables (one names row, units in the names such as
+//! `Time (s)` or an optional units row; tab, comma, semicolon or white space) and MTS TestSuite
+//! exports (`File Path:`/`Test:`/`Date:` preamble, names row, units row, time column anywhere).
+
+use super::blocks::{truncated_or_fail, Assembled, Collector, Fail};
+use super::text::{self, numeric_line, read_rows, split_fields, to_string, Cursor, NumFmt, Sep, Stop, Text};
+use super::units::{self, Quantity};
+use super::{Encoding, Layout};
+
+/// Header fields of a line, decoded; quotes removed; for white-space separated headers a
+/// bracketed unit (`Time (s)`) is joined to the name before it.
+fn header_fields(line: &[u8], sep: Sep, enc: Encoding) -> Vec<String> {
+    let raw: Vec<String> = split_fields(line, sep)
+        .into_iter()
+        .map(|f| to_string(f, enc).trim().trim_matches('"').trim().to_string())
+        .collect();
+    if sep != Sep::Whitespace {
+        return raw;
+    }
+    let mut out: Vec<String> = Vec::new();
+    let mut open = false;
+    for tok in raw {
+        if open || ((tok.starts_with('(') || tok.starts_with('[')) && !out.is_empty()) {
+            let last = out.last_mut().expect("checked");
+            last.push(' ');
+            last.push_str(&tok);
+            open = !(tok.ends_with(')') || tok.ends_with(']'));
+        } else {
+            open = (tok.contains('(') && !tok.contains(')')) || (tok.contains('[') && !tok.contains(']'));
+            out.push(tok);
+        }
+    }
+    out
+}
+
+fn looks_like_units(fields: &[String]) -> bool {
+    fields.iter().any(|f| !f.is_empty())
+        && fields.iter().all(|f| f.is_empty() || units::lookup(f).quantity != Quantity::Unknown)
+}
+
+/// Read a plain table or a TestSuite export (`layout` says which, detection decided it).
+pub(crate) fn parse(t: &Text<'_>, layout: Layout) -> Result<Assembled, Fail> {
+    let buf: &[u8] = &t.body;
+    let enc = t.encoding;
+    let mut cur = Cursor::new(buf);
+    let mut hdr: Vec<(usize, &[u8])> = Vec::new();
+    loop {
+        let Some((l, _)) = cur.peek() else { break };
+        if text::is_blank(l) {
+            cur.next_line();
+            continue;
+        }
+        if numeric_line(l).is_some() {
+            break;
+        }
+        if hdr.len() >= 200 {
+            return Err(Fail::at(cur.line, "no numeric data within the first 200 lines: expected a header row, then rows of numbers"));
+        }
+        hdr.push(cur.next_line().expect("peeked"));
+    }
+    let Some((first_data, _)) = cur.peek() else {
+        let last = hdr.last().map_or(1, |h| h.0);
+        return Err(Fail::at(last, "no data rows: expected rows of numbers after the header"));
+    };
+    let data_line = cur.line;
+    let (sep, dec0, ncols) = numeric_line(first_data).expect("checked numeric");
+    let Some(&(names_line_no, names_line)) = hdr.last() else {
+        return Err(Fail::at(data_line, "expected a header row of channel names before the data"));
+    };
+    let dec = if sep == Sep::Comma {
+        b'.'
+    } else {
+        let mut c = Cursor { buf, pos: cur.pos, line: 0 };
+        let mut sample = Vec::new();
+        while let Some((_, l)) = c.next_line() {
+            sample.push(l);
+            if sample.len() >= 200 {
+                break;
+            }
+        }
+        text::infer_decimal(sample.into_iter(), sep).unwrap_or(dec0)
+    };
+    let fmt = NumFmt { sep, dec };
+
+    // names row, optional units row, preamble
+    let mut a = Assembled::new(layout, dec);
+    let last_fields = header_fields(names_line, sep, enc);
+    let (names_idx, names, units_row) = if hdr.len() >= 2 && looks_like_units(&last_fields) {
+        let prev = header_fields(hdr[hdr.len() - 2].1, sep, enc);
+        if prev.len() >= last_fields.len() && !looks_like_units(&prev) {
+            (hdr.len() - 2, prev, Some(last_fields))
+        } else {
+            (hdr.len() - 1, last_fields, None)
+        }
+    } else {
+        (hdr.len() - 1, last_fields, None)
+    };
+    let names_line_no = if units_row.is_some() { hdr[names_idx].0 } else { names_line_no };
+    if names.len() != ncols {
+        return Err(Fail::at(
+            names_line_no,
+            format!(
+                "the header has {} name{} but the first data row (line {data_line}) has {ncols} field{} separated by {}",
+                names.len(),
+                if names.len() == 1 { "" } else { "s" },
+                if ncols == 1 { "" } else { "s" },
+                sep.describe()
+            ),
+        ));
+    }
+    for &(n, l) in &hdr[..names_idx] {
+        let s = to_string(text::trim(l), enc);
+        match s.split_once(':') {
+            Some((k, v)) if !k.trim().is_empty() && k.len() <= 40 => {
+                a.metadata.entry(k.trim().to_string()).or_insert_with(|| v.trim().to_string());
+            }
+            _ => a.notes.push(format!("line {n}: preamble line `{}` skipped", text::show(l))),
+        }
+    }
+    let units: Vec<String> = match units_row {
+        Some(mut u) => {
+            u.resize(ncols, String::new());
+            u
+        }
+        None => names.iter().map(|n| units::split_name_unit(n).1).collect(),
+    };
+    let names: Vec<String> =
+        names.into_iter().enumerate().map(|(k, n)| if n.is_empty() { format!("column {}", k + 1) } else { n }).collect();
+
+    let mut col = Collector::default();
+    let est = (buf.len() - cur.pos) / (first_data.len() + 1).max(2 * ncols) + 1;
+    let target = col.begin(names_line_no, "data", names.clone(), units.clone(), None, None, est);
+    let table = col.table(target);
+    table.anchor(cur.line);
+    loop {
+        match read_rows(&mut cur, fmt, &mut table.cols) {
+            Ok(Stop::End) => break,
+            Ok(Stop::NotData) => {
+                let (l, _) = cur.peek().expect("NotData stops on a line");
+                if text::is_blank(l) {
+                    let at = cur.line;
+                    cur.skip_blank();
+                    if cur.at_end() {
+                        break;
+                    }
+                    a.notes.push(format!("line {at}: blank line inside the data skipped"));
+                    table.anchor(cur.line);
+                    continue;
+                }
+                let f = header_fields(l, sep, enc);
+                if f == names || units_row_eq(&f, &units) {
+                    cur.next_line();
+                    table.anchor(cur.line);
+                    continue;
+                }
+                return Err(Fail::at(
+                    cur.line,
+                    format!("expected a data row of {ncols} numeric fields {}, found `{}`", fmt.describe(), text::show(l)),
+                ));
+            }
+            Err(fault) => {
+                truncated_or_fail(&mut cur, fault, fmt, ncols, &mut a.warnings)?;
+                break;
+            }
+        }
+    }
+    let (series, kept) = col.finish();
+    a.series = series.unwrap_or_default();
+    a.kept_out = kept;
+    Ok(a)
+}
+
+fn units_row_eq(f: &[String], units: &[String]) -> bool {
+    !f.is_empty() && f.len() <= units.len() && f.iter().zip(units).all(|(a, b)| a == b) && looks_like_units(f)
+}
+
+#[cfg(test)]
+mod tests {
+    use crate::ingest::formats::{parse_bytes, Layout, ParsedFile, ParseError, Role};
+    use crate::rig::RigConfig;
+    use std::path::Path;
+
+    fn parse_str(s: &str) -> Result<ParsedFile, ParseError> {
+        parse_bytes(Path::new("t.csv"), s.as_bytes(), &RigConfig::default())
+    }
+
+    #[test]
+    fn separators_and_decimal_commas() {
+        for (s, dec) in [
+            ("Time (s)\tForce [kN]\n0\t1.5\n0.5\t2\n", '.'),
+            ("Time (s);Force [kN]\n0;1,5\n0,5;2\n", ','),
+            ("Time (s),Force [kN]\n0,1.5\n0.5,2\n", '.'),
+            ("Time (s)   Force [kN]\n 0   1.5\n 0.5 2\n", '.'),
+            ("\"Time (s)\",\"Force [kN]\"\r\n0,1.5\r\n0.5,2\r\n", '.'),
+            ("Time/s Kraft/kN\n0 1,5\n0,5 2\n", ','),
+        ] {
+            let p = parse_str(s).unwrap_or_else(|e| panic!("{s:?}: {e}"));
+            assert_eq!(p.layout, Layout::Plain);
+            assert_eq!(p.decimal_separator, dec, "{s:?}");
+            assert_eq!(p.rows, 2);
+            assert_eq!(p.channel(Role::Force).unwrap().values, vec![1500.0, 2000.0], "{s:?}");
+            assert_eq!(p.channel(Role::Time).unwrap().unit, "s");
+            assert_eq!(p.sample_rate_hz, Some(2.0));
+        }
+    }
+
+    #[test]
+    fn header_count_mismatch_is_reported() {
+        let e = parse_str("Time (s)\tForce (kN)\tX\n0\t1\n").unwrap_err();
+        assert_eq!(e.line, Some(1));
+        assert!(e.message.contains("3 names but the first data row (line 2) has 2 fields"), "{}", e.message);
+    }
+}

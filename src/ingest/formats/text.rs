@@ -1,0 +1,775 @@
+//! Byte-level text handling shared by the format readers: encoding and line-ending detection,
+//! a line cursor with 1-based line numbers, field splitting, and fast `.`/`,` number parsing.
+//!
+//! The data rows are parsed straight from the file's bytes (no per-line `String`, no regex):
+//! [`read_rows`] walks a buffer field by field and pushes into preallocated `Vec<f64>` columns.
+//! Header strings (names, units) are decoded from cp1252 only when the file is not UTF-8.
+
+use std::borrow::Cow;
+
+use serde::Serialize;
+
+use super::Encoding;
+
+/// How the lines of a file end.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum LineEnding {
+    Lf,
+    Crlf,
+    /// Old Mac style, lone `\r` (normalised to `\n` before parsing).
+    Cr,
+    /// Both `\r\n` and lone `\n`.
+    Mixed,
+    /// A single line without any line end.
+    None,
+}
+
+/// A file's bytes after BOM removal, with what was learnt about its encoding.
+pub(crate) struct Text<'a> {
+    pub body: Cow<'a, [u8]>,
+    pub encoding: Encoding,
+    pub line_ending: LineEnding,
+    /// The file started with a UTF-8 byte-order mark.
+    pub had_bom: bool,
+}
+
+const UTF8_BOM: &[u8] = &[0xEF, 0xBB, 0xBF];
+
+/// Decide encoding (valid UTF-8 => UTF-8, else cp1252) and line ending.
+pub(crate) fn decode(bytes: &[u8]) -> Text<'_> {
+    let (had_bom, rest) = match bytes.strip_prefix(UTF8_BOM) {
+        Some(r) => (true, r),
+        None => (false, bytes),
+    };
+    let valid_utf8 = encoding_rs::Encoding::utf8_valid_up_to(rest) == rest.len();
+    let encoding = match (had_bom, valid_utf8) {
+        (true, _) => Encoding::Utf8Bom,
+        (false, true) => Encoding::Utf8,
+        (false, false) => Encoding::Latin1,
+    };
+    let line_ending = detect_line_ending(rest);
+    let body = if line_ending == LineEnding::Cr {
+        Cow::Owned(rest.iter().map(|&b| if b == b'\r' { b'\n' } else { b }).collect())
+    } else {
+        Cow::Borrowed(rest)
+    };
+    Text { body, encoding, line_ending, had_bom }
+}
+
+fn detect_line_ending(b: &[u8]) -> LineEnding {
+    let lf = b.iter().filter(|&&c| c == b'\n').count();
+    if lf == 0 {
+        return if b.contains(&b'\r') { LineEnding::Cr } else { LineEnding::None };
+    }
+    let crlf = b.windows(2).filter(|w| w == b"\r\n").count();
+    if crlf == 0 {
+        LineEnding::Lf
+    } else if crlf == lf {
+        LineEnding::Crlf
+    } else {
+        LineEnding::Mixed
+    }
+}
+
+/// Decode a header fragment (name, unit, key) to a `String` in the file's encoding.
+pub(crate) fn to_string(bytes: &[u8], encoding: Encoding) -> String {
+    match encoding {
+        Encoding::Utf8 | Encoding::Utf8Bom => String::from_utf8_lossy(bytes).into_owned(),
+        Encoding::Latin1 => encoding_rs::WINDOWS_1252.decode_without_bom_handling(bytes).0.into_owned(),
+    }
+}
+
+/// First offending byte if the start of the file looks binary (NUL or other control bytes).
+pub(crate) fn binary_byte(body: &[u8]) -> Option<(usize, u8)> {
+    body.iter()
+        .take(64 * 1024)
+        .position(|&b| b == 0 || (b < 0x20 && !matches!(b, b'\t' | b'\n' | b'\r' | 0x0C)))
+        .map(|i| (i, body[i]))
+}
+
+/// Show a byte string in an error message: decoded lossily, tabs visible, shortened.
+pub(crate) fn show(bytes: &[u8]) -> String {
+    let s = encoding_rs::WINDOWS_1252.decode_without_bom_handling(bytes).0;
+    let s: String = if std::str::from_utf8(bytes).is_ok() { String::from_utf8_lossy(bytes).into_owned() } else { s.into_owned() };
+    let mut out = String::new();
+    for (i, ch) in s.chars().enumerate() {
+        if i >= 80 {
+            out.push('…');
+            break;
+        }
+        match ch {
+            '\t' => out.push_str("\\t"),
+            '\r' => out.push_str("\\r"),
+            c if c.is_control() => out.push('?'),
+            c => out.push(c),
+        }
+    }
+    out
+}
+
+/// Trim ASCII white space (space, tab, CR, LF) from both ends.
+pub(crate) fn trim(b: &[u8]) -> &[u8] {
+    let start = b.iter().position(|c| !c.is_ascii_whitespace()).unwrap_or(b.len());
+    let end = b.iter().rposition(|c| !c.is_ascii_whitespace()).map_or(start, |e| e + 1);
+    &b[start..end.max(start)]
+}
+
+pub(crate) fn is_blank(b: &[u8]) -> bool {
+    b.iter().all(|c| c.is_ascii_whitespace())
+}
+
+/// Field separator of data and header rows.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) enum Sep {
+    Tab,
+    Comma,
+    Semicolon,
+    /// One or more spaces or tabs.
+    Whitespace,
+}
+
+impl Sep {
+    pub fn describe(self) -> &'static str {
+        match self {
+            Sep::Tab => "tabs",
+            Sep::Comma => "commas",
+            Sep::Semicolon => "semicolons",
+            Sep::Whitespace => "white space",
+        }
+    }
+    #[inline]
+    fn is_sep(self, b: u8) -> bool {
+        match self {
+            Sep::Tab => b == b'\t',
+            Sep::Comma => b == b',',
+            Sep::Semicolon => b == b';',
+            Sep::Whitespace => b == b' ' || b == b'\t',
+        }
+    }
+}
+
+/// Split a line into fields, each trimmed of white space; trailing empty fields (tab padding) dropped.
+pub(crate) fn split_fields(line: &[u8], sep: Sep) -> Vec<&[u8]> {
+    let mut out: Vec<&[u8]> = match sep {
+        Sep::Whitespace => line.split(|&b| b == b' ' || b == b'\t').filter(|f| !f.is_empty()).collect(),
+        _ => line.split(|&b| sep.is_sep(b)).map(trim).collect(),
+    };
+    while out.last().is_some_and(|f| f.is_empty()) {
+        out.pop();
+    }
+    out
+}
+
+/// A cursor over the lines of a buffer. `line` is the 1-based number of the line at `pos`.
+pub(crate) struct Cursor<'a> {
+    pub buf: &'a [u8],
+    pub pos: usize,
+    pub line: usize,
+}
+
+impl<'a> Cursor<'a> {
+    pub fn new(buf: &'a [u8]) -> Self {
+        Cursor { buf, pos: 0, line: 1 }
+    }
+
+    pub fn at_end(&self) -> bool {
+        self.pos >= self.buf.len()
+    }
+
+    /// The line at the cursor without its line end, and the position just after it.
+    pub fn peek(&self) -> Option<(&'a [u8], usize)> {
+        if self.at_end() {
+            return None;
+        }
+        Some(line_at(self.buf, self.pos))
+    }
+
+    /// Take the line at the cursor: (line number, content without line end).
+    pub fn next_line(&mut self) -> Option<(usize, &'a [u8])> {
+        let (content, next) = self.peek()?;
+        let n = self.line;
+        self.pos = next;
+        self.line += 1;
+        Some((n, content))
+    }
+
+    /// Skip blank lines.
+    pub fn skip_blank(&mut self) {
+        while let Some((l, _)) = self.peek() {
+            if !is_blank(l) {
+                break;
+            }
+            self.next_line();
+        }
+    }
+
+    /// True if only white space remains from `pos` on.
+    pub fn rest_is_blank_from(&self, pos: usize) -> bool {
+        is_blank(&self.buf[pos.min(self.buf.len())..])
+    }
+}
+
+/// The line starting at `pos` (without `\r\n`/`\n`) and the start of the next line.
+#[inline]
+pub(crate) fn line_at(buf: &[u8], pos: usize) -> (&[u8], usize) {
+    let rest = &buf[pos..];
+    match rest.iter().position(|&b| b == b'\n') {
+        Some(i) => {
+            let mut content = &rest[..i];
+            if let Some(c) = content.strip_suffix(b"\r") {
+                content = c;
+            }
+            (content, pos + i + 1)
+        }
+        None => {
+            let content = rest.strip_suffix(b"\r").unwrap_or(rest);
+            (content, buf.len())
+        }
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Numbers
+// ---------------------------------------------------------------------------------------------
+
+const POW10: [f64; 23] = [
+    1e0, 1e1, 1e2, 1e3, 1e4, 1e5, 1e6, 1e7, 1e8, 1e9, 1e10, 1e11, 1e12, 1e13, 1e14, 1e15, 1e16, 1e17, 1e18, 1e19,
+    1e20, 1e21, 1e22,
+];
+
+/// Parse a number at `b[i..]` with decimal separator `dec` (`.` or `,`): optional sign, digits,
+/// optional fraction, optional exponent (`e`/`E`), or `NaN`/`Inf`/`Infinity`.
+/// Returns the value and the index just after the number. Exactly rounded: the Clinger fast
+/// path when the digits fit, else `fast_float2` on the token.
+#[inline]
+pub(crate) fn scan_number(b: &[u8], mut i: usize, dec: u8) -> Option<(f64, usize)> {
+    let n = b.len();
+    let start = i;
+    let mut neg = false;
+    if i < n && (b[i] == b'-' || b[i] == b'+') {
+        neg = b[i] == b'-';
+        i += 1;
+    }
+    if i < n && b[i].is_ascii_alphabetic() {
+        return scan_special(b, i, neg);
+    }
+    let mut mant: u64 = 0;
+    let mut sig_digits: u32 = 0; // digits counted from the first non-zero one
+    let mut any_digit = false;
+    let mut exp10: i64 = 0;
+    while i < n {
+        let d = b[i].wrapping_sub(b'0');
+        if d > 9 {
+            break;
+        }
+        any_digit = true;
+        if mant != 0 || d != 0 {
+            sig_digits += 1;
+            if sig_digits <= 19 {
+                mant = mant * 10 + d as u64;
+            } else {
+                exp10 += 1;
+            }
+        }
+        i += 1;
+    }
+    if i < n && b[i] == dec {
+        i += 1;
+        while i < n {
+            let d = b[i].wrapping_sub(b'0');
+            if d > 9 {
+                break;
+            }
+            any_digit = true;
+            if mant != 0 || d != 0 {
+                sig_digits += 1;
+                if sig_digits <= 19 {
+                    mant = mant * 10 + d as u64;
+                    exp10 -= 1;
+                }
+            } else {
+                exp10 -= 1;
+            }
+            i += 1;
+        }
+    }
+    if !any_digit {
+        return None;
+    }
+    if i < n && (b[i] == b'e' || b[i] == b'E') {
+        let mut j = i + 1;
+        let mut eneg = false;
+        if j < n && (b[j] == b'-' || b[j] == b'+') {
+            eneg = b[j] == b'-';
+            j += 1;
+        }
+        if j < n && b[j].is_ascii_digit() {
+            let mut e: i64 = 0;
+            while j < n && b[j].is_ascii_digit() {
+                if e < 100_000 {
+                    e = e * 10 + (b[j] - b'0') as i64;
+                }
+                j += 1;
+            }
+            exp10 += if eneg { -e } else { e };
+            i = j;
+        }
+    }
+    if mant == 0 {
+        return Some((if neg { -0.0 } else { 0.0 }, i));
+    }
+    if sig_digits <= 19 && mant <= (1u64 << 53) && (-22..=22).contains(&exp10) {
+        let m = mant as f64;
+        let v = if exp10 >= 0 { m * POW10[exp10 as usize] } else { m / POW10[(-exp10) as usize] };
+        return Some((if neg { -v } else { v }, i));
+    }
+    slow_parse(&b[start..i], dec).map(|v| (v, i))
+}
+
+#[cold]
+fn slow_parse(token: &[u8], dec: u8) -> Option<f64> {
+    if dec == b'.' {
+        return fast_float2::parse::<f64, _>(token).ok();
+    }
+    let swap = |c: &u8| if *c == dec { b'.' } else { *c };
+    let mut buf = [0u8; 128];
+    if token.len() <= buf.len() {
+        for (d, c) in buf.iter_mut().zip(token) {
+            *d = swap(c);
+        }
+        fast_float2::parse::<f64, _>(&buf[..token.len()]).ok()
+    } else {
+        fast_float2::parse::<f64, _>(token.iter().map(swap).collect::<Vec<u8>>()).ok()
+    }
+}
+
+#[cold]
+fn scan_special(b: &[u8], i: usize, neg: bool) -> Option<(f64, usize)> {
+    let rest = &b[i..];
+    let starts = |w: &[u8]| rest.len() >= w.len() && rest[..w.len()].eq_ignore_ascii_case(w);
+    let (v, len) = if starts(b"infinity") {
+        (f64::INFINITY, 8)
+    } else if starts(b"inf") {
+        (f64::INFINITY, 3)
+    } else if starts(b"nan") {
+        (f64::NAN, 3)
+    } else {
+        return None;
+    };
+    Some((if neg { -v } else { v }, i + len))
+}
+
+/// Parse a whole field (already trimmed) as a number.
+pub(crate) fn parse_field(field: &[u8], dec: u8) -> Option<f64> {
+    match scan_number(field, 0, dec) {
+        Some((v, end)) if end == field.len() => Some(v),
+        _ => None,
+    }
+}
+
+/// True if the token could be the beginning of a number cut short (a truncated last row).
+pub(crate) fn is_number_prefix(tok: &[u8], dec: u8) -> bool {
+    let mut seen_e = false;
+    let mut prev = 0u8;
+    for (k, &c) in tok.iter().enumerate() {
+        let ok = c.is_ascii_digit()
+            || c == dec
+            || ((c == b'-' || c == b'+') && (k == 0 || prev == b'e' || prev == b'E'))
+            || ((c == b'e' || c == b'E') && !seen_e && k > 0);
+        if !ok {
+            return false;
+        }
+        seen_e |= c == b'e' || c == b'E';
+        prev = c;
+    }
+    true
+}
+
+/// Decimal separator used by the numeric fields of `lines` (`None` if no field has a fraction).
+/// A field counts when it looks like a number (digits, sign, `.`/`,`, exponent only).
+pub(crate) fn infer_decimal<'a>(lines: impl Iterator<Item = &'a [u8]>, sep: Sep) -> Option<u8> {
+    let (mut commas, mut points) = (0usize, 0usize);
+    for line in lines {
+        for f in split_fields(line, sep) {
+            if f.is_empty() || !f.iter().any(u8::is_ascii_digit) {
+                continue;
+            }
+            if !f.iter().all(|&c| c.is_ascii_digit() || matches!(c, b'-' | b'+' | b'.' | b',' | b'e' | b'E')) {
+                continue;
+            }
+            let c = f.iter().filter(|&&c| c == b',').count();
+            let p = f.iter().filter(|&&c| c == b'.').count();
+            match (c, p) {
+                (1, 0) if sep != Sep::Comma => commas += 1,
+                (0, 1) => points += 1,
+                _ => {}
+            }
+        }
+    }
+    match (commas, points) {
+        (0, 0) => None,
+        (c, p) if c > p => Some(b','),
+        _ => Some(b'.'),
+    }
+}
+
+/// If the line holds nothing but numbers: its separator, decimal separator and field count.
+/// Tab or semicolon when present; with commas, white space + decimal comma or comma-separated.
+pub(crate) fn numeric_line(line: &[u8]) -> Option<(Sep, u8, usize)> {
+    let t = trim(line);
+    if t.is_empty() {
+        return None;
+    }
+    let candidates: &[(Sep, &[u8])] = if t.contains(&b'\t') {
+        &[(Sep::Tab, b".,")]
+    } else if t.contains(&b';') {
+        &[(Sep::Semicolon, b".,")]
+    } else if t.contains(&b',') {
+        &[(Sep::Whitespace, b","), (Sep::Comma, b".")]
+    } else {
+        &[(Sep::Whitespace, b".")]
+    };
+    for &(sep, decs) in candidates {
+        let fields = split_fields(t, sep);
+        if fields.is_empty() {
+            continue;
+        }
+        for &dec in decs {
+            if fields.iter().all(|f| parse_field(f, dec).is_some()) {
+                return Some((sep, dec, fields.len()));
+            }
+        }
+    }
+    None
+}
+
+// ---------------------------------------------------------------------------------------------
+// Data rows (the hot loop)
+// ---------------------------------------------------------------------------------------------
+
+/// Number format of a table: field separator and decimal separator.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct NumFmt {
+    pub sep: Sep,
+    pub dec: u8,
+}
+
+impl NumFmt {
+    pub fn describe(&self) -> String {
+        let d = if self.dec == b',' { "decimal comma" } else { "decimal point" };
+        format!("separated by {}, {d}", self.sep.describe())
+    }
+}
+
+/// What went wrong in a data row.
+#[derive(Debug, Clone)]
+pub(crate) enum RowFaultKind {
+    /// Field `index` (0-based) is not a number; byte range of the token in the buffer.
+    BadField { index: usize, token: (usize, usize) },
+    /// The line ended after `found` fields.
+    TooFew { found: usize },
+    /// The line holds more than the expected number of fields.
+    TooMany,
+}
+
+/// A data row that could not be read, located by line number and buffer range.
+#[derive(Debug, Clone)]
+pub(crate) struct RowFault {
+    pub line: usize,
+    pub line_start: usize,
+    pub line_end: usize,
+    /// Start of the next line.
+    pub next: usize,
+    pub kind: RowFaultKind,
+}
+
+impl RowFault {
+    /// The message naming what was expected and what was found.
+    pub fn message(&self, buf: &[u8], ncols: usize, fmt: NumFmt) -> String {
+        let line = &buf[self.line_start..self.line_end];
+        let expected = format!("expected {ncols} numeric field{} {}", if ncols == 1 { "" } else { "s" }, fmt.describe());
+        match &self.kind {
+            RowFaultKind::BadField { index, token } => {
+                let tok = &buf[token.0..token.1];
+                if tok.is_empty() {
+                    format!("{expected}, found an empty field {} in `{}`", index + 1, show(line))
+                } else {
+                    format!("{expected}, found `{}` in field {}", show(tok), index + 1)
+                }
+            }
+            RowFaultKind::TooFew { found } => format!("{expected}, found {found}: `{}`", show(line)),
+            RowFaultKind::TooMany => format!("{expected}, found more: `{}`", show(line)),
+        }
+    }
+
+    /// Could this be a row cut short at the end of the file?
+    pub fn looks_truncated(&self, buf: &[u8], fmt: NumFmt) -> bool {
+        match &self.kind {
+            RowFaultKind::TooFew { found } => *found >= 1,
+            RowFaultKind::BadField { token, .. } => {
+                let tok = &buf[token.0..token.1];
+                // the bad token must be the last thing on the line and look like a cut number
+                !tok.is_empty() && is_blank(&buf[token.1..self.line_end]) && is_number_prefix(tok, fmt.dec)
+            }
+            RowFaultKind::TooMany => false,
+        }
+    }
+}
+
+/// Why [`read_rows`] stopped.
+#[derive(Debug)]
+pub(crate) enum Stop {
+    /// End of the buffer.
+    End,
+    /// The line at the cursor does not start with a number (header, blank, tag line...).
+    NotData,
+}
+
+/// Read consecutive data rows of `cols.len()` numeric fields at the cursor, pushing one value per
+/// column per row. Stops before the first line whose first field is not a number.
+/// On a bad row the columns are left as before that row and the cursor at its start.
+pub(crate) fn read_rows(cur: &mut Cursor<'_>, fmt: NumFmt, cols: &mut [Vec<f64>]) -> Result<Stop, RowFault> {
+    let buf = cur.buf;
+    let n = buf.len();
+    let ncols = cols.len();
+    let sep = fmt.sep;
+    let dec = fmt.dec;
+    let mut pos = cur.pos;
+    let mut line = cur.line;
+    loop {
+        if pos >= n {
+            cur.pos = pos;
+            cur.line = line;
+            return Ok(Stop::End);
+        }
+        let line_start = pos;
+        let mut i = pos;
+        // leading spaces (and, for whitespace-separated data, tabs)
+        while i < n && (buf[i] == b' ' || (sep == Sep::Whitespace && buf[i] == b'\t')) {
+            i += 1;
+        }
+        let mut k = 0;
+        let fault = loop {
+            // one field: number, optional spaces, then separator or end of line
+            let tok_start = i;
+            let parsed = scan_number(buf, i, dec);
+            let Some((v, mut j)) = parsed else {
+                let end = token_end(buf, tok_start, sep);
+                if end == tok_start && k > 0 && line_rest_blank(buf, tok_start) {
+                    // "1\t2\t\t" with three columns: the line ran out of fields
+                    break Some(RowFaultKind::TooFew { found: k });
+                }
+                break Some(RowFaultKind::BadField { index: k, token: (tok_start, end) });
+            };
+            let gap_start = j;
+            while j < n && (buf[j] == b' ' || (sep == Sep::Whitespace && buf[j] == b'\t')) {
+                j += 1;
+            }
+            let at_eol = j >= n || buf[j] == b'\n' || buf[j] == b'\r';
+            let at_sep = !at_eol && (sep.is_sep(buf[j]) || (sep == Sep::Whitespace && j > gap_start));
+            if !at_eol && !at_sep {
+                break Some(RowFaultKind::BadField { index: k, token: (tok_start, token_end(buf, tok_start, sep)) });
+            }
+            cols[k].push(v);
+            k += 1;
+            if k == ncols {
+                // trailing padding: separators and spaces up to the end of the line
+                while j < n && (sep.is_sep(buf[j]) || buf[j] == b' ') {
+                    j += 1;
+                }
+                if j < n && buf[j] == b'\r' {
+                    j += 1;
+                }
+                if j < n && buf[j] != b'\n' {
+                    break Some(RowFaultKind::TooMany);
+                }
+                i = j;
+                break None;
+            }
+            if at_eol {
+                break Some(RowFaultKind::TooFew { found: k });
+            }
+            // skip the separator (for white space the run is already behind us)
+            if sep != Sep::Whitespace {
+                j += 1;
+                while j < n && buf[j] == b' ' {
+                    j += 1;
+                }
+            }
+            i = j;
+        };
+        match fault {
+            None => {
+                // i is at '\n' or at the end
+                pos = if i < n { i + 1 } else { n };
+                line += 1;
+            }
+            Some(kind) => {
+                for c in cols[..k].iter_mut() {
+                    c.pop();
+                }
+                cur.pos = line_start;
+                cur.line = line;
+                if k == 0 && matches!(kind, RowFaultKind::BadField { .. }) {
+                    return Ok(Stop::NotData);
+                }
+                let (content, next) = line_at(buf, line_start);
+                return Err(RowFault { line, line_start, line_end: line_start + content.len(), next, kind });
+            }
+        }
+    }
+}
+
+fn line_rest_blank(buf: &[u8], from: usize) -> bool {
+    buf[from..].iter().take_while(|&&b| b != b'\n').all(|b| b.is_ascii_whitespace())
+}
+
+fn token_end(buf: &[u8], start: usize, sep: Sep) -> usize {
+    let mut e = start;
+    while e < buf.len() && buf[e] != b'\n' && buf[e] != b'\r' && !sep.is_sep(buf[e]) {
+        e += 1;
+    }
+    // trailing spaces are not part of the token
+    while e > start && buf[e - 1] == b' ' {
+        e -= 1;
+    }
+    e
+}
+
+/// Median of the positive differences of a time column, if there is any.
+pub(crate) fn median_positive_interval(t: &[f64]) -> Option<f64> {
+    let mut d: Vec<f64> = t.windows(2).map(|w| w[1] - w[0]).filter(|d| *d > 0.0 && d.is_finite()).collect();
+    if d.is_empty() {
+        return None;
+    }
+    let mid = d.len() / 2;
+    let (_, m, _) = d.select_nth_unstable_by(mid, f64::total_cmp);
+    let upper = *m;
+    if d.len() % 2 == 1 {
+        Some(upper)
+    } else {
+        let lower = d[..mid].iter().copied().fold(f64::NEG_INFINITY, f64::max);
+        Some(0.5 * (lower + upper))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn num(s: &str, dec: u8) -> Option<f64> {
+        parse_field(s.as_bytes(), dec)
+    }
+
+    #[test]
+    fn numbers_point_and_comma_are_exact() {
+        assert_eq!(num("10,002768", b','), Some(10.002768));
+        assert_eq!(num("-0,15401678", b','), Some(-0.15401678));
+        assert_eq!(num("1,4942721e-05", b','), Some(1.4942721e-05));
+        assert_eq!(num("-3.9519745769212E-05", b'.'), Some(-3.9519745769212E-05));
+        assert_eq!(num("81.9909973144531", b'.'), Some(81.9909973144531));
+        assert_eq!(num("41883", b','), Some(41883.0));
+        assert_eq!(num("0,0000000000000000E+0", b','), Some(0.0));
+        assert_eq!(num("3,906250E-5", b','), Some(3.90625e-5));
+        assert_eq!(num(".5", b'.'), Some(0.5));
+        assert_eq!(num("5.", b'.'), Some(5.0));
+        assert_eq!(num("+2", b'.'), Some(2.0));
+        assert_eq!(num("-0", b'.').map(|v| v.is_sign_negative()), Some(true));
+        // more digits than the fast path holds, huge and tiny exponents: the slow path
+        assert_eq!(num("0,12345678901234567890123", b','), Some(0.12345678901234567890123));
+        assert_eq!(num("1e300", b'.'), Some(1e300));
+        assert_eq!(num("2,5e-300", b','), Some(2.5e-300));
+        assert_eq!(num("123456789012345678901234567890", b'.'), Some(1.2345678901234568e29));
+        assert!(num("NaN", b'.').unwrap().is_nan());
+        assert_eq!(num("-Inf", b'.'), Some(f64::NEG_INFINITY));
+        for bad in ["", "-", "e5", ".", "1,5", "1.2.3", "abc", "1e", "--1", "1x"] {
+            assert_eq!(num(bad, b'.'), None, "{bad}");
+        }
+        assert_eq!(num("1.5", b','), None);
+    }
+
+    #[test]
+    fn float32_printed_time_stamps_parse_as_printed() {
+        // float32 stalls/steps: every printed decimal must come back as the nearest f64
+        for s in ["82.0009994506836", "82.0110015869141", "10.01058", "100.00277", "0.000250"] {
+            let expect: f64 = s.parse().unwrap();
+            assert_eq!(num(s, b'.'), Some(expect), "{s}");
+            assert_eq!(num(&s.replace('.', ","), b','), Some(expect), "{s}");
+        }
+    }
+
+    #[test]
+    fn random_decimals_match_std() {
+        // deterministic pseudo-random decimal strings against the standard library
+        let mut x: u64 = 0x9E3779B97F4A7C15;
+        for _ in 0..20000 {
+            x ^= x << 13;
+            x ^= x >> 7;
+            x ^= x << 17;
+            let mant = x % 10_000_000_000_000_000;
+            let frac_digits = (x >> 40) % 18;
+            let exp = ((x >> 50) % 40) as i64 - 20;
+            let mut s = mant.to_string();
+            if frac_digits as usize > 0 && (frac_digits as usize) < s.len() {
+                s.insert(s.len() - frac_digits as usize, '.');
+            }
+            if x & 1 == 1 {
+                s = format!("{s}e{exp}");
+            }
+            let expect: f64 = s.parse().unwrap();
+            assert_eq!(num(&s, b'.'), Some(expect), "{s}");
+        }
+    }
+
+    #[test]
+    fn rows_with_padding_crlf_and_faults() {
+        let buf = b"1,5\t2\t\t\r\n-3\t4,25e1\r\nTime\tX\r\n";
+        let mut cur = Cursor::new(buf);
+        let mut cols = vec![Vec::new(), Vec::new()];
+        let fmt = NumFmt { sep: Sep::Tab, dec: b',' };
+        assert!(matches!(read_rows(&mut cur, fmt, &mut cols), Ok(Stop::NotData)));
+        assert_eq!(cols, vec![vec![1.5, -3.0], vec![2.0, 42.5]]);
+        assert_eq!(cur.line, 3);
+        let buf = b"1\t2\n3\t4\n5\tx\n";
+        let mut cur = Cursor::new(buf);
+        let mut cols = vec![Vec::new(), Vec::new()];
+        let fault = read_rows(&mut cur, NumFmt { sep: Sep::Tab, dec: b'.' }, &mut cols).unwrap_err();
+        assert_eq!(fault.line, 3);
+        assert_eq!(cols, vec![vec![1.0, 3.0], vec![2.0, 4.0]]);
+        let msg = fault.message(buf, 2, NumFmt { sep: Sep::Tab, dec: b'.' });
+        assert_eq!(msg, "expected 2 numeric fields separated by tabs, decimal point, found `x` in field 2");
+        let buf = b"1 2  3\n4\t5 6";
+        let mut cur = Cursor::new(buf);
+        let mut cols = vec![Vec::new(), Vec::new(), Vec::new()];
+        assert!(matches!(read_rows(&mut cur, NumFmt { sep: Sep::Whitespace, dec: b'.' }, &mut cols), Ok(Stop::End)));
+        assert_eq!(cols[2], vec![3.0, 6.0]);
+        let buf = b"1;2;3\n";
+        let mut cur = Cursor::new(buf);
+        let mut cols = vec![Vec::new(), Vec::new()];
+        let f = read_rows(&mut cur, NumFmt { sep: Sep::Semicolon, dec: b',' }, &mut cols).unwrap_err();
+        assert!(matches!(f.kind, RowFaultKind::TooMany));
+    }
+
+    #[test]
+    fn encodings_and_line_ends() {
+        let t = decode(b"\xEF\xBB\xBFa\r\nb\r\n");
+        assert_eq!((t.encoding, t.line_ending, t.had_bom), (Encoding::Utf8Bom, LineEnding::Crlf, true));
+        let t = decode(b"L\xE4nge\n");
+        assert_eq!(t.encoding, Encoding::Latin1);
+        assert_eq!(to_string(b"L\xE4nge", t.encoding), "Länge");
+        assert_eq!(to_string(b"\x80", Encoding::Latin1), "€"); // cp1252, not ISO-8859-1
+        let t = decode("Länge\n".as_bytes());
+        assert_eq!((t.encoding, t.line_ending), (Encoding::Utf8, LineEnding::Lf));
+        let t = decode(b"a\rb\r");
+        assert_eq!(t.line_ending, LineEnding::Cr);
+        assert_eq!(&*t.body, b"a\nb\n");
+    }
+
+    #[test]
+    fn median_interval() {
+        assert_eq!(median_positive_interval(&[0.0, 1.0, 3.0, 3.0, 4.0]), Some(1.0));
+        assert_eq!(median_positive_interval(&[0.0, 1.0, 3.0, 6.0]), Some(2.0));
+        assert_eq!(median_positive_interval(&[1.0]), None);
+    }
+}
