@@ -6,7 +6,7 @@ use std::collections::BTreeMap;
 use crate::rig::RigConfig;
 
 use super::roles::{self, RawChannel};
-use super::text::{self, median_positive_interval, Cursor, LineEnding, NumFmt, RowFault};
+use super::text::{self, sample_interval, Cursor, LineEnding, NumFmt, RowFault};
 use super::units::{self, Quantity};
 use super::{Encoding, Layout, ParsedFile, Role, Segment, SummaryBlock, SummaryChannel};
 
@@ -263,7 +263,7 @@ pub(crate) fn finish(
             "no time column: a peak/valley summary".to_string()
         };
         warnings.push(format!(
-            "line {}: block `{}` ({} channels: {}; {} rows) kept out of the time series: {reason}",
+            "line {}: block `{}` ({} channels: {}; {} rows) kept out of the time series ({reason})",
             seg.line,
             seg.label,
             t.names.len(),
@@ -304,7 +304,7 @@ pub(crate) fn finish(
         let n = end.saturating_sub(s.first_row);
         if let Some(d) = s.declared_rows {
             if d != n {
-                warnings.push(format!("line {}: block `{}` declares {d} rows but holds {n}", s.line, s.label));
+                warnings.push(format!("line {}: block `{}` declares {d} rows (`Points`/`Samples`) but holds {n}", s.line, s.label));
             }
         }
         segments.push(Segment { line: s.line, label: s.label.clone(), first_row: s.first_row, rows: n, t_start_s: None, t_end_s: None });
@@ -336,7 +336,7 @@ pub(crate) fn finish(
                 }
             }
         }
-        let dt = median_positive_interval(t);
+        let dt = sample_interval(t);
         sample_rate_hz = dt.map(|d| 1.0 / d);
         // between blocks: restarts, repeats, gaps
         let mut gaps = Vec::new();

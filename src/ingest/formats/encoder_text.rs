@@ -52,6 +52,9 @@ pub(crate) fn parse(t: &Text<'_>, rig: &RigConfig) -> Result<Assembled, Fail> {
                     table.anchor(cur.line);
                     continue;
                 }
+                if let Some(m) = text::bad_first_field(l, fmt, 2) {
+                    return Err(Fail::at(cur.line, m));
+                }
                 return Err(Fail::at(
                     cur.line,
                     format!("expected a data row of 2 numeric fields {}, found `{}`", fmt.describe(), text::show(l)),

@@ -374,6 +374,9 @@ pub(crate) fn parse(t: &Text<'_>, _rig: &RigConfig) -> Result<Assembled, Fail> {
                 list.join(", ")
             ));
         }
+        if rows == 0 {
+            a.notes.push(format!("line {seg_line}: {label} holds no rows"));
+        }
         let declared = hdr.get("Samples", 0, xcols).and_then(|s| s.parse::<usize>().ok());
         let target = col.begin(seg_line, &label, names, units, None, declared, rows);
         let table = col.table(target);

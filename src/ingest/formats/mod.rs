@@ -104,7 +104,8 @@ pub struct ParsedFile {
     pub rows: usize,
     /// Number of data blocks (MTS acquisition blocks, LVM segments) that make up the time series.
     pub blocks: usize,
-    /// Sample rate measured from the time column (median interval), if there is one.
+    /// Sample rate measured from the time column, if there is one: the median positive interval,
+    /// refined as the mean of the intervals within ±50 % of it (see `text::sample_interval`).
     pub sample_rate_hz: Option<f64>,
     pub t_start_s: Option<f64>,
     pub t_end_s: Option<f64>,

@@ -203,13 +203,22 @@ pub(crate) fn parse(t: &Text<'_>, rig: &RigConfig) -> Result<Assembled, Fail> {
         if let Some(n) = operator_section_len(&cur, enc) {
             if !is_tag_word(line, enc) {
                 a.notes.push(format!(
-                    "lines {line_no}-{}: section `{}` skipped",
+                    "lines {line_no}-{}: section `{}` read into the metadata, not the data",
                     line_no + n - 1,
                     to_string(first_field(line), enc)
                 ));
-                for _ in 0..n {
-                    cur.next_line();
+                cur.next_line();
+                for _ in 1..n.saturating_sub(1) {
+                    let (_, l) = cur.next_line().expect("section lines counted");
+                    let f = split_fields(l, Sep::Tab);
+                    let key = to_string(f.first().copied().unwrap_or(b""), enc);
+                    let key = key.trim().trim_end_matches(':').trim();
+                    let value: Vec<String> = f.iter().skip(1).map(|v| to_string(v, enc)).collect();
+                    if !key.is_empty() {
+                        a.metadata.entry(key.to_string()).or_insert_with(|| value.join(" ").trim().to_string());
+                    }
                 }
+                cur.next_line();
                 continue;
             }
         }
@@ -329,6 +338,9 @@ fn read_block(
                 }
                 if tag_label(buf, cur.pos, enc).is_some() {
                     break;
+                }
+                if let Some(m) = text::bad_first_field(l, fmt, ncols) {
+                    return Err(Fail::at(cur.line, m));
                 }
                 return Err(Fail::at(
                     cur.line,

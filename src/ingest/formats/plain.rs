@@ -153,6 +153,9 @@ pub(crate) fn parse(t: &Text<'_>, layout: Layout) -> Result<Assembled, Fail> {
                     table.anchor(cur.line);
                     continue;
                 }
+                if let Some(m) = text::bad_first_field(l, fmt, ncols) {
+                    return Err(Fail::at(cur.line, m));
+                }
                 return Err(Fail::at(
                     cur.line,
                     format!("expected a data row of {ncols} numeric fields {}, found `{}`", fmt.describe(), text::show(l)),

@@ -462,6 +462,24 @@ impl NumFmt {
     }
 }
 
+/// For a line that starts like a number but is not one (`10,0x2\t...`), the message a bad row
+/// gets: which field was expected to be a number and what was found instead.
+pub(crate) fn bad_first_field(line: &[u8], fmt: NumFmt, ncols: usize) -> Option<String> {
+    let t = line.iter().position(|b| !(*b == b' ' || *b == b'\t')).map_or(&line[..0], |i| &line[i..]);
+    let c = *t.first()?;
+    if !(c.is_ascii_digit() || c == b'-' || c == b'+' || c == fmt.dec) {
+        return None;
+    }
+    let end = t.iter().position(|&b| fmt.sep.is_sep(b)).unwrap_or(t.len());
+    let tok = trim(&t[..end]);
+    Some(format!(
+        "expected {ncols} numeric field{} {}, found `{}` in field 1",
+        if ncols == 1 { "" } else { "s" },
+        fmt.describe(),
+        show(tok)
+    ))
+}
+
 /// What went wrong in a data row.
 #[derive(Debug, Clone)]
 pub(crate) enum RowFaultKind {
@@ -637,6 +655,23 @@ fn token_end(buf: &[u8], start: usize, sep: Sep) -> usize {
     e
 }
 
+/// The sample interval of a time column: the median of the positive differences, refined as the
+/// mean of the differences within ±50 % of that median. Gaps between blocks and float32 stalls
+/// (zero steps) do not count; the mean removes the bias of float32-quantised steps (a 100 Hz
+/// clock printed as float32 near 82 s steps by 0.0100021 or 0.0099945, never by 0.01).
+pub(crate) fn sample_interval(t: &[f64]) -> Option<f64> {
+    let m = median_positive_interval(t)?;
+    let (mut sum, mut n) = (0.0, 0usize);
+    for w in t.windows(2) {
+        let d = w[1] - w[0];
+        if (d - m).abs() <= 0.5 * m {
+            sum += d;
+            n += 1;
+        }
+    }
+    Some(if n > 0 { sum / n as f64 } else { m })
+}
+
 /// Median of the positive differences of a time column, if there is any.
 pub(crate) fn median_positive_interval(t: &[f64]) -> Option<f64> {
     let mut d: Vec<f64> = t.windows(2).map(|w| w[1] - w[0]).filter(|d| *d > 0.0 && d.is_finite()).collect();
@@ -764,6 +799,17 @@ mod tests {
         let t = decode(b"a\rb\r");
         assert_eq!(t.line_ending, LineEnding::Cr);
         assert_eq!(&*t.body, b"a\nb\n");
+    }
+
+    #[test]
+    fn sample_interval_from_float32_steps() {
+        // 100 Hz printed as float32 near 82 s: intervals alternate 0.0100021 / 0.0099945
+        let t = [81.9909973144531, 82.0009994506836, 82.0110015869141, 82.0210037231445, 82.0309982299805];
+        let dt = sample_interval(&t).unwrap();
+        assert!((dt - (t[4] - t[0]) / 4.0).abs() < 1e-15, "{dt}");
+        // a gap between blocks and a stall do not move it
+        let t = [0.0, 1.0, 2.0, 2.0, 3.0, 50.0, 51.0];
+        assert_eq!(sample_interval(&t), Some(1.0));
     }
 
     #[test]
