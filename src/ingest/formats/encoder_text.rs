@@ -34,7 +34,7 @@ pub(crate) fn parse(t: &Text<'_>, rig: &RigConfig) -> Result<Assembled, Fail> {
     let fmt = NumFmt { sep, dec };
     let mut a = Assembled::new(Layout::EncoderText, dec);
     let mut col = Collector::default();
-    let est = (buf.len() - cur.pos) / (first.len() + 1).max(4) + 1;
+    let est = text::estimate_rows(buf.len() - cur.pos, first.len(), 2);
     let names = vec!["Time".to_string(), "Angle".to_string()];
     let target = col.begin(cur.line, "data", names, vec!["s".into(), String::new()], None, None, est);
     let table = col.table(target);

@@ -310,7 +310,7 @@ fn read_block(
     let ncols = names.len();
     let (first_data, _) = cur.peek().unwrap_or((b"", 0));
     let remaining = buf.len() - cur.pos;
-    let est = remaining / (first_data.len() + 1).max(2 * ncols) + 1;
+    let est = text::estimate_rows(remaining, first_data.len(), ncols);
     let target = col.begin(tag_line, label, names.clone(), units.clone(), time_override, declared_rows, est);
     let table = col.table(target);
     table.anchor(cur.line);

@@ -128,7 +128,7 @@ pub(crate) fn parse(t: &Text<'_>, layout: Layout) -> Result<Assembled, Fail> {
         names.into_iter().enumerate().map(|(k, n)| if n.is_empty() { format!("column {}", k + 1) } else { n }).collect();
 
     let mut col = Collector::default();
-    let est = (buf.len() - cur.pos) / (first_data.len() + 1).max(2 * ncols) + 1;
+    let est = text::estimate_rows(buf.len() - cur.pos, first_data.len(), ncols);
     let target = col.begin(names_line_no, "data", names.clone(), units.clone(), None, None, est);
     let table = col.table(target);
     table.anchor(cur.line);

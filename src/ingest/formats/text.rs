@@ -57,12 +57,23 @@ pub(crate) fn decode(bytes: &[u8]) -> Text<'_> {
     Text { body, encoding, line_ending, had_bom }
 }
 
+/// Line ending from the first 64 KiB (enough lines for any export; the whole file would cost as
+/// much as parsing it).
 fn detect_line_ending(b: &[u8]) -> LineEnding {
-    let lf = b.iter().filter(|&&c| c == b'\n').count();
-    if lf == 0 {
-        return if b.contains(&b'\r') { LineEnding::Cr } else { LineEnding::None };
+    let head = &b[..b.len().min(64 * 1024)];
+    let (mut lf, mut crlf, mut cr) = (0usize, 0usize, false);
+    let mut prev = 0u8;
+    for &c in head {
+        if c == b'\n' {
+            lf += 1;
+            crlf += (prev == b'\r') as usize;
+        }
+        cr |= c == b'\r';
+        prev = c;
     }
-    let crlf = b.windows(2).filter(|w| w == b"\r\n").count();
+    if lf == 0 {
+        return if cr { LineEnding::Cr } else { LineEnding::None };
+    }
     if crlf == 0 {
         LineEnding::Lf
     } else if crlf == lf {
@@ -670,6 +681,13 @@ pub(crate) fn sample_interval(t: &[f64]) -> Option<f64> {
         }
     }
     Some(if n > 0 { sum / n as f64 } else { m })
+}
+
+/// Rows to reserve for a table whose first data line has `first_line_len` bytes: generous
+/// (lines shorter by a quarter still fit), so the columns are allocated once.
+pub(crate) fn estimate_rows(remaining_bytes: usize, first_line_len: usize, ncols: usize) -> usize {
+    let per_row = ((first_line_len + 1) * 3 / 4).max(2 * ncols).max(2);
+    remaining_bytes / per_row + 16
 }
 
 /// Median of the positive differences of a time column, if there is any.
