@@ -1,8 +1,10 @@
 //! The columnar store: one Parquet file per take under a Hive-partitioned `takes/` tree,
 //! plus `catalog.parquet` (and `catalog.json`) describing every input file ever seen.
 
-mod catalog;
-mod parquet_io;
+pub mod catalog;
+pub mod parquet_io;
+
+pub use catalog::{CatalogEntry, ChannelInfo, FileKind, FileStatus};
 
 
 
@@ -76,4 +78,149 @@ impl StoreError {
     pub fn format(path: &Path, message: impl Into<String>) -> StoreError {
         StoreError::Format { path: path.display().to_string(), message: message.into() }
     }
+}
+
+impl Store {
+    /// A store at `root`, created if it does not exist yet.
+    pub fn create(root: &Path) -> Result<Store, StoreError> {
+        std::fs::create_dir_all(root).map_err(|e| StoreError::io(root, e))?;
+        Ok(Store { root: root.to_path_buf() })
+    }
+
+    /// An existing store (one that holds a catalog).
+    pub fn open(root: &Path) -> Result<Store, StoreError> {
+        let store = Store { root: root.to_path_buf() };
+        let cat = store.path(CATALOG_JSON);
+        if !cat.is_file() {
+            return Err(StoreError::format(
+                root,
+                "no catalog here: run `benchproc ingest DIR --store` with this path first",
+            ));
+        }
+        Ok(store)
+    }
+
+    /// Absolute path of a store-relative path.
+    pub fn path(&self, rel_path: &str) -> PathBuf {
+        self.root.join(rel_path)
+    }
+
+    /// The catalog (empty for a new store).
+    pub fn catalog(&self) -> Result<Vec<CatalogEntry>, StoreError> {
+        let p = self.path(CATALOG_JSON);
+        if !p.is_file() {
+            return Ok(Vec::new());
+        }
+        let text = std::fs::read_to_string(&p).map_err(|e| StoreError::io(&p, e))?;
+        serde_json::from_str(&text).map_err(|e| StoreError::format(&p, format!("unreadable catalog: {e}")))
+    }
+
+    /// Replace the catalog (JSON and Parquet), atomically each.
+    pub fn write_catalog(&self, entries: &[CatalogEntry]) -> Result<(), StoreError> {
+        let json = serde_json::to_vec_pretty(entries).map_err(|e| StoreError::format(&self.root, e.to_string()))?;
+        let mut df = catalog::catalog_frame(entries).map_err(|e| StoreError::format(&self.root, e.to_string()))?;
+        parquet_io::write_parquet_atomic(&self.path(CATALOG_PARQUET), &mut df)?;
+        parquet_io::write_bytes_atomic(&self.path(CATALOG_JSON), &json)
+    }
+
+    /// Every ingested take, sorted by take id: MTS files that were not rejected, with their encoder log.
+    pub fn takes(&self) -> Result<Vec<TakeRecord>, StoreError> {
+        Ok(takes_from_catalog(&self.catalog()?))
+    }
+
+    /// The SI series of a take.
+    pub fn read_take(&self, rec: &TakeRecord) -> Result<TakeSeries, StoreError> {
+        let p = self.path(&rec.series_path);
+        let df = parquet_io::read_parquet(&p)?;
+        let command_m = if df.column("command_m").is_ok() {
+            Some(parquet_io::f64_column(&df, "command_m", &p)?)
+        } else {
+            None
+        };
+        let encoder = match &rec.encoder_path {
+            Some(ep) => {
+                let p = self.path(ep);
+                let df = parquet_io::read_parquet(&p)?;
+                Some(EncoderSeries {
+                    t_s: parquet_io::f64_column(&df, "t_s", &p)?,
+                    theta_rad: parquet_io::f64_column(&df, "theta_rad", &p)?,
+                })
+            }
+            None => None,
+        };
+        Ok(TakeSeries {
+            t_s: parquet_io::f64_column(&df, "t_s", &p)?,
+            displacement_m: parquet_io::f64_column(&df, "displacement_m", &p)?,
+            force_n: parquet_io::f64_column(&df, "force_n", &p)?,
+            command_m,
+            encoder,
+        })
+    }
+
+    /// Write a table into the store atomically (`rel_path` relative to the root).
+    pub fn write_parquet(&self, rel_path: &str, df: &mut polars::prelude::DataFrame) -> Result<(), StoreError> {
+        parquet_io::write_parquet_atomic(&self.path(rel_path), df)
+    }
+
+    /// Read a table of the store.
+    pub fn read_parquet(&self, rel_path: &str) -> Result<polars::prelude::DataFrame, StoreError> {
+        parquet_io::read_parquet(&self.path(rel_path))
+    }
+}
+
+/// File names of the catalog inside the store.
+pub const CATALOG_JSON: &str = "catalog.json";
+pub const CATALOG_PARQUET: &str = "catalog.parquet";
+
+/// Store-relative path of a take's MTS series (Hive-partitioned by configuration and wave).
+pub fn series_rel_path(run: &RunName, take_id: &str) -> String {
+    format!("takes/config={}/wave={}/{take_id}.parquet", run.config, run.wave)
+}
+
+/// Store-relative path of a take's encoder series.
+pub fn encoder_rel_path(run: &RunName, take_id: &str) -> String {
+    format!("encoder/config={}/wave={}/{take_id}.parquet", run.config, run.wave)
+}
+
+/// Unique take id: the run id, with `_take{n}` for repeats beyond the first.
+pub fn take_id(run: &RunName, take: u32) -> String {
+    if take <= 1 { run.id() } else { format!("{}_take{take}", run.id()) }
+}
+
+/// Pair MTS entries with encoder entries by take id.
+pub fn takes_from_catalog(entries: &[CatalogEntry]) -> Vec<TakeRecord> {
+    use crate::runname::{Config, Wave};
+    let usable = |e: &&CatalogEntry| e.status != FileStatus::Rejected && e.take_id.is_some() && e.series_path.is_some();
+    let mut out: Vec<TakeRecord> = entries
+        .iter()
+        .filter(usable)
+        .filter(|e| e.kind == catalog::FileKind::Mts)
+        .filter_map(|e| {
+            let run = RunName {
+                config: Config::parse(e.config.as_deref()?)?,
+                wave: Wave::parse(e.wave.as_deref()?)?,
+                amplitude_mm: e.amplitude_mm?,
+                frequency_hz: e.frequency_hz?,
+            };
+            let tid = e.take_id.clone()?;
+            let enc = entries
+                .iter()
+                .filter(usable)
+                .find(|x| x.kind == catalog::FileKind::Encoder && x.take_id.as_deref() == Some(&tid));
+            let mut source_hashes = vec![e.hash.clone()];
+            if let Some(x) = enc {
+                source_hashes.push(x.hash.clone());
+            }
+            Some(TakeRecord {
+                run,
+                take: e.take.unwrap_or(1),
+                take_id: tid,
+                series_path: e.series_path.clone()?,
+                encoder_path: enc.and_then(|x| x.series_path.clone()),
+                source_hashes,
+            })
+        })
+        .collect();
+    out.sort_by(|a, b| a.take_id.cmp(&b.take_id));
+    out
 }

@@ -1,1 +1,84 @@
-//! Reading and writing take series as Parquet.
+//! Take series as Parquet files (float64 columns, zstd), written atomically: a temporary name
+//! in the same folder, then a rename, so a reader never sees half a file.
+
+use polars::prelude::*;
+use std::fs::File;
+use std::path::Path;
+
+use super::StoreError;
+
+/// Write `df` to `path` atomically, creating parent folders.
+pub fn write_parquet_atomic(path: &Path, df: &mut DataFrame) -> Result<(), StoreError> {
+    if let Some(dir) = path.parent() {
+        std::fs::create_dir_all(dir).map_err(|e| StoreError::io(dir, e))?;
+    }
+    let tmp = tmp_name(path);
+    let file = File::create(&tmp).map_err(|e| StoreError::io(&tmp, e))?;
+    ParquetWriter::new(file)
+        .with_compression(ParquetCompression::Zstd(None))
+        .finish(df)
+        .map_err(|e| StoreError::format(&tmp, e.to_string()))?;
+    std::fs::rename(&tmp, path).map_err(|e| StoreError::io(path, e))
+}
+
+/// Write bytes to `path` atomically.
+pub fn write_bytes_atomic(path: &Path, bytes: &[u8]) -> Result<(), StoreError> {
+    if let Some(dir) = path.parent() {
+        std::fs::create_dir_all(dir).map_err(|e| StoreError::io(dir, e))?;
+    }
+    let tmp = tmp_name(path);
+    std::fs::write(&tmp, bytes).map_err(|e| StoreError::io(&tmp, e))?;
+    std::fs::rename(&tmp, path).map_err(|e| StoreError::io(path, e))
+}
+
+fn tmp_name(path: &Path) -> std::path::PathBuf {
+    let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+    path.with_file_name(format!(".{name}.{}.tmp", std::process::id()))
+}
+
+/// Read a whole Parquet file.
+pub fn read_parquet(path: &Path) -> Result<DataFrame, StoreError> {
+    let file = File::open(path).map_err(|e| StoreError::io(path, e))?;
+    ParquetReader::new(file).finish().map_err(|e| StoreError::format(path, e.to_string()))
+}
+
+/// A float64 column of `df` as a vector (nulls become NaN).
+pub fn f64_column(df: &DataFrame, name: &str, path: &Path) -> Result<Vec<f64>, StoreError> {
+    let col = df.column(name).map_err(|_| StoreError::format(path, format!("missing column `{name}`")))?;
+    let ca = col.f64().map_err(|_| StoreError::format(path, format!("column `{name}` is not float64")))?;
+    Ok(ca.iter().map(|v| v.unwrap_or(f64::NAN)).collect())
+}
+
+/// The MTS part of a take: `take_id`, `t_s`, `displacement_m`, `force_n` and optionally `command_m`.
+pub fn mts_frame(
+    take_id: &str,
+    t_s: &[f64],
+    displacement_m: &[f64],
+    force_n: &[f64],
+    command_m: Option<&[f64]>,
+) -> PolarsResult<DataFrame> {
+    let n = t_s.len();
+    let mut cols = vec![
+        Column::new_scalar("take_id".into(), Scalar::from(PlSmallStr::from(take_id)), n),
+        Column::new("t_s".into(), t_s),
+        Column::new("displacement_m".into(), displacement_m),
+        Column::new("force_n".into(), force_n),
+    ];
+    if let Some(c) = command_m {
+        cols.push(Column::new("command_m".into(), c));
+    }
+    DataFrame::new(n, cols)
+}
+
+/// The encoder part of a take: `take_id`, `t_s` (DAQ clock), `theta_rad`.
+pub fn encoder_frame(take_id: &str, t_s: &[f64], theta_rad: &[f64]) -> PolarsResult<DataFrame> {
+    let n = t_s.len();
+    DataFrame::new(
+        n,
+        vec![
+            Column::new_scalar("take_id".into(), Scalar::from(PlSmallStr::from(take_id)), n),
+            Column::new("t_s".into(), t_s),
+            Column::new("theta_rad".into(), theta_rad),
+        ],
+    )
+}
