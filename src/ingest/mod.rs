@@ -225,10 +225,8 @@ pub fn ingest(cfg: &IngestConfig) -> Result<(IngestSummary, Vec<CatalogEntry>), 
     for (path, e) in &old {
         if !present.contains(path.as_str()) && old_is_under(path, &cfg.dir) {
             summary.removed += 1;
-            if let Some(sp) = &e.series_path {
-                if !in_use.contains(sp.as_str()) {
-                    let _ = std::fs::remove_file(store.path(sp));
-                }
+            if let Some(sp) = e.series_path.as_deref().filter(|sp| !in_use.contains(sp)) {
+                let _ = std::fs::remove_file(store.path(sp));
             }
         }
     }
