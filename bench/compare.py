@@ -1,0 +1,223 @@
+#!/usr/bin/env python3
+"""Campaign-scale benchmark: benchproc against the pandas + SciPy peer, side by side.
+
+Generates the thesis-preset campaign with `benchproc synth` (about 270 takes), then times,
+on the same files and alternating, the peer (`../shared/bench/peer_pandas.py DIR out.csv`)
+and `benchproc ingest` + `benchproc fit` with a cold store each time; `benchproc report`
+separately; and a `benchproc nightly` rerun with nothing new. For each it prints wall time,
+CPU time (user + system of the whole process tree) and peak memory (largest sampled sum of
+the resident set sizes of the process tree), and the ratios; then the accuracy of both
+against the campaign's truth.json.
+
+usage: python3 bench/compare.py [--preset thesis|small] [--seed N] [--rounds N] [--work DIR]
+       (run from the repository root; installs pandas and SciPy with pip if missing)
+"""
+import argparse
+import csv
+import json
+import math
+import os
+import shutil
+import statistics
+import subprocess
+import sys
+import threading
+import time
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+PEER = os.path.join(ROOT, "..", "shared", "bench", "peer_pandas.py")
+BIN = os.path.join(ROOT, "target", "release", "benchproc")
+
+
+def ensure_peer_deps():
+    try:
+        import pandas  # noqa: F401
+        import scipy  # noqa: F401
+    except ImportError:
+        print("installing pandas and scipy with pip ...", file=sys.stderr)
+        subprocess.run([sys.executable, "-m", "pip", "install", "--quiet", "pandas", "scipy"], check=True)
+
+
+def tree_rss_kib(root_pid):
+    """Sum of VmRSS over root_pid and all its descendants, from /proc."""
+    children = {}
+    for d in os.listdir("/proc"):
+        if not d.isdigit():
+            continue
+        try:
+            with open(f"/proc/{d}/stat") as f:
+                parts = f.read().rsplit(")", 1)[1].split()
+            children.setdefault(int(parts[1]), []).append(int(d))
+        except (OSError, IndexError, ValueError):
+            pass
+    total, stack = 0, [root_pid]
+    while stack:
+        pid = stack.pop()
+        stack.extend(children.get(pid, []))
+        try:
+            with open(f"/proc/{pid}/status") as f:
+                for line in f:
+                    if line.startswith("VmRSS:"):
+                        total += int(line.split()[1])
+        except OSError:
+            pass
+    return total
+
+
+def measure(cmd, label, env=None):
+    """Run cmd; return dict(wall_s, cpu_s, peak_mib, code)."""
+    before = os.times()
+    t0 = time.perf_counter()
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=env)
+    peak = [0]
+
+    def poll():
+        while proc.poll() is None:
+            peak[0] = max(peak[0], tree_rss_kib(proc.pid))
+            time.sleep(0.02)
+
+    th = threading.Thread(target=poll, daemon=True)
+    th.start()
+    _, err = proc.communicate()
+    wall = time.perf_counter() - t0
+    th.join()
+    after = os.times()
+    cpu = (after.children_user - before.children_user) + (after.children_system - before.children_system)
+    if proc.returncode not in (0, 1):
+        sys.stderr.write(err.decode(errors="replace")[-4000:])
+        raise SystemExit(f"{label} failed with exit code {proc.returncode}")
+    return dict(wall_s=wall, cpu_s=cpu, peak_mib=peak[0] / 1024.0, code=proc.returncode)
+
+
+def run(cmd):
+    subprocess.run(cmd, check=True)
+
+
+def sum_runs(*runs):
+    return dict(
+        wall_s=sum(r["wall_s"] for r in runs),
+        cpu_s=sum(r["cpu_s"] for r in runs),
+        peak_mib=max(r["peak_mib"] for r in runs),
+        code=max(r["code"] for r in runs),
+    )
+
+
+def dir_size(path):
+    total = 0
+    for r, _, fs in os.walk(path):
+        for f in fs:
+            total += os.path.getsize(os.path.join(r, f))
+    return total
+
+
+def read_csv(path):
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def num(x):
+    try:
+        v = float(x)
+        return v if math.isfinite(v) else None
+    except (TypeError, ValueError):
+        return None
+
+
+def accuracy(truth_path, peer_csv, ours_csv):
+    """Median and 90th-percentile relative error per parameter, over takes both tools report."""
+    with open(truth_path) as f:
+        truth = json.load(f)
+    takes = truth["takes"] if isinstance(truth, dict) and "takes" in truth else truth
+    by_id = {}
+    for t in takes:
+        by_id[t.get("take_id") or t["run_id"]] = t
+    peer = {r["run_id"]: r for r in read_csv(peer_csv) if r.get("status") == "ok"}
+    ours = {}
+    for r in read_csv(ours_csv):
+        key = r["run_id"] if r.get("take", "1") in ("", "1") else f'{r["run_id"]}_take{r["take"]}'
+        ours[key] = r
+    params = [("b_kg", "b_kg"), ("c_ns_per_m", "c_ns_per_m"), ("f_n", "f_n"), ("k_e_n_per_m", "k_e_n_per_m")]
+    rows = []
+    for col, tkey in params:
+        for tool, table in (("peer", peer), ("benchproc", ours)):
+            errs, reported = [], 0
+            for tid, t in by_id.items():
+                true = num((t.get("fit_truth") or t.get("truth") or t).get(tkey))
+                if true is None or true == 0 or tid not in table:
+                    continue
+                est = num(table[tid].get(col))
+                if est is None:
+                    continue
+                reported += 1
+                errs.append(abs(est - true) / abs(true))
+            if errs:
+                errs.sort()
+                p90 = errs[min(len(errs) - 1, int(0.9 * len(errs)))]
+                rows.append((col, tool, reported, statistics.median(errs), p90))
+            else:
+                rows.append((col, tool, 0, float("nan"), float("nan")))
+    return rows
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--preset", default="thesis")
+    ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--rounds", type=int, default=2, help="alternating rounds of peer / benchproc")
+    ap.add_argument("--work", default=os.path.join(ROOT, "target", "bench-work"))
+    ap.add_argument("--no-build", action="store_true")
+    a = ap.parse_args()
+
+    ensure_peer_deps()
+    if not a.no_build:
+        run(["cargo", "build", "--release", "--locked", "--manifest-path", os.path.join(ROOT, "Cargo.toml")])
+    os.makedirs(a.work, exist_ok=True)
+    camp = os.path.join(a.work, f"campaign-{a.preset}-{a.seed}")
+    if not os.path.isdir(camp):
+        t = measure([BIN, "synth", "--out", camp, "--seed", str(a.seed), "--preset", a.preset, "--quiet"], "synth")
+        print(f"synth {a.preset}: {t['wall_s']:.1f} s wall, {t['cpu_s']:.1f} s CPU", flush=True)
+    size_mb = dir_size(camp) / 1e6
+    n_mts = sum(1 for r, _, fs in os.walk(camp) for f in fs if f.lower().endswith((".txt", ".dat")))
+    print(f"campaign: {camp} ({size_mb:.0f} MB, {n_mts} MTS files)", flush=True)
+
+    store = os.path.join(a.work, "store")
+    report = os.path.join(a.work, "report")
+    peer_csv = os.path.join(a.work, "peer.csv")
+    ours_csv = os.path.join(a.work, "fits.csv")
+    results = {"peer": [], "benchproc ingest+fit": [], "benchproc report": [], "benchproc nightly rerun": []}
+    for rnd in range(a.rounds):
+        results["peer"].append(measure([sys.executable, PEER, camp, peer_csv], "peer"))
+        shutil.rmtree(store, ignore_errors=True)
+        ing = measure([BIN, "ingest", camp, "--store", store, "--quiet"], "ingest")
+        fit = measure([BIN, "fit", "--store", store, "--out", ours_csv, "--quiet"], "fit")
+        results["benchproc ingest+fit"].append(sum_runs(ing, fit))
+        shutil.rmtree(report, ignore_errors=True)
+        results["benchproc report"].append(measure([BIN, "report", "--store", store, "--out", report, "--quiet"], "report"))
+        measure([BIN, "nightly", camp, "--store", store, "--out", report, "--quiet"], "nightly")
+        results["benchproc nightly rerun"].append(
+            measure([BIN, "nightly", camp, "--store", store, "--out", report, "--quiet"], "nightly rerun"))
+        print(f"round {rnd + 1}: peer {results['peer'][-1]['wall_s']:.2f} s, "
+              f"benchproc {results['benchproc ingest+fit'][-1]['wall_s']:.2f} s", flush=True)
+
+    print()
+    print(f"{'task':28} {'wall s':>9} {'CPU s':>9} {'peak MiB':>9}   (best of {a.rounds})")
+    best = {}
+    for k, runs in results.items():
+        r = min(runs, key=lambda x: x["wall_s"])
+        best[k] = r
+        print(f"{k:28} {r['wall_s']:9.2f} {r['cpu_s']:9.2f} {r['peak_mib']:9.0f}")
+    p, o = best["peer"], best["benchproc ingest+fit"]
+    print(f"\nratio peer / benchproc (ingest+fit): wall {p['wall_s'] / o['wall_s']:.1f}x, "
+          f"CPU {p['cpu_s'] / max(o['cpu_s'], 1e-9):.1f}x, peak memory {p['peak_mib'] / max(o['peak_mib'], 1e-9):.1f}x")
+    print(f"throughput benchproc ingest+fit: {size_mb / o['wall_s']:.0f} MB/s of text")
+
+    truth = os.path.join(camp, "truth.json")
+    if os.path.isfile(truth):
+        print(f"\naccuracy against truth.json (relative error):")
+        print(f"{'parameter':14} {'tool':10} {'n':>5} {'median':>9} {'p90':>9}")
+        for col, tool, n, med, p90 in accuracy(truth, peer_csv, ours_csv):
+            print(f"{col:14} {tool:10} {n:5d} {med:9.4f} {p90:9.4f}")
+
+
+if __name__ == "__main__":
+    main()
