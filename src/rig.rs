@@ -95,7 +95,10 @@ impl RigConfig {
             ("encoder_rate_hz", c.encoder_rate_hz),
         ] {
             if !(v.is_finite() && v > 0.0) {
-                return Err(RigError::Invalid { path: p, message: format!("constants.{name} must be a positive number, got {v}") });
+                return Err(RigError::Invalid {
+                    path: p,
+                    message: format!("constants.{name} must be a positive number, got {v}"),
+                });
             }
         }
         Ok(cfg)

@@ -86,13 +86,7 @@ pub struct RunName {
 impl RunName {
     /// Canonical run id, e.g. `CF-sin3-0.05`.
     pub fn id(&self) -> String {
-        format!(
-            "{}-{}{}-{}",
-            self.config,
-            self.wave,
-            fmt_number(self.amplitude_mm),
-            fmt_number(self.frequency_hz)
-        )
+        format!("{}-{}{}-{}", self.config, self.wave, fmt_number(self.amplitude_mm), fmt_number(self.frequency_hz))
     }
 }
 
@@ -164,9 +158,8 @@ pub fn parse_stem(stem: &str) -> Result<ParsedName, NameError> {
     if parts.len() > 3 {
         return Err(err("more than three `-`-separated fields (negative numbers are not allowed)"));
     }
-    let config = Config::parse(parts[0].trim()).ok_or_else(|| {
-        err(&format!("unknown configuration `{}` (expected CF, VF, VFMax, VFMin or Enco)", parts[0]))
-    })?;
+    let config = Config::parse(parts[0].trim())
+        .ok_or_else(|| err(&format!("unknown configuration `{}` (expected CF, VF, VFMax, VFMin or Enco)", parts[0])))?;
     if parts[0] != config.as_str() {
         warnings.push(format!("configuration `{}` written as `{}`", parts[0], config.as_str()));
     }
@@ -244,7 +237,9 @@ mod tests {
 
     #[test]
     fn rejects_with_reason() {
-        for bad in ["CF-sin-1", "XF-sin3-1", "CF-saw3-1", "CF-sin3", "CF-sin3-0", "CF-sin3--1", "notes", "CF-sin3-1 (x)"] {
+        for bad in
+            ["CF-sin-1", "XF-sin3-1", "CF-saw3-1", "CF-sin3", "CF-sin3-0", "CF-sin3--1", "notes", "CF-sin3-1 (x)"]
+        {
             let e = parse_stem(bad).unwrap_err();
             assert!(!e.reason.is_empty(), "{bad}");
         }

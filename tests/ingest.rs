@@ -92,7 +92,8 @@ fn ingest_pairs_converts_rejects_and_reruns_incrementally() {
     let store = Store::open(&store_dir).unwrap();
     let catalog = store.catalog().unwrap();
     assert_eq!(catalog.len(), 7, "truth.json is not a candidate");
-    let rejected: Vec<_> = catalog.iter().filter(|e| e.status == FileStatus::Rejected).map(|e| e.path.clone()).collect();
+    let rejected: Vec<_> =
+        catalog.iter().filter(|e| e.status == FileStatus::Rejected).map(|e| e.path.clone()).collect();
     assert_eq!(rejected.len(), 3, "{rejected:?}");
 
     let takes = store.takes().unwrap();

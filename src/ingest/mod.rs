@@ -11,7 +11,7 @@ use std::path::{Path, PathBuf};
 use crate::cli::{GlobalOpts, Outcome};
 use crate::rig::RigConfig;
 use crate::runname::{self, RunName};
-use crate::store::{self, parquet_io, CatalogEntry, ChannelInfo, FileKind, FileStatus, Store, StoreError};
+use crate::store::{self, CatalogEntry, ChannelInfo, FileKind, FileStatus, Store, StoreError, parquet_io};
 use formats::{ParsedFile, Role};
 
 /// Parse every run file under DIR into the store (incremental: unchanged files are skipped).
@@ -125,7 +125,8 @@ const EXTENSIONS: [&str; 7] = ["txt", "dat", "lvm", "csv", "tsv", "asc", ""];
 /// Every candidate input file under `dir`, sorted, as (path shown to the user, path on disk).
 pub fn find_input_files(dir: &Path) -> Result<Vec<(String, PathBuf)>, IngestError> {
     fn walk(dir: &Path, out: &mut Vec<PathBuf>) -> Result<(), IngestError> {
-        let rd = std::fs::read_dir(dir).map_err(|e| IngestError::Walk { path: dir.display().to_string(), source: e })?;
+        let rd =
+            std::fs::read_dir(dir).map_err(|e| IngestError::Walk { path: dir.display().to_string(), source: e })?;
         for entry in rd {
             let entry = entry.map_err(|e| IngestError::Walk { path: dir.display().to_string(), source: e })?;
             let name = entry.file_name();
@@ -133,7 +134,8 @@ pub fn find_input_files(dir: &Path) -> Result<Vec<(String, PathBuf)>, IngestErro
                 continue;
             }
             let path = entry.path();
-            let ft = entry.file_type().map_err(|e| IngestError::Walk { path: path.display().to_string(), source: e })?;
+            let ft =
+                entry.file_type().map_err(|e| IngestError::Walk { path: path.display().to_string(), source: e })?;
             if ft.is_dir() {
                 walk(&path, out)?;
             } else if ft.is_file() || (ft.is_symlink() && path.is_file()) {
@@ -261,29 +263,53 @@ fn ingest_one(
     rig: &RigConfig,
     staging_dir: &str,
 ) -> Fresh {
+    let prev = old.get(shown);
+    let meta = std::fs::metadata(path).ok();
+    let mtime_ns = meta
+        .as_ref()
+        .and_then(|m| m.modified().ok())
+        .and_then(|t| t.duration_since(std::time::UNIX_EPOCH).ok())
+        .map(|d| d.as_nanos());
+    let series_ok = |p: &CatalogEntry| p.series_path.as_ref().is_none_or(|s| store.path(s).is_file());
+    // Fast path: same size and modification time as when hashed, series still in place.
+    if let (Some(p), Some(m)) = (prev, meta.as_ref()) {
+        if p.mtime_ns.is_some()
+            && p.mtime_ns == mtime_ns
+            && p.size_bytes == m.len()
+            && series_ok(p)
+            && p.duplicate_of.is_none()
+        {
+            return Fresh::Unchanged(p.clone());
+        }
+    }
     let bytes = match std::fs::read(path) {
         Ok(b) => b,
         Err(e) => {
-            let entry = CatalogEntry::rejected(shown.to_string(), 0, String::new(), format!("cannot read file: {e}"));
-            return Fresh::Parsed { entry, staging: None, was_known: old.contains_key(shown) };
+            let entry =
+                CatalogEntry::rejected(shown.to_string(), 0, String::new(), format!("{shown}: cannot read file: {e}"));
+            return Fresh::Parsed { entry, staging: None, was_known: prev.is_some() };
         }
     };
     let hash = blake3::hash(&bytes).to_hex().to_string();
-    let prev = old.get(shown);
     if let Some(p) = prev {
-        let series_ok = p.series_path.as_ref().is_none_or(|s| store.path(s).is_file());
-        if p.hash == hash && series_ok && p.duplicate_of.is_none() {
-            return Fresh::Unchanged(p.clone());
+        if p.hash == hash && series_ok(p) && p.duplicate_of.is_none() {
+            let mut same = p.clone();
+            same.mtime_ns = mtime_ns;
+            return Fresh::Unchanged(same);
         }
     }
     let was_known = prev.is_some();
     let size = bytes.len() as u64;
+    let fresh = |mut entry: CatalogEntry, staging: Option<String>| {
+        entry.mtime_ns = mtime_ns;
+        Fresh::Parsed { entry, staging, was_known }
+    };
 
     let name = match runname::parse_path(path) {
         Ok(n) => n,
         Err(e) => {
             let entry = CatalogEntry::rejected(shown.to_string(), size, hash, e.to_string());
-            return Fresh::Parsed { entry, staging: None, was_known };
+            return fresh(entry, None);
         }
     };
     let parsed = match formats::parse_bytes(path, &bytes, rig) {
@@ -291,15 +317,15 @@ fn ingest_one(
         Err(e) => {
             let mut entry = CatalogEntry::rejected(shown.to_string(), size, hash, e.to_string());
             fill_run(&mut entry, &name.run, name.take);
-            return Fresh::Parsed { entry, staging: None, was_known };
+            return fresh(entry, None);
         }
     };
     drop(bytes);
     let mut entry = describe(shown, size, hash, &name, &parsed);
     if entry.status == FileStatus::Rejected {
-        return Fresh::Parsed { entry, staging: None, was_known };
+        return fresh(entry, None);
     }
-    let staging = format!("{staging_dir}/{}.parquet", entry.hash);
+    let staging = format!("{staging_dir}/{}.parquet", blake3::hash(shown.as_bytes()).to_hex());
     let tid = entry.take_id.clone().unwrap_or_default();
     let written = match entry.kind {
         FileKind::Mts => {
@@ -323,12 +349,12 @@ fn ingest_one(
         .map_err(|e| StoreError::format(&store.path(&staging), e.to_string()))
         .and_then(|mut df| parquet_io::write_parquet_atomic(&store.path(&staging), &mut df));
     match result {
-        Ok(()) => Fresh::Parsed { entry, staging: Some(staging), was_known },
+        Ok(()) => fresh(entry, Some(staging)),
         Err(e) => {
             entry.status = FileStatus::Rejected;
             entry.message = format!("{shown}: could not be stored: {e}");
             entry.series_path = None;
-            Fresh::Parsed { entry, staging: None, was_known }
+            fresh(entry, None)
         }
     }
 }
@@ -359,7 +385,11 @@ fn describe(shown: &str, size: u64, hash: String, name: &runname::ParsedName, p:
 
     let has = |r: Role| p.channel(r).is_some();
     let listing = || {
-        p.channels.iter().map(|c| format!("`{}` [{}] as {}", c.name, c.unit, serde_plain(&c.role))).collect::<Vec<_>>().join(", ")
+        p.channels
+            .iter()
+            .map(|c| format!("`{}` [{}] as {}", c.name, c.unit, serde_plain(&c.role)))
+            .collect::<Vec<_>>()
+            .join(", ")
     };
     let mut warnings: Vec<String> = name.warnings.iter().map(|w| format!("file name: {w}")).collect();
     warnings.extend(p.warnings.iter().cloned());

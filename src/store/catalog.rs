@@ -53,7 +53,13 @@ pub struct ChannelInfo {
 impl ChannelInfo {
     pub fn from_channel(c: &Channel) -> ChannelInfo {
         let role = serde_json::to_value(c.role).ok().and_then(|v| v.as_str().map(str::to_string)).unwrap_or_default();
-        ChannelInfo { name: c.name.clone(), unit: c.unit.clone(), role, si_unit: c.si_unit.clone(), si_scale: c.si_scale }
+        ChannelInfo {
+            name: c.name.clone(),
+            unit: c.unit.clone(),
+            role,
+            si_unit: c.si_unit.clone(),
+            si_scale: c.si_scale,
+        }
     }
 
     pub fn has_role(&self, role: Role) -> bool {
@@ -67,6 +73,10 @@ pub struct CatalogEntry {
     /// Path of the input file as found under the ingested folder (`/`-separated).
     pub path: String,
     pub size_bytes: u64,
+    /// Modification time (ns since the epoch) when the file was hashed: with the size, lets a
+    /// rerun skip reading files that were not touched.
+    #[serde(default)]
+    pub mtime_ns: Option<u128>,
     /// BLAKE3 hash of the file's bytes, hex.
     pub hash: String,
     pub kind: FileKind,
@@ -103,6 +113,7 @@ impl CatalogEntry {
         CatalogEntry {
             path,
             size_bytes,
+            mtime_ns: None,
             hash,
             kind: FileKind::Unknown,
             layout: None,

@@ -6,9 +6,6 @@ pub mod parquet_io;
 
 pub use catalog::{CatalogEntry, ChannelInfo, FileKind, FileStatus};
 
-
-
-
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
@@ -132,11 +129,8 @@ impl Store {
     pub fn read_take(&self, rec: &TakeRecord) -> Result<TakeSeries, StoreError> {
         let p = self.path(&rec.series_path);
         let df = parquet_io::read_parquet(&p)?;
-        let command_m = if df.column("command_m").is_ok() {
-            Some(parquet_io::f64_column(&df, "command_m", &p)?)
-        } else {
-            None
-        };
+        let command_m =
+            if df.column("command_m").is_ok() { Some(parquet_io::f64_column(&df, "command_m", &p)?) } else { None };
         let encoder = match &rec.encoder_path {
             Some(ep) => {
                 let p = self.path(ep);
