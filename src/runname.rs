@@ -116,8 +116,7 @@ pub struct NameError {
 
 /// Shortest decimal spelling of a grid value (`3`, `0.05`, `2.5`).
 pub fn fmt_number(x: f64) -> String {
-    let s = format!("{x}");
-    s
+    format!("{x}")
 }
 
 /// Parse a file stem (no extension) into a run name and take number.
@@ -204,9 +203,43 @@ pub fn parse_path(path: &std::path::Path) -> Result<ParsedName, NameError> {
     parse_stem(&stem)
 }
 
+/// The run matrix of the thesis's campaign (Tables 4.1-4.5): 267 runs.
+pub fn thesis_grid() -> Vec<RunName> {
+    const AMPS: [f64; 5] = [3.0, 5.0, 8.0, 10.0, 15.0];
+    // Tables 4.1 and 4.5 (CF, Enco): 0.05-10 Hz; Tables 4.2-4.4 (VF, VFMax, VFMin): 0.1-2 Hz.
+    const WIDE: [f64; 8] = [0.05, 0.1, 0.2, 0.5, 1.0, 2.0, 5.0, 10.0];
+    const VMI: [f64; 11] = [0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 1.0, 2.0];
+    let mut out = Vec::new();
+    let mut table = |config, wave, amps: &[f64], freqs: &[f64]| {
+        for &frequency_hz in freqs {
+            for &amplitude_mm in amps {
+                out.push(RunName { config, wave, amplitude_mm, frequency_hz });
+            }
+        }
+    };
+    table(Config::CF, Wave::Sin, &AMPS, &WIDE);
+    table(Config::VF, Wave::Sin, &AMPS, &VMI);
+    table(Config::VF, Wave::Tri, &[10.0, 15.0], &VMI);
+    table(Config::VFMax, Wave::Sin, &AMPS, &VMI);
+    table(Config::VFMin, Wave::Sin, &AMPS, &VMI);
+    table(Config::Enco, Wave::Sin, &AMPS, &WIDE);
+    out
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn thesis_grid_has_the_tables_runs() {
+        let g = thesis_grid();
+        // 40 CF + 55 VF sin + 22 VF tri + 55 VFMax + 55 VFMin + 40 Enco.
+        assert_eq!(g.len(), 267);
+        let ids: Vec<String> = g.iter().map(RunName::id).collect();
+        for id in ["CF-sin3-0.05", "VF-tri15-0.5", "VFMax-sin8-2", "Enco-sin10-0.2", "Enco-sin8-1"] {
+            assert!(ids.contains(&id.to_string()), "{id}");
+        }
+    }
 
     #[test]
     fn canonical_names() {
