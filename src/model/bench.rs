@@ -1,0 +1,764 @@
+//! The one-degree-of-freedom bench of model.md as a time-stepping simulator: series stiffness,
+//! massless motor side with damping and Coulomb friction, backlash gap, flywheel (constant or VMI).
+//!
+//! # Equations (model.md, "States and equations"; thesis eq. 3.17-3.19, 4.17-4.18)
+//!
+//! ```text
+//! F = k_e (S - x_n)                        series spring
+//! F = c x_n' + f_m sgn(x_n') + N           massless motor side
+//! d(b y')/dt = N - f_w sgn(y')             flywheel, angular-momentum form (b = J(gamma) G^2)
+//! |x_n - y| <= delta, N = 0 inside the gap; inelastic contact; separation when N would change sign
+//! ```
+//!
+//! # Integrator and step choice
+//!
+//! The engaged system is a mass `b` driven through the spring `k_e`, with the series resonance
+//! `w_e = sqrt(k_e / b)`; in the gap the massless motor side is a first-order lag with rate
+//! `lambda = k_e / c`. With `k_e` up to 1e12 N/m both are far above the 2048 Hz sampling rate, so an
+//! explicit scheme would need absurdly small steps. We use BDF2 (second-order backward
+//! differentiation), restarted with one backward-Euler step after every contact or separation:
+//!
+//! * it is L-stable: a mode far above the step rate is damped to its quasi-static limit instead of
+//!   ringing at the Nyquist frequency (the trapezoidal rule, A-stable only, rings for `k_e -> inf`),
+//!   so `F -> b S'' + c S' + f sgn(S')` as `k_e -> inf` with no special case;
+//! * it is second order, and its numerical damping of a resolved oscillation is of order
+//!   `(w h)^3 / 8` in damping ratio, negligible against the physical `c / (2 sqrt(k_e b))`;
+//! * every step is one linear scalar equation `a v + f sigma = r` with `sigma in Sgn(v)`, solved in
+//!   closed form (stick if `|r| <= f`, else `v = (r - f sgn r) / a`): Coulomb friction as a
+//!   set-valued law (Moreau's time stepping), with exact sticking and no regularisation.
+//!
+//! Substeps per sample: `m = max(m_osc, m_real)` with `m_osc = ceil(w_e dt / 0.25)` and
+//! `m_real = ceil(lambda dt / 0.5)`, each taken as 1 when it would exceed 16 — a mode faster than
+//! `~3 / dt` (above the sampling Nyquist frequency) cannot be seen in the data and is represented
+//! by its quasi-static limit, which the L-stable scheme delivers. The thesis defaults give
+//! `m = 1..2`. Between samples the displacement is the Catmull-Rom cubic through the samples.
+//!
+//! Contacts and separations are located inside a step by linear interpolation (of the gap for a
+//! contact, of the contact force for a separation) and the rest of the step is taken in the new
+//! mode, so the dead band is resolved to second order, not to one step of relative travel.
+//! The VMI sliders are advanced first in each step (backward Euler, with the flywheel speed of the
+//! start of the step in the centrifugal term, hard stops inelastic), then the flywheel with the new
+//! `b`: the slider motion is slow (its time constant ~ c_s / k_s ~ 0.1 s) against the step.
+
+use crate::model::params::{DeviceParams, VmiParams};
+use crate::rig::RigConstants;
+
+/// Response of the device to an imposed terminal displacement.
+#[derive(Debug, Clone, PartialEq)]
+pub struct BenchResponse {
+    /// `F = k_e (S - x_n) + F0` (load-cell offset included), N, at each input sample.
+    pub force_n: Vec<f64>,
+    /// Motor-side displacement `x_n`, m.
+    pub motor_m: Vec<f64>,
+    /// Flywheel position `y`, m of terminal displacement (`theta = G y`).
+    pub flywheel_m: Vec<f64>,
+    /// Inertance `b(t) = J(gamma(t)) G^2`, kg; constant unless VF.
+    pub inertance_kg: Vec<f64>,
+    /// Slider radius `gamma`, m, for a free VMI flywheel (VF).
+    pub gamma_m: Option<Vec<f64>>,
+}
+
+/// Energy book-keeping of a simulation, for checks of the integrator (one value per sample).
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct BenchEnergy {
+    /// Energy dissipated since the start (damping, friction, slider damping and stops), J.
+    pub dissipated_j: Vec<f64>,
+    /// Energy stored at each sample: spring `F^2 / 2k_e`, flywheel `p^2 / 2b`, sliders, J.
+    pub stored_j: Vec<f64>,
+    /// Coupling state at each sample: 0 in the gap, +1 / -1 engaged on that face.
+    pub contact: Vec<i8>,
+}
+
+/// Extra, non-model effects a synthetic take may carry (the model itself has none of them).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct BenchOptions {
+    /// Cold-start excess of the motor-side damping and friction: both are multiplied by
+    /// `1 + warm_up_excess * exp(-t / warm_up_time_s)` (the abnormal first cycles of thesis
+    /// Figure 4.10 a2). Zero (the default) for the model of model.md.
+    pub warm_up_excess: f64,
+    /// Decay time of the warm-up excess, s.
+    pub warm_up_time_s: f64,
+}
+
+/// Simulate the one-DOF bench (model.md) for displacement samples at a uniform step dt_s,
+/// starting from rest (x_n = y = S[0], flywheel centred in the backlash gap, sliders at rest).
+///
+/// Parameters outside their physical range are clamped to it (negative damping, friction,
+/// inertance or backlash to 0, `k_e` to at least 1 N/m) so that a fitter probing the boundary
+/// gets a finite answer; a fitter should bound its parameters itself.
+pub fn simulate_bench(params: &DeviceParams, rig: &RigConstants, dt_s: f64, displacement_m: &[f64]) -> BenchResponse {
+    run(params, rig, dt_s, displacement_m, &BenchOptions::default(), None)
+}
+
+/// [`simulate_bench`] with non-model options and, if asked, the energy book-keeping.
+pub fn simulate_bench_with(
+    params: &DeviceParams,
+    rig: &RigConstants,
+    dt_s: f64,
+    displacement_m: &[f64],
+    options: &BenchOptions,
+    energy: Option<&mut BenchEnergy>,
+) -> BenchResponse {
+    run(params, rig, dt_s, displacement_m, options, energy)
+}
+
+/// Substeps per input sample for the given parameters and sample interval (see the module doc).
+pub fn substeps_per_sample(params: &DeviceParams, rig: &RigConstants, dt_s: f64) -> usize {
+    let k = params.series_stiffness_n_per_m.max(1.0);
+    let c = params.damping_ns_per_m.max(0.0);
+    let g2 = rig.transmission_rad_per_m().powi(2);
+    let b_min = match &params.vmi {
+        Some(v) => v.inertia_kg_m2(v.gamma_min_m.max(0.0)) * g2,
+        None => params.inertance_kg,
+    }
+    .max(0.0);
+    let pick = |rate: f64, per_step: f64| -> usize {
+        if !rate.is_finite() {
+            return 1;
+        }
+        let m = (rate * dt_s / per_step).ceil();
+        if m > 16.0 || m < 1.0 { 1 } else { m as usize }
+    };
+    let w_e = if b_min > 0.0 { (k / b_min).sqrt() } else { f64::INFINITY };
+    let lambda = if c > 0.0 { k / c } else { f64::INFINITY };
+    pick(w_e, 0.25).max(pick(lambda, 0.5))
+}
+
+/// Coupling between motor side and flywheel.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Mode {
+    /// No backlash: always coupled, contact force of either sign.
+    Locked,
+    /// Flywheel coasting inside the gap.
+    Gap,
+    /// In contact on the face `side` (+1: `x_n - y = +delta`, motor pushes the flywheel in +).
+    Engaged(f64),
+}
+
+/// Sliders of a free VMI flywheel (per-slider quantities).
+#[derive(Debug, Clone, Copy)]
+struct Sliders {
+    j0: f64,
+    mass_total: f64,
+    m: f64,
+    ks: f64,
+    cs: f64,
+    rest: f64,
+    gmin: f64,
+    gmax: f64,
+    gamma: f64,
+    rate: f64,
+}
+
+impl Sliders {
+    fn new(v: &VmiParams) -> Sliders {
+        let gmin = v.gamma_min_m.max(0.0);
+        let gmax = v.gamma_max_m.max(gmin);
+        Sliders {
+            j0: v.j0_kg_m2.max(0.0),
+            mass_total: v.slider_mass_total_kg.max(0.0),
+            m: v.slider_mass_total_kg.max(0.0) / 4.0,
+            ks: v.spring_n_per_m.max(0.0),
+            cs: v.slider_damping_ns_per_m.max(0.0),
+            rest: v.spring_rest_m,
+            gmin,
+            gmax,
+            gamma: v.spring_rest_m.clamp(gmin, gmax),
+            rate: 0.0,
+        }
+    }
+
+    /// `J(gamma) = J_0 + M_s gamma^2` (eq. 4.17-4.18).
+    fn inertia(&self) -> f64 {
+        self.j0 + self.mass_total * self.gamma * self.gamma
+    }
+
+    /// One backward-Euler step of `m gamma'' = m gamma w^2 - k_s (gamma - gamma_0) - c_s gamma'`
+    /// with hard stops; returns the slider kinetic energy lost at a stop (all four sliders).
+    fn step(&mut self, h: f64, omega: f64) -> f64 {
+        let m = self.m;
+        let stiff = m * omega * omega - self.ks;
+        let den = (m + h * self.cs - h * h * stiff).max(1e-12);
+        let mut u = (m * self.rate + h * (stiff * self.gamma + self.ks * self.rest)) / den;
+        let mut g = self.gamma + h * u;
+        let mut lost = 0.0;
+        if g <= self.gmin {
+            g = self.gmin;
+            if u < 0.0 {
+                lost = 0.5 * self.mass_total * u * u;
+                u = 0.0;
+            }
+        } else if g >= self.gmax {
+            g = self.gmax;
+            if u > 0.0 {
+                lost = 0.5 * self.mass_total * u * u;
+                u = 0.0;
+            }
+        }
+        self.gamma = g;
+        self.rate = u;
+        lost
+    }
+
+    /// Radial kinetic plus spring energy of the four sliders.
+    fn energy(&self) -> f64 {
+        let d = self.gamma - self.rest;
+        0.5 * self.mass_total * self.rate * self.rate + 2.0 * self.ks * d * d
+    }
+}
+
+/// Set-valued Coulomb solve of `a v + f sigma = r`, `sigma in Sgn(v)`, `a > 0`: `(v, stuck)`.
+#[inline(always)]
+fn coulomb(a: f64, r: f64, f: f64) -> (f64, bool) {
+    if r.abs() <= f { (0.0, true) } else { ((r - f.copysign(r)) / a, false) }
+}
+
+/// Result of one engaged step.
+#[derive(Debug, Clone, Copy)]
+struct Engaged {
+    x: f64,
+    p: f64,
+    v: f64,
+    force: f64,
+    stuck: bool,
+}
+
+/// Result of one gap step.
+#[derive(Debug, Clone, Copy)]
+struct Coast {
+    x: f64,
+    w: f64,
+    y: f64,
+    p: f64,
+    v: f64,
+    force: f64,
+}
+
+struct Core {
+    k: f64,
+    c: f64,
+    fm: f64,
+    fw: f64,
+    delta: f64,
+    g_ratio: f64,
+    b: f64,
+    sliders: Option<Sliders>,
+    warm: BenchOptions,
+    // state at the current time
+    t: f64,
+    x: f64,
+    y: f64,
+    p: f64,
+    v: f64,
+    force: f64,
+    mode: Mode,
+    // BDF2 history (values one step back) and whether it is usable
+    x_prev: f64,
+    y_prev: f64,
+    p_prev: f64,
+    hist: bool,
+    /// Contact force of the last engaged step, for locating a separation.
+    n_last: Option<f64>,
+    // energy book-keeping
+    power_last: f64,
+    dissipated: f64,
+}
+
+impl Core {
+    /// Motor-side damping and friction, scaled by the warm-up excess at time `t`.
+    #[inline(always)]
+    fn motor_losses(&self, t: f64) -> (f64, f64) {
+        if self.warm.warm_up_excess == 0.0 {
+            return (self.c, self.fm);
+        }
+        let s = 1.0 + self.warm.warm_up_excess * (-t / self.warm.warm_up_time_s.max(1e-9)).exp();
+        (self.c * s, self.fm * s)
+    }
+
+    #[inline(always)]
+    fn history(&self, q: f64, q_prev: f64) -> (f64, f64) {
+        if self.hist { ((4.0 * q - q_prev) / 3.0, 2.0 / 3.0) } else { (q, 1.0) }
+    }
+
+    /// Engaged step from history values `hx`, `hp` (BDF2 or BE by `beta`) to `s1`, inertance `b1`:
+    /// `x' = v`, `(b v)' = k (S - x) - c v - f sgn v`.
+    #[inline(always)]
+    fn engaged(&self, h: f64, beta: f64, hx: f64, hp: f64, s1: f64, b1: f64, c: f64, fm: f64) -> Engaged {
+        let bh = beta * h;
+        let a = b1 / bh + c + bh * self.k;
+        let drive = self.k * (s1 - hx);
+        let (v, stuck) = coulomb(a, hp / bh + drive, fm + self.fw);
+        Engaged { x: hx + bh * v, p: b1 * v, v, force: drive - bh * self.k * v, stuck }
+    }
+
+    /// Gap step: motor `c w + f_m sgn w = k (S - x)`, flywheel `p' = -f_w sgn v`.
+    #[inline(always)]
+    #[allow(clippy::too_many_arguments)]
+    fn coast(&self, h: f64, beta: f64, hx: f64, hy: f64, hp: f64, s1: f64, b1: f64, c: f64, fm: f64) -> Coast {
+        let bh = beta * h;
+        let drive = self.k * (s1 - hx);
+        let (w, _) = coulomb(c + bh * self.k, drive, fm);
+        let lim = bh * self.fw;
+        let p = if hp.abs() <= lim { 0.0 } else { hp - lim.copysign(hp) };
+        let v = if b1 > 0.0 { p / b1 } else { 0.0 };
+        Coast { x: hx + bh * w, w, y: hy + bh * v, p, v, force: drive - bh * self.k * w }
+    }
+
+    /// Contact force on the flywheel in an engaged (slipping) state.
+    #[inline(always)]
+    fn contact_force(force: f64, v: f64, c: f64, fm: f64) -> f64 {
+        force - c * v - if v == 0.0 { 0.0 } else { fm.copysign(v) }
+    }
+
+    fn commit_hist(&mut self, x: f64, y: f64, p: f64, keep_hist: bool) {
+        self.x_prev = self.x;
+        self.y_prev = self.y;
+        self.p_prev = self.p;
+        self.x = x;
+        self.y = y;
+        self.p = p;
+        self.hist = keep_hist;
+    }
+
+    /// Advance by `h` to the displacement `s1`; returns the dissipated power at the end of the step.
+    fn step(&mut self, h: f64, s1: f64) -> f64 {
+        let t1 = self.t + h;
+        let (c, fm) = self.motor_losses(t1);
+        let mut slider_loss = 0.0;
+        let b1 = match self.sliders.as_mut() {
+            Some(sl) => {
+                slider_loss = sl.step(h, self.g_ratio * self.v);
+                sl.inertia() * self.g_ratio * self.g_ratio
+            }
+            None => self.b,
+        };
+        let power;
+        match self.mode {
+            Mode::Locked => {
+                let (hx, beta) = self.history(self.x, self.x_prev);
+                let (hp, _) = self.history(self.p, self.p_prev);
+                let e = self.engaged(h, beta, hx, hp, s1, b1, c, fm);
+                self.commit_hist(e.x, e.x, e.p, true);
+                self.v = e.v;
+                self.force = e.force;
+                power = c * e.v * e.v + (fm + self.fw) * e.v.abs();
+            }
+            Mode::Engaged(side) => {
+                let (hx, beta) = self.history(self.x, self.x_prev);
+                let (hp, _) = self.history(self.p, self.p_prev);
+                let e = self.engaged(h, beta, hx, hp, s1, b1, c, fm);
+                let n1 = Self::contact_force(e.force, e.v, c, fm);
+                let separates = if e.stuck { side * e.force < -fm } else { side * n1 < 0.0 };
+                if !separates {
+                    self.commit_hist(e.x, e.x - side * self.delta, e.p, true);
+                    self.v = e.v;
+                    self.force = e.force;
+                    self.n_last = Some(n1);
+                    power = c * e.v * e.v + (fm + self.fw) * e.v.abs();
+                } else {
+                    // Separation inside the step, where the contact force crosses zero.
+                    let theta = match (self.n_last, e.stuck) {
+                        (Some(n0), false) if side * n0 > 0.0 => (n0 / (n0 - n1)).clamp(0.0, 1.0),
+                        _ => 0.0,
+                    };
+                    let x0 = self.x + theta * (e.x - self.x);
+                    let p0 = self.p + theta * (e.p - self.p);
+                    let y0 = x0 - side * self.delta;
+                    let hr = (1.0 - theta) * h;
+                    let g = if hr > 0.0 {
+                        self.coast(hr, 1.0, x0, y0, p0, s1, b1, c, fm)
+                    } else {
+                        Coast { x: x0, w: e.v, y: y0, p: p0, v: e.v, force: e.force }
+                    };
+                    // The flywheel cannot pass the motor inside one step: keep it in the gap.
+                    let y1 = g.y.clamp(g.x - self.delta, g.x + self.delta);
+                    self.commit_hist(g.x, y1, g.p, false);
+                    self.v = g.v;
+                    self.force = g.force;
+                    self.mode = Mode::Gap;
+                    self.n_last = None;
+                    power = c * g.w * g.w + fm * g.w.abs() + self.fw * g.v.abs();
+                }
+            }
+            Mode::Gap => {
+                let (hx, beta) = self.history(self.x, self.x_prev);
+                let (hy, _) = self.history(self.y, self.y_prev);
+                let (hp, _) = self.history(self.p, self.p_prev);
+                let g = self.coast(h, beta, hx, hy, hp, s1, b1, c, fm);
+                let gap1 = g.x - g.y;
+                if gap1.abs() <= self.delta {
+                    self.commit_hist(g.x, g.y, g.p, true);
+                    self.v = g.v;
+                    self.force = g.force;
+                    power = c * g.w * g.w + fm * g.w.abs() + self.fw * g.v.abs();
+                } else {
+                    // Contact inside the step, where the gap reaches the face.
+                    let side = gap1.signum();
+                    let gap0 = self.x - self.y;
+                    let theta = ((side * self.delta - gap0) / (gap1 - gap0)).clamp(0.0, 1.0);
+                    let x0 = self.x + theta * (g.x - self.x);
+                    let p0 = self.p + theta * (g.p - self.p);
+                    let hr = (1.0 - theta) * h;
+                    let e = if hr > 0.0 {
+                        self.engaged(hr, 1.0, x0, p0, s1, b1, c, fm)
+                    } else {
+                        Engaged { x: x0, p: p0, v: if b1 > 0.0 { p0 / b1 } else { 0.0 }, force: g.force, stuck: false }
+                    };
+                    self.commit_hist(e.x, e.x - side * self.delta, e.p, false);
+                    self.v = e.v;
+                    self.force = e.force;
+                    self.mode = Mode::Engaged(side);
+                    self.n_last = if e.stuck { None } else { Some(Self::contact_force(e.force, e.v, c, fm)) };
+                    power = c * e.v * e.v + (fm + self.fw) * e.v.abs();
+                }
+            }
+        }
+        self.t = t1;
+        power + slider_loss / h + self.slider_damping_power()
+    }
+
+    fn slider_damping_power(&self) -> f64 {
+        match &self.sliders {
+            Some(sl) => 4.0 * sl.cs * sl.rate * sl.rate,
+            None => 0.0,
+        }
+    }
+
+    fn inertance(&self) -> f64 {
+        match &self.sliders {
+            Some(sl) => sl.inertia() * self.g_ratio * self.g_ratio,
+            None => self.b,
+        }
+    }
+
+    fn stored_energy(&self) -> f64 {
+        let b = self.inertance();
+        let kinetic = if b > 0.0 { 0.5 * self.p * self.p / b } else { 0.0 };
+        let spring = 0.5 * self.force * self.force / self.k;
+        kinetic + spring + self.sliders.as_ref().map_or(0.0, |s| s.energy())
+    }
+}
+
+/// Catmull-Rom cubic through `s[i-1..=i+2]` at fraction `u` of the interval `[i, i+1]`.
+#[inline(always)]
+fn catmull_rom(s: &[f64], i: usize, u: f64) -> f64 {
+    let n = s.len();
+    let p1 = s[i];
+    let p2 = s[(i + 1).min(n - 1)];
+    let p0 = if i > 0 { s[i - 1] } else { 2.0 * p1 - p2 };
+    let p3 = if i + 2 < n { s[i + 2] } else { 2.0 * p2 - p1 };
+    let u2 = u * u;
+    let u3 = u2 * u;
+    0.5 * (2.0 * p1 + (p2 - p0) * u + (2.0 * p0 - 5.0 * p1 + 4.0 * p2 - p3) * u2 + (3.0 * p1 - p0 - 3.0 * p2 + p3) * u3)
+}
+
+fn run(
+    params: &DeviceParams,
+    rig: &RigConstants,
+    dt_s: f64,
+    s: &[f64],
+    options: &BenchOptions,
+    mut energy: Option<&mut BenchEnergy>,
+) -> BenchResponse {
+    let n = s.len();
+    let g_ratio = rig.transmission_rad_per_m();
+    let sliders = params.vmi.as_ref().map(Sliders::new);
+    let delta = params.backlash_half_m.max(0.0);
+    let mut core = Core {
+        k: params.series_stiffness_n_per_m.max(1.0),
+        c: params.damping_ns_per_m.max(0.0),
+        fm: params.motor_friction_n.max(0.0),
+        fw: params.flywheel_friction_n.max(0.0),
+        delta,
+        g_ratio,
+        b: params.inertance_kg.max(0.0),
+        sliders,
+        warm: BenchOptions {
+            warm_up_excess: options.warm_up_excess.max(0.0),
+            warm_up_time_s: options.warm_up_time_s,
+        },
+        t: 0.0,
+        x: s.first().copied().unwrap_or(0.0),
+        y: s.first().copied().unwrap_or(0.0),
+        p: 0.0,
+        v: 0.0,
+        force: 0.0,
+        mode: if delta > 0.0 { Mode::Gap } else { Mode::Locked },
+        x_prev: 0.0,
+        y_prev: 0.0,
+        p_prev: 0.0,
+        hist: false,
+        n_last: None,
+        power_last: 0.0,
+        dissipated: 0.0,
+    };
+    let f0 = params.load_cell_offset_n;
+    let mut out = BenchResponse {
+        force_n: Vec::with_capacity(n),
+        motor_m: Vec::with_capacity(n),
+        flywheel_m: Vec::with_capacity(n),
+        inertance_kg: Vec::with_capacity(n),
+        gamma_m: core.sliders.as_ref().map(|_| Vec::with_capacity(n)),
+    };
+    if let Some(e) = energy.as_deref_mut() {
+        e.dissipated_j.clear();
+        e.stored_j.clear();
+        e.contact.clear();
+        e.dissipated_j.reserve(n);
+        e.stored_j.reserve(n);
+        e.contact.reserve(n);
+    }
+    if n == 0 {
+        return out;
+    }
+    let m = if dt_s > 0.0 && dt_s.is_finite() { substeps_per_sample(params, rig, dt_s) } else { 1 };
+    let h = dt_s / m as f64;
+    for i in 0..n {
+        if i > 0 {
+            for j in 1..=m {
+                let s1 = if j == m { s[i] } else { catmull_rom(s, i - 1, j as f64 / m as f64) };
+                let power = core.step(h, s1);
+                core.dissipated += 0.5 * h * (core.power_last + power);
+                core.power_last = power;
+            }
+        }
+        out.force_n.push(core.force + f0);
+        out.motor_m.push(core.x);
+        out.flywheel_m.push(core.y);
+        out.inertance_kg.push(core.inertance());
+        if let (Some(g), Some(sl)) = (out.gamma_m.as_mut(), core.sliders.as_ref()) {
+            g.push(sl.gamma);
+        }
+        if let Some(e) = energy.as_deref_mut() {
+            e.dissipated_j.push(core.dissipated);
+            e.stored_j.push(core.stored_energy());
+            e.contact.push(match core.mode {
+                Mode::Gap => 0,
+                Mode::Engaged(side) => side as i8,
+                Mode::Locked => 1,
+            });
+        }
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn cf() -> DeviceParams {
+        DeviceParams {
+            inertance_kg: 365.0,
+            damping_ns_per_m: 1500.0,
+            motor_friction_n: 25.0,
+            flywheel_friction_n: 5.0,
+            series_stiffness_n_per_m: 3e6,
+            backlash_half_m: 1e-4,
+            load_cell_offset_n: 7.0,
+            vmi: None,
+        }
+    }
+
+    fn sine(a: f64, f: f64, dt: f64, n: usize) -> Vec<f64> {
+        (0..n).map(|i| a * (2.0 * std::f64::consts::PI * f * i as f64 * dt).sin()).collect()
+    }
+
+    #[test]
+    fn rigid_limit_matches_closed_form() {
+        // No backlash, k_e -> inf: F = b S'' + c S' + f sgn(S') + F0 (model.md form R).
+        let mut p = cf();
+        p.backlash_half_m = 0.0;
+        p.series_stiffness_n_per_m = 1e12;
+        let rig = RigConstants::default();
+        let dt = 1.0 / 2048.0;
+        let (a, f) = (0.010, 1.0);
+        let w = 2.0 * std::f64::consts::PI * f;
+        let n = 3 * 2048;
+        let s = sine(a, f, dt, n);
+        let r = simulate_bench(&p, &rig, dt, &s);
+        let peak = p.inertance_kg * a * w * w + p.damping_ns_per_m * a * w + p.friction_n();
+        let mut worst: f64 = 0.0;
+        for i in 2048..n {
+            let t = i as f64 * dt;
+            let v = a * w * (w * t).cos();
+            let acc = -a * w * w * (w * t).sin();
+            let expect = p.inertance_kg * acc + p.damping_ns_per_m * v + p.friction_n() * v.signum() + p.load_cell_offset_n;
+            let err = (r.force_n[i] - expect).abs();
+            if v.abs() < 6.0 * a * w * w * dt {
+                // the friction switch is a discontinuity: BDF2 carries it for a few steps,
+                // decaying ~8x per step; bounded by the jump 2f
+                assert!(err < 2.0 * p.friction_n(), "t {t}: {err}");
+                continue;
+            }
+            worst = worst.max(err);
+        }
+        // BDF2 error ~ b A w^4 h^2 (order 1e-3 N here); allow 1e-4 of the peak force
+        assert!(worst < 1e-4 * peak, "worst {worst} N of peak {peak} N");
+    }
+
+    /// Amplitude and phase (rad) of the fundamental of `x` at frequency `f` over whole cycles.
+    fn fundamental(x: &[f64], f: f64, dt: f64, from: usize) -> (f64, f64) {
+        let (mut sc, mut ss) = (0.0, 0.0);
+        let w = 2.0 * std::f64::consts::PI * f;
+        let n = x.len() - from;
+        for (j, xi) in x[from..].iter().enumerate() {
+            let t = (from + j) as f64 * dt;
+            sc += xi * (w * t).cos();
+            ss += xi * (w * t).sin();
+        }
+        let (a, b) = (2.0 * sc / n as f64, 2.0 * ss / n as f64);
+        ((a * a + b * b).sqrt(), a.atan2(b))
+    }
+
+    #[test]
+    fn small_signal_transfer_function_eq_3_30() {
+        // No backlash, no friction: F/S = k_e (b s^2 + c s) / (k_e + b s^2 + c s) (eq. 3.30).
+        let mut p = cf();
+        p.backlash_half_m = 0.0;
+        p.motor_friction_n = 0.0;
+        p.flywheel_friction_n = 0.0;
+        p.load_cell_offset_n = 0.0;
+        let rig = RigConstants::default();
+        let dt = 1.0 / 2048.0;
+        for f in [1.0, 5.0, 10.0] {
+            let a = 0.005;
+            let cycles = (f * 4.0) as usize + 8;
+            let n = (cycles as f64 / f / dt).round() as usize;
+            let s = sine(a, f, dt, n);
+            let r = simulate_bench(&p, &rig, dt, &s);
+            // skip the start-up transient: the series resonance decays with c / (2 b)
+            let settle = ((10.0 * 2.0 * p.inertance_kg / p.damping_ns_per_m) * f).ceil() / f;
+            let from = ((settle / dt) as usize).min(n / 2);
+            let from = n - ((n - from) as f64 * dt * f).floor() as usize * (1.0 / (f * dt)).round() as usize;
+            let (amp, ph) = fundamental(&r.force_n, f, dt, from);
+            let w = 2.0 * std::f64::consts::PI * f;
+            let num = (-p.inertance_kg * w * w, p.damping_ns_per_m * w); // b s^2 + c s at s = jw
+            let den = (p.series_stiffness_n_per_m + num.0, num.1);
+            let k = p.series_stiffness_n_per_m;
+            let h_re = k * (num.0 * den.0 + num.1 * den.1) / (den.0 * den.0 + den.1 * den.1);
+            let h_im = k * (num.1 * den.0 - num.0 * den.1) / (den.0 * den.0 + den.1 * den.1);
+            let amp_expect = a * (h_re * h_re + h_im * h_im).sqrt();
+            let ph_expect = h_im.atan2(h_re);
+            assert!((amp / amp_expect - 1.0).abs() < 2e-3, "f {f}: amplitude {amp} vs {amp_expect}");
+            let dph = (ph - ph_expect + std::f64::consts::PI).rem_euclid(2.0 * std::f64::consts::PI) - std::f64::consts::PI;
+            assert!(dph.abs() < 2e-3, "f {f}: phase {ph} vs {ph_expect}");
+        }
+    }
+
+    /// Trapezoidal `sum F dS` over samples `from..to`.
+    fn loop_work(force: &[f64], s: &[f64], from: usize, to: usize) -> f64 {
+        (from..to).map(|i| 0.5 * (force[i] + force[i + 1]) * (s[i + 1] - s[i])).sum()
+    }
+
+    #[test]
+    fn loop_area_equals_closed_form_dissipation_when_rigid() {
+        // Rigid, no backlash: per cycle W = pi c w A^2 + 4 f A (damping ellipse + friction rectangle).
+        let mut p = cf();
+        p.backlash_half_m = 0.0;
+        p.series_stiffness_n_per_m = 1e12;
+        let rig = RigConstants::default();
+        let dt = 1.0 / 2048.0;
+        let (a, f): (f64, f64) = (0.008, 0.5);
+        let per = (1.0 / (f * dt)).round() as usize;
+        let s = sine(a, f, dt, 3 * per + 1);
+        let r = simulate_bench(&p, &rig, dt, &s);
+        let w = 2.0 * std::f64::consts::PI * f;
+        let expect = std::f64::consts::PI * p.damping_ns_per_m * w * a * a + 4.0 * p.friction_n() * a;
+        let got = loop_work(&r.force_n, &s, per, 2 * per);
+        assert!((got / expect - 1.0).abs() < 1e-3, "{got} vs {expect}");
+    }
+
+    #[test]
+    fn energy_balance_with_backlash_and_finite_stiffness() {
+        // Work into the device = dissipated + change of stored energy; the loop area is positive.
+        let rig = RigConstants::default();
+        let dt = 1.0 / 2048.0;
+        for (a, f) in [(0.010f64, 1.0f64), (0.003, 0.2), (0.015, 2.0)] {
+            let p = cf();
+            let per = (1.0 / (f * dt)).round() as usize;
+            let s = sine(a, f, dt, 4 * per + 1);
+            let mut e = BenchEnergy::default();
+            let r = simulate_bench_with(&p, &rig, dt, &s, &BenchOptions::default(), Some(&mut e));
+            for cyc in 1..4 {
+                let (i0, i1) = (cyc * per, (cyc + 1) * per);
+                let work = loop_work(&r.force_n, &s, i0, i1);
+                let lost = e.dissipated_j[i1] - e.dissipated_j[i0] + e.stored_j[i1] - e.stored_j[i0];
+                assert!(work > 0.0, "cycle {cyc}: loop area {work}");
+                assert!((work - lost).abs() < 5e-3 * work, "A {a} f {f} cycle {cyc}: work {work} J, dissipated+stored {lost} J");
+            }
+        }
+    }
+
+    #[test]
+    fn backlash_dead_band_is_two_delta() {
+        let p = cf();
+        let rig = RigConstants::default();
+        let dt = 1.0 / 2048.0;
+        let s = sine(0.005, 0.5, dt, 4 * 4096);
+        let mut e = BenchEnergy::default();
+        let r = simulate_bench_with(&p, &rig, dt, &s, &BenchOptions::default(), Some(&mut e));
+        let gap: Vec<f64> = r.motor_m.iter().zip(&r.flywheel_m).map(|(x, y)| x - y).collect();
+        let hi = gap[4096..].iter().cloned().fold(f64::MIN, f64::max);
+        let lo = gap[4096..].iter().cloned().fold(f64::MAX, f64::min);
+        assert!((hi - p.backlash_half_m).abs() < 1e-12 && (lo + p.backlash_half_m).abs() < 1e-12, "{lo} {hi}");
+        // the faces swap where the force on the flywheel, b y'' + f_w sgn y', changes sign (twice per
+        // cycle; the series resonance can add bounces): both faces are met in every half cycle
+        for half in 4..8 {
+            let seg = &e.contact[half * 2048..(half + 1) * 2048];
+            assert!(seg.contains(&1) && seg.contains(&-1) && seg.contains(&0), "half cycle {half}");
+        }
+        // inside the gap the flywheel coasts (b y'' = -f_w sgn y') and the terminal force is the
+        // motor side's alone (F = c x_n' + f_m sgn x_n'); checked by central differences
+        let mut checked = 0;
+        // (three samples either side of a contact change are left out: the restart step there
+        // is backward Euler, first order)
+        for i in 4099..r.force_n.len() - 3 {
+            if e.contact[i - 3..=i + 3].iter().any(|c| *c != 0) {
+                continue;
+            }
+            let vy = (r.flywheel_m[i + 1] - r.flywheel_m[i - 1]) / (2.0 * dt);
+            let ay = (r.flywheel_m[i + 1] - 2.0 * r.flywheel_m[i] + r.flywheel_m[i - 1]) / (dt * dt);
+            if vy.abs() > 1e-4 {
+                assert!((p.inertance_kg * ay + p.flywheel_friction_n * vy.signum()).abs() < 0.05, "i {i}: b y'' = {}", p.inertance_kg * ay);
+            }
+            let vx = (r.motor_m[i + 1] - r.motor_m[i - 1]) / (2.0 * dt);
+            if vx.abs() > 1e-4 {
+                let expect = p.damping_ns_per_m * vx + p.motor_friction_n * vx.signum() + p.load_cell_offset_n;
+                assert!((r.force_n[i] - expect).abs() < 0.5, "i {i}: F {} vs {expect}", r.force_n[i]);
+            }
+            checked += 1;
+        }
+        assert!(checked > 500, "{checked} gap samples");
+    }
+
+    #[test]
+    fn stiff_and_bare_shaft_cases_stay_finite_and_bounded() {
+        let rig = RigConstants::default();
+        let dt = 1.0 / 2048.0;
+        let s = sine(0.015, 2.0, dt, 2 * 2048);
+        for (b, k, delta) in [(365.0, 1e12, 1e-4), (5.0, 1e12, 1e-4), (5.0, 3e6, 1e-4), (0.0, 3e6, 1e-4), (0.0, 1e12, 0.0), (365.0, 1e5, 0.0)] {
+            let mut p = cf();
+            p.inertance_kg = b;
+            p.series_stiffness_n_per_m = k;
+            p.backlash_half_m = delta;
+            let r = simulate_bench(&p, &rig, dt, &s);
+            // bound: the rigid force plus the impulse of meeting the flywheel after the gap,
+            // b * (relative speed) / dt, with relative speed at most 2 A w
+            let w = 2.0 * std::f64::consts::PI * 2.0;
+            let bound = b * 0.015 * w * w + p.damping_ns_per_m * 0.015 * w + p.friction_n() + b * 2.0 * 0.015 * w / dt + 10.0;
+            for (i, f) in r.force_n.iter().enumerate() {
+                assert!(f.is_finite() && (f - p.load_cell_offset_n).abs() <= bound, "b {b} k {k}: F[{i}] = {f} > {bound}");
+            }
+        }
+    }
+
+    #[test]
+    fn deterministic() {
+        let p = cf();
+        let rig = RigConstants::default();
+        let s = sine(0.01, 1.0, 1.0 / 2048.0, 4096);
+        let a = simulate_bench(&p, &rig, 1.0 / 2048.0, &s);
+        let b = simulate_bench(&p, &rig, 1.0 / 2048.0, &s);
+        assert_eq!(a, b);
+    }
+}
