@@ -761,4 +761,59 @@ mod tests {
         let b = simulate_bench(&p, &rig, 1.0 / 2048.0, &s);
         assert_eq!(a, b);
     }
+
+    fn thesis(c: crate::runname::Config) -> DeviceParams {
+        DeviceParams::thesis_default(c, &RigConstants::default())
+    }
+
+    #[test]
+    fn vmi_inertance_between_the_stops_and_speed_dependent() {
+        use crate::runname::Config;
+        let rig = RigConstants::default();
+        let dt = 1.0 / 2048.0;
+        let p = thesis(Config::VF);
+        let (b_min, b_max) = (thesis(Config::VFMin).inertance_kg, thesis(Config::VFMax).inertance_kg);
+        // slow: peak flywheel speed G A w = 721.5 * 0.003 * 0.63 = 1.4 rad/s, far below lift-off (20 rad/s)
+        let slow = simulate_bench(&p, &rig, dt, &sine(0.003, 0.1, dt, 20480));
+        assert!(slow.inertance_kg.iter().all(|b| (b - b_min).abs() < 1e-9));
+        // fast: 15 mm at 1 Hz, peak speed 68 rad/s, beyond the outer-stop speed (60 rad/s)
+        let fast = simulate_bench(&p, &rig, dt, &sine(0.015, 1.0, dt, 4 * 2048));
+        let g = fast.gamma_m.as_ref().unwrap();
+        let (lo, hi) = fast.inertance_kg.iter().fold((f64::MAX, f64::MIN), |(l, h), b| (l.min(*b), h.max(*b)));
+        assert!(lo >= b_min - 1e-9 && hi <= b_max + 1e-9, "{lo} {hi}");
+        assert!(hi > b_min + 0.8 * (b_max - b_min), "sliders reach near the outer stop: {hi}");
+        assert!(g.iter().all(|x| *x >= 0.0225 - 1e-12 && *x <= 0.0375 + 1e-12));
+    }
+
+    #[test]
+    fn vmi_force_between_the_locked_flywheels() {
+        // The same displacement on VFMin, VF and VFMax: the force amplitude of VF lies between.
+        use crate::runname::Config;
+        let rig = RigConstants::default();
+        let dt = 1.0 / 2048.0;
+        let s = sine(0.010, 1.0, dt, 5 * 2048);
+        let rms = |c: Config| {
+            let r = simulate_bench(&thesis(c), &rig, dt, &s);
+            (r.force_n[2048..].iter().map(|f| f * f).sum::<f64>() / (4.0 * 2048.0)).sqrt()
+        };
+        let (lo, mid, hi) = (rms(Config::VFMin), rms(Config::VF), rms(Config::VFMax));
+        assert!(lo < mid && mid < hi, "{lo} {mid} {hi}");
+    }
+
+    #[test]
+    fn speed_of_a_typical_take() {
+        // 1e5 samples of CF and VF; the budget (well under 10 ms in release) is checked in the
+        // release benchmark; here only a loose dev-profile bound against pathological slowness.
+        use crate::runname::Config;
+        let rig = RigConstants::default();
+        let dt = 1.0 / 2048.0;
+        let s = sine(0.010, 1.0, dt, 100_000);
+        for c in [Config::CF, Config::VF, Config::Enco] {
+            let t0 = std::time::Instant::now();
+            let r = simulate_bench(&thesis(c), &rig, dt, &s);
+            let el = t0.elapsed();
+            eprintln!("{c}: {} samples in {:?} ({} substeps)", r.force_n.len(), el, substeps_per_sample(&thesis(c), &rig, dt));
+            assert!(el.as_secs_f64() < 0.5);
+        }
+    }
 }
