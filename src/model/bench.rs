@@ -441,7 +441,7 @@ impl Core {
 
 /// Catmull-Rom cubic through `s[i-1..=i+2]` at fraction `u` of the interval `[i, i+1]`.
 #[inline(always)]
-fn catmull_rom(s: &[f64], i: usize, u: f64) -> f64 {
+pub(crate) fn catmull_rom(s: &[f64], i: usize, u: f64) -> f64 {
     let n = s.len();
     let p1 = s[i];
     let p2 = s[(i + 1).min(n - 1)];

@@ -1,8 +1,13 @@
 //! The reference bench model of model.md: one place for the equations that synth simulates,
-//! fit identifies and report overlays.
+//! fit identifies and report overlays, plus the servo, excitation and measurement around it.
 
 pub mod bench;
+pub mod excitation;
+pub mod measurement;
 pub mod params;
+pub mod servo;
 
 pub use bench::{simulate_bench, BenchResponse};
-pub use params::{DeviceParams, VmiParams};
+pub use excitation::Excitation;
+pub use params::{DeviceParams, ParamError, VmiParams};
+pub use servo::ServoParams;
