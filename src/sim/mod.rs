@@ -1,8 +1,13 @@
-//! (to be written: see the issue for the `sim` command)
+//! Quarter-car and bench simulation from exported parameters: `benchproc simulate`.
+//! The quarter car of thesis ch. 3 (CMI eq. 3.52, VMI eq. 3.136), its metrics, CSV/SVG output.
+
+pub mod integrate;
+pub mod lti;
+pub mod quarter_car;
 
 use crate::cli::{GlobalOpts, Outcome};
 
-/// (not yet available)
+/// (being written)
 #[derive(Debug, clap::Args)]
 pub struct SimulateArgs {}
 
