@@ -3,6 +3,7 @@
 
 pub mod integrate;
 pub mod lti;
+pub mod params_file;
 pub mod quarter_car;
 
 use crate::cli::{GlobalOpts, Outcome};

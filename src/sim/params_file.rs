@@ -1,0 +1,508 @@
+//! The simulator's parameter file (`schema = "benchproc-params/1"`, TOML, one per configuration):
+//! what `benchproc export` writes and `benchproc simulate` reads, each value with unit, SE and provenance.
+
+use crate::model::VmiParams;
+use crate::runname::Config;
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+use toml::Spanned;
+
+/// The only schema this build reads and writes.
+pub const SCHEMA: &str = "benchproc-params/1";
+
+/// One estimated value in SI (the unit is the one in the field's name), with its standard error
+/// and the takes it was pooled from.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct Estimate {
+    pub value: f64,
+    /// Standard error of the estimate, same unit; `None` when not known (e.g. a design value).
+    pub se: Option<f64>,
+    /// Takes (`run_id#take`) the value was pooled from; empty for design values.
+    pub takes: Vec<String>,
+}
+
+impl Estimate {
+    /// A value with no standard error and no takes (design data, e.g. slider springs).
+    pub fn design(value: f64) -> Estimate {
+        Estimate { value, se: None, takes: Vec::new() }
+    }
+}
+
+/// Where the numbers came from.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Provenance {
+    /// `env!("CARGO_PKG_VERSION")` of the benchproc that wrote the file.
+    pub benchproc_version: String,
+    /// When the file was written (RFC 3339, UTC).
+    pub created_utc: String,
+    /// What it was computed from (store path, or a description).
+    pub source: String,
+    /// Every take that contributed to any value.
+    #[serde(default)]
+    pub takes: Vec<String>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub note: Option<String>,
+}
+
+/// The VMI flywheel description `J(gamma) = J_0 + M_s gamma^2` with its slider dynamics.
+#[derive(Debug, Clone, PartialEq)]
+pub struct VmiDescription {
+    pub j0_kg_m2: Estimate,
+    pub slider_mass_total_kg: Estimate,
+    /// Per slider, N/m.
+    pub spring_n_per_m: Estimate,
+    /// `gamma_0`, m.
+    pub spring_rest_m: Estimate,
+    /// Per slider, N s/m.
+    pub slider_damping_ns_per_m: Estimate,
+    pub gamma_min_m: Estimate,
+    pub gamma_max_m: Estimate,
+}
+
+impl VmiDescription {
+    /// The shared model type.
+    pub fn to_model(&self) -> VmiParams {
+        VmiParams {
+            j0_kg_m2: self.j0_kg_m2.value,
+            slider_mass_total_kg: self.slider_mass_total_kg.value,
+            spring_n_per_m: self.spring_n_per_m.value,
+            spring_rest_m: self.spring_rest_m.value,
+            slider_damping_ns_per_m: self.slider_damping_ns_per_m.value,
+            gamma_min_m: self.gamma_min_m.value,
+            gamma_max_m: self.gamma_max_m.value,
+        }
+    }
+}
+
+/// A binned `b(omega)` table (configuration `VF`).
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct InertanceTable {
+    /// Bin centres of flywheel speed, rad/s, increasing.
+    pub omega_rad_per_s: Vec<f64>,
+    pub inertance_kg: Vec<f64>,
+    /// Standard errors, kg (same length, or empty).
+    pub se_kg: Vec<f64>,
+}
+
+/// Everything `benchproc export` writes for one configuration, in SI (the export command fills it
+/// from the pooled fits; `write_params_file` adds units, `read_params_file` checks them).
+#[derive(Debug, Clone, PartialEq)]
+pub struct ExportedParams {
+    pub config: Config,
+    pub provenance: Provenance,
+    /// Transmission ratio `G = A / n`, rad/m, the rig's (needed to turn `J` into `b`).
+    pub transmission_rad_per_m: f64,
+    /// Pooled inertance `b`, kg (CF, VFMax, VFMin; optional for VF).
+    pub inertance_kg: Option<Estimate>,
+    /// Viscous damping `c`, N s/m.
+    pub damping_ns_per_m: Option<Estimate>,
+    /// Coulomb friction `f = f_m + f_w`, N.
+    pub friction_n: Option<Estimate>,
+    /// Series stiffness `k_e`, N/m.
+    pub series_stiffness_n_per_m: Option<Estimate>,
+    /// Full backlash dead band `2 delta`, m of terminal displacement.
+    pub backlash_m: Option<Estimate>,
+    /// VF: the `J(gamma)` description.
+    pub vmi: Option<VmiDescription>,
+    /// VF: the measured `b(omega)`.
+    pub inertance_table: Option<InertanceTable>,
+}
+
+/// A parameter file that cannot be used.
+#[derive(Debug, thiserror::Error)]
+pub enum ParamsFileError {
+    #[error("cannot read parameter file {path}: {source}")]
+    Read { path: PathBuf, source: std::io::Error },
+    #[error("cannot write parameter file {path}: {source}")]
+    Write { path: PathBuf, source: std::io::Error },
+    #[error("parameter file {path}: {message}")]
+    Syntax { path: PathBuf, message: String },
+    #[error("parameter file {path}:{line}: schema {found:?} is not known to this benchproc (it reads {SCHEMA:?})")]
+    Schema { path: PathBuf, line: usize, found: String },
+    #[error("parameter file {path}:{line}: key {key}: unit {found:?} is not known; expected one of {expected:?}")]
+    Unit { path: PathBuf, line: usize, key: String, found: String, expected: Vec<&'static str> },
+    #[error("parameter file {path}: key {key} is required for configuration {config}")]
+    Missing { path: PathBuf, key: String, config: Config },
+    #[error("parameter file {path}:{line}: key {key}: {message}")]
+    Invalid { path: PathBuf, line: usize, key: String, message: String },
+}
+
+// ---- the file as written (units as strings) ----
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawQuantity {
+    value: f64,
+    unit: Spanned<String>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    se: Option<f64>,
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    takes: Vec<String>,
+}
+
+#[derive(Debug, Clone, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawDevice {
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    b: Option<RawQuantity>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    c: Option<RawQuantity>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    f: Option<RawQuantity>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    k_e: Option<RawQuantity>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    backlash: Option<RawQuantity>,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawRig {
+    transmission: RawQuantity,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawVmi {
+    j0: RawQuantity,
+    slider_mass_total: RawQuantity,
+    slider_spring: RawQuantity,
+    slider_rest: RawQuantity,
+    slider_damping: RawQuantity,
+    gamma_min: RawQuantity,
+    gamma_max: RawQuantity,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawTable {
+    omega_unit: Spanned<String>,
+    b_unit: Spanned<String>,
+    omega: Vec<f64>,
+    b: Vec<f64>,
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    se: Vec<f64>,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawFile {
+    schema: Spanned<String>,
+    config: Spanned<String>,
+    provenance: Provenance,
+    rig: RawRig,
+    #[serde(default)]
+    device: RawDevice,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    vmi: Option<RawVmi>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    b_omega: Option<RawTable>,
+}
+
+/// Known units per quantity kind: (spelling, factor to SI). The first spelling is what we write.
+const UNITS_KG: &[(&str, f64)] = &[("kg", 1.0)];
+const UNITS_KG_M2: &[(&str, f64)] = &[("kg m^2", 1.0), ("kg*m^2", 1.0), ("kg m2", 1.0)];
+const UNITS_NS_PER_M: &[(&str, f64)] = &[("N s/m", 1.0), ("N*s/m", 1.0), ("Ns/m", 1.0)];
+const UNITS_N: &[(&str, f64)] = &[("N", 1.0)];
+const UNITS_N_PER_M: &[(&str, f64)] = &[("N/m", 1.0)];
+const UNITS_LENGTH: &[(&str, f64)] = &[("m", 1.0), ("mm", 1e-3)];
+const UNITS_BACKLASH: &[(&str, f64)] = &[("mm", 1e-3), ("m", 1.0)];
+const UNITS_RAD_PER_M: &[(&str, f64)] = &[("rad/m", 1.0)];
+const UNITS_RAD_PER_S: &[(&str, f64)] = &[("rad/s", 1.0)];
+
+fn line_of(text: &str, offset: usize) -> usize {
+    text[..offset.min(text.len())].bytes().filter(|&c| c == b'\n').count() + 1
+}
+
+struct Reader<'a> {
+    path: &'a Path,
+    text: &'a str,
+}
+
+impl Reader<'_> {
+    fn factor(&self, key: &str, unit: &Spanned<String>, known: &[(&'static str, f64)]) -> Result<f64, ParamsFileError> {
+        known.iter().find(|(u, _)| *u == unit.get_ref().trim()).map(|(_, f)| *f).ok_or_else(|| ParamsFileError::Unit {
+            path: self.path.to_path_buf(),
+            line: line_of(self.text, unit.span().start),
+            key: key.to_string(),
+            found: unit.get_ref().clone(),
+            expected: known.iter().map(|(u, _)| *u).collect(),
+        })
+    }
+
+    fn estimate(&self, key: &str, q: &RawQuantity, known: &[(&'static str, f64)], non_negative: bool) -> Result<Estimate, ParamsFileError> {
+        let k = self.factor(key, &q.unit, known)?;
+        let bad = !q.value.is_finite() || (non_negative && q.value < 0.0) || q.se.is_some_and(|s| !(s.is_finite() && s >= 0.0));
+        if bad {
+            return Err(ParamsFileError::Invalid {
+                path: self.path.to_path_buf(),
+                line: line_of(self.text, q.unit.span().start),
+                key: key.to_string(),
+                message: format!("value {} / se {:?} must be finite{}", q.value, q.se, if non_negative { " and non-negative" } else { "" }),
+            });
+        }
+        Ok(Estimate { value: q.value * k, se: q.se.map(|s| s * k), takes: q.takes.clone() })
+    }
+
+    fn opt(&self, key: &str, q: &Option<RawQuantity>, known: &[(&'static str, f64)]) -> Result<Option<Estimate>, ParamsFileError> {
+        q.as_ref().map(|q| self.estimate(key, q, known, true)).transpose()
+    }
+}
+
+/// Read and check a parameter file: known schema, known configuration, known units, required keys.
+pub fn read_params_file(path: &Path) -> Result<ExportedParams, ParamsFileError> {
+    let text = std::fs::read_to_string(path).map_err(|source| ParamsFileError::Read { path: path.to_path_buf(), source })?;
+    parse_params(path, &text)
+}
+
+/// `read_params_file` on text already read (`path` only names it in messages).
+pub fn parse_params(path: &Path, text: &str) -> Result<ExportedParams, ParamsFileError> {
+    // The schema is checked before the rest, so a file of a newer schema says so instead of
+    // failing on its first unknown key.
+    #[derive(Deserialize)]
+    struct SchemaOnly {
+        schema: Option<Spanned<String>>,
+    }
+    let syntax = |e: toml::de::Error| ParamsFileError::Syntax { path: path.to_path_buf(), message: e.to_string() };
+    let head: SchemaOnly = toml::from_str(text).map_err(syntax)?;
+    match head.schema {
+        None => {
+            return Err(ParamsFileError::Schema { path: path.to_path_buf(), line: 1, found: "(no schema key)".into() });
+        }
+        Some(s) if s.get_ref() != SCHEMA => {
+            return Err(ParamsFileError::Schema { path: path.to_path_buf(), line: line_of(text, s.span().start), found: s.get_ref().clone() });
+        }
+        _ => {}
+    }
+    let raw: RawFile = toml::from_str(text).map_err(syntax)?;
+    let r = Reader { path, text };
+    let config = Config::parse(raw.config.get_ref()).filter(|c| *c != Config::Enco).ok_or_else(|| ParamsFileError::Invalid {
+        path: path.to_path_buf(),
+        line: line_of(text, raw.config.span().start),
+        key: "config".into(),
+        message: format!("{:?} is not a flywheel configuration (CF, VF, VFMax, VFMin)", raw.config.get_ref()),
+    })?;
+    let transmission = r.estimate("rig.transmission", &raw.rig.transmission, UNITS_RAD_PER_M, true)?.value;
+    let d = &raw.device;
+    let vmi = match &raw.vmi {
+        None => None,
+        Some(v) => Some(VmiDescription {
+            j0_kg_m2: r.estimate("vmi.j0", &v.j0, UNITS_KG_M2, true)?,
+            slider_mass_total_kg: r.estimate("vmi.slider_mass_total", &v.slider_mass_total, UNITS_KG, true)?,
+            spring_n_per_m: r.estimate("vmi.slider_spring", &v.slider_spring, UNITS_N_PER_M, true)?,
+            spring_rest_m: r.estimate("vmi.slider_rest", &v.slider_rest, UNITS_LENGTH, true)?,
+            slider_damping_ns_per_m: r.estimate("vmi.slider_damping", &v.slider_damping, UNITS_NS_PER_M, true)?,
+            gamma_min_m: r.estimate("vmi.gamma_min", &v.gamma_min, UNITS_LENGTH, true)?,
+            gamma_max_m: r.estimate("vmi.gamma_max", &v.gamma_max, UNITS_LENGTH, true)?,
+        }),
+    };
+    let table = match &raw.b_omega {
+        None => None,
+        Some(t) => {
+            let kw = r.factor("b_omega.omega_unit", &t.omega_unit, UNITS_RAD_PER_S)?;
+            let kb = r.factor("b_omega.b_unit", &t.b_unit, UNITS_KG)?;
+            let ok = t.omega.len() >= 2
+                && t.omega.len() == t.b.len()
+                && (t.se.is_empty() || t.se.len() == t.b.len())
+                && t.omega.windows(2).all(|w| w[0] < w[1])
+                && t.b.iter().all(|b| b.is_finite() && *b >= 0.0);
+            if !ok {
+                return Err(ParamsFileError::Invalid {
+                    path: path.to_path_buf(),
+                    line: line_of(text, t.omega_unit.span().start),
+                    key: "b_omega".into(),
+                    message: "needs >= 2 bins, omega increasing, b non-negative, se empty or as long as b".into(),
+                });
+            }
+            Some(InertanceTable {
+                omega_rad_per_s: t.omega.iter().map(|w| w * kw).collect(),
+                inertance_kg: t.b.iter().map(|b| b * kb).collect(),
+                se_kg: t.se.iter().map(|s| s * kb).collect(),
+            })
+        }
+    };
+    let out = ExportedParams {
+        config,
+        provenance: raw.provenance.clone(),
+        transmission_rad_per_m: transmission,
+        inertance_kg: r.opt("device.b", &d.b, UNITS_KG)?,
+        damping_ns_per_m: r.opt("device.c", &d.c, UNITS_NS_PER_M)?,
+        friction_n: r.opt("device.f", &d.f, UNITS_N)?,
+        series_stiffness_n_per_m: r.opt("device.k_e", &d.k_e, UNITS_N_PER_M)?,
+        backlash_m: r.opt("device.backlash", &d.backlash, UNITS_BACKLASH)?,
+        vmi,
+        inertance_table: table,
+    };
+    let missing = |key: &str| ParamsFileError::Missing { path: path.to_path_buf(), key: key.into(), config };
+    match config {
+        Config::VF if out.vmi.is_none() && out.inertance_table.is_none() => return Err(missing("vmi or b_omega")),
+        Config::CF | Config::VFMax | Config::VFMin if out.inertance_kg.is_none() => return Err(missing("device.b")),
+        _ => {}
+    }
+    Ok(out)
+}
+
+fn quantity(e: &Estimate, units: &[(&'static str, f64)]) -> RawQuantity {
+    let (unit, k) = units[0];
+    RawQuantity { value: e.value / k, unit: Spanned::new(0..0, unit.to_string()), se: e.se.map(|s| s / k), takes: e.takes.clone() }
+}
+
+/// Render the file text (deterministic for the same parameters).
+pub fn render_params(p: &ExportedParams) -> Result<String, toml::ser::Error> {
+    let raw = RawFile {
+        schema: Spanned::new(0..0, SCHEMA.to_string()),
+        config: Spanned::new(0..0, p.config.as_str().to_string()),
+        provenance: p.provenance.clone(),
+        rig: RawRig { transmission: quantity(&Estimate::design(p.transmission_rad_per_m), UNITS_RAD_PER_M) },
+        device: RawDevice {
+            b: p.inertance_kg.as_ref().map(|e| quantity(e, UNITS_KG)),
+            c: p.damping_ns_per_m.as_ref().map(|e| quantity(e, UNITS_NS_PER_M)),
+            f: p.friction_n.as_ref().map(|e| quantity(e, UNITS_N)),
+            k_e: p.series_stiffness_n_per_m.as_ref().map(|e| quantity(e, UNITS_N_PER_M)),
+            backlash: p.backlash_m.as_ref().map(|e| quantity(e, UNITS_BACKLASH)),
+        },
+        vmi: p.vmi.as_ref().map(|v| RawVmi {
+            j0: quantity(&v.j0_kg_m2, UNITS_KG_M2),
+            slider_mass_total: quantity(&v.slider_mass_total_kg, UNITS_KG),
+            slider_spring: quantity(&v.spring_n_per_m, UNITS_N_PER_M),
+            slider_rest: quantity(&v.spring_rest_m, UNITS_LENGTH),
+            slider_damping: quantity(&v.slider_damping_ns_per_m, UNITS_NS_PER_M),
+            gamma_min: quantity(&v.gamma_min_m, UNITS_LENGTH),
+            gamma_max: quantity(&v.gamma_max_m, UNITS_LENGTH),
+        }),
+        b_omega: p.inertance_table.as_ref().map(|t| RawTable {
+            omega_unit: Spanned::new(0..0, "rad/s".into()),
+            b_unit: Spanned::new(0..0, "kg".into()),
+            omega: t.omega_rad_per_s.clone(),
+            b: t.inertance_kg.clone(),
+            se: t.se_kg.clone(),
+        }),
+    };
+    let body = toml::to_string(&raw)?;
+    Ok(format!(
+        "# benchproc simulator parameters: one flywheel configuration. Values in the unit beside them,\n\
+         # se = standard error of the estimate, takes = the takes it was pooled from.\n{body}"
+    ))
+}
+
+/// Write the file atomically (temporary name, then rename).
+pub fn write_params_file(path: &Path, p: &ExportedParams) -> Result<(), ParamsFileError> {
+    let text = render_params(p).map_err(|e| ParamsFileError::Syntax { path: path.to_path_buf(), message: e.to_string() })?;
+    let tmp = path.with_extension("toml.tmp");
+    let write_err = |source| ParamsFileError::Write { path: path.to_path_buf(), source };
+    std::fs::write(&tmp, text).map_err(write_err)?;
+    std::fs::rename(&tmp, path).map_err(write_err)
+}
+
+#[cfg(test)]
+pub(crate) mod tests {
+    use super::*;
+
+    pub(crate) fn sample_cf() -> ExportedParams {
+        ExportedParams {
+            config: Config::CF,
+            provenance: Provenance {
+                benchproc_version: "0.1.0".into(),
+                created_utc: "2026-12-13T08:00:00Z".into(),
+                source: "store ./store".into(),
+                takes: vec!["CF-sin3-1#1".into(), "CF-sin8-2#1".into()],
+                note: None,
+            },
+            transmission_rad_per_m: 721.55,
+            inertance_kg: Some(Estimate { value: 364.7, se: Some(1.3), takes: vec!["CF-sin8-2#1".into()] }),
+            damping_ns_per_m: Some(Estimate { value: 820.0, se: Some(15.0), takes: vec![] }),
+            friction_n: Some(Estimate { value: 42.0, se: Some(2.0), takes: vec![] }),
+            series_stiffness_n_per_m: Some(Estimate { value: 2.4e6, se: Some(1e5), takes: vec![] }),
+            backlash_m: Some(Estimate { value: 0.25e-3, se: Some(0.01e-3), takes: vec![] }),
+            vmi: None,
+            inertance_table: None,
+        }
+    }
+
+    pub(crate) fn sample_vf() -> ExportedParams {
+        ExportedParams {
+            config: Config::VF,
+            inertance_kg: None,
+            vmi: Some(VmiDescription {
+                j0_kg_m2: Estimate { value: 8.2e-4, se: Some(0.1e-4), takes: vec!["VF-sin8-2#1".into()] },
+                slider_mass_total_kg: Estimate::design(0.140),
+                spring_n_per_m: Estimate::design(200.0),
+                spring_rest_m: Estimate::design(0.0225),
+                slider_damping_ns_per_m: Estimate::design(24.0),
+                gamma_min_m: Estimate::design(0.0225),
+                gamma_max_m: Estimate::design(0.0375),
+            }),
+            inertance_table: Some(InertanceTable {
+                omega_rad_per_s: vec![10.0, 50.0, 100.0],
+                inertance_kg: vec![470.0, 500.0, 530.0],
+                se_kg: vec![3.0, 2.0, 4.0],
+            }),
+            ..sample_cf()
+        }
+    }
+
+    #[test]
+    fn round_trip_preserves_every_value() {
+        let dir = tempfile::tempdir().unwrap();
+        for p in [sample_cf(), sample_vf()] {
+            let path = dir.path().join(format!("{}.toml", p.config));
+            write_params_file(&path, &p).unwrap();
+            let back = read_params_file(&path).unwrap();
+            // mm <-> m conversion of the backlash may cost a rounding
+            let mut back_fixed = back.clone();
+            if let (Some(a), Some(b)) = (&mut back_fixed.backlash_m, &p.backlash_m) {
+                assert!((a.value - b.value).abs() < 1e-15);
+                a.value = b.value;
+                a.se = b.se;
+            }
+            assert_eq!(back_fixed, p);
+            // and writing again gives the same bytes
+            assert_eq!(render_params(&back).unwrap(), render_params(&p).unwrap());
+        }
+    }
+
+    fn parse(text: &str) -> Result<ExportedParams, ParamsFileError> {
+        parse_params(Path::new("CF.toml"), text)
+    }
+
+    #[test]
+    fn inertance_in_grams_is_refused_naming_file_line_and_key() {
+        let text = render_params(&sample_cf()).unwrap().replace("unit = \"kg\"", "unit = \"g\"");
+        let err = parse(&text).unwrap_err();
+        let msg = err.to_string();
+        assert!(matches!(err, ParamsFileError::Unit { .. }), "{msg}");
+        assert!(msg.contains("CF.toml:") && msg.contains("device.b") && msg.contains("\"g\"") && msg.contains("\"kg\""), "{msg}");
+        let line: usize = msg.split(':').nth(1).unwrap().trim().parse().unwrap();
+        assert!(text.lines().nth(line - 1).unwrap().contains("unit = \"g\""), "line {line} of\n{text}");
+    }
+
+    #[test]
+    fn unknown_schema_and_missing_keys_are_refused() {
+        let text = render_params(&sample_cf()).unwrap();
+        let newer = text.replace(SCHEMA, "benchproc-params/2");
+        assert!(matches!(parse(&newer).unwrap_err(), ParamsFileError::Schema { .. }));
+        let none = text.replace(&format!("schema = \"{SCHEMA}\""), "");
+        assert!(parse(&none).unwrap_err().to_string().contains("no schema key"));
+        let typo = text.replace("[device.k_e]", "[device.k_ee]");
+        let msg = parse(&typo).unwrap_err().to_string();
+        assert!(msg.contains("k_ee"), "{msg}");
+        let mut no_b = sample_cf();
+        no_b.inertance_kg = None;
+        let msg = parse(&render_params(&no_b).unwrap()).unwrap_err().to_string();
+        assert!(msg.contains("device.b") && msg.contains("CF"), "{msg}");
+        let enco = text.replace("config = \"CF\"", "config = \"Enco\"");
+        assert!(parse(&enco).unwrap_err().to_string().contains("not a flywheel configuration"));
+    }
+
+    #[test]
+    fn backlash_in_mm_and_m_mean_the_same() {
+        let text = render_params(&sample_cf()).unwrap();
+        assert!(text.contains("unit = \"mm\""), "{text}");
+        let a = parse(&text).unwrap().backlash_m.unwrap().value;
+        let in_m = text.replace("value = 0.25\nunit = \"mm\"", "value = 0.00025\nunit = \"m\"");
+        assert_ne!(in_m, text, "replacement must apply:\n{text}");
+        let b = parse(&in_m).unwrap().backlash_m.unwrap().value;
+        assert!((a - b).abs() < 1e-15 && (a - 0.25e-3).abs() < 1e-15);
+    }
+}
