@@ -4,7 +4,7 @@
 use std::f64::consts::{PI, TAU};
 use std::path::{Path, PathBuf};
 
-use benchproc::ingest::formats::{parse_bytes, parse_file, Encoding, Layout, LineEnding, ParsedFile, Role};
+use benchproc::ingest::formats::{Encoding, Layout, LineEnding, ParsedFile, Role, parse_bytes, parse_file};
 use benchproc::rig::{ChannelOverrides, RigConfig};
 use proptest::prelude::*;
 
@@ -182,7 +182,9 @@ fn lvm_latin1_with_comments() {
     assert_eq!(first_last(col(&p, "Volume (ml)")), (0.0, 89.8217));
     assert!(has_warning(&p, "line 14: block `segment 1` declares 1 rows"), "{:?}", p.warnings);
     assert!(
-        p.notes.iter().any(|n| n.contains("holds text on 9 of 9 rows") && n.contains("`LOST COMMUNICATION` x3") && n.contains("`OK` x6")),
+        p.notes.iter().any(|n| n.contains("holds text on 9 of 9 rows")
+            && n.contains("`LOST COMMUNICATION` x3")
+            && n.contains("`OK` x6")),
         "{:?}",
         p.notes
     );
@@ -369,10 +371,7 @@ fn bad_row_names_its_line_and_token() {
     let path = fixture("mts793-bad-row-line12.txt");
     let e = parse_file(&path, &RigConfig::default()).unwrap_err();
     assert_eq!(e.line, Some(12));
-    assert_eq!(
-        e.message,
-        "expected 4 numeric fields separated by tabs, decimal comma, found `10,0x2` in field 1"
-    );
+    assert_eq!(e.message, "expected 4 numeric fields separated by tabs, decimal comma, found `10,0x2` in field 1");
     assert!(e.to_string().ends_with("mts793-bad-row-line12.txt:12: expected 4 numeric fields separated by tabs, decimal comma, found `10,0x2` in field 1"));
 }
 
@@ -518,14 +517,18 @@ proptest! {
 #[test]
 #[ignore]
 fn mts793_throughput() {
-    let mut s = String::from("MTS793|MPT|DEU|1|2|,|.|:|49|1|1|A\r\n\r\nDatenerfassung\t\t\t\t\t\tZeit:\t1,0\ts\t01.09.2014\r\n");
+    let mut s = String::from(
+        "MTS793|MPT|DEU|1|2|,|.|:|49|1|1|A\r\n\r\nDatenerfassung\t\t\t\t\t\tZeit:\t1,0\ts\t01.09.2014\r\n",
+    );
     s.push_str("Zeit\tWeg\tKraft\tSollwert Weg\t\t\r\ns\tmm\tkN\tmm\t\t\r\n");
     let mut i = 0u64;
     while s.len() < 40_000_000 {
         let t = i as f64 / 2048.0;
         let x = 3.0 * (TAU * 2.0 * t).sin();
         let f = 0.5 + 1.25 * (TAU * 2.0 * t).cos();
-        s.push_str(&format!("{:.8}\t{:.7}\t{:.7}\t{:.7}\t\t\r\n", t as f32, x as f32, f as f32, x as f32).replace('.', ","));
+        s.push_str(
+            &format!("{:.8}\t{:.7}\t{:.7}\t{:.7}\t\t\r\n", t as f32, x as f32, f as f32, x as f32).replace('.', ","),
+        );
         i += 1;
     }
     let bytes = s.into_bytes();

@@ -6,7 +6,7 @@ use std::collections::BTreeMap;
 use crate::rig::RigConfig;
 
 use super::roles::{self, RawChannel};
-use super::text::{self, sample_interval, Cursor, LineEnding, NumFmt, RowFault};
+use super::text::{self, Cursor, LineEnding, NumFmt, RowFault, sample_interval};
 use super::units::{self, Quantity};
 use super::{Encoding, Layout, ParsedFile, Role, Segment, SummaryBlock, SummaryChannel};
 
@@ -142,25 +142,28 @@ pub(crate) struct Collector {
     kept_out: Vec<Table>,
 }
 
+/// The header of a block: where it starts, its tag, its channels and the rows it announces.
+#[derive(Debug, Clone)]
+pub(crate) struct BlockHead<'a> {
+    pub line: usize,
+    pub label: &'a str,
+    pub names: Vec<String>,
+    pub units: Vec<String>,
+    pub declared_rows: Option<usize>,
+}
+
 impl Collector {
-    /// Start a block with these channels; `reserve_rows` sizes a new table.
-    pub fn begin(
-        &mut self,
-        line: usize,
-        label: &str,
-        names: Vec<String>,
-        units: Vec<String>,
-        time_override: Option<&str>,
-        declared_rows: Option<usize>,
-        reserve_rows: usize,
-    ) -> Target {
+    /// Start a block; `time_override` is the rig's time channel name (makes a block a time
+    /// series even without a time unit); `reserve_rows` sizes a new series table.
+    pub fn begin(&mut self, head: BlockHead<'_>, time_override: Option<&str>, reserve_rows: usize) -> Target {
+        let BlockHead { line, label, names, units, declared_rows } = head;
         let seg = |first_row| SegStart { line, label: label.to_string(), first_row, declared_rows };
-        if let Some(s) = self.series.as_mut() {
-            if s.same_channels(&names, &units) {
-                let r = s.rows();
-                s.segments.push(seg(r));
-                return Target::Series;
-            }
+        if let Some(s) = self.series.as_mut()
+            && s.same_channels(&names, &units)
+        {
+            let r = s.rows();
+            s.segments.push(seg(r));
+            return Target::Series;
         }
         let mut t = Table::new(names, units, 0);
         if let Some(name) = time_override {
@@ -256,7 +259,12 @@ pub(crate) fn finish(
     // blocks kept out of the time series
     let mut summary_blocks = Vec::new();
     for t in kept_out {
-        let seg = t.segments.first().cloned().unwrap_or(SegStart { line: 0, label: String::new(), first_row: 0, declared_rows: None });
+        let seg = t.segments.first().cloned().unwrap_or(SegStart {
+            line: 0,
+            label: String::new(),
+            first_row: 0,
+            declared_rows: None,
+        });
         let reason = if t.has_time {
             "its channels differ from the time series'".to_string()
         } else {
@@ -302,12 +310,22 @@ pub(crate) fn finish(
     for (k, s) in seg_starts.iter().enumerate() {
         let end = seg_starts.get(k + 1).map_or(rows, |n| n.first_row);
         let n = end.saturating_sub(s.first_row);
-        if let Some(d) = s.declared_rows {
-            if d != n {
-                warnings.push(format!("line {}: block `{}` declares {d} rows (`Points`/`Samples`) but holds {n}", s.line, s.label));
-            }
+        if let Some(d) = s.declared_rows
+            && d != n
+        {
+            warnings.push(format!(
+                "line {}: block `{}` declares {d} rows (`Points`/`Samples`) but holds {n}",
+                s.line, s.label
+            ));
         }
-        segments.push(Segment { line: s.line, label: s.label.clone(), first_row: s.first_row, rows: n, t_start_s: None, t_end_s: None });
+        segments.push(Segment {
+            line: s.line,
+            label: s.label.clone(),
+            first_row: s.first_row,
+            rows: n,
+            t_start_s: None,
+            t_end_s: None,
+        });
     }
 
     let time = channels.iter().find(|c| c.role == Role::Time);
@@ -316,7 +334,10 @@ pub(crate) fn finish(
     if let Some(tc) = time {
         let t = &tc.values;
         if let Some(r) = t.iter().position(|v| !v.is_finite()) {
-            return Err(Fail::at(line_of(r), format!("time column `{}` holds `{}`: expected a finite time", tc.name, t[r])));
+            return Err(Fail::at(
+                line_of(r),
+                format!("time column `{}` holds `{}`: expected a finite time", tc.name, t[r]),
+            ));
         }
         for seg in segments.iter_mut() {
             let range = seg.first_row..seg.first_row + seg.rows;
@@ -330,7 +351,10 @@ pub(crate) fn finish(
                         line_of(r),
                         format!(
                             "time goes backwards inside block `{}`: {} s after {} s (column `{}`); expected non-decreasing time",
-                            seg.label, t[r], t[r - 1], tc.name
+                            seg.label,
+                            t[r],
+                            t[r - 1],
+                            tc.name
                         ),
                     ));
                 }
@@ -355,10 +379,10 @@ pub(crate) fn finish(
                         "line {line}: time repeats {first} s at the start of block `{}`; rows kept",
                         seg.label
                     ));
-                } else if let Some(d) = dt {
-                    if first - pe > 1.5 * d {
-                        gaps.push((first - pe, line));
-                    }
+                } else if let Some(d) = dt
+                    && first - pe > 1.5 * d
+                {
+                    gaps.push((first - pe, line));
                 }
             }
             prev_end = seg.t_end_s;

@@ -1,16 +1,18 @@
 //! Layout detection from content (never from the file name): signature lines, header keys,
 //! and the structure of the first lines decide which reader gets the file.
 
+use super::Layout;
 use super::blocks::Fail;
 use super::mts793;
 use super::text::{self, Cursor, Text};
-use super::Layout;
 
 /// Decide the layout of a decoded file, or say why it is not a file any reader can take.
 pub(crate) fn detect(t: &Text<'_>) -> Result<Layout, Fail> {
     let body: &[u8] = &t.body;
     if body.starts_with(&[0xFF, 0xFE]) || body.starts_with(&[0xFE, 0xFF]) {
-        return Err(Fail::file("UTF-16 text is not supported: expected UTF-8 or Latin-1/cp1252 text (export as ANSI or UTF-8)"));
+        return Err(Fail::file(
+            "UTF-16 text is not supported: expected UTF-8 or Latin-1/cp1252 text (export as ANSI or UTF-8)",
+        ));
     }
     if text::is_blank(body) {
         return Err(Fail::file(if t.had_bom {
@@ -23,7 +25,13 @@ pub(crate) fn detect(t: &Text<'_>) -> Result<Layout, Fail> {
     }
     if let Some((off, b)) = text::binary_byte(body) {
         let line = 1 + body[..off].iter().filter(|&&c| c == b'\n').count();
-        return Err(Fail::at(line, format!("not a text file: control byte 0x{b:02X} at byte {}; expected text lines", off + if t.had_bom { 3 } else { 0 })));
+        return Err(Fail::at(
+            line,
+            format!(
+                "not a text file: control byte 0x{b:02X} at byte {}; expected text lines",
+                off + if t.had_bom { 3 } else { 0 }
+            ),
+        ));
     }
     let mut cur = Cursor::new(body);
     cur.skip_blank();

@@ -3,10 +3,10 @@
 
 use crate::rig::RigConfig;
 
-use super::blocks::{truncated_or_fail, Assembled, Collector, Fail};
-use super::roles::{decide_angle_unit, AngleUnit};
-use super::text::{self, numeric_line, read_rows, Cursor, NumFmt, Stop, Text};
 use super::Layout;
+use super::blocks::{Assembled, BlockHead, Collector, Fail, truncated_or_fail};
+use super::roles::{AngleUnit, decide_angle_unit};
+use super::text::{self, Cursor, NumFmt, Stop, Text, numeric_line, read_rows};
 
 /// Read a headerless (time, angle) log.
 pub(crate) fn parse(t: &Text<'_>, rig: &RigConfig) -> Result<Assembled, Fail> {
@@ -36,7 +36,11 @@ pub(crate) fn parse(t: &Text<'_>, rig: &RigConfig) -> Result<Assembled, Fail> {
     let mut col = Collector::default();
     let est = text::estimate_rows(buf.len() - cur.pos, first.len(), 2);
     let names = vec!["Time".to_string(), "Angle".to_string()];
-    let target = col.begin(cur.line, "data", names, vec!["s".into(), String::new()], None, None, est);
+    let target = col.begin(
+        BlockHead { line: cur.line, label: "data", names, units: vec!["s".into(), String::new()], declared_rows: None },
+        None,
+        est,
+    );
     let table = col.table(target);
     table.anchor(cur.line);
     loop {
@@ -79,7 +83,7 @@ pub(crate) fn parse(t: &Text<'_>, rig: &RigConfig) -> Result<Assembled, Fail> {
 
 #[cfg(test)]
 mod tests {
-    use crate::ingest::formats::{parse_bytes, Layout, Role};
+    use crate::ingest::formats::{Layout, Role, parse_bytes};
     use crate::rig::{EncoderAngleUnit, RigConfig};
     use std::f64::consts::TAU;
     use std::path::Path;

@@ -6,8 +6,8 @@
 
 use crate::rig::RigConfig;
 
-use super::blocks::{Assembled, Collector, Fail};
-use super::text::{self, to_string, Cursor, Sep, Text};
+use super::blocks::{Assembled, BlockHead, Collector, Fail};
+use super::text::{self, Cursor, Sep, Text, to_string};
 use super::{Encoding, Layout};
 
 const END_OF_HEADER: &[u8] = b"***End_of_Header***";
@@ -55,7 +55,7 @@ fn header_number(s: &str, dec: u8) -> Option<f64> {
 fn is_data_row(fields: &[&[u8]], dec: u8) -> bool {
     match fields {
         [first, ..] if is_number(first, dec) => true,
-        [first, second, ..] if first.is_empty() => is_number(second, dec),
+        [[], second, ..] => is_number(second, dec),
         _ => false,
     }
 }
@@ -111,7 +111,9 @@ pub(crate) fn parse(t: &Text<'_>, _rig: &RigConfig) -> Result<Assembled, Fail> {
         None | Some("One") => XColumns::One,
         Some("No") => XColumns::No,
         Some("Multi") => XColumns::Multi,
-        Some(other) => return Err(Fail::file(format!("LVM header: X_Columns `{other}`: expected `No`, `One` or `Multi`"))),
+        Some(other) => {
+            return Err(Fail::file(format!("LVM header: X_Columns `{other}`: expected `No`, `One` or `Multi`")));
+        }
     };
     let declared_dec = match meta("Decimal_Separator") {
         None => None,
@@ -181,15 +183,17 @@ pub(crate) fn parse(t: &Text<'_>, _rig: &RigConfig) -> Result<Assembled, Fail> {
             if hdr.entries.is_empty() && (is_data_row(&f, dec) || f[0].is_empty()) {
                 return Err(Fail::at(
                     n,
-                    format!("expected a segment header (`Channels`, `Samples`, ... `***End_of_Header***`), found `{}`", text::show(l)),
+                    format!(
+                        "expected a segment header (`Channels`, `Samples`, ... `***End_of_Header***`), found `{}`",
+                        text::show(l)
+                    ),
                 ));
             }
             hdr.entries.push((to_string(f[0], enc), f[1..].iter().map(|v| to_string(v, enc)).collect()));
         }
-        let nch: usize = hdr
-            .get("Channels", 0, XColumns::One)
-            .and_then(|v| v.parse().ok())
-            .ok_or_else(|| Fail::at(seg_line, format!("{label}: expected `Channels` with a count in the segment header")))?;
+        let nch: usize = hdr.get("Channels", 0, XColumns::One).and_then(|v| v.parse().ok()).ok_or_else(|| {
+            Fail::at(seg_line, format!("{label}: expected `Channels` with a count in the segment header"))
+        })?;
 
         // names row (optional)
         let mut names_row: Option<(usize, Vec<String>)> = None;
@@ -240,7 +244,10 @@ pub(crate) fn parse(t: &Text<'_>, _rig: &RigConfig) -> Result<Assembled, Fail> {
         }
         let nx = layout.iter().filter(|c| **c == Col::X).count();
         if xcols != XColumns::No && nx == 0 {
-            return Err(Fail::at(seg_line, format!("{label}: X_Columns {xcols:?} but no `X_Value` column in the names row")));
+            return Err(Fail::at(
+                seg_line,
+                format!("{label}: X_Columns {xcols:?} but no `X_Value` column in the names row"),
+            ));
         }
 
         // rows
@@ -270,7 +277,12 @@ pub(crate) fn parse(t: &Text<'_>, _rig: &RigConfig) -> Result<Assembled, Fail> {
                 }
                 return Err(Fail::at(
                     n,
-                    format!("expected {needed} fields separated by {}, found {}: `{}`", sep.describe(), f.len(), text::show(l)),
+                    format!(
+                        "expected {needed} fields separated by {}, found {}: `{}`",
+                        sep.describe(),
+                        f.len(),
+                        text::show(l)
+                    ),
                 ));
             }
             let mut row_y: Vec<f64> = Vec::with_capacity(ny);
@@ -292,7 +304,11 @@ pub(crate) fn parse(t: &Text<'_>, _rig: &RigConfig) -> Result<Assembled, Fail> {
                     let dname = if dec == b',' { "decimal comma" } else { "decimal point" };
                     return Err(Fail::at(
                         n,
-                        format!("expected a number ({dname}) in field {} (`{what}`), found `{}`", ci + 1, text::show(field)),
+                        format!(
+                            "expected a number ({dname}) in field {} (`{what}`), found `{}`",
+                            ci + 1,
+                            text::show(field)
+                        ),
                     ));
                 };
                 match kind {
@@ -317,7 +333,10 @@ pub(crate) fn parse(t: &Text<'_>, _rig: &RigConfig) -> Result<Assembled, Fail> {
             let x0 = hdr.get("X0", 0, xcols).and_then(|s| header_number(s, dec));
             let dx = hdr.get("Delta_X", 0, xcols).and_then(|s| header_number(s, dec));
             let (Some(x0), Some(dx)) = (x0, dx) else {
-                return Err(Fail::at(seg_line, format!("{label}: X_Columns No needs numeric `X0` and `Delta_X` in the segment header")));
+                return Err(Fail::at(
+                    seg_line,
+                    format!("{label}: X_Columns No needs numeric `X0` and `Delta_X` in the segment header"),
+                ));
             };
             // time = X0 + i * Delta_X (LVM format, X_Columns No)
             (0..rows).map(|i| x0 + i as f64 * dx).collect()
@@ -378,7 +397,8 @@ pub(crate) fn parse(t: &Text<'_>, _rig: &RigConfig) -> Result<Assembled, Fail> {
             a.notes.push(format!("line {seg_line}: {label} holds no rows"));
         }
         let declared = hdr.get("Samples", 0, xcols).and_then(|s| s.parse::<usize>().ok());
-        let target = col.begin(seg_line, &label, names, units, None, declared, rows);
+        let target =
+            col.begin(BlockHead { line: seg_line, label: &label, names, units, declared_rows: declared }, None, rows);
         let table = col.table(target);
         table.anchor(first_row_line);
         for (c, v) in table.cols.iter_mut().zip(values) {

@@ -9,12 +9,13 @@
 
 use crate::rig::RigConfig;
 
-use super::blocks::{truncated_or_fail, Assembled, Collector, Fail, Target};
-use super::text::{self, read_rows, split_fields, to_string, Cursor, NumFmt, Sep, Stop, Text};
+use super::blocks::{Assembled, BlockHead, Collector, Fail, Target, truncated_or_fail};
+use super::text::{self, Cursor, NumFmt, Sep, Stop, Text, read_rows, split_fields, to_string};
 use super::{Encoding, Layout};
 
 /// Time labels of tag lines in the UI languages of MTS 793.
-const TIME_LABELS: &[&str] = &["time:", "zeit:", "tiempo:", "temps:", "tempo:", "tijd:", "czas:", "tid:", "čas:", "aika:"];
+const TIME_LABELS: &[&str] =
+    &["time:", "zeit:", "tiempo:", "temps:", "tempo:", "tijd:", "czas:", "tid:", "čas:", "aika:"];
 
 /// Words that make a first field an acquisition tag by itself.
 const TAG_WORDS: &[&str] =
@@ -80,11 +81,7 @@ fn tag_label(buf: &[u8], pos: usize, enc: Encoding) -> Option<String> {
     let label = to_string(ff, enc);
     let lower = label.to_lowercase();
     let known = TAG_WORDS.iter().any(|w| lower.contains(w));
-    if known || (has_time_label(line, enc) && block_structure(buf, next).is_some()) {
-        Some(label)
-    } else {
-        None
-    }
+    if known || (has_time_label(line, enc) && block_structure(buf, next).is_some()) { Some(label) } else { None }
 }
 
 /// Line number (1-based) of the first tag line among the first `max_lines` lines.
@@ -112,10 +109,10 @@ fn operator_section_len(cur: &Cursor<'_>, enc: Encoding) -> Option<usize> {
     for k in 1..=500 {
         let (_, l) = probe.next_line()?;
         let t = to_string(text::trim(l), enc).to_lowercase();
-        if let Some(rest) = t.strip_prefix(&title) {
-            if SECTION_ENDS.contains(&rest.trim()) {
-                return Some(k + 1);
-            }
+        if let Some(rest) = t.strip_prefix(&title)
+            && SECTION_ENDS.contains(&rest.trim())
+        {
+            return Some(k + 1);
         }
     }
     None
@@ -179,7 +176,10 @@ pub(crate) fn parse(t: &Text<'_>, rig: &RigConfig) -> Result<Assembled, Fail> {
         }
         (Some(d), _) => d,
         (None, Some(i)) => {
-            a.notes.push(format!("signature masked or without a decimal separator: `{}` inferred from the numbers", i as char));
+            a.notes.push(format!(
+                "signature masked or without a decimal separator: `{}` inferred from the numbers",
+                i as char
+            ));
             i
         }
         (None, None) => b'.',
@@ -200,27 +200,27 @@ pub(crate) fn parse(t: &Text<'_>, rig: &RigConfig) -> Result<Assembled, Fail> {
         }
         let line_no = cur.line;
         let (line, _) = cur.peek().expect("not at end");
-        if let Some(n) = operator_section_len(&cur, enc) {
-            if !is_tag_word(line, enc) {
-                a.notes.push(format!(
-                    "lines {line_no}-{}: section `{}` read into the metadata, not the data",
-                    line_no + n - 1,
-                    to_string(first_field(line), enc)
-                ));
-                cur.next_line();
-                for _ in 1..n.saturating_sub(1) {
-                    let (_, l) = cur.next_line().expect("section lines counted");
-                    let f = split_fields(l, Sep::Tab);
-                    let key = to_string(f.first().copied().unwrap_or(b""), enc);
-                    let key = key.trim().trim_end_matches(':').trim();
-                    let value: Vec<String> = f.iter().skip(1).map(|v| to_string(v, enc)).collect();
-                    if !key.is_empty() {
-                        a.metadata.entry(key.to_string()).or_insert_with(|| value.join(" ").trim().to_string());
-                    }
+        if let Some(n) = operator_section_len(&cur, enc)
+            && !is_tag_word(line, enc)
+        {
+            a.notes.push(format!(
+                "lines {line_no}-{}: section `{}` read into the metadata, not the data",
+                line_no + n - 1,
+                to_string(first_field(line), enc)
+            ));
+            cur.next_line();
+            for _ in 1..n.saturating_sub(1) {
+                let (_, l) = cur.next_line().expect("section lines counted");
+                let f = split_fields(l, Sep::Tab);
+                let key = to_string(f.first().copied().unwrap_or(b""), enc);
+                let key = key.trim().trim_end_matches(':').trim();
+                let value: Vec<String> = f.iter().skip(1).map(|v| to_string(v, enc)).collect();
+                if !key.is_empty() {
+                    a.metadata.entry(key.to_string()).or_insert_with(|| value.join(" ").trim().to_string());
                 }
-                cur.next_line();
-                continue;
             }
+            cur.next_line();
+            continue;
         }
         let Some(label) = tag_label(buf, cur.pos, enc) else {
             return Err(Fail::at(
@@ -268,7 +268,10 @@ fn read_block(
         if hdr.len() >= MAX_HEADER_LINES {
             return Err(Fail::at(
                 cur.line,
-                format!("block `{label}` (line {tag_line}): expected data rows after a names and a units row, found more header lines: `{}`", text::show(l)),
+                format!(
+                    "block `{label}` (line {tag_line}): expected data rows after a names and a units row, found more header lines: `{}`",
+                    text::show(l)
+                ),
             ));
         }
         hdr.push(cur.next_line().expect("peeked"));
@@ -276,7 +279,11 @@ fn read_block(
     if hdr.len() < 2 {
         return Err(Fail::at(
             tag_line,
-            format!("block `{label}`: expected a names row and a units row after the tag line, found {} header line{}", hdr.len(), if hdr.len() == 1 { "" } else { "s" }),
+            format!(
+                "block `{label}`: expected a names row and a units row after the tag line, found {} header line{}",
+                hdr.len(),
+                if hdr.len() == 1 { "" } else { "s" }
+            ),
         ));
     }
     let (names_line, names_raw) = hdr[hdr.len() - 2];
@@ -293,12 +300,19 @@ fn read_block(
     let mut names = decode_fields(names_raw, enc);
     let mut units = decode_fields(units_raw, enc);
     if names.is_empty() {
-        return Err(Fail::at(names_line, format!("block `{label}`: expected a row of channel names, found an empty row")));
+        return Err(Fail::at(
+            names_line,
+            format!("block `{label}`: expected a row of channel names, found an empty row"),
+        ));
     }
     if units.len() > names.len() {
         return Err(Fail::at(
             units_line,
-            format!("block `{label}`: the units row has {} fields but the names row (line {names_line}) has {}", units.len(), names.len()),
+            format!(
+                "block `{label}`: the units row has {} fields but the names row (line {names_line}) has {}",
+                units.len(),
+                names.len()
+            ),
         ));
     }
     units.resize(names.len(), String::new());
@@ -311,7 +325,11 @@ fn read_block(
     let (first_data, _) = cur.peek().unwrap_or((b"", 0));
     let remaining = buf.len() - cur.pos;
     let est = text::estimate_rows(remaining, first_data.len(), ncols);
-    let target = col.begin(tag_line, label, names.clone(), units.clone(), time_override, declared_rows, est);
+    let target = col.begin(
+        BlockHead { line: tag_line, label, names: names.clone(), units: units.clone(), declared_rows },
+        time_override,
+        est,
+    );
     let table = col.table(target);
     table.anchor(cur.line);
     loop {
@@ -326,12 +344,11 @@ fn read_block(
                 if fields == names || fields == units {
                     // a repeated header inside the block
                     cur.next_line();
-                    if fields == names {
-                        if let Some((u, _)) = cur.peek() {
-                            if decode_fields(u, enc) == units {
-                                cur.next_line();
-                            }
-                        }
+                    if fields == names
+                        && let Some((u, _)) = cur.peek()
+                        && decode_fields(u, enc) == units
+                    {
+                        cur.next_line();
                     }
                     table.anchor(cur.line);
                     continue;
@@ -366,14 +383,15 @@ fn read_block(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::ingest::formats::{parse_bytes, Role};
+    use crate::ingest::formats::{Role, parse_bytes};
     use std::path::Path;
 
     fn parse_str(s: &str) -> Result<crate::ingest::formats::ParsedFile, crate::ingest::formats::ParseError> {
         parse_bytes(Path::new("t.dat"), s.as_bytes(), &RigConfig::default())
     }
 
-    const HEAD: &str = "MTS793|MPT|ENU|1|0|.|/|:|1|0|0|A\r\n\r\nData Acquisition\t\t\t\t\t\tTime:\t1.5\tSec\t1/1/2024 10:00:00\r\n";
+    const HEAD: &str =
+        "MTS793|MPT|ENU|1|0|.|/|:|1|0|0|A\r\n\r\nData Acquisition\t\t\t\t\t\tTime:\t1.5\tSec\t1/1/2024 10:00:00\r\n";
 
     #[test]
     fn repeated_header_inside_a_block() {
@@ -402,7 +420,10 @@ mod tests {
         let s = "MTS793|MPT|ENU|1|0|.|/|:|1|0|0|A\nMy DAQ 3\tTime:\t12.0\tSec\t1/1/2024\nTime\tLoad\nSec\tlbf\n0\t1\n0.25\t2\n";
         let p = parse_str(s).unwrap();
         assert_eq!(p.segments[0].label, "My DAQ 3");
-        assert_eq!(p.channel(Role::Force).unwrap().values, vec![crate::ingest::formats::units::LBF_N, 2.0 * crate::ingest::formats::units::LBF_N]);
+        assert_eq!(
+            p.channel(Role::Force).unwrap().values,
+            vec![crate::ingest::formats::units::LBF_N, 2.0 * crate::ingest::formats::units::LBF_N]
+        );
     }
 
     #[test]
@@ -411,7 +432,9 @@ mod tests {
         let e = parse_str(&s).unwrap_err();
         assert_eq!(e.line, Some(8));
         assert!(e.message.contains("time goes backwards"), "{}", e.message);
-        let s = format!("{HEAD}Time\tA\nSec\tmm\n0\t1\n1\t2\n\nData Acquisition\tTime:\t2\tSec\nTime\tA\nSec\tmm\n0\t3\n1\t4\n");
+        let s = format!(
+            "{HEAD}Time\tA\nSec\tmm\n0\t1\n1\t2\n\nData Acquisition\tTime:\t2\tSec\nTime\tA\nSec\tmm\n0\t3\n1\t4\n"
+        );
         let p = parse_str(&s).unwrap();
         assert_eq!((p.rows, p.blocks), (4, 2));
         assert!(p.warnings.iter().any(|w| w.starts_with("line 12: time restarts at 0 s")), "{:?}", p.warnings);

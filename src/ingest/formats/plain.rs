@@ -2,8 +2,8 @@
 //! `Time (s)` or an optional units row; tab, comma, semicolon or white space) and MTS TestSuite
 //! exports (`File Path:`/`Test:`/`Date:` preamble, names row, units row, time column anywhere).
 
-use super::blocks::{truncated_or_fail, Assembled, Collector, Fail};
-use super::text::{self, numeric_line, read_rows, split_fields, to_string, Cursor, NumFmt, Sep, Stop, Text};
+use super::blocks::{Assembled, BlockHead, Collector, Fail, truncated_or_fail};
+use super::text::{self, Cursor, NumFmt, Sep, Stop, Text, numeric_line, read_rows, split_fields, to_string};
 use super::units::{self, Quantity};
 use super::{Encoding, Layout};
 
@@ -44,8 +44,7 @@ pub(crate) fn parse(t: &Text<'_>, layout: Layout) -> Result<Assembled, Fail> {
     let enc = t.encoding;
     let mut cur = Cursor::new(buf);
     let mut hdr: Vec<(usize, &[u8])> = Vec::new();
-    loop {
-        let Some((l, _)) = cur.peek() else { break };
+    while let Some((l, _)) = cur.peek() {
         if text::is_blank(l) {
             cur.next_line();
             continue;
@@ -54,7 +53,10 @@ pub(crate) fn parse(t: &Text<'_>, layout: Layout) -> Result<Assembled, Fail> {
             break;
         }
         if hdr.len() >= 200 {
-            return Err(Fail::at(cur.line, "no numeric data within the first 200 lines: expected a header row, then rows of numbers"));
+            return Err(Fail::at(
+                cur.line,
+                "no numeric data within the first 200 lines: expected a header row, then rows of numbers",
+            ));
         }
         hdr.push(cur.next_line().expect("peeked"));
     }
@@ -124,12 +126,25 @@ pub(crate) fn parse(t: &Text<'_>, layout: Layout) -> Result<Assembled, Fail> {
         }
         None => names.iter().map(|n| units::split_name_unit(n).1).collect(),
     };
-    let names: Vec<String> =
-        names.into_iter().enumerate().map(|(k, n)| if n.is_empty() { format!("column {}", k + 1) } else { n }).collect();
+    let names: Vec<String> = names
+        .into_iter()
+        .enumerate()
+        .map(|(k, n)| if n.is_empty() { format!("column {}", k + 1) } else { n })
+        .collect();
 
     let mut col = Collector::default();
     let est = text::estimate_rows(buf.len() - cur.pos, first_data.len(), ncols);
-    let target = col.begin(names_line_no, "data", names.clone(), units.clone(), None, None, est);
+    let target = col.begin(
+        BlockHead {
+            line: names_line_no,
+            label: "data",
+            names: names.clone(),
+            units: units.clone(),
+            declared_rows: None,
+        },
+        None,
+        est,
+    );
     let table = col.table(target);
     table.anchor(cur.line);
     loop {
@@ -158,7 +173,11 @@ pub(crate) fn parse(t: &Text<'_>, layout: Layout) -> Result<Assembled, Fail> {
                 }
                 return Err(Fail::at(
                     cur.line,
-                    format!("expected a data row of {ncols} numeric fields {}, found `{}`", fmt.describe(), text::show(l)),
+                    format!(
+                        "expected a data row of {ncols} numeric fields {}, found `{}`",
+                        fmt.describe(),
+                        text::show(l)
+                    ),
                 ));
             }
             Err(fault) => {
@@ -179,7 +198,7 @@ fn units_row_eq(f: &[String], units: &[String]) -> bool {
 
 #[cfg(test)]
 mod tests {
-    use crate::ingest::formats::{parse_bytes, Layout, ParsedFile, ParseError, Role};
+    use crate::ingest::formats::{Layout, ParseError, ParsedFile, Role, parse_bytes};
     use crate::rig::RigConfig;
     use std::path::Path;
 

@@ -46,8 +46,18 @@ pub(crate) fn is_force_name(name: &str) -> bool {
 pub(crate) fn is_displacement_name(name: &str) -> bool {
     name_says(
         name,
-        &["displacement", "desplazamiento", "déplacement", "deplacement", "spostamento", "position", "stroke",
-            "crosshead", "verschiebung", "traverse"],
+        &[
+            "displacement",
+            "desplazamiento",
+            "déplacement",
+            "deplacement",
+            "spostamento",
+            "position",
+            "stroke",
+            "crosshead",
+            "verschiebung",
+            "traverse",
+        ],
         &["disp", "pos", "weg", "hub", "lvdt", "s", "x"],
     )
 }
@@ -145,7 +155,8 @@ pub(crate) fn assign(
     }
 
     // 3. unique roles: units first (preferring a telling name among several), names second
-    let unique: [(Role, &[Quantity], fn(&str) -> bool); 4] = [
+    type RoleRule = (Role, &'static [Quantity], fn(&str) -> bool);
+    let unique: [RoleRule; 4] = [
         (Role::Time, &[Quantity::Time], is_time_name),
         (Role::Force, &[Quantity::Force], is_force_name),
         (Role::Displacement, &[Quantity::Length], is_displacement_name),
@@ -189,12 +200,10 @@ pub(crate) fn assign(
             Role::EncoderAngle => match ui.quantity {
                 Quantity::Angle => (ui.si_scale, "rad".into()),
                 Quantity::EncoderCounts => (counts_to_rad(rig), "rad".into()),
-                Quantity::None => {
-                    match decide_angle_unit(&c.values, rig, &format!("channel `{name}`"), notes) {
-                        AngleUnit::Counts => (counts_to_rad(rig), "rad".into()),
-                        AngleUnit::Degrees => (std::f64::consts::PI / 180.0, "rad".into()),
-                    }
-                }
+                Quantity::None => match decide_angle_unit(&c.values, rig, &format!("channel `{name}`"), notes) {
+                    AngleUnit::Counts => (counts_to_rad(rig), "rad".into()),
+                    AngleUnit::Degrees => (std::f64::consts::PI / 180.0, "rad".into()),
+                },
                 _ => {
                     warnings.push(format!(
                         "channel `{name}` is the encoder angle but its unit `{}` is not an angle; values kept unscaled",
@@ -208,7 +217,8 @@ pub(crate) fn assign(
                     (ui.si_scale, ui.si_unit.to_string())
                 }
                 Quantity::Unknown => {
-                    warnings.push(format!("channel `{name}`: unit `{}` not recognised; kept as other, unscaled", c.unit));
+                    warnings
+                        .push(format!("channel `{name}`: unit `{}` not recognised; kept as other, unscaled", c.unit));
                     (1.0, c.unit.clone())
                 }
                 _ => (1.0, c.unit.clone()),
@@ -304,7 +314,8 @@ mod tests {
     #[test]
     fn first_length_channel_wins_without_a_telling_name() {
         let (mut w, mut n) = (vec![], vec![]);
-        let chs = assign(vec![raw("A", "mm"), raw("B", "mm"), raw("Load", "lbf")], &RigConfig::default(), &mut w, &mut n);
+        let chs =
+            assign(vec![raw("A", "mm"), raw("B", "mm"), raw("Load", "lbf")], &RigConfig::default(), &mut w, &mut n);
         assert_eq!(roles_of(&chs), vec![Role::Displacement, Role::Other, Role::Force]);
         assert_eq!(chs[2].values[0], 4.4482216152605);
     }
@@ -312,11 +323,20 @@ mod tests {
     #[test]
     fn names_second_and_overrides_first() {
         let (mut w, mut n) = (vec![], vec![]);
-        let chs = assign(vec![raw("Time", ""), raw("Axial Force", ""), raw("V1", "V")], &RigConfig::default(), &mut w, &mut n);
+        let chs = assign(
+            vec![raw("Time", ""), raw("Axial Force", ""), raw("V1", "V")],
+            &RigConfig::default(),
+            &mut w,
+            &mut n,
+        );
         assert_eq!(roles_of(&chs), vec![Role::Time, Role::Force, Role::Other]);
         assert_eq!(w.len(), 2, "{w:?}");
         let rig = RigConfig {
-            channels: ChannelOverrides { force: Some("V1".into()), displacement: Some("Axial Force".into()), ..Default::default() },
+            channels: ChannelOverrides {
+                force: Some("V1".into()),
+                displacement: Some("Axial Force".into()),
+                ..Default::default()
+            },
             ..Default::default()
         };
         let (mut w, mut n) = (vec![], vec![]);

@@ -102,7 +102,8 @@ pub(crate) fn binary_byte(body: &[u8]) -> Option<(usize, u8)> {
 /// Show a byte string in an error message: decoded lossily, tabs visible, shortened.
 pub(crate) fn show(bytes: &[u8]) -> String {
     let s = encoding_rs::WINDOWS_1252.decode_without_bom_handling(bytes).0;
-    let s: String = if std::str::from_utf8(bytes).is_ok() { String::from_utf8_lossy(bytes).into_owned() } else { s.into_owned() };
+    let s: String =
+        if std::str::from_utf8(bytes).is_ok() { String::from_utf8_lossy(bytes).into_owned() } else { s.into_owned() };
     let mut out = String::new();
     for (i, ch) in s.chars().enumerate() {
         if i >= 80 {
@@ -245,8 +246,8 @@ pub(crate) fn line_at(buf: &[u8], pos: usize) -> (&[u8], usize) {
 // ---------------------------------------------------------------------------------------------
 
 const POW10: [f64; 23] = [
-    1e0, 1e1, 1e2, 1e3, 1e4, 1e5, 1e6, 1e7, 1e8, 1e9, 1e10, 1e11, 1e12, 1e13, 1e14, 1e15, 1e16, 1e17, 1e18, 1e19,
-    1e20, 1e21, 1e22,
+    1e0, 1e1, 1e2, 1e3, 1e4, 1e5, 1e6, 1e7, 1e8, 1e9, 1e10, 1e11, 1e12, 1e13, 1e14, 1e15, 1e16, 1e17, 1e18, 1e19, 1e20,
+    1e21, 1e22,
 ];
 
 /// Parse a number at `b[i..]` with decimal separator `dec` (`.` or `,`): optional sign, digits,
@@ -517,7 +518,8 @@ impl RowFault {
     /// The message naming what was expected and what was found.
     pub fn message(&self, buf: &[u8], ncols: usize, fmt: NumFmt) -> String {
         let line = &buf[self.line_start..self.line_end];
-        let expected = format!("expected {ncols} numeric field{} {}", if ncols == 1 { "" } else { "s" }, fmt.describe());
+        let expected =
+            format!("expected {ncols} numeric field{} {}", if ncols == 1 { "" } else { "s" }, fmt.describe());
         match &self.kind {
             RowFaultKind::BadField { index, token } => {
                 let tok = &buf[token.0..token.1];
@@ -730,7 +732,7 @@ mod tests {
         assert_eq!(num("+2", b'.'), Some(2.0));
         assert_eq!(num("-0", b'.').map(|v| v.is_sign_negative()), Some(true));
         // more digits than the fast path holds, huge and tiny exponents: the slow path
-        assert_eq!(num("0,12345678901234567890123", b','), Some(0.12345678901234567890123));
+        assert_eq!(num("0,12345678901234567890123", b','), Some("0.12345678901234567890123".parse().unwrap()));
         assert_eq!(num("1e300", b'.'), Some(1e300));
         assert_eq!(num("2,5e-300", b','), Some(2.5e-300));
         assert_eq!(num("123456789012345678901234567890", b'.'), Some(1.2345678901234568e29));

@@ -99,8 +99,8 @@ pub fn lookup(unit: &str) -> UnitInfo {
         // known other quantities, kept as written
         "v" | "mv" | "volt" | "volts" | "a" | "ma" | "ohm" | "hz" | "khz" | "%" | "g" | "m/s^2" | "m/s2" | "m/s²"
         | "mm/s" | "m/s" | "in/s" | "mm/min" | "n/s" | "kn/s" | "mpa" | "kpa" | "pa" | "gpa" | "bar" | "psi"
-        | "ksi" | "degc" | "degf" | "ml" | "l" | "kg" | "rpm" | "rad/s" | "deg/s" | "nm" | "n*m" | "n-m"
-        | "n.m" | "mm/mm" | "m/m" | "in/in" | "µε" | "ue" | "strain" | "1" | "-" | "none" => u(Other, 1.0, ""),
+        | "ksi" | "degc" | "degf" | "ml" | "l" | "kg" | "rpm" | "rad/s" | "deg/s" | "nm" | "n*m" | "n-m" | "n.m"
+        | "mm/mm" | "m/m" | "in/in" | "µε" | "ue" | "strain" | "1" | "-" | "none" => u(Other, 1.0, ""),
         _ => u(Unknown, 1.0, ""),
     }
 }
@@ -110,13 +110,13 @@ pub fn lookup(unit: &str) -> UnitInfo {
 pub fn split_name_unit(header: &str) -> (String, String) {
     let h = header.trim();
     for (open, close) in [('(', ')'), ('[', ']')] {
-        if h.ends_with(close) {
-            if let Some(i) = h.rfind(open) {
-                let name = h[..i].trim();
-                let unit = h[i + 1..h.len() - 1].trim();
-                if !name.is_empty() {
-                    return (name.to_string(), unit.to_string());
-                }
+        if h.ends_with(close)
+            && let Some(i) = h.rfind(open)
+        {
+            let name = h[..i].trim();
+            let unit = h[i + 1..h.len() - 1].trim();
+            if !name.is_empty() {
+                return (name.to_string(), unit.to_string());
             }
         }
     }
