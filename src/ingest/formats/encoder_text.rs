@@ -71,12 +71,15 @@ pub(crate) fn parse(t: &Text<'_>, rig: &RigConfig) -> Result<Assembled, Fail> {
         }
     }
     let (series, _) = col.finish();
-    let mut series = series.unwrap_or_default();
-    let unit = match decide_angle_unit(&series.cols[1], rig, "column 2 (angle)", &mut a.notes) {
+    let mut series = series.ok_or_else(|| Fail::file("no data rows"))?;
+    let angle = series.cols.get(1).map_or(&[][..], Vec::as_slice);
+    let unit = match decide_angle_unit(angle, rig, "column 2 (angle)", &mut a.notes) {
         AngleUnit::Counts => "counts",
         AngleUnit::Degrees => "deg",
     };
-    series.units[1] = unit.to_string();
+    if let Some(u) = series.units.get_mut(1) {
+        *u = unit.to_string();
+    }
     a.series = series;
     Ok(a)
 }

@@ -36,6 +36,18 @@ fn first_field_is_number(line: &[u8]) -> bool {
     text::parse_field(f, b'.').is_some() || text::parse_field(f, b',').is_some()
 }
 
+/// Does a line look like a data row rather than a header row? Its first field is a number and so
+/// are most of its fields (a names row may start with a transducer serial number, `2157`).
+fn looks_like_data(line: &[u8]) -> bool {
+    if !first_field_is_number(line) {
+        return false;
+    }
+    let f = split_fields(line, Sep::Tab);
+    let numeric =
+        f.iter().filter(|x| text::parse_field(x, b'.').is_some() || text::parse_field(x, b',').is_some()).count();
+    2 * numeric > f.len()
+}
+
 fn has_time_label(line: &[u8], enc: Encoding) -> bool {
     line.split(|&b| b == b'\t').any(|f| {
         let f = text::trim(f);
@@ -53,7 +65,7 @@ fn block_structure(buf: &[u8], pos: usize) -> Option<usize> {
         if text::is_blank(l) {
             break;
         }
-        if first_field_is_number(l) {
+        if looks_like_data(l) {
             data_follows = true;
             break;
         }
@@ -262,7 +274,7 @@ fn read_block(
     let (tag_line, _) = cur.next_line().expect("tag line present");
     let mut hdr: Vec<(usize, &[u8])> = Vec::new();
     while let Some((l, _)) = cur.peek() {
-        if text::is_blank(l) || first_field_is_number(l) {
+        if text::is_blank(l) || looks_like_data(l) {
             break;
         }
         if hdr.len() >= MAX_HEADER_LINES {
@@ -333,46 +345,47 @@ fn read_block(
     let table = col.table(target);
     table.anchor(cur.line);
     loop {
-        match read_rows(cur, fmt, &mut table.cols) {
+        let fault = match read_rows(cur, fmt, &mut table.cols) {
             Ok(Stop::End) => break,
-            Ok(Stop::NotData) => {
-                let (l, _) = cur.peek().expect("NotData stops on a line");
-                if text::is_blank(l) {
-                    break;
-                }
-                let fields = decode_fields(l, enc);
-                if fields == names || fields == units {
-                    // a repeated header inside the block
-                    cur.next_line();
-                    if fields == names
-                        && let Some((u, _)) = cur.peek()
-                        && decode_fields(u, enc) == units
-                    {
-                        cur.next_line();
-                    }
-                    table.anchor(cur.line);
-                    continue;
-                }
-                if tag_label(buf, cur.pos, enc).is_some() {
-                    break;
-                }
-                if let Some(m) = text::bad_first_field(l, fmt, ncols) {
-                    return Err(Fail::at(cur.line, m));
-                }
-                return Err(Fail::at(
-                    cur.line,
-                    format!(
-                        "block `{label}`: expected a data row of {ncols} numeric fields {}, a blank line or a new block, found `{}`",
-                        fmt.describe(),
-                        text::show(l)
-                    ),
-                ));
-            }
-            Err(fault) => {
-                truncated_or_fail(cur, fault, fmt, ncols, &mut a.warnings)?;
-                break;
-            }
+            Ok(Stop::NotData) => None,
+            Err(f) => Some(f),
+        };
+        // the cursor is at the line that stopped the rows
+        let (l, _) = cur.peek().expect("rows stop on a line");
+        if fault.is_none() && text::is_blank(l) {
+            break;
         }
+        let fields = decode_fields(l, enc);
+        if fields == names || fields == units {
+            // a repeated header inside the block
+            cur.next_line();
+            if fields == names
+                && let Some((u, _)) = cur.peek()
+                && decode_fields(u, enc) == units
+            {
+                cur.next_line();
+            }
+            table.anchor(cur.line);
+            continue;
+        }
+        if let Some(f) = fault {
+            truncated_or_fail(cur, f, fmt, ncols, &mut a.warnings)?;
+            break;
+        }
+        if tag_label(buf, cur.pos, enc).is_some() {
+            break;
+        }
+        if let Some(m) = text::bad_first_field(l, fmt, ncols) {
+            return Err(Fail::at(cur.line, m));
+        }
+        return Err(Fail::at(
+            cur.line,
+            format!(
+                "block `{label}`: expected a data row of {ncols} numeric fields {}, a blank line or a new block, found `{}`",
+                fmt.describe(),
+                text::show(l)
+            ),
+        ));
     }
     if target != Target::Series && table.rows() == 0 && declared_rows.is_none() {
         a.notes.push(format!("line {tag_line}: block `{label}` holds no rows"));
@@ -383,7 +396,7 @@ fn read_block(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::ingest::formats::{Role, parse_bytes};
+    use crate::ingest::formats::{Layout, Role, parse_bytes};
     use std::path::Path;
 
     fn parse_str(s: &str) -> Result<crate::ingest::formats::ParsedFile, crate::ingest::formats::ParseError> {
@@ -450,5 +463,52 @@ mod tests {
         let e = parse_str(&s).unwrap_err();
         assert_eq!(e.line, Some(7));
         assert_eq!(e.message, "expected 3 numeric fields separated by tabs, decimal point, found 2: `1\\t2`");
+    }
+
+    #[test]
+    fn spanish_latin1_cyclic_blocks_with_repeating_time() {
+        let mut b: Vec<u8> = b"MTS793|MPT|ESP|1|0|,|/|:|1|0|0|A\r\n\r\n".to_vec();
+        b.extend_from_slice(b"Informaci\xF3n del operador\t\t\tTiempo:\t1,0\tSeg\r\nOperador : \tJos\xE9\r\nInformaci\xF3n del operador Fin\r\n\r\n");
+        for (k, t0) in [(0, "0,5"), (1, "1,0")] {
+            b.extend_from_slice(b"Adquisici\xF3n c\xEDclica\t\t\tTiempo:\t2,0\tSeg\t1/1/2024\r\nPuntos: \t2\r\n");
+            b.extend_from_slice(b"Tiempo\tAxial Desplazamiento\tAxial Fuerza\tAxial Cuenta\r\nSeg\tmm\tkN\tciclos\r\n");
+            let t1 = if k == 0 { "1,0" } else { "1,5" };
+            b.extend_from_slice(format!("{t0}\t0,1\t-2,5e-1\t{k}\r\n{t1}\t0,2\t1,5E+0\t{k}\r\n\r\n").as_bytes());
+        }
+        let p = parse_bytes(Path::new("es.dat"), &b, &RigConfig::default()).unwrap();
+        assert_eq!(p.encoding, crate::ingest::formats::Encoding::Latin1);
+        assert_eq!(p.language.as_deref(), Some("ESP"));
+        assert_eq!(p.metadata["Operador"], "José");
+        assert_eq!((p.rows, p.blocks), (4, 2));
+        assert_eq!(p.segments[1].label, "Adquisición cíclica");
+        let roles: Vec<Role> = p.channels.iter().map(|c| c.role).collect();
+        assert_eq!(roles, [Role::Time, Role::Displacement, Role::Force, Role::Other]);
+        assert_eq!(p.channel(Role::Force).unwrap().values, vec![-250.0, 1500.0, -250.0, 1500.0]);
+        assert!(p.warnings.iter().any(|w| w.starts_with("line 18: time repeats 1 s")), "{:?}", p.warnings);
+        assert!(!p.warnings.iter().any(|w| w.contains("declares")), "Puntos: 2 matches");
+    }
+
+    #[test]
+    fn english_operator_section_and_no_signature_line() {
+        let s = "Operator Information\tTime:\t3.5\tSec\nName :\tAnn\nOperator Information End\n\nData Acquisition\tTime:\t4\tSec\nTime\tPosition\tLoad\nms\tin\tlbf\n0\t1\t2\n500\t2\t3\n";
+        let p = parse_str(s).unwrap();
+        assert_eq!(p.layout, Layout::Mts793);
+        assert_eq!(p.metadata["Name"], "Ann");
+        assert_eq!(p.decimal_separator, '.');
+        assert_eq!(p.channel(Role::Time).unwrap().values, vec![0.0, 0.5]);
+        assert_eq!(p.channel(Role::Displacement).unwrap().values, vec![0.0254, 0.0508]);
+        assert_eq!(p.sample_rate_hz, Some(2.0));
+    }
+
+    #[test]
+    fn names_row_starting_with_a_serial_number() {
+        let s =
+            format!("{HEAD}2157\tTime\tForce\r\nmm\ts\tN\r\n1\t0\t5\r\n2157\tTime\tForce\r\nmm\ts\tN\r\n2\t1\t6\r\n");
+        let p = parse_str(&s).unwrap();
+        assert_eq!(p.rows, 2);
+        let names: Vec<&str> = p.channels.iter().map(|c| c.name.as_str()).collect();
+        assert_eq!(names, ["2157", "Time", "Force"]);
+        assert_eq!(p.channel(Role::Time).unwrap().values, vec![0.0, 1.0]);
+        assert_eq!(p.channel(Role::Displacement).unwrap().values, vec![0.001, 0.002]);
     }
 }

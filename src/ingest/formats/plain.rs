@@ -148,43 +148,40 @@ pub(crate) fn parse(t: &Text<'_>, layout: Layout) -> Result<Assembled, Fail> {
     let table = col.table(target);
     table.anchor(cur.line);
     loop {
-        match read_rows(&mut cur, fmt, &mut table.cols) {
+        let fault = match read_rows(&mut cur, fmt, &mut table.cols) {
             Ok(Stop::End) => break,
-            Ok(Stop::NotData) => {
-                let (l, _) = cur.peek().expect("NotData stops on a line");
-                if text::is_blank(l) {
-                    let at = cur.line;
-                    cur.skip_blank();
-                    if cur.at_end() {
-                        break;
-                    }
-                    a.notes.push(format!("line {at}: blank line inside the data skipped"));
-                    table.anchor(cur.line);
-                    continue;
-                }
-                let f = header_fields(l, sep, enc);
-                if f == names || units_row_eq(&f, &units) {
-                    cur.next_line();
-                    table.anchor(cur.line);
-                    continue;
-                }
-                if let Some(m) = text::bad_first_field(l, fmt, ncols) {
-                    return Err(Fail::at(cur.line, m));
-                }
-                return Err(Fail::at(
-                    cur.line,
-                    format!(
-                        "expected a data row of {ncols} numeric fields {}, found `{}`",
-                        fmt.describe(),
-                        text::show(l)
-                    ),
-                ));
-            }
-            Err(fault) => {
-                truncated_or_fail(&mut cur, fault, fmt, ncols, &mut a.warnings)?;
+            Ok(Stop::NotData) => None,
+            Err(f) => Some(f),
+        };
+        let (l, _) = cur.peek().expect("rows stop on a line");
+        if fault.is_none() && text::is_blank(l) {
+            let at = cur.line;
+            cur.skip_blank();
+            if cur.at_end() {
                 break;
             }
+            a.notes.push(format!("line {at}: blank line inside the data skipped"));
+            table.anchor(cur.line);
+            continue;
         }
+        let f = header_fields(l, sep, enc);
+        if f == names || units_row_eq(&f, &units) {
+            // a repeated header
+            cur.next_line();
+            table.anchor(cur.line);
+            continue;
+        }
+        if let Some(fault) = fault {
+            truncated_or_fail(&mut cur, fault, fmt, ncols, &mut a.warnings)?;
+            break;
+        }
+        if let Some(m) = text::bad_first_field(l, fmt, ncols) {
+            return Err(Fail::at(cur.line, m));
+        }
+        return Err(Fail::at(
+            cur.line,
+            format!("expected a data row of {ncols} numeric fields {}, found `{}`", fmt.describe(), text::show(l)),
+        ));
     }
     let (series, kept) = col.finish();
     a.series = series.unwrap_or_default();

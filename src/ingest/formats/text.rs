@@ -277,11 +277,11 @@ pub(crate) fn scan_number(b: &[u8], mut i: usize, dec: u8) -> Option<(f64, usize
         }
         any_digit = true;
         if mant != 0 || d != 0 {
-            sig_digits += 1;
+            sig_digits = sig_digits.saturating_add(1);
             if sig_digits <= 19 {
                 mant = mant * 10 + d as u64;
             } else {
-                exp10 += 1;
+                exp10 = exp10.saturating_add(1);
             }
         }
         i += 1;
@@ -295,13 +295,13 @@ pub(crate) fn scan_number(b: &[u8], mut i: usize, dec: u8) -> Option<(f64, usize
             }
             any_digit = true;
             if mant != 0 || d != 0 {
-                sig_digits += 1;
+                sig_digits = sig_digits.saturating_add(1);
                 if sig_digits <= 19 {
                     mant = mant * 10 + d as u64;
-                    exp10 -= 1;
+                    exp10 = exp10.saturating_sub(1);
                 }
             } else {
-                exp10 -= 1;
+                exp10 = exp10.saturating_sub(1);
             }
             i += 1;
         }
