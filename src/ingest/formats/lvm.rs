@@ -413,3 +413,70 @@ pub(crate) fn parse(t: &Text<'_>, _rig: &RigConfig) -> Result<Assembled, Fail> {
     a.kept_out = kept;
     Ok(a)
 }
+
+#[cfg(test)]
+mod tests {
+    use crate::ingest::formats::{Layout, ParseError, ParsedFile, Role, parse_bytes};
+    use crate::rig::RigConfig;
+    use std::path::Path;
+
+    fn parse_str(s: &str) -> Result<ParsedFile, ParseError> {
+        parse_bytes(Path::new("e.lvm"), s.as_bytes(), &RigConfig::default())
+    }
+
+    const HEAD_COMMA: &str = "LabVIEW Measurement,\nWriter_Version,2\nSeparator,Comma\nDecimal_Separator,.\nX_Columns,One\n***End_of_Header***,\n\n";
+
+    fn seg_comma(channel: &str, unit: &str, rows: &[(f64, f64)]) -> String {
+        let mut s = format!(
+            "Channels,1,\nSamples,{},\nY_Unit_Label,{unit},\nX_Dimension,Time,\nX0,0.0,\nDelta_X,0.00333,\n***End_of_Header***,,\nX_Value,{channel},Comment\n",
+            rows.len()
+        );
+        for (t, v) in rows {
+            s.push_str(&format!("{t},{v}\n"));
+        }
+        s
+    }
+
+    #[test]
+    fn comma_separated_unitless_winkel_in_degrees() {
+        let s = format!("{HEAD_COMMA}{}", seg_comma("Winkel", "", &[(0.0, 0.0), (0.5, 0.3515625), (1.0, 0.703125)]));
+        let p = parse_str(&s).unwrap();
+        assert_eq!(p.layout, Layout::Lvm);
+        let th = p.channel(Role::EncoderAngle).unwrap();
+        assert_eq!(th.name, "Winkel");
+        assert_eq!(th.values[2], 0.703125 * (std::f64::consts::PI / 180.0));
+        assert!(p.notes.iter().any(|n| n.contains("fractional values => degrees")), "{:?}", p.notes);
+        assert_eq!(p.sample_rate_hz, Some(2.0));
+    }
+
+    #[test]
+    fn segments_with_other_channels_are_kept_out_and_time_restarts_warn() {
+        let s = format!(
+            "{HEAD_COMMA}{}\n{}\n{}",
+            seg_comma("Encoder", "counts", &[(0.0, 0.0), (1.0, 4.0)]),
+            seg_comma("Encoder", "counts", &[(0.0, 8.0), (1.0, 12.0)]),
+            seg_comma("Volt", "V", &[(0.0, 1.5)])
+        );
+        let p = parse_str(&s).unwrap();
+        assert_eq!((p.rows, p.blocks), (4, 2));
+        assert_eq!(p.summary_blocks.len(), 1);
+        assert_eq!(p.summary_blocks[0].label, "segment 3");
+        assert!(p.warnings.iter().any(|w| w.starts_with("line 27: time restarts at 0 s")), "{:?}", p.warnings);
+        assert!(
+            p.warnings.iter().any(|w| w.contains("block `segment 3`") && w.contains("channels differ")),
+            "{:?}",
+            p.warnings
+        );
+    }
+
+    #[test]
+    fn bad_value_names_line_and_field() {
+        let s = format!("{HEAD_COMMA}{}", seg_comma("Encoder", "counts", &[(0.0, 0.0), (1.0, 4.0)]))
+            .replace("1,4\n", "1,4x\n");
+        let e = parse_str(&s).unwrap_err();
+        assert_eq!(e.line, Some(17));
+        assert_eq!(e.message, "expected a number (decimal point) in field 2 (`Encoder`), found `4x`");
+        let e = parse_str("LabVIEW Measurement\t\nWriter_Version\t2\n").unwrap_err();
+        assert!(e.message.contains("header is not closed"), "{}", e.message);
+    }
+}
