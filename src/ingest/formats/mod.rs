@@ -1,5 +1,15 @@
 //! Hand-written readers of the lab's file formats (MTS 793, MTS TestSuite, plain delimited text,
 //! LabVIEW `.lvm`, headerless encoder text), each turning raw bytes into SI channels.
+//!
+//! Entry points: [`parse_bytes`] / [`parse_file`]. The layout is decided from content
+//! (`detect.rs`), the bytes are decoded once (`text.rs`: UTF-8, UTF-8 with BOM, else cp1252; data
+//! rows are parsed straight from the bytes), a layout reader collects blocks (`mts793.rs`,
+//! `plain.rs` for plain and TestSuite, `lvm.rs`, `encoder_text.rs`), and `blocks.rs` joins the
+//! compatible blocks, assigns roles (`roles.rs`, units from `units.rs`), converts to SI, checks
+//! the time column and measures the rate.
+//!
+//! Throughput of the MTS 793 reader:
+//! `cargo test --test integration mts793_throughput -- --ignored --nocapture` (40 MB in memory).
 
 use serde::Serialize;
 use std::collections::BTreeMap;
@@ -156,7 +166,13 @@ pub struct SummaryBlock {
 pub struct SummaryChannel {
     pub name: String,
     pub unit: String,
+    /// Shown in JSON only for short blocks (peak/valley summaries), not for long kept-out blocks.
+    #[serde(skip_serializing_if = "more_than_a_summary")]
     pub values: Vec<f64>,
+}
+
+fn more_than_a_summary(v: &[f64]) -> bool {
+    v.len() > 16
 }
 
 /// A file that cannot be read, with the line and what was expected there.
