@@ -1,6 +1,7 @@
 //! Quarter-car and bench simulation from exported parameters: `benchproc simulate`.
 //! The quarter car of thesis ch. 3 (CMI eq. 3.52, VMI eq. 3.136), its metrics, CSV/SVG output.
 
+pub mod bench;
 pub mod integrate;
 pub mod lti;
 pub mod params_file;
@@ -140,15 +141,7 @@ pub struct BenchArgs {
 pub fn run_cli(args: SimulateArgs, g: GlobalOpts) -> anyhow::Result<Outcome> {
     match args.what {
         SimulateCommand::QuarterCar(a) => run_quarter_car(a, g),
-        SimulateCommand::Bench(a) => {
-            // Checked now so that a bad file is reported the same way once the model is connected.
-            read_params_file(&a.params)?;
-            bail!(
-                "`simulate bench` requires the bench model (crate::model), which is not connected in this build; \
-                 {} was read and is valid",
-                a.params.display()
-            )
-        }
+        SimulateCommand::Bench(a) => bench::run_bench(a, g),
     }
 }
 
