@@ -1,7 +1,7 @@
 //! The two-degree-of-freedom quarter car with a two-terminal flywheel device between wheel and body
 //! (thesis eq. 3.52 for constant inertance, eq. 3.136 for the VMI flywheel), and its time-domain metrics.
 
-use super::integrate::{fastest_eigenvalue, rk4_step, step_for};
+use super::integrate::{LAMBDA_H, fastest_eigenvalue, rk4_step, step_for};
 use crate::model::VmiParams;
 use serde::Serialize;
 
@@ -110,10 +110,16 @@ impl RoadInput {
 
     /// Road displacement and velocity `(x_g, x_g')` at time `t`.
     pub fn road(&self, t: f64) -> (f64, f64) {
+        self.road_in_step(t, t)
+    }
+
+    /// Road at `t` within the integration step whose midpoint is `t_mid`: at a breakpoint (the
+    /// ends of the bump, where `x_g'` jumps) the step sees the one-sided value of its own interval.
+    pub fn road_in_step(&self, t: f64, t_mid: f64) -> (f64, f64) {
         match *self {
             RoadInput::Zero { .. } => (0.0, 0.0),
             RoadInput::Impulse { height_m, duration_s } => {
-                if (0.0..=duration_s).contains(&t) {
+                if (0.0..=duration_s).contains(&t_mid) {
                     let w = std::f64::consts::PI / duration_s;
                     (height_m * (w * t).sin(), height_m * w * (w * t).cos())
                 } else {
@@ -200,17 +206,17 @@ pub enum SimError {
 }
 
 // State layout (N = 11): wheel, body, flywheel, slider, and the three r.m.s. integrals.
-const X1: usize = 0;
-const V1: usize = 1;
-const X2: usize = 2;
-const V2: usize = 3;
-const Y: usize = 4; // flywheel position (terminal-equivalent), compliant coupling only
-const W: usize = 5; // flywheel velocity
-const GAM: usize = 6; // slider radius
-const GAMD: usize = 7; // slider radial velocity
-const IA: usize = 8; // integral of a_2^2
-const IE: usize = 9; // integral of eta^2
-const ID: usize = 10; // integral of D^2
+pub const X1: usize = 0;
+pub const V1: usize = 1;
+pub const X2: usize = 2;
+pub const V2: usize = 3;
+pub const Y: usize = 4; // flywheel position (terminal-equivalent), compliant coupling only
+pub const W: usize = 5; // flywheel velocity
+pub const GAM: usize = 6; // slider radius
+pub const GAMD: usize = 7; // slider radial velocity
+pub const IA: usize = 8; // integral of a_2^2
+pub const IE: usize = 9; // integral of eta^2
+pub const ID: usize = 10; // integral of D^2
 /// Number of states of the quarter car.
 pub const N: usize = 11;
 
@@ -357,6 +363,7 @@ impl QuarterCar {
     fn initial_state(&self, body_initial_m: f64) -> [f64; N] {
         let mut x = [0.0; N];
         x[X2] = body_initial_m;
+        x[Y] = x[X1] - x[X2]; // flywheel where the device's series spring is relaxed (y = S)
         if let Flywheel::Variable { vmi, .. } = &self.device.flywheel {
             x[GAM] = vmi.spring_rest_m;
         }
@@ -455,13 +462,80 @@ impl QuarterCar {
         }
     }
 
-    /// One integration step of the full model, including the slider stops.
+    /// Event functions whose zero crossings make the right-hand side non-smooth: the slider stops
+    /// (kind 0 = outer, 1 = inner; an impact) and the two faces of the backlash gap (kind 2; a kink).
+    fn events(&self, x: &[f64; N]) -> [(f64, u8); 4] {
+        let mut ev = [(f64::NAN, 0u8); 4];
+        if let Flywheel::Variable { vmi, .. } = &self.device.flywheel {
+            ev[0] = (x[GAM] - vmi.gamma_max_m, 0);
+            ev[1] = (x[GAM] - vmi.gamma_min_m, 1);
+        }
+        if let Some((_, delta)) = self.compliant()
+            && delta > 0.0
+        {
+            let q = x[X1] - x[X2] - x[Y];
+            ev[2] = (q - delta, 2);
+            ev[3] = (q + delta, 2);
+        }
+        ev
+    }
+
+    /// One integration step of the full model. A step across a slider stop or a backlash face is
+    /// split at the crossing (located by regula falsi), so that RK4 never straddles the kink or the
+    /// impact; at a stop the slider's radial velocity is lost (inelastic impact; `J` is continuous,
+    /// so the flywheel's angular momentum is kept).
     pub fn step(&self, t: f64, x: &[f64; N], h: f64, road: &impl Fn(f64) -> (f64, f64)) -> [f64; N] {
+        self.step_split(t, x, h, road, 6)
+    }
+
+    fn step_split(&self, t: f64, x: &[f64; N], h: f64, road: &impl Fn(f64) -> (f64, f64), depth: u32) -> [f64; N] {
+        const TINY: f64 = 1e-13; // m: a crossing must start clearly on one side
         let f = |tt: f64, xx: &[f64; N]| {
             let (xg, vg) = road(tt);
             self.rhs(xx, xg, vg)
         };
         let mut next = rk4_step(&f, t, x, h);
+        if depth > 0 {
+            let (e0, e1) = (self.events(x), self.events(&next));
+            let mut first: Option<(f64, usize)> = None;
+            for k in 0..4 {
+                let (g0, g1) = (e0[k].0, e1[k].0);
+                if !(g0.abs() > TINY && g1.is_finite() && (g0 > 0.0) != (g1 > 0.0)) {
+                    continue;
+                }
+                // a slider already beyond its stop (only on the inside after projection) is no event
+                if e0[k].1 == 0 && g0 > 0.0 || e0[k].1 == 1 && g0 < 0.0 {
+                    continue;
+                }
+                let (mut lo, mut hi, mut g_lo, mut g_hi) = (0.0, 1.0, g0, g1);
+                let mut theta = g_lo / (g_lo - g_hi);
+                for _ in 0..8 {
+                    let g = self.events(&rk4_step(&f, t, x, theta * h))[k].0;
+                    if g.abs() < TINY {
+                        break;
+                    }
+                    if (g > 0.0) == (g_hi > 0.0) {
+                        hi = theta;
+                        g_hi = g;
+                    } else {
+                        lo = theta;
+                        g_lo = g;
+                    }
+                    theta = lo + g_lo * (hi - lo) / (g_lo - g_hi);
+                }
+                if first.is_none_or(|(th, _)| theta < th) {
+                    first = Some((theta, k));
+                }
+            }
+            if let Some((theta, k)) = first {
+                let mut mid = rk4_step(&f, t, x, theta * h);
+                if let (Flywheel::Variable { vmi, .. }, 0 | 1) = (&self.device.flywheel, k) {
+                    mid[GAM] = if k == 0 { vmi.gamma_max_m } else { vmi.gamma_min_m };
+                    mid[GAMD] = 0.0;
+                }
+                return self.step_split(t + theta * h, &mid, (1.0 - theta) * h, road, depth - 1);
+            }
+        }
         self.project(&mut next);
         next
     }
@@ -494,11 +568,24 @@ impl QuarterCar {
         if !(opts.duration_s > 0.0) {
             return Err(SimError::Invalid { name: "duration", value: opts.duration_s, why: "must be positive" });
         }
-        let lambda = self.fastest_eigenvalue();
-        let h = match opts.fixed_step_s {
-            Some(h) => h,
-            None => step_for(lambda, opts.max_step_s, input.aligned_span().unwrap_or(opts.duration_s).min(opts.duration_s)),
-        };
+        let mut lambda = self.fastest_eigenvalue();
+        let span = input.aligned_span().unwrap_or(opts.duration_s).min(opts.duration_s);
+        loop {
+            let h = opts.fixed_step_s.unwrap_or_else(|| step_for(lambda, opts.max_step_s, span));
+            let (response, fastest_speed) = self.run(input, opts, h, lambda)?;
+            // A VMI slider's free motion has the rate |omega| (centrifugal term gamma omega^2), which
+            // the linearisation at rest cannot see: if the run reached speeds beyond the rate the
+            // step was chosen for, choose again from that speed and rerun.
+            if opts.fixed_step_s.is_some() || fastest_speed * h <= 2.0 * LAMBDA_H || fastest_speed <= lambda {
+                return Ok(response);
+            }
+            lambda = fastest_speed;
+        }
+    }
+
+    /// One run at step `h`; returns the response and the largest flywheel speed |omega| met (VMI), 1/s.
+    fn run(&self, input: &RoadInput, opts: &SimOptions, h: f64, lambda: f64) -> Result<(Response, f64), SimError> {
+        let mut fastest_speed: f64 = 0.0;
         let steps = (opts.duration_s / h).round() as usize;
         let horizon = steps as f64 * h;
         let body0 = match input {
@@ -531,9 +618,14 @@ impl QuarterCar {
             if i == steps {
                 break;
             }
-            x = self.step(t, &x, h, &road);
+            let t_mid = t + 0.5 * h;
+            x = self.step(t, &x, h, &|tt| input.road_in_step(tt, t_mid));
             if !x.iter().all(|v| v.is_finite()) || x[X2].abs() > 1e3 {
                 return Err(SimError::Diverged { t_s: t });
+            }
+            if let Flywheel::Variable { transmission_rad_per_m: g, .. } = &self.device.flywheel {
+                let rate = if self.compliant().is_some() { x[W] } else { x[V1] - x[V2] };
+                fastest_speed = fastest_speed.max((g * rate).abs());
             }
         }
         let metrics = Metrics {
@@ -541,7 +633,7 @@ impl QuarterCar {
             road_handling_rms: (x[IE] / horizon).sqrt(),
             deflection_rms_m: (x[ID] / horizon).sqrt(),
         };
-        Ok(Response { metrics, step_s: h, fastest_eigenvalue_per_s: lambda, trace })
+        Ok((Response { metrics, step_s: h, fastest_eigenvalue_per_s: lambda, trace }, fastest_speed))
     }
 }
 
