@@ -286,3 +286,38 @@ fn simulate_refuses_unknown_units_and_bench_says_what_it_needs() {
     assert_eq!(out.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&out.stderr).contains("requires the bench model"));
 }
+
+#[test]
+fn fitted_device_changes_the_response_and_converges_to_the_ideal_one() {
+    // The thesis CF file plus fitted losses; with the losses tending to zero and k_e large the
+    // fitted device must reproduce the ideal one, and with real losses it must differ. (Sine input:
+    // released from a displaced body, an undamped stiff series spring rings at sqrt(k_e/m_1) and
+    // adds to a_w whatever k_e is, which is physics, not a limit failure.)
+    let dir = tempfile::tempdir().unwrap();
+    let base = std::fs::read_to_string(root().join("data/thesis-ch3/CF.toml")).unwrap();
+    let with = |c: f64, f: f64, k: f64, backlash_mm: f64| {
+        format!(
+            "{base}\n[device.c]\nvalue = {c}\nunit = \"N s/m\"\n\n[device.f]\nvalue = {f}\nunit = \"N\"\n\n\
+             [device.k_e]\nvalue = {k}\nunit = \"N/m\"\n\n[device.backlash]\nvalue = {backlash_mm}\nunit = \"mm\"\n"
+        )
+    };
+    let run = |name: &str, text: &str, device: &str| -> f64 {
+        let p = dir.path().join(name);
+        std::fs::write(&p, text).unwrap();
+        let out = Command::new(bin())
+            .args(["simulate", "quarter-car", "--json", "--m2", "300", "--input", "sine", "--device", device, "--params"])
+            .arg(&p)
+            .output()
+            .unwrap();
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+        v["rows"][0]["body_accel_rms_m_per_s2"].as_f64().unwrap()
+    };
+    let ideal = run("ideal.toml", &base, "ideal");
+    let near_ideal = run("near.toml", &with(0.0, 0.0, 1e9, 0.0), "fitted");
+    let lossy = run("lossy.toml", &with(800.0, 40.0, 2e6, 0.5), "fitted");
+    assert!((near_ideal - ideal).abs() / ideal < 1e-3, "{near_ideal} vs {ideal}");
+    assert!((lossy - ideal).abs() / ideal > 0.05, "{lossy} vs {ideal}");
+    // the same lossy file simulated as ideal ignores the losses
+    assert_eq!(run("lossy2.toml", &with(800.0, 40.0, 2e6, 0.5), "ideal"), ideal);
+}

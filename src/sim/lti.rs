@@ -88,13 +88,13 @@ impl StateSpace {
     pub fn h2_norms(&self) -> Option<[f64; 3]> {
         let p = self.covariance()?;
         let mut out = [0.0; 3];
-        for i in 0..3 {
+        for (i, o) in out.iter_mut().enumerate() {
             if self.d[i].abs() > 1e-12 {
-                out[i] = f64::INFINITY;
+                *o = f64::INFINITY;
                 continue;
             }
             let c = DVector::from_column_slice(self.c[i].as_slice());
-            out[i] = (c.transpose() * &p * &c)[(0, 0)].sqrt();
+            *o = (c.transpose() * &p * &c)[(0, 0)].sqrt();
         }
         Some(out)
     }

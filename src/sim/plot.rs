@@ -13,6 +13,8 @@ use plotters::prelude::*;
 use std::path::{Path, PathBuf};
 
 type DynResult<T> = Result<T, Box<dyn std::error::Error>>;
+/// (file key, title, axis label, accessor) of one metric figure.
+type MetricSpec<R> = (&'static str, &'static str, &'static str, fn(&R) -> f64);
 
 const PALETTE: [RGBColor; 6] = [
     RGBColor(31, 90, 180),
@@ -101,7 +103,7 @@ pub fn write_figures(dir: &Path, study: &Study, inputs: &[RoadInput]) -> anyhow:
             configs.push(r.config.clone());
         }
     }
-    let metrics: [(&str, &str, &str, fn(&super::MetricRow) -> f64); 3] = [
+    let metrics: [MetricSpec<super::MetricRow>; 3] = [
         ("a_w", "weighted r.m.s. body acceleration a_w", "a_w (m/s^2)", |r| r.metrics.body_accel_rms_m_per_s2),
         ("eta_w", "weighted road handling index eta_w", "eta_w", |r| r.metrics.road_handling_rms),
         ("d_w", "weighted suspension deflection D_w", "D_w (m)", |r| r.metrics.deflection_rms_m),
@@ -131,7 +133,7 @@ pub fn write_figures(dir: &Path, study: &Study, inputs: &[RoadInput]) -> anyhow:
             written.push(path);
         }
     }
-    let combined: [(&str, &str, &str, fn(&super::CombinedRow) -> f64); 3] = [
+    let combined: [MetricSpec<super::CombinedRow>; 3] = [
         ("j1", "ride comfort J1 over the inputs", "J1 (m/s^2)", |r| r.j1_m_per_s2),
         ("j2", "road handling J2 over the inputs", "J2", |r| r.j2),
         ("j3", "suspension deflection J3 over the inputs", "J3 (m)", |r| r.j3_m),

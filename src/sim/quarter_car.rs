@@ -257,7 +257,8 @@ fn interp(xs: &[f64], ys: &[f64], x: f64) -> (f64, f64) {
 }
 
 impl QuarterCar {
-    /// Check every parameter is physical.
+    /// Check every parameter is physical (negated comparisons so that NaN is refused too).
+    #[allow(clippy::neg_cmp_op_on_partial_ord)]
     pub fn validate(&self) -> Result<(), SimError> {
         let v = &self.vehicle;
         let positive = [
@@ -563,6 +564,7 @@ impl QuarterCar {
     }
 
     /// Simulate the response to one road input over `opts.duration_s` and return its metrics.
+    #[allow(clippy::neg_cmp_op_on_partial_ord)] // `!(d > 0)` refuses NaN too
     pub fn simulate(&self, input: &RoadInput, opts: &SimOptions) -> Result<Response, SimError> {
         self.validate()?;
         if !(opts.duration_s > 0.0) {
