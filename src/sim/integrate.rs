@@ -50,6 +50,9 @@ pub fn fastest_eigenvalue<const N: usize>(f: &impl Fn(f64, &[f64; N]) -> [f64; N
 /// so that over the ~`1/(zeta |lambda| h)` steps in which the fastest mode lives the accumulated
 /// error stays below 1e-6 relative; the slower modes that carry the metrics are integrated even
 /// more accurately. The convergence test of the quarter car checks this choice by halving it.
+/// The quarter car evaluates `|lambda|_max` at rest, with the sliders on either stop and with the
+/// backlash closed, and after a run re-checks it against the largest flywheel speed met (a free VMI
+/// slider grows at the rate `omega`, invisible at rest), rerunning with a smaller step if needed.
 pub const LAMBDA_H: f64 = 0.05;
 
 /// The step `h = LAMBDA_H / |lambda|_max`, capped at `h_max`, shrunk so that `span` is an integer

@@ -1,5 +1,12 @@
 //! The linear CMI quarter car as a state-space system driven by white road velocity: H2 norms from
 //! the Lyapunov equation, the thesis's closed forms (eq. 3.69, 3.90, 3.106) and their corrections.
+//!
+//! Checked against the Lyapunov solution (tests below): eq. 3.69 holds with `a_6 = 4 alpha w_2 + 4 w_2`
+//! (printed `4 alpha w_2 + alpha w_2^4`) and denominator `zeta (a_6 beta + a_7)`; eq. 3.90-3.91 hold
+//! as printed; eq. 3.106 is wrong (correct: `(1 + alpha)/(4 zeta w_2)` under the root). Eq. 3.86
+//! (64.84) is reproduced with the corrected `a_6`; eq. 3.102's 0.0487 is the square of the optimal
+//! `||H_2||` = 0.2206. In the transfer functions, eq. 3.67's denominator `2 zeta w_2^2` must read
+//! `2 zeta w_2 s`, and eq. 3.88's trailing `- 1` must read `- 1/s` (else `H_2` is not strictly proper).
 
 use super::quarter_car::Vehicle;
 use nalgebra::{DMatrix, DVector, Matrix4, Vector4};
@@ -255,5 +262,37 @@ mod tests {
         let v = Vehicle::default(); // c_1 = 1000
         assert!(cmi_state_space(&v, 365.0).h2_norms().unwrap()[0].is_infinite());
         assert!(cmi_state_space(&v, 0.0).h2_norms().unwrap()[0].is_finite());
+    }
+
+    #[test]
+    fn optimum_of_eq_3_86_needs_the_corrected_a6_and_eq_3_102_is_a_squared_norm() {
+        // eq. 3.82: m1 = 30, m2 = 300, k1 = 1e5, k2 = 8e4 (c1 = 0 as in eq. 3.54)
+        let v = Vehicle { tyre_damping_ns_per_m: 0.0, ..Vehicle::default() };
+        let g0 = Groups::of(&v, 0.0);
+        let beta = g0.beta_opt1().unwrap(); // eq. 3.75-3.85
+        let g = Groups { beta, ..g0 };
+        let g = Groups { zeta: g.zeta_opt1(), ..g }; // eq. 3.72
+        // eq. 3.86 prints 64.84: reproduced with a_6 = 4 alpha w2 + 4 w2, not with the printed a_6
+        assert!((g.h1_norm_closed_form(true) - 64.84).abs() < 0.005, "{}", g.h1_norm_closed_form(true));
+        assert!((g.h1_norm_closed_form(false) - 64.84).abs() > 10.0);
+        // ... and it is the true optimum: Lyapunov at (zeta_op1, beta_op1) and a grid search agree
+        let c2 = 2.0 * g.zeta * (v.spring_stiffness_n_per_m * v.body_mass_kg).sqrt();
+        let at_opt = cmi_state_space(&Vehicle { damper_ns_per_m: c2, ..v }, beta * v.body_mass_kg).h2_norms().unwrap()[0];
+        assert!((at_opt - g.h1_norm_closed_form(true)).abs() < 1e-9 * at_opt);
+        let grid_min = (1..200)
+            .flat_map(|i| (0..200).map(move |j| (i as f64 * 0.01, j as f64 * 0.01)))
+            .map(|(zeta, beta)| Groups { zeta, beta, ..g0 }.h1_norm_closed_form(true))
+            .fold(f64::INFINITY, f64::min);
+        assert!(grid_min >= at_opt * (1.0 - 1e-9) && grid_min < at_opt * 1.001, "{grid_min} vs {at_opt}");
+        // eq. 3.93, 3.99, 3.100: optimal ||H2|| = 0.2206; eq. 3.102 prints 0.0487 = 0.2206^2
+        let [b1, b2, b3, b4] = g0.b_coefficients();
+        assert!(b3 < 0.0);
+        let beta2 = -b3 / (2.0 * b2);
+        let g2 = Groups { beta: beta2, ..g0 };
+        let zeta2 = ((b2 * beta2 * beta2 + b3 * beta2 + b4) / b1).sqrt();
+        let opt2 = Groups { zeta: zeta2, ..g2 }.h2_norm_closed_form();
+        assert!((opt2 - ((4.0 * b1 * b2 * b4 - b1 * b3 * b3) / b2).powf(0.25)).abs() < 1e-12);
+        assert!((opt2 - 0.2206).abs() < 5e-5, "{opt2}");
+        assert!((opt2 * opt2 - 0.0487).abs() < 5e-5, "{}", opt2 * opt2);
     }
 }

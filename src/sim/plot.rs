@@ -60,26 +60,29 @@ fn metric_figure(path: &Path, title: &str, y_desc: &str, series: &[(String, Vec<
     Ok(())
 }
 
-/// Body displacement (top) and acceleration (bottom), one column per configuration (Figures 3.14, 3.17, 3.20).
+/// Body displacement, body acceleration and the device's inertance `b(t)` (rows), one column per
+/// configuration (Figures 3.14, 3.17, 3.20, plus the inertance the VMI flywheel presented).
 fn response_figure(path: &Path, title: &str, traces: &[(&str, &Trace)]) -> DynResult<()> {
     let cols = traces.len().max(1);
-    let root = SVGBackend::new(path, (420 * cols as u32, 560)).into_drawing_area();
+    let root = SVGBackend::new(path, (420 * cols as u32, 800)).into_drawing_area();
     root.fill(&WHITE)?;
     let root = root.titled(title, ("sans-serif", 17))?;
-    let panels = root.split_evenly((2, cols));
+    let panels = root.split_evenly((3, cols));
     let t_max = traces.iter().filter_map(|(_, t)| t.time_s.last().copied()).fold(0.0, f64::max).max(1e-6);
     let disp_range = range_of(traces.iter().flat_map(|(_, t)| t.body_displacement_m.iter().copied()));
     let acc_range = range_of(traces.iter().flat_map(|(_, t)| t.body_accel_m_per_s2.iter().copied()));
+    let b_range = range_of(traces.iter().flat_map(|(_, t)| t.inertance_kg.iter().copied()));
     for (j, (name, tr)) in traces.iter().enumerate() {
         let color = PALETTE[j % PALETTE.len()];
         for (row, (ys, (lo, hi), desc)) in [
             (&tr.body_displacement_m, disp_range, "body displacement x2 (m)"),
             (&tr.body_accel_m_per_s2, acc_range, "body acceleration (m/s^2)"),
+            (&tr.inertance_kg, b_range, "inertance b (kg)"),
         ]
         .into_iter()
         .enumerate()
         {
-            let letter = ["a", "b", "c", "d", "e", "f", "g", "h"][(row * cols + j) % 8];
+            let letter = ["a", "b", "c", "d", "e", "f", "g", "h", "i", "j", "k", "l"][(row * cols + j) % 12];
             let mut chart = ChartBuilder::on(&panels[row * cols + j])
                 .caption(format!("({letter}) {name}"), ("sans-serif", 14))
                 .margin(8)
