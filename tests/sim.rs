@@ -51,9 +51,8 @@ fn simulated_white_noise_covariance_matches_the_h2_norms() {
     // Road velocity white with unit intensity; the simulator holds it over each step, u_k ~ N(0, 1/h).
     // Stationary covariance of the simulated process: P = F P F^T + G G^T / h (exact for the
     // simulated sequence). Its output variances must equal ||H_i||^2 from A P + P A^T + B B^T = 0.
-    for (m2, b) in [(300.0, 365.0), (250.0, 679.5), (350.0, 100.0)] {
+    for (m2, b, h) in [(300.0, 365.0, 1e-3), (300.0, 365.0, 1e-4), (250.0, 679.5, 1e-4), (350.0, 100.0, 1e-4)] {
         let car = cmi(m2, b, 0.0);
-        let h = 1e-4;
         let (f, g) = step_map(&car, h);
         let q = &g * g.transpose() / h;
         let p = benchproc::sim::lti::discrete_lyapunov(&f, &q).unwrap();
@@ -77,6 +76,7 @@ fn simulated_white_noise_covariance_matches_the_h2_norms() {
         let closed = [gr.h1_norm_closed_form(true), gr.h2_norm_closed_form(), gr.h3_norm_corrected()];
         for i in 0..3 {
             let rel = (sim[i] - norms[i]).abs() / norms[i];
+            eprintln!("m2={m2} b={b} h={h} output {i}: simulated {:.6} Lyapunov {:.6} rel {rel:.2e}", sim[i], norms[i]);
             assert!(rel < 0.01, "m2={m2} b={b} output {i}: simulated {} vs Lyapunov {} ({rel:.2e})", sim[i], norms[i]);
             let rel_cf = (closed[i] - norms[i]).abs() / norms[i];
             assert!(rel_cf < 1e-9, "closed form {i}: {} vs {}", closed[i], norms[i]);
@@ -109,15 +109,15 @@ impl Normal {
 
 #[test]
 fn monte_carlo_white_noise_response_matches_the_h2_norms() {
-    // 4000 s of white road velocity (fixed seed) through the simulator's own stepping: the time
+    // 12000 s of white road velocity (fixed seed) through the simulator's own stepping: the time
     // averages the simulator accumulates for a_w, eta_w and D_w estimate ||H_1||, ||H_2|| scaled by
-    // k_1/((m_1+m_2) g), and ||H_3||. Statistical 1-sigma of an r.m.s. over T = 4000 s with ~0.05 s
-    // correlation time is ~0.3 %, so 1 % is a 3-sigma bound; the value is fixed by the seed.
+    // k_1/((m_1+m_2) g), and ||H_3||. Statistical 1-sigma of an r.m.s. over T = 12000 s with ~0.05-0.15 s
+    // correlation time is ~0.2-0.3 % (D_w, the slow body mode, the worst), so 1 % is a >3-sigma bound.
     let (m2, b) = (300.0, 365.0);
     let car = cmi(m2, b, 0.0);
     let norms = cmi_state_space(&car.vehicle, b).h2_norms().unwrap();
     let h: f64 = 1e-3;
-    let steps = 4_000_000usize;
+    let steps = 12_000_000usize;
     let mut rng = Normal(20261213, None);
     let mut x = [0.0; N];
     let mut xg = 0.0;
@@ -141,6 +141,7 @@ fn monte_carlo_white_noise_response_matches_the_h2_norms() {
     ];
     for i in 0..3 {
         let rel = (got[i] - norms[i]).abs() / norms[i];
+        eprintln!("output {i}: Monte Carlo {:.6} H2 norm {:.6} rel {rel:.2e}", got[i], norms[i]);
         assert!(rel < 0.01, "output {i}: Monte Carlo {} vs H2 norm {} ({rel:.2e})", got[i], norms[i]);
     }
 }
