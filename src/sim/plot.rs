@@ -13,6 +13,8 @@ use plotters::prelude::*;
 use std::path::{Path, PathBuf};
 
 type DynResult<T> = Result<T, Box<dyn std::error::Error>>;
+/// (file key, title, axis label, accessor) of one metric figure.
+type MetricSpec<R> = (&'static str, &'static str, &'static str, fn(&R) -> f64);
 
 const PALETTE: [RGBColor; 6] = [
     RGBColor(31, 90, 180),
@@ -58,26 +60,29 @@ fn metric_figure(path: &Path, title: &str, y_desc: &str, series: &[(String, Vec<
     Ok(())
 }
 
-/// Body displacement (top) and acceleration (bottom), one column per configuration (Figures 3.14, 3.17, 3.20).
+/// Body displacement, body acceleration and the device's inertance `b(t)` (rows), one column per
+/// configuration (Figures 3.14, 3.17, 3.20, plus the inertance the VMI flywheel presented).
 fn response_figure(path: &Path, title: &str, traces: &[(&str, &Trace)]) -> DynResult<()> {
     let cols = traces.len().max(1);
-    let root = SVGBackend::new(path, (420 * cols as u32, 560)).into_drawing_area();
+    let root = SVGBackend::new(path, (420 * cols as u32, 800)).into_drawing_area();
     root.fill(&WHITE)?;
     let root = root.titled(title, ("sans-serif", 17))?;
-    let panels = root.split_evenly((2, cols));
+    let panels = root.split_evenly((3, cols));
     let t_max = traces.iter().filter_map(|(_, t)| t.time_s.last().copied()).fold(0.0, f64::max).max(1e-6);
     let disp_range = range_of(traces.iter().flat_map(|(_, t)| t.body_displacement_m.iter().copied()));
     let acc_range = range_of(traces.iter().flat_map(|(_, t)| t.body_accel_m_per_s2.iter().copied()));
+    let b_range = range_of(traces.iter().flat_map(|(_, t)| t.inertance_kg.iter().copied()));
     for (j, (name, tr)) in traces.iter().enumerate() {
         let color = PALETTE[j % PALETTE.len()];
         for (row, (ys, (lo, hi), desc)) in [
             (&tr.body_displacement_m, disp_range, "body displacement x2 (m)"),
             (&tr.body_accel_m_per_s2, acc_range, "body acceleration (m/s^2)"),
+            (&tr.inertance_kg, b_range, "inertance b (kg)"),
         ]
         .into_iter()
         .enumerate()
         {
-            let letter = ["a", "b", "c", "d", "e", "f", "g", "h"][(row * cols + j) % 8];
+            let letter = ["a", "b", "c", "d", "e", "f", "g", "h", "i", "j", "k", "l"][(row * cols + j) % 12];
             let mut chart = ChartBuilder::on(&panels[row * cols + j])
                 .caption(format!("({letter}) {name}"), ("sans-serif", 14))
                 .margin(8)
@@ -101,7 +106,7 @@ pub fn write_figures(dir: &Path, study: &Study, inputs: &[RoadInput]) -> anyhow:
             configs.push(r.config.clone());
         }
     }
-    let metrics: [(&str, &str, &str, fn(&super::MetricRow) -> f64); 3] = [
+    let metrics: [MetricSpec<super::MetricRow>; 3] = [
         ("a_w", "weighted r.m.s. body acceleration a_w", "a_w (m/s^2)", |r| r.metrics.body_accel_rms_m_per_s2),
         ("eta_w", "weighted road handling index eta_w", "eta_w", |r| r.metrics.road_handling_rms),
         ("d_w", "weighted suspension deflection D_w", "D_w (m)", |r| r.metrics.deflection_rms_m),
@@ -131,7 +136,7 @@ pub fn write_figures(dir: &Path, study: &Study, inputs: &[RoadInput]) -> anyhow:
             written.push(path);
         }
     }
-    let combined: [(&str, &str, &str, fn(&super::CombinedRow) -> f64); 3] = [
+    let combined: [MetricSpec<super::CombinedRow>; 3] = [
         ("j1", "ride comfort J1 over the inputs", "J1 (m/s^2)", |r| r.j1_m_per_s2),
         ("j2", "road handling J2 over the inputs", "J2", |r| r.j2),
         ("j3", "suspension deflection J3 over the inputs", "J3 (m)", |r| r.j3_m),
