@@ -322,3 +322,45 @@ fn fitted_device_changes_the_response_and_converges_to_the_ideal_one() {
     // the same lossy file simulated as ideal ignores the losses
     assert_eq!(run("lossy2.toml", &with(800.0, 40.0, 2e6, 0.5), "ideal"), ideal);
 }
+
+/// `simulate bench` on an ideal device (rigid, no backlash): per cycle of a sine of amplitude A,
+/// the inertance stores and returns energy, so the loop area is the viscous `pi c w A^2` plus the
+/// Coulomb `4 f A` (closed form), and the peak force is at least the inertial-viscous amplitude.
+#[test]
+fn simulate_bench_dissipates_the_closed_form_energy_per_cycle() {
+    use benchproc::runname::Config;
+    use benchproc::sim::params_file::{Estimate, ExportedParams, Provenance, write_params_file};
+    let tmp = tempfile::tempdir().unwrap();
+    let file = tmp.path().join("CF.toml");
+    let (b, c, f) = (365.0, 2000.0, 30.0);
+    let p = ExportedParams {
+        config: Config::CF,
+        provenance: Provenance { benchproc_version: "test".into(), source: "closed-form test".into(), ..Default::default() },
+        transmission_rad_per_m: 721.5,
+        inertance_kg: Some(Estimate::design(b)),
+        damping_ns_per_m: Some(Estimate::design(c)),
+        friction_n: Some(Estimate::design(f)),
+        series_stiffness_n_per_m: Some(Estimate::design(1e11)),
+        backlash_m: Some(Estimate::design(0.0)),
+        vmi: None,
+        inertance_table: None,
+    };
+    write_params_file(&file, &p).unwrap();
+    let csv = tmp.path().join("bench.csv");
+    let out = Command::new(bin())
+        .args(["simulate", "bench", "--params", file.to_str().unwrap(), "--wave", "sin", "--amplitude-mm", "8"])
+        .args(["--frequency-hz", "2", "--cycles", "4", "--json", "--out", csv.to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let (a, w) = (0.008, 2.0 * std::f64::consts::PI * 2.0);
+    let expected = std::f64::consts::PI * c * w * a * a + 4.0 * f * a;
+    let energy = v["energy_last_cycle_j"].as_f64().unwrap();
+    assert!((energy - expected).abs() < 0.01 * expected, "{energy} J vs {expected} J");
+    let peak = v["force_max_n"].as_f64().unwrap();
+    let amp = ((b * w * w * a).powi(2) + (c * w * a).powi(2)).sqrt();
+    assert!(peak > amp && peak < amp + f + 1.0, "peak {peak} N, amplitude {amp} N, friction {f} N");
+    let rows = std::fs::read_to_string(&csv).unwrap().lines().count();
+    assert_eq!(rows, 1 + 4 * 1024 + 1, "header + 2 s at 2048 Hz + the closing sample");
+}
