@@ -78,8 +78,12 @@ impl DeviceParams {
     /// 22.5 / 37.5 mm, i.e. 8.91e-4 / 10.17e-4 kg m^2); the thesis does not identify `c`, `f`, `k_e`
     /// or the backlash, so these are plausible values chosen here and shared by all
     /// configurations (one hydraulic unit):
-    /// * `c = 2000 N s/m`: damping force of the order of the inertial one at 1 Hz (c w ~ b w^2),
-    ///   as the thesis's force plots show neither term dominating;
+    /// * `c = 6000 N s/m`: damps the series resonance of the oil column against the flywheel
+    ///   (`sqrt(k_e / b)` = 14 Hz for CF) at `zeta = c / (2 sqrt(k_e b))` = 0.09, so that the force
+    ///   spikes where the backlash closes ring for a few periods (thesis Figures 4.10-4.14) and die
+    ///   within a half cycle; with much less damping the ringing re-opens the gap over and over
+    ///   (at `c = 2000` a 3 mm / 0.2 Hz cycle has ~70 contact changes, at 6000 ~24). Damping and
+    ///   inertial forces are equal at `c / b` = 2.6 Hz;
     /// * `f_m = 25 N`, `f_w = 5 N`: seal friction dominant, bearing friction small (the `Enco`
     ///   force of thesis Figure 4.15 is friction and damping alone, tens of newtons);
     /// * `k_e = 3e6 N/m`: oil column `beta A / L` with an effective bulk modulus lowered by hoses
@@ -101,7 +105,7 @@ impl DeviceParams {
         };
         DeviceParams {
             inertance_kg,
-            damping_ns_per_m: 2000.0,
+            damping_ns_per_m: 6000.0,
             motor_friction_n: 25.0,
             flywheel_friction_n: 5.0,
             series_stiffness_n_per_m: 3.0e6,
