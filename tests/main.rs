@@ -1,4 +1,5 @@
 //! Integration tests of benchproc: one binary, one module per topic.
 
 mod common;
+mod ingest;
 mod model;
