@@ -3,12 +3,12 @@
 
 use benchproc::model::measurement::sample_at;
 use benchproc::model::servo::ServoParams;
-use benchproc::model::{simulate_bench, DeviceParams, Excitation};
+use benchproc::model::{DeviceParams, Excitation, simulate_bench};
 use benchproc::rig::RigConstants;
 use benchproc::runname::{Config, RunName, Wave};
-use benchproc::synth::grid::TakeSpec;
-use benchproc::synth::take::{generate, TakePlacement};
 use benchproc::synth::SynthParams;
+use benchproc::synth::grid::TakeSpec;
+use benchproc::synth::take::{TakePlacement, generate};
 
 /// Steady amplitude (half peak-to-peak after the first cycle) and peak speed of the servo's response.
 fn servo_response(servo: &ServoParams, a_m: f64, f_hz: f64) -> (f64, f64) {
@@ -38,7 +38,12 @@ fn servo_shortfall_where_the_velocity_limit_says() {
             let (amp, vpk) = servo_response(&servo, a, f);
             let v_cmd = a * 2.0 * std::f64::consts::PI * f;
             if v_cmd < vmax {
-                assert!((amp / a - servo.amplitude_ratio(f)).abs() < 1e-3, "A {a_mm} f {f}: {} vs |H| {}", amp / a, servo.amplitude_ratio(f));
+                assert!(
+                    (amp / a - servo.amplitude_ratio(f)).abs() < 1e-3,
+                    "A {a_mm} f {f}: {} vs |H| {}",
+                    amp / a,
+                    servo.amplitude_ratio(f)
+                );
                 assert!(vpk < vmax);
             } else {
                 limited.push(format!("{a_mm}@{f}"));
@@ -158,7 +163,11 @@ fn vmi_force_is_bracketed_by_the_locked_flywheels() {
             ss += r.force_n[i] * (w * i as f64 * dt).sin();
         }
         let (lo, hi) = r.force_n[from..to].iter().fold((f64::MAX, f64::MIN), |(l, h), f| (l.min(*f), h.max(*f)));
-        eprintln!("{c}: fundamental {} peak {}", 2.0 * (sc * sc + ss * ss).sqrt() / (to - from) as f64, 0.5 * (hi - lo));
+        eprintln!(
+            "{c}: fundamental {} peak {}",
+            2.0 * (sc * sc + ss * ss).sqrt() / (to - from) as f64,
+            0.5 * (hi - lo)
+        );
         2.0 * (sc * sc + ss * ss).sqrt() / (to - from) as f64
     };
     let (lo, mid, hi) = (amp(Config::VFMin), amp(Config::VF), amp(Config::VFMax));

@@ -473,10 +473,7 @@ fn run(
         g_ratio,
         b: params.inertance_kg.max(0.0),
         sliders,
-        warm: BenchOptions {
-            warm_up_excess: options.warm_up_excess.max(0.0),
-            warm_up_time_s: options.warm_up_time_s,
-        },
+        warm: BenchOptions { warm_up_excess: options.warm_up_excess.max(0.0), warm_up_time_s: options.warm_up_time_s },
         t: 0.0,
         x: s.first().copied().unwrap_or(0.0),
         y: s.first().copied().unwrap_or(0.0),
@@ -582,7 +579,8 @@ mod tests {
             let t = i as f64 * dt;
             let v = a * w * (w * t).cos();
             let acc = -a * w * w * (w * t).sin();
-            let expect = p.inertance_kg * acc + p.damping_ns_per_m * v + p.friction_n() * v.signum() + p.load_cell_offset_n;
+            let expect =
+                p.inertance_kg * acc + p.damping_ns_per_m * v + p.friction_n() * v.signum() + p.load_cell_offset_n;
             let err = (r.force_n[i] - expect).abs();
             if v.abs() < 6.0 * a * w * w * dt {
                 // the friction switch is a discontinuity: BDF2 carries it for a few steps,
@@ -640,7 +638,8 @@ mod tests {
             let amp_expect = a * (h_re * h_re + h_im * h_im).sqrt();
             let ph_expect = h_im.atan2(h_re);
             assert!((amp / amp_expect - 1.0).abs() < 2e-3, "f {f}: amplitude {amp} vs {amp_expect}");
-            let dph = (ph - ph_expect + std::f64::consts::PI).rem_euclid(2.0 * std::f64::consts::PI) - std::f64::consts::PI;
+            let dph =
+                (ph - ph_expect + std::f64::consts::PI).rem_euclid(2.0 * std::f64::consts::PI) - std::f64::consts::PI;
             assert!(dph.abs() < 2e-3, "f {f}: phase {ph} vs {ph_expect}");
         }
     }
@@ -684,7 +683,10 @@ mod tests {
                 let work = loop_work(&r.force_n, &s, i0, i1);
                 let lost = e.dissipated_j[i1] - e.dissipated_j[i0] + e.stored_j[i1] - e.stored_j[i0];
                 assert!(work > 0.0, "cycle {cyc}: loop area {work}");
-                assert!((work - lost).abs() < 5e-3 * work, "A {a} f {f} cycle {cyc}: work {work} J, dissipated+stored {lost} J");
+                assert!(
+                    (work - lost).abs() < 5e-3 * work,
+                    "A {a} f {f} cycle {cyc}: work {work} J, dissipated+stored {lost} J"
+                );
             }
         }
     }
@@ -719,7 +721,11 @@ mod tests {
             let vy = (r.flywheel_m[i + 1] - r.flywheel_m[i - 1]) / (2.0 * dt);
             let ay = (r.flywheel_m[i + 1] - 2.0 * r.flywheel_m[i] + r.flywheel_m[i - 1]) / (dt * dt);
             if vy.abs() > 1e-4 {
-                assert!((p.inertance_kg * ay + p.flywheel_friction_n * vy.signum()).abs() < 0.05, "i {i}: b y'' = {}", p.inertance_kg * ay);
+                assert!(
+                    (p.inertance_kg * ay + p.flywheel_friction_n * vy.signum()).abs() < 0.05,
+                    "i {i}: b y'' = {}",
+                    p.inertance_kg * ay
+                );
             }
             let vx = (r.motor_m[i + 1] - r.motor_m[i - 1]) / (2.0 * dt);
             if vx.abs() > 1e-4 {
@@ -736,7 +742,14 @@ mod tests {
         let rig = RigConstants::default();
         let dt = 1.0 / 2048.0;
         let s = sine(0.015, 2.0, dt, 2 * 2048);
-        for (b, k, delta) in [(365.0, 1e12, 1e-4), (5.0, 1e12, 1e-4), (5.0, 3e6, 1e-4), (0.0, 3e6, 1e-4), (0.0, 1e12, 0.0), (365.0, 1e5, 0.0)] {
+        for (b, k, delta) in [
+            (365.0, 1e12, 1e-4),
+            (5.0, 1e12, 1e-4),
+            (5.0, 3e6, 1e-4),
+            (0.0, 3e6, 1e-4),
+            (0.0, 1e12, 0.0),
+            (365.0, 1e5, 0.0),
+        ] {
             let mut p = cf();
             p.inertance_kg = b;
             p.series_stiffness_n_per_m = k;
@@ -745,9 +758,13 @@ mod tests {
             // bound: the rigid force plus the impulse of meeting the flywheel after the gap,
             // b * (relative speed) / dt, with relative speed at most 2 A w
             let w = 2.0 * std::f64::consts::PI * 2.0;
-            let bound = b * 0.015 * w * w + p.damping_ns_per_m * 0.015 * w + p.friction_n() + b * 2.0 * 0.015 * w / dt + 10.0;
+            let bound =
+                b * 0.015 * w * w + p.damping_ns_per_m * 0.015 * w + p.friction_n() + b * 2.0 * 0.015 * w / dt + 10.0;
             for (i, f) in r.force_n.iter().enumerate() {
-                assert!(f.is_finite() && (f - p.load_cell_offset_n).abs() <= bound, "b {b} k {k}: F[{i}] = {f} > {bound}");
+                assert!(
+                    f.is_finite() && (f - p.load_cell_offset_n).abs() <= bound,
+                    "b {b} k {k}: F[{i}] = {f} > {bound}"
+                );
             }
         }
     }
@@ -812,7 +829,12 @@ mod tests {
             let t0 = std::time::Instant::now();
             let r = simulate_bench(&thesis(c), &rig, dt, &s);
             let el = t0.elapsed();
-            eprintln!("{c}: {} samples in {:?} ({} substeps)", r.force_n.len(), el, substeps_per_sample(&thesis(c), &rig, dt));
+            eprintln!(
+                "{c}: {} samples in {:?} ({} substeps)",
+                r.force_n.len(),
+                el,
+                substeps_per_sample(&thesis(c), &rig, dt)
+            );
             assert!(el.as_secs_f64() < 0.5);
         }
     }

@@ -135,7 +135,11 @@ impl DeviceParams {
         }
         let k = self.series_stiffness_n_per_m;
         if !(k.is_finite() && k >= 1.0) {
-            return Err(bad("series_stiffness_n_per_m", k, "expected a finite stiffness >= 1 N/m (use 1e12 for rigid)"));
+            return Err(bad(
+                "series_stiffness_n_per_m",
+                k,
+                "expected a finite stiffness >= 1 N/m (use 1e12 for rigid)",
+            ));
         }
         if !self.load_cell_offset_n.is_finite() {
             return Err(bad("load_cell_offset_n", self.load_cell_offset_n, "expected a finite number"));

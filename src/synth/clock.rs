@@ -14,7 +14,12 @@ pub fn parse_datetime(s: &str) -> Result<f64, String> {
     let (y, m, day) = (num(d[0])?, num(d[1])?, num(d[2])?);
     let (hh, mm) = (num(t[0])?, num(t[1])?);
     let ss: f64 = t[2].parse().map_err(|_| bad())?;
-    if !(1..=12).contains(&m) || !(1..=31).contains(&day) || !(0..24).contains(&hh) || !(0..60).contains(&mm) || !(0.0..60.0).contains(&ss) {
+    if !(1..=12).contains(&m)
+        || !(1..=31).contains(&day)
+        || !(0..24).contains(&hh)
+        || !(0..60).contains(&mm)
+        || !(0.0..60.0).contains(&ss)
+    {
         return Err(bad());
     }
     Ok((days_from_civil(y, m, day) * 86400 + hh * 3600 + mm * 60) as f64 + ss)

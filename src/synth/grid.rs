@@ -48,30 +48,12 @@ pub fn takes(preset: Preset) -> Vec<TakeSpec> {
     let one = |r: RunName| TakeSpec { run: r, take: 1, cycles: None };
     match preset {
         Preset::Thesis => {
-            let amps = [3.0, 5.0, 8.0, 10.0, 15.0];
-            // Tables 4.1 and 4.5
-            let cf_freqs = [0.05, 0.1, 0.2, 0.5, 1.0, 2.0, 5.0, 10.0];
-            // Tables 4.2-4.4
-            let vf_freqs = [0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 1.0, 2.0];
-            let mut v = Vec::new();
-            let table = |config: Config, wave: Wave, freqs: &[f64], amps: &[f64], v: &mut Vec<TakeSpec>| {
-                for &f in freqs {
-                    for &a in amps {
-                        v.push(one(run(config, wave, a, f)));
-                    }
-                }
-            };
-            table(Config::CF, Wave::Sin, &cf_freqs, &amps, &mut v);
+            let mut v: Vec<TakeSpec> = crate::runname::thesis_grid().into_iter().map(one).collect();
             // the first run of the day, repeated once the machine was warm (thesis Figure 4.10 a2)
             v.insert(1, TakeSpec { take: 2, ..v[0] });
-            table(Config::VF, Wave::Sin, &vf_freqs, &amps, &mut v);
-            table(Config::VF, Wave::Tri, &vf_freqs, &[10.0, 15.0], &mut v);
-            table(Config::VFMax, Wave::Sin, &vf_freqs, &amps, &mut v);
-            table(Config::VFMin, Wave::Sin, &vf_freqs, &amps, &mut v);
-            table(Config::Enco, Wave::Sin, &cf_freqs, &amps, &mut v);
             // "The frequency of the triangular excitations given to the encoder is only 0.5 Hz"
             // (4.3.2); the amplitude is not given: 10 mm as in Figure 4.15
-            table(Config::Enco, Wave::Tri, &[0.5], &[10.0], &mut v);
+            v.push(one(run(Config::Enco, Wave::Tri, 10.0, 0.5)));
             v
         }
         Preset::Small => {
@@ -98,7 +80,8 @@ mod tests {
     #[test]
     fn thesis_grid_matches_tables_4_1_to_4_5() {
         let t = takes(Preset::Thesis);
-        let count = |c: Config, w: Wave| t.iter().filter(|s| s.run.config == c && s.run.wave == w && s.take == 1).count();
+        let count =
+            |c: Config, w: Wave| t.iter().filter(|s| s.run.config == c && s.run.wave == w && s.take == 1).count();
         assert_eq!(count(Config::CF, Wave::Sin), 40); // Table 4.1: 8 x 5
         assert_eq!(count(Config::VF, Wave::Sin), 55); // 4.2(a): 11 x 5
         assert_eq!(count(Config::VF, Wave::Tri), 22); // 4.2(b): 11 x 2

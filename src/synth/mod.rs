@@ -141,7 +141,12 @@ pub fn write_campaign(
         .enumerate()
         .map(|(i, (spec, place))| {
             let t = take::generate(spec, p, seed, place);
-            let ch = write::MtsChannels { dt_s: t.dt_s, displacement_m: &t.displacement_m, force_n: &t.force_n, command_m: &t.command_m };
+            let ch = write::MtsChannels {
+                dt_s: t.dt_s,
+                displacement_m: &t.displacement_m,
+                force_n: &t.force_n,
+                command_m: &t.command_m,
+            };
             let bytes = match layout {
                 MtsLayout::Mts793 => write::mts793(&ch, place.wall_start_s),
                 MtsLayout::Testsuite => write::testsuite(&ch, place.wall_start_s, &spec.file_stem(), i),

@@ -220,7 +220,15 @@ impl DeviceOverride {
         macro_rules! set {
             ($($f:ident),*) => { $( if let Some(v) = self.$f { d.$f = v; } )* };
         }
-        set!(inertance_kg, damping_ns_per_m, motor_friction_n, flywheel_friction_n, series_stiffness_n_per_m, backlash_half_m, load_cell_offset_n);
+        set!(
+            inertance_kg,
+            damping_ns_per_m,
+            motor_friction_n,
+            flywheel_friction_n,
+            series_stiffness_n_per_m,
+            backlash_half_m,
+            load_cell_offset_n
+        );
         if let Some(j) = self.j_kg_m2 {
             d.inertance_kg = j * g2;
         }
@@ -229,7 +237,15 @@ impl DeviceOverride {
             macro_rules! setv {
                 ($($f:ident),*) => { $( if let Some(x) = o.$f { v.$f = x; } )* };
             }
-            setv!(j0_kg_m2, slider_mass_total_kg, spring_n_per_m, spring_rest_m, slider_damping_ns_per_m, gamma_min_m, gamma_max_m);
+            setv!(
+                j0_kg_m2,
+                slider_mass_total_kg,
+                spring_n_per_m,
+                spring_rest_m,
+                slider_damping_ns_per_m,
+                gamma_min_m,
+                gamma_max_m
+            );
         }
     }
 }
@@ -321,7 +337,9 @@ impl SynthParams {
                 return Err(format!("{k} = {v}: expected a number >= 0"));
             }
         }
-        for (k, [lo, hi]) in [("encoder.clock.lead_s", self.encoder.clock.lead_s), ("encoder.clock.tail_s", self.encoder.clock.tail_s)] {
+        for (k, [lo, hi]) in
+            [("encoder.clock.lead_s", self.encoder.clock.lead_s), ("encoder.clock.tail_s", self.encoder.clock.tail_s)]
+        {
             if !(lo.is_finite() && hi.is_finite() && lo <= hi) {
                 return Err(format!("{k} = [{lo}, {hi}]: expected [low, high] with low <= high"));
             }
@@ -331,7 +349,10 @@ impl SynthParams {
         }
         let c = &self.campaign;
         if c.min_cycles == 0 || c.max_cycles < c.min_cycles {
-            return Err(format!("campaign.min_cycles = {}, max_cycles = {}: expected 1 <= min <= max", c.min_cycles, c.max_cycles));
+            return Err(format!(
+                "campaign.min_cycles = {}, max_cycles = {}: expected 1 <= min <= max",
+                c.min_cycles, c.max_cycles
+            ));
         }
         crate::synth::clock::parse_datetime(&c.start).map_err(|e| format!("campaign.start = {:?}: {e}", c.start))?;
         for cfg in Config::ALL {

@@ -3,8 +3,8 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::model::bench::{simulate_bench_with, BenchOptions, BenchResponse};
-use crate::model::measurement::{encoder_counts, EncoderClock, NoiseRng};
+use crate::model::bench::{BenchOptions, BenchResponse, simulate_bench_with};
+use crate::model::measurement::{EncoderClock, NoiseRng, encoder_counts};
 use crate::model::{DeviceParams, Excitation};
 use crate::runname::{Config, Wave};
 use crate::synth::grid::TakeSpec;

@@ -304,7 +304,9 @@ mod tests {
         assert!(text.starts_with("LabVIEW Measurement\t\nWriter_Version\t2\n"));
         assert!(text.contains("Delta_X\t3.333333E-3\t\n"));
         assert!(text.contains("Date\t2014/03/14\nTime\t09:00:00.500000\n"));
-        assert!(text.ends_with("X_Value\tEncoder\tComment\n0.000000\t0.000000\n0.003333\t1.000000\n0.006667\t-2.000000\n"));
+        assert!(
+            text.ends_with("X_Value\tEncoder\tComment\n0.000000\t0.000000\n0.003333\t1.000000\n0.006667\t-2.000000\n")
+        );
         let no = String::from_utf8(lvm(&[5], 1.0 / 300.0, 0.0, XColumns::No)).unwrap();
         assert!(no.ends_with("Comment\n\t5.000000\n"));
     }
