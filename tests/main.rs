@@ -3,3 +3,4 @@
 mod common;
 mod ingest;
 mod model;
+mod synth;
