@@ -3,4 +3,6 @@
 mod common;
 mod formats;
 mod ingest;
+mod model;
 mod sim;
+mod synth;
