@@ -1,7 +1,7 @@
 //! Regenerates the simulator's version of thesis Tables 3.3-3.11 next to the thesis's numbers.
 //!
 //! `cargo run --example thesis_tables [-- ks=2000 form=physical T=5 impulse_h=0.05 impulse_d=0.05 sweep]`
-//! reads `data/thesis-ch3/{CF,VF}.toml` (k_s overridable) and `data/thesis-ch3/thesis_tables.csv`.
+//! reads `fixtures/thesis-ch3/{CF,VF}.toml` (k_s overridable) and `fixtures/thesis-ch3/thesis_tables.csv`.
 //! With `sweep` it prints the m2 = 300 kg row for several slider springs and both VMI forms instead.
 
 use benchproc::sim::params_file::read_params_file;
@@ -11,7 +11,7 @@ use std::collections::HashMap;
 use std::path::PathBuf;
 
 fn main() -> anyhow::Result<()> {
-    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("data/thesis-ch3");
+    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("fixtures/thesis-ch3");
     let args: HashMap<String, String> = std::env::args()
         .skip(1)
         .map(|a| match a.split_once('=') {

@@ -209,7 +209,7 @@ fn metrics_converge_as_the_step_shrinks() {
 }
 
 fn write_bad_unit_file(dir: &std::path::Path) -> std::path::PathBuf {
-    let text = std::fs::read_to_string(root().join("data/thesis-ch3/CF.toml")).unwrap().replace("unit = \"kg\"", "unit = \"g\"");
+    let text = std::fs::read_to_string(root().join("fixtures/thesis-ch3/CF.toml")).unwrap().replace("unit = \"kg\"", "unit = \"g\"");
     let p = dir.join("CF-grams.toml");
     std::fs::write(&p, text).unwrap();
     p
@@ -220,9 +220,9 @@ fn simulate_quarter_car_writes_tables_figures_and_json() {
     let dir = tempfile::tempdir().unwrap();
     let out = Command::new(bin())
         .args(["simulate", "quarter-car", "--json", "--m2", "250:350:50", "--input", "zero", "--input", "sine", "--params"])
-        .arg(root().join("data/thesis-ch3/CF.toml"))
+        .arg(root().join("fixtures/thesis-ch3/CF.toml"))
         .arg("--params")
-        .arg(root().join("data/thesis-ch3/VF.toml"))
+        .arg(root().join("fixtures/thesis-ch3/VF.toml"))
         .arg("--out")
         .arg(dir.path())
         .output()
@@ -258,9 +258,9 @@ fn simulate_quarter_car_writes_tables_figures_and_json() {
     let again = tempfile::tempdir().unwrap();
     let st = Command::new(bin())
         .args(["simulate", "quarter-car", "--quiet", "--m2", "250:350:50", "--input", "zero", "--input", "sine", "--params"])
-        .arg(root().join("data/thesis-ch3/CF.toml"))
+        .arg(root().join("fixtures/thesis-ch3/CF.toml"))
         .arg("--params")
-        .arg(root().join("data/thesis-ch3/VF.toml"))
+        .arg(root().join("fixtures/thesis-ch3/VF.toml"))
         .arg("--out")
         .arg(again.path())
         .status()
@@ -281,7 +281,7 @@ fn simulate_refuses_unknown_units_and_bench_says_what_it_needs() {
     assert!(err.contains("CF-grams.toml") && err.contains("device.b") && err.contains("\"g\""), "{err}");
     let out = Command::new(bin())
         .args(["simulate", "bench", "--wave", "sin", "--amplitude-mm", "8", "--frequency-hz", "2", "--params"])
-        .arg(root().join("data/thesis-ch3/CF.toml"))
+        .arg(root().join("fixtures/thesis-ch3/CF.toml"))
         .output()
         .unwrap();
     assert_eq!(out.status.code(), Some(2));
@@ -295,7 +295,7 @@ fn fitted_device_changes_the_response_and_converges_to_the_ideal_one() {
     // released from a displaced body, an undamped stiff series spring rings at sqrt(k_e/m_1) and
     // adds to a_w whatever k_e is, which is physics, not a limit failure.)
     let dir = tempfile::tempdir().unwrap();
-    let base = std::fs::read_to_string(root().join("data/thesis-ch3/CF.toml")).unwrap();
+    let base = std::fs::read_to_string(root().join("fixtures/thesis-ch3/CF.toml")).unwrap();
     let with = |c: f64, f: f64, k: f64, backlash_mm: f64| {
         format!(
             "{base}\n[device.c]\nvalue = {c}\nunit = \"N s/m\"\n\n[device.f]\nvalue = {f}\nunit = \"N\"\n\n\
