@@ -272,7 +272,7 @@ fn simulate_quarter_car_writes_tables_figures_and_json() {
 }
 
 #[test]
-fn simulate_refuses_unknown_units_and_bench_says_what_it_needs() {
+fn simulate_refuses_unknown_units_in_both_commands() {
     let dir = tempfile::tempdir().unwrap();
     let bad = write_bad_unit_file(dir.path());
     let out = Command::new(bin()).args(["simulate", "quarter-car", "--params"]).arg(&bad).output().unwrap();
@@ -281,11 +281,12 @@ fn simulate_refuses_unknown_units_and_bench_says_what_it_needs() {
     assert!(err.contains("CF-grams.toml") && err.contains("device.b") && err.contains("\"g\""), "{err}");
     let out = Command::new(bin())
         .args(["simulate", "bench", "--wave", "sin", "--amplitude-mm", "8", "--frequency-hz", "2", "--params"])
-        .arg(root().join("fixtures/thesis-ch3/CF.toml"))
+        .arg(&bad)
         .output()
         .unwrap();
     assert_eq!(out.status.code(), Some(2));
-    assert!(String::from_utf8_lossy(&out.stderr).contains("requires the bench model"));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("CF-grams.toml") && err.contains("device.b"), "{err}");
 }
 
 #[test]
