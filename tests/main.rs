@@ -1,3 +1,4 @@
 //! Integration tests of benchproc: one binary, one module per topic.
 
 mod common;
+mod report;

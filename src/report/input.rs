@@ -1,0 +1,264 @@
+//! What the report is made from, as plain in-memory data: takes with their series and model
+//! overlay, fit rows (design.md columns), catalog rows and the `b(omega)` bins of VF takes.
+
+use crate::rig::RigConstants;
+use crate::runname::{Config, RunName, Wave};
+use crate::store::{TakeRecord, TakeSeries};
+
+/// Everything `run_report` needs; the loader from the store fills it (lead's code).
+#[derive(Debug, Clone, Default)]
+pub struct ReportInput {
+    /// Heading of the report, e.g. the campaign directory name.
+    pub title: String,
+    /// Free text shown under the heading (e.g. a date passed in by `nightly`); never generated here,
+    /// so identical inputs give identical bytes.
+    pub generated_note: Option<String>,
+    /// Rig constants (for `G` in the encoder figures).
+    pub rig: RigConstants,
+    /// Ingested takes with their series.
+    pub takes: Vec<TakeInput>,
+    /// One row per fitted take, columns as in design.md (`fits.parquet`).
+    pub fits: Vec<FitRow>,
+    /// One row per input file seen by ingest (`catalog.parquet`).
+    pub catalog: Vec<CatalogRow>,
+    /// `b(omega)` bins of VF takes (`b_omega.parquet`).
+    pub b_omega: Vec<BOmegaBin>,
+}
+
+/// One take: its record, its series, and the model force for the overlay.
+#[derive(Debug, Clone)]
+pub struct TakeInput {
+    pub record: TakeRecord,
+    pub series: TakeSeries,
+    /// Force of the fitted bench model at each sample of `series.t_s`, N
+    /// (`crate::model::bench::simulate_bench(..).force_n`); `None` when there is no fit.
+    pub model_force_n: Option<Vec<f64>>,
+    /// How the encoder's DAQ clock maps onto the MTS clock, as found by the fitter; `None` lets the
+    /// report estimate a pure offset itself by cross-correlation.
+    pub encoder_alignment: Option<EncoderAlignment>,
+}
+
+/// `t_mts = offset_s + rate_ratio * t_daq`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct EncoderAlignment {
+    pub offset_s: f64,
+    pub rate_ratio: f64,
+}
+
+impl EncoderAlignment {
+    pub fn to_mts_s(&self, t_daq_s: f64) -> f64 {
+        self.offset_s + self.rate_ratio * t_daq_s
+    }
+}
+
+/// Fit status of a take (design.md, `status` column).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash)]
+pub enum FitStatus {
+    Ok,
+    Flagged,
+    Failed,
+}
+
+impl FitStatus {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            FitStatus::Ok => "ok",
+            FitStatus::Flagged => "flagged",
+            FitStatus::Failed => "failed",
+        }
+    }
+
+    pub fn parse(s: &str) -> Option<FitStatus> {
+        match s.trim().to_ascii_lowercase().as_str() {
+            "ok" => Some(FitStatus::Ok),
+            "flagged" => Some(FitStatus::Flagged),
+            "failed" => Some(FitStatus::Failed),
+            _ => None,
+        }
+    }
+}
+
+/// One row of `fits.parquet` / the `fit` CSV, in design.md's column order; empty cells are `None`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FitRow {
+    pub run_id: String,
+    pub take: u32,
+    pub config: Config,
+    pub wave: Wave,
+    pub amplitude_mm: f64,
+    pub frequency_hz: f64,
+    pub status: FitStatus,
+    pub b_kg: Option<f64>,
+    pub b_se: Option<f64>,
+    pub c_ns_per_m: Option<f64>,
+    pub c_se: Option<f64>,
+    pub f_n: Option<f64>,
+    pub f_se: Option<f64>,
+    pub k_e_n_per_m: Option<f64>,
+    pub k_e_se: Option<f64>,
+    pub f0_n: Option<f64>,
+    pub backlash_mm: Option<f64>,
+    pub backlash_se: Option<f64>,
+    pub backlash_deg: Option<f64>,
+    pub j_kg_m2: Option<f64>,
+    pub nrmse: Option<f64>,
+    pub r2: Option<f64>,
+    pub n_samples: Option<u64>,
+    pub cycles_used: Option<u32>,
+    /// The `;`-separated `flags` column, split.
+    pub flags: Vec<String>,
+}
+
+/// design.md's `fit` CSV header, in order.
+pub const FIT_COLUMNS: [&str; 25] = [
+    "run_id",
+    "take",
+    "config",
+    "wave",
+    "amplitude_mm",
+    "frequency_hz",
+    "status",
+    "b_kg",
+    "b_se",
+    "c_ns_per_m",
+    "c_se",
+    "f_n",
+    "f_se",
+    "k_e_n_per_m",
+    "k_e_se",
+    "f0_n",
+    "backlash_mm",
+    "backlash_se",
+    "backlash_deg",
+    "j_kg_m2",
+    "nrmse",
+    "r2",
+    "n_samples",
+    "cycles_used",
+    "flags",
+];
+
+impl FitRow {
+    /// A row with every parameter empty (the fitter's "failed" shape); handy for loaders and tests.
+    pub fn empty(run: &RunName, take: u32, status: FitStatus) -> FitRow {
+        FitRow {
+            run_id: run.id(),
+            take,
+            config: run.config,
+            wave: run.wave,
+            amplitude_mm: run.amplitude_mm,
+            frequency_hz: run.frequency_hz,
+            status,
+            b_kg: None,
+            b_se: None,
+            c_ns_per_m: None,
+            c_se: None,
+            f_n: None,
+            f_se: None,
+            k_e_n_per_m: None,
+            k_e_se: None,
+            f0_n: None,
+            backlash_mm: None,
+            backlash_se: None,
+            backlash_deg: None,
+            j_kg_m2: None,
+            nrmse: None,
+            r2: None,
+            n_samples: None,
+            cycles_used: None,
+            flags: Vec::new(),
+        }
+    }
+
+    /// The take id the store uses: `run_id`, plus `_take{n}` for repeats beyond the first.
+    pub fn take_id(&self) -> String {
+        take_id(&self.run_id, self.take)
+    }
+
+    pub fn run(&self) -> RunName {
+        RunName { config: self.config, wave: self.wave, amplitude_mm: self.amplitude_mm, frequency_hz: self.frequency_hz }
+    }
+
+    /// The row's cells as text, in `FIT_COLUMNS` order (empty cell for `None`).
+    pub fn cells(&self) -> Vec<String> {
+        let o = |v: Option<f64>| v.map(|x| format!("{x}")).unwrap_or_default();
+        vec![
+            self.run_id.clone(),
+            self.take.to_string(),
+            self.config.to_string(),
+            self.wave.to_string(),
+            format!("{}", self.amplitude_mm),
+            format!("{}", self.frequency_hz),
+            self.status.as_str().to_string(),
+            o(self.b_kg),
+            o(self.b_se),
+            o(self.c_ns_per_m),
+            o(self.c_se),
+            o(self.f_n),
+            o(self.f_se),
+            o(self.k_e_n_per_m),
+            o(self.k_e_se),
+            o(self.f0_n),
+            o(self.backlash_mm),
+            o(self.backlash_se),
+            o(self.backlash_deg),
+            o(self.j_kg_m2),
+            o(self.nrmse),
+            o(self.r2),
+            self.n_samples.map(|n| n.to_string()).unwrap_or_default(),
+            self.cycles_used.map(|n| n.to_string()).unwrap_or_default(),
+            self.flags.join(";"),
+        ]
+    }
+}
+
+/// The store's take id convention (`TakeRecord::take_id`).
+pub fn take_id(run_id: &str, take: u32) -> String {
+    if take <= 1 { run_id.to_string() } else { format!("{run_id}_take{take}") }
+}
+
+/// What ingest made of one input file.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash)]
+pub enum FileStatus {
+    /// Parsed and stored.
+    Ok,
+    /// Parsed and stored, with warnings (e.g. a normalised run name).
+    Warning,
+    /// Not usable; nothing stored.
+    Rejected,
+}
+
+impl FileStatus {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            FileStatus::Ok => "ok",
+            FileStatus::Warning => "warning",
+            FileStatus::Rejected => "rejected",
+        }
+    }
+}
+
+/// One row of the catalog as the report needs it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CatalogRow {
+    /// Input file path as recorded (relative to the campaign directory).
+    pub file: String,
+    /// The run and take, when the file name could be parsed.
+    pub run: Option<RunName>,
+    pub take: u32,
+    pub status: FileStatus,
+    /// Why it was rejected or warned about (file, line and what was expected); empty when ok.
+    pub message: String,
+}
+
+/// One speed bin of the VF inertance `b(omega)` of a take.
+#[derive(Debug, Clone, PartialEq)]
+pub struct BOmegaBin {
+    pub run_id: String,
+    pub take: u32,
+    /// Bin centre: flywheel speed `omega = G |y'|`, rad/s.
+    pub omega_rad_per_s: f64,
+    pub b_kg: f64,
+    /// Standard error of `b_kg` in the bin, when the fitter gave one.
+    pub b_se: Option<f64>,
+}

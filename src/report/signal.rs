@@ -1,0 +1,352 @@
+//! Signal helpers the figures need: min/max decimation, velocity, cycle detection, excitation
+//! phase, dissipated energy per cycle, and a fallback encoder-clock alignment.
+
+use super::input::EncoderAlignment;
+
+/// Keep, for each of `buckets` consecutive index ranges, the samples with the smallest and the
+/// largest `y`, in index order (min/max per pixel column), so spikes survive decimation.
+/// Non-finite samples are dropped. Series short enough are returned whole.
+pub fn decimate_minmax(x: &[f64], y: &[f64], buckets: usize) -> Vec<(f64, f64)> {
+    let n = x.len().min(y.len());
+    let finite = |i: usize| x[i].is_finite() && y[i].is_finite();
+    if buckets == 0 || n <= 2 * buckets {
+        return (0..n).filter(|&i| finite(i)).map(|i| (x[i], y[i])).collect();
+    }
+    let mut out = Vec::with_capacity(2 * buckets);
+    for b in 0..buckets {
+        let lo = b * n / buckets;
+        let hi = (b + 1) * n / buckets;
+        let mut imin = None::<usize>;
+        let mut imax = None::<usize>;
+        for i in lo..hi {
+            if !finite(i) {
+                continue;
+            }
+            if imin.is_none_or(|j| y[i] < y[j]) {
+                imin = Some(i);
+            }
+            if imax.is_none_or(|j| y[i] > y[j]) {
+                imax = Some(i);
+            }
+        }
+        match (imin, imax) {
+            (Some(a), Some(b)) if a == b => out.push((x[a], y[a])),
+            (Some(a), Some(b)) => {
+                let (first, second) = if a < b { (a, b) } else { (b, a) };
+                out.push((x[first], y[first]));
+                out.push((x[second], y[second]));
+            }
+            _ => {}
+        }
+    }
+    out
+}
+
+/// Decimate a parametric curve (a loop) given by index: per index bucket keep the samples with
+/// extreme `y` (as `decimate_minmax`), so force spikes at reversals survive.
+pub fn decimate_loop(x: &[f64], y: &[f64], buckets: usize) -> Vec<(f64, f64)> {
+    decimate_minmax(x, y, buckets)
+}
+
+/// Sampling rate of a uniformly sampled time vector, Hz (`None` when it cannot be told).
+pub fn sample_rate_hz(t_s: &[f64]) -> Option<f64> {
+    let n = t_s.len();
+    if n < 2 {
+        return None;
+    }
+    let span = t_s[n - 1] - t_s[0];
+    (span > 0.0).then(|| (n - 1) as f64 / span)
+}
+
+/// Central-difference velocity over +-`half_span` samples (one-sided at the ends), units of `s`/s.
+pub fn velocity(t_s: &[f64], s: &[f64], half_span: usize) -> Vec<f64> {
+    let n = t_s.len().min(s.len());
+    let h = half_span.max(1);
+    (0..n)
+        .map(|i| {
+            let a = i.saturating_sub(h);
+            let b = (i + h).min(n - 1);
+            let dt = t_s[b] - t_s[a];
+            if dt > 0.0 { (s[b] - s[a]) / dt } else { 0.0 }
+        })
+        .collect()
+}
+
+/// Half-span for `velocity` that is 1/100 of an excitation period: smooth enough for the noise,
+/// short enough that a sine's derivative is attenuated by less than 0.1 %.
+pub fn velocity_half_span(t_s: &[f64], frequency_hz: f64) -> usize {
+    match sample_rate_hz(t_s) {
+        Some(fs) if frequency_hz > 0.0 => ((fs / (frequency_hz * 100.0)).round() as usize).max(1),
+        _ => 1,
+    }
+}
+
+/// Indices where the excitation crosses its mid-range upwards, with hysteresis (it must first go
+/// below mid - 30 % of the half range), so noise near zero does not make extra cycles.
+pub fn cycle_starts(s: &[f64]) -> Vec<usize> {
+    let (lo, hi) = s.iter().filter(|v| v.is_finite()).fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &v| (a.min(v), b.max(v)));
+    if !(hi > lo) {
+        return Vec::new();
+    }
+    let mid = 0.5 * (lo + hi);
+    let arm_below = mid - 0.3 * 0.5 * (hi - lo);
+    let mut armed = false;
+    let mut starts = Vec::new();
+    for (i, &v) in s.iter().enumerate() {
+        if !v.is_finite() {
+            continue;
+        }
+        if v < arm_below {
+            armed = true;
+        } else if armed && v >= mid {
+            starts.push(i);
+            armed = false;
+        }
+    }
+    starts
+}
+
+/// Energy dissipated in each complete cycle, `E = closed integral F dS` (trapezoidal), J.
+/// Returns `(cycle number starting at 1, energy)`; cycles run between consecutive `cycle_starts`.
+pub fn energy_per_cycle(s_m: &[f64], force_n: &[f64]) -> Vec<(usize, f64)> {
+    let starts = cycle_starts(s_m);
+    starts
+        .windows(2)
+        .enumerate()
+        .map(|(k, w)| {
+            let e: f64 = (w[0]..w[1])
+                .map(|i| 0.5 * (force_n[i] + force_n[i + 1]) * (s_m[i + 1] - s_m[i]))
+                .filter(|v| v.is_finite())
+                .sum();
+            (k + 1, e)
+        })
+        .collect()
+}
+
+/// Phase of the excitation: least-squares fit `S = R sin(omega t + phi) + m` at the nominal
+/// frequency; returns `phi` (rad) so that the excitation phase at time `t` is `omega t + phi`.
+pub fn excitation_phase_rad(t_s: &[f64], s: &[f64], frequency_hz: f64) -> Option<f64> {
+    let omega = 2.0 * std::f64::consts::PI * frequency_hz;
+    // Normal equations of the basis (sin, cos, 1).
+    let mut ata = nalgebra::Matrix3::<f64>::zeros();
+    let mut atb = nalgebra::Vector3::<f64>::zeros();
+    for (&t, &v) in t_s.iter().zip(s) {
+        if !(t.is_finite() && v.is_finite()) {
+            continue;
+        }
+        let row = nalgebra::Vector3::new((omega * t).sin(), (omega * t).cos(), 1.0);
+        ata += row * row.transpose();
+        atb += row * v;
+    }
+    let sol = ata.try_inverse()? * atb;
+    // a sin + b cos = R sin(wt + phi) with R cos(phi) = a, R sin(phi) = b.
+    let (a, b) = (sol[0], sol[1]);
+    (a.hypot(b) > 0.0).then(|| b.atan2(a))
+}
+
+/// Estimate a pure clock offset between the encoder log and the MTS file by maximising the
+/// correlation of `theta(t_daq)` with `G S(t_daq + offset)`, coarse then fine.
+/// Used only when the fitter did not hand its own alignment over.
+pub fn align_encoder_offset(
+    mts_t_s: &[f64],
+    gs_rad: &[f64],
+    enc_t_s: &[f64],
+    theta_rad: &[f64],
+) -> Option<EncoderAlignment> {
+    let (m0, m1) = (*mts_t_s.first()?, *mts_t_s.last()?);
+    let (e0, e1) = (*enc_t_s.first()?, *enc_t_s.last()?);
+    if !(m1 > m0 && e1 > e0) {
+        return None;
+    }
+    let enc_dur = e1 - e0;
+    let mts_dur = m1 - m0;
+    // Score: correlation over the overlap; require half the shorter record to overlap.
+    let min_overlap = 0.5 * enc_dur.min(mts_dur);
+    let score = |offset: f64, stride: usize| -> Option<f64> {
+        let (mut n, mut sx, mut sy, mut sxx, mut syy, mut sxy) = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0);
+        let (mut first, mut last) = (f64::NAN, f64::NAN);
+        for (&te, &th) in enc_t_s.iter().zip(theta_rad).step_by(stride) {
+            let tm = te + offset;
+            if tm < m0 || tm > m1 || !th.is_finite() {
+                continue;
+            }
+            let g = interp(mts_t_s, gs_rad, tm)?;
+            if first.is_nan() {
+                first = tm;
+            }
+            last = tm;
+            n += 1.0;
+            sx += th;
+            sy += g;
+            sxx += th * th;
+            syy += g * g;
+            sxy += th * g;
+        }
+        if n < 10.0 || !(last - first >= min_overlap) {
+            return None;
+        }
+        let cov = sxy / n - sx / n * sy / n;
+        let vx = sxx / n - (sx / n).powi(2);
+        let vy = syy / n - (sy / n).powi(2);
+        // A periodic excitation correlates equally well one period off; among equal
+        // correlations prefer the longer overlap.
+        let overlap_bonus = 1e-4 * (last - first) / enc_dur.min(mts_dur);
+        (vx > 0.0 && vy > 0.0).then(|| cov / (vx * vy).sqrt() + overlap_bonus)
+    };
+    let lo = m0 - e1;
+    let hi = m1 - e0;
+    let search = |from: f64, to: f64, step: f64, stride: usize| -> Option<(f64, f64)> {
+        let steps = ((to - from) / step).ceil() as usize;
+        let mut best: Option<(f64, f64)> = None;
+        for k in 0..=steps {
+            let off = from + k as f64 * step;
+            if let Some(r) = score(off, stride)
+                && best.is_none_or(|(_, b)| r > b)
+            {
+                best = Some((off, r));
+            }
+        }
+        best
+    };
+    let coarse_step = ((hi - lo) / 400.0).max(1e-3);
+    let stride = (enc_t_s.len() / 2000).max(1);
+    let (c, _) = search(lo, hi, coarse_step, stride)?;
+    let fine_step = (enc_dur / (enc_t_s.len().max(2) - 1) as f64).max(1e-4);
+    let (f, _) = search(c - 2.0 * coarse_step, c + 2.0 * coarse_step, fine_step, 1)?;
+    Some(EncoderAlignment { offset_s: f, rate_ratio: 1.0 })
+}
+
+/// Linear interpolation of `y(x)` at `at` for increasing `x`; `None` outside the range.
+pub fn interp(x: &[f64], y: &[f64], at: f64) -> Option<f64> {
+    let n = x.len().min(y.len());
+    if n == 0 || at < x[0] || at > x[n - 1] {
+        return None;
+    }
+    let i = x[..n].partition_point(|&v| v <= at);
+    if i == 0 {
+        return Some(y[0]);
+    }
+    if i >= n {
+        return Some(y[n - 1]);
+    }
+    let (x0, x1) = (x[i - 1], x[i]);
+    let w = if x1 > x0 { (at - x0) / (x1 - x0) } else { 0.0 };
+    Some(y[i - 1] + w * (y[i] - y[i - 1]))
+}
+
+/// Centred moving average over `2 h + 1` samples (shorter at the ends).
+pub fn moving_average(y: &[f64], h: usize) -> Vec<f64> {
+    let n = y.len();
+    let mut prefix = Vec::with_capacity(n + 1);
+    prefix.push(0.0);
+    for &v in y {
+        prefix.push(prefix.last().unwrap() + if v.is_finite() { v } else { 0.0 });
+    }
+    (0..n)
+        .map(|i| {
+            let a = i.saturating_sub(h);
+            let b = (i + h + 1).min(n);
+            (prefix[b] - prefix[a]) / (b - a) as f64
+        })
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::f64::consts::PI;
+
+    fn sine(fs: f64, f: f64, amp: f64, phi: f64, secs: f64) -> (Vec<f64>, Vec<f64>) {
+        let n = (fs * secs) as usize;
+        let t: Vec<f64> = (0..n).map(|i| i as f64 / fs).collect();
+        let s = t.iter().map(|&t| amp * (2.0 * PI * f * t + phi).sin()).collect();
+        (t, s)
+    }
+
+    #[test]
+    fn decimation_keeps_spike_and_bounds_size() {
+        let x: Vec<f64> = (0..100_000).map(|i| i as f64).collect();
+        let mut y = vec![0.0; 100_000];
+        y[54_321] = 7.0;
+        y[12_345] = -3.0;
+        let d = decimate_minmax(&x, &y, 500);
+        assert!(d.len() <= 1000);
+        assert!(d.contains(&(54_321.0, 7.0)));
+        assert!(d.contains(&(12_345.0, -3.0)));
+        // In index order.
+        assert!(d.windows(2).all(|w| w[0].0 < w[1].0));
+    }
+
+    #[test]
+    fn energy_of_viscous_damper_is_pi_c_omega_a_squared() {
+        // F = c S' + b S'': the inertial part does no work over a cycle, the viscous part
+        // dissipates pi c omega A^2 (closed form).
+        let (fs, f, a, c, b) = (2048.0, 0.5, 0.008, 1500.0, 400.0);
+        let w = 2.0 * PI * f;
+        let (t, s) = sine(fs, f, a, 0.3, 10.0);
+        let force: Vec<f64> =
+            t.iter().map(|&t| c * a * w * (w * t + 0.3).cos() - b * a * w * w * (w * t + 0.3).sin()).collect();
+        let e = energy_per_cycle(&s, &force);
+        assert_eq!(e.len(), 4, "10 s at 0.5 Hz hold 4 complete cycles between 5 crossings");
+        let expected = PI * c * w * a * a;
+        for (_, ek) in e {
+            assert!((ek - expected).abs() / expected < 1e-3, "{ek} vs {expected}");
+        }
+    }
+
+    #[test]
+    fn phase_is_recovered() {
+        let (t, s) = sine(2048.0, 2.0, 0.003, -1.1, 3.0);
+        let s: Vec<f64> = s.iter().map(|v| v + 0.001).collect();
+        let phi = excitation_phase_rad(&t, &s, 2.0).unwrap();
+        assert!((phi - (-1.1)).abs() < 1e-9, "{phi}");
+    }
+
+    #[test]
+    fn cycles_ignore_noise_at_crossings() {
+        let (_, mut s) = sine(1000.0, 1.0, 1.0, 0.0, 5.5);
+        // Chatter of +-0.01 around every sample.
+        for (i, v) in s.iter_mut().enumerate() {
+            *v += if i % 2 == 0 { 0.01 } else { -0.01 };
+        }
+        // Crossings at t = 1, 2, 3, 4, 5 s (the start at t = 0 is not armed yet).
+        let starts = cycle_starts(&s);
+        assert_eq!(starts.len(), 5, "{starts:?}");
+        for (k, &i) in starts.iter().enumerate() {
+            assert!((i as i64 - 1000 * (k as i64 + 1)).abs() <= 3, "{starts:?}");
+        }
+    }
+
+    #[test]
+    fn velocity_of_sine() {
+        let (t, s) = sine(2048.0, 1.0, 0.01, 0.0, 2.0);
+        let h = velocity_half_span(&t, 1.0);
+        let v = velocity(&t, &s, h);
+        let w = 2.0 * PI;
+        for i in (100..3900).step_by(97) {
+            let exact = 0.01 * w * (w * t[i]).cos();
+            assert!((v[i] - exact).abs() < 1e-3 * 0.01 * w, "{i}");
+        }
+    }
+
+    #[test]
+    fn encoder_offset_found() {
+        // MTS from 0 to 20 s; encoder log started 3.25 s later on its own clock.
+        let g = 721.5;
+        let (t, s) = sine(2048.0, 0.2, 0.01, 0.0, 20.0);
+        let gs: Vec<f64> = s.iter().map(|v| g * v).collect();
+        let te: Vec<f64> = (0..4000).map(|i| i as f64 / 300.0).collect();
+        let th: Vec<f64> = te.iter().map(|&x| g * 0.01 * (2.0 * PI * 0.2 * (x + 3.25)).sin() + 5.0).collect();
+        let al = align_encoder_offset(&t, &gs, &te, &th).unwrap();
+        assert!((al.offset_s - 3.25).abs() < 2.0 / 300.0, "{al:?}");
+    }
+
+    #[test]
+    fn interpolation() {
+        let x = [0.0, 1.0, 3.0];
+        let y = [0.0, 10.0, 30.0];
+        assert_eq!(interp(&x, &y, 2.0), Some(20.0));
+        assert_eq!(interp(&x, &y, 3.0), Some(30.0));
+        assert_eq!(interp(&x, &y, 3.5), None);
+    }
+}

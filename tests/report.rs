@@ -1,0 +1,439 @@
+//! The report end to end on a small synthetic campaign with known truth: well-formed SVGs with
+//! the expected series and labels, resolving links, byte-identical reruns, a real browser (gated).
+
+use std::collections::BTreeSet;
+use std::f64::consts::PI;
+use std::path::{Path, PathBuf};
+
+use benchproc::report::input::take_id;
+use benchproc::report::xml::{self, XmlSummary};
+use benchproc::report::{BOmegaBin, CatalogRow, FileStatus, FitRow, FitStatus, ReportError, ReportInput, TakeInput, run_report};
+use benchproc::rig::RigConstants;
+use benchproc::runname::{RunName, parse_stem};
+use benchproc::store::{EncoderSeries, TakeRecord, TakeSeries};
+
+/// Deterministic noise in [-1, 1] (an LCG; no rand dependency needed).
+struct Noise(u64);
+impl Noise {
+    fn next(&mut self) -> f64 {
+        self.0 = self.0.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+        ((self.0 >> 11) as f64 / (1u64 << 53) as f64) * 2.0 - 1.0
+    }
+}
+
+const FS: f64 = 2048.0;
+/// Truth of the synthetic device.
+const B_KG: f64 = 365.0;
+const C_NS_PER_M: f64 = 2500.0;
+const F_N: f64 = 60.0;
+const BACKLASH_HALF_M: f64 = 0.0002;
+
+fn inertance(config: &str, omega: f64) -> f64 {
+    match config {
+        "VFMax" => 531.0,
+        "VFMin" => 469.0,
+        // Sliders move out with speed (thesis eq. 4.18): between the two locked values.
+        "VF" => 469.0 + 62.0 * omega * omega / (omega * omega + 400.0 * 400.0),
+        "Enco" => 5.0,
+        _ => B_KG,
+    }
+}
+
+/// One synthetic take: S = A sin(w t) (or a triangle), F = b S'' + c S' + f sgn(S') + noise;
+/// the model overlay is the same without noise.
+fn take(name: &str, cycles: f64, encoder: bool) -> TakeInput {
+    let parsed = parse_stem(name).unwrap();
+    let run = parsed.run;
+    let (a, f) = (run.amplitude_mm / 1000.0, run.frequency_hz);
+    let w = 2.0 * PI * f;
+    let n = (cycles / f * FS) as usize;
+    let mut noise = Noise(name.len() as u64 * 7919 + 13);
+    let g = RigConstants::default().transmission_rad_per_m();
+    let (mut t, mut s, mut force, mut model) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    for i in 0..n {
+        let ti = i as f64 / FS;
+        let (x, v, acc) = match run.wave {
+            benchproc::runname::Wave::Sin => (a * (w * ti).sin(), a * w * (w * ti).cos(), -a * w * w * (w * ti).sin()),
+            benchproc::runname::Wave::Tri => {
+                let ph = (f * ti).fract();
+                let x = if ph < 0.25 { 4.0 * ph } else if ph < 0.75 { 2.0 - 4.0 * ph } else { 4.0 * ph - 4.0 };
+                let v = if (0.25..0.75).contains(&ph) { -4.0 * a * f } else { 4.0 * a * f };
+                (a * x, v, 0.0)
+            }
+        };
+        let b = inertance(&format!("{}", run.config), (g * v).abs());
+        let m = b * acc + C_NS_PER_M * v + F_N * v.signum();
+        t.push(ti);
+        s.push(x + 2e-6 * noise.next());
+        model.push(m);
+        force.push(m + 8.0 * noise.next());
+    }
+    let enc = encoder.then(|| {
+        // Flywheel follows S through a play of +-delta (backlash); logged at 300 Hz on a clock
+        // started 2.5 s after the MTS, with its own zero of 40 deg.
+        let mut y = 0.0f64;
+        let (mut te, mut th) = (Vec::new(), Vec::new());
+        let offset = 2.5;
+        let mut k = 0;
+        loop {
+            let tm = offset + k as f64 / 300.0;
+            if tm > t[n - 1] {
+                break;
+            }
+            let x = a * (w * tm).sin();
+            y = y.clamp(x - BACKLASH_HALF_M, x + BACKLASH_HALF_M);
+            te.push(k as f64 / 300.0);
+            th.push(g * y + 40f64.to_radians());
+            k += 1;
+        }
+        EncoderSeries { t_s: te, theta_rad: th }
+    });
+    let take_no = parsed.take;
+    TakeInput {
+        record: TakeRecord {
+            run,
+            take: take_no,
+            take_id: take_id(&run.id(), take_no),
+            series_path: format!("takes/{}.parquet", run.id()),
+            encoder_path: None,
+            source_hashes: vec![],
+        },
+        series: TakeSeries { t_s: t, displacement_m: s, force_n: force, command_m: None, encoder: enc },
+        model_force_n: Some(model),
+        encoder_alignment: None,
+    }
+}
+
+fn fit(run: &RunName, take: u32, status: FitStatus, flags: &[&str]) -> FitRow {
+    let mut r = FitRow::empty(run, take, status);
+    r.flags = flags.iter().map(|s| s.to_string()).collect();
+    if status == FitStatus::Failed {
+        return r;
+    }
+    let g = RigConstants::default().transmission_rad_per_m();
+    let b = match run.config {
+        benchproc::runname::Config::VF => 500.0,
+        c => inertance(c.as_str(), 0.0),
+    };
+    r.b_kg = Some(b + run.frequency_hz);
+    r.b_se = Some(2.0 + run.amplitude_mm * 0.1);
+    r.c_ns_per_m = Some(C_NS_PER_M);
+    r.c_se = Some(40.0);
+    r.f_n = Some(F_N);
+    r.f_se = Some(1.5);
+    r.k_e_n_per_m = Some(2.0e7);
+    r.k_e_se = Some(1.0e6);
+    r.f0_n = Some(0.5);
+    r.backlash_mm = Some(2.0 * BACKLASH_HALF_M * 1000.0);
+    r.backlash_se = Some(0.01);
+    r.backlash_deg = Some((2.0 * BACKLASH_HALF_M * g).to_degrees());
+    r.j_kg_m2 = Some(b / (g * g));
+    r.nrmse = Some(0.021);
+    r.r2 = Some(0.9991);
+    r.n_samples = Some(4096);
+    r.cycles_used = Some(3);
+    r
+}
+
+/// A small campaign: each configuration, a VMI comparison, an encoder take, a failed fit, a
+/// flagged fit and a rejected file.
+pub fn campaign() -> ReportInput {
+    let names: [(&str, f64, bool); 10] = [
+        ("CF-sin3-0.2", 3.0, false),
+        ("CF-sin8-2", 5.0, false),
+        ("CF-sin15-5", 5.0, false),
+        ("VF-sin8-2", 5.0, false),
+        ("VFMax-sin8-2", 5.0, false),
+        ("VFMin-sin8-2", 5.0, false),
+        ("VF-tri10-0.5", 4.0, false),
+        ("VF-sin10-0.5", 4.0, false),
+        ("VFMin-sin10-0.5", 4.0, false),
+        ("Enco-sin10-0.2", 4.0, true),
+    ];
+    let takes: Vec<TakeInput> = names.iter().map(|(n, c, e)| take(n, *c, *e)).collect();
+    let mut fits: Vec<FitRow> = takes
+        .iter()
+        .map(|t| {
+            let id = t.record.run.id();
+            match id.as_str() {
+                "CF-sin15-5" => fit(&t.record.run, 1, FitStatus::Flagged, &["tracking_error", "warmup_excluded"]),
+                "CF-sin3-0.2" => fit(&t.record.run, 1, FitStatus::Flagged, &["b_unidentifiable"]),
+                _ => fit(&t.record.run, 1, FitStatus::Ok, &[]),
+            }
+        })
+        .collect();
+    let failed = parse_stem("VFMax-sin10-0.5").unwrap().run;
+    fits.push(fit(&failed, 1, FitStatus::Failed, &["no_convergence"]));
+    let catalog = vec![
+        CatalogRow { file: "data/CF-sin3-0.2.txt".into(), run: Some(parse_stem("CF-sin3-0.2").unwrap().run), take: 1, status: FileStatus::Ok, message: String::new() },
+        CatalogRow {
+            file: "data/CF-sin5-1.txt".into(),
+            run: Some(parse_stem("CF-sin5-1").unwrap().run),
+            take: 1,
+            status: FileStatus::Rejected,
+            message: "data/CF-sin5-1.txt, line 812: expected 4 numeric columns, found 2 (file truncated?)".into(),
+        },
+        CatalogRow { file: "data/notes <old>.txt".into(), run: None, take: 1, status: FileStatus::Rejected, message: "`notes <old>` is not a run name".into() },
+    ];
+    let g = RigConstants::default().transmission_rad_per_m();
+    let mut b_omega = Vec::new();
+    for id in ["VF-sin8-2", "VF-sin10-0.5", "VF-tri10-0.5"] {
+        for k in 1..=8 {
+            let omega = 80.0 * k as f64;
+            b_omega.push(BOmegaBin { run_id: id.into(), take: 1, omega_rad_per_s: omega, b_kg: inertance("VF", omega), b_se: Some(3.0) });
+        }
+    }
+    let _ = g;
+    ReportInput {
+        title: "synthetic campaign".into(),
+        generated_note: Some("test fixture, no timestamp".into()),
+        rig: RigConstants::default(),
+        takes,
+        fits,
+        catalog,
+        b_omega,
+    }
+}
+
+fn out_dir(tag: &str) -> (tempfile::TempDir, PathBuf) {
+    let d = tempfile::tempdir().unwrap();
+    let p = match std::env::var_os("BENCHPROC_REPORT_KEEP") {
+        Some(keep) => PathBuf::from(keep).join(tag),
+        None => d.path().join(tag),
+    };
+    (d, p)
+}
+
+fn svg(dir: &Path, rel: &str) -> XmlSummary {
+    let text = std::fs::read_to_string(dir.join(rel)).unwrap_or_else(|e| panic!("{rel}: {e}"));
+    xml::check(&text).unwrap_or_else(|e| panic!("{rel} is not well-formed: {e}"))
+}
+
+fn stroke_colours(s: &XmlSummary) -> BTreeSet<String> {
+    s.attributes.iter().filter(|(e, a, _)| e == "polyline" && a == "stroke").map(|(_, _, v)| v.to_ascii_uppercase()).collect()
+}
+
+#[test]
+fn every_svg_is_well_formed_with_its_series_and_labels() {
+    let input = campaign();
+    let (_keep, dir) = out_dir("svg");
+    let sum = run_report(&input, &dir).unwrap();
+    let svgs: Vec<&String> = sum.files.iter().filter(|f| f.ends_with(".svg")).collect();
+    assert_eq!(svgs.len(), sum.figures);
+    for f in &svgs {
+        let s = svg(&dir, f);
+        assert_eq!(s.root, "svg", "{f}");
+        let bytes = std::fs::metadata(dir.join(f)).unwrap().len();
+        assert!(bytes < 350_000, "{f} is {bytes} bytes: decimation should keep it small");
+    }
+    // Per take: excitation and force (Figs 4.10/4.11) for every take; 4 figures for a fitted take.
+    for t in &input.takes {
+        let s = svg(&dir, &format!("takes/{}-time.svg", t.record.take_id));
+        for label in ["time t (s)", "displacement S (mm)", "force F (N)", "measured S", "measured F"] {
+            assert!(s.has_text(label), "{}: no `{label}`", t.record.take_id);
+        }
+        assert_eq!(s.count("polyline") >= 2, true);
+    }
+    let s = svg(&dir, "takes/CF-sin3-0.2-time.svg");
+    assert!(s.has_text("(a) excitation: x(t) = 0.003 sin(0.4 pi t)"), "{:?}", s.texts);
+    let s = svg(&dir, "takes/CF-sin8-2-model.svg");
+    for label in ["measured F", "model F (fit)", "residual (N)", "measured - model"] {
+        assert!(s.has_text(label), "model figure: no `{label}`");
+    }
+    // The residual is the synthetic noise, uniform in +-8 N: RMS 8/sqrt(3) = 4.6 N.
+    let title = s.texts.iter().find(|t| t.starts_with("(b) residual")).unwrap();
+    assert!(title.contains("RMS 4.6"), "{title}");
+    let s = svg(&dir, "takes/CF-sin8-2-loops.svg");
+    for label in ["displacement S (mm)", "velocity dS/dt (mm/s)", "force F (N)", "model (fit)", "(a) force-displacement loop, cycles 2-3"] {
+        assert!(s.has_text(label), "loops: no `{label}` in {:?}", s.texts);
+    }
+    let s = svg(&dir, "takes/CF-sin8-2-energy.svg");
+    assert!(s.has_text("energy per cycle E (J)") && s.has_text("cycle number"));
+    // 5 cycles of 2 Hz sampled from t = 0: 3 complete cycles between the 4 armed upward crossings.
+    assert_eq!(s.count("circle"), 3 + 1, "3 measured cycles + the legend marker");
+
+    // Encoder take: Figs 4.15 and 4.16.
+    let s = svg(&dir, "takes/Enco-sin10-0.2-encoder.svg");
+    for label in ["MTS time t (s)", "encoder (DAQ) time (s)", "angle theta (deg)", "encoder theta"] {
+        assert!(s.has_text(label), "encoder: no `{label}`");
+    }
+    let s = svg(&dir, "takes/Enco-sin10-0.2-backlash.svg");
+    let g = RigConstants::default().transmission_rad_per_m();
+    let band = format!("dead band 2 delta G = {} deg (fit)", benchproc::report::figures::sig((2.0 * BACKLASH_HALF_M * g).to_degrees(), 3));
+    assert!(s.has_text(&band), "no `{band}` in {:?}", s.texts);
+    for label in ["theoretical G S", "measured theta", "theoretical angle G S (deg)", "measured angle theta (deg)", "theta - G (S - F/k_e)"] {
+        assert!(s.has_text(label), "backlash: no `{label}`");
+    }
+    assert!(s.has_text_containing("clock offset estimated by the report"));
+
+    // VMI comparison at 8 mm, 2 Hz: the three configurations, drawn in their own colours.
+    let s = svg(&dir, "compare/vmi-sin8-2.svg");
+    for label in ["VF (VMI flywheel)", "VFMax (VMI, max. MI)", "VFMin (VMI, min. MI)", "I: peak", "II: zero crossing", "III: valley"] {
+        assert!(s.has_text(label), "compare: no `{label}` in {:?}", s.texts);
+    }
+    let colours = stroke_colours(&s);
+    for c in ["#0072B2", "#D55E00", "#000000"] {
+        assert!(colours.contains(c), "compare: no {c} curve in {colours:?}");
+    }
+    let s = svg(&dir, "compare/vmi-sin8-2-closeup.svg");
+    for label in ["(I) peak", "(II) zero crossing", "(III) valley", "VF", "VFMax", "VFMin"] {
+        assert!(s.has_text(label), "close-up: no `{label}`");
+    }
+    // Only VF and VFMin at 10 mm 0.5 Hz (the VFMax fit failed, and it has no take): two curves.
+    let s = svg(&dir, "compare/vmi-sin10-0.5.svg");
+    assert!(!s.has_text("VFMax (VMI, max. MI)"));
+    // Triangle VF has no partner: no comparison.
+    assert!(!dir.join("compare/vmi-tri10-0.5.svg").exists());
+
+    // Campaign.
+    let s = svg(&dir, "campaign/param-b_kg.svg");
+    for label in ["inertance b (kg)", "excitation frequency f (Hz)", "excitation amplitude A (mm)", "CF (CMI flywheel)", "hollow: flagged fit"] {
+        assert!(s.has_text(label), "param b: no `{label}` in {:?}", s.texts);
+    }
+    let s = svg(&dir, "campaign/param-k_e_n_per_m.svg");
+    assert!(s.has_text("series stiffness k_e (MN/m)"));
+    let s = svg(&dir, "campaign/b-omega.svg");
+    for label in ["flywheel speed omega (rad/s)", "inertance b (kg)", "VF sin 8 mm", "VF tri 10 mm"] {
+        assert!(s.has_text(label), "b(omega): no `{label}` in {:?}", s.texts);
+    }
+    // Bands: mean +- 1.96 sd of the ok fits (VFMin: 471 and 469.5 kg) and 1.96 se of a single one.
+    assert!(s.has_text("VFMin: b = 470.2 +- 2.1 kg (mean +- 1.96 sd, 2 takes)"), "{:?}", s.texts);
+    assert!(s.has_text("VFMax: b = 533 +- 5.5 kg (+- 1.96 se, 1 take)"), "{:?}", s.texts);
+    let s = svg(&dir, "campaign/run-matrix.svg");
+    for label in ["Table 4.1: CF sin", "Table 4.2(a): VF sin", "Table 4.2(b): VF tri", "Table 4.3: VFMax sin", "Table 4.4: VFMin sin", "Table 4.5: Enco sin"] {
+        assert!(s.has_text(label), "matrix: no `{label}` in {:?}", s.texts);
+    }
+    // Flags keyed by letter in sorted order; cells carry them.
+    for label in ["a = b_unidentifiable", "b = no_convergence", "c = tracking_error", "d = warmup_excluded", "flag c,d", "flag a", "FAIL b", "REJ"] {
+        assert!(s.has_text(label), "matrix: no `{label}` in {:?}", s.texts);
+    }
+}
+
+/// Every `href` and `src` of a page, resolved against the page's directory, exists; every `#id` is defined.
+fn check_links(dir: &Path, page: &str) -> usize {
+    let text = std::fs::read_to_string(dir.join(page)).unwrap();
+    let s = xml::check(&text).unwrap_or_else(|e| panic!("{page} is not well-formed: {e}"));
+    let base = dir.join(page).parent().unwrap().to_path_buf();
+    let ids: BTreeSet<&str> = s.attributes.iter().filter(|(_, a, _)| a == "id").map(|(_, _, v)| v.as_str()).collect();
+    let mut n = 0;
+    for (el, attr, v) in &s.attributes {
+        if !(attr == "href" || attr == "src") {
+            continue;
+        }
+        assert!(!v.contains("://"), "{page}: <{el} {attr}=\"{v}\"> points off the disk");
+        if let Some(id) = v.strip_prefix('#') {
+            assert!(ids.contains(id), "{page}: no id `{id}`");
+        } else {
+            assert!(base.join(v).is_file(), "{page}: <{el} {attr}=\"{v}\"> does not resolve");
+        }
+        n += 1;
+    }
+    n
+}
+
+#[test]
+fn every_link_and_image_in_the_report_resolves() {
+    let input = campaign();
+    let (_keep, dir) = out_dir("links");
+    let sum = run_report(&input, &dir).unwrap();
+    let n = check_links(&dir, "index.html");
+    assert!(n > 20, "{n} links");
+    let pages: Vec<&String> = sum.files.iter().filter(|f| f.ends_with(".html")).collect();
+    assert_eq!(pages.len(), 1 + 1 + input.takes.len(), "{pages:?}");
+    for p in pages {
+        check_links(&dir, p);
+    }
+    let index = std::fs::read_to_string(dir.join("index.html")).unwrap();
+    let s = xml::check(&index).unwrap();
+    // Each figure of the index and each take page is an <img>; the take pages are linked.
+    let imgs = s.attr_values("img", "src");
+    assert!(imgs.contains(&"campaign/run-matrix.svg") && imgs.contains(&"campaign/b-omega.svg"));
+    let links = s.attr_values("a", "href");
+    for t in &input.takes {
+        assert!(links.contains(&format!("takes/{}.html", t.record.take_id).as_str()));
+    }
+    // Flagged, failed and rejected items with their reasons.
+    for text in [
+        "tracking_error; warmup_excluded",
+        "no_convergence",
+        "data/CF-sin5-1.txt, line 812: expected 4 numeric columns, found 2 (file truncated?)",
+        "data/notes <old>.txt",
+    ] {
+        assert!(s.has_text(text), "index: no `{text}`");
+    }
+    // Tables as CSV (design.md columns) and Markdown.
+    let csv = std::fs::read_to_string(dir.join("parameters.csv")).unwrap();
+    let mut lines = csv.lines();
+    assert_eq!(
+        lines.next().unwrap(),
+        "run_id,take,config,wave,amplitude_mm,frequency_hz,status,b_kg,b_se,c_ns_per_m,c_se,f_n,f_se,k_e_n_per_m,k_e_se,f0_n,backlash_mm,backlash_se,backlash_deg,j_kg_m2,nrmse,r2,n_samples,cycles_used,flags"
+    );
+    assert_eq!(lines.clone().count(), input.fits.len());
+    let failed = lines.find(|l| l.starts_with("VFMax-sin10-0.5,")).unwrap();
+    assert_eq!(failed, "VFMax-sin10-0.5,1,VFMax,sin,10,0.5,failed,,,,,,,,,,,,,,,,,,no_convergence");
+    let md = std::fs::read_to_string(dir.join("parameters.md")).unwrap();
+    assert!(md.contains("## CF (CMI flywheel)") && md.contains("| CF-sin8-2 | 8 | 2 | ok | 367 ± 5.5 |"), "{md}");
+}
+
+#[test]
+fn identical_input_gives_byte_identical_output() {
+    let input = campaign();
+    let (_k1, a) = out_dir("a");
+    let (_k2, b) = out_dir("b");
+    let sa = run_report(&input, &a).unwrap();
+    let sb = run_report(&input, &b).unwrap();
+    assert_eq!(sa, sb);
+    for f in &sa.files {
+        let (x, y) = (std::fs::read(a.join(f)).unwrap(), std::fs::read(b.join(f)).unwrap());
+        assert!(x == y, "{f} differs between two runs");
+    }
+    // And nothing else was written (no temporary files left).
+    let mut on_disk = Vec::new();
+    fn walk(root: &Path, d: &Path, out: &mut Vec<String>) {
+        for e in std::fs::read_dir(d).unwrap() {
+            let p = e.unwrap().path();
+            if p.is_dir() {
+                walk(root, &p, out);
+            } else {
+                out.push(p.strip_prefix(root).unwrap().to_string_lossy().replace('\\', "/"));
+            }
+        }
+    }
+    walk(&a, &a, &mut on_disk);
+    on_disk.sort();
+    assert_eq!(on_disk, sa.files);
+}
+
+#[test]
+fn inconsistent_take_is_named() {
+    let mut input = campaign();
+    input.takes[1].model_force_n.as_mut().unwrap().pop();
+    let (_k, dir) = out_dir("bad");
+    match run_report(&input, &dir) {
+        Err(ReportError::Input { take_id, message }) => {
+            assert_eq!(take_id, "CF-sin8-2");
+            assert!(message.contains("model overlay has 5119 samples, the take 5120"), "{message}");
+        }
+        other => panic!("{other:?}"),
+    }
+}
+
+/// Load the report in headless Debian chromium, screenshot it, check it rendered with every image.
+/// Needs `chromium` (installed by .ci/run); run with BENCHPROC_BROWSER=1.
+#[test]
+fn report_renders_in_a_real_browser() {
+    if std::env::var_os("BENCHPROC_BROWSER").is_none() {
+        eprintln!("skipped: set BENCHPROC_BROWSER=1 (needs chromium) to run the browser check");
+        return;
+    }
+    let input = campaign();
+    let (_k, dir) = out_dir("browser");
+    run_report(&input, &dir).unwrap();
+    let script = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/browser/check_report.sh");
+    for page in ["index.html", "compare.html", "takes/Enco-sin10-0.2.html"] {
+        let out = std::process::Command::new("bash").arg(&script).arg(dir.join(page)).output().unwrap();
+        let text = format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+        assert!(out.status.success(), "{page}: {text}");
+        assert!(text.contains("OK"), "{page}: {text}");
+    }
+}
