@@ -4,7 +4,7 @@
 use std::collections::BTreeMap;
 
 use super::input::{BOmegaBin, EncoderAlignment, FitRow, FitStatus};
-use super::plot::{Axis, Kind, Legend, Marker, Panel, PlotFigure, PlotSpec, Region, Series, Shade, Style, palette, plot_columns_px};
+use super::plot::{Axis, Kind, Marker, Panel, PlotFigure, PlotSpec, Region, Series, Shade, Style, palette, plot_columns_px};
 use super::signal;
 use crate::runname::{Config, RunName, Wave, fmt_number};
 use crate::store::TakeSeries;
@@ -136,11 +136,9 @@ pub fn loops(d: &TakeData) -> PlotFigure {
     let px = plot_columns_px(WIDTH_PX, 2);
     let r = i0..i1;
     let mut fd = Panel::new(format!("(a) force-displacement loop, {which}"), Axis::new("displacement S (mm)"), Axis::new("force F (N)"))
-        .with(Series::line("measured", signal::decimate_loop(&disp[r.clone()], &s.force_n[r.clone()], px), Style::line(palette::BLACK).thin()))
-        .legend(Legend::UpperLeft);
+        .with(Series::line("measured", signal::decimate_loop(&disp[r.clone()], &s.force_n[r.clone()], px), Style::line(palette::BLACK).thin()));
     let mut fv = Panel::new(format!("(b) force-velocity loop, {which}"), Axis::new("velocity dS/dt (mm/s)"), Axis::new("force F (N)"))
-        .with(Series::line("measured", signal::decimate_loop(&v_mm_s[r.clone()], &s.force_n[r.clone()], px), Style::line(palette::BLACK).thin()))
-        .legend(Legend::UpperLeft);
+        .with(Series::line("measured", signal::decimate_loop(&v_mm_s[r.clone()], &s.force_n[r.clone()], px), Style::line(palette::BLACK).thin()));
     if let Some(m) = d.model_force_n {
         fd = fd.with(Series::line("model (fit)", signal::decimate_loop(&disp[r.clone()], &m[r.clone()], px), Style::dashed(palette::VERMILLION)));
         fv = fv.with(Series::line("model (fit)", signal::decimate_loop(&v_mm_s[r.clone()], &m[r.clone()], px), Style::dashed(palette::VERMILLION)));
@@ -171,7 +169,7 @@ pub fn energy(d: &TakeData) -> Option<PlotFigure> {
     Some(PlotFigure {
         file_name: format!("takes/{}-energy.svg", file_safe(d.take_id)),
         caption: format!("{}: energy dissipated in each complete excitation cycle (warm-up shows as the first cycles).", d.take_id),
-        spec: one_column(format!("{}: energy per cycle", d.take_id), vec![p.legend(Legend::LowerRight)], 360),
+        spec: one_column(format!("{}: energy per cycle", d.take_id), vec![p], 360),
     })
 }
 
@@ -236,13 +234,36 @@ pub fn backlash(d: &TakeData, g_rad_per_m: f64, alignment: Option<EncoderAlignme
         .with(Series::line("measured theta", signal::decimate_minmax(&t, &theta, px), Style::line(palette::BLUE)));
 
     let px2 = plot_columns_px(WIDTH_PX, 2);
-    let mut b = Panel::new("(b) measured theta against theoretical G S", Axis::new("theoretical angle G S (deg)"), Axis::new("measured angle theta (deg)"))
-        .with(Series::line("theta vs G S", signal::decimate_loop(&gs, &theta, px2), Style::line(palette::BLUE)))
-        .legend(Legend::UpperLeft);
+    // (b) theta against G S, zoomed on the upper reversal, where the dead band shows as the
+    // flat step between the rising line theta = G S - delta G and the falling one theta = G S + delta G.
+    let gs_max = gs.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    let gs_min = gs.iter().copied().fold(f64::INFINITY, f64::min);
+    let zoom = half_band.map_or(0.05 * (gs_max - gs_min), |hb| 8.0 * hb).max(1e-9);
+    let (x0, x1) = (gs_max - zoom, gs_max + 0.15 * zoom);
+    let (y0, y1) = (gs_max - zoom - half_band.unwrap_or(0.0) * 1.5, gs_max + 0.15 * zoom + half_band.unwrap_or(0.0) * 1.5);
+    let mut b = Panel::new("(b) measured theta against theoretical G S at the upper reversal", Axis::new("theoretical angle G S (deg)").range(x0, x1), Axis::new("measured angle theta (deg)").range(y0, y1));
+    let mut first = true;
+    let mut seg: Vec<(f64, f64)> = Vec::new();
+    let mut flush = |seg: &mut Vec<(f64, f64)>, b: &mut Panel| {
+        if seg.len() >= 2 {
+            let name = if first { "theta vs G S" } else { "" };
+            first = false;
+            b.series.push(Series::line(name, std::mem::take(seg), Style::line(palette::BLUE)));
+        }
+        seg.clear();
+    };
+    for (&x, &y) in gs.iter().zip(&theta) {
+        if x >= x0 && x <= x1 && y >= y0 && y <= y1 {
+            seg.push((x, y));
+        } else {
+            flush(&mut seg, &mut b);
+        }
+    }
+    flush(&mut seg, &mut b);
+    b.series.push(Series::line("theta = G S", vec![(x0.max(y0), x0.max(y0)), (x1.min(y1), x1.min(y1))], Style::dashed(palette::GREY)));
     let dev: Vec<f64> = theta.iter().zip(&gs).map(|(a, b)| a - b).collect();
     let mut c = Panel::new("(c) theta - G S against time", Axis::new("MTS time t (s)"), Axis::new("angle difference (deg)"))
-        .with(Series::line("theta - G S", signal::decimate_minmax(&t, &dev, px2), Style::line(palette::BLUE).thin()))
-        .legend(Legend::UpperLeft);
+        .with(Series::line("theta - G S", signal::decimate_minmax(&t, &dev, px2), Style::line(palette::BLUE).thin()));
     if !gsk.is_empty() {
         let devk: Vec<f64> = theta.iter().zip(&gsk).map(|(a, b)| a - b).collect();
         let offk = mean(devk.iter().copied());
@@ -250,21 +271,17 @@ pub fn backlash(d: &TakeData, g_rad_per_m: f64, alignment: Option<EncoderAlignme
         c = c.with(Series::line("theta - G (S - F/k_e)", signal::decimate_minmax(&t, &devk, px2), Style::line(palette::VERMILLION).thin()));
     }
     if let Some(hb) = half_band {
-        let (lo, hi) = gs.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(l, h), &v| (l.min(v), h.max(v)));
         let label = format!("dead band 2 delta G = {} deg (fit)", sig(2.0 * hb, 3));
+        // The band |theta - G S| <= delta G; the zoom window was sized to contain it.
         b.regions.push(Region {
-            shade: Shade::Polygon(vec![(lo, lo - hb), (hi, hi - hb), (hi, hi + hb), (lo, lo + hb)]),
+            shade: Shade::Polygon(vec![(x0, x0 - hb), (x1, x1 - hb), (x1, x1 + hb), (x0, x0 + hb)]),
             colour: palette::ORANGE,
             opacity: 0.3,
             label: label.clone(),
         });
         c.regions.push(Region { shade: Shade::YSpan(-hb, hb), colour: palette::ORANGE, opacity: 0.3, label });
     }
-    let mut spec = PlotSpec { title: format!("{}: theoretical and measured flywheel angle", d.take_id), width_px: WIDTH_PX, panel_height_px: 380, columns: 1, panels: vec![a] };
-    // (b) and (c) side by side below (a): render as a 2-column grid where (a) spans a row by itself.
-    spec.panels.push(b);
-    spec.panels.push(c);
-    spec.columns = 1;
+    let spec = PlotSpec { title: format!("{}: theoretical and measured flywheel angle", d.take_id), width_px: WIDTH_PX, panel_height_px: 380, columns: 1, panels: vec![a, b, c] };
     Some(PlotFigure {
         file_name: format!("takes/{}-backlash.svg", file_safe(d.take_id)),
         caption: format!(
@@ -341,7 +358,15 @@ fn zones(tr: &PhaseTrace) -> Option<[(f64, f64); 3]> {
 /// VF, VFMax and VFMin forces overlaid on the excitation phase (Fig. 4.13) and close-ups of the
 /// peak, zero crossing and valley (Fig. 4.14). `takes` holds one take per configuration.
 pub fn vmi_comparison(wave: Wave, amplitude_mm: f64, frequency_hz: f64, takes: &[(Config, TakeData)]) -> Vec<PlotFigure> {
-    let traces: Vec<PhaseTrace> = takes.iter().filter_map(|(c, d)| phase_trace(*c, d)).collect();
+    // Draw order VFMax, VFMin, then VF on top (the thesis's subject).
+    let order = |c: Config| match c {
+        Config::VFMax => 0,
+        Config::VFMin => 1,
+        _ => 2,
+    };
+    let mut traces: Vec<PhaseTrace> = takes.iter().filter_map(|(c, d)| phase_trace(*c, d)).collect();
+    traces.sort_by_key(|t| order(t.config));
+    let nt = traces.len();
     if traces.len() < 2 {
         return Vec::new();
     }
@@ -352,10 +377,10 @@ pub fn vmi_comparison(wave: Wave, amplitude_mm: f64, frequency_hz: f64, takes: &
     let xaxis = || Axis::new("excitation phase (deg, 0 = upward zero crossing of S)");
     let mut a = Panel::new(format!("(a) excitation, {}", excitation_formula(&run).replace("x(t)", "x")), xaxis(), Axis::new("displacement S (mm)"));
     let mut b = Panel::new("(b) force responses overlaid", xaxis(), Axis::new("force F (N)"));
-    for tr in &traces {
+    for (k, tr) in traces.iter().enumerate() {
         let st = config_style(tr.config);
-        a = a.with(Series::line(config_label(tr.config), signal::decimate_minmax(&tr.phase_deg, &tr.s_mm, px), st).with_markers(16));
-        b = b.with(Series::line(config_label(tr.config), signal::decimate_minmax(&tr.phase_deg, &tr.f_n, px), st).with_markers(16));
+        a = a.with(Series::line(config_label(tr.config), signal::decimate_minmax(&tr.phase_deg, &tr.s_mm, px), st).with_markers(16, k, nt));
+        b = b.with(Series::line(config_label(tr.config), signal::decimate_minmax(&tr.phase_deg, &tr.f_n, px), st).with_markers(16, k, nt));
     }
     let reference = traces.iter().find(|t| t.config == Config::VF).unwrap_or(&traces[0]);
     let zs = zones(reference);
@@ -380,19 +405,17 @@ pub fn vmi_comparison(wave: Wave, amplitude_mm: f64, frequency_hz: f64, takes: &
             .iter()
             .zip(titles)
             .map(|(z, title)| {
-                let mut p = Panel::new(title, Axis::new("phase (deg)").range(z.0, z.1), Axis::new("force F (N)")).legend(Legend::None);
-                for tr in &traces {
+                let mut p = Panel::new(title, Axis::new("phase (deg)").range(z.0, z.1), Axis::new("force F (N)"));
+                for (k, tr) in traces.iter().enumerate() {
                     let idx: Vec<usize> = (0..tr.phase_deg.len()).filter(|&i| tr.phase_deg[i] >= z.0 && tr.phase_deg[i] <= z.1).collect();
                     let x: Vec<f64> = idx.iter().map(|&i| tr.phase_deg[i]).collect();
                     let y: Vec<f64> = idx.iter().map(|&i| tr.f_n[i]).collect();
                     let st = config_style(tr.config);
-                    p = p.with(Series::line(tr.config.as_str(), signal::decimate_minmax(&x, &y, px3), st).with_markers(6));
+                    p = p.with(Series::line(tr.config.as_str(), signal::decimate_minmax(&x, &y, px3), st).with_markers(6, k, nt));
                 }
                 p
             })
             .collect::<Vec<_>>();
-        let mut panels = panels;
-        panels[0].legend = Legend::LowerLeft;
         figs.push(PlotFigure {
             file_name: format!("compare/vmi-{}-closeup.svg", file_safe(&key)),
             caption: format!("{key}: close-ups of the peak (I), zero crossing (II) and valley (III) zones, as thesis Figure 4.14 (b)-(d)."),
@@ -462,7 +485,6 @@ pub fn parameter_figure(p: &ParamSpec, fits: &[FitRow]) -> Option<PlotFigure> {
     if any_flagged {
         vs_f = vs_f.with(Series::points("hollow: flagged fit", Vec::new(), Style::points(palette::GREY, Marker::Circle).hollow()));
     }
-    vs_a.legend = Legend::None;
     Some(PlotFigure {
         file_name: format!("campaign/param-{}.svg", p.key),
         caption: format!(
@@ -509,7 +531,7 @@ pub fn b_omega_figure(bins: &[BOmegaBin], fits: &[FitRow]) -> Option<PlotFigure>
         };
         groups.entry((wave, (amp * 1000.0).round() as i64)).or_default().push(b);
     }
-    let mut p = Panel::new("VF inertance against flywheel speed", Axis::new("flywheel speed omega (rad/s)"), Axis::new("inertance b (kg)")).legend(Legend::LowerRight);
+    let mut p = Panel::new("VF inertance against flywheel speed", Axis::new("flywheel speed omega (rad/s)"), Axis::new("inertance b (kg)"));
     for (cfg, colour) in [(Config::VFMin, palette::BLACK), (Config::VFMax, palette::VERMILLION)] {
         if let Some((m, h, n)) = config_b_band(fits, cfg) {
             p.regions.push(Region {

@@ -10,10 +10,11 @@ use plotters::style::text_anchor::{HPos, Pos, VPos};
 /// plotters' built-in width estimate (no font files read), and the browser draws the glyphs.
 pub const FONT: &str = "sans-serif";
 /// Tick labels, axis titles, panel titles, figure title (px).
-pub const TICK_PX: u32 = 15;
-pub const AXIS_PX: u32 = 17;
-pub const PANEL_TITLE_PX: u32 = 18;
-pub const FIGURE_TITLE_PX: u32 = 21;
+/// (plotters writes `font-size` = size / 1.24, so 17 here is 13.7 px in the SVG.)
+pub const TICK_PX: u32 = 17;
+pub const AXIS_PX: u32 = 19;
+pub const PANEL_TITLE_PX: u32 = 20;
+pub const FIGURE_TITLE_PX: u32 = 24;
 
 /// A figure of the report: a file name, a caption, and an SVG string made from plain data.
 pub trait SvgFigure: Send + Sync {
@@ -129,23 +130,27 @@ pub struct Series {
     /// Draw a marker only on every n-th point (0 or 1: on every point); for long curves that
     /// need markers to stay distinct in grey-scale print.
     pub marker_stride: usize,
+    /// Index of the first marker when `marker_stride` > 1.
+    pub marker_offset: usize,
 }
 
 impl Series {
     pub fn line(name: impl Into<String>, points: Vec<(f64, f64)>, style: Style) -> Series {
-        Series { name: name.into(), points, style, kind: Kind::Line, y_err: None, marker_stride: 0 }
+        Series { name: name.into(), points, style, kind: Kind::Line, y_err: None, marker_stride: 0, marker_offset: 0 }
     }
     pub fn points(name: impl Into<String>, points: Vec<(f64, f64)>, style: Style) -> Series {
-        Series { name: name.into(), points, style, kind: Kind::Points, y_err: None, marker_stride: 0 }
+        Series { name: name.into(), points, style, kind: Kind::Points, y_err: None, marker_stride: 0, marker_offset: 0 }
     }
     pub fn with_kind(mut self, kind: Kind) -> Series {
         self.kind = kind;
         self
     }
-    /// Line with about `n` markers spread along it.
-    pub fn with_markers(mut self, n: usize) -> Series {
+    /// Line with about `n` markers spread along it; overlaid curve `slot` of `slots` puts its
+    /// markers at its own offset, so markers of coinciding curves do not hide each other.
+    pub fn with_markers(mut self, n: usize, slot: usize, slots: usize) -> Series {
         self.kind = Kind::LinePoints;
         self.marker_stride = (self.points.len() / n.max(1)).max(1);
+        self.marker_offset = self.marker_stride * (slot + 1) / (slots + 1);
         self
     }
     pub fn with_errors(mut self, y_err: Vec<(f64, f64)>) -> Series {
@@ -197,9 +202,12 @@ impl Axis {
     }
 }
 
+/// Where a panel's legend goes. `Above` (the default) is a strip between the title and the plot,
+/// so it never hides data; the others are boxes inside the plot.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Legend {
     None,
+    Above,
     UpperLeft,
     UpperRight,
     LowerLeft,
@@ -221,7 +229,7 @@ pub struct Panel {
 
 impl Panel {
     pub fn new(title: impl Into<String>, x: Axis, y: Axis) -> Panel {
-        Panel { title: title.into(), x, y, series: Vec::new(), regions: Vec::new(), notes: Vec::new(), legend: Legend::UpperRight }
+        Panel { title: title.into(), x, y, series: Vec::new(), regions: Vec::new(), notes: Vec::new(), legend: Legend::Above }
     }
     pub fn with(mut self, s: Series) -> Panel {
         self.series.push(s);
@@ -367,10 +375,44 @@ fn draw_panel_any(area: &DrawingArea<SVGBackend, Shift>, p: &Panel) -> Result<()
     let yr = axis_range(&p.y, panel_values_y(p).into_iter());
     match (p.x.log, p.y.log) {
         (false, false) => draw_panel(area, p, xr.0..xr.1, yr.0..yr.1, xr, yr),
-        (true, false) => draw_panel(area, p, (xr.0..xr.1).log_scale(), yr.0..yr.1, xr, yr),
-        (false, true) => draw_panel(area, p, xr.0..xr.1, (yr.0..yr.1).log_scale(), xr, yr),
-        (true, true) => draw_panel(area, p, (xr.0..xr.1).log_scale(), (yr.0..yr.1).log_scale(), xr, yr),
+        (true, false) => draw_panel(area, p, (xr.0..xr.1).log_scale().with_key_points(log_ticks(xr)), yr.0..yr.1, xr, yr),
+        (false, true) => draw_panel(area, p, xr.0..xr.1, (yr.0..yr.1).log_scale().with_key_points(log_ticks(yr)), xr, yr),
+        (true, true) => draw_panel(
+            area,
+            p,
+            (xr.0..xr.1).log_scale().with_key_points(log_ticks(xr)),
+            (yr.0..yr.1).log_scale().with_key_points(log_ticks(yr)),
+            xr,
+            yr,
+        ),
     }
+}
+
+/// Ticks of a log axis: 1-2-5 per decade (1-2-3-5 when the range is short, 1 per decade when long).
+pub fn log_ticks((lo, hi): (f64, f64)) -> Vec<f64> {
+    let within = |mant: &[f64]| -> Vec<f64> {
+        let mut v = Vec::new();
+        let (k0, k1) = (lo.log10().floor() as i32, hi.log10().ceil() as i32);
+        for k in k0..=k1 {
+            for m in mant {
+                let t = m * 10f64.powi(k);
+                // Round to the decimal the label shows, so 0.30000000000000004 becomes 0.3.
+                let t: f64 = fmt_tick(t).parse().unwrap_or(t);
+                if t >= lo && t <= hi {
+                    v.push(t);
+                }
+            }
+        }
+        v
+    };
+    let v = within(&[1.0, 2.0, 5.0]);
+    if v.len() > 10 {
+        return within(&[1.0]);
+    }
+    if v.len() < 4 {
+        return within(&[1.0, 1.5, 2.0, 3.0, 5.0, 7.0]);
+    }
+    v
 }
 
 /// Tick label: at most 4 significant digits, no trailing zeros, exponent for very large/small.
@@ -423,11 +465,25 @@ where
     XS::CoordDescType: ValueFormatter<f64>,
     YS::CoordDescType: ValueFormatter<f64>,
 {
+    let entries = legend_entries(p);
+    let (aw, _) = area.dim_in_pixel();
+    let strip_w = aw as i32 - (8 + 84 + 22);
+    let strip_rows = if p.legend == Legend::Above { strip_layout(&entries, strip_w).len() as i32 } else { 0 };
+    // Title at the top, then the legend strip, then the plot (the title is drawn here rather
+    // than as a plotters caption so the strip can sit between the two).
+    let title_h = if p.title.is_empty() { 0 } else { PANEL_TITLE_PX as i32 + 8 };
+    if !p.title.is_empty() {
+        area.draw(&Text::new(
+            p.title.clone(),
+            (aw as i32 / 2, 6),
+            (FONT, PANEL_TITLE_PX).into_font().color(&BLACK).pos(Pos::new(HPos::Center, VPos::Top)),
+        ))
+        .map_err(err)?;
+    }
     let mut chart = ChartBuilder::on(area)
-        .caption(p.title.clone(), (FONT, PANEL_TITLE_PX))
         .margin_left(8)
         .margin_right(22)
-        .margin_top(4)
+        .margin_top((8 + title_h + strip_rows * STRIP_ROW_PX) as u32)
         .margin_bottom(6)
         .x_label_area_size(52)
         .y_label_area_size(84)
@@ -445,12 +501,12 @@ where
         .y_label_formatter(&fy)
         .x_labels(7)
         .y_labels(6)
-        .light_line_style(RGBColor(236, 236, 236))
+        .max_light_lines(2)
+        .light_line_style(RGBColor(242, 242, 242))
         .bold_line_style(RGBColor(214, 214, 214))
         .draw()
         .map_err(err)?;
 
-    let mut legend: Vec<(String, Glyph)> = Vec::new();
     // Regions first, behind the data.
     for r in &p.regions {
         let fill = r.colour.rgb().mix(r.opacity).filled();
@@ -460,9 +516,6 @@ where
             Shade::Polygon(pts) => pts.clone(),
         };
         chart.draw_series(std::iter::once(Polygon::new(poly, fill))).map_err(err)?;
-        if !r.label.is_empty() {
-            legend.push((r.label.clone(), Glyph::Swatch(r.colour, r.opacity.max(0.3))));
-        }
         if let Shade::XSpan(a, _) = &r.shade
             && !r.label.is_empty()
         {
@@ -487,16 +540,11 @@ where
                 Some((on, off)) => chart.draw_series(DashedLineSeries::new(pts.clone(), on, off, st)).map_err(err)?,
             };
         }
-        if !s.name.is_empty() {
-            let marker = if matches!(s.kind, Kind::Line) { Marker::None } else { s.style.marker };
-            legend.push((s.name.clone(), Glyph::Series(Style { marker, ..s.style }, drew_line)));
-        }
         if matches!(s.kind, Kind::Points | Kind::LinePoints) && s.style.marker != Marker::None {
             let (m, filled) = (s.style.marker, s.style.filled);
             let mst = ShapeStyle { color: colour.to_rgba(), filled, stroke_width: 2 };
             let stride = s.marker_stride.max(1);
-            // Offset by half a stride so markers of overlaid curves do not all sit at the ends.
-            let pts: Vec<(f64, f64)> = pts.skip(stride / 2).step_by(stride).collect();
+            let pts: Vec<(f64, f64)> = pts.skip(if stride > 1 { s.marker_offset } else { 0 }).step_by(stride).collect();
             let at = |p: &(f64, f64)| EmptyElement::at(*p);
             match m {
                 Marker::None => {}
@@ -549,12 +597,100 @@ where
             .map_err(err)?;
     }
 
-    if p.legend != Legend::None && !legend.is_empty() {
+    if p.legend != Legend::None && !entries.is_empty() {
         let (ax, ay) = area.get_base_pixel();
         let (px, py) = chart.plotting_area().get_base_pixel();
         let (pw, ph) = chart.plotting_area().dim_in_pixel();
         let rect = (px - ax, py - ay, pw as i32, ph as i32);
-        draw_legend(area, rect, &legend, p.legend)?;
+        if p.legend == Legend::Above {
+            draw_legend_strip(area, rect, &entries)?;
+        } else {
+            draw_legend(area, rect, &entries, p.legend)?;
+        }
+    }
+    Ok(())
+}
+
+const STRIP_ROW_PX: i32 = 24;
+const GLYPH_W: i32 = 28;
+
+/// Legend entries of a panel: shaded regions, then named series.
+fn legend_entries(p: &Panel) -> Vec<(String, Glyph)> {
+    let mut v = Vec::new();
+    for r in &p.regions {
+        if !r.label.is_empty() {
+            v.push((r.label.clone(), Glyph::Swatch(r.colour, r.opacity.max(0.3))));
+        }
+    }
+    for s in &p.series {
+        if !s.name.is_empty() {
+            let line = matches!(s.kind, Kind::Line | Kind::LinePoints) && s.points.len() >= 2;
+            let marker = if s.kind == Kind::Line { Marker::None } else { s.style.marker };
+            v.push((s.name.clone(), Glyph::Series(Style { marker, ..s.style }, line || (s.points.is_empty() && s.kind != Kind::Points))));
+        }
+    }
+    v
+}
+
+/// Entries of a legend strip, row by row, with their x offsets, fitting `width` px.
+fn strip_layout(entries: &[(String, Glyph)], width: i32) -> Vec<Vec<(usize, i32)>> {
+    let mut rows: Vec<Vec<(usize, i32)>> = Vec::new();
+    let mut x = 0;
+    for (k, (label, _)) in entries.iter().enumerate() {
+        let w = GLYPH_W + 6 + text_width_px(label, TICK_PX) + 22;
+        if rows.is_empty() || (x + w > width && x > 0) {
+            rows.push(Vec::new());
+            x = 0;
+        }
+        rows.last_mut().unwrap().push((k, x));
+        x += w;
+    }
+    rows
+}
+
+/// The legend as rows of entries just above the plot rectangle.
+fn draw_legend_strip(area: &DrawingArea<SVGBackend, Shift>, rect: (i32, i32, i32, i32), entries: &[(String, Glyph)]) -> Result<(), String> {
+    let (rx, ry, rw, _) = rect;
+    let rows = strip_layout(entries, rw);
+    let n = rows.len() as i32;
+    for (i, row) in rows.iter().enumerate() {
+        let cy = ry - STRIP_ROW_PX * (n - i as i32) + STRIP_ROW_PX / 2 - 2;
+        for &(k, x) in row {
+            let (label, glyph) = &entries[k];
+            draw_glyph(area, (rx + x, cy), *glyph)?;
+            area.draw(&Text::new(
+                label.clone(),
+                (rx + x + GLYPH_W + 6, cy),
+                (FONT, TICK_PX).into_font().color(&BLACK).pos(Pos::new(HPos::Left, VPos::Center)),
+            ))
+            .map_err(err)?;
+        }
+    }
+    Ok(())
+}
+
+fn draw_glyph(area: &DrawingArea<SVGBackend, Shift>, (gx, cy): (i32, i32), glyph: Glyph) -> Result<(), String> {
+    match glyph {
+        Glyph::Swatch(c, op) => {
+            area.draw(&Rectangle::new([(gx, cy - 7), (gx + GLYPH_W, cy + 7)], c.rgb().mix(op).filled())).map_err(err)?;
+        }
+        Glyph::Series(style, line) => {
+            let st = shape(&style);
+            if line {
+                match dash_pattern(style.dash) {
+                    None => area.draw(&PathElement::new(vec![(gx, cy), (gx + GLYPH_W, cy)], st)).map_err(err)?,
+                    Some((on, off)) => {
+                        let mut x = 0;
+                        while x < GLYPH_W {
+                            let e = (x + on as i32).min(GLYPH_W);
+                            area.draw(&PathElement::new(vec![(gx + x, cy), (gx + e, cy)], st)).map_err(err)?;
+                            x += (on + off) as i32;
+                        }
+                    }
+                }
+            }
+            draw_marker_px(area, (gx + GLYPH_W / 2, cy), style.marker, style.filled, style.colour)?;
+        }
     }
     Ok(())
 }
@@ -568,9 +704,10 @@ enum Glyph {
     Swatch(Colour, f64),
 }
 
-/// Estimated text width in px for the SVG's sans-serif at `px` (average glyph ~0.56 em).
+/// Estimated text width in px of plotters text of size `px` (drawn at `px / 1.24`), for an
+/// average sans-serif glyph of ~0.56 em.
 pub fn text_width_px(text: &str, px: u32) -> i32 {
-    (text.chars().count() as f64 * px as f64 * 0.56).ceil() as i32
+    (text.chars().count() as f64 * px as f64 / 1.24 * 0.56).ceil() as i32
 }
 
 /// Draw a legend box inside the plot rectangle `(x, y, w, h)` (pixels of `area`).
@@ -581,16 +718,15 @@ fn draw_legend(
     pos: Legend,
 ) -> Result<(), String> {
     let row_h = TICK_PX as i32 + 7;
-    let glyph_w = 28;
     let pad = 7;
     let text_w = entries.iter().map(|(t, _)| text_width_px(t, TICK_PX)).max().unwrap_or(0);
-    let w = pad + glyph_w + 6 + text_w + pad;
+    let w = pad + GLYPH_W + 6 + text_w + pad;
     let h = pad + row_h * entries.len() as i32 + pad - 6;
     let (rx, ry, rw, rh) = rect;
     let m = 8;
     let (x0, y0) = match pos {
         Legend::UpperLeft => (rx + m, ry + m),
-        Legend::UpperRight | Legend::None => (rx + rw - w - m, ry + m),
+        Legend::UpperRight | Legend::None | Legend::Above => (rx + rw - w - m, ry + m),
         Legend::LowerLeft => (rx + m, ry + rh - h - m),
         Legend::LowerRight => (rx + rw - w - m, ry + rh - h - m),
         Legend::UpperMiddle => (rx + (rw - w) / 2, ry + m),
@@ -600,31 +736,10 @@ fn draw_legend(
     for (k, (label, glyph)) in entries.iter().enumerate() {
         let cy = y0 + pad + row_h * k as i32 + row_h / 2 - 3;
         let gx = x0 + pad;
-        match *glyph {
-            Glyph::Swatch(c, op) => {
-                area.draw(&Rectangle::new([(gx, cy - 6), (gx + glyph_w, cy + 6)], c.rgb().mix(op).filled())).map_err(err)?;
-            }
-            Glyph::Series(style, line) => {
-                let st = shape(&style);
-                if line {
-                    match dash_pattern(style.dash) {
-                        None => area.draw(&PathElement::new(vec![(gx, cy), (gx + glyph_w, cy)], st)).map_err(err)?,
-                        Some((on, off)) => {
-                            let mut x = 0;
-                            while x < glyph_w {
-                                let e = (x + on as i32).min(glyph_w);
-                                area.draw(&PathElement::new(vec![(gx + x, cy), (gx + e, cy)], st)).map_err(err)?;
-                                x += (on + off) as i32;
-                            }
-                        }
-                    }
-                }
-                draw_marker_px(area, (gx + glyph_w / 2, cy), style.marker, style.filled, style.colour)?;
-            }
-        }
+        draw_glyph(area, (gx, cy), *glyph)?;
         area.draw(&Text::new(
             label.clone(),
-            (gx + glyph_w + 6, cy),
+            (gx + GLYPH_W + 6, cy),
             (FONT, TICK_PX).into_font().color(&BLACK).pos(Pos::new(HPos::Left, VPos::Center)),
         ))
         .map_err(err)?;

@@ -144,8 +144,9 @@ pub fn excitation_phase_rad(t_s: &[f64], s: &[f64], frequency_hz: f64) -> Option
     (a.hypot(b) > 0.0).then(|| b.atan2(a))
 }
 
-/// Estimate a pure clock offset between the encoder log and the MTS file by maximising the
-/// correlation of `theta(t_daq)` with `G S(t_daq + offset)`, coarse then fine.
+/// Estimate a pure clock offset between the encoder log and the MTS file: the offset at which
+/// `theta(t_daq)` is best explained by `G S(t_daq + offset)` plus a constant dead-band step at
+/// each reversal, searched coarse then fine.
 /// Used only when the fitter did not hand its own alignment over.
 pub fn align_encoder_offset(
     mts_t_s: &[f64],
@@ -162,36 +163,61 @@ pub fn align_encoder_offset(
     let mts_dur = m1 - m0;
     // Score: correlation over the overlap; require half the shorter record to overlap.
     let min_overlap = 0.5 * enc_dur.min(mts_dur);
+    // Score of an offset: how well `theta = G S + c + a sgn(d(G S)/dt)` explains the encoder
+    // while engaged, i.e. minus the spread of `theta - G S` within each direction of motion,
+    // relative to the spread of `G S`. The `sgn` term is the backlash: a plain correlation of
+    // theta with G S is biased towards a lag, because the flywheel trails by the dead band.
+    let h = 4.0 * mts_dur / (mts_t_s.len().max(2) - 1) as f64;
+    // Only samples moving at more than half the top speed count: there the flywheel is engaged
+    // and theta - G S is exactly a constant per direction; near reversals it crosses the gap.
+    let mut speeds: Vec<f64> = (8..mts_t_s.len().saturating_sub(8))
+        .step_by(4)
+        .map(|i| ((gs_rad[i + 8] - gs_rad[i - 8]) / (mts_t_s[i + 8] - mts_t_s[i - 8])).abs())
+        .filter(|v| v.is_finite())
+        .collect();
+    if speeds.is_empty() {
+        return None;
+    }
+    speeds.sort_by(f64::total_cmp);
+    let min_speed = 0.5 * speeds[(speeds.len() * 98 / 100).min(speeds.len() - 1)];
     let score = |offset: f64, stride: usize| -> Option<f64> {
-        let (mut n, mut sx, mut sy, mut sxx, mut syy, mut sxy) = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0);
+        // Per direction: count, sum and sum of squares of theta - G S; and G S moments.
+        let mut grp = [(0.0f64, 0.0f64, 0.0f64); 2];
+        let (mut n, mut sg, mut sgg) = (0.0, 0.0, 0.0);
         let (mut first, mut last) = (f64::NAN, f64::NAN);
         for (&te, &th) in enc_t_s.iter().zip(theta_rad).step_by(stride) {
             let tm = te + offset;
-            if tm < m0 || tm > m1 || !th.is_finite() {
+            if tm - h < m0 || tm + h > m1 || !th.is_finite() {
                 continue;
             }
             let g = interp(mts_t_s, gs_rad, tm)?;
+            let dg = interp(mts_t_s, gs_rad, tm + h)? - interp(mts_t_s, gs_rad, tm - h)?;
+            if (dg / (2.0 * h)).abs() < min_speed {
+                continue;
+            }
+            let up = dg >= 0.0;
             if first.is_nan() {
                 first = tm;
             }
             last = tm;
+            let r = th - g;
+            let e = &mut grp[usize::from(up)];
+            e.0 += 1.0;
+            e.1 += r;
+            e.2 += r * r;
             n += 1.0;
-            sx += th;
-            sy += g;
-            sxx += th * th;
-            syy += g * g;
-            sxy += th * g;
+            sg += g;
+            sgg += g * g;
         }
         if n < 10.0 || !(last - first >= min_overlap) {
             return None;
         }
-        let cov = sxy / n - sx / n * sy / n;
-        let vx = sxx / n - (sx / n).powi(2);
-        let vy = syy / n - (sy / n).powi(2);
-        // A periodic excitation correlates equally well one period off; among equal
-        // correlations prefer the longer overlap.
+        let within: f64 = grp.iter().filter(|e| e.0 > 0.0).map(|e| e.2 - e.1 * e.1 / e.0).sum::<f64>() / n;
+        let var_g = sgg / n - (sg / n).powi(2);
+        // A periodic excitation fits equally well one period off; among equal fits prefer the
+        // longer overlap.
         let overlap_bonus = 1e-4 * (last - first) / enc_dur.min(mts_dur);
-        (vx > 0.0 && vy > 0.0).then(|| cov / (vx * vy).sqrt() + overlap_bonus)
+        (var_g > 0.0).then(|| -within / var_g + overlap_bonus)
     };
     let lo = m0 - e1;
     let hi = m1 - e0;
@@ -211,7 +237,8 @@ pub fn align_encoder_offset(
     let coarse_step = ((hi - lo) / 400.0).max(1e-3);
     let stride = (enc_t_s.len() / 2000).max(1);
     let (c, _) = search(lo, hi, coarse_step, stride)?;
-    let fine_step = (enc_dur / (enc_t_s.len().max(2) - 1) as f64).max(1e-4);
+    // A tenth of the encoder's sample interval (the MTS record is interpolated).
+    let fine_step = (0.1 * enc_dur / (enc_t_s.len().max(2) - 1) as f64).max(1e-5);
     let (f, _) = search(c - 2.0 * coarse_step, c + 2.0 * coarse_step, fine_step, 1)?;
     Some(EncoderAlignment { offset_s: f, rate_ratio: 1.0 })
 }
@@ -339,6 +366,28 @@ mod tests {
         let th: Vec<f64> = te.iter().map(|&x| g * 0.01 * (2.0 * PI * 0.2 * (x + 3.25)).sin() + 5.0).collect();
         let al = align_encoder_offset(&t, &gs, &te, &th).unwrap();
         assert!((al.offset_s - 3.25).abs() < 2.0 / 300.0, "{al:?}");
+    }
+
+    #[test]
+    fn encoder_offset_unbiased_by_backlash() {
+        // The flywheel follows G S through a play of +-delta G (8.3 deg): the offset must still
+        // come out right (a plain correlation lands about 5 ms late here).
+        let g = 721.5;
+        let (t, s) = sine(2048.0, 0.2, 0.01, 0.0, 20.0);
+        let gs: Vec<f64> = s.iter().map(|v| g * v).collect();
+        let delta = 0.0002;
+        let mut y = 0.0f64;
+        let te: Vec<f64> = (0..4000).map(|i| i as f64 / 300.0).collect();
+        let th: Vec<f64> = te
+            .iter()
+            .map(|&x| {
+                let sx = 0.01 * (2.0 * PI * 0.2 * (x + 2.5)).sin();
+                y = y.clamp(sx - delta, sx + delta);
+                g * y + 0.7
+            })
+            .collect();
+        let al = align_encoder_offset(&t, &gs, &te, &th).unwrap();
+        assert!((al.offset_s - 2.5).abs() < 1e-3, "{al:?}");
     }
 
     #[test]
