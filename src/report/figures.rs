@@ -202,7 +202,7 @@ pub fn backlash(d: &TakeData, g_rad_per_m: f64, alignment: Option<EncoderAlignme
     let gs_rad: Vec<f64> = s.displacement_m.iter().map(|x| g_rad_per_m * x).collect();
     let (al, how) = match alignment {
         Some(a) => (a, "clock alignment from the fit"),
-        None => (signal::align_encoder_offset(&s.t_s, &gs_rad, &enc.t_s, &enc.theta_rad)?, "clock offset estimated by the report (correlation)"),
+        None => (signal::align_encoder_offset(&s.t_s, &gs_rad, &enc.t_s, &enc.theta_rad)?, "clock offset estimated by the report"),
     };
     let k_e = d.fit.and_then(|f| f.k_e_n_per_m).filter(|k| *k > 0.0);
     // Encoder samples on the MTS clock, with G S (and G (S - F/k_e)) interpolated there.

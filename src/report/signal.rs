@@ -180,7 +180,7 @@ pub fn align_encoder_offset(
     }
     speeds.sort_by(f64::total_cmp);
     let min_speed = 0.5 * speeds[(speeds.len() * 98 / 100).min(speeds.len() - 1)];
-    let score = |offset: f64, stride: usize| -> Option<f64> {
+    let score = |offset: f64, stride: usize| -> Option<(f64, f64)> {
         // Per direction: count, sum and sum of squares of theta - G S; and G S moments.
         let mut grp = [(0.0f64, 0.0f64, 0.0f64); 2];
         let (mut n, mut sg, mut sgg) = (0.0, 0.0, 0.0);
@@ -214,33 +214,49 @@ pub fn align_encoder_offset(
         }
         let within: f64 = grp.iter().filter(|e| e.0 > 0.0).map(|e| e.2 - e.1 * e.1 / e.0).sum::<f64>() / n;
         let var_g = sgg / n - (sg / n).powi(2);
-        // A periodic excitation fits equally well one period off; among equal fits prefer the
-        // longer overlap.
-        let overlap_bonus = 1e-4 * (last - first) / enc_dur.min(mts_dur);
-        (var_g > 0.0).then(|| -within / var_g + overlap_bonus)
+        (var_g > 0.0).then(|| (-within / var_g, last - first))
     };
     let lo = m0 - e1;
     let hi = m1 - e0;
-    let search = |from: f64, to: f64, step: f64, stride: usize| -> Option<(f64, f64)> {
+    // Best offset on a grid: (offset, fit, overlap).
+    let search = |from: f64, to: f64, step: f64, stride: usize| -> Vec<(f64, f64, f64)> {
         let steps = ((to - from) / step).ceil() as usize;
-        let mut best: Option<(f64, f64)> = None;
-        for k in 0..=steps {
+        (0..=steps).filter_map(|k| {
             let off = from + k as f64 * step;
-            if let Some(r) = score(off, stride)
-                && best.is_none_or(|(_, b)| r > b)
-            {
-                best = Some((off, r));
-            }
-        }
-        best
+            score(off, stride).map(|(fit, ov)| (off, fit, ov))
+        })
+        .collect()
     };
+    let best = |v: &[(f64, f64, f64)]| v.iter().copied().max_by(|a, b| a.1.total_cmp(&b.1));
     let coarse_step = ((hi - lo) / 400.0).max(1e-3);
     let stride = (enc_t_s.len() / 2000).max(1);
-    let (c, _) = search(lo, hi, coarse_step, stride)?;
-    // A tenth of the encoder's sample interval (the MTS record is interpolated).
+    let coarse = search(lo, hi, coarse_step, stride);
+    // A periodic excitation fits equally well a whole period off: refine the best few local
+    // optima of the coarse grid, then among those that fit as well as the best take the one
+    // with the longest overlap.
+    let mut peaks: Vec<(f64, f64, f64)> = (0..coarse.len())
+        .filter(|&k| (k == 0 || coarse[k].1 >= coarse[k - 1].1) && (k + 1 == coarse.len() || coarse[k].1 >= coarse[k + 1].1))
+        .map(|k| coarse[k])
+        .collect();
+    peaks.sort_by(|a, b| b.1.total_cmp(&a.1));
+    peaks.truncate(6);
+    // Finest step: a tenth of the encoder's sample interval (the MTS record is interpolated).
     let fine_step = (0.1 * enc_dur / (enc_t_s.len().max(2) - 1) as f64).max(1e-5);
-    let (f, _) = search(c - 2.0 * coarse_step, c + 2.0 * coarse_step, fine_step, 1)?;
-    Some(EncoderAlignment { offset_s: f, rate_ratio: 1.0 })
+    let refined: Vec<(f64, f64, f64)> = peaks
+        .iter()
+        .filter_map(|p| {
+            let mid_step = coarse_step / 20.0;
+            let m = best(&search(p.0 - 2.0 * coarse_step, p.0 + 2.0 * coarse_step, mid_step, stride))?;
+            best(&search(m.0 - 2.0 * mid_step, m.0 + 2.0 * mid_step, fine_step, 1))
+        })
+        .collect();
+    let top = best(&refined)?.1;
+    let (offset_s, _, _) = refined
+        .iter()
+        .copied()
+        .filter(|r| r.1 >= top - 1e-4)
+        .max_by(|a, b| a.2.total_cmp(&b.2).then(b.0.total_cmp(&a.0)))?;
+    Some(EncoderAlignment { offset_s, rate_ratio: 1.0 })
 }
 
 /// Linear interpolation of `y(x)` at `at` for increasing `x`; `None` outside the range.
