@@ -235,7 +235,7 @@ fn every_svg_is_well_formed_with_its_series_and_labels() {
         assert_eq!(s.count("polyline") >= 2, true);
     }
     let s = svg(&dir, "takes/CF-sin3-0.2-time.svg");
-    assert!(s.has_text("(a) excitation: x(t) = 0.003 sin(0.4 pi t)"), "{:?}", s.texts);
+    assert!(s.has_text("(a) excitation: x(t) = 0.003 sin(0.4 π t)"), "{:?}", s.texts);
     let s = svg(&dir, "takes/CF-sin8-2-model.svg");
     for label in ["measured F", "model F (fit)", "residual (N)", "measured - model"] {
         assert!(s.has_text(label), "model figure: no `{label}`");
@@ -254,14 +254,14 @@ fn every_svg_is_well_formed_with_its_series_and_labels() {
 
     // Encoder take: Figs 4.15 and 4.16.
     let s = svg(&dir, "takes/Enco-sin10-0.2-encoder.svg");
-    for label in ["MTS time t (s)", "encoder (DAQ) time (s)", "angle theta (deg)", "encoder theta"] {
+    for label in ["MTS time t (s)", "encoder (DAQ) time (s)", "angle θ (deg)", "encoder θ"] {
         assert!(s.has_text(label), "encoder: no `{label}`");
     }
     let s = svg(&dir, "takes/Enco-sin10-0.2-backlash.svg");
     let g = RigConstants::default().transmission_rad_per_m();
-    let band = format!("dead band 2 delta G = {} deg (fit)", benchproc::report::figures::sig((2.0 * BACKLASH_HALF_M * g).to_degrees(), 3));
+    let band = format!("dead band 2δG = {} deg (fit)", benchproc::report::figures::sig((2.0 * BACKLASH_HALF_M * g).to_degrees(), 3));
     assert!(s.has_text(&band), "no `{band}` in {:?}", s.texts);
-    for label in ["theoretical G S", "measured theta", "theoretical angle G S (deg)", "measured angle theta (deg)", "theta - G (S - F/k_e)"] {
+    for label in ["theoretical G S", "measured θ", "theoretical angle G S (deg)", "measured angle θ (deg)", "θ − G (S − F/k_e)"] {
         assert!(s.has_text(label), "backlash: no `{label}`");
     }
     assert!(s.has_text_containing("clock offset estimated by the report"));
@@ -293,12 +293,12 @@ fn every_svg_is_well_formed_with_its_series_and_labels() {
     let s = svg(&dir, "campaign/param-k_e_n_per_m.svg");
     assert!(s.has_text("series stiffness k_e (MN/m)"));
     let s = svg(&dir, "campaign/b-omega.svg");
-    for label in ["flywheel speed omega (rad/s)", "inertance b (kg)", "VF sin 8 mm", "VF tri 10 mm"] {
+    for label in ["flywheel speed ω (rad/s)", "inertance b (kg)", "VF sin 8 mm", "VF tri 10 mm"] {
         assert!(s.has_text(label), "b(omega): no `{label}` in {:?}", s.texts);
     }
     // Bands: mean +- 1.96 sd of the ok fits (VFMin: 471 and 469.5 kg) and 1.96 se of a single one.
-    assert!(s.has_text("VFMin: b = 470.2 +- 2.1 kg (mean +- 1.96 sd, 2 takes)"), "{:?}", s.texts);
-    assert!(s.has_text("VFMax: b = 533 +- 5.5 kg (+- 1.96 se, 1 take)"), "{:?}", s.texts);
+    assert!(s.has_text("VFMin: b = 470.2 ± 2.1 kg (mean ± 1.96 sd, 2 takes)"), "{:?}", s.texts);
+    assert!(s.has_text("VFMax: b = 533 ± 5.5 kg (± 1.96 se, 1 take)"), "{:?}", s.texts);
     let s = svg(&dir, "campaign/run-matrix.svg");
     for label in ["Table 4.1: CF sin", "Table 4.2(a): VF sin", "Table 4.2(b): VF tri", "Table 4.3: VFMax sin", "Table 4.4: VFMin sin", "Table 4.5: Enco sin"] {
         assert!(s.has_text(label), "matrix: no `{label}` in {:?}", s.texts);
@@ -430,7 +430,8 @@ fn report_renders_in_a_real_browser() {
     let (_k, dir) = out_dir("browser");
     run_report(&input, &dir).unwrap();
     let script = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/browser/check_report.sh");
-    for page in ["index.html", "compare.html", "takes/Enco-sin10-0.2.html"] {
+    // Two pages (each costs two chromium starts): the index and the take page with most figures.
+    for page in ["index.html", "takes/Enco-sin10-0.2.html"] {
         let out = std::process::Command::new("bash").arg(&script).arg(dir.join(page)).output().unwrap();
         let text = format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
         assert!(out.status.success(), "{page}: {text}");

@@ -41,13 +41,13 @@ pub fn file_safe(id: &str) -> String {
     id.chars().map(|c| if c.is_ascii_alphanumeric() || matches!(c, '.' | '-' | '_') { c } else { '_' }).collect()
 }
 
-/// The excitation as the thesis writes it, e.g. `0.003 sin(0.1 pi t)`.
+/// The excitation as the thesis writes it, e.g. `0.003 sin(0.1 π t)`.
 pub fn excitation_formula(run: &RunName) -> String {
     let a_m = run.amplitude_mm / 1000.0;
     let w = fmt_number((2.0 * run.frequency_hz * 1e6).round() / 1e6);
     match run.wave {
-        Wave::Sin => format!("x(t) = {} sin({} pi t)", fmt_number(a_m), w),
-        Wave::Tri => format!("x(t) = {} tri({} pi t)", fmt_number(a_m), w),
+        Wave::Sin => format!("x(t) = {} sin({} π t)", fmt_number(a_m), w),
+        Wave::Tri => format!("x(t) = {} tri({} π t)", fmt_number(a_m), w),
     }
 }
 
@@ -99,7 +99,7 @@ pub fn model_overlay(d: &TakeData) -> Option<PlotFigure> {
         .fit
         .map(|f| {
             let nrmse = f.nrmse.map(|v| format!(", NRMSE {}", sig(v, 3))).unwrap_or_default();
-            let r2 = f.r2.map(|v| format!(", R^2 {}", sig(v, 4))).unwrap_or_default();
+            let r2 = f.r2.map(|v| format!(", R² {}", sig(v, 4))).unwrap_or_default();
             format!("{nrmse}{r2}")
         })
         .unwrap_or_default();
@@ -158,14 +158,14 @@ pub fn energy(d: &TakeData) -> Option<PlotFigure> {
         return None;
     }
     let pts: Vec<(f64, f64)> = e.iter().map(|&(k, v)| (k as f64, v)).collect();
-    let mut p = Panel::new("energy dissipated per cycle, E = closed integral of F dS", Axis::new("cycle number"), Axis::new("energy per cycle E (J)"))
+    let mut p = Panel::new("energy dissipated per cycle, E = ∮ F dS", Axis::integer("cycle number"), Axis::new("energy per cycle E (J)"))
         .with(Series::points("measured", pts, Style::points(palette::BLUE, Marker::Circle)).with_kind(Kind::LinePoints));
     if let Some(m) = d.model_force_n {
         let em: Vec<(f64, f64)> = signal::energy_per_cycle(&s.displacement_m, m).iter().map(|&(k, v)| (k as f64, v)).collect();
         p = p.with(Series::points("model (fit)", em, Style { marker: Marker::Triangle, ..Style::dashed(palette::VERMILLION) }).with_kind(Kind::LinePoints));
     }
     let n = e.len() as f64;
-    p.x.range = Some((0.5, n + 0.5));
+    p.x.range = Some((0.0, n + 1.0));
     Some(PlotFigure {
         file_name: format!("takes/{}-energy.svg", file_safe(d.take_id)),
         caption: format!("{}: energy dissipated in each complete excitation cycle (warm-up shows as the first cycles).", d.take_id),
@@ -183,8 +183,8 @@ pub fn encoder_history(d: &TakeData) -> Option<PlotFigure> {
         .with(Series::line("measured S", signal::decimate_minmax(&s.t_s, &mm(&s.displacement_m), px), Style::line(palette::BLUE)));
     let b = Panel::new("(b) force F(t)", Axis::new("MTS time t (s)"), Axis::new("force F (N)"))
         .with(Series::line("measured F", signal::decimate_minmax(&s.t_s, &s.force_n, px), Style::line(palette::BLACK).thin()));
-    let c = Panel::new("(c) flywheel angle theta(t), encoder log on its own clock", Axis::new("encoder (DAQ) time (s)"), Axis::new("angle theta (deg)"))
-        .with(Series::line("encoder theta", signal::decimate_minmax(&enc.t_s, &theta_deg, px), Style::line(palette::VERMILLION)));
+    let c = Panel::new("(c) flywheel angle θ(t), encoder log on its own clock", Axis::new("encoder (DAQ) time (s)"), Axis::new("angle θ (deg)"))
+        .with(Series::line("encoder θ", signal::decimate_minmax(&enc.t_s, &theta_deg, px), Style::line(palette::VERMILLION)));
     Some(PlotFigure {
         file_name: format!("takes/{}-encoder.svg", file_safe(d.take_id)),
         caption: format!(
@@ -229,9 +229,9 @@ pub fn backlash(d: &TakeData, g_rad_per_m: f64, alignment: Option<EncoderAlignme
     let half_band = d.fit.and_then(|f| f.backlash_deg).map(|b| 0.5 * b);
     let px = plot_columns_px(WIDTH_PX, 1);
 
-    let a = Panel::new(format!("(a) theoretical G S and measured theta against time ({how})"), Axis::new("MTS time t (s)"), Axis::new("angle (deg)"))
+    let a = Panel::new(format!("(a) theoretical G S and measured θ against time ({how})"), Axis::new("MTS time t (s)"), Axis::new("angle (deg)"))
         .with(Series::line("theoretical G S", signal::decimate_minmax(&t, &gs, px), Style::dashed(palette::BLACK)))
-        .with(Series::line("measured theta", signal::decimate_minmax(&t, &theta, px), Style::line(palette::BLUE)));
+        .with(Series::line("measured θ", signal::decimate_minmax(&t, &theta, px), Style::line(palette::BLUE)));
 
     let px2 = plot_columns_px(WIDTH_PX, 2);
     // (b) theta against G S, zoomed on the upper reversal, where the dead band shows as the
@@ -241,12 +241,12 @@ pub fn backlash(d: &TakeData, g_rad_per_m: f64, alignment: Option<EncoderAlignme
     let zoom = half_band.map_or(0.05 * (gs_max - gs_min), |hb| 8.0 * hb).max(1e-9);
     let (x0, x1) = (gs_max - zoom, gs_max + 0.15 * zoom);
     let (y0, y1) = (gs_max - zoom - half_band.unwrap_or(0.0) * 1.5, gs_max + 0.15 * zoom + half_band.unwrap_or(0.0) * 1.5);
-    let mut b = Panel::new("(b) measured theta against theoretical G S at the upper reversal", Axis::new("theoretical angle G S (deg)").range(x0, x1), Axis::new("measured angle theta (deg)").range(y0, y1));
+    let mut b = Panel::new("(b) measured θ against theoretical G S at the upper reversal", Axis::new("theoretical angle G S (deg)").range(x0, x1), Axis::new("measured angle θ (deg)").range(y0, y1));
     let mut first = true;
     let mut seg: Vec<(f64, f64)> = Vec::new();
     let mut flush = |seg: &mut Vec<(f64, f64)>, b: &mut Panel| {
         if seg.len() >= 2 {
-            let name = if first { "theta vs G S" } else { "" };
+            let name = if first { "θ against G S" } else { "" };
             first = false;
             b.series.push(Series::line(name, std::mem::take(seg), Style::line(palette::BLUE)));
         }
@@ -260,18 +260,18 @@ pub fn backlash(d: &TakeData, g_rad_per_m: f64, alignment: Option<EncoderAlignme
         }
     }
     flush(&mut seg, &mut b);
-    b.series.push(Series::line("theta = G S", vec![(x0.max(y0), x0.max(y0)), (x1.min(y1), x1.min(y1))], Style::dashed(palette::GREY)));
+    b.series.push(Series::line("θ = G S", vec![(x0.max(y0), x0.max(y0)), (x1.min(y1), x1.min(y1))], Style::dashed(palette::GREY)));
     let dev: Vec<f64> = theta.iter().zip(&gs).map(|(a, b)| a - b).collect();
-    let mut c = Panel::new("(c) theta - G S against time", Axis::new("MTS time t (s)"), Axis::new("angle difference (deg)"))
-        .with(Series::line("theta - G S", signal::decimate_minmax(&t, &dev, px2), Style::line(palette::BLUE).thin()));
+    let mut c = Panel::new("(c) θ − G S against time", Axis::new("MTS time t (s)"), Axis::new("angle difference (deg)"))
+        .with(Series::line("θ − G S", signal::decimate_minmax(&t, &dev, px2), Style::line(palette::BLUE).thin()));
     if !gsk.is_empty() {
         let devk: Vec<f64> = theta.iter().zip(&gsk).map(|(a, b)| a - b).collect();
         let offk = mean(devk.iter().copied());
         let devk: Vec<f64> = devk.iter().map(|v| v - offk).collect();
-        c = c.with(Series::line("theta - G (S - F/k_e)", signal::decimate_minmax(&t, &devk, px2), Style::line(palette::VERMILLION).thin()));
+        c = c.with(Series::line("θ − G (S − F/k_e)", signal::decimate_minmax(&t, &devk, px2), Style::line(palette::VERMILLION).thin()));
     }
     if let Some(hb) = half_band {
-        let label = format!("dead band 2 delta G = {} deg (fit)", sig(2.0 * hb, 3));
+        let label = format!("dead band 2δG = {} deg (fit)", sig(2.0 * hb, 3));
         // The band |theta - G S| <= delta G; the zoom window was sized to contain it.
         b.regions.push(Region {
             shade: Shade::Polygon(vec![(x0, x0 - hb), (x1, x1 - hb), (x1, x1 + hb), (x0, x0 + hb)]),
@@ -302,7 +302,13 @@ pub fn sig(v: f64, n: usize) -> String {
     if v == 0.0 || !v.is_finite() {
         return format!("{v}");
     }
-    let digits = (n as i32 - 1 - v.abs().log10().floor() as i32).max(0) as usize;
+    let digits = n as i32 - 1 - v.abs().log10().floor() as i32;
+    if digits < 0 {
+        // Round to n significant digits left of the point: 1959964 -> 2000000 at n = 2.
+        let p = 10f64.powi(-digits);
+        return format!("{}", (v / p).round() * p);
+    }
+    let digits = digits as usize;
     let s = format!("{v:.digits$}");
     if s.contains('.') { s.trim_end_matches('0').trim_end_matches('.').to_string() } else { s }
 }
@@ -440,7 +446,7 @@ pub const PARAMS: [ParamSpec; 5] = [
     ParamSpec { key: "c_ns_per_m", axis: "viscous damping c (N s/m)", scale: 1.0, value: |r| r.c_ns_per_m, se: |r| r.c_se },
     ParamSpec { key: "f_n", axis: "Coulomb friction f (N)", scale: 1.0, value: |r| r.f_n, se: |r| r.f_se },
     ParamSpec { key: "k_e_n_per_m", axis: "series stiffness k_e (MN/m)", scale: 1e-6, value: |r| r.k_e_n_per_m, se: |r| r.k_e_se },
-    ParamSpec { key: "backlash_mm", axis: "backlash 2 delta (mm)", scale: 1.0, value: |r| r.backlash_mm, se: |r| r.backlash_se },
+    ParamSpec { key: "backlash_mm", axis: "backlash 2δ (mm)", scale: 1.0, value: |r| r.backlash_mm, se: |r| r.backlash_se },
 ];
 
 /// Two-sided 95 % normal quantile for the error bars.
@@ -488,7 +494,7 @@ pub fn parameter_figure(p: &ParamSpec, fits: &[FitRow]) -> Option<PlotFigure> {
     Some(PlotFigure {
         file_name: format!("campaign/param-{}.svg", p.key),
         caption: format!(
-            "{} identified per take against frequency (a) and amplitude (b), per configuration; bars: 95 % confidence (+-1.96 se); points dodged sideways per configuration.",
+            "{} identified per take against frequency (a) and amplitude (b), per configuration; bars: 95 % confidence (±1.96 se); points dodged sideways per configuration.",
             p.axis
         ),
         spec: PlotSpec { title: format!("Identified {}", p.axis), width_px: WIDTH_PX, panel_height_px: 480, columns: 2, panels: vec![vs_f, vs_a] },
@@ -531,7 +537,7 @@ pub fn b_omega_figure(bins: &[BOmegaBin], fits: &[FitRow]) -> Option<PlotFigure>
         };
         groups.entry((wave, (amp * 1000.0).round() as i64)).or_default().push(b);
     }
-    let mut p = Panel::new("VF inertance against flywheel speed", Axis::new("flywheel speed omega (rad/s)"), Axis::new("inertance b (kg)"));
+    let mut p = Panel::new("VF inertance against flywheel speed", Axis::new("flywheel speed ω (rad/s)"), Axis::new("inertance b (kg)"));
     for (cfg, colour) in [(Config::VFMin, palette::BLACK), (Config::VFMax, palette::VERMILLION)] {
         if let Some((m, h, n)) = config_b_band(fits, cfg) {
             p.regions.push(Region {
@@ -539,9 +545,9 @@ pub fn b_omega_figure(bins: &[BOmegaBin], fits: &[FitRow]) -> Option<PlotFigure>
                 colour,
                 opacity: 0.18,
                 label: if n >= 2 {
-                    format!("{cfg}: b = {} +- {} kg (mean +- 1.96 sd, {n} takes)", sig(m, 4), sig(h, 2))
+                    format!("{cfg}: b = {} ± {} kg (mean ± 1.96 sd, {n} takes)", sig(m, 4), sig(h, 2))
                 } else {
-                    format!("{cfg}: b = {} +- {} kg (+- 1.96 se, 1 take)", sig(m, 4), sig(h, 2))
+                    format!("{cfg}: b = {} ± {} kg (± 1.96 se, 1 take)", sig(m, 4), sig(h, 2))
                 },
             });
         }
@@ -563,8 +569,8 @@ pub fn b_omega_figure(bins: &[BOmegaBin], fits: &[FitRow]) -> Option<PlotFigure>
     }
     Some(PlotFigure {
         file_name: "campaign/b-omega.svg".into(),
-        caption: "Inertance b(omega) of the VMI flywheel with free sliders (VF) against flywheel speed, with 95 % bars, between the bands of the locked VFMin and VFMax flywheels.".into(),
-        spec: one_column("b(omega) of VF between VFMin and VFMax".into(), vec![p], 560),
+        caption: "Inertance b(ω) of the VMI flywheel with free sliders (VF) against flywheel speed, with 95 % bars, between the bands of the locked VFMin and VFMax flywheels.".into(),
+        spec: one_column("b(ω) of VF between VFMin and VFMax".into(), vec![p], 560),
     })
 }
 
@@ -577,11 +583,13 @@ mod tests {
         assert_eq!(sig(12.3456, 3), "12.3");
         assert_eq!(sig(0.0012345, 2), "0.0012");
         assert_eq!(sig(469.0, 4), "469");
+        assert_eq!(sig(1959964.0, 2), "2000000");
+        assert_eq!(sig(-12345.0, 3), "-12300");
     }
 
     #[test]
     fn formula_as_thesis() {
         let run = crate::runname::parse_stem("CF-sin3-0.05").unwrap().run;
-        assert_eq!(excitation_formula(&run), "x(t) = 0.003 sin(0.1 pi t)");
+        assert_eq!(excitation_formula(&run), "x(t) = 0.003 sin(0.1 π t)");
     }
 }

@@ -87,8 +87,8 @@ fn plain_ci(v: Option<f64>, se: Option<f64>) -> String {
 }
 
 const PARAM_HEAD: [&str; 15] = [
-    "take", "A (mm)", "f (Hz)", "status", "b (kg)", "c (N s/m)", "f (N)", "k_e (N/m)", "F0 (N)", "backlash (mm)", "backlash (deg)",
-    "J (kg m^2)", "NRMSE", "R^2", "flags",
+    "take", "A (mm)", "f (Hz)", "status", "b (kg)", "c (N s/m)", "f (N)", "k_e (MN/m)", "F0 (N)", "backlash (mm)", "backlash (deg)",
+    "J (kg m²)", "NRMSE", "R²", "flags",
 ];
 
 fn param_cells(r: &FitRow, html: bool) -> Vec<String> {
@@ -102,7 +102,8 @@ fn param_cells(r: &FitRow, html: bool) -> Vec<String> {
         ci(r.b_kg, r.b_se),
         ci(r.c_ns_per_m, r.c_se),
         ci(r.f_n, r.f_se),
-        ci(r.k_e_n_per_m, r.k_e_se),
+        // MN/m reads better than 2e7 N/m; the CSV keeps design.md's N/m.
+        ci(r.k_e_n_per_m.map(|k| k * 1e-6), r.k_e_se.map(|k| k * 1e-6)),
         o(r.f0_n),
         ci(r.backlash_mm, r.backlash_se),
         o(r.backlash_deg),

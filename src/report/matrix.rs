@@ -287,7 +287,7 @@ impl MatrixFigure {
                 root.draw(&text(l, (kx + 46, key_top + 10), HPos::Left, false)).map_err(err)?;
                 kx += 46 + text_width_px(l, TEXT_PX) + 24;
             }
-            root.draw(&text("xN: N takes of the run", (kx, key_top + 10), HPos::Left, false)).map_err(err)?;
+            root.draw(&text("blank: no such run;  xN: N takes of the run", (kx, key_top + 10), HPos::Left, false)).map_err(err)?;
             for (k, (l, flag)) in self.matrix.flag_letters.iter().enumerate() {
                 let col = (k % 2) as i32;
                 let row = (k / 2) as i32 + 1;

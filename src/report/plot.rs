@@ -185,16 +185,21 @@ pub struct Axis {
     /// Quantity and unit, e.g. `force F (N)`.
     pub label: String,
     pub log: bool,
+    /// Ticks only at whole numbers (counts such as a cycle number).
+    pub integer: bool,
     /// Fixed range; `None` fits the data with 4 % padding.
     pub range: Option<(f64, f64)>,
 }
 
 impl Axis {
     pub fn new(label: impl Into<String>) -> Axis {
-        Axis { label: label.into(), log: false, range: None }
+        Axis { label: label.into(), log: false, integer: false, range: None }
     }
     pub fn log(label: impl Into<String>) -> Axis {
-        Axis { label: label.into(), log: true, range: None }
+        Axis { label: label.into(), log: true, integer: false, range: None }
+    }
+    pub fn integer(label: impl Into<String>) -> Axis {
+        Axis { label: label.into(), log: false, integer: true, range: None }
     }
     pub fn range(mut self, lo: f64, hi: f64) -> Axis {
         self.range = Some((lo, hi));
@@ -489,7 +494,10 @@ where
         .y_label_area_size(84)
         .build_cartesian_2d(xs, ys)
         .map_err(err)?;
-    let fx = |v: &f64| fmt_tick(*v);
+    let integer_x = p.x.integer;
+    let fx = move |v: &f64| if integer_x && v.fract().abs() > 1e-9 { String::new() } else { fmt_tick(*v) };
+    // On a count axis ask for no more labels than whole numbers in range, so steps stay whole.
+    let x_labels = if integer_x { (((xr.1 - xr.0).floor() as usize) + 1).clamp(2, 8) } else { 7 };
     let fy = |v: &f64| fmt_tick(*v);
     chart
         .configure_mesh()
@@ -499,9 +507,10 @@ where
         .axis_desc_style((FONT, AXIS_PX))
         .x_label_formatter(&fx)
         .y_label_formatter(&fy)
-        .x_labels(7)
+        .x_labels(x_labels)
         .y_labels(6)
         .max_light_lines(2)
+        .x_max_light_lines(if integer_x { 1 } else { 2 })
         .light_line_style(RGBColor(242, 242, 242))
         .bold_line_style(RGBColor(214, 214, 214))
         .draw()

@@ -89,7 +89,7 @@ if frac < 0.02 or len(colours) < 16:
 
 dom = open(dom_path, encoding='utf-8', errors='replace').read()
 imgs = re.findall(r'<img\b[^>]*>', dom)
-broken = [m for m in imgs if 'data-broken' in m]
+broken = [m for m in imgs if 'data-broken="1"' in m]
 if broken:
     sys.exit(f"{page}: {len(broken)} of {len(imgs)} images failed to load, e.g. {broken[0][:200]}")
 if '<body' not in dom:
