@@ -232,7 +232,7 @@ fn every_svg_is_well_formed_with_its_series_and_labels() {
         for label in ["time t (s)", "displacement S (mm)", "force F (N)", "measured S", "measured F"] {
             assert!(s.has_text(label), "{}: no `{label}`", t.record.take_id);
         }
-        assert_eq!(s.count("polyline") >= 2, true);
+        assert!(s.count("polyline") >= 2);
     }
     let s = svg(&dir, "takes/CF-sin3-0.2-time.svg");
     assert!(s.has_text("(a) excitation: x(t) = 0.003 sin(0.4 π t)"), "{:?}", s.texts);

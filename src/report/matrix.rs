@@ -7,7 +7,7 @@ use plotters::prelude::*;
 use plotters::style::text_anchor::{HPos, Pos, VPos};
 
 use super::input::{FileStatus, FitStatus, ReportInput};
-use super::plot::{Colour, FONT, FigureError, SvgFigure, palette, text_width_px};
+use super::plot::{Colour, FONT, FigureError, SvgFigure, text_width_px};
 use crate::runname::{Config, Wave, fmt_number};
 
 /// Status of one cell of the run matrix, worst first.
@@ -256,21 +256,18 @@ impl MatrixFigure {
                     for (j, a) in amps.iter().enumerate() {
                         let cx = gx + HEAD_W + CELL_W * j as i32;
                         let rect = [(cx, ry), (cx + CELL_W, ry + CELL_H)];
-                        match grid.get(&(*a, *f)) {
-                            Some(c) => {
-                                let fill = c.status.fill();
-                                root.draw(&Rectangle::new(rect, RGBColor(fill.0, fill.1, fill.2).filled())).map_err(err)?;
-                                let mut label = c.status.short().to_string();
-                                let letters = self.matrix.letters_of(&c.flags);
-                                if !letters.is_empty() {
-                                    label = format!("{label} {letters}");
-                                }
-                                if c.takes > 1 {
-                                    label = format!("{label} x{}", c.takes);
-                                }
-                                root.draw(&text(&label, (cx + CELL_W / 2, ry + CELL_H / 2), HPos::Center, false)).map_err(err)?;
+                        if let Some(c) = grid.get(&(*a, *f)) {
+                            let fill = c.status.fill();
+                            root.draw(&Rectangle::new(rect, RGBColor(fill.0, fill.1, fill.2).filled())).map_err(err)?;
+                            let mut label = c.status.short().to_string();
+                            let letters = self.matrix.letters_of(&c.flags);
+                            if !letters.is_empty() {
+                                label = format!("{label} {letters}");
                             }
-                            None => {}
+                            if c.takes > 1 {
+                                label = format!("{label} x{}", c.takes);
+                            }
+                            root.draw(&text(&label, (cx + CELL_W / 2, ry + CELL_H / 2), HPos::Center, false)).map_err(err)?;
                         }
                         root.draw(&Rectangle::new(rect, RGBColor(120, 120, 120).stroke_width(1))).map_err(err)?;
                     }
@@ -295,7 +292,6 @@ impl MatrixFigure {
             }
             root.present().map_err(err)?;
         }
-        let _ = palette::GREY;
         Ok(buf)
     }
 }
@@ -324,5 +320,33 @@ mod tests {
         assert_eq!(letter(0), "a");
         assert_eq!(letter(25), "z");
         assert_eq!(letter(26), "aa");
+    }
+}
+
+#[cfg(test)]
+mod cell_tests {
+    use super::*;
+    use crate::report::input::{CatalogRow, FitRow};
+    use crate::runname::parse_stem;
+
+    #[test]
+    fn worst_status_of_a_cell_wins() {
+        let run = parse_stem("CF-sin3-0.05").unwrap().run;
+        let mut ok = FitRow::empty(&run, 1, FitStatus::Ok);
+        ok.b_kg = Some(365.0);
+        let mut flagged = FitRow::empty(&run, 2, FitStatus::Flagged);
+        flagged.flags = vec!["warmup_excluded".into()];
+        let other = parse_stem("CF-sin5-0.05").unwrap().run;
+        let input = ReportInput {
+            fits: vec![ok, flagged],
+            catalog: vec![CatalogRow { file: "x".into(), run: Some(other), take: 1, status: FileStatus::Rejected, message: "bad".into() }],
+            ..Default::default()
+        };
+        let m = RunMatrix::from_input(&input);
+        let grid = &m.grids[&(Config::CF, Wave::Sin)];
+        let c = &grid[&(3000, 50)];
+        assert_eq!((c.status, c.takes, c.flags.clone()), (CellStatus::Flagged, 2, vec!["warmup_excluded".to_string()]));
+        assert_eq!(grid[&(5000, 50)].status, CellStatus::Rejected);
+        assert_eq!(m.flag_letters, vec![("a".to_string(), "warmup_excluded".to_string())]);
     }
 }

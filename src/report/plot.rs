@@ -786,3 +786,51 @@ fn draw_marker_px(
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn tick_labels() {
+        assert_eq!(fmt_tick(0.05), "0.05");
+        assert_eq!(fmt_tick(2.0), "2");
+        assert_eq!(fmt_tick(-12.5), "-12.5");
+        assert_eq!(fmt_tick(2.5e7), "2.5e7");
+        assert_eq!(fmt_tick(0.1 + 0.2), "0.3");
+    }
+
+    #[test]
+    fn log_ticks_are_1_2_5() {
+        assert_eq!(log_ticks((0.04, 12.0)), vec![0.05, 0.1, 0.2, 0.5, 1.0, 2.0, 5.0, 10.0]);
+        assert_eq!(log_ticks((0.18, 5.5)), vec![0.2, 0.5, 1.0, 2.0, 5.0]);
+    }
+
+    #[test]
+    fn renders_well_formed_svg_with_labels_and_legend() {
+        let line: Vec<(f64, f64)> = (0..50).map(|i| (i as f64, (i as f64 / 5.0).sin())).collect();
+        let spec = PlotSpec {
+            title: "T & <test>".into(),
+            width_px: 800,
+            panel_height_px: 300,
+            columns: 2,
+            panels: vec![
+                Panel::new("(a) lin", Axis::new("time t (s)"), Axis::new("force F (N)"))
+                    .with(Series::line("measured", line.clone(), Style::line(palette::BLUE)))
+                    .with(Series::line("model", line.clone(), Style::dashed(palette::VERMILLION))),
+                Panel::new("(b) log", Axis::log("frequency f (Hz)"), Axis::new("b (kg)"))
+                    .with(Series::points("CF", vec![(0.1, 360.0), (1.0, 365.0)], Style::points(palette::GREEN, Marker::Circle)).with_errors(vec![(355.0, 365.0), (360.0, 370.0)])),
+            ],
+        };
+        let svg = render_plot(&spec).unwrap();
+        let s = super::super::xml::check(&svg).unwrap();
+        assert_eq!(s.root, "svg");
+        for t in ["T & <test>", "(a) lin", "time t (s)", "force F (N)", "measured", "model", "frequency f (Hz)", "CF", "0.1", "1"] {
+            assert!(s.has_text(t), "no `{t}` in {:?}", s.texts);
+        }
+        // Two points with markers in the plot plus one in the legend.
+        assert_eq!(s.count("circle"), 3);
+        // Byte-identical when drawn again.
+        assert_eq!(svg, render_plot(&spec).unwrap());
+    }
+}

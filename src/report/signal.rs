@@ -85,7 +85,7 @@ pub fn velocity_half_span(t_s: &[f64], frequency_hz: f64) -> usize {
 /// below mid - 30 % of the half range), so noise near zero does not make extra cycles.
 pub fn cycle_starts(s: &[f64]) -> Vec<usize> {
     let (lo, hi) = s.iter().filter(|v| v.is_finite()).fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &v| (a.min(v), b.max(v)));
-    if !(hi > lo) {
+    if hi.partial_cmp(&lo) != Some(std::cmp::Ordering::Greater) {
         return Vec::new();
     }
     let mid = 0.5 * (lo + hi);
@@ -209,7 +209,7 @@ pub fn align_encoder_offset(
             sg += g;
             sgg += g * g;
         }
-        if n < 10.0 || !(last - first >= min_overlap) {
+        if n < 10.0 || (last - first).partial_cmp(&min_overlap).is_none_or(|o| o.is_lt()) {
             return None;
         }
         let within: f64 = grp.iter().filter(|e| e.0 > 0.0).map(|e| e.2 - e.1 * e.1 / e.0).sum::<f64>() / n;
