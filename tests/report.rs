@@ -438,3 +438,50 @@ fn report_renders_in_a_real_browser() {
         assert!(text.contains("OK"), "{page}: {text}");
     }
 }
+
+/// Timing and size of the report of a thesis-sized campaign (Tables 4.1-4.5, 267 takes, three
+/// cycles each). Run with `cargo test --test integration thesis_sized -- --ignored --nocapture`.
+#[test]
+#[ignore = "timing only"]
+fn thesis_sized_campaign_timing() {
+    let mut names = Vec::new();
+    let amps = [3, 5, 8, 10, 15];
+    for f in ["0.05", "0.1", "0.2", "0.5", "1", "2", "5", "10"] {
+        for a in amps {
+            names.push(format!("CF-sin{a}-{f}"));
+            names.push(format!("Enco-sin{a}-{f}"));
+        }
+    }
+    for f in ["0.1", "0.2", "0.3", "0.4", "0.5", "0.6", "0.7", "0.8", "0.9", "1", "2"] {
+        for a in amps {
+            for c in ["VF", "VFMax", "VFMin"] {
+                names.push(format!("{c}-sin{a}-{f}"));
+            }
+        }
+        for a in [10, 15] {
+            names.push(format!("VF-tri{a}-{f}"));
+        }
+    }
+    let t0 = std::time::Instant::now();
+    let takes: Vec<TakeInput> = names.iter().map(|n| take(n, 3.0, n.starts_with("Enco"))).collect();
+    let fits = takes.iter().map(|t| fit(&t.record.run, 1, FitStatus::Ok, &[])).collect();
+    let samples: usize = takes.iter().map(|t| t.series.t_s.len()).sum();
+    let input = ReportInput { title: "thesis-sized".into(), takes, fits, ..Default::default() };
+    let built = t0.elapsed();
+    let (_k, dir) = out_dir("thesis");
+    let t1 = std::time::Instant::now();
+    let sum = run_report(&input, &dir).unwrap();
+    let took = t1.elapsed();
+    let bytes: u64 = sum.files.iter().map(|f| std::fs::metadata(dir.join(f)).unwrap().len()).sum();
+    assert!(sum.skipped.is_empty(), "{:?}", sum.skipped);
+    let largest = sum.files.iter().map(|f| (std::fs::metadata(dir.join(f)).unwrap().len(), f)).max().unwrap();
+    println!(
+        "{} takes, {samples} samples (built in {built:?}); report: {} files, {} figures, {:.1} MB, largest {} ({} kB), in {took:?}",
+        names.len(),
+        sum.files.len(),
+        sum.figures,
+        bytes as f64 / 1e6,
+        largest.1,
+        largest.0 / 1000
+    );
+}

@@ -144,19 +144,29 @@ pub fn run_report(input: &ReportInput, out_dir: &Path) -> Result<ReportSummary, 
     // Per take.
     let mut take_figs: BTreeMap<String, Vec<FigureRef>> = BTreeMap::new();
     let mut take_order: Vec<String> = Vec::new();
-    for t in &takes {
-        let d = data(t, &fit_of);
-        let mut figs: Vec<plot::PlotFigure> = vec![figures::time_history(&d)];
-        figs.extend(figures::model_overlay(&d));
-        figs.push(figures::loops(&d));
-        figs.extend(figures::energy(&d));
-        if t.series.encoder.is_some() {
-            figs.extend(figures::encoder_history(&d));
-            match figures::backlash(&d, g, t.encoder_alignment) {
-                Some(f) => figs.push(f),
-                None => skipped.push(format!("{}: no backlash figure (the encoder log could not be aligned to the MTS record)", d.take_id)),
+    // Figures of each take, built in parallel (alignment and decimation are the costly part),
+    // collected in take order.
+    let per_take: Vec<(Vec<plot::PlotFigure>, Option<String>)> = takes
+        .par_iter()
+        .map(|t| {
+            let d = data(t, &fit_of);
+            let mut figs: Vec<plot::PlotFigure> = vec![figures::time_history(&d)];
+            figs.extend(figures::model_overlay(&d));
+            figs.push(figures::loops(&d));
+            figs.extend(figures::energy(&d));
+            let mut note = None;
+            if t.series.encoder.is_some() {
+                figs.extend(figures::encoder_history(&d));
+                match figures::backlash(&d, g, t.encoder_alignment) {
+                    Some(f) => figs.push(f),
+                    None => note = Some(format!("{}: no backlash figure (the encoder log could not be aligned to the MTS record)", d.take_id)),
+                }
             }
-        }
+            (figs, note)
+        })
+        .collect();
+    for (t, (figs, note)) in takes.iter().zip(per_take) {
+        skipped.extend(note);
         let refs = figs.iter().map(|f| FigureRef { file: f.file_name.clone(), caption: f.caption.clone() }).collect();
         take_order.push(t.record.take_id.clone());
         take_figs.insert(t.record.take_id.clone(), refs);
@@ -172,17 +182,16 @@ pub fn run_report(input: &ReportInput, out_dir: &Path) -> Result<ReportSummary, 
             groups.entry(key).or_default().entry(r.config).or_insert(t);
         }
     }
-    let mut compare_refs = Vec::new();
-    for ((wave, a, f), by_cfg) in &groups {
-        if by_cfg.len() < 2 {
-            continue;
-        }
-        let members: Vec<(Config, TakeData)> = by_cfg.iter().map(|(c, t)| (*c, data(t, &fit_of))).collect();
-        for fig in figures::vmi_comparison(*wave, *a as f64 / 1000.0, *f as f64 / 1000.0, &members) {
-            compare_refs.push(FigureRef { file: fig.file_name.clone(), caption: fig.caption.clone() });
-            all.push(Box::new(fig));
-        }
-    }
+    let compare_figs: Vec<plot::PlotFigure> = groups
+        .par_iter()
+        .filter(|(_, by_cfg)| by_cfg.len() >= 2)
+        .flat_map_iter(|((wave, a, f), by_cfg)| {
+            let members: Vec<(Config, TakeData)> = by_cfg.iter().map(|(c, t)| (*c, data(t, &fit_of))).collect();
+            figures::vmi_comparison(*wave, *a as f64 / 1000.0, *f as f64 / 1000.0, &members)
+        })
+        .collect();
+    let compare_refs: Vec<FigureRef> = compare_figs.iter().map(|f| FigureRef { file: f.file_name.clone(), caption: f.caption.clone() }).collect();
+    all.extend(compare_figs.into_iter().map(|f| Box::new(f) as Box<dyn SvgFigure>));
 
     // Campaign.
     let mut campaign = Vec::new();

@@ -185,13 +185,15 @@ pub fn align_encoder_offset(
         let mut grp = [(0.0f64, 0.0f64, 0.0f64); 2];
         let (mut n, mut sg, mut sgg) = (0.0, 0.0, 0.0);
         let (mut first, mut last) = (f64::NAN, f64::NAN);
+        // Encoder times increase, so three walking cursors replace binary searches.
+        let (mut cur, mut ahead, mut behind) = (Cursor::new(mts_t_s, gs_rad), Cursor::new(mts_t_s, gs_rad), Cursor::new(mts_t_s, gs_rad));
         for (&te, &th) in enc_t_s.iter().zip(theta_rad).step_by(stride) {
             let tm = te + offset;
             if tm - h < m0 || tm + h > m1 || !th.is_finite() {
                 continue;
             }
-            let g = interp(mts_t_s, gs_rad, tm)?;
-            let dg = interp(mts_t_s, gs_rad, tm + h)? - interp(mts_t_s, gs_rad, tm - h)?;
+            let g = cur.at(tm)?;
+            let dg = ahead.at(tm + h)? - behind.at(tm - h)?;
             if (dg / (2.0 * h)).abs() < min_speed {
                 continue;
             }
@@ -229,8 +231,10 @@ pub fn align_encoder_offset(
     };
     let best = |v: &[(f64, f64, f64)]| v.iter().copied().max_by(|a, b| a.1.total_cmp(&b.1));
     let coarse_step = ((hi - lo) / 400.0).max(1e-3);
-    let stride = (enc_t_s.len() / 2000).max(1);
+    let stride = (enc_t_s.len() / 500).max(1);
     let coarse = search(lo, hi, coarse_step, stride);
+    // Enough samples for the fine stage: about 3000 evenly spread.
+    let fine_stride = (enc_t_s.len() / 3000).max(1);
     // A periodic excitation fits equally well a whole period off: refine the best few local
     // optima of the coarse grid, then among those that fit as well as the best take the one
     // with the longest overlap.
@@ -239,7 +243,7 @@ pub fn align_encoder_offset(
         .map(|k| coarse[k])
         .collect();
     peaks.sort_by(|a, b| b.1.total_cmp(&a.1));
-    peaks.truncate(6);
+    peaks.truncate(4);
     // Finest step: a tenth of the encoder's sample interval (the MTS record is interpolated).
     let fine_step = (0.1 * enc_dur / (enc_t_s.len().max(2) - 1) as f64).max(1e-5);
     let refined: Vec<(f64, f64, f64)> = peaks
@@ -247,7 +251,25 @@ pub fn align_encoder_offset(
         .filter_map(|p| {
             let mid_step = coarse_step / 20.0;
             let m = best(&search(p.0 - 2.0 * coarse_step, p.0 + 2.0 * coarse_step, mid_step, stride))?;
-            best(&search(m.0 - 2.0 * mid_step, m.0 + 2.0 * mid_step, fine_step, 1))
+            // The fit is smooth near its optimum: golden-section search down to `fine_step`.
+            let (mut a, mut b) = (m.0 - mid_step, m.0 + mid_step);
+            let r = 0.5 * (5f64.sqrt() - 1.0);
+            let f = |x: f64| score(x, fine_stride).map_or(f64::NEG_INFINITY, |v| v.0);
+            let (mut c, mut d) = (b - r * (b - a), a + r * (b - a));
+            let (mut fc, mut fd) = (f(c), f(d));
+            while b - a > fine_step {
+                if fc >= fd {
+                    (b, d, fd) = (d, c, fc);
+                    c = b - r * (b - a);
+                    fc = f(c);
+                } else {
+                    (a, c, fc) = (c, d, fd);
+                    d = a + r * (b - a);
+                    fd = f(d);
+                }
+            }
+            let x = 0.5 * (a + b);
+            score(x, fine_stride).map(|(fit, ov)| (x, fit, ov))
         })
         .collect();
     let top = best(&refined)?.1;
@@ -257,6 +279,39 @@ pub fn align_encoder_offset(
         .filter(|r| r.1 >= top - 1e-4)
         .max_by(|a, b| a.2.total_cmp(&b.2).then(b.0.total_cmp(&a.0)))?;
     Some(EncoderAlignment { offset_s, rate_ratio: 1.0 })
+}
+
+/// Linear interpolation at increasing abscissae: walks forward instead of searching.
+struct Cursor<'a> {
+    x: &'a [f64],
+    y: &'a [f64],
+    i: usize,
+}
+
+impl<'a> Cursor<'a> {
+    fn new(x: &'a [f64], y: &'a [f64]) -> Self {
+        Cursor { x, y, i: 0 }
+    }
+    fn at(&mut self, at: f64) -> Option<f64> {
+        let n = self.x.len().min(self.y.len());
+        if n == 0 || at < self.x[0] || at > self.x[n - 1] {
+            return None;
+        }
+        if self.x[self.i] > at {
+            self.i = 0;
+        }
+        if self.i + 1 < n && self.x[self.i + 1] <= at {
+            // Binary search over what is left (strided callers jump far ahead).
+            self.i += self.x[self.i..n].partition_point(|&v| v <= at) - 1;
+        }
+        let i = self.i;
+        if i + 1 >= n {
+            return Some(self.y[n - 1]);
+        }
+        let (x0, x1) = (self.x[i], self.x[i + 1]);
+        let w = if x1 > x0 { (at - x0) / (x1 - x0) } else { 0.0 };
+        Some(self.y[i] + w * (self.y[i + 1] - self.y[i]))
+    }
 }
 
 /// Linear interpolation of `y(x)` at `at` for increasing `x`; `None` outside the range.
