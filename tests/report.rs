@@ -150,7 +150,9 @@ pub fn campaign() -> ReportInput {
         ("VFMin-sin10-0.5", 4.0, false),
         ("Enco-sin10-0.2", 4.0, true),
     ];
-    let takes: Vec<TakeInput> = names.iter().map(|(n, c, e)| take(n, *c, *e)).collect();
+    let mut takes: Vec<TakeInput> = names.iter().map(|(n, c, e)| take(n, *c, *e)).collect();
+    // A take the fitter gave no model for.
+    takes[2].model_force_n = None;
     let mut fits: Vec<FitRow> = takes
         .iter()
         .map(|t| {
@@ -402,6 +404,28 @@ fn identical_input_gives_byte_identical_output() {
     walk(&a, &a, &mut on_disk);
     on_disk.sort();
     assert_eq!(on_disk, sa.files);
+}
+
+#[test]
+fn takes_without_model_or_motion_still_get_their_figures() {
+    let mut input = campaign();
+    // A take in which the frame never moved (e.g. an aborted run): no cycles, no phase.
+    let mut still = take("CF-sin10-1", 3.0, false);
+    still.series.displacement_m.iter_mut().for_each(|x| *x = 0.0);
+    still.model_force_n = None;
+    input.takes.push(still);
+    let (_k, dir) = out_dir("still");
+    let sum = run_report(&input, &dir).unwrap();
+    for f in ["takes/CF-sin10-1-time.svg", "takes/CF-sin10-1-loops.svg", "takes/CF-sin15-5-time.svg", "takes/CF-sin15-5-loops.svg"] {
+        assert!(sum.files.iter().any(|x| x == f), "no {f}");
+        svg(&dir, f);
+    }
+    for f in ["takes/CF-sin10-1-model.svg", "takes/CF-sin10-1-energy.svg", "takes/CF-sin15-5-model.svg"] {
+        assert!(!dir.join(f).exists(), "{f} drawn without data");
+    }
+    // Its loops cover the whole record, there being no cycle to pick.
+    assert!(svg(&dir, "takes/CF-sin10-1-loops.svg").has_text("(a) force-displacement loop, whole record"));
+    check_links(&dir, "takes/CF-sin10-1.html");
 }
 
 #[test]

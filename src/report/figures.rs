@@ -45,9 +45,11 @@ pub fn file_safe(id: &str) -> String {
 pub fn excitation_formula(run: &RunName) -> String {
     let a_m = run.amplitude_mm / 1000.0;
     let w = fmt_number((2.0 * run.frequency_hz * 1e6).round() / 1e6);
+    // omega = 2 pi f, written as the thesis does: 0.1 pi t, pi t (not 1 pi t), 4 pi t.
+    let w = if w == "1" { String::new() } else { format!("{w} ") };
     match run.wave {
-        Wave::Sin => format!("x(t) = {} sin({} π t)", fmt_number(a_m), w),
-        Wave::Tri => format!("x(t) = {} tri({} π t)", fmt_number(a_m), w),
+        Wave::Sin => format!("x(t) = {} sin({w}π t)", fmt_number(a_m)),
+        Wave::Tri => format!("x(t) = {} tri({w}π t)", fmt_number(a_m)),
     }
 }
 
@@ -591,5 +593,7 @@ mod tests {
     fn formula_as_thesis() {
         let run = crate::runname::parse_stem("CF-sin3-0.05").unwrap().run;
         assert_eq!(excitation_formula(&run), "x(t) = 0.003 sin(0.1 π t)");
+        let run = crate::runname::parse_stem("VF-tri10-0.5").unwrap().run;
+        assert_eq!(excitation_formula(&run), "x(t) = 0.01 tri(π t)");
     }
 }
