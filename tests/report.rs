@@ -239,7 +239,7 @@ fn every_svg_is_well_formed_with_its_series_and_labels() {
     let s = svg(&dir, "takes/CF-sin3-0.2-time.svg");
     assert!(s.has_text("(a) excitation: x(t) = 0.003 sin(0.4 π t)"), "{:?}", s.texts);
     let s = svg(&dir, "takes/CF-sin8-2-model.svg");
-    for label in ["measured F", "model F (fit)", "residual (N)", "measured - model"] {
+    for label in ["measured F", "model F (fit)", "residual F - F_model (N)", "measured - model"] {
         assert!(s.has_text(label), "model figure: no `{label}`");
     }
     // The residual is the synthetic noise, uniform in +-8 N: RMS 8/sqrt(3) = 4.6 N.

@@ -108,7 +108,7 @@ pub fn model_overlay(d: &TakeData) -> Option<PlotFigure> {
     let a = Panel::new("(a) measured force and fitted bench model", Axis::new("time t (s)"), Axis::new("force F (N)"))
         .with(Series::line("measured F", signal::decimate_minmax(&s.t_s, &s.force_n, px), Style::line(palette::BLACK).thin()))
         .with(Series::line("model F (fit)", signal::decimate_minmax(&s.t_s, model, px), Style::dashed(palette::VERMILLION)));
-    let b = Panel::new(format!("(b) residual F - F_model (RMS {} N{fit_note})", sig(rms, 3)), Axis::new("time t (s)"), Axis::new("residual (N)"))
+    let b = Panel::new(format!("(b) residual F - F_model (RMS {} N{fit_note})", sig(rms, 3)), Axis::new("time t (s)"), Axis::new("residual F - F_model (N)"))
         .with(Series::line("measured - model", signal::decimate_minmax(&s.t_s, &resid, px), Style::line(palette::BLUE).thin()));
     Some(PlotFigure {
         file_name: format!("takes/{}-model.svg", file_safe(d.take_id)),
@@ -413,7 +413,7 @@ pub fn vmi_comparison(wave: Wave, amplitude_mm: f64, frequency_hz: f64, takes: &
             .iter()
             .zip(titles)
             .map(|(z, title)| {
-                let mut p = Panel::new(title, Axis::new("phase (deg)").range(z.0, z.1), Axis::new("force F (N)"));
+                let mut p = Panel::new(title, Axis::new("excitation phase (deg)").range(z.0, z.1), Axis::new("force F (N)"));
                 for (k, tr) in traces.iter().enumerate() {
                     let idx: Vec<usize> = (0..tr.phase_deg.len()).filter(|&i| tr.phase_deg[i] >= z.0 && tr.phase_deg[i] <= z.1).collect();
                     let x: Vec<f64> = idx.iter().map(|&i| tr.phase_deg[i]).collect();

@@ -262,3 +262,113 @@ pub struct BOmegaBin {
     /// Standard error of `b_kg` in the bin, when the fitter gave one.
     pub b_se: Option<f64>,
 }
+
+/// A `fit` CSV (design.md columns) that could not be read.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("{file}, line {line}: {message}")]
+pub struct FitCsvError {
+    pub file: String,
+    pub line: usize,
+    pub message: String,
+}
+
+/// Read the `fit` CSV (design.md's header, any column order) into fit rows; `file` names the
+/// source in errors. Empty cells are `None`; `flags` is split on `;`.
+pub fn read_fit_csv(text: &str, file: &str) -> Result<Vec<FitRow>, FitCsvError> {
+    let err = |line: usize, message: String| FitCsvError { file: file.to_string(), line, message };
+    let mut lines = text.lines().enumerate().filter(|(_, l)| !l.trim().is_empty());
+    let (_, header) = lines.next().ok_or_else(|| err(1, "empty file, expected the header `run_id,take,...`".into()))?;
+    let names: Vec<&str> = header.trim_start_matches('\u{feff}').split(',').map(str::trim).collect();
+    let mut col = [0usize; 25];
+    for (k, want) in FIT_COLUMNS.iter().enumerate() {
+        col[k] = names.iter().position(|n| n == want).ok_or_else(|| err(1, format!("no column `{want}` in the header")))?;
+    }
+    let mut rows = Vec::new();
+    for (i, line) in lines {
+        let n = i + 1;
+        let cells: Vec<&str> = line.split(',').map(str::trim).collect();
+        if cells.len() != names.len() {
+            return Err(err(n, format!("{} cells, the header has {}", cells.len(), names.len())));
+        }
+        let cell = |k: usize| cells[col[k]];
+        let num = |k: usize| -> Result<Option<f64>, FitCsvError> {
+            let c = cell(k);
+            if c.is_empty() {
+                return Ok(None);
+            }
+            c.parse::<f64>().map(Some).map_err(|_| err(n, format!("column `{}`: `{c}` is not a number", FIT_COLUMNS[k])))
+        };
+        let int = |k: usize| -> Result<Option<u64>, FitCsvError> {
+            let c = cell(k);
+            if c.is_empty() {
+                return Ok(None);
+            }
+            c.parse::<u64>().map(Some).map_err(|_| err(n, format!("column `{}`: `{c}` is not a whole number", FIT_COLUMNS[k])))
+        };
+        let config = Config::parse(cell(2)).ok_or_else(|| err(n, format!("column `config`: `{}` is not CF, VF, VFMax, VFMin or Enco", cell(2))))?;
+        let wave = Wave::parse(cell(3)).ok_or_else(|| err(n, format!("column `wave`: `{}` is not sin or tri", cell(3))))?;
+        let status = FitStatus::parse(cell(6)).ok_or_else(|| err(n, format!("column `status`: `{}` is not ok, flagged or failed", cell(6))))?;
+        let take = int(1)?.ok_or_else(|| err(n, "column `take` is empty".into()))? as u32;
+        let amplitude_mm = num(4)?.ok_or_else(|| err(n, "column `amplitude_mm` is empty".into()))?;
+        let frequency_hz = num(5)?.ok_or_else(|| err(n, "column `frequency_hz` is empty".into()))?;
+        rows.push(FitRow {
+            run_id: cell(0).to_string(),
+            take,
+            config,
+            wave,
+            amplitude_mm,
+            frequency_hz,
+            status,
+            b_kg: num(7)?,
+            b_se: num(8)?,
+            c_ns_per_m: num(9)?,
+            c_se: num(10)?,
+            f_n: num(11)?,
+            f_se: num(12)?,
+            k_e_n_per_m: num(13)?,
+            k_e_se: num(14)?,
+            f0_n: num(15)?,
+            backlash_mm: num(16)?,
+            backlash_se: num(17)?,
+            backlash_deg: num(18)?,
+            j_kg_m2: num(19)?,
+            nrmse: num(20)?,
+            r2: num(21)?,
+            n_samples: int(22)?,
+            cycles_used: int(23)?.map(|v| v as u32),
+            flags: cell(24).split(';').map(str::trim).filter(|f| !f.is_empty()).map(String::from).collect(),
+        });
+    }
+    Ok(rows)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn fit_csv_reads_back_what_the_report_writes() {
+        let run = crate::runname::parse_stem("VF-sin8-2").unwrap().run;
+        let mut a = FitRow::empty(&run, 1, FitStatus::Flagged);
+        a.b_kg = Some(501.25);
+        a.b_se = Some(2.5);
+        a.n_samples = Some(4096);
+        a.cycles_used = Some(3);
+        a.flags = vec!["tracking_error".into(), "warmup_excluded".into()];
+        let b = FitRow::empty(&crate::runname::parse_stem("CF-sin3-0.05").unwrap().run, 2, FitStatus::Failed);
+        let csv = crate::report::html::parameters_csv(&[a.clone(), b.clone()]);
+        let back = read_fit_csv(&csv, "fits.csv").unwrap();
+        // parameters_csv sorts by configuration: CF first.
+        assert_eq!(back, vec![b, a]);
+    }
+
+    #[test]
+    fn fit_csv_errors_name_line_and_column() {
+        let head = FIT_COLUMNS.join(",");
+        let bad = format!("{head}\nCF-sin3-0.05,1,CF,sin,3,0.05,ok,abc,,,,,,,,,,,,,,,,,\n");
+        let e = read_fit_csv(&bad, "fits.csv").unwrap_err();
+        assert_eq!(e.to_string(), "fits.csv, line 2: column `b_kg`: `abc` is not a number");
+        let e = read_fit_csv("run_id,take\n", "fits.csv").unwrap_err();
+        assert_eq!(e.to_string(), "fits.csv, line 1: no column `config` in the header");
+    }
+}

@@ -18,7 +18,7 @@ use crate::cli::{GlobalOpts, Outcome};
 use crate::runname::{Config, Wave};
 use figures::TakeData;
 use html::FigureRef;
-pub use input::{BOmegaBin, CatalogRow, EncoderAlignment, FileStatus, FitRow, FitStatus, ReportInput, TakeInput};
+pub use input::{BOmegaBin, CatalogRow, EncoderAlignment, FileStatus, FitCsvError, FitRow, FitStatus, ReportInput, TakeInput, read_fit_csv};
 use plot::SvgFigure;
 pub use plot::FigureError;
 
