@@ -4,7 +4,10 @@
 use std::collections::BTreeMap;
 
 use super::input::{BOmegaBin, EncoderAlignment, FitRow, FitStatus};
-use super::plot::{Axis, Kind, Marker, Panel, PlotFigure, PlotSpec, Region, Series, Shade, Style, palette, plot_columns_px};
+use super::plot::{
+    Axis, Kind, Marker, Panel, PlotFigure, PlotSpec, Region, Series, Shade, Style, palette,
+    plot_columns_px,
+};
 use super::signal;
 use crate::runname::{Config, RunName, Wave, fmt_number};
 use crate::store::TakeSeries;
@@ -28,17 +31,40 @@ pub fn config_label(c: Config) -> &'static str {
 /// solid: a dash pattern on a noisy curve turns into thousands of SVG segments.)
 pub fn config_style(c: Config) -> Style {
     match c {
-        Config::CF => Style { marker: Marker::Circle, ..Style::line(palette::GREEN) },
-        Config::VF => Style { marker: Marker::Square, ..Style::line(palette::BLUE) },
-        Config::VFMax => Style { marker: Marker::Triangle, ..Style::line(palette::VERMILLION) },
-        Config::VFMin => Style { marker: Marker::Diamond, ..Style::line(palette::BLACK) },
-        Config::Enco => Style { marker: Marker::Cross, ..Style::line(palette::PURPLE) },
+        Config::CF => Style {
+            marker: Marker::Circle,
+            ..Style::line(palette::GREEN)
+        },
+        Config::VF => Style {
+            marker: Marker::Square,
+            ..Style::line(palette::BLUE)
+        },
+        Config::VFMax => Style {
+            marker: Marker::Triangle,
+            ..Style::line(palette::VERMILLION)
+        },
+        Config::VFMin => Style {
+            marker: Marker::Diamond,
+            ..Style::line(palette::BLACK)
+        },
+        Config::Enco => Style {
+            marker: Marker::Cross,
+            ..Style::line(palette::PURPLE)
+        },
     }
 }
 
 /// A file-name-safe form of an id.
 pub fn file_safe(id: &str) -> String {
-    id.chars().map(|c| if c.is_ascii_alphanumeric() || matches!(c, '.' | '-' | '_') { c } else { '_' }).collect()
+    id.chars()
+        .map(|c| {
+            if c.is_ascii_alphanumeric() || matches!(c, '.' | '-' | '_') {
+                c
+            } else {
+                '_'
+            }
+        })
+        .collect()
 }
 
 /// The excitation as the thesis writes it, e.g. `0.003 sin(0.1 π t)`.
@@ -46,7 +72,11 @@ pub fn excitation_formula(run: &RunName) -> String {
     let a_m = run.amplitude_mm / 1000.0;
     let w = fmt_number((2.0 * run.frequency_hz * 1e6).round() / 1e6);
     // omega = 2 pi f, written as the thesis does: 0.1 pi t, pi t (not 1 pi t), 4 pi t.
-    let w = if w == "1" { String::new() } else { format!("{w} ") };
+    let w = if w == "1" {
+        String::new()
+    } else {
+        format!("{w} ")
+    };
     match run.wave {
         Wave::Sin => format!("x(t) = {} sin({w}π t)", fmt_number(a_m)),
         Wave::Tri => format!("x(t) = {} tri({w}π t)", fmt_number(a_m)),
@@ -68,24 +98,57 @@ fn mm(v: &[f64]) -> Vec<f64> {
 }
 
 fn one_column(title: String, panels: Vec<Panel>, panel_h: u32) -> PlotSpec {
-    PlotSpec { title, width_px: WIDTH_PX, panel_height_px: panel_h, columns: 1, panels }
+    PlotSpec {
+        title,
+        width_px: WIDTH_PX,
+        panel_height_px: panel_h,
+        columns: 1,
+        panels,
+    }
 }
 
 /// Excitation and force against time (thesis Figs 4.10/4.11).
 pub fn time_history(d: &TakeData) -> PlotFigure {
     let s = d.series;
     let px = plot_columns_px(WIDTH_PX, 1);
-    let mut exc = Panel::new(format!("(a) excitation: {}", excitation_formula(&d.run)), Axis::new("time t (s)"), Axis::new("displacement S (mm)"));
-    exc = exc.with(Series::line("measured S", signal::decimate_minmax(&s.t_s, &mm(&s.displacement_m), px), Style::line(palette::BLUE)));
+    let mut exc = Panel::new(
+        format!("(a) excitation: {}", excitation_formula(&d.run)),
+        Axis::new("time t (s)"),
+        Axis::new("displacement S (mm)"),
+    );
+    exc = exc.with(Series::line(
+        "measured S",
+        signal::decimate_minmax(&s.t_s, &mm(&s.displacement_m), px),
+        Style::line(palette::BLUE),
+    ));
     if let Some(cmd) = &s.command_m {
-        exc = exc.with(Series::line("command", signal::decimate_minmax(&s.t_s, &mm(cmd), px), Style::dashed(palette::GREY)));
+        exc = exc.with(Series::line(
+            "command",
+            signal::decimate_minmax(&s.t_s, &mm(cmd), px),
+            Style::dashed(palette::GREY),
+        ));
     }
-    let force = Panel::new("(b) force F(t)", Axis::new("time t (s)"), Axis::new("force F (N)"))
-        .with(Series::line("measured F", signal::decimate_minmax(&s.t_s, &s.force_n, px), Style::line(palette::BLACK).thin()));
+    let force = Panel::new(
+        "(b) force F(t)",
+        Axis::new("time t (s)"),
+        Axis::new("force F (N)"),
+    )
+    .with(Series::line(
+        "measured F",
+        signal::decimate_minmax(&s.t_s, &s.force_n, px),
+        Style::line(palette::BLACK).thin(),
+    ));
     PlotFigure {
         file_name: format!("takes/{}-time.svg", file_safe(d.take_id)),
-        caption: format!("{}: excitation and force response against time (as thesis Figures 4.10/4.11).", d.take_id),
-        spec: one_column(format!("{}: excitation and force", d.take_id), vec![exc, force], 330),
+        caption: format!(
+            "{}: excitation and force response against time (as thesis Figures 4.10/4.11).",
+            d.take_id
+        ),
+        spec: one_column(
+            format!("{}: excitation and force", d.take_id),
+            vec![exc, force],
+            330,
+        ),
     }
 }
 
@@ -100,20 +163,52 @@ pub fn model_overlay(d: &TakeData) -> Option<PlotFigure> {
     let fit_note = d
         .fit
         .map(|f| {
-            let nrmse = f.nrmse.map(|v| format!(", NRMSE {}", sig(v, 3))).unwrap_or_default();
-            let r2 = f.r2.map(|v| format!(", R² {}", sig(v, 4))).unwrap_or_default();
+            let nrmse = f
+                .nrmse
+                .map(|v| format!(", NRMSE {}", sig(v, 3)))
+                .unwrap_or_default();
+            let r2 =
+                f.r2.map(|v| format!(", R² {}", sig(v, 4)))
+                    .unwrap_or_default();
             format!("{nrmse}{r2}")
         })
         .unwrap_or_default();
-    let a = Panel::new("(a) measured force and fitted bench model", Axis::new("time t (s)"), Axis::new("force F (N)"))
-        .with(Series::line("measured F", signal::decimate_minmax(&s.t_s, &s.force_n, px), Style::line(palette::BLACK).thin()))
-        .with(Series::line("model F (fit)", signal::decimate_minmax(&s.t_s, model, px), Style::dashed(palette::VERMILLION)));
-    let b = Panel::new(format!("(b) residual F - F_model (RMS {} N{fit_note})", sig(rms, 3)), Axis::new("time t (s)"), Axis::new("residual F - F_model (N)"))
-        .with(Series::line("measured - model", signal::decimate_minmax(&s.t_s, &resid, px), Style::line(palette::BLUE).thin()));
+    let a = Panel::new(
+        "(a) measured force and fitted bench model",
+        Axis::new("time t (s)"),
+        Axis::new("force F (N)"),
+    )
+    .with(Series::line(
+        "measured F",
+        signal::decimate_minmax(&s.t_s, &s.force_n, px),
+        Style::line(palette::BLACK).thin(),
+    ))
+    .with(Series::line(
+        "model F (fit)",
+        signal::decimate_minmax(&s.t_s, model, px),
+        Style::dashed(palette::VERMILLION),
+    ));
+    let b = Panel::new(
+        format!("(b) residual F - F_model (RMS {} N{fit_note})", sig(rms, 3)),
+        Axis::new("time t (s)"),
+        Axis::new("residual F - F_model (N)"),
+    )
+    .with(Series::line(
+        "measured - model",
+        signal::decimate_minmax(&s.t_s, &resid, px),
+        Style::line(palette::BLUE).thin(),
+    ));
     Some(PlotFigure {
         file_name: format!("takes/{}-model.svg", file_safe(d.take_id)),
-        caption: format!("{}: measured force with the fitted model overlaid (a) and the residual (b).", d.take_id),
-        spec: one_column(format!("{}: model against measurement", d.take_id), vec![a, b], 330),
+        caption: format!(
+            "{}: measured force with the fitted model overlaid (a) and the residual (b).",
+            d.take_id
+        ),
+        spec: one_column(
+            format!("{}: model against measurement", d.take_id),
+            vec![a, b],
+            330,
+        ),
     })
 }
 
@@ -133,22 +228,58 @@ pub fn loops(d: &TakeData) -> PlotFigure {
     let s = d.series;
     let (i0, i1, which) = loop_window(&s.displacement_m);
     let h = signal::velocity_half_span(&s.t_s, d.run.frequency_hz);
-    let v_mm_s: Vec<f64> = signal::velocity(&s.t_s, &s.displacement_m, h).iter().map(|v| v * 1000.0).collect();
+    let v_mm_s: Vec<f64> = signal::velocity(&s.t_s, &s.displacement_m, h)
+        .iter()
+        .map(|v| v * 1000.0)
+        .collect();
     let disp = mm(&s.displacement_m);
     let px = plot_columns_px(WIDTH_PX, 2);
     let r = i0..i1;
-    let mut fd = Panel::new(format!("(a) force-displacement loop, {which}"), Axis::new("displacement S (mm)"), Axis::new("force F (N)"))
-        .with(Series::line("measured", signal::decimate_loop(&disp[r.clone()], &s.force_n[r.clone()], px), Style::line(palette::BLACK).thin()));
-    let mut fv = Panel::new(format!("(b) force-velocity loop, {which}"), Axis::new("velocity dS/dt (mm/s)"), Axis::new("force F (N)"))
-        .with(Series::line("measured", signal::decimate_loop(&v_mm_s[r.clone()], &s.force_n[r.clone()], px), Style::line(palette::BLACK).thin()));
+    let mut fd = Panel::new(
+        format!("(a) force-displacement loop, {which}"),
+        Axis::new("displacement S (mm)"),
+        Axis::new("force F (N)"),
+    )
+    .with(Series::line(
+        "measured",
+        signal::decimate_loop(&disp[r.clone()], &s.force_n[r.clone()], px),
+        Style::line(palette::BLACK).thin(),
+    ));
+    let mut fv = Panel::new(
+        format!("(b) force-velocity loop, {which}"),
+        Axis::new("velocity dS/dt (mm/s)"),
+        Axis::new("force F (N)"),
+    )
+    .with(Series::line(
+        "measured",
+        signal::decimate_loop(&v_mm_s[r.clone()], &s.force_n[r.clone()], px),
+        Style::line(palette::BLACK).thin(),
+    ));
     if let Some(m) = d.model_force_n {
-        fd = fd.with(Series::line("model (fit)", signal::decimate_loop(&disp[r.clone()], &m[r.clone()], px), Style::dashed(palette::VERMILLION)));
-        fv = fv.with(Series::line("model (fit)", signal::decimate_loop(&v_mm_s[r.clone()], &m[r.clone()], px), Style::dashed(palette::VERMILLION)));
+        fd = fd.with(Series::line(
+            "model (fit)",
+            signal::decimate_loop(&disp[r.clone()], &m[r.clone()], px),
+            Style::dashed(palette::VERMILLION),
+        ));
+        fv = fv.with(Series::line(
+            "model (fit)",
+            signal::decimate_loop(&v_mm_s[r.clone()], &m[r.clone()], px),
+            Style::dashed(palette::VERMILLION),
+        ));
     }
     PlotFigure {
         file_name: format!("takes/{}-loops.svg", file_safe(d.take_id)),
-        caption: format!("{}: force against displacement (a) and against velocity (b), {which}, with the fitted model.", d.take_id),
-        spec: PlotSpec { title: format!("{}: hysteresis loops", d.take_id), width_px: WIDTH_PX, panel_height_px: 460, columns: 2, panels: vec![fd, fv] },
+        caption: format!(
+            "{}: force against displacement (a) and against velocity (b), {which}, with the fitted model.",
+            d.take_id
+        ),
+        spec: PlotSpec {
+            title: format!("{}: hysteresis loops", d.take_id),
+            width_px: WIDTH_PX,
+            panel_height_px: 460,
+            columns: 2,
+            panels: vec![fd, fv],
+        },
     }
 }
 
@@ -160,17 +291,44 @@ pub fn energy(d: &TakeData) -> Option<PlotFigure> {
         return None;
     }
     let pts: Vec<(f64, f64)> = e.iter().map(|&(k, v)| (k as f64, v)).collect();
-    let mut p = Panel::new("energy dissipated per cycle, E = ∮ F dS", Axis::integer("cycle number"), Axis::new("energy per cycle E (J)"))
-        .with(Series::points("measured", pts, Style::points(palette::BLUE, Marker::Circle)).with_kind(Kind::LinePoints));
+    let mut p = Panel::new(
+        "energy dissipated per cycle, E = ∮ F dS",
+        Axis::integer("cycle number"),
+        Axis::new("energy per cycle E (J)"),
+    )
+    .with(
+        Series::points(
+            "measured",
+            pts,
+            Style::points(palette::BLUE, Marker::Circle),
+        )
+        .with_kind(Kind::LinePoints),
+    );
     if let Some(m) = d.model_force_n {
-        let em: Vec<(f64, f64)> = signal::energy_per_cycle(&s.displacement_m, m).iter().map(|&(k, v)| (k as f64, v)).collect();
-        p = p.with(Series::points("model (fit)", em, Style { marker: Marker::Triangle, ..Style::dashed(palette::VERMILLION) }).with_kind(Kind::LinePoints));
+        let em: Vec<(f64, f64)> = signal::energy_per_cycle(&s.displacement_m, m)
+            .iter()
+            .map(|&(k, v)| (k as f64, v))
+            .collect();
+        p = p.with(
+            Series::points(
+                "model (fit)",
+                em,
+                Style {
+                    marker: Marker::Triangle,
+                    ..Style::dashed(palette::VERMILLION)
+                },
+            )
+            .with_kind(Kind::LinePoints),
+        );
     }
     let n = e.len() as f64;
     p.x.range = Some((0.0, n + 1.0));
     Some(PlotFigure {
         file_name: format!("takes/{}-energy.svg", file_safe(d.take_id)),
-        caption: format!("{}: energy dissipated in each complete excitation cycle (warm-up shows as the first cycles).", d.take_id),
+        caption: format!(
+            "{}: energy dissipated in each complete excitation cycle (warm-up shows as the first cycles).",
+            d.take_id
+        ),
         spec: one_column(format!("{}: energy per cycle", d.take_id), vec![p], 360),
     })
 }
@@ -181,12 +339,36 @@ pub fn encoder_history(d: &TakeData) -> Option<PlotFigure> {
     let enc = s.encoder.as_ref()?;
     let px = plot_columns_px(WIDTH_PX, 1);
     let theta_deg: Vec<f64> = enc.theta_rad.iter().map(|v| v.to_degrees()).collect();
-    let a = Panel::new(format!("(a) excitation: {}", excitation_formula(&d.run)), Axis::new("MTS time t (s)"), Axis::new("displacement S (mm)"))
-        .with(Series::line("measured S", signal::decimate_minmax(&s.t_s, &mm(&s.displacement_m), px), Style::line(palette::BLUE)));
-    let b = Panel::new("(b) force F(t)", Axis::new("MTS time t (s)"), Axis::new("force F (N)"))
-        .with(Series::line("measured F", signal::decimate_minmax(&s.t_s, &s.force_n, px), Style::line(palette::BLACK).thin()));
-    let c = Panel::new("(c) flywheel angle θ(t), encoder log on its own clock", Axis::new("encoder (DAQ) time (s)"), Axis::new("angle θ (deg)"))
-        .with(Series::line("encoder θ", signal::decimate_minmax(&enc.t_s, &theta_deg, px), Style::line(palette::VERMILLION)));
+    let a = Panel::new(
+        format!("(a) excitation: {}", excitation_formula(&d.run)),
+        Axis::new("MTS time t (s)"),
+        Axis::new("displacement S (mm)"),
+    )
+    .with(Series::line(
+        "measured S",
+        signal::decimate_minmax(&s.t_s, &mm(&s.displacement_m), px),
+        Style::line(palette::BLUE),
+    ));
+    let b = Panel::new(
+        "(b) force F(t)",
+        Axis::new("MTS time t (s)"),
+        Axis::new("force F (N)"),
+    )
+    .with(Series::line(
+        "measured F",
+        signal::decimate_minmax(&s.t_s, &s.force_n, px),
+        Style::line(palette::BLACK).thin(),
+    ));
+    let c = Panel::new(
+        "(c) flywheel angle θ(t), encoder log on its own clock",
+        Axis::new("encoder (DAQ) time (s)"),
+        Axis::new("angle θ (deg)"),
+    )
+    .with(Series::line(
+        "encoder θ",
+        signal::decimate_minmax(&enc.t_s, &theta_deg, px),
+        Style::line(palette::VERMILLION),
+    ));
     Some(PlotFigure {
         file_name: format!("takes/{}-encoder.svg", file_safe(d.take_id)),
         caption: format!(
@@ -198,13 +380,20 @@ pub fn encoder_history(d: &TakeData) -> Option<PlotFigure> {
 }
 
 /// Theoretical angle `G S` against the measured angle with the backlash dead band (thesis Fig. 4.16).
-pub fn backlash(d: &TakeData, g_rad_per_m: f64, alignment: Option<EncoderAlignment>) -> Option<PlotFigure> {
+pub fn backlash(
+    d: &TakeData,
+    g_rad_per_m: f64,
+    alignment: Option<EncoderAlignment>,
+) -> Option<PlotFigure> {
     let s = d.series;
     let enc = s.encoder.as_ref()?;
     let gs_rad: Vec<f64> = s.displacement_m.iter().map(|x| g_rad_per_m * x).collect();
     let (al, how) = match alignment {
         Some(a) => (a, "clock alignment from the fit"),
-        None => (signal::align_encoder_offset(&s.t_s, &gs_rad, &enc.t_s, &enc.theta_rad)?, "clock offset estimated by the report"),
+        None => (
+            signal::align_encoder_offset(&s.t_s, &gs_rad, &enc.t_s, &enc.theta_rad)?,
+            "clock offset estimated by the report",
+        ),
     };
     let k_e = d.fit.and_then(|f| f.k_e_n_per_m).filter(|k| *k > 0.0);
     // Encoder samples on the MTS clock, with G S (and G (S - F/k_e)) interpolated there.
@@ -214,7 +403,12 @@ pub fn backlash(d: &TakeData, g_rad_per_m: f64, alignment: Option<EncoderAlignme
     let mut gsk = Vec::new();
     for (&te, &th) in enc.t_s.iter().zip(&enc.theta_rad) {
         let tm = al.to_mts_s(te);
-        let (Some(x), Some(f)) = (signal::interp(&s.t_s, &s.displacement_m, tm), signal::interp(&s.t_s, &s.force_n, tm)) else { continue };
+        let (Some(x), Some(f)) = (
+            signal::interp(&s.t_s, &s.displacement_m, tm),
+            signal::interp(&s.t_s, &s.force_n, tm),
+        ) else {
+            continue;
+        };
         t.push(tm);
         theta.push(th.to_degrees());
         gs.push((g_rad_per_m * x).to_degrees());
@@ -231,26 +425,51 @@ pub fn backlash(d: &TakeData, g_rad_per_m: f64, alignment: Option<EncoderAlignme
     let half_band = d.fit.and_then(|f| f.backlash_deg).map(|b| 0.5 * b);
     let px = plot_columns_px(WIDTH_PX, 1);
 
-    let a = Panel::new(format!("(a) theoretical G S and measured θ against time ({how})"), Axis::new("MTS time t (s)"), Axis::new("angle (deg)"))
-        .with(Series::line("theoretical G S", signal::decimate_minmax(&t, &gs, px), Style::dashed(palette::BLACK)))
-        .with(Series::line("measured θ", signal::decimate_minmax(&t, &theta, px), Style::line(palette::BLUE)));
+    let a = Panel::new(
+        format!("(a) theoretical G S and measured θ against time ({how})"),
+        Axis::new("MTS time t (s)"),
+        Axis::new("angle (deg)"),
+    )
+    .with(Series::line(
+        "theoretical G S",
+        signal::decimate_minmax(&t, &gs, px),
+        Style::dashed(palette::BLACK),
+    ))
+    .with(Series::line(
+        "measured θ",
+        signal::decimate_minmax(&t, &theta, px),
+        Style::line(palette::BLUE),
+    ));
 
     let px2 = plot_columns_px(WIDTH_PX, 2);
     // (b) theta against G S, zoomed on the upper reversal, where the dead band shows as the
     // flat step between the rising line theta = G S - delta G and the falling one theta = G S + delta G.
     let gs_max = gs.iter().copied().fold(f64::NEG_INFINITY, f64::max);
     let gs_min = gs.iter().copied().fold(f64::INFINITY, f64::min);
-    let zoom = half_band.map_or(0.05 * (gs_max - gs_min), |hb| 8.0 * hb).max(1e-9);
+    let zoom = half_band
+        .map_or(0.05 * (gs_max - gs_min), |hb| 8.0 * hb)
+        .max(1e-9);
     let (x0, x1) = (gs_max - zoom, gs_max + 0.15 * zoom);
-    let (y0, y1) = (gs_max - zoom - half_band.unwrap_or(0.0) * 1.5, gs_max + 0.15 * zoom + half_band.unwrap_or(0.0) * 1.5);
-    let mut b = Panel::new("(b) measured θ against theoretical G S at the upper reversal", Axis::new("theoretical angle G S (deg)").range(x0, x1), Axis::new("measured angle θ (deg)").range(y0, y1));
+    let (y0, y1) = (
+        gs_max - zoom - half_band.unwrap_or(0.0) * 1.5,
+        gs_max + 0.15 * zoom + half_band.unwrap_or(0.0) * 1.5,
+    );
+    let mut b = Panel::new(
+        "(b) measured θ against theoretical G S at the upper reversal",
+        Axis::new("theoretical angle G S (deg)").range(x0, x1),
+        Axis::new("measured angle θ (deg)").range(y0, y1),
+    );
     let mut first = true;
     let mut seg: Vec<(f64, f64)> = Vec::new();
     let mut flush = |seg: &mut Vec<(f64, f64)>, b: &mut Panel| {
         if seg.len() >= 2 {
             let name = if first { "θ against G S" } else { "" };
             first = false;
-            b.series.push(Series::line(name, std::mem::take(seg), Style::line(palette::BLUE)));
+            b.series.push(Series::line(
+                name,
+                std::mem::take(seg),
+                Style::line(palette::BLUE),
+            ));
         }
         seg.clear();
     };
@@ -262,28 +481,60 @@ pub fn backlash(d: &TakeData, g_rad_per_m: f64, alignment: Option<EncoderAlignme
         }
     }
     flush(&mut seg, &mut b);
-    b.series.push(Series::line("θ = G S", vec![(x0.max(y0), x0.max(y0)), (x1.min(y1), x1.min(y1))], Style::dashed(palette::GREY)));
+    b.series.push(Series::line(
+        "θ = G S",
+        vec![(x0.max(y0), x0.max(y0)), (x1.min(y1), x1.min(y1))],
+        Style::dashed(palette::GREY),
+    ));
     let dev: Vec<f64> = theta.iter().zip(&gs).map(|(a, b)| a - b).collect();
-    let mut c = Panel::new("(c) θ − G S against time", Axis::new("MTS time t (s)"), Axis::new("angle difference (deg)"))
-        .with(Series::line("θ − G S", signal::decimate_minmax(&t, &dev, px2), Style::line(palette::BLUE).thin()));
+    let mut c = Panel::new(
+        "(c) θ − G S against time",
+        Axis::new("MTS time t (s)"),
+        Axis::new("angle difference (deg)"),
+    )
+    .with(Series::line(
+        "θ − G S",
+        signal::decimate_minmax(&t, &dev, px2),
+        Style::line(palette::BLUE).thin(),
+    ));
     if !gsk.is_empty() {
         let devk: Vec<f64> = theta.iter().zip(&gsk).map(|(a, b)| a - b).collect();
         let offk = mean(devk.iter().copied());
         let devk: Vec<f64> = devk.iter().map(|v| v - offk).collect();
-        c = c.with(Series::line("θ − G (S − F/k_e)", signal::decimate_minmax(&t, &devk, px2), Style::line(palette::VERMILLION).thin()));
+        c = c.with(Series::line(
+            "θ − G (S − F/k_e)",
+            signal::decimate_minmax(&t, &devk, px2),
+            Style::line(palette::VERMILLION).thin(),
+        ));
     }
     if let Some(hb) = half_band {
         let label = format!("dead band 2δG = {} deg (fit)", sig(2.0 * hb, 3));
         // The band |theta - G S| <= delta G; the zoom window was sized to contain it.
         b.regions.push(Region {
-            shade: Shade::Polygon(vec![(x0, x0 - hb), (x1, x1 - hb), (x1, x1 + hb), (x0, x0 + hb)]),
+            shade: Shade::Polygon(vec![
+                (x0, x0 - hb),
+                (x1, x1 - hb),
+                (x1, x1 + hb),
+                (x0, x0 + hb),
+            ]),
             colour: palette::ORANGE,
             opacity: 0.3,
             label: label.clone(),
         });
-        c.regions.push(Region { shade: Shade::YSpan(-hb, hb), colour: palette::ORANGE, opacity: 0.3, label });
+        c.regions.push(Region {
+            shade: Shade::YSpan(-hb, hb),
+            colour: palette::ORANGE,
+            opacity: 0.3,
+            label,
+        });
     }
-    let spec = PlotSpec { title: format!("{}: theoretical and measured flywheel angle", d.take_id), width_px: WIDTH_PX, panel_height_px: 380, columns: 1, panels: vec![a, b, c] };
+    let spec = PlotSpec {
+        title: format!("{}: theoretical and measured flywheel angle", d.take_id),
+        width_px: WIDTH_PX,
+        panel_height_px: 380,
+        columns: 1,
+        panels: vec![a, b, c],
+    };
     Some(PlotFigure {
         file_name: format!("takes/{}-backlash.svg", file_safe(d.take_id)),
         caption: format!(
@@ -295,7 +546,9 @@ pub fn backlash(d: &TakeData, g_rad_per_m: f64, alignment: Option<EncoderAlignme
 }
 
 fn mean(v: impl Iterator<Item = f64>) -> f64 {
-    let (s, n) = v.filter(|x| x.is_finite()).fold((0.0, 0usize), |(s, n), x| (s + x, n + 1));
+    let (s, n) = v
+        .filter(|x| x.is_finite())
+        .fold((0.0, 0usize), |(s, n), x| (s + x, n + 1));
     if n == 0 { 0.0 } else { s / n as f64 }
 }
 
@@ -312,7 +565,11 @@ pub fn sig(v: f64, n: usize) -> String {
     }
     let digits = digits as usize;
     let s = format!("{v:.digits$}");
-    if s.contains('.') { s.trim_end_matches('0').trim_end_matches('.').to_string() } else { s }
+    if s.contains('.') {
+        s.trim_end_matches('0').trim_end_matches('.').to_string()
+    } else {
+        s
+    }
 }
 
 /// One take's force and excitation against excitation phase (deg) over a window of cycles.
@@ -336,7 +593,12 @@ fn phase_trace(config: Config, d: &TakeData) -> Option<PhaseTrace> {
     let skip = if full >= 3 { 1.0 } else { 0.0 };
     let start = c0.ceil() + skip;
     let n_show = (full as f64 - skip).min(2.0);
-    let mut tr = PhaseTrace { config, phase_deg: Vec::new(), s_mm: Vec::new(), f_n: Vec::new() };
+    let mut tr = PhaseTrace {
+        config,
+        phase_deg: Vec::new(),
+        s_mm: Vec::new(),
+        f_n: Vec::new(),
+    };
     for i in 0..s.t_s.len() {
         let c = cycles(s.t_s[i]) - start;
         if (0.0..n_show).contains(&c) {
@@ -358,44 +620,101 @@ fn zones(tr: &PhaseTrace) -> Option<[(f64, f64); 3]> {
     let imin = *first.iter().min_by(|&&a, &&b| sm[a].total_cmp(&sm[b]))?;
     let pk = tr.phase_deg[imax];
     let vl = tr.phase_deg[imin];
-    let izero = (imax + 1..n).find(|&i| sm[i - 1] >= 0.0 && sm[i] < 0.0).unwrap_or(imax);
+    let izero = (imax + 1..n)
+        .find(|&i| sm[i - 1] >= 0.0 && sm[i] < 0.0)
+        .unwrap_or(imax);
     let zc = tr.phase_deg[izero];
-    Some([(pk - 20.0, pk + 20.0), (zc - 10.0, zc + 10.0), (vl - 20.0, vl + 20.0)])
+    Some([
+        (pk - 20.0, pk + 20.0),
+        (zc - 10.0, zc + 10.0),
+        (vl - 20.0, vl + 20.0),
+    ])
 }
 
 /// VF, VFMax and VFMin forces overlaid on the excitation phase (Fig. 4.13) and close-ups of the
 /// peak, zero crossing and valley (Fig. 4.14). `takes` holds one take per configuration.
-pub fn vmi_comparison(wave: Wave, amplitude_mm: f64, frequency_hz: f64, takes: &[(Config, TakeData)]) -> Vec<PlotFigure> {
+pub fn vmi_comparison(
+    wave: Wave,
+    amplitude_mm: f64,
+    frequency_hz: f64,
+    takes: &[(Config, TakeData)],
+) -> Vec<PlotFigure> {
     // Draw order VFMax, VFMin, then VF on top (the thesis's subject).
     let order = |c: Config| match c {
         Config::VFMax => 0,
         Config::VFMin => 1,
         _ => 2,
     };
-    let mut traces: Vec<PhaseTrace> = takes.iter().filter_map(|(c, d)| phase_trace(*c, d)).collect();
+    let mut traces: Vec<PhaseTrace> = takes
+        .iter()
+        .filter_map(|(c, d)| phase_trace(*c, d))
+        .collect();
     traces.sort_by_key(|t| order(t.config));
     let nt = traces.len();
     if traces.len() < 2 {
         return Vec::new();
     }
-    let key = format!("{}{}-{}", wave, fmt_number(amplitude_mm), fmt_number(frequency_hz));
-    let run = RunName { config: Config::VF, wave, amplitude_mm, frequency_hz };
+    let key = format!(
+        "{}{}-{}",
+        wave,
+        fmt_number(amplitude_mm),
+        fmt_number(frequency_hz)
+    );
+    let run = RunName {
+        config: Config::VF,
+        wave,
+        amplitude_mm,
+        frequency_hz,
+    };
     let names: Vec<String> = takes.iter().map(|(_, d)| d.take_id.to_string()).collect();
     let px = plot_columns_px(WIDTH_PX, 1);
     let xaxis = || Axis::new("excitation phase (deg, 0 = upward zero crossing of S)");
-    let mut a = Panel::new(format!("(a) excitation, {}", excitation_formula(&run).replace("x(t)", "x")), xaxis(), Axis::new("displacement S (mm)"));
-    let mut b = Panel::new("(b) force responses overlaid", xaxis(), Axis::new("force F (N)"));
+    let mut a = Panel::new(
+        format!(
+            "(a) excitation, {}",
+            excitation_formula(&run).replace("x(t)", "x")
+        ),
+        xaxis(),
+        Axis::new("displacement S (mm)"),
+    );
+    let mut b = Panel::new(
+        "(b) force responses overlaid",
+        xaxis(),
+        Axis::new("force F (N)"),
+    );
     for (k, tr) in traces.iter().enumerate() {
         let st = config_style(tr.config);
-        a = a.with(Series::line(config_label(tr.config), signal::decimate_minmax(&tr.phase_deg, &tr.s_mm, px), st).with_markers(16, k, nt));
-        b = b.with(Series::line(config_label(tr.config), signal::decimate_minmax(&tr.phase_deg, &tr.f_n, px), st).with_markers(16, k, nt));
+        a = a.with(
+            Series::line(
+                config_label(tr.config),
+                signal::decimate_minmax(&tr.phase_deg, &tr.s_mm, px),
+                st,
+            )
+            .with_markers(16, k, nt),
+        );
+        b = b.with(
+            Series::line(
+                config_label(tr.config),
+                signal::decimate_minmax(&tr.phase_deg, &tr.f_n, px),
+                st,
+            )
+            .with_markers(16, k, nt),
+        );
     }
-    let reference = traces.iter().find(|t| t.config == Config::VF).unwrap_or(&traces[0]);
+    let reference = traces
+        .iter()
+        .find(|t| t.config == Config::VF)
+        .unwrap_or(&traces[0]);
     let zs = zones(reference);
     let zone_names = ["I: peak", "II: zero crossing", "III: valley"];
     if let Some(zs) = zs {
         for (z, name) in zs.iter().zip(zone_names) {
-            b.regions.push(Region { shade: Shade::XSpan(z.0, z.1), colour: palette::SKY_BLUE, opacity: 0.25, label: name.to_string() });
+            b.regions.push(Region {
+                shade: Shade::XSpan(z.0, z.1),
+                colour: palette::SKY_BLUE,
+                opacity: 0.25,
+                label: name.to_string(),
+            });
         }
     }
     let mut figs = vec![PlotFigure {
@@ -413,13 +732,22 @@ pub fn vmi_comparison(wave: Wave, amplitude_mm: f64, frequency_hz: f64, takes: &
             .iter()
             .zip(titles)
             .map(|(z, title)| {
-                let mut p = Panel::new(title, Axis::new("excitation phase (deg)").range(z.0, z.1), Axis::new("force F (N)"));
+                let mut p = Panel::new(
+                    title,
+                    Axis::new("excitation phase (deg)").range(z.0, z.1),
+                    Axis::new("force F (N)"),
+                );
                 for (k, tr) in traces.iter().enumerate() {
-                    let idx: Vec<usize> = (0..tr.phase_deg.len()).filter(|&i| tr.phase_deg[i] >= z.0 && tr.phase_deg[i] <= z.1).collect();
+                    let idx: Vec<usize> = (0..tr.phase_deg.len())
+                        .filter(|&i| tr.phase_deg[i] >= z.0 && tr.phase_deg[i] <= z.1)
+                        .collect();
                     let x: Vec<f64> = idx.iter().map(|&i| tr.phase_deg[i]).collect();
                     let y: Vec<f64> = idx.iter().map(|&i| tr.f_n[i]).collect();
                     let st = config_style(tr.config);
-                    p = p.with(Series::line(tr.config.as_str(), signal::decimate_minmax(&x, &y, px3), st).with_markers(6, k, nt));
+                    p = p.with(
+                        Series::line(tr.config.as_str(), signal::decimate_minmax(&x, &y, px3), st)
+                            .with_markers(6, k, nt),
+                    );
                 }
                 p
             })
@@ -444,11 +772,41 @@ pub struct ParamSpec {
 }
 
 pub const PARAMS: [ParamSpec; 5] = [
-    ParamSpec { key: "b_kg", axis: "inertance b (kg)", scale: 1.0, value: |r| r.b_kg, se: |r| r.b_se },
-    ParamSpec { key: "c_ns_per_m", axis: "viscous damping c (N s/m)", scale: 1.0, value: |r| r.c_ns_per_m, se: |r| r.c_se },
-    ParamSpec { key: "f_n", axis: "Coulomb friction f (N)", scale: 1.0, value: |r| r.f_n, se: |r| r.f_se },
-    ParamSpec { key: "k_e_n_per_m", axis: "series stiffness k_e (MN/m)", scale: 1e-6, value: |r| r.k_e_n_per_m, se: |r| r.k_e_se },
-    ParamSpec { key: "backlash_mm", axis: "backlash 2δ (mm)", scale: 1.0, value: |r| r.backlash_mm, se: |r| r.backlash_se },
+    ParamSpec {
+        key: "b_kg",
+        axis: "inertance b (kg)",
+        scale: 1.0,
+        value: |r| r.b_kg,
+        se: |r| r.b_se,
+    },
+    ParamSpec {
+        key: "c_ns_per_m",
+        axis: "viscous damping c (N s/m)",
+        scale: 1.0,
+        value: |r| r.c_ns_per_m,
+        se: |r| r.c_se,
+    },
+    ParamSpec {
+        key: "f_n",
+        axis: "Coulomb friction f (N)",
+        scale: 1.0,
+        value: |r| r.f_n,
+        se: |r| r.f_se,
+    },
+    ParamSpec {
+        key: "k_e_n_per_m",
+        axis: "series stiffness k_e (MN/m)",
+        scale: 1e-6,
+        value: |r| r.k_e_n_per_m,
+        se: |r| r.k_e_se,
+    },
+    ParamSpec {
+        key: "backlash_mm",
+        axis: "backlash 2δ (mm)",
+        scale: 1.0,
+        value: |r| r.backlash_mm,
+        se: |r| r.backlash_se,
+    },
 ];
 
 /// Two-sided 95 % normal quantile for the error bars.
@@ -457,41 +815,77 @@ pub const Z95: f64 = 1.959964;
 /// One identified parameter against frequency and against amplitude, per configuration, with
 /// 95 % error bars (value +- 1.96 se). Hollow markers: flagged fits.
 pub fn parameter_figure(p: &ParamSpec, fits: &[FitRow]) -> Option<PlotFigure> {
-    let rows: Vec<&FitRow> = fits.iter().filter(|r| r.status != FitStatus::Failed && (p.value)(r).is_some_and(f64::is_finite)).collect();
+    let rows: Vec<&FitRow> = fits
+        .iter()
+        .filter(|r| r.status != FitStatus::Failed && (p.value)(r).is_some_and(f64::is_finite))
+        .collect();
     if rows.is_empty() {
         return None;
     }
-    let mut vs_f = Panel::new("(a) against excitation frequency", Axis::log("excitation frequency f (Hz)"), Axis::new(p.axis));
-    let mut vs_a = Panel::new("(b) against excitation amplitude", Axis::new("excitation amplitude A (mm)"), Axis::new(p.axis));
-    let configs: Vec<Config> = Config::ALL.into_iter().filter(|c| rows.iter().any(|r| r.config == *c)).collect();
+    let mut vs_f = Panel::new(
+        "(a) against excitation frequency",
+        Axis::log("excitation frequency f (Hz)"),
+        Axis::new(p.axis),
+    );
+    let mut vs_a = Panel::new(
+        "(b) against excitation amplitude",
+        Axis::new("excitation amplitude A (mm)"),
+        Axis::new(p.axis),
+    );
+    let configs: Vec<Config> = Config::ALL
+        .into_iter()
+        .filter(|c| rows.iter().any(|r| r.config == *c))
+        .collect();
     let nc = configs.len() as f64;
     let mut any_flagged = false;
     for (k, c) in configs.iter().enumerate() {
         // Small horizontal dodge per configuration so error bars do not cover each other.
         let dodge = k as f64 - (nc - 1.0) / 2.0;
         for flagged in [false, true] {
-            let sel: Vec<&&FitRow> = rows.iter().filter(|r| r.config == *c && (r.status == FitStatus::Flagged) == flagged).collect();
+            let sel: Vec<&&FitRow> = rows
+                .iter()
+                .filter(|r| r.config == *c && (r.status == FitStatus::Flagged) == flagged)
+                .collect();
             if sel.is_empty() {
                 continue;
             }
             any_flagged |= flagged;
-            let st = Style { dash: super::plot::Dash::Solid, ..config_style(*c) };
+            let st = Style {
+                dash: super::plot::Dash::Solid,
+                ..config_style(*c)
+            };
             let st = if flagged { st.hollow() } else { st };
-            let name = if flagged { String::new() } else { config_label(*c).to_string() };
+            let name = if flagged {
+                String::new()
+            } else {
+                config_label(*c).to_string()
+            };
             let val = |r: &FitRow| (p.value)(r).unwrap() * p.scale;
             let err = |r: &FitRow| match (p.se)(r) {
-                Some(se) if se.is_finite() => (val(r) - Z95 * se * p.scale, val(r) + Z95 * se * p.scale),
+                Some(se) if se.is_finite() => {
+                    (val(r) - Z95 * se * p.scale, val(r) + Z95 * se * p.scale)
+                }
                 _ => (f64::NAN, f64::NAN),
             };
-            let pf: Vec<(f64, f64)> = sel.iter().map(|r| (r.frequency_hz * 1.04f64.powf(dodge), val(r))).collect();
-            let pa: Vec<(f64, f64)> = sel.iter().map(|r| (r.amplitude_mm + 0.15 * dodge, val(r))).collect();
+            let pf: Vec<(f64, f64)> = sel
+                .iter()
+                .map(|r| (r.frequency_hz * 1.04f64.powf(dodge), val(r)))
+                .collect();
+            let pa: Vec<(f64, f64)> = sel
+                .iter()
+                .map(|r| (r.amplitude_mm + 0.15 * dodge, val(r)))
+                .collect();
             let e: Vec<(f64, f64)> = sel.iter().map(|r| err(r)).collect();
             vs_f = vs_f.with(Series::points(name.clone(), pf, st).with_errors(e.clone()));
             vs_a = vs_a.with(Series::points(name, pa, st).with_errors(e));
         }
     }
     if any_flagged {
-        vs_f = vs_f.with(Series::points("hollow: flagged fit", Vec::new(), Style::points(palette::GREY, Marker::Circle).hollow()));
+        vs_f = vs_f.with(Series::points(
+            "hollow: flagged fit",
+            Vec::new(),
+            Style::points(palette::GREY, Marker::Circle).hollow(),
+        ));
     }
     Some(PlotFigure {
         file_name: format!("campaign/param-{}.svg", p.key),
@@ -499,13 +893,24 @@ pub fn parameter_figure(p: &ParamSpec, fits: &[FitRow]) -> Option<PlotFigure> {
             "{} identified per take against frequency (a) and amplitude (b), per configuration; bars: 95 % confidence (±1.96 se); points dodged sideways per configuration.",
             p.axis
         ),
-        spec: PlotSpec { title: format!("Identified {}", p.axis), width_px: WIDTH_PX, panel_height_px: 480, columns: 2, panels: vec![vs_f, vs_a] },
+        spec: PlotSpec {
+            title: format!("Identified {}", p.axis),
+            width_px: WIDTH_PX,
+            panel_height_px: 480,
+            columns: 2,
+            panels: vec![vs_f, vs_a],
+        },
     })
 }
 
 /// Mean and 1.96 x standard deviation of the inertance of one configuration's usable fits.
 pub fn config_b_band(fits: &[FitRow], c: Config) -> Option<(f64, f64, usize)> {
-    let v: Vec<f64> = fits.iter().filter(|r| r.config == c && r.status == FitStatus::Ok).filter_map(|r| r.b_kg).filter(|b| b.is_finite()).collect();
+    let v: Vec<f64> = fits
+        .iter()
+        .filter(|r| r.config == c && r.status == FitStatus::Ok)
+        .filter_map(|r| r.b_kg)
+        .filter(|b| b.is_finite())
+        .collect();
     if v.is_empty() {
         return None;
     }
@@ -515,7 +920,11 @@ pub fn config_b_band(fits: &[FitRow], c: Config) -> Option<(f64, f64, usize)> {
         let var = v.iter().map(|x| (x - m).powi(2)).sum::<f64>() / (n - 1) as f64;
         Z95 * var.sqrt()
     } else {
-        let se = fits.iter().find(|r| r.config == c && r.status == FitStatus::Ok && r.b_kg.is_some()).and_then(|r| r.b_se).unwrap_or(0.0);
+        let se = fits
+            .iter()
+            .find(|r| r.config == c && r.status == FitStatus::Ok && r.b_kg.is_some())
+            .and_then(|r| r.b_se)
+            .unwrap_or(0.0);
         Z95 * se
     };
     Some((m, half, n))
@@ -527,7 +936,10 @@ pub fn b_omega_figure(bins: &[BOmegaBin], fits: &[FitRow]) -> Option<PlotFigure>
         return None;
     }
     // Group bins by wave and amplitude of their run.
-    let run_of: BTreeMap<(String, u32), &FitRow> = fits.iter().map(|r| ((r.run_id.clone(), r.take), r)).collect();
+    let run_of: BTreeMap<(String, u32), &FitRow> = fits
+        .iter()
+        .map(|r| ((r.run_id.clone(), r.take), r))
+        .collect();
     let mut groups: BTreeMap<(Wave, i64), Vec<&BOmegaBin>> = BTreeMap::new();
     for b in bins {
         let (wave, amp) = match run_of.get(&(b.run_id.clone(), b.take)) {
@@ -537,27 +949,58 @@ pub fn b_omega_figure(bins: &[BOmegaBin], fits: &[FitRow]) -> Option<PlotFigure>
                 Err(_) => (Wave::Sin, f64::NAN),
             },
         };
-        groups.entry((wave, (amp * 1000.0).round() as i64)).or_default().push(b);
+        groups
+            .entry((wave, (amp * 1000.0).round() as i64))
+            .or_default()
+            .push(b);
     }
-    let mut p = Panel::new("VF inertance against flywheel speed", Axis::new("flywheel speed ω (rad/s)"), Axis::new("inertance b (kg)"));
-    for (cfg, colour) in [(Config::VFMin, palette::BLACK), (Config::VFMax, palette::VERMILLION)] {
+    let mut p = Panel::new(
+        "VF inertance against flywheel speed",
+        Axis::new("flywheel speed ω (rad/s)"),
+        Axis::new("inertance b (kg)"),
+    );
+    for (cfg, colour) in [
+        (Config::VFMin, palette::BLACK),
+        (Config::VFMax, palette::VERMILLION),
+    ] {
         if let Some((m, h, n)) = config_b_band(fits, cfg) {
             p.regions.push(Region {
                 shade: Shade::YSpan(m - h, m + h),
                 colour,
                 opacity: 0.18,
                 label: if n >= 2 {
-                    format!("{cfg}: b = {} ± {} kg (mean ± 1.96 sd, {n} takes)", sig(m, 4), sig(h, 2))
+                    format!(
+                        "{cfg}: b = {} ± {} kg (mean ± 1.96 sd, {n} takes)",
+                        sig(m, 4),
+                        sig(h, 2)
+                    )
                 } else {
-                    format!("{cfg}: b = {} ± {} kg (± 1.96 se, 1 take)", sig(m, 4), sig(h, 2))
+                    format!(
+                        "{cfg}: b = {} ± {} kg (± 1.96 se, 1 take)",
+                        sig(m, 4),
+                        sig(h, 2)
+                    )
                 },
             });
         }
     }
-    let markers = [Marker::Square, Marker::Circle, Marker::Triangle, Marker::Diamond, Marker::Cross];
+    let markers = [
+        Marker::Square,
+        Marker::Circle,
+        Marker::Triangle,
+        Marker::Diamond,
+        Marker::Cross,
+    ];
     for (k, ((wave, amp_um), bs)) in groups.iter().enumerate() {
         let colour = palette::CYCLE[k % palette::CYCLE.len()];
-        let st = Style::points(if colour == palette::BLACK || colour == palette::VERMILLION { palette::CYCLE[(k + 3) % 7] } else { colour }, markers[k % markers.len()]);
+        let st = Style::points(
+            if colour == palette::BLACK || colour == palette::VERMILLION {
+                palette::CYCLE[(k + 3) % 7]
+            } else {
+                colour
+            },
+            markers[k % markers.len()],
+        );
         let pts: Vec<(f64, f64)> = bs.iter().map(|b| (b.omega_rad_per_s, b.b_kg)).collect();
         let err: Vec<(f64, f64)> = bs
             .iter()

@@ -66,7 +66,9 @@ fn figure_html(f: &FigureRef, prefix: &str) -> String {
 }
 
 fn opt(v: Option<f64>) -> String {
-    v.filter(|x| x.is_finite()).map(|x| sig(x, 4)).unwrap_or_else(|| "&#8212;".into())
+    v.filter(|x| x.is_finite())
+        .map(|x| sig(x, 4))
+        .unwrap_or_else(|| "&#8212;".into())
 }
 
 /// `value +- 1.96 se` (95 %), or the value alone, or an em dash for an empty cell.
@@ -87,13 +89,40 @@ fn plain_ci(v: Option<f64>, se: Option<f64>) -> String {
 }
 
 const PARAM_HEAD: [&str; 15] = [
-    "take", "A (mm)", "f (Hz)", "status", "b (kg)", "c (N s/m)", "f (N)", "k_e (MN/m)", "F0 (N)", "backlash (mm)", "backlash (deg)",
-    "J (kg m²)", "NRMSE", "R²", "flags",
+    "take",
+    "A (mm)",
+    "f (Hz)",
+    "status",
+    "b (kg)",
+    "c (N s/m)",
+    "f (N)",
+    "k_e (MN/m)",
+    "F0 (N)",
+    "backlash (mm)",
+    "backlash (deg)",
+    "J (kg m²)",
+    "NRMSE",
+    "R²",
+    "flags",
 ];
 
 fn param_cells(r: &FitRow, html: bool) -> Vec<String> {
-    let ci = |v, se| if html { with_ci(v, se) } else { plain_ci(v, se) };
-    let o = |v: Option<f64>| if html { opt(v) } else { v.filter(|x| x.is_finite()).map(|x| sig(x, 4)).unwrap_or_else(|| "—".into()) };
+    let ci = |v, se| {
+        if html {
+            with_ci(v, se)
+        } else {
+            plain_ci(v, se)
+        }
+    };
+    let o = |v: Option<f64>| {
+        if html {
+            opt(v)
+        } else {
+            v.filter(|x| x.is_finite())
+                .map(|x| sig(x, 4))
+                .unwrap_or_else(|| "—".into())
+        }
+    };
     vec![
         r.take_id(),
         sig(r.amplitude_mm, 4),
@@ -141,7 +170,11 @@ pub fn parameters_csv(fits: &[FitRow]) -> String {
 }
 
 fn csv_cell(c: &str) -> String {
-    if c.contains([',', '"', '\n']) { format!("\"{}\"", c.replace('"', "\"\"")) } else { c.to_string() }
+    if c.contains([',', '"', '\n']) {
+        format!("\"{}\"", c.replace('"', "\"\""))
+    } else {
+        c.to_string()
+    }
 }
 
 fn md_cell(c: &str) -> String {
@@ -150,13 +183,24 @@ fn md_cell(c: &str) -> String {
 
 /// `parameters.md`: one Markdown table per configuration (values +- 95 % half-width).
 pub fn parameters_md(title: &str, fits: &[FitRow]) -> String {
-    let mut s = format!("# Identified parameters: {title}\n\nValues are `estimate ± 1.96 se` (95 %); — marks a parameter the data could not determine.\n");
+    let mut s = format!(
+        "# Identified parameters: {title}\n\nValues are `estimate ± 1.96 se` (95 %); — marks a parameter the data could not determine.\n"
+    );
     for c in Config::ALL {
-        let rows: Vec<&FitRow> = sorted_fits(fits).into_iter().filter(|r| r.config == c).collect();
+        let rows: Vec<&FitRow> = sorted_fits(fits)
+            .into_iter()
+            .filter(|r| r.config == c)
+            .collect();
         if rows.is_empty() {
             continue;
         }
-        let _ = write!(s, "\n## {}\n\n| {} |\n|{}\n", config_label(c), PARAM_HEAD.join(" | "), "---|".repeat(PARAM_HEAD.len()));
+        let _ = write!(
+            s,
+            "\n## {}\n\n| {} |\n|{}\n",
+            config_label(c),
+            PARAM_HEAD.join(" | "),
+            "---|".repeat(PARAM_HEAD.len())
+        );
         for r in rows {
             let cells: Vec<String> = param_cells(r, false).iter().map(|c| md_cell(c)).collect();
             let _ = writeln!(s, "| {} |", cells.join(" | "));
@@ -168,7 +212,11 @@ pub fn parameters_md(title: &str, fits: &[FitRow]) -> String {
 fn param_table_html(rows: &[&FitRow], take_pages: &BTreeMap<String, String>) -> String {
     let mut s = String::from("<table>\n<tr>");
     for (k, h) in PARAM_HEAD.iter().enumerate() {
-        let cls = if k == 0 || k == 3 || k == 14 { " class=\"l\"" } else { "" };
+        let cls = if k == 0 || k == 3 || k == 14 {
+            " class=\"l\""
+        } else {
+            ""
+        };
         let _ = write!(s, "<th{cls}>{}</th>", esc(h));
     }
     s.push_str("</tr>\n");
@@ -179,7 +227,12 @@ fn param_table_html(rows: &[&FitRow], take_pages: &BTreeMap<String, String>) -> 
             match k {
                 0 => match take_pages.get(&r.take_id()) {
                     Some(p) => {
-                        let _ = write!(s, "<td class=\"l\"><a href=\"{}\">{}</a></td>", esc(p), esc(c));
+                        let _ = write!(
+                            s,
+                            "<td class=\"l\"><a href=\"{}\">{}</a></td>",
+                            esc(p),
+                            esc(c)
+                        );
                     }
                     None => {
                         let _ = write!(s, "<td class=\"l\">{}</td>", esc(c));
@@ -228,19 +281,40 @@ pub struct Problem {
 }
 
 /// Every flagged or failed fit and every rejected or warned-about file, with its reason.
-pub fn problems(fits: &[FitRow], catalog: &[CatalogRow], take_pages: &BTreeMap<String, String>) -> Vec<Problem> {
+pub fn problems(
+    fits: &[FitRow],
+    catalog: &[CatalogRow],
+    take_pages: &BTreeMap<String, String>,
+) -> Vec<Problem> {
     let mut v = Vec::new();
     for r in sorted_fits(fits) {
         if r.status == FitStatus::Ok {
             continue;
         }
-        let reason = if r.flags.is_empty() { "(no reason given by the fitter)".to_string() } else { r.flags.join("; ") };
-        v.push(Problem { item: r.take_id(), link: take_pages.get(&r.take_id()).cloned(), status: r.status.as_str().into(), reason });
+        let reason = if r.flags.is_empty() {
+            "(no reason given by the fitter)".to_string()
+        } else {
+            r.flags.join("; ")
+        };
+        v.push(Problem {
+            item: r.take_id(),
+            link: take_pages.get(&r.take_id()).cloned(),
+            status: r.status.as_str().into(),
+            reason,
+        });
     }
-    let mut cat: Vec<&CatalogRow> = catalog.iter().filter(|c| c.status != FileStatus::Ok).collect();
+    let mut cat: Vec<&CatalogRow> = catalog
+        .iter()
+        .filter(|c| c.status != FileStatus::Ok)
+        .collect();
     cat.sort_by(|a, b| b.status.cmp(&a.status).then(a.file.cmp(&b.file)));
     for c in cat {
-        v.push(Problem { item: c.file.clone(), link: None, status: c.status.as_str().into(), reason: c.message.clone() });
+        v.push(Problem {
+            item: c.file.clone(),
+            link: None,
+            status: c.status.as_str().into(),
+            reason: c.message.clone(),
+        });
     }
     v
 }
@@ -248,7 +322,11 @@ pub fn problems(fits: &[FitRow], catalog: &[CatalogRow], take_pages: &BTreeMap<S
 /// `index.html`.
 pub fn index_html(p: &IndexParts) -> String {
     let input = p.input;
-    let title = if input.title.is_empty() { "campaign".to_string() } else { input.title.clone() };
+    let title = if input.title.is_empty() {
+        "campaign".to_string()
+    } else {
+        input.title.clone()
+    };
     let mut s = page_start(&format!("benchproc report: {title}"));
     let _ = writeln!(s, "<h1>benchproc report: {}</h1>", esc(&title));
     if let Some(n) = &input.generated_note {
@@ -264,10 +342,30 @@ pub fn index_html(p: &IndexParts) -> String {
     s.push_str("<h2 id=\"summary\">Campaign summary</h2>\n<table>\n<tr><th class=\"l\">configuration</th><th>takes</th><th>fit ok</th><th>flagged</th><th>failed</th><th>files rejected</th><th>inertance b (kg), ok fits</th></tr>\n");
     let mut totals = [0usize; 5];
     for c in Config::ALL {
-        let takes = input.takes.iter().filter(|t| t.record.run.config == c).count();
-        let count = |st: FitStatus| input.fits.iter().filter(|r| r.config == c && r.status == st).count();
-        let rej = input.catalog.iter().filter(|r| r.status == FileStatus::Rejected && r.run.is_some_and(|x| x.config == c)).count();
-        let row = [takes, count(FitStatus::Ok), count(FitStatus::Flagged), count(FitStatus::Failed), rej];
+        let takes = input
+            .takes
+            .iter()
+            .filter(|t| t.record.run.config == c)
+            .count();
+        let count = |st: FitStatus| {
+            input
+                .fits
+                .iter()
+                .filter(|r| r.config == c && r.status == st)
+                .count()
+        };
+        let rej = input
+            .catalog
+            .iter()
+            .filter(|r| r.status == FileStatus::Rejected && r.run.is_some_and(|x| x.config == c))
+            .count();
+        let row = [
+            takes,
+            count(FitStatus::Ok),
+            count(FitStatus::Flagged),
+            count(FitStatus::Failed),
+            rej,
+        ];
         if row.iter().all(|&n| n == 0) {
             continue;
         }
@@ -276,7 +374,11 @@ pub fn index_html(p: &IndexParts) -> String {
         }
         let band = super::figures::config_b_band(&input.fits, c)
             .map(|(m, h, n)| {
-                let how = if n >= 2 { format!("mean &#177; 1.96 sd, {n} takes") } else { "&#177; 1.96 se, 1 take".into() };
+                let how = if n >= 2 {
+                    format!("mean &#177; 1.96 sd, {n} takes")
+                } else {
+                    "&#177; 1.96 se, 1 take".into()
+                };
                 format!("{} &#177; {} ({how})", sig(m, 4), sig(h, 2))
             })
             .unwrap_or_else(|| "&#8212;".into());
@@ -291,17 +393,30 @@ pub fn index_html(p: &IndexParts) -> String {
             row[4]
         );
     }
-    let unnamed = input.catalog.iter().filter(|r| r.status == FileStatus::Rejected && r.run.is_none()).count();
+    let unnamed = input
+        .catalog
+        .iter()
+        .filter(|r| r.status == FileStatus::Rejected && r.run.is_none())
+        .count();
     totals[4] += unnamed;
     if unnamed > 0 {
-        let _ = writeln!(s, "<tr><td class=\"l\">(file name not a run name)</td><td>0</td><td>0</td><td>0</td><td>0</td><td>{unnamed}</td><td>&#8212;</td></tr>");
+        let _ = writeln!(
+            s,
+            "<tr><td class=\"l\">(file name not a run name)</td><td>0</td><td>0</td><td>0</td><td>0</td><td>{unnamed}</td><td>&#8212;</td></tr>"
+        );
     }
     let _ = writeln!(
         s,
         "<tr><th class=\"l\">all</th><th>{}</th><th>{}</th><th>{}</th><th>{}</th><th>{}</th><th></th></tr>\n</table>",
         totals[0], totals[1], totals[2], totals[3], totals[4]
     );
-    let _ = writeln!(s, "<p>{} input files in the catalog; {} takes ingested; {} fits.</p>", input.catalog.len(), input.takes.len(), input.fits.len());
+    let _ = writeln!(
+        s,
+        "<p>{} input files in the catalog; {} takes ingested; {} fits.</p>",
+        input.catalog.len(),
+        input.takes.len(),
+        input.fits.len()
+    );
 
     s.push_str("<h2 id=\"matrix\">Run matrix</h2>\n");
     match &p.matrix {
@@ -320,7 +435,13 @@ pub fn index_html(p: &IndexParts) -> String {
                 Some(l) => format!("<a href=\"{}\">{}</a>", esc(l), esc(&pr.item)),
                 None => esc(&pr.item),
             };
-            let _ = writeln!(s, "<tr class=\"{}\"><td class=\"l\">{item}</td><td class=\"l st\">{}</td><td class=\"l\">{}</td></tr>", esc(&pr.status), esc(&pr.status), esc(&pr.reason));
+            let _ = writeln!(
+                s,
+                "<tr class=\"{}\"><td class=\"l\">{item}</td><td class=\"l st\">{}</td><td class=\"l\">{}</td></tr>",
+                esc(&pr.status),
+                esc(&pr.status),
+                esc(&pr.reason)
+            );
         }
         s.push_str("</table>\n");
     }
@@ -330,7 +451,10 @@ pub fn index_html(p: &IndexParts) -> String {
 
     s.push_str("<h2 id=\"parameters\">Identified parameters</h2>\n<p>Values are estimate &#177; 1.96 se (95 %); &#8212; marks a parameter the data could not determine (see the flags). Also as <a href=\"parameters.csv\">CSV</a> (design.md's columns) and <a href=\"parameters.md\">Markdown</a>.</p>\n");
     for c in Config::ALL {
-        let rows: Vec<&FitRow> = sorted_fits(&input.fits).into_iter().filter(|r| r.config == c).collect();
+        let rows: Vec<&FitRow> = sorted_fits(&input.fits)
+            .into_iter()
+            .filter(|r| r.config == c)
+            .collect();
         if rows.is_empty() {
             continue;
         }
@@ -355,12 +479,20 @@ pub fn index_html(p: &IndexParts) -> String {
     }
 
     s.push_str("<h2 id=\"takes\">Takes</h2>\n<table>\n<tr><th class=\"l\">take</th><th class=\"l\">fit status</th><th>figures</th></tr>\n");
-    let status_of: BTreeMap<String, &FitRow> = input.fits.iter().map(|r| (r.take_id(), r)).collect();
+    let status_of: BTreeMap<String, &FitRow> =
+        input.fits.iter().map(|r| (r.take_id(), r)).collect();
     for (id, page) in &p.take_pages {
-        let st = status_of.get(id).map_or("not fitted", |r| r.status.as_str());
+        let st = status_of
+            .get(id)
+            .map_or("not fitted", |r| r.status.as_str());
         let cls = status_of.get(id).map_or("warning", |r| r.status.as_str());
         let n = p.take_figure_counts.get(id).copied().unwrap_or(0);
-        let _ = writeln!(s, "<tr class=\"{cls}\"><td class=\"l\"><a href=\"{}\">{}</a></td><td class=\"l st\">{st}</td><td>{n}</td></tr>", esc(page), esc(id));
+        let _ = writeln!(
+            s,
+            "<tr class=\"{cls}\"><td class=\"l\"><a href=\"{}\">{}</a></td><td class=\"l st\">{st}</td><td>{n}</td></tr>",
+            esc(page),
+            esc(id)
+        );
     }
     s.push_str("</table>\n");
     s.push_str(page_end());
@@ -386,7 +518,16 @@ pub fn take_html(take_id: &str, fit: Option<&FitRow>, figs: &[FigureRef]) -> Str
     let _ = writeln!(s, "<h1>Take {}</h1>", esc(take_id));
     match fit {
         Some(r) => {
-            let _ = writeln!(s, "<p>Fit status: <b>{}</b>{}</p>", r.status.as_str(), if r.flags.is_empty() { String::new() } else { format!(" ({})", esc(&r.flags.join("; "))) });
+            let _ = writeln!(
+                s,
+                "<p>Fit status: <b>{}</b>{}</p>",
+                r.status.as_str(),
+                if r.flags.is_empty() {
+                    String::new()
+                } else {
+                    format!(" ({})", esc(&r.flags.join("; ")))
+                }
+            );
             // Take pages live one level down; their links go back up.
             s.push_str(&param_table_html(&[r], &BTreeMap::new()));
         }
@@ -394,7 +535,10 @@ pub fn take_html(take_id: &str, fit: Option<&FitRow>, figs: &[FigureRef]) -> Str
     }
     for f in figs {
         // Figures are under takes/ too: strip the directory.
-        let local = FigureRef { file: f.file.strip_prefix("takes/").unwrap_or(&f.file).to_string(), caption: f.caption.clone() };
+        let local = FigureRef {
+            file: f.file.strip_prefix("takes/").unwrap_or(&f.file).to_string(),
+            caption: f.caption.clone(),
+        };
         s.push_str(&figure_html(&local, ""));
     }
     s.push_str(page_end());

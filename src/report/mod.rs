@@ -18,15 +18,20 @@ use crate::cli::{GlobalOpts, Outcome};
 use crate::runname::{Config, Wave};
 use figures::TakeData;
 use html::FigureRef;
-pub use input::{BOmegaBin, CatalogRow, EncoderAlignment, FileStatus, FitCsvError, FitRow, FitStatus, ReportInput, TakeInput, read_fit_csv};
-use plot::SvgFigure;
+pub use input::{
+    BOmegaBin, CatalogRow, EncoderAlignment, FileStatus, FitCsvError, FitRow, FitStatus,
+    ReportInput, TakeInput, read_fit_csv,
+};
 pub use plot::FigureError;
+use plot::SvgFigure;
 
 /// Write the figures, tables and HTML report of a store.
 ///
 /// Example: `benchproc report --store store --out report` then open `report/index.html`.
 #[derive(Debug, clap::Args)]
-#[command(after_help = "Example:\n  benchproc report --store store --out report\n  (then open report/index.html in a browser; it needs no network)")]
+#[command(
+    after_help = "Example:\n  benchproc report --store store --out report\n  (then open report/index.html in a browser; it needs no network)"
+)]
 pub struct ReportArgs {
     /// Store to read (default `./store`).
     #[arg(long, default_value = crate::store::DEFAULT_STORE)]
@@ -68,18 +73,30 @@ pub enum ReportError {
     #[error(transparent)]
     Figure(#[from] FigureError),
     #[error("cannot write {path}: {source}")]
-    Io { path: String, source: std::io::Error },
+    Io {
+        path: String,
+        source: std::io::Error,
+    },
 }
 
 fn check_take(t: &TakeInput) -> Result<(), ReportError> {
     let s = &t.series;
     let n = s.t_s.len();
-    let bad = |message: String| Err(ReportError::Input { take_id: t.record.take_id.clone(), message });
+    let bad = |message: String| {
+        Err(ReportError::Input {
+            take_id: t.record.take_id.clone(),
+            message,
+        })
+    };
     if n < 2 {
         return bad(format!("{n} samples; a take needs at least 2"));
     }
     if s.displacement_m.len() != n || s.force_n.len() != n {
-        return bad(format!("series lengths differ: t {n}, displacement {}, force {}", s.displacement_m.len(), s.force_n.len()));
+        return bad(format!(
+            "series lengths differ: t {n}, displacement {}, force {}",
+            s.displacement_m.len(),
+            s.force_n.len()
+        ));
     }
     if let Some(c) = &s.command_m
         && c.len() != n
@@ -89,24 +106,37 @@ fn check_take(t: &TakeInput) -> Result<(), ReportError> {
     if let Some(m) = &t.model_force_n
         && m.len() != n
     {
-        return bad(format!("model overlay has {} samples, the take {n}", m.len()));
+        return bad(format!(
+            "model overlay has {} samples, the take {n}",
+            m.len()
+        ));
     }
     if let Some(e) = &s.encoder
         && e.t_s.len() != e.theta_rad.len()
     {
-        return bad(format!("encoder series lengths differ: t {}, theta {}", e.t_s.len(), e.theta_rad.len()));
+        return bad(format!(
+            "encoder series lengths differ: t {}, theta {}",
+            e.t_s.len(),
+            e.theta_rad.len()
+        ));
     }
     Ok(())
 }
 
 fn write_file(out_dir: &Path, rel: &str, bytes: &[u8]) -> Result<(), ReportError> {
     let path = out_dir.join(rel);
-    let io = |source| ReportError::Io { path: path.display().to_string(), source };
+    let io = |source| ReportError::Io {
+        path: path.display().to_string(),
+        source,
+    };
     if let Some(parent) = path.parent() {
         std::fs::create_dir_all(parent).map_err(io)?;
     }
     // Write beside, then rename: a reader never sees half a file.
-    let tmp = path.with_extension(format!("{}.tmp", path.extension().and_then(|e| e.to_str()).unwrap_or("")));
+    let tmp = path.with_extension(format!(
+        "{}.tmp",
+        path.extension().and_then(|e| e.to_str()).unwrap_or("")
+    ));
     std::fs::write(&tmp, bytes).map_err(io)?;
     std::fs::rename(&tmp, &path).map_err(io)
 }
@@ -118,7 +148,11 @@ pub fn run_report(input: &ReportInput, out_dir: &Path) -> Result<ReportSummary, 
         check_take(t)?;
     }
     let g = input.rig.transmission_rad_per_m();
-    let fit_of: BTreeMap<(String, u32), &FitRow> = input.fits.iter().map(|r| ((r.run_id.clone(), r.take), r)).collect();
+    let fit_of: BTreeMap<(String, u32), &FitRow> = input
+        .fits
+        .iter()
+        .map(|r| ((r.run_id.clone(), r.take), r))
+        .collect();
     let mut takes: Vec<&TakeInput> = input.takes.iter().collect();
     takes.sort_by(|a, b| {
         let (ra, rb) = (&a.record.run, &b.record.run);
@@ -167,7 +201,13 @@ pub fn run_report(input: &ReportInput, out_dir: &Path) -> Result<ReportSummary, 
         .collect();
     for (t, (figs, note)) in takes.iter().zip(per_take) {
         skipped.extend(note);
-        let refs = figs.iter().map(|f| FigureRef { file: f.file_name.clone(), caption: f.caption.clone() }).collect();
+        let refs = figs
+            .iter()
+            .map(|f| FigureRef {
+                file: f.file_name.clone(),
+                caption: f.caption.clone(),
+            })
+            .collect();
         take_order.push(t.record.take_id.clone());
         take_figs.insert(t.record.take_id.clone(), refs);
         all.extend(figs.into_iter().map(|f| Box::new(f) as Box<dyn SvgFigure>));
@@ -178,7 +218,11 @@ pub fn run_report(input: &ReportInput, out_dir: &Path) -> Result<ReportSummary, 
     for t in &takes {
         let r = t.record.run;
         if matches!(r.config, Config::VF | Config::VFMax | Config::VFMin) {
-            let key = (r.wave, (r.amplitude_mm * 1000.0).round() as i64, (r.frequency_hz * 1000.0).round() as i64);
+            let key = (
+                r.wave,
+                (r.amplitude_mm * 1000.0).round() as i64,
+                (r.frequency_hz * 1000.0).round() as i64,
+            );
             groups.entry(key).or_default().entry(r.config).or_insert(t);
         }
     }
@@ -186,12 +230,23 @@ pub fn run_report(input: &ReportInput, out_dir: &Path) -> Result<ReportSummary, 
         .par_iter()
         .filter(|(_, by_cfg)| by_cfg.len() >= 2)
         .flat_map_iter(|((wave, a, f), by_cfg)| {
-            let members: Vec<(Config, TakeData)> = by_cfg.iter().map(|(c, t)| (*c, data(t, &fit_of))).collect();
+            let members: Vec<(Config, TakeData)> =
+                by_cfg.iter().map(|(c, t)| (*c, data(t, &fit_of))).collect();
             figures::vmi_comparison(*wave, *a as f64 / 1000.0, *f as f64 / 1000.0, &members)
         })
         .collect();
-    let compare_refs: Vec<FigureRef> = compare_figs.iter().map(|f| FigureRef { file: f.file_name.clone(), caption: f.caption.clone() }).collect();
-    all.extend(compare_figs.into_iter().map(|f| Box::new(f) as Box<dyn SvgFigure>));
+    let compare_refs: Vec<FigureRef> = compare_figs
+        .iter()
+        .map(|f| FigureRef {
+            file: f.file_name.clone(),
+            caption: f.caption.clone(),
+        })
+        .collect();
+    all.extend(
+        compare_figs
+            .into_iter()
+            .map(|f| Box::new(f) as Box<dyn SvgFigure>),
+    );
 
     // Campaign.
     let mut campaign = Vec::new();
@@ -200,32 +255,47 @@ pub fn run_report(input: &ReportInput, out_dir: &Path) -> Result<ReportSummary, 
         None
     } else {
         let mf = matrix::MatrixFigure::new(rm);
-        let r = FigureRef { file: mf.file_name.clone(), caption: mf.caption.clone() };
+        let r = FigureRef {
+            file: mf.file_name.clone(),
+            caption: mf.caption.clone(),
+        };
         all.push(Box::new(mf));
         Some(r)
     };
     for p in &figures::PARAMS {
         if let Some(f) = figures::parameter_figure(p, &input.fits) {
-            campaign.push(FigureRef { file: f.file_name.clone(), caption: f.caption.clone() });
+            campaign.push(FigureRef {
+                file: f.file_name.clone(),
+                caption: f.caption.clone(),
+            });
             all.push(Box::new(f));
         }
     }
     if let Some(f) = figures::b_omega_figure(&input.b_omega, &input.fits) {
-        campaign.push(FigureRef { file: f.file_name.clone(), caption: f.caption.clone() });
+        campaign.push(FigureRef {
+            file: f.file_name.clone(),
+            caption: f.caption.clone(),
+        });
         all.push(Box::new(f));
     }
 
     // Render in parallel; write in a fixed order.
-    let rendered: Vec<(String, String)> =
-        all.par_iter().map(|f| f.render_svg().map(|svg| (f.file_name().to_string(), svg))).collect::<Result<_, _>>()?;
+    let rendered: Vec<(String, String)> = all
+        .par_iter()
+        .map(|f| f.render_svg().map(|svg| (f.file_name().to_string(), svg)))
+        .collect::<Result<_, _>>()?;
     let mut files = Vec::new();
     for (name, svg) in &rendered {
         write_file(out_dir, name, svg.as_bytes())?;
         files.push(name.clone());
     }
 
-    let take_pages: BTreeMap<String, String> = take_order.iter().map(|id| (id.clone(), html::take_page_path(id))).collect();
-    let fit_by_take: BTreeMap<String, &FitRow> = input.fits.iter().map(|r| (r.take_id(), r)).collect();
+    let take_pages: BTreeMap<String, String> = take_order
+        .iter()
+        .map(|id| (id.clone(), html::take_page_path(id)))
+        .collect();
+    let fit_by_take: BTreeMap<String, &FitRow> =
+        input.fits.iter().map(|r| (r.take_id(), r)).collect();
     for id in &take_order {
         let page = html::take_html(id, fit_by_take.get(id).copied(), &take_figs[id]);
         write_file(out_dir, &take_pages[id], page.as_bytes())?;
@@ -241,7 +311,14 @@ pub fn run_report(input: &ReportInput, out_dir: &Path) -> Result<ReportSummary, 
     };
     let csv = html::parameters_csv(&input.fits);
     write_file(out_dir, "parameters.csv", csv.as_bytes())?;
-    let md = html::parameters_md(if input.title.is_empty() { "campaign" } else { &input.title }, &input.fits);
+    let md = html::parameters_md(
+        if input.title.is_empty() {
+            "campaign"
+        } else {
+            &input.title
+        },
+        &input.fits,
+    );
     write_file(out_dir, "parameters.md", md.as_bytes())?;
     files.extend(["parameters.csv".to_string(), "parameters.md".to_string()]);
 
@@ -251,7 +328,10 @@ pub fn run_report(input: &ReportInput, out_dir: &Path) -> Result<ReportSummary, 
         campaign,
         compare_page,
         n_compare: compare_refs.len(),
-        take_figure_counts: take_figs.iter().map(|(k, v)| (k.clone(), v.len())).collect(),
+        take_figure_counts: take_figs
+            .iter()
+            .map(|(k, v)| (k.clone(), v.len()))
+            .collect(),
         take_pages,
         skipped: skipped.clone(),
     };
@@ -262,9 +342,21 @@ pub fn run_report(input: &ReportInput, out_dir: &Path) -> Result<ReportSummary, 
     Ok(ReportSummary {
         figures: rendered.len(),
         take_pages: take_order.len(),
-        flagged: input.fits.iter().filter(|r| r.status == FitStatus::Flagged).count(),
-        failed: input.fits.iter().filter(|r| r.status == FitStatus::Failed).count(),
-        rejected_files: input.catalog.iter().filter(|c| c.status == FileStatus::Rejected).count(),
+        flagged: input
+            .fits
+            .iter()
+            .filter(|r| r.status == FitStatus::Flagged)
+            .count(),
+        failed: input
+            .fits
+            .iter()
+            .filter(|r| r.status == FitStatus::Failed)
+            .count(),
+        rejected_files: input
+            .catalog
+            .iter()
+            .filter(|c| c.status == FileStatus::Rejected)
+            .count(),
         files,
         skipped,
     })
