@@ -569,6 +569,19 @@ fn identical_input_gives_byte_identical_output() {
     walk(&a, &a, &mut on_disk);
     on_disk.sort();
     assert_eq!(on_disk, sa.files);
+    assert_eq!(sa.written, sa.files.len());
+    // A rerun into the same directory rewrites nothing; a changed take rewrites only its own
+    // figures and pages, plus the index.
+    let again = run_report(&input, &a).unwrap();
+    assert_eq!(again.written, 0);
+    let mut changed = input.clone();
+    changed.takes[1].series.force_n[100] += 50.0;
+    let third = run_report(&changed, &a).unwrap();
+    assert!(
+        (1..=8).contains(&third.written),
+        "{} files rewritten",
+        third.written
+    );
 }
 
 #[test]

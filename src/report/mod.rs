@@ -63,6 +63,8 @@ pub struct ReportSummary {
     pub rejected_files: usize,
     /// Figures that could not be drawn from the data, with the reason.
     pub skipped: Vec<String>,
+    /// How many of `files` were (re)written; the others already held identical bytes.
+    pub written: usize,
 }
 
 /// The report could not be written.
@@ -123,8 +125,13 @@ fn check_take(t: &TakeInput) -> Result<(), ReportError> {
     Ok(())
 }
 
-fn write_file(out_dir: &Path, rel: &str, bytes: &[u8]) -> Result<(), ReportError> {
+/// Write `bytes` to `out_dir/rel` unless the file already holds exactly them (so a rerun leaves
+/// unchanged figures untouched, mtime included); returns whether it wrote.
+fn write_file(out_dir: &Path, rel: &str, bytes: &[u8]) -> Result<bool, ReportError> {
     let path = out_dir.join(rel);
+    if std::fs::read(&path).is_ok_and(|old| old == bytes) {
+        return Ok(false);
+    }
     let io = |source| ReportError::Io {
         path: path.display().to_string(),
         source,
@@ -138,7 +145,8 @@ fn write_file(out_dir: &Path, rel: &str, bytes: &[u8]) -> Result<(), ReportError
         path.extension().and_then(|e| e.to_str()).unwrap_or("")
     ));
     std::fs::write(&tmp, bytes).map_err(io)?;
-    std::fs::rename(&tmp, &path).map_err(io)
+    std::fs::rename(&tmp, &path).map_err(io)?;
+    Ok(true)
 }
 
 /// Build every figure, table and page from `input` and write them under `out_dir`.
@@ -285,8 +293,9 @@ pub fn run_report(input: &ReportInput, out_dir: &Path) -> Result<ReportSummary, 
         .map(|f| f.render_svg().map(|svg| (f.file_name().to_string(), svg)))
         .collect::<Result<_, _>>()?;
     let mut files = Vec::new();
+    let mut written = 0usize;
     for (name, svg) in &rendered {
-        write_file(out_dir, name, svg.as_bytes())?;
+        written += usize::from(write_file(out_dir, name, svg.as_bytes())?);
         files.push(name.clone());
     }
 
@@ -298,19 +307,19 @@ pub fn run_report(input: &ReportInput, out_dir: &Path) -> Result<ReportSummary, 
         input.fits.iter().map(|r| (r.take_id(), r)).collect();
     for id in &take_order {
         let page = html::take_html(id, fit_by_take.get(id).copied(), &take_figs[id]);
-        write_file(out_dir, &take_pages[id], page.as_bytes())?;
+        written += usize::from(write_file(out_dir, &take_pages[id], page.as_bytes())?);
         files.push(take_pages[id].clone());
     }
     let compare_page = if compare_refs.is_empty() {
         None
     } else {
         let page = html::compare_html(&input.title, &compare_refs);
-        write_file(out_dir, "compare.html", page.as_bytes())?;
+        written += usize::from(write_file(out_dir, "compare.html", page.as_bytes())?);
         files.push("compare.html".into());
         Some("compare.html".to_string())
     };
     let csv = html::parameters_csv(&input.fits);
-    write_file(out_dir, "parameters.csv", csv.as_bytes())?;
+    written += usize::from(write_file(out_dir, "parameters.csv", csv.as_bytes())?);
     let md = html::parameters_md(
         if input.title.is_empty() {
             "campaign"
@@ -319,7 +328,7 @@ pub fn run_report(input: &ReportInput, out_dir: &Path) -> Result<ReportSummary, 
         },
         &input.fits,
     );
-    write_file(out_dir, "parameters.md", md.as_bytes())?;
+    written += usize::from(write_file(out_dir, "parameters.md", md.as_bytes())?);
     files.extend(["parameters.csv".to_string(), "parameters.md".to_string()]);
 
     let parts = html::IndexParts {
@@ -335,7 +344,11 @@ pub fn run_report(input: &ReportInput, out_dir: &Path) -> Result<ReportSummary, 
         take_pages,
         skipped: skipped.clone(),
     };
-    write_file(out_dir, "index.html", html::index_html(&parts).as_bytes())?;
+    written += usize::from(write_file(
+        out_dir,
+        "index.html",
+        html::index_html(&parts).as_bytes(),
+    )?);
     files.push("index.html".into());
     files.sort();
 
@@ -359,5 +372,6 @@ pub fn run_report(input: &ReportInput, out_dir: &Path) -> Result<ReportSummary, 
             .count(),
         files,
         skipped,
+        written,
     })
 }
