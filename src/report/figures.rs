@@ -651,6 +651,12 @@ pub fn vmi_comparison(
         .collect();
     traces.sort_by_key(|t| order(t.config));
     let nt = traces.len();
+    // The configurations present, as the title names them.
+    let present = traces
+        .iter()
+        .map(|t| t.config.as_str())
+        .collect::<Vec<_>>()
+        .join(", ");
     if traces.len() < 2 {
         return Vec::new();
     }
@@ -723,7 +729,7 @@ pub fn vmi_comparison(
             "{key}: force responses of {} aligned on the excitation phase (as thesis Figure 4.13 a4-l4); shaded: the zones enlarged in the close-up.",
             names.join(", ")
         ),
-        spec: one_column(format!("VF, VFMax and VFMin at {key}"), vec![a, b], 360),
+        spec: one_column(format!("{present} at {key}"), vec![a, b], 360),
     }];
     if let Some(zs) = zs {
         let px3 = plot_columns_px(WIDTH_PX, 3);
@@ -755,7 +761,7 @@ pub fn vmi_comparison(
         figs.push(PlotFigure {
             file_name: format!("compare/vmi-{}-closeup.svg", file_safe(&key)),
             caption: format!("{key}: close-ups of the peak (I), zero crossing (II) and valley (III) zones, as thesis Figure 4.14 (b)-(d)."),
-            spec: PlotSpec { title: format!("Close-ups at {key}: Max, Min and VF"), width_px: WIDTH_PX, panel_height_px: 420, columns: 3, panels },
+            spec: PlotSpec { title: format!("Close-ups at {key}: {present}"), width_px: WIDTH_PX, panel_height_px: 420, columns: 3, panels },
         });
     }
     figs
