@@ -736,3 +736,18 @@ fn thesis_sized_campaign_timing() {
         largest.0 / 1000
     );
 }
+
+/// Snapshots (insta) of the Markdown tables and of the run matrix's text layer: any change to
+/// what the lab reads shows up as a reviewed diff.
+#[test]
+fn markdown_and_matrix_snapshots() {
+    let input = campaign();
+    let (_k, dir) = out_dir("snap");
+    run_report(&input, &dir).unwrap();
+    let md = std::fs::read_to_string(dir.join("parameters.md")).unwrap();
+    let matrix = svg(&dir, "campaign/run-matrix.svg");
+    insta::with_settings!({ prepend_module_to_snapshot => false }, {
+        insta::assert_snapshot!("report_parameters_md", md);
+        insta::assert_snapshot!("report_run_matrix_texts", matrix.texts.join("\n"));
+    });
+}
