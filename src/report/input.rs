@@ -5,7 +5,17 @@ use crate::rig::RigConstants;
 use crate::runname::{Config, RunName, Wave};
 use crate::store::{TakeRecord, TakeSeries};
 
-/// Everything `run_report` needs; the loader from the store fills it (lead's code).
+/// Everything `run_report` needs; the loader from the store fills it:
+///
+/// - `takes`: for each `rec` of `store.takes()`, `series = store.read_take(&rec)`, and
+///   `model_force_n` = `crate::model::bench::simulate_bench(params of its fit row, rig, dt,
+///   &series.displacement_m).force_n` (same length as `series.t_s`), `None` without a fit;
+///   `encoder_alignment` from the fitter when it exports one (else the report estimates an offset).
+/// - `fits`: the rows of `fits.parquet` (or the `fit` CSV through `read_fit_csv`).
+/// - `catalog`: one `CatalogRow` per catalog entry (file, parsed run and take, status, message).
+/// - `b_omega`: the rows of `b_omega.parquet`.
+///
+/// Nothing here depends on time or machine: `generated_note` is the only free text.
 #[derive(Debug, Clone, Default)]
 pub struct ReportInput {
     /// Heading of the report, e.g. the campaign directory name.
