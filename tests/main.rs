@@ -4,5 +4,6 @@ mod common;
 mod formats;
 mod ingest;
 mod model;
+mod report;
 mod sim;
 mod synth;
