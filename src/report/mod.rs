@@ -375,3 +375,45 @@ pub fn run_report(input: &ReportInput, out_dir: &Path) -> Result<ReportSummary, 
         written,
     })
 }
+
+#[cfg(test)]
+mod tests {
+    use crate::cli::{Cli, Command};
+    use clap::Parser;
+
+    #[test]
+    fn cli_flags_and_help() {
+        let cli =
+            Cli::try_parse_from(["benchproc", "report", "--store", "s", "--out", "o"]).unwrap();
+        match cli.command {
+            Command::Report(a) => {
+                assert_eq!((a.store.to_str(), a.out.to_str()), (Some("s"), Some("o")))
+            }
+            other => panic!("{other:?}"),
+        }
+        let help = Cli::try_parse_from(["benchproc", "report", "--help"])
+            .unwrap_err()
+            .to_string();
+        assert!(
+            help.contains("--store")
+                && help.contains("--out")
+                && help.contains("benchproc report --store store --out report"),
+            "{help}"
+        );
+    }
+
+    #[test]
+    fn cli_says_the_loader_is_missing() {
+        let args = super::ReportArgs {
+            store: "st".into(),
+            out: "out".into(),
+        };
+        let e = super::run_cli(args, Default::default())
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("not available in this build yet") && e.contains("st"),
+            "{e}"
+        );
+    }
+}
