@@ -236,26 +236,8 @@ pub fn take_id(run_id: &str, take: u32) -> String {
     }
 }
 
-/// What ingest made of one input file.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash)]
-pub enum FileStatus {
-    /// Parsed and stored.
-    Ok,
-    /// Parsed and stored, with warnings (e.g. a normalised run name).
-    Warning,
-    /// Not usable; nothing stored.
-    Rejected,
-}
-
-impl FileStatus {
-    pub fn as_str(self) -> &'static str {
-        match self {
-            FileStatus::Ok => "ok",
-            FileStatus::Warning => "warning",
-            FileStatus::Rejected => "rejected",
-        }
-    }
-}
+/// What ingest made of one input file (the store's status).
+pub use crate::store::FileStatus;
 
 /// One row of the catalog as the report needs it.
 #[derive(Debug, Clone, PartialEq)]

@@ -4,6 +4,7 @@
 pub mod figures;
 pub mod html;
 pub mod input;
+pub mod load;
 pub mod matrix;
 pub mod plot;
 pub mod signal;
@@ -39,16 +40,42 @@ pub struct ReportArgs {
     /// Directory for index.html, the SVG figures and the parameter tables.
     #[arg(long, default_value = "report")]
     pub out: PathBuf,
+    /// Rig configuration (TOML): the transmission ratio for the encoder figures.
+    #[arg(long)]
+    pub rig: Option<PathBuf>,
 }
 
-/// The loader from the store (catalog, takes, `fits.parquet`, `b_omega.parquet`, model overlay)
-/// into a `ReportInput` is not written yet; `run_report` does the rest.
-pub fn run_cli(args: ReportArgs, _g: GlobalOpts) -> anyhow::Result<Outcome> {
-    anyhow::bail!(
-        "`report`: reading the store {} into the report is not available in this build yet (the figures and HTML are: `benchproc::report::run_report`); nothing written to {}",
-        args.store.display(),
-        args.out.display()
-    )
+/// Read the store into a `ReportInput` and write the report; the title is the store's folder name.
+pub fn report_store(store: &crate::store::Store, rig: &crate::rig::RigConstants, out: &Path) -> anyhow::Result<ReportSummary> {
+    let title = store.root.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_else(|| "campaign".into());
+    let input = load::load(store, rig, &format!("benchproc report: {title}"))?;
+    Ok(run_report(&input, out)?)
+}
+
+/// `benchproc report`.
+pub fn run_cli(args: ReportArgs, g: GlobalOpts) -> anyhow::Result<Outcome> {
+    let store = crate::store::Store::open(&args.store)?;
+    let rig = match &args.rig {
+        Some(p) => crate::rig::RigConfig::load(p)?,
+        None => crate::rig::RigConfig::default(),
+    };
+    let summary = report_store(&store, &rig.constants, &args.out)?;
+    if g.json {
+        println!("{}", serde_json::to_string_pretty(&summary)?);
+    } else if !g.quiet {
+        println!(
+            "report: {} figures, {} take pages ({} files, {} rewritten) -> {}",
+            summary.figures,
+            summary.take_pages,
+            summary.files.len(),
+            summary.written,
+            args.out.join("index.html").display()
+        );
+        for s in &summary.skipped {
+            eprintln!("report: skipped {s}");
+        }
+    }
+    Ok(Outcome::Clean)
 }
 
 /// What `run_report` wrote.
@@ -403,17 +430,9 @@ mod tests {
     }
 
     #[test]
-    fn cli_says_the_loader_is_missing() {
-        let args = super::ReportArgs {
-            store: "st".into(),
-            out: "out".into(),
-        };
-        let e = super::run_cli(args, Default::default())
-            .unwrap_err()
-            .to_string();
-        assert!(
-            e.contains("not available in this build yet") && e.contains("st"),
-            "{e}"
-        );
+    fn cli_names_a_missing_store() {
+        let args = super::ReportArgs { store: "no-such-store".into(), out: "out".into(), rig: None };
+        let e = super::run_cli(args, Default::default()).unwrap_err().to_string();
+        assert!(e.contains("no-such-store") && e.contains("ingest"), "{e}");
     }
 }

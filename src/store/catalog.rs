@@ -7,7 +7,7 @@ use serde::{Deserialize, Serialize};
 use crate::ingest::formats::{Channel, Role};
 
 /// Outcome of ingesting one file.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum FileStatus {
     Ok,
