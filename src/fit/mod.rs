@@ -1,11 +1,537 @@
-//! (to be written: see the issue for the `fit` command)
+//! Identification (`benchproc fit`): per take, the parameters of the bench model of model.md
+//! (b, c, f, k_e, F0, backlash, b(omega) for VF) with standard errors and quality flags.
+//!
+//! Per take ([`fit_take`], pure, no I/O):
+//! 1. `preprocess`: uniform sampling, cycles, warm-up cut, tracking check;
+//! 2. `spectral`: a window of whole cycles, its harmonics and the force noise around them;
+//! 3. `linear`: rigid form R by weighted linear least squares on the harmonics (or `vf`:
+//!    speed-dependent inertance for free VMI sliders); 50 Hz hum found in its residual and
+//!    removed, then refitted;
+//! 4. `output_error`: the full model (k_e, friction, offset, backlash) simulated against the
+//!    measured displacement, Levenberg-Marquardt from the rigid solution;
+//! 5. `encoder`: for takes with an encoder log, alignment and backlash from the dead band;
+//! 6. `identifiability` and `uncertainty`: empty + flag what the data cannot tell;
+//! 7. `holdout`: fit on the first cycles, predict the rest.
+//!
+//! Across takes (`pooled`): shared b, k_e, backlash per configuration with a consistency
+//! check, and the VFMin/VFMax bounds for VF. The store-facing glue is in `cli`.
 
-use crate::cli::{GlobalOpts, Outcome};
+pub mod cli;
+pub mod encoder;
+pub mod holdout;
+pub mod identifiability;
+pub mod linear;
+pub mod output_error;
+pub mod pooled;
+pub mod preprocess;
+pub mod spectral;
+pub mod table;
+pub mod uncertainty;
+pub mod vf;
 
-/// (not yet available)
-#[derive(Debug, clap::Args)]
-pub struct FitArgs {}
+pub use cli::{FitArgs, run_cli};
 
-pub fn run_cli(_args: FitArgs, _g: GlobalOpts) -> anyhow::Result<Outcome> {
-    anyhow::bail!("`fit` is not available in this build yet")
+use rustfft::num_complex::Complex64;
+
+use crate::model::DeviceParams;
+use crate::rig::RigConstants;
+use crate::runname::{Config, RunName};
+use crate::store::TakeSeries;
+use spectral::{CycleWindow, forward};
+use uncertainty::Estimate;
+
+/// Why a take could not be fitted.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum FitError {
+    #[error("only {samples} samples")]
+    TooShort { samples: usize },
+    #[error("{0}")]
+    Sampling(String),
+    #[error("{0}")]
+    NoCycles(String),
+    #[error("least squares: {0}")]
+    Singular(String),
+    #[error("encoder: {0}")]
+    Encoder(String),
+}
+
+impl FitError {
+    /// The flag a failed take carries in the `flags` column.
+    pub fn flag(&self) -> &'static str {
+        match self {
+            FitError::TooShort { .. } => "too_short",
+            FitError::Sampling(_) => "bad_sampling",
+            FitError::NoCycles(_) => "no_cycles",
+            FitError::Singular(_) => "singular",
+            FitError::Encoder(_) => "encoder_failed",
+        }
+    }
+}
+
+/// Tunable choices of the fit, with documented defaults.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FitOptions {
+    /// Harmonics up to this frequency enter the fits, Hz (holds the backlash spikes and the
+    /// k_e resonance; above it there is mostly noise).
+    pub cutoff_hz: f64,
+    /// Mains frequency searched for hum, Hz, and the half-width of the search band.
+    pub hum_hz: f64,
+    pub hum_band_hz: f64,
+    /// A hum line must be this many times the median power of its band.
+    pub hum_snr: f64,
+    /// The frame followed when the measured amplitude is within this fraction of the
+    /// reference and the distortion (relative r.m.s. of the extra harmonics) below the next.
+    pub tracking_amplitude_tol: f64,
+    pub tracking_distortion_tol: f64,
+    /// `b` needs a peak inertial force of at least this many force-noise standard deviations.
+    pub inertial_snr_min: f64,
+    /// ... and a relative standard error at most this.
+    pub b_rel_se_max: f64,
+    /// `k_e` needs `b w^2 / k_e` at least this, and a relative standard error at most the next.
+    pub stiffness_ratio_min: f64,
+    pub k_e_rel_se_max: f64,
+    /// `c` and `f` need a relative standard error at most this.
+    pub cf_rel_se_max: f64,
+    /// Backlash needs a standard error of the full band at most this, m.
+    pub backlash_se_max_m: f64,
+    /// Run the nonlinear output-error stage (off: rigid form only).
+    pub output_error: bool,
+    /// Share of the Coulomb friction acting on the flywheel bearing (`f_w / f`) in the
+    /// simulation; the rest acts at the motor. Only matters while the backlash gap is open.
+    pub flywheel_friction_share: f64,
+    /// Speed nodes of the piecewise-linear `b(omega)` of VF takes.
+    pub vf_nodes: usize,
+    /// Series stiffness to use where a take cannot measure it itself (encoder takes), with
+    /// its standard error; usually the pooled CF value.
+    pub series_stiffness_prior: Option<Estimate>,
+}
+
+impl Default for FitOptions {
+    fn default() -> Self {
+        FitOptions {
+            cutoff_hz: 200.0,
+            hum_hz: 50.0,
+            hum_band_hz: 2.0,
+            hum_snr: 30.0,
+            tracking_amplitude_tol: 0.05,
+            tracking_distortion_tol: 0.05,
+            inertial_snr_min: 3.0,
+            b_rel_se_max: 0.2,
+            stiffness_ratio_min: 0.01,
+            k_e_rel_se_max: 0.1,
+            cf_rel_se_max: 0.25,
+            backlash_se_max_m: 0.01e-3,
+            output_error: true,
+            flywheel_friction_share: 0.0,
+            vf_nodes: 6,
+            series_stiffness_prior: None,
+        }
+    }
+}
+
+/// `ok`, `flagged` (fitted, with reasons) or `failed`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Status {
+    Ok,
+    Flagged,
+    Failed,
+}
+
+impl Status {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Status::Ok => "ok",
+            Status::Flagged => "flagged",
+            Status::Failed => "failed",
+        }
+    }
+}
+
+/// Flags that inform without questioning the fit (the status stays `ok`).
+pub const INFORMATIONAL_FLAGS: [&str; 2] = ["warmup_excluded", "hum_removed"];
+
+/// One point of the identified `b(omega)` of a VF take.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct InertancePoint {
+    /// Flywheel speed `|omega| = G |y'|`, rad/s.
+    pub omega_rad_s: f64,
+    pub b: Estimate,
+}
+
+/// Everything identified from one take.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TakeFit {
+    pub run: RunName,
+    pub take: u32,
+    pub take_id: String,
+    pub status: Status,
+    pub flags: Vec<String>,
+    /// Why the take failed, or notes on what was done.
+    pub message: String,
+    pub b: Option<Estimate>,
+    pub c: Option<Estimate>,
+    pub f: Option<Estimate>,
+    pub k_e: Option<Estimate>,
+    pub f0: Option<Estimate>,
+    /// Full backlash dead band `2 delta`, m of terminal displacement.
+    pub backlash_m: Option<Estimate>,
+    pub nrmse: Option<f64>,
+    pub r2: Option<f64>,
+    pub n_samples: usize,
+    pub cycles_used: usize,
+    /// Normalised r.m.s. error of the held-out cycles predicted from the others.
+    pub holdout_nrmse: Option<f64>,
+    /// Drive frequency measured from the displacement, Hz.
+    pub frequency_measured_hz: Option<f64>,
+    /// Force noise (non-periodic part of the force), N.
+    pub force_noise_n: Option<f64>,
+    /// Peak inertial force `b A w^2`, N.
+    pub peak_inertial_n: Option<f64>,
+    /// `b w^2 / k_e` at the drive frequency.
+    pub stiffness_ratio: Option<f64>,
+    /// Encoder alignment (time offset s, clock-rate difference) when an encoder was used.
+    pub encoder_offset_s: Option<f64>,
+    pub encoder_rate_ppm: Option<f64>,
+    /// VF takes: inertance against flywheel speed.
+    pub b_omega: Vec<InertancePoint>,
+    /// The raw estimates even where not identifiable (for diagnostics in the Parquet).
+    pub diagnostics: Diagnostics,
+}
+
+/// Values kept for the report and for debugging, never in the CSV.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct Diagnostics {
+    pub rigid_b_kg: Option<f64>,
+    pub tracking_amplitude_ratio: Option<f64>,
+    pub tracking_distortion: Option<f64>,
+    pub hum_n: Option<f64>,
+    pub output_error_iterations: Option<usize>,
+    pub reduced_chi2: Option<f64>,
+}
+
+impl TakeFit {
+    fn empty(run: &RunName, take: u32, take_id: &str) -> TakeFit {
+        TakeFit {
+            run: *run,
+            take,
+            take_id: take_id.to_string(),
+            status: Status::Failed,
+            flags: Vec::new(),
+            message: String::new(),
+            b: None,
+            c: None,
+            f: None,
+            k_e: None,
+            f0: None,
+            backlash_m: None,
+            nrmse: None,
+            r2: None,
+            n_samples: 0,
+            cycles_used: 0,
+            holdout_nrmse: None,
+            frequency_measured_hz: None,
+            force_noise_n: None,
+            peak_inertial_n: None,
+            stiffness_ratio: None,
+            encoder_offset_s: None,
+            encoder_rate_ppm: None,
+            b_omega: Vec::new(),
+            diagnostics: Diagnostics::default(),
+        }
+    }
+
+    fn flag(&mut self, f: &str) {
+        if !self.flags.iter().any(|x| x == f) {
+            self.flags.push(f.to_string());
+        }
+    }
+
+    /// `flags` as the CSV writes them.
+    pub fn flags_joined(&self) -> String {
+        self.flags.join(";")
+    }
+
+    /// Good for pooling: fitted, the frame followed.
+    pub fn is_good(&self) -> bool {
+        self.status != Status::Failed && !self.flags.iter().any(|f| f == "tracking_error")
+    }
+}
+
+/// A window of whole cycles of one take, with its spectra and the derived quantities the
+/// fits share.
+#[derive(Debug, Clone)]
+pub struct Prepared {
+    pub window: CycleWindow,
+    /// First sample of the window in the take.
+    pub start: usize,
+    pub displacement_m: Vec<f64>,
+    pub force_n: Vec<f64>,
+    /// Highest harmonic used.
+    pub k_max: usize,
+    pub s_harm: Vec<Complex64>,
+    pub f_harm: Vec<Complex64>,
+    /// Force noise power around each harmonic (None: fewer than 2 cycles).
+    pub f_noise: Option<Vec<f64>>,
+    /// Periodic (noise-free) velocity and its amplitude.
+    pub velocity_m_s: Vec<f64>,
+    pub amplitude_m: f64,
+}
+
+impl Prepared {
+    /// Build from a window of the take (recomputes the spectra, e.g. after hum removal).
+    pub fn new(window: CycleWindow, start: usize, s: Vec<f64>, force: Vec<f64>, cutoff_hz: f64) -> Prepared {
+        let k_max = window.harmonic_limit(cutoff_hz).max(1);
+        let s_spec = forward(&s);
+        let s_harm = window.harmonics(&s_spec, k_max);
+        let velocity = window.synthesize(&spectral::differentiate(&window, &s_harm, 1));
+        let f_spec = forward(&force);
+        let f_harm = window.harmonics(&f_spec, k_max);
+        let f_noise = spectral::noise_power(&window, &f_spec, k_max);
+        let periodic = window.synthesize(&s_harm);
+        let (lo, hi) = preprocess::min_max(&periodic);
+        Prepared {
+            window,
+            start,
+            displacement_m: s,
+            force_n: force,
+            k_max,
+            s_harm,
+            f_harm,
+            f_noise,
+            velocity_m_s: velocity,
+            amplitude_m: 0.5 * (hi - lo),
+        }
+    }
+
+    pub fn omega(&self) -> f64 {
+        self.window.omega(1)
+    }
+
+    /// Force noise standard deviation (non-periodic part), N.
+    pub fn force_noise_std(&self) -> Option<f64> {
+        spectral::aperiodic_std(&self.window, &forward(&self.force_n))
+    }
+
+    /// Time-domain goodness of fit of predicted force harmonics against the raw force:
+    /// (nrmse = rms(residual)/std(F), r2 = 1 - SS_res/SS_tot).
+    pub fn goodness(&self, predicted: &[Complex64]) -> (f64, f64) {
+        let pred = self.window.synthesize(predicted);
+        let n = self.force_n.len() as f64;
+        let mean = self.force_n.iter().sum::<f64>() / n;
+        let ss_tot: f64 = self.force_n.iter().map(|v| (v - mean).powi(2)).sum();
+        let ss_res: f64 = self.force_n.iter().zip(&pred).map(|(a, b)| (a - b).powi(2)).sum();
+        ((ss_res / ss_tot).sqrt(), 1.0 - ss_res / ss_tot)
+    }
+}
+
+/// Fit one take. Never panics on bad data: problems give a `failed` row with a reason.
+pub fn fit_take(run: &RunName, take: u32, take_id: &str, series: &TakeSeries, rig: &RigConstants, opts: &FitOptions) -> TakeFit {
+    let mut out = TakeFit::empty(run, take, take_id);
+    match fit_take_inner(run, series, rig, opts, &mut out) {
+        Ok(()) => {
+            let serious = out.flags.iter().any(|f| !INFORMATIONAL_FLAGS.contains(&f.as_str()));
+            out.status = if serious { Status::Flagged } else { Status::Ok };
+        }
+        Err(e) => {
+            out.status = Status::Failed;
+            out.flag(e.flag());
+            out.message = e.to_string();
+        }
+    }
+    out
+}
+
+/// Cut the take to a window of whole cycles after the warm-up.
+pub fn prepare(run: &RunName, series: &TakeSeries, opts: &FitOptions, out: &mut TakeFit) -> Result<(Prepared, Option<Vec<f64>>), FitError> {
+    let n = series.t_s.len();
+    if series.displacement_m.len() != n || series.force_n.len() != n {
+        return Err(FitError::Sampling(format!(
+            "time, displacement and force have different lengths ({n}, {}, {})",
+            series.displacement_m.len(),
+            series.force_n.len()
+        )));
+    }
+    let dt = preprocess::uniform_dt(&series.t_s)?;
+    let cycles = preprocess::find_cycles(&series.displacement_m, dt, run.frequency_hz)?;
+    let cut = preprocess::warmup_cycles(&series.displacement_m, &series.force_n, &cycles);
+    if cut > 0 {
+        out.flag("warmup_excluded");
+    }
+    let last = cycles.starts.len() - 1;
+    let start = cycles.starts[cut].round() as usize;
+    let mut n_cycles = last - cut;
+    let mut len = (cycles.starts[last] - cycles.starts[cut]).round() as usize;
+    while start + len > n && n_cycles > 1 {
+        n_cycles -= 1;
+        len = (cycles.starts[cut + n_cycles] - cycles.starts[cut]).round() as usize;
+    }
+    if n_cycles == 0 || start + len > n || len < 32 {
+        return Err(FitError::NoCycles("no whole cycle after the warm-up".into()));
+    }
+    let window = CycleWindow { len, n_cycles, dt_s: dt };
+    let s = series.displacement_m[start..start + len].to_vec();
+    let force = series.force_n[start..start + len].to_vec();
+    let cmd = series.command_m.as_ref().filter(|c| c.len() == n).map(|c| c[start..start + len].to_vec());
+    out.frequency_measured_hz = Some(window.fundamental_hz());
+    out.n_samples = len;
+    out.cycles_used = n_cycles;
+    Ok((Prepared::new(window, start, s, force, opts.cutoff_hz), cmd))
+}
+
+fn fit_take_inner(run: &RunName, series: &TakeSeries, rig: &RigConstants, opts: &FitOptions, out: &mut TakeFit) -> Result<(), FitError> {
+    let (mut prep, cmd) = prepare(run, series, opts, out)?;
+
+    // Did the frame follow?
+    let tr = preprocess::tracking(&prep.window, &prep.displacement_m, cmd.as_deref(), run.wave, run.amplitude_mm * 1e-3);
+    out.diagnostics.tracking_amplitude_ratio = Some(tr.amplitude_ratio);
+    out.diagnostics.tracking_distortion = Some(tr.distortion);
+    if !tr.followed(opts.tracking_amplitude_tol, opts.tracking_distortion_tol) {
+        out.flag("tracking_error");
+    }
+
+    // Rigid form, hum check on its residual, refit.
+    let mut rigid = linear::fit_rigid(&prep.window, &prep.s_harm, &prep.velocity_m_s, &prep.f_harm, prep.f_noise.clone())?;
+    let residual: Vec<f64> = {
+        let pred = prep.window.synthesize(&rigid.solution.predicted);
+        prep.force_n.iter().zip(&pred).map(|(a, b)| a - b).collect()
+    };
+    if let Some(hum) = preprocess::find_hum(
+        &residual,
+        prep.window.dt_s,
+        opts.hum_hz - opts.hum_band_hz,
+        opts.hum_hz + opts.hum_band_hz,
+        opts.hum_snr,
+    ) {
+        out.flag("hum_removed");
+        out.diagnostics.hum_n = Some(hum.amplitude_n);
+        let dt = prep.window.dt_s;
+        let cleaned: Vec<f64> = prep.force_n.iter().enumerate().map(|(i, v)| v - hum.at(i as f64 * dt)).collect();
+        prep = Prepared::new(prep.window, prep.start, prep.displacement_m.clone(), cleaned, opts.cutoff_hz);
+        rigid = linear::fit_rigid(&prep.window, &prep.s_harm, &prep.velocity_m_s, &prep.f_harm, prep.f_noise.clone())?;
+    }
+    out.diagnostics.rigid_b_kg = Some(rigid.b());
+    let cov = &rigid.solution.cov;
+    out.diagnostics.reduced_chi2 = Some(cov.chi2 / cov.dof as f64);
+
+    let noise = match prep.force_noise_std() {
+        Some(s) => s,
+        None => (cov.chi2 / cov.dof as f64).sqrt(),
+    };
+    out.force_noise_n = Some(noise);
+    let omega = prep.omega();
+    let mut b = Estimate::new(rigid.b(), cov.se(0));
+    let mut c = Estimate::new(rigid.c(), cov.se(1));
+    let mut f = Estimate::new(rigid.f(), cov.se(2));
+    let mut f0 = Estimate::new(rigid.f0(), cov.se(3));
+    let mut predicted = rigid.solution.predicted.clone();
+
+    if run.config == Config::VF {
+        if let Some(v) = vf::fit_vf(&prep, rig, opts)? {
+            b = v.b_effective;
+            c = v.c;
+            f = v.f;
+            f0 = v.f0;
+            predicted = v.predicted.clone();
+            out.b_omega = v.points;
+        }
+    }
+
+    let peak_inertial = identifiability::peak_inertial_force_n(b.value, prep.amplitude_m, omega);
+    out.peak_inertial_n = Some(peak_inertial);
+    let b_verdict = identifiability::inertance(&b, peak_inertial, noise, opts);
+
+    // Full model by output error, where the inertial dynamics are visible.
+    let mut k_e: Option<Estimate> = None;
+    let mut backlash: Option<Estimate> = None;
+    if opts.output_error && b_verdict.ok() && run.config != Config::VF {
+        let start = DeviceParams {
+            inertance_kg: b.value,
+            damping_ns_per_m: c.value,
+            motor_friction_n: f.value * (1.0 - opts.flywheel_friction_share),
+            flywheel_friction_n: f.value * opts.flywheel_friction_share,
+            series_stiffness_n_per_m: f64::INFINITY,
+            backlash_half_m: 0.0,
+            load_cell_offset_n: f0.value,
+            vmi: None,
+        };
+        let oe = output_error::fit_output_error(&prep, rig, &start, opts)?;
+        out.diagnostics.output_error_iterations = Some(oe.evaluations);
+        b = oe.b;
+        c = oe.c;
+        f = oe.f;
+        f0 = oe.f0;
+        k_e = oe.k_e;
+        backlash = Some(oe.backlash_band);
+        predicted = oe.predicted.clone();
+    }
+    let (nrmse, r2) = prep.goodness(&predicted);
+    out.nrmse = Some(nrmse);
+    out.r2 = Some(r2);
+
+    // Encoder: backlash from the dead band of G (S - F/k_e) - theta.
+    if let Some(enc) = &series.encoder {
+        let stiffness = k_e.filter(|k| k.rel_se() <= opts.k_e_rel_se_max).or(opts.series_stiffness_prior);
+        let t0 = series.t_s[0] + prep.start as f64 * prep.window.dt_s;
+        let span = (t0, t0 + prep.window.len as f64 * prep.window.dt_s);
+        let e = encoder::backlash_from_encoder(series, enc, rig, span, prep.window.fundamental_hz(), f0.value, stiffness, opts)?;
+        out.encoder_offset_s = Some(e.offset_s);
+        out.encoder_rate_ppm = Some(e.rate_ppm);
+        backlash = Some(e.backlash_band);
+    }
+
+    // Identifiability of what the data could not tell.
+    if b_verdict.ok() {
+        out.b = Some(b);
+    } else {
+        out.flag("b_unidentifiable");
+    }
+    // c and f: reported when determined to a useful precision (at the slowest, smallest takes
+    // the viscous force is itself near the noise).
+    if c.rel_se() <= opts.cf_rel_se_max {
+        out.c = Some(c);
+    } else {
+        out.flag("c_unidentifiable");
+    }
+    if f.rel_se() <= opts.cf_rel_se_max {
+        out.f = Some(f);
+    } else {
+        out.flag("f_unidentifiable");
+    }
+    out.f0 = Some(f0);
+    match k_e {
+        Some(k) => {
+            let ratio = identifiability::stiffness_ratio(b.value, omega, k.value);
+            out.stiffness_ratio = Some(ratio);
+            if identifiability::series_stiffness(&k, ratio, opts).ok() {
+                out.k_e = Some(k);
+            } else {
+                out.flag("k_e_unidentifiable");
+            }
+        }
+        None => out.flag("k_e_unidentifiable"),
+    }
+    match backlash {
+        Some(bl) if identifiability::backlash(&bl, opts).ok() => out.backlash_m = Some(bl),
+        _ => out.flag("backlash_unidentifiable"),
+    }
+
+    out.holdout_nrmse = holdout::holdout_nrmse(&prep, run, rig, opts);
+    Ok(())
+}
+
+/// Deterministic noise for the tests of the fit modules.
+#[cfg(test)]
+pub(crate) mod testutil {
+    /// Approximately standard normal noise (sum of 12 uniforms), reproducible from `seed`.
+    pub fn gauss(seed: u64) -> impl FnMut() -> f64 {
+        let mut state = seed.wrapping_mul(0x9E37_79B9_7F4A_7C15).wrapping_add(1);
+        move || {
+            let mut s = 0.0;
+            for _ in 0..12 {
+                state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+                s += (state >> 11) as f64 / (1u64 << 53) as f64;
+            }
+            s - 6.0
+        }
+    }
 }

@@ -1,0 +1,192 @@
+//! `benchproc fit`: read every ingested take from the store, fit them in parallel, pool per
+//! configuration, write `fits.parquet`, `b_omega.parquet`, `pooled.parquet` and the CSV.
+
+use anyhow::Context;
+use polars::prelude::*;
+use rayon::prelude::*;
+use serde::Serialize;
+use std::path::PathBuf;
+
+use super::{FitOptions, Status, TakeFit, fit_take, pooled, table};
+use crate::cli::{GlobalOpts, Outcome};
+use crate::rig::RigConfig;
+use crate::store::{DEFAULT_STORE, Store, TakeRecord};
+
+/// Identify b, c, f, k_e, F0 and backlash (with standard errors and flags) for every take.
+///
+/// Writes `fits.parquet` (the CSV columns plus 95 % intervals and diagnostics),
+/// `b_omega.parquet` (VF takes) and `pooled.parquet` (shared b, k_e, backlash per
+/// configuration with a consistency check) into the store, and the CSV of design.md to
+/// `--out` [default: `<store>/fits.csv`].
+///
+/// Example: `benchproc fit --store store/ --out fits.csv`
+#[derive(Debug, clap::Args)]
+pub struct FitArgs {
+    /// Store to read [default: ./store].
+    #[arg(long)]
+    pub store: Option<PathBuf>,
+    /// CSV to write [default: <store>/fits.csv].
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Rig configuration (TOML): constants (transmission ratio, rates).
+    #[arg(long)]
+    pub rig: Option<PathBuf>,
+    /// Rigid form only: skip the output-error stage (faster, no k_e or backlash from force).
+    #[arg(long)]
+    pub rigid_only: bool,
+}
+
+/// What `fit` reports.
+#[derive(Debug, Clone, Serialize)]
+pub struct FitSummary {
+    pub takes: usize,
+    pub ok: usize,
+    pub flagged: usize,
+    pub failed: usize,
+    pub csv: String,
+    pub seconds: f64,
+    pub pooled: Vec<PooledSummary>,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct PooledSummary {
+    pub config: String,
+    pub parameter: String,
+    pub value: f64,
+    pub se: f64,
+    pub n_takes: usize,
+    pub consistent: bool,
+}
+
+/// Fit a list of takes in parallel (two passes: encoder takes use the pooled series stiffness).
+pub fn fit_campaign(store: &Store, takes: &[TakeRecord], rig: &RigConfig, opts: &FitOptions, quiet: bool) -> Vec<TakeFit> {
+    let pb = crate::progress::bar(takes.len() as u64, "fit", quiet);
+    let fit_one = |rec: &TakeRecord, opts: &FitOptions| -> TakeFit {
+        let fit = match store.read_take(rec) {
+            Ok(series) => fit_take(&rec.run, rec.take, &rec.take_id, &series, &rig.constants, opts),
+            Err(e) => {
+                let mut f = super::TakeFit::empty(&rec.run, rec.take, &rec.take_id);
+                f.flag("unreadable");
+                f.message = e.to_string();
+                f
+            }
+        };
+        pb.inc(1);
+        fit
+    };
+    let mut fits: Vec<TakeFit> = takes.par_iter().map(|r| fit_one(r, opts)).collect();
+    pb.finish_and_clear();
+    // Second pass for takes with an encoder log: the series stiffness of the device (pooled
+    // over the takes that measure it) turns the measured force into elastic deflection.
+    let pooled_now = pooled::pooled_parameters(&fits);
+    if let Some(k) = pooled::find(&pooled_now, "all", "k_e_n_per_m") {
+        let with_prior = FitOptions { series_stiffness_prior: Some(k.estimate), ..opts.clone() };
+        let redo: Vec<usize> = (0..takes.len()).filter(|&i| takes[i].encoder_path.is_some() && fits[i].k_e.is_none()).collect();
+        let refits: Vec<(usize, TakeFit)> = redo.par_iter().map(|&i| (i, fit_one(&takes[i], &with_prior))).collect();
+        for (i, f) in refits {
+            fits[i] = f;
+        }
+    }
+    fits
+}
+
+/// `benchproc fit`.
+pub fn run_cli(args: FitArgs, g: GlobalOpts) -> anyhow::Result<Outcome> {
+    let t_start = std::time::Instant::now();
+    let root = args.store.clone().unwrap_or_else(|| PathBuf::from(DEFAULT_STORE));
+    let store = Store::open(&root)?;
+    let rig = match &args.rig {
+        Some(p) => RigConfig::load(p)?,
+        None => RigConfig::default(),
+    };
+    let opts = FitOptions { output_error: !args.rigid_only, ..FitOptions::default() };
+    let takes = store.takes()?;
+    let mut fits = fit_campaign(&store, &takes, &rig, &opts, g.quiet || g.json);
+    let pooled = pooled::pooled_parameters(&fits);
+    pooled::check_vmi_bounds(&mut fits, &pooled);
+
+    let gr = rig.constants.transmission_rad_per_m();
+    let mut df = table::fits_frame(&fits, gr).map_err(|e| anyhow::anyhow!("building fits table: {e}"))?;
+    store.write_parquet("fits.parquet", &mut df)?;
+    let mut bo = table::b_omega_frame(&fits).map_err(|e| anyhow::anyhow!("building b_omega table: {e}"))?;
+    store.write_parquet("b_omega.parquet", &mut bo)?;
+    let mut pf = pooled_frame(&pooled).map_err(|e| anyhow::anyhow!("building pooled table: {e}"))?;
+    store.write_parquet("pooled.parquet", &mut pf)?;
+    let csv_path = args.out.clone().unwrap_or_else(|| store.path("fits.csv"));
+    write_atomic(&csv_path, table::to_csv(&fits, gr).as_bytes())
+        .with_context(|| format!("writing {}", csv_path.display()))?;
+
+    for f in fits.iter().filter(|f| f.status == Status::Failed) {
+        eprintln!("failed: {}: {} ({})", f.take_id, f.message, f.flags_joined());
+    }
+    let count = |s: Status| fits.iter().filter(|f| f.status == s).count();
+    let summary = FitSummary {
+        takes: fits.len(),
+        ok: count(Status::Ok),
+        flagged: count(Status::Flagged),
+        failed: count(Status::Failed),
+        csv: csv_path.display().to_string(),
+        seconds: t_start.elapsed().as_secs_f64(),
+        pooled: pooled
+            .iter()
+            .map(|p| PooledSummary {
+                config: p.config.clone(),
+                parameter: p.parameter.clone(),
+                value: p.estimate.value,
+                se: p.estimate.se,
+                n_takes: p.n_takes,
+                consistent: p.consistent,
+            })
+            .collect(),
+    };
+    if g.json {
+        println!("{}", serde_json::to_string_pretty(&summary)?);
+    } else if !g.quiet {
+        println!(
+            "fit: {} takes: {} ok, {} flagged, {} failed in {:.2} s -> {}",
+            summary.takes, summary.ok, summary.flagged, summary.failed, summary.seconds, summary.csv
+        );
+        for p in &summary.pooled {
+            if p.config != "all" && p.parameter == "b_kg" || p.config == "all" {
+                println!(
+                    "  {:>5} {:<12} {:.6e} +- {:.2e} ({} takes{})",
+                    p.config,
+                    p.parameter,
+                    p.value,
+                    p.se,
+                    p.n_takes,
+                    if p.consistent { "" } else { ", INCONSISTENT" }
+                );
+            }
+        }
+    }
+    Ok(if summary.failed > 0 { Outcome::SomeRejected } else { Outcome::Clean })
+}
+
+/// The `pooled` data frame.
+pub fn pooled_frame(p: &[pooled::PooledParameter]) -> PolarsResult<DataFrame> {
+    DataFrame::new(p.len(), vec![
+        Column::new("config".into(), p.iter().map(|x| x.config.clone()).collect::<Vec<_>>()),
+        Column::new("parameter".into(), p.iter().map(|x| x.parameter.clone()).collect::<Vec<_>>()),
+        Column::new("value".into(), p.iter().map(|x| x.estimate.value).collect::<Vec<f64>>()),
+        Column::new("se".into(), p.iter().map(|x| x.estimate.se).collect::<Vec<f64>>()),
+        Column::new("lo95".into(), p.iter().map(|x| x.estimate.lo95()).collect::<Vec<f64>>()),
+        Column::new("hi95".into(), p.iter().map(|x| x.estimate.hi95()).collect::<Vec<f64>>()),
+        Column::new("n_takes".into(), p.iter().map(|x| x.n_takes as u64).collect::<Vec<u64>>()),
+        Column::new("chi2".into(), p.iter().map(|x| x.chi2).collect::<Vec<f64>>()),
+        Column::new("dof".into(), p.iter().map(|x| x.dof as u64).collect::<Vec<u64>>()),
+        Column::new("p_value".into(), p.iter().map(|x| x.p_value).collect::<Vec<f64>>()),
+        Column::new("consistent".into(), p.iter().map(|x| x.consistent).collect::<Vec<bool>>()),
+    ])
+}
+
+/// Write to a temporary name next to `path`, then rename (never a half-written file).
+fn write_atomic(path: &std::path::Path, bytes: &[u8]) -> std::io::Result<()> {
+    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir)?;
+    }
+    let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_else(|| "fits.csv".into());
+    let tmp = path.with_file_name(format!(".{name}.tmp{}", std::process::id()));
+    std::fs::write(&tmp, bytes)?;
+    std::fs::rename(&tmp, path)
+}

@@ -1,0 +1,405 @@
+//! Preprocessing of one take before any fit: sampling check, cycle finding, warm-up
+//! exclusion, the tracking check (did the frame follow?) and removal of 50 Hz hum.
+
+use rustfft::num_complex::Complex64;
+
+use super::spectral::{CycleWindow, forward};
+use super::FitError;
+use crate::runname::Wave;
+
+/// Sampling interval of a time vector, checked to be uniform (within 1 % of the median).
+pub fn uniform_dt(t_s: &[f64]) -> Result<f64, FitError> {
+    if t_s.len() < 16 {
+        return Err(FitError::TooShort { samples: t_s.len() });
+    }
+    let mut d: Vec<f64> = t_s.windows(2).map(|w| w[1] - w[0]).collect();
+    let bad = d.iter().position(|v| !v.is_finite() || *v <= 0.0);
+    if let Some(i) = bad {
+        return Err(FitError::Sampling(format!("time does not increase at sample {}", i + 1)));
+    }
+    let n = d.len();
+    let med = *d.select_nth_unstable_by(n / 2, |a, b| a.total_cmp(b)).1;
+    let span = t_s[t_s.len() - 1] - t_s[0];
+    let expect = med * (t_s.len() - 1) as f64;
+    if ((span - expect) / expect).abs() > 0.01 {
+        return Err(FitError::Sampling(format!(
+            "sampling is not uniform: {} samples over {span:.6} s, median step {med:.3e} s",
+            t_s.len()
+        )));
+    }
+    Ok(span / (t_s.len() - 1) as f64)
+}
+
+/// Upward crossings of `x` through `level`, as fractional sample indices, with hysteresis:
+/// the signal must have gone below `level - hyst` since the previous crossing.
+pub fn upward_crossings(x: &[f64], level: f64, hyst: f64) -> Vec<f64> {
+    let mut out = Vec::new();
+    let mut armed = false;
+    for i in 1..x.len() {
+        if x[i - 1] < level - hyst {
+            armed = true;
+        }
+        if armed && x[i - 1] < level && x[i] >= level {
+            let frac = (level - x[i - 1]) / (x[i] - x[i - 1]);
+            out.push((i - 1) as f64 + frac);
+            armed = false;
+        }
+    }
+    out
+}
+
+/// The cycles of a take: upward crossings of the displacement through its mid level.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Cycles {
+    /// Fractional sample index where each cycle starts (one more entry than whole cycles).
+    pub starts: Vec<f64>,
+    /// Drive frequency measured from the crossings, Hz.
+    pub frequency_hz: f64,
+}
+
+/// Find the cycles of the displacement. `nominal_hz` (from the run name) guards against a
+/// crossing count far from what the name says.
+pub fn find_cycles(s: &[f64], dt_s: f64, nominal_hz: f64) -> Result<Cycles, FitError> {
+    let (lo, hi) = min_max(s);
+    let mid = 0.5 * (lo + hi);
+    let starts = upward_crossings(s, mid, 0.1 * (hi - lo));
+    if starts.len() < 2 {
+        return Err(FitError::NoCycles(format!(
+            "fewer than one whole displacement cycle in {:.3} s (run name says {nominal_hz} Hz)",
+            s.len() as f64 * dt_s
+        )));
+    }
+    let n = starts.len() - 1;
+    let f = n as f64 / ((starts[n] - starts[0]) * dt_s);
+    if !(0.8 * nominal_hz..=1.25 * nominal_hz).contains(&f) {
+        return Err(FitError::NoCycles(format!(
+            "displacement repeats at {f:.4} Hz but the run name says {nominal_hz} Hz"
+        )));
+    }
+    Ok(Cycles { starts, frequency_hz: f })
+}
+
+/// Mean of `x` over 64 phase bins of cycle `i` (a noise-reduced cycle profile).
+fn cycle_profile(x: &[f64], c: &Cycles, i: usize) -> [f64; 64] {
+    let (a, b) = (c.starts[i], c.starts[i + 1]);
+    let mut sum = [0.0; 64];
+    let mut cnt = [0usize; 64];
+    let first = a.ceil() as usize;
+    let last = (b.floor() as usize).min(x.len() - 1);
+    for (n, &v) in x.iter().enumerate().take(last + 1).skip(first) {
+        let bin = (((n as f64 - a) / (b - a)) * 64.0).floor().clamp(0.0, 63.0) as usize;
+        sum[bin] += v;
+        cnt[bin] += 1;
+    }
+    let mut out = [0.0; 64];
+    for k in 0..64 {
+        out[k] = if cnt[k] > 0 { sum[k] / cnt[k] as f64 } else { f64::NAN };
+    }
+    out
+}
+
+fn rms_diff(a: &[f64; 64], b: &[f64; 64]) -> f64 {
+    let (mut s, mut n) = (0.0, 0);
+    for k in 0..64 {
+        if a[k].is_finite() && b[k].is_finite() {
+            s += (a[k] - b[k]).powi(2);
+            n += 1;
+        }
+    }
+    if n == 0 { f64::INFINITY } else { (s / n as f64).sqrt() }
+}
+
+/// Rough white-noise level of a densely sampled signal from its second differences.
+pub fn diff_noise_std(x: &[f64]) -> f64 {
+    if x.len() < 3 {
+        return 0.0;
+    }
+    // Second difference of white noise has variance 6 s^2; the signal's own curvature at
+    // 2048 Hz is far below the noise for every take of the grid.
+    let mut d: Vec<f64> = x.windows(3).map(|w| (w[2] - 2.0 * w[1] + w[0]).abs()).collect();
+    let n = d.len();
+    let med = *d.select_nth_unstable_by(n / 2, |a, b| a.total_cmp(b)).1;
+    // median |N(0, 6 s^2)| = 0.6745 sqrt(6) s
+    med / (0.6745 * 6f64.sqrt())
+}
+
+/// How many leading cycles are abnormal (warm-up, start-up transient, static friction
+/// spike): a cycle is abnormal when its force or displacement profile differs from the
+/// next cycle's by much more than consecutive cycles usually differ. Comparing neighbours
+/// (not a global mean) keeps a slow temperature drift from being mistaken for warm-up.
+pub fn warmup_cycles(s: &[f64], force: &[f64], c: &Cycles) -> usize {
+    let n = c.starts.len() - 1;
+    if n < 2 {
+        return 0;
+    }
+    let pf: Vec<[f64; 64]> = (0..n).map(|i| cycle_profile(force, c, i)).collect();
+    let ps: Vec<[f64; 64]> = (0..n).map(|i| cycle_profile(s, c, i)).collect();
+    let df: Vec<f64> = (0..n - 1).map(|i| rms_diff(&pf[i], &pf[i + 1])).collect();
+    let ds: Vec<f64> = (0..n - 1).map(|i| rms_diff(&ps[i], &ps[i + 1])).collect();
+    let per_bin = ((c.starts[1] - c.starts[0]) / 64.0).max(1.0);
+    // Noise of a profile difference: two bin means of `per_bin` samples each.
+    let nf = diff_noise_std(force) * (2.0 / per_bin).sqrt();
+    let ns = diff_noise_std(s) * (2.0 / per_bin).sqrt();
+    let force_scale = rms(&pf[n - 1]);
+    let disp_scale = {
+        let (lo, hi) = min_max(&ps[n - 1]);
+        0.5 * (hi - lo)
+    };
+    let typical = |d: &[f64]| -> f64 {
+        let mut v: Vec<f64> = d.iter().copied().filter(|x| x.is_finite()).collect();
+        if v.is_empty() {
+            return 0.0;
+        }
+        v.sort_by(|a, b| a.total_cmp(b));
+        v[v.len() / 2]
+    };
+    // Without later cycles to compare with, only a gross difference counts.
+    let (tf, ts) = if n >= 4 {
+        (typical(&df[1..]), typical(&ds[1..]))
+    } else {
+        (0.0, 0.0)
+    };
+    let thr_f = (4.0 * tf).max(4.0 * nf).max(0.01 * force_scale);
+    let thr_s = (4.0 * ts).max(4.0 * ns).max(0.003 * disp_scale);
+    let mut cut = 0;
+    // Keep at least one cycle (or two when there are more than two).
+    let max_cut = if n > 2 { n - 2 } else { n - 1 };
+    while cut < max_cut && (df[cut] > thr_f || ds[cut] > thr_s) {
+        cut += 1;
+    }
+    cut
+}
+
+fn rms(x: &[f64]) -> f64 {
+    let v: Vec<f64> = x.iter().copied().filter(|v| v.is_finite()).collect();
+    (v.iter().map(|a| a * a).sum::<f64>() / v.len().max(1) as f64).sqrt()
+}
+
+pub fn min_max(x: &[f64]) -> (f64, f64) {
+    x.iter()
+        .filter(|v| v.is_finite())
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), &v| (lo.min(v), hi.max(v)))
+}
+
+/// How well the frame followed its command (or the ideal wave of the run's name).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Tracking {
+    /// Measured fundamental amplitude over the commanded (or named) one.
+    pub amplitude_ratio: f64,
+    /// R.m.s. of the measured harmonics 2..15 that the reference does not have, relative to
+    /// the reference fundamental (total harmonic distortion against the reference).
+    pub distortion: f64,
+}
+
+impl Tracking {
+    /// The frame followed: amplitude within `tol_amplitude` and distortion below `tol_distortion`.
+    pub fn followed(&self, tol_amplitude: f64, tol_distortion: f64) -> bool {
+        (self.amplitude_ratio - 1.0).abs() <= tol_amplitude && self.distortion <= tol_distortion
+    }
+}
+
+/// The ideal wave of a run name, unit amplitude, as a function of phase (rad).
+pub fn ideal_wave(wave: Wave, phase: f64) -> f64 {
+    match wave {
+        Wave::Sin => phase.sin(),
+        Wave::Tri => {
+            // Triangle with the sine's zero crossings and peaks: 2/pi asin(sin(phase)).
+            std::f64::consts::FRAC_2_PI * phase.sin().asin()
+        }
+    }
+}
+
+/// Compare the measured displacement of a window with its reference: the logged command
+/// when there is one, otherwise the ideal wave of the run name with amplitude `amplitude_m`,
+/// aligned on the measured fundamental's phase.
+pub fn tracking(
+    w: &CycleWindow,
+    s: &[f64],
+    command: Option<&[f64]>,
+    wave: Wave,
+    amplitude_m: f64,
+) -> Tracking {
+    let spec_s = forward(s);
+    let hs = w.harmonics(&spec_s, 15.min(w.harmonic_limit(f64::INFINITY)));
+    let reference: Vec<Complex64> = match command {
+        Some(cmd) => w.harmonics(&forward(cmd), hs.len() - 1),
+        None => {
+            // The fundamental bin of sin(phase0 + w t) is (M/2) e^{i(phase0 - pi/2)}.
+            let phase0 = hs[1].arg() + std::f64::consts::FRAC_PI_2;
+            let per = w.len as f64 / w.n_cycles as f64;
+            let ideal: Vec<f64> = (0..w.len)
+                .map(|n| {
+                    amplitude_m
+                        * ideal_wave(wave, phase0 + 2.0 * std::f64::consts::PI * n as f64 / per)
+                })
+                .collect();
+            w.harmonics(&forward(&ideal), hs.len() - 1)
+        }
+    };
+    let r1 = reference[1].norm().max(f64::MIN_POSITIVE);
+    let amplitude_ratio = hs[1].norm() / r1;
+    // Align each harmonic of the reference by the fundamental's delay.
+    let delay = hs[1].arg() - reference[1].arg();
+    let mut d2 = 0.0;
+    for k in 2..hs.len() {
+        let rk = reference[k] * Complex64::from_polar(1.0, k as f64 * delay);
+        d2 += (hs[k] - rk * amplitude_ratio).norm_sqr();
+    }
+    Tracking { amplitude_ratio, distortion: d2.sqrt() / r1 }
+}
+
+/// A mains-hum line found in a force residual.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Hum {
+    pub frequency_hz: f64,
+    pub amplitude_n: f64,
+    /// Coefficients of `a cos(2 pi f t) + b sin(2 pi f t)`, `t` counted from sample 0 of the window.
+    pub cos_n: f64,
+    pub sin_n: f64,
+}
+
+impl Hum {
+    pub fn at(&self, t_s: f64) -> f64 {
+        let ph = 2.0 * std::f64::consts::PI * self.frequency_hz * t_s;
+        self.cos_n * ph.cos() + self.sin_n * ph.sin()
+    }
+}
+
+/// Look for a hum line between `lo_hz` and `hi_hz` in the residual of a force fit (the
+/// model has taken the device's own harmonics out, so a line there is interference, even
+/// when it sits exactly on a harmonic of the drive). Returns it when its power is more
+/// than `snr` times the median bin power of the band.
+pub fn find_hum(residual: &[f64], dt_s: f64, lo_hz: f64, hi_hz: f64, snr: f64) -> Option<Hum> {
+    let m = residual.len();
+    if m < 64 {
+        return None;
+    }
+    let spec = forward(residual);
+    let df = 1.0 / (m as f64 * dt_s);
+    let j_lo = (lo_hz / df).floor() as usize;
+    let j_hi = ((hi_hz / df).ceil() as usize).min(m / 2 - 1);
+    if j_hi <= j_lo + 4 {
+        return None;
+    }
+    let band: Vec<f64> = (j_lo..=j_hi).map(|j| spec[j].norm_sqr()).collect();
+    let (peak_i, &peak) = band.iter().enumerate().max_by(|a, b| a.1.total_cmp(b.1))?;
+    let mut sorted = band.clone();
+    sorted.sort_by(|a, b| a.total_cmp(b));
+    let median = sorted[sorted.len() / 2];
+    if peak <= snr * median {
+        return None;
+    }
+    // Parabolic refinement of the peak on log power, then a least-squares sinusoid.
+    let j = j_lo + peak_i;
+    let mut frac = 0.0;
+    if j > 0 && j + 1 < m / 2 {
+        let (a, b, c) = (spec[j - 1].norm().ln(), spec[j].norm().ln(), spec[j + 1].norm().ln());
+        let den = a - 2.0 * b + c;
+        if den < 0.0 {
+            frac = (0.5 * (a - c) / den).clamp(-0.5, 0.5);
+        }
+    }
+    let f = (j as f64 + frac) * df;
+    let (mut scc, mut sss, mut scs, mut sxc, mut sxs) = (0.0, 0.0, 0.0, 0.0, 0.0);
+    for (n, &r) in residual.iter().enumerate() {
+        let (s, c) = (2.0 * std::f64::consts::PI * f * n as f64 * dt_s).sin_cos();
+        scc += c * c;
+        sss += s * s;
+        scs += c * s;
+        sxc += r * c;
+        sxs += r * s;
+    }
+    let det = scc * sss - scs * scs;
+    if det.abs() < f64::MIN_POSITIVE {
+        return None;
+    }
+    let a = (sxc * sss - sxs * scs) / det;
+    let b = (sxs * scc - sxc * scs) / det;
+    Some(Hum { frequency_hz: f, amplitude_n: a.hypot(b), cos_n: a, sin_n: b })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::f64::consts::PI;
+
+    #[test]
+    fn cycles_and_frequency_of_a_sine() {
+        let fs = 2048.0;
+        let f = 0.7;
+        let s: Vec<f64> = (0..(6.3 * fs / f) as usize)
+            .map(|n| 0.005 * (2.0 * PI * f * n as f64 / fs - 1.0).sin())
+            .collect();
+        let c = find_cycles(&s, 1.0 / fs, 0.7).unwrap();
+        assert_eq!(c.starts.len() - 1, 5, "{:?}", c.starts);
+        assert!((c.frequency_hz - f).abs() < 1e-6 * f, "{}", c.frequency_hz);
+        // First upward crossing: phase 2 pi f t - 1 = 0 -> t = 1/(2 pi f)
+        let t0 = c.starts[0] / fs;
+        assert!((t0 - 1.0 / (2.0 * PI * f)).abs() < 1e-5, "{t0}");
+        assert!(find_cycles(&s, 1.0 / fs, 2.0).is_err());
+    }
+
+    #[test]
+    fn warmup_cycles_detects_a_start_up_spike_and_not_clean_cycles() {
+        let fs = 1024.0;
+        let f = 1.0;
+        let n = (8.0 * fs) as usize;
+        let s: Vec<f64> = (0..n).map(|i| 0.01 * (2.0 * PI * f * i as f64 / fs).sin()).collect();
+        let clean: Vec<f64> = (0..n).map(|i| 300.0 * (2.0 * PI * f * i as f64 / fs).cos()).collect();
+        let c = find_cycles(&s, 1.0 / fs, f).unwrap();
+        assert_eq!(warmup_cycles(&s, &clean, &c), 0);
+        let mut spiky = clean.clone();
+        let first = c.starts[0].ceil() as usize;
+        for v in spiky.iter_mut().skip(first).take(60) {
+            *v += 150.0; // static friction break-away in the first cycle
+        }
+        assert_eq!(warmup_cycles(&s, &spiky, &c), 1);
+    }
+
+    #[test]
+    fn tracking_of_a_followed_and_a_short_sine() {
+        let fs = 2048.0;
+        let len = 4 * 2048;
+        let w = CycleWindow { len, n_cycles: 4, dt_s: 1.0 / fs };
+        let good: Vec<f64> = (0..len).map(|n| 0.008 * (2.0 * PI * n as f64 / fs + 0.3).sin()).collect();
+        let t = tracking(&w, &good, None, Wave::Sin, 0.008);
+        assert!((t.amplitude_ratio - 1.0).abs() < 1e-9 && t.distortion < 1e-9, "{t:?}");
+        // 85 % amplitude with a third harmonic of 10 %: not followed.
+        let short: Vec<f64> = (0..len)
+            .map(|n| {
+                let ph = 2.0 * PI * n as f64 / fs;
+                0.0068 * ph.sin() + 0.0008 * (3.0 * ph).sin()
+            })
+            .collect();
+        let t = tracking(&w, &short, None, Wave::Sin, 0.008);
+        assert!((t.amplitude_ratio - 0.85).abs() < 1e-6, "{t:?}");
+        assert!((t.distortion - 0.1).abs() < 1e-6, "{t:?}");
+        assert!(!t.followed(0.05, 0.05));
+        // An ideal triangle compared with the named triangle.
+        let tri: Vec<f64> = (0..len).map(|n| 0.01 * ideal_wave(Wave::Tri, 2.0 * PI * n as f64 / fs + 1.0)).collect();
+        let t = tracking(&w, &tri, None, Wave::Tri, 0.01);
+        assert!((t.amplitude_ratio - 1.0).abs() < 1e-6 && t.distortion < 1e-6, "{t:?}");
+        // The command, when logged, is the reference.
+        let t = tracking(&w, &short, Some(&short), Wave::Sin, 0.008);
+        assert!((t.amplitude_ratio - 1.0).abs() < 1e-9 && t.distortion < 1e-9, "{t:?}");
+    }
+
+    #[test]
+    fn hum_is_found_and_measured() {
+        let fs = 2048.0;
+        let len = 20480;
+        let mut state = 7u64;
+        let mut noise = || {
+            state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            (state >> 11) as f64 / (1u64 << 53) as f64 - 0.5
+        };
+        let r: Vec<f64> = (0..len)
+            .map(|n| 2.0 * noise() + 1.5 * (2.0 * PI * 50.02 * n as f64 / fs + 0.7).cos())
+            .collect();
+        let h = find_hum(&r, 1.0 / fs, 45.0, 55.0, 30.0).unwrap();
+        assert!((h.frequency_hz - 50.02).abs() < 0.01, "{h:?}");
+        assert!((h.amplitude_n - 1.5).abs() < 0.05, "{h:?}");
+        let quiet: Vec<f64> = (0..len).map(|_| 2.0 * noise()).collect();
+        assert!(find_hum(&quiet, 1.0 / fs, 45.0, 55.0, 30.0).is_none());
+    }
+}

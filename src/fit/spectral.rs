@@ -1,0 +1,284 @@
+//! Harmonic (Fourier-series) analysis of a window of whole excitation cycles: periodic
+//! projection, spectral derivatives and a model-free noise spectrum, all with rustfft.
+//!
+//! Why this is the right tool for periodic takes. The MTS frame repeats one displacement
+//! cycle many times, so everything the device does lives at the harmonics `k f` of the drive
+//! frequency. Over a window of exactly `N` cycles (`M` samples) the harmonic `k` falls on FFT
+//! bin `k N`, and all other bins hold only what is *not* periodic: sensor noise, hum, drift.
+//! Hence
+//! - the projection onto bins `k N`, `k <= K`, is cycle-synchronous averaging: it removes
+//!   noise without any phase lag or amplitude loss of the signal (a Savitzky-Golay or
+//!   finite-difference derivative attenuates the upper harmonics and amplifies noise);
+//! - differentiation is exact there: multiply harmonic `k` by `i 2 pi k f`;
+//! - the bins between the harmonics measure the noise spectrum at every frequency, so the
+//!   least-squares fits can weight each harmonic by its own noise (coloured noise and hum
+//!   included) and their standard errors need no separate autocorrelation correction.
+//!
+//! Non-integer number of samples per cycle. The window length is `M = round(N fs / f)`; the
+//! period mismatch is at most half a sample over the whole window, i.e. harmonic `k` sits at
+//! bin `k N (1 + e)` with `|e| <= 1/(2M)`. For `k <= K` the offset `k N e` is far below one
+//! bin, so the leakage into neighbouring bins is negligible, and no taper window is used (a
+//! taper would smear every harmonic over several bins and destroy the noise estimate). The
+//! fundamental used to differentiate is the window's own, `f_w = N / (M dt)`, which is
+//! consistent with the bins.
+//!
+//! Triangle waves. Their acceleration is a train of impulses at the corners; truncating at
+//! `K` harmonics replaces each impulse by a band-limited pulse. The fits apply the *same*
+//! projection to the force and to every regressor (including `sgn(S')`, which is computed
+//! in the time domain and then projected), so the truncation is a linear operation on both
+//! sides of the model equation and introduces no bias; it only discards information above
+//! the cut-off, which holds mostly noise.
+
+use rustfft::FftPlanner;
+use rustfft::num_complex::Complex64;
+
+/// Forward FFT of a real series (unnormalised: `X_j = sum_n x_n e^{-2 pi i j n / M}`).
+pub fn forward(x: &[f64]) -> Vec<Complex64> {
+    let mut buf: Vec<Complex64> = x.iter().map(|&v| Complex64::new(v, 0.0)).collect();
+    if buf.is_empty() {
+        return buf;
+    }
+    let mut planner = FftPlanner::<f64>::new();
+    planner.plan_fft_forward(buf.len()).process(&mut buf);
+    buf
+}
+
+/// Inverse FFT returning the real part, normalised so that `inverse_real(forward(x)) == x`.
+pub fn inverse_real(spec: &[Complex64]) -> Vec<f64> {
+    let mut buf = spec.to_vec();
+    if buf.is_empty() {
+        return Vec::new();
+    }
+    let m = buf.len();
+    let mut planner = FftPlanner::<f64>::new();
+    planner.plan_fft_inverse(m).process(&mut buf);
+    buf.iter().map(|c| c.re / m as f64).collect()
+}
+
+/// A window of `n_cycles` whole cycles, `len` samples long, sampled every `dt_s`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CycleWindow {
+    pub len: usize,
+    pub n_cycles: usize,
+    pub dt_s: f64,
+}
+
+impl CycleWindow {
+    /// Fundamental frequency implied by the window, `N / (M dt)`, Hz.
+    pub fn fundamental_hz(&self) -> f64 {
+        self.n_cycles as f64 / (self.len as f64 * self.dt_s)
+    }
+
+    /// Angular frequency of harmonic `k`, rad/s.
+    pub fn omega(&self, k: usize) -> f64 {
+        2.0 * std::f64::consts::PI * k as f64 * self.fundamental_hz()
+    }
+
+    /// Highest harmonic at or below `cutoff_hz` that stays clear of the Nyquist bin.
+    pub fn harmonic_limit(&self, cutoff_hz: f64) -> usize {
+        let by_cutoff = (cutoff_hz / self.fundamental_hz()).floor().max(0.0) as usize;
+        let by_nyquist = (self.len / 2).saturating_sub(1) / self.n_cycles.max(1);
+        by_cutoff.min(by_nyquist)
+    }
+
+    /// The harmonic coefficients `X[k N]`, `k = 0..=k_max`, of a full spectrum of this window.
+    pub fn harmonics(&self, spec: &[Complex64], k_max: usize) -> Vec<Complex64> {
+        (0..=k_max).map(|k| spec[k * self.n_cycles]).collect()
+    }
+
+    /// Time series of the band-limited periodic signal with the given harmonic coefficients
+    /// (same normalisation as [`forward`]), on the window's `len` samples.
+    pub fn synthesize(&self, coef: &[Complex64]) -> Vec<f64> {
+        let mut spec = vec![Complex64::new(0.0, 0.0); self.len];
+        for (k, &c) in coef.iter().enumerate() {
+            let j = k * self.n_cycles;
+            if k == 0 {
+                spec[0] = Complex64::new(c.re, 0.0);
+            } else if j < self.len - j {
+                spec[j] = c;
+                spec[self.len - j] = c.conj();
+            }
+        }
+        inverse_real(&spec)
+    }
+
+    /// Periodic projection of `x` onto harmonics `0..=k_max`, differentiated `order` times.
+    pub fn derivative(&self, x: &[f64], k_max: usize, order: u32) -> Vec<f64> {
+        let coef = differentiate(self, &self.harmonics(&forward(x), k_max), order);
+        self.synthesize(&coef)
+    }
+
+    /// Evaluate one period of the band-limited signal on `points` equally spaced phases
+    /// (resampling is exact for a band-limited periodic signal).
+    pub fn one_period(&self, coef: &[Complex64], points: usize) -> Vec<f64> {
+        let scale = 1.0 / self.len as f64;
+        (0..points)
+            .map(|n| {
+                let phase = 2.0 * std::f64::consts::PI * n as f64 / points as f64;
+                let mut v = coef.first().map(|c| c.re * scale).unwrap_or(0.0);
+                for (k, c) in coef.iter().enumerate().skip(1) {
+                    let (s, co) = (phase * k as f64).sin_cos();
+                    v += 2.0 * scale * (c.re * co - c.im * s);
+                }
+                v
+            })
+            .collect()
+    }
+}
+
+/// Multiply harmonic `k` by `(i omega_k)^order`: the spectral derivative.
+pub fn differentiate(w: &CycleWindow, coef: &[Complex64], order: u32) -> Vec<Complex64> {
+    coef.iter()
+        .enumerate()
+        .map(|(k, &c)| c * Complex64::new(0.0, w.omega(k)).powu(order))
+        .collect()
+}
+
+/// Noise power `E|X_j|^2` of the non-harmonic bins around each harmonic `k = 0..=k_max`.
+///
+/// For white noise of variance `s^2` every bin has `E|X_j|^2 = M s^2`; for coloured noise
+/// the local average around harmonic `k` is the noise power at that frequency. The bins
+/// right next to a harmonic (`k N +- 1`) are left out when `N >= 4` so that leakage of a
+/// strong harmonic or slow drift cannot pass for noise. Returns `None` when the window has
+/// fewer than two cycles (no bin lies between the harmonics).
+pub fn noise_power(w: &CycleWindow, spec: &[Complex64], k_max: usize) -> Option<Vec<f64>> {
+    let n = w.n_cycles;
+    if n < 2 {
+        return None;
+    }
+    let guard = if n >= 4 { 1 } else { 0 };
+    let half = w.len / 2;
+    // Sum and count of noise bins in the gap above harmonic g: bins gN+1+guard .. (g+1)N-1-guard.
+    let gaps = (half / n).max(1);
+    let mut gap_sum = vec![0.0; gaps + 1];
+    let mut gap_cnt = vec![0usize; gaps + 1];
+    for (g, (s, c)) in gap_sum.iter_mut().zip(gap_cnt.iter_mut()).enumerate() {
+        let lo = g * n + 1 + guard;
+        let hi = ((g + 1) * n).saturating_sub(1 + guard).min(half);
+        for bin in spec.iter().take(hi + 1).skip(lo) {
+            *s += bin.norm_sqr();
+            *c += 1;
+        }
+    }
+    let per_gap = (n - 1 - 2 * guard).max(1);
+    // Pool gaps symmetrically around harmonic k until at least 24 bins are in the average.
+    let reach = 24usize.div_ceil(per_gap).div_ceil(2).max(1);
+    let out = (0..=k_max)
+        .map(|k| {
+            let lo = k.saturating_sub(reach);
+            let hi = (k + reach).min(gaps);
+            let (mut s, mut c) = (0.0, 0usize);
+            for g in lo..hi.max(lo + 1) {
+                s += gap_sum[g];
+                c += gap_cnt[g];
+            }
+            if c == 0 { f64::NAN } else { s / c as f64 }
+        })
+        .collect::<Vec<f64>>();
+    if out.iter().any(|v| !v.is_finite() || *v <= 0.0) {
+        return None;
+    }
+    Some(out)
+}
+
+/// Standard deviation of the non-periodic part of `x` (noise, hum, drift) over the window,
+/// from all bins that are not harmonics: a model-free estimate of the sensor noise.
+pub fn aperiodic_std(w: &CycleWindow, spec: &[Complex64]) -> Option<f64> {
+    let n = w.n_cycles;
+    if n < 2 {
+        return None;
+    }
+    let (mut s, mut c) = (0.0, 0usize);
+    for (j, bin) in spec.iter().enumerate().skip(1) {
+        if j % n != 0 {
+            s += bin.norm_sqr();
+            c += 1;
+        }
+    }
+    if c == 0 {
+        return None;
+    }
+    // Parseval: sum_j |X_j|^2 = M sum_n x_n^2; the average bin power is M s^2.
+    Some((s / c as f64 / w.len as f64).sqrt())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::f64::consts::PI;
+
+    #[test]
+    fn fft_round_trip() {
+        let x: Vec<f64> = (0..37).map(|i| (i as f64 * 0.37).sin() + 0.1 * i as f64).collect();
+        let y = inverse_real(&forward(&x));
+        for (a, b) in x.iter().zip(&y) {
+            assert!((a - b).abs() < 1e-12);
+        }
+    }
+
+    #[test]
+    fn spectral_derivative_of_a_sine_with_non_integer_samples_per_cycle() {
+        // f = 0.37 Hz at 2048 Hz: 3 cycles are 16605.4 samples, rounded to 16605.
+        let fs: f64 = 2048.0;
+        let f: f64 = 0.37;
+        let amp = 0.008;
+        let len = (3.0 * fs / f).round() as usize;
+        let w = CycleWindow { len, n_cycles: 3, dt_s: 1.0 / fs };
+        let omega = 2.0 * PI * f;
+        let x: Vec<f64> = (0..len).map(|n| amp * (omega * n as f64 / fs + 0.4).sin()).collect();
+        let a = w.derivative(&x, 20, 2);
+        // Exact acceleration -A w^2 sin(...); compare away from and at the ends.
+        let mut worst = 0.0f64;
+        for (n, &an) in a.iter().enumerate() {
+            let exact = -amp * omega * omega * (omega * n as f64 / fs + 0.4).sin();
+            worst = worst.max((an - exact).abs());
+        }
+        let peak = amp * omega * omega;
+        assert!(worst < 2e-3 * peak, "worst {worst} vs peak {peak}");
+    }
+
+    #[test]
+    fn noise_power_matches_white_noise_variance() {
+        // Deterministic pseudo-random noise of known variance on top of a periodic signal.
+        let len = 8 * 1000;
+        let w = CycleWindow { len, n_cycles: 8, dt_s: 1e-3 };
+        let mut state = 12345u64;
+        let mut uniform = || {
+            state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            (state >> 11) as f64 / (1u64 << 53) as f64 - 0.5
+        };
+        let sigma = 0.5 / 3f64.sqrt() * 2.0; // uniform on [-1, 1] has variance 1/3
+        let x: Vec<f64> = (0..len)
+            .map(|n| 10.0 * (2.0 * PI * n as f64 / 1000.0).sin() + 2.0 * uniform())
+            .collect();
+        let spec = forward(&x);
+        let p = noise_power(&w, &spec, 50).unwrap();
+        let expect = len as f64 * sigma * sigma;
+        for pk in &p {
+            assert!((pk / expect - 1.0).abs() < 0.5, "{pk} vs {expect}");
+        }
+        let mean: f64 = p.iter().sum::<f64>() / p.len() as f64;
+        assert!((mean / expect - 1.0).abs() < 0.15, "{mean} vs {expect}");
+        let s = aperiodic_std(&w, &spec).unwrap();
+        assert!((s / sigma - 1.0).abs() < 0.03, "{s} vs {sigma}");
+    }
+
+    #[test]
+    fn one_period_resampling_is_exact_for_band_limited_signals() {
+        let len = 4 * 513;
+        let w = CycleWindow { len, n_cycles: 4, dt_s: 1e-3 };
+        let x: Vec<f64> = (0..len)
+            .map(|n| {
+                let ph = 2.0 * PI * n as f64 / 513.0;
+                1.5 + ph.cos() + 0.3 * (3.0 * ph + 1.0).sin()
+            })
+            .collect();
+        let coef = w.harmonics(&forward(&x), 10);
+        let p = w.one_period(&coef, 100);
+        for (n, v) in p.iter().enumerate() {
+            let ph = 2.0 * PI * n as f64 / 100.0;
+            let exact = 1.5 + ph.cos() + 0.3 * (3.0 * ph + 1.0).sin();
+            assert!((v - exact).abs() < 1e-9, "{n}: {v} vs {exact}");
+        }
+    }
+}
