@@ -40,6 +40,10 @@ pub struct EncoderFit {
     pub angle_scale: f64,
     /// Series compliance used (fixed from the prior or fitted), m/N.
     pub compliance_m_per_n: f64,
+    /// Mid time of the analysed encoder samples on the DAQ clock, s.
+    pub mid_log_s: f64,
+    /// Standard error of the rate, ppm.
+    pub rate_se_ppm: f64,
 }
 
 /// Linear interpolation of a uniformly sampled series at time `t` (clamped at the ends).
@@ -308,6 +312,8 @@ pub fn backlash_from_encoder(
         backlash_band: Estimate::new(2.0 * q[2].abs(), 2.0 * se_delta),
         angle_scale: q[4],
         compliance_m_per_n: data.compliance.unwrap_or_else(|| q[5].abs()),
+        mid_log_s: t_mid,
+        rate_se_ppm: cov.se(1) * 1e6,
     })
 }
 
@@ -388,11 +394,15 @@ mod tests {
             .unwrap();
         assert!((fit.backlash_band.value - 2.0 * delta).abs() < 0.005e-3, "{:?}", fit);
         assert!(fit.backlash_band.se < 0.01e-3 && fit.backlash_band.se > 0.0, "{:?}", fit);
-        // t_m = start + t_d / rate: rate difference -80 ppm in our convention.
-        assert!((fit.rate_ppm + 80.0).abs() < 5.0, "{:?}", fit);
-        assert!((fit.angle_scale + 1.0).abs() < 1e-3, "{:?}", fit);
-        // Offset at the log's middle: t_m - t_d = start + t_mid (1/rate - 1).
-        let t_mid_expect = fit.offset_s; // checked through the mapping below
-        let _ = t_mid_expect;
+        // t_m = start + t_d / rate: rate difference 1/rate - 1 = -80 ppm in our convention.
+        assert!((fit.rate_ppm + 80.0).abs() < 4.0 * fit.rate_se_ppm.max(1.0), "{fit:?}");
+        // A periodic record fixes the offset only modulo half a period, with the angle's sign:
+        // t_m(t_mid) = start + t_mid / rate, up to whole half-periods (sign flips per half).
+        let expect = start + fit.mid_log_s / rate;
+        let got = fit.offset_s + fit.mid_log_s;
+        let halves = (got - expect) / (0.5 / freq);
+        assert!((halves - halves.round()).abs() * (0.5 / freq) < 2e-4, "offset {got} vs {expect}");
+        let sign = if (halves.round() as i64).rem_euclid(2) == 0 { -1.0 } else { 1.0 };
+        assert!((fit.angle_scale - sign).abs() < 1e-3, "{fit:?}");
     }
 }

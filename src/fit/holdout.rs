@@ -24,9 +24,16 @@ fn split(prep: &Prepared, n_fit: usize, cutoff_hz: f64) -> Option<(Prepared, Pre
     let rest_len = w.len - cut;
     let w1 = CycleWindow { len: cut, n_cycles: n_fit, dt_s: w.dt_s };
     let w2 = CycleWindow { len: rest_len, n_cycles: w.n_cycles - n_fit, dt_s: w.dt_s };
-    let a = Prepared::new(w1, prep.start, prep.displacement_m[..cut].to_vec(), prep.force_n[..cut].to_vec(), cutoff_hz);
-    let b = Prepared::new(w2, prep.start + cut, prep.displacement_m[cut..].to_vec(), prep.force_n[cut..].to_vec(), cutoff_hz);
+    let m1 = cut as f64 - n_fit as f64 * per_exact(prep);
+    let m2 = prep.mismatch - m1;
+    let a = Prepared::new(w1, prep.start, prep.displacement_m[..cut].to_vec(), prep.force_n[..cut].to_vec(), m1, cutoff_hz);
+    let b = Prepared::new(w2, prep.start + cut, prep.displacement_m[cut..].to_vec(), prep.force_n[cut..].to_vec(), m2, cutoff_hz);
     Some((a, b))
+}
+
+/// Exact cycle length of a prepared window, samples.
+fn per_exact(prep: &Prepared) -> f64 {
+    (prep.window.len as f64 - prep.mismatch) / prep.window.n_cycles as f64
 }
 
 /// Normalised r.m.s. error of the held-out cycles (`None` for fewer than two cycles).
@@ -38,31 +45,24 @@ pub fn holdout_nrmse(prep: &Prepared, run: &RunName, rig: &RigConstants, opts: &
     let n_fit = n.div_ceil(2);
     let (fit_part, test_part) = split(prep, n_fit, opts.cutoff_hz)?;
     let k = fit_part.k_max.min(test_part.k_max);
-    let predicted = if run.config == Config::VF {
-        // b(omega) nodes scale with the take's top speed: refit on the fit part, and predict
-        // through the rigid-equivalent of the fit (effective b) on the test part.
+    let theta = if run.config == Config::VF {
+        // b(omega) nodes scale with the take's top speed: predict the held-out cycles through
+        // the rigid equivalent (effective b) of the fit part.
         let v = vf::fit_vf(&fit_part, rig, opts).ok()??;
-        let cols = rigid_columns(&test_part.window, &test_part.s_harm[..=k], &test_part.velocity_m_s);
-        let theta = [v.b_effective.value, v.c.value, v.f.value, v.f0.value];
-        combine(&cols, &theta, k)
+        vec![v.b_effective.value, v.c.value, v.f.value, v.f0.value]
     } else {
         let problem = HarmonicProblem {
             target: fit_part.f_harm[..=k].to_vec(),
             columns: rigid_columns(&fit_part.window, &fit_part.s_harm[..=k], &fit_part.velocity_m_s),
             noise: fit_part.f_noise.as_ref().map(|p| p[..=k].to_vec()),
         };
-        let sol = problem.solve().ok()?;
-        let cols = rigid_columns(&test_part.window, &test_part.s_harm[..=k], &test_part.velocity_m_s);
-        // The DC column is M-dependent: rebuild with the test window's length (done by rigid_columns).
-        combine(&cols, &sol.theta, k)
+        problem.solve().ok()?.theta
     };
+    let predicted = test_part.rigid_force(&theta);
     let (nrmse, _) = test_part.goodness(&predicted);
     Some(nrmse)
 }
 
-fn combine(cols: &[Vec<rustfft::num_complex::Complex64>], theta: &[f64], k: usize) -> Vec<rustfft::num_complex::Complex64> {
-    (0..=k).map(|i| cols.iter().zip(theta).map(|(c, t)| c[i] * *t).sum()).collect()
-}
 
 #[cfg(test)]
 mod tests {
@@ -84,10 +84,12 @@ mod tests {
             state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
             (state >> 11) as f64 / (1u64 << 53) as f64 - 0.5
         };
-        let s: Vec<f64> = (0..len).map(|n| 0.008 * (om * n as f64 / fs).sin()).collect();
+        // Phase offset 0.3 rad: no reversal falls exactly on a sample (where the sign of a
+        // velocity of 1e-17 m/s would decide a friction jump of 80 N).
+        let s: Vec<f64> = (0..len).map(|n| 0.008 * (om * n as f64 / fs + 0.3).sin()).collect();
         let force: Vec<f64> = (0..len)
             .map(|n| {
-                let t = n as f64 / fs;
+                let t = n as f64 / fs + 0.3 / om;
                 let v = 0.008 * om * (om * t).cos();
                 let a = -0.008 * om * om * (om * t).sin();
                 365.0 * a + 2000.0 * v + 40.0 * sign(v) + 2.0 * noise()
@@ -97,7 +99,7 @@ mod tests {
             let m = force.iter().sum::<f64>() / len as f64;
             (force.iter().map(|x| (x - m).powi(2)).sum::<f64>() / len as f64).sqrt()
         };
-        let prep = Prepared::new(w, 0, s, force, 200.0);
+        let prep = Prepared::new(w, 0, s, force, 0.0, 200.0);
         let run = RunName { config: Config::CF, wave: Wave::Sin, amplitude_mm: 8.0, frequency_hz: 2.0 };
         let e = holdout_nrmse(&prep, &run, &RigConstants::default(), &FitOptions::default()).unwrap();
         // noise r.m.s. = 2/sqrt(12) = 0.577 N

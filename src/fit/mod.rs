@@ -266,6 +266,11 @@ pub struct Prepared {
     pub start: usize,
     pub displacement_m: Vec<f64>,
     pub force_n: Vec<f64>,
+    /// Window length minus the cycles' exact duration, samples.
+    pub mismatch: f64,
+    /// Values that continue the periodic extension after the window (see [`Prepared::new`]).
+    pub s_next: f64,
+    pub f_next: f64,
     /// Highest harmonic used.
     pub k_max: usize,
     pub s_harm: Vec<Complex64>,
@@ -278,13 +283,24 @@ pub struct Prepared {
 }
 
 impl Prepared {
-    /// Build from a window of the take (recomputes the spectra, e.g. after hum removal).
-    pub fn new(window: CycleWindow, start: usize, s: Vec<f64>, force: Vec<f64>, cutoff_hz: f64) -> Prepared {
+    /// Build from the `len` samples of a window whose true length is `len + mismatch`
+    /// samples (the cycles' exact duration; zero when it is a whole number of samples). The
+    /// periodic extension's seam is closed with [`spectral::end_match`] using the value the
+    /// periodic signal takes one window later, `x[0] - mismatch * x'(0)`: a measured next
+    /// sample would bring its noise (and any non-periodic motion) into the ramp instead.
+    pub fn new(window: CycleWindow, start: usize, s: Vec<f64>, force: Vec<f64>, mismatch: f64, cutoff_hz: f64) -> Prepared {
+        let len = window.len;
+        assert!(s.len() == len && force.len() == len, "window samples");
+        let next = |x: &[f64]| {
+            let h = 8.min(len - 1).max(1);
+            x[0] - mismatch * (x[h] - x[0]) / h as f64
+        };
+        let (s_next, f_next) = (next(&s), next(&force));
         let k_max = window.harmonic_limit(cutoff_hz).max(1);
-        let s_spec = forward(&s);
+        let s_spec = forward(&spectral::end_match(&s, s_next));
         let s_harm = window.harmonics(&s_spec, k_max);
         let velocity = window.synthesize(&spectral::differentiate(&window, &s_harm, 1));
-        let f_spec = forward(&force);
+        let f_spec = forward(&spectral::end_match(&force, f_next));
         let f_harm = window.harmonics(&f_spec, k_max);
         let f_noise = spectral::noise_power(&window, &f_spec, k_max);
         let periodic = window.synthesize(&s_harm);
@@ -292,6 +308,9 @@ impl Prepared {
         Prepared {
             window,
             start,
+            mismatch,
+            s_next,
+            f_next,
             displacement_m: s,
             force_n: force,
             k_max,
@@ -309,17 +328,37 @@ impl Prepared {
 
     /// Force noise standard deviation (non-periodic part), N.
     pub fn force_noise_std(&self) -> Option<f64> {
-        spectral::aperiodic_std(&self.window, &forward(&self.force_n))
+        spectral::aperiodic_std(&self.window, &forward(&spectral::end_match(&self.force_n, self.f_next)))
     }
 
-    /// Time-domain goodness of fit of predicted force harmonics against the raw force:
+    /// The same window with a different force (e.g. hum removed).
+    pub fn with_force(&self, force: Vec<f64>, cutoff_hz: f64) -> Prepared {
+        Prepared::new(self.window, self.start, self.displacement_m.clone(), force, self.mismatch, cutoff_hz)
+    }
+
+    /// Periodic acceleration of the window (band-limited spectral derivative).
+    pub fn acceleration(&self) -> Vec<f64> {
+        self.window.synthesize(&spectral::differentiate(&self.window, &self.s_harm, 2))
+    }
+
+    /// Force of the rigid form `[b, c, f, F0]` on the window's samples. The friction term
+    /// is the full-band `sgn(S')`, so the prediction keeps the sharp friction reversals
+    /// (a band-limited prediction would count their upper harmonics as misfit).
+    pub fn rigid_force(&self, theta: &[f64]) -> Vec<f64> {
+        let acc = self.acceleration();
+        acc.iter()
+            .zip(&self.velocity_m_s)
+            .map(|(a, v)| theta[0] * a + theta[1] * v + theta[2] * linear::sign(*v) + theta[3])
+            .collect()
+    }
+
+    /// Goodness of a time-domain force prediction against the raw force:
     /// (nrmse = rms(residual)/std(F), r2 = 1 - SS_res/SS_tot).
-    pub fn goodness(&self, predicted: &[Complex64]) -> (f64, f64) {
-        let pred = self.window.synthesize(predicted);
+    pub fn goodness(&self, pred: &[f64]) -> (f64, f64) {
         let n = self.force_n.len() as f64;
         let mean = self.force_n.iter().sum::<f64>() / n;
         let ss_tot: f64 = self.force_n.iter().map(|v| (v - mean).powi(2)).sum();
-        let ss_res: f64 = self.force_n.iter().zip(&pred).map(|(a, b)| (a - b).powi(2)).sum();
+        let ss_res: f64 = self.force_n.iter().zip(pred).map(|(a, b)| (a - b).powi(2)).sum();
         ((ss_res / ss_tot).sqrt(), 1.0 - ss_res / ss_tot)
     }
 }
@@ -359,23 +398,64 @@ pub fn prepare(run: &RunName, series: &TakeSeries, opts: &FitOptions, out: &mut 
     }
     let last = cycles.starts.len() - 1;
     let start = cycles.starts[cut].round() as usize;
-    let mut n_cycles = last - cut;
-    let mut len = (cycles.starts[last] - cycles.starts[cut]).round() as usize;
-    while start + len > n && n_cycles > 1 {
+    let (per, mut n_cycles) = window_period(&cycles.starts[cut..], 1.0 / (run.frequency_hz * dt));
+    // Whole cycles that fit in the record after `start`.
+    while n_cycles > 0 && start + (n_cycles as f64 * per).round() as usize > n {
         n_cycles -= 1;
-        len = (cycles.starts[cut + n_cycles] - cycles.starts[cut]).round() as usize;
     }
+    // Among the larger cycle counts, the one whose length is closest to a whole number of
+    // samples (for the thesis grid at 2048 Hz there is always an exact one): the smaller the
+    // mismatch, the smaller the seam of the periodic extension (see `spectral`).
+    let mut best = n_cycles;
+    let mismatch = |k: usize| {
+        let l = k as f64 * per;
+        (l - l.round()).abs()
+    };
+    let lowest = (3 * n_cycles).div_ceil(4).max(1);
+    for k in (lowest..=n_cycles).rev() {
+        if mismatch(k) + 1e-3 < mismatch(best) {
+            best = k;
+        }
+    }
+    n_cycles = best;
+    let len = (n_cycles as f64 * per).round() as usize;
+    let _ = last;
     if n_cycles == 0 || start + len > n || len < 32 {
         return Err(FitError::NoCycles("no whole cycle after the warm-up".into()));
     }
     let window = CycleWindow { len, n_cycles, dt_s: dt };
     let s = series.displacement_m[start..start + len].to_vec();
     let force = series.force_n[start..start + len].to_vec();
+    let mismatch = len as f64 - n_cycles as f64 * per;
     let cmd = series.command_m.as_ref().filter(|c| c.len() == n).map(|c| c[start..start + len].to_vec());
     out.frequency_measured_hz = Some(window.fundamental_hz());
     out.n_samples = len;
     out.cycles_used = n_cycles;
-    Ok((Prepared::new(window, start, s, force, opts.cutoff_hz), cmd))
+    Ok((Prepared::new(window, start, s, force, mismatch, opts.cutoff_hz), cmd))
+}
+
+/// Cycle length in samples of the window, and the number of whole cycles measured.
+///
+/// The period is the slope of crossing position against cycle index (least squares over all
+/// crossings). The MTS generates its command on its own sampling clock, so the nominal
+/// period of the run name is exact whenever the measurement agrees with it within its
+/// error; then the nominal value is used (a crossing-based estimate is noisy at low speed).
+pub fn window_period(starts: &[f64], nominal: f64) -> (f64, usize) {
+    let n = starts.len();
+    let cycles = n.saturating_sub(1);
+    if n < 2 {
+        return (nominal, cycles);
+    }
+    let mi = (n - 1) as f64 / 2.0;
+    let ms = starts.iter().sum::<f64>() / n as f64;
+    let sxx: f64 = (0..n).map(|i| (i as f64 - mi).powi(2)).sum();
+    let sxy: f64 = starts.iter().enumerate().map(|(i, s)| (i as f64 - mi) * (s - ms)).sum();
+    let slope = sxy / sxx;
+    let resid: f64 = starts.iter().enumerate().map(|(i, s)| (s - ms - slope * (i as f64 - mi)).powi(2)).sum();
+    let se = if n > 2 { (resid / (n - 2) as f64 / sxx).sqrt() } else { 0.5 / cycles as f64 };
+    // Agreement within 3 standard errors, or within half a sample over all the cycles.
+    let agree = (slope - nominal).abs() <= (3.0 * se).max(0.5 / cycles as f64);
+    (if agree { nominal } else { slope }, cycles)
 }
 
 fn fit_take_inner(run: &RunName, series: &TakeSeries, rig: &RigConstants, opts: &FitOptions, out: &mut TakeFit) -> Result<(), FitError> {
@@ -392,7 +472,7 @@ fn fit_take_inner(run: &RunName, series: &TakeSeries, rig: &RigConstants, opts: 
     // Rigid form, hum check on its residual, refit.
     let mut rigid = linear::fit_rigid(&prep.window, &prep.s_harm, &prep.velocity_m_s, &prep.f_harm, prep.f_noise.clone())?;
     let residual: Vec<f64> = {
-        let pred = prep.window.synthesize(&rigid.solution.predicted);
+        let pred = prep.rigid_force(&rigid.solution.theta);
         prep.force_n.iter().zip(&pred).map(|(a, b)| a - b).collect()
     };
     if let Some(hum) = preprocess::find_hum(
@@ -406,7 +486,7 @@ fn fit_take_inner(run: &RunName, series: &TakeSeries, rig: &RigConstants, opts: 
         out.diagnostics.hum_n = Some(hum.amplitude_n);
         let dt = prep.window.dt_s;
         let cleaned: Vec<f64> = prep.force_n.iter().enumerate().map(|(i, v)| v - hum.at(i as f64 * dt)).collect();
-        prep = Prepared::new(prep.window, prep.start, prep.displacement_m.clone(), cleaned, opts.cutoff_hz);
+        prep = prep.with_force(cleaned, opts.cutoff_hz);
         rigid = linear::fit_rigid(&prep.window, &prep.s_harm, &prep.velocity_m_s, &prep.f_harm, prep.f_noise.clone())?;
     }
     out.diagnostics.rigid_b_kg = Some(rigid.b());
@@ -423,7 +503,7 @@ fn fit_take_inner(run: &RunName, series: &TakeSeries, rig: &RigConstants, opts: 
     let mut c = Estimate::new(rigid.c(), cov.se(1));
     let mut f = Estimate::new(rigid.f(), cov.se(2));
     let mut f0 = Estimate::new(rigid.f0(), cov.se(3));
-    let mut predicted = rigid.solution.predicted.clone();
+    let mut predicted = prep.rigid_force(&rigid.solution.theta);
 
     if run.config == Config::VF {
         if let Some(v) = vf::fit_vf(&prep, rig, opts)? {
@@ -431,7 +511,7 @@ fn fit_take_inner(run: &RunName, series: &TakeSeries, rig: &RigConstants, opts: 
             c = v.c;
             f = v.f;
             f0 = v.f0;
-            predicted = v.predicted.clone();
+            predicted = v.predicted_force.clone();
             out.b_omega = v.points;
         }
     }
@@ -462,7 +542,7 @@ fn fit_take_inner(run: &RunName, series: &TakeSeries, rig: &RigConstants, opts: 
         f0 = oe.f0;
         k_e = oe.k_e;
         backlash = Some(oe.backlash_band);
-        predicted = oe.predicted.clone();
+        predicted = oe.predicted_force.clone();
     }
     let (nrmse, r2) = prep.goodness(&predicted);
     out.nrmse = Some(nrmse);

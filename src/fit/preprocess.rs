@@ -299,23 +299,63 @@ pub fn find_hum(residual: &[f64], dt_s: f64, lo_hz: f64, hi_hz: f64, snr: f64) -
             frac = (0.5 * (a - c) / den).clamp(-0.5, 0.5);
         }
     }
-    let f = (j as f64 + frac) * df;
+    // Refine by maximising the power of the least-squares sinusoid around the peak (golden
+    // section over +- one bin; the rectangular window's peak is flat enough for it).
+    let power_at = |f: f64| sinusoid(residual, dt_s, f).map(|(a, b)| a * a + b * b).unwrap_or(0.0);
+    let (mut lo, mut hi) = ((j as f64 + frac - 1.0) * df, (j as f64 + frac + 1.0) * df);
+    let gr = 0.5 * (5f64.sqrt() - 1.0);
+    let mut x1 = hi - gr * (hi - lo);
+    let mut x2 = lo + gr * (hi - lo);
+    let (mut p1, mut p2) = (power_at(x1), power_at(x2));
+    for _ in 0..40 {
+        if p1 > p2 {
+            hi = x2;
+            x2 = x1;
+            p2 = p1;
+            x1 = hi - gr * (hi - lo);
+            p1 = power_at(x1);
+        } else {
+            lo = x1;
+            x1 = x2;
+            p1 = p2;
+            x2 = lo + gr * (hi - lo);
+            p2 = power_at(x2);
+        }
+        if hi - lo < 1e-5 * df {
+            break;
+        }
+    }
+    let f = 0.5 * (lo + hi);
+    let (a, b) = sinusoid(residual, dt_s, f)?;
+    Some(Hum { frequency_hz: f, amplitude_n: a.hypot(b), cos_n: a, sin_n: b })
+}
+
+/// Least-squares `a cos(2 pi f t) + b sin(2 pi f t)` fitted to `x` sampled every `dt_s`.
+fn sinusoid(x: &[f64], dt_s: f64, f: f64) -> Option<(f64, f64)> {
     let (mut scc, mut sss, mut scs, mut sxc, mut sxs) = (0.0, 0.0, 0.0, 0.0, 0.0);
-    for (n, &r) in residual.iter().enumerate() {
-        let (s, c) = (2.0 * std::f64::consts::PI * f * n as f64 * dt_s).sin_cos();
+    // Rotate a phasor instead of calling sin/cos per sample.
+    let (sd, cd) = (2.0 * std::f64::consts::PI * f * dt_s).sin_cos();
+    let (mut c, mut s) = (1.0f64, 0.0f64);
+    for (n, &r) in x.iter().enumerate() {
+        if n % 1024 == 0 {
+            let (s0, c0) = (2.0 * std::f64::consts::PI * f * n as f64 * dt_s).sin_cos();
+            s = s0;
+            c = c0;
+        }
         scc += c * c;
         sss += s * s;
         scs += c * s;
         sxc += r * c;
         sxs += r * s;
+        let c1 = c * cd - s * sd;
+        s = s * cd + c * sd;
+        c = c1;
     }
     let det = scc * sss - scs * scs;
     if det.abs() < f64::MIN_POSITIVE {
         return None;
     }
-    let a = (sxc * sss - sxs * scs) / det;
-    let b = (sxs * scc - sxc * scs) / det;
-    Some(Hum { frequency_hz: f, amplitude_n: a.hypot(b), cos_n: a, sin_n: b })
+    Some(((sxc * sss - sxs * scs) / det, (sxs * scc - sxc * scs) / det))
 }
 
 #[cfg(test)]
@@ -331,7 +371,8 @@ mod tests {
             .map(|n| 0.005 * (2.0 * PI * f * n as f64 / fs - 1.0).sin())
             .collect();
         let c = find_cycles(&s, 1.0 / fs, 0.7).unwrap();
-        assert_eq!(c.starts.len() - 1, 5, "{:?}", c.starts);
+        // Crossings at f t = 1/(2 pi) + 0..=6: seven crossings, six whole cycles.
+        assert_eq!(c.starts.len() - 1, 6, "{:?}", c.starts);
         assert!((c.frequency_hz - f).abs() < 1e-6 * f, "{}", c.frequency_hz);
         // First upward crossing: phase 2 pi f t - 1 = 0 -> t = 1/(2 pi f)
         let t0 = c.starts[0] / fs;

@@ -55,6 +55,17 @@ pub fn inverse_real(spec: &[Complex64]) -> Vec<f64> {
     buf.iter().map(|c| c.re / m as f64).collect()
 }
 
+/// The window `x` with the linear ramp `(next - x[0]) n / M` removed, where `next` is the
+/// sample following the window: the periodic extension then has no jump at the seam. (With
+/// a non-integer number of samples per window the jump would be a sawtooth across the whole
+/// window, whose slowly decaying harmonics would corrupt every derivative.) The ramp's own
+/// contribution is a constant velocity of `(next - x[0]) / (M dt)` and no acceleration.
+pub fn end_match(x: &[f64], next: f64) -> Vec<f64> {
+    let m = x.len() as f64;
+    let jump = next - x.first().copied().unwrap_or(next);
+    x.iter().enumerate().map(|(n, v)| v - jump * n as f64 / m).collect()
+}
+
 /// A window of `n_cycles` whole cycles, `len` samples long, sampled every `dt_s`.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct CycleWindow {
@@ -216,25 +227,51 @@ mod tests {
         }
     }
 
-    #[test]
-    fn spectral_derivative_of_a_sine_with_non_integer_samples_per_cycle() {
-        // f = 0.37 Hz at 2048 Hz: 3 cycles are 16605.4 samples, rounded to 16605.
+    /// Worst error of the spectral second derivative of a sine against the exact one, over
+    /// samples `from..to` of the window, relative to the peak acceleration.
+    fn second_derivative_error(f: f64, cycles: usize, k_max: usize, margin: f64) -> f64 {
         let fs: f64 = 2048.0;
-        let f: f64 = 0.37;
         let amp = 0.008;
-        let len = (3.0 * fs / f).round() as usize;
-        let w = CycleWindow { len, n_cycles: 3, dt_s: 1.0 / fs };
+        let len = (cycles as f64 * fs / f).round() as usize;
+        let w = CycleWindow { len, n_cycles: cycles, dt_s: 1.0 / fs };
         let omega = 2.0 * PI * f;
-        let x: Vec<f64> = (0..len).map(|n| amp * (omega * n as f64 / fs + 0.4).sin()).collect();
-        let a = w.derivative(&x, 20, 2);
-        // Exact acceleration -A w^2 sin(...); compare away from and at the ends.
+        let x: Vec<f64> = (0..=len).map(|n| amp * (omega * n as f64 / fs + 0.4).sin()).collect();
+        let a = w.derivative(&end_match(&x[..len], x[len]), k_max, 2);
+        let skip = (margin * len as f64) as usize;
         let mut worst = 0.0f64;
-        for (n, &an) in a.iter().enumerate() {
+        for (n, &an) in a.iter().enumerate().take(len - skip).skip(skip) {
             let exact = -amp * omega * omega * (omega * n as f64 / fs + 0.4).sin();
             worst = worst.max((an - exact).abs());
         }
-        let peak = amp * omega * omega;
-        assert!(worst < 2e-3 * peak, "worst {worst} vs peak {peak}");
+        worst / (amp * omega * omega)
+    }
+
+    #[test]
+    fn spectral_derivative_is_exact_over_whole_samples_and_seam_limited_otherwise() {
+        // 0.3 Hz: 3 cycles are exactly 20480 samples: exact to rounding everywhere, with
+        // 60 harmonics kept (noise-free signal: the upper ones are zero).
+        assert!(second_derivative_error(0.3, 3, 60, 0.0) < 1e-9);
+        // 0.37 Hz: 3 cycles are 16605.4 samples, rounded to 16605. Without `end_match` the
+        // 0.4-sample jump at the seam is a sawtooth across the window: a global error. With
+        // it, a kink in slope is left, whose error grows with the harmonics kept (~K); it
+        // stays at the 1e-3 level, and the window choice of `prepare` avoids it on the grid.
+        let raw = {
+            let fs: f64 = 2048.0;
+            let f = 0.37;
+            let len = (3.0 * fs / f).round() as usize;
+            let w = CycleWindow { len, n_cycles: 3, dt_s: 1.0 / fs };
+            let om = 2.0 * PI * f;
+            let x: Vec<f64> = (0..len).map(|n| 0.008 * (om * n as f64 / fs + 0.4).sin()).collect();
+            let a = w.derivative(&x, 100, 2);
+            (0..len)
+                .map(|n| (a[n] + 0.008 * om * om * (om * n as f64 / fs + 0.4).sin()).abs())
+                .fold(0.0, f64::max)
+                / (0.008 * om * om)
+        };
+        let e20 = second_derivative_error(0.37, 3, 20, 0.0);
+        let e100 = second_derivative_error(0.37, 3, 100, 0.0);
+        assert!(e20 < 1e-3, "{e20}");
+        assert!(e100 < 3e-3 && e100 < 0.2 * raw, "{e100} vs {raw} without end matching");
     }
 
     #[test]

@@ -33,6 +33,8 @@ pub struct VfFit {
     pub f: Estimate,
     pub f0: Estimate,
     pub predicted: Vec<Complex64>,
+    /// The model force on the window's samples (inertial part band-limited, friction full-band).
+    pub predicted_force: Vec<f64>,
 }
 
 /// Hat function `j` of `nodes` equally spaced on `[0, top]`, at `u`.
@@ -77,6 +79,15 @@ pub fn fit_vf(prep: &Prepared, rig: &RigConstants, opts: &FitOptions) -> Result<
             b: Estimate::new(sol.theta[j], sol.cov.se(j)),
         })
         .collect();
+    let inertial: Vec<Complex64> =
+        (0..=prep.k_max).map(|k| (0..nodes).map(|j| problem.columns[j][k] * sol.theta[j]).sum()).collect();
+    let inertial_t = w.synthesize(&inertial);
+    let (c_, f_, f0_) = (sol.theta[nodes], sol.theta[nodes + 1], sol.theta[nodes + 2]);
+    let predicted_force: Vec<f64> = inertial_t
+        .iter()
+        .zip(v.iter())
+        .map(|(i, x)| i + c_ * x + f_ * super::linear::sign(*x) + f0_)
+        .collect();
     let mean: f64 = (0..nodes).map(|j| mean_phi[j] * sol.theta[j]).sum();
     let mut var = 0.0;
     for a in 0..nodes {
@@ -91,6 +102,7 @@ pub fn fit_vf(prep: &Prepared, rig: &RigConstants, opts: &FitOptions) -> Result<
         f: Estimate::new(sol.theta[nodes + 1], sol.cov.se(nodes + 1)),
         f0: Estimate::new(sol.theta[nodes + 2], sol.cov.se(nodes + 2)),
         predicted: sol.predicted,
+        predicted_force,
     }))
 }
 
@@ -132,7 +144,7 @@ mod tests {
                 (b_of(v.abs()) + 120.0 / vmax * v.abs()) * a + c * v + f0
             })
             .collect();
-        let prep = Prepared::new(w, 0, s, force, 200.0);
+        let prep = Prepared::new(w, 0, s, force, 0.0, 200.0);
         let opts = FitOptions { vf_nodes: 4, ..FitOptions::default() };
         let fit = fit_vf(&prep, &RigConstants::default(), &opts).unwrap().unwrap();
         for p in &fit.points {
