@@ -7,7 +7,6 @@
 //! is used (not the output-error one) because it is cheap and its prediction needs no
 //! simulation; on the held-out part it is tested on the same footing for every take.
 
-use super::linear::{HarmonicProblem, rigid_columns};
 use super::spectral::CycleWindow;
 use super::{FitOptions, Prepared, vf};
 use crate::rig::RigConstants;
@@ -51,12 +50,7 @@ pub fn holdout_nrmse(prep: &Prepared, run: &RunName, rig: &RigConstants, opts: &
         let v = vf::fit_vf(&fit_part, rig, opts).ok()??;
         vec![v.b_effective.value, v.c.value, v.f.value, v.f0.value]
     } else {
-        let problem = HarmonicProblem {
-            target: fit_part.f_harm[..=k].to_vec(),
-            columns: rigid_columns(&fit_part.window, &fit_part.s_harm[..=k], &fit_part.velocity_m_s),
-            noise: fit_part.f_noise.as_ref().map(|p| p[..=k].to_vec()),
-        };
-        problem.solve().ok()?.theta
+        super::linear::fit_rigid_prepared(&fit_part).ok()?.solution.theta
     };
     let predicted = test_part.rigid_force(&theta);
     let (nrmse, _) = test_part.goodness(&predicted);

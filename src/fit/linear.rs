@@ -143,6 +143,29 @@ pub fn fit_rigid(
     Ok(RigidFit { solution: problem.solve()? })
 }
 
+/// `|b (i w)^2 + c (i w)|^2`, the squared dynamic stiffness of the rigid form.
+pub fn rigid_stiffness2(b: f64, c: f64, omega: f64) -> f64 {
+    (b * omega * omega).powi(2) + (c * omega).powi(2)
+}
+
+/// Rigid fit of a prepared window, weighting each harmonic by its effective noise (force
+/// noise plus displacement noise through the fitted dynamic stiffness), iterated from the
+/// force-noise-only weights until the weights settle.
+pub fn fit_rigid_prepared(prep: &super::Prepared) -> Result<RigidFit, FitError> {
+    let mut fit = fit_rigid(&prep.window, &prep.s_harm, &prep.velocity_m_s, &prep.f_harm, prep.f_noise.clone())?;
+    for _ in 0..4 {
+        let (b, c) = (fit.b(), fit.c());
+        let noise = prep.effective_noise(|w| rigid_stiffness2(b, c, w));
+        let next = fit_rigid(&prep.window, &prep.s_harm, &prep.velocity_m_s, &prep.f_harm, noise)?;
+        let settled = (next.b() - b).abs() <= 1e-4 * b.abs().max(1e-9);
+        fit = next;
+        if settled {
+            break;
+        }
+    }
+    Ok(fit)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -277,6 +277,8 @@ pub struct Prepared {
     pub f_harm: Vec<Complex64>,
     /// Force noise power around each harmonic (None: fewer than 2 cycles).
     pub f_noise: Option<Vec<f64>>,
+    /// Displacement noise power around each harmonic.
+    pub s_noise: Option<Vec<f64>>,
     /// Periodic (noise-free) velocity and its amplitude.
     pub velocity_m_s: Vec<f64>,
     pub amplitude_m: f64,
@@ -299,6 +301,7 @@ impl Prepared {
         let k_max = window.harmonic_limit(cutoff_hz).max(1);
         let s_spec = forward(&spectral::end_match(&s, s_next));
         let s_harm = window.harmonics(&s_spec, k_max);
+        let s_noise = spectral::noise_power(&window, &s_spec, k_max);
         let velocity = window.synthesize(&spectral::differentiate(&window, &s_harm, 1));
         let f_spec = forward(&spectral::end_match(&force, f_next));
         let f_harm = window.harmonics(&f_spec, k_max);
@@ -317,6 +320,7 @@ impl Prepared {
             s_harm,
             f_harm,
             f_noise,
+            s_noise,
             velocity_m_s: velocity,
             amplitude_m: 0.5 * (hi - lo),
         }
@@ -324,6 +328,21 @@ impl Prepared {
 
     pub fn omega(&self) -> f64 {
         self.window.omega(1)
+    }
+
+    /// Noise power of each force harmonic *as the model sees it*: the load-cell noise plus
+    /// the displacement noise carried through the device's dynamic stiffness `Z(i w_k)`
+    /// (errors in variables). At the upper harmonics `|Z|^2` times the displacement noise
+    /// exceeds the force noise by orders of magnitude; without this term the acceleration
+    /// regressor's noise would pull `b` down (regression dilution).
+    pub fn effective_noise(&self, stiffness: impl Fn(f64) -> f64) -> Option<Vec<f64>> {
+        let pf = self.f_noise.as_ref()?;
+        let ps = self.s_noise.as_ref();
+        Some(
+            (0..=self.k_max)
+                .map(|k| pf[k] + ps.map(|p| p[k] * stiffness(self.window.omega(k))).unwrap_or(0.0))
+                .collect(),
+        )
     }
 
     /// Force noise standard deviation (non-periodic part), N.
@@ -392,10 +411,14 @@ pub fn prepare(run: &RunName, series: &TakeSeries, opts: &FitOptions, out: &mut 
     }
     let dt = preprocess::uniform_dt(&series.t_s)?;
     let cycles = preprocess::find_cycles(&series.displacement_m, dt, run.frequency_hz)?;
-    let cut = preprocess::warmup_cycles(&series.displacement_m, &series.force_n, &cycles);
+    let (cut, tail) = preprocess::warmup_cycles(&series.displacement_m, &series.force_n, &cycles);
     if cut > 0 {
         out.flag("warmup_excluded");
     }
+    let cycles = preprocess::Cycles {
+        starts: cycles.starts[..cycles.starts.len() - tail].to_vec(),
+        frequency_hz: cycles.frequency_hz,
+    };
     let last = cycles.starts.len() - 1;
     let start = cycles.starts[cut].round() as usize;
     let (per, mut n_cycles) = window_period(&cycles.starts[cut..], 1.0 / (run.frequency_hz * dt));
@@ -470,7 +493,7 @@ fn fit_take_inner(run: &RunName, series: &TakeSeries, rig: &RigConstants, opts: 
     }
 
     // Rigid form, hum check on its residual, refit.
-    let mut rigid = linear::fit_rigid(&prep.window, &prep.s_harm, &prep.velocity_m_s, &prep.f_harm, prep.f_noise.clone())?;
+    let mut rigid = linear::fit_rigid_prepared(&prep)?;
     let residual: Vec<f64> = {
         let pred = prep.rigid_force(&rigid.solution.theta);
         prep.force_n.iter().zip(&pred).map(|(a, b)| a - b).collect()
@@ -487,7 +510,7 @@ fn fit_take_inner(run: &RunName, series: &TakeSeries, rig: &RigConstants, opts: 
         let dt = prep.window.dt_s;
         let cleaned: Vec<f64> = prep.force_n.iter().enumerate().map(|(i, v)| v - hum.at(i as f64 * dt)).collect();
         prep = prep.with_force(cleaned, opts.cutoff_hz);
-        rigid = linear::fit_rigid(&prep.window, &prep.s_harm, &prep.velocity_m_s, &prep.f_harm, prep.f_noise.clone())?;
+        rigid = linear::fit_rigid_prepared(&prep)?;
     }
     out.diagnostics.rigid_b_kg = Some(rigid.b());
     let cov = &rigid.solution.cov;

@@ -23,7 +23,6 @@ use levenberg_marquardt::{LeastSquaresProblem, LevenbergMarquardt};
 use nalgebra::{DMatrix, DVector, Dyn, Owned};
 use rustfft::num_complex::Complex64;
 
-use super::linear::stack_rows;
 use super::spectral::forward;
 use super::uncertainty::{Estimate, Whitening, covariance};
 use super::{FitError, FitOptions, Prepared};
@@ -292,6 +291,12 @@ fn solve<'a, 'b>(
     solved
 }
 
+/// `|Z|^2` of the series connection of `k_e` with `b s^2 + c s` at `s = i w`.
+pub fn series_stiffness2(b: f64, c: f64, k: f64, w: f64) -> f64 {
+    let z = Complex64::new(-b * w * w, c * w);
+    (z * k / (z + k)).norm_sqr()
+}
+
 /// Pre-roll cycles so that the series resonance (decay rate `c / 2b`) has died out.
 pub fn preroll_cycles(b: f64, c: f64, frequency_hz: f64) -> usize {
     let tau = if c > 0.0 { 2.0 * b / c } else { f64::INFINITY };
@@ -315,7 +320,11 @@ pub fn fit_output_error(prep: &Prepared, rig: &RigConstants, start: &DeviceParam
     let omega = prep.omega();
     let b0 = start.inertance_kg.max(1e-3);
     let pre = preroll_cycles(b0, start.damping_ns_per_m, f);
-    let bench = PeriodicBench::new(prep, rig, pre, opts.flywheel_friction_share);
+    let mut bench = PeriodicBench::new(prep, rig, pre, opts.flywheel_friction_share);
+    // Effective noise (displacement noise through the dynamic stiffness), first with the
+    // rigid-form stiffness, after the grid with the series spring of the best grid point.
+    let (b_r, c_r) = (start.inertance_kg, start.damping_ns_per_m);
+    bench.noise = prep.effective_noise(|w| super::linear::rigid_stiffness2(b_r, c_r, w));
     let c_start = 0.01 / (b0 * omega * omega);
     // The rigid form confuses friction with damping when a dead band is present (its f can
     // even come out negative): start friction at least at 5 % of the force amplitude.
@@ -347,6 +356,11 @@ pub fn fit_output_error(prep: &Prepared, rig: &RigConstants, start: &DeviceParam
         }
     }
     grid.sort_by(|a, b| a.0.total_cmp(&b.0));
+    if let Some((_, q)) = grid.first() {
+        let (b, c, k) = (q[0], q[1], 1.0 / q[3].abs().max(1e-30));
+        bench.noise = prep.effective_noise(|w| series_stiffness2(b, c, k, w));
+    }
+    let bench = bench;
     // Stage 2: LM in all five from the best few grid points; keep the best end point.
     let free = [0usize, 1, 2, 3, 5];
     let mut best: Option<([f64; NP], f64)> = None;

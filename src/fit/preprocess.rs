@@ -127,10 +127,11 @@ pub fn diff_noise_std(x: &[f64]) -> f64 {
 /// spike): a cycle is abnormal when its force or displacement profile differs from the
 /// next cycle's by much more than consecutive cycles usually differ. Comparing neighbours
 /// (not a global mean) keeps a slow temperature drift from being mistaken for warm-up.
-pub fn warmup_cycles(s: &[f64], force: &[f64], c: &Cycles) -> usize {
+/// Returns the number of abnormal leading and trailing cycles (the drive's stop).
+pub fn warmup_cycles(s: &[f64], force: &[f64], c: &Cycles) -> (usize, usize) {
     let n = c.starts.len() - 1;
     if n < 2 {
-        return 0;
+        return (0, 0);
     }
     let pf: Vec<[f64; 64]> = (0..n).map(|i| cycle_profile(force, c, i)).collect();
     let ps: Vec<[f64; 64]> = (0..n).map(|i| cycle_profile(s, c, i)).collect();
@@ -161,13 +162,30 @@ pub fn warmup_cycles(s: &[f64], force: &[f64], c: &Cycles) -> usize {
     };
     let thr_f = (4.0 * tf).max(4.0 * nf).max(0.01 * force_scale);
     let thr_s = (4.0 * ts).max(4.0 * ns).max(0.003 * disp_scale);
+    // A cycle whose length differs from the median by more than two samples (and 0.2 %) is
+    // abnormal too: the drive's stop (or start) ends the last cycle early or late.
+    let lengths: Vec<f64> = c.starts.windows(2).map(|w| w[1] - w[0]).collect();
+    let median_len = {
+        let mut v = lengths.clone();
+        v.sort_by(|a, b| a.total_cmp(b));
+        v[v.len() / 2]
+    };
+    let odd_length = |i: usize| (lengths[i] - median_len).abs() > (2.0f64).max(0.002 * median_len);
     let mut cut = 0;
     // Keep at least one cycle (or two when there are more than two).
     let max_cut = if n > 2 { n - 2 } else { n - 1 };
-    while cut < max_cut && (df[cut] > thr_f || ds[cut] > thr_s) {
+    while cut < max_cut && (df[cut] > thr_f || ds[cut] > thr_s || odd_length(cut)) {
         cut += 1;
     }
-    cut
+    // Trailing cycles: the stop of the drive, compared with the cycle before.
+    let mut tail = 0;
+    while cut + tail < max_cut && {
+        let i = n - 1 - tail; // cycle index, compared with i - 1
+        df[i - 1] > thr_f || ds[i - 1] > thr_s || odd_length(i)
+    } {
+        tail += 1;
+    }
+    (cut, tail)
 }
 
 fn rms(x: &[f64]) -> f64 {
@@ -388,13 +406,13 @@ mod tests {
         let s: Vec<f64> = (0..n).map(|i| 0.01 * (2.0 * PI * f * i as f64 / fs).sin()).collect();
         let clean: Vec<f64> = (0..n).map(|i| 300.0 * (2.0 * PI * f * i as f64 / fs).cos()).collect();
         let c = find_cycles(&s, 1.0 / fs, f).unwrap();
-        assert_eq!(warmup_cycles(&s, &clean, &c), 0);
+        assert_eq!(warmup_cycles(&s, &clean, &c), (0, 0));
         let mut spiky = clean.clone();
         let first = c.starts[0].ceil() as usize;
         for v in spiky.iter_mut().skip(first).take(60) {
             *v += 150.0; // static friction break-away in the first cycle
         }
-        assert_eq!(warmup_cycles(&s, &spiky, &c), 1);
+        assert_eq!(warmup_cycles(&s, &spiky, &c), (1, 0));
     }
 
     #[test]

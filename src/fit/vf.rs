@@ -67,7 +67,11 @@ pub fn fit_vf(prep: &Prepared, rig: &RigConstants, opts: &FitOptions) -> Result<
         columns.push(super::spectral::differentiate(w, &h, 1));
     }
     columns.extend(base.into_iter().skip(1)); // c, f, F0
-    let problem = HarmonicProblem { target: prep.f_harm.clone(), columns, noise: prep.f_noise.clone() };
+    // Effective noise with the rigid-equivalent dynamic stiffness (see `Prepared::effective_noise`).
+    let rigid = super::linear::fit_rigid_prepared(prep)?;
+    let (b_r, c_r) = (rigid.b(), rigid.c());
+    let noise = prep.effective_noise(|w| super::linear::rigid_stiffness2(b_r, c_r, w));
+    let problem = HarmonicProblem { target: prep.f_harm.clone(), columns, noise };
     let sol = match problem.solve() {
         Ok(s) => s,
         Err(FitError::Singular(_)) => return Ok(None),

@@ -1,0 +1,259 @@
+//! End-to-end accuracy of `fit` on synthetic takes with known truth: the bench model of
+//! model.md driven by the MTS servo model, with load-cell noise, mains hum, offset,
+//! displacement noise and (for encoder takes) a quantised encoder on its own clock.
+//! Parameter values differ from the documented defaults and between tests.
+
+use benchproc::fit::{FitOptions, Status, TakeFit, fit_take, table};
+use benchproc::model::measurement::{EncoderClock, MeasurementParams, NoiseRng, encoder_counts};
+use benchproc::model::{DeviceParams, Excitation, ServoParams, simulate_bench};
+use benchproc::rig::RigConstants;
+use benchproc::runname::{Config, RunName, Wave};
+use benchproc::store::{EncoderSeries, TakeSeries};
+
+/// A synthetic take: truth `p`, `cycles` of the wave starting 1 s into the record.
+fn synth_take(p: &DeviceParams, run: &RunName, cycles: u32, seed: u64, encoder: bool) -> TakeSeries {
+    let rig = RigConstants::default();
+    let fs = rig.mts_rate_hz;
+    let dt = 1.0 / fs;
+    let exc = Excitation {
+        wave: run.wave,
+        amplitude_m: run.amplitude_mm * 1e-3,
+        frequency_hz: run.frequency_hz,
+        cycles,
+        start_s: 1.0,
+    };
+    let n = ((exc.end_s() + 1.0) * fs).round() as usize;
+    let command = exc.sample(dt, n);
+    let s = ServoParams::default().track(&command, dt);
+    let resp = simulate_bench(p, &rig, dt, &s);
+    let meas = MeasurementParams::default();
+    let mut rng = NoiseRng::new(seed);
+    let hum_phase = rng.range(0.0, 6.28);
+    let force = meas.measure_force(&resp.force_n, dt, hum_phase, &mut rng);
+    let disp = meas.measure_displacement(&s, &mut rng);
+    let enc = encoder.then(|| {
+        let lead = rng.range(0.5, 4.0);
+        let rate = rng.range(-50.0, 50.0);
+        let samples = ((n as f64 * dt + lead + 1.0) * rig.encoder_rate_hz) as usize;
+        let clock = EncoderClock { offset_s: -lead, rate_error_ppm: rate, delta_x_s: 1.0 / rig.encoder_rate_hz, samples };
+        let counts = encoder_counts(
+            &resp.flywheel_m,
+            dt,
+            rig.transmission_rad_per_m(),
+            rig.encoder_counts_per_rev,
+            &clock,
+            rng.uniform(),
+        );
+        let per_count = 2.0 * std::f64::consts::PI / rig.encoder_counts_per_rev;
+        EncoderSeries {
+            t_s: (0..samples).map(|k| k as f64 / rig.encoder_rate_hz).collect(),
+            theta_rad: counts.iter().map(|c| *c as f64 * per_count).collect(),
+        }
+    });
+    TakeSeries {
+        t_s: (0..n).map(|i| i as f64 * dt).collect(),
+        displacement_m: disp,
+        force_n: force,
+        command_m: Some(command),
+        encoder: enc,
+    }
+}
+
+fn run(config: Config, wave: Wave, amplitude_mm: f64, frequency_hz: f64) -> RunName {
+    RunName { config, wave, amplitude_mm, frequency_hz }
+}
+
+/// A CF device that is not the default one.
+fn device_a() -> DeviceParams {
+    DeviceParams {
+        inertance_kg: 410.0,
+        damping_ns_per_m: 1700.0,
+        motor_friction_n: 32.0,
+        flywheel_friction_n: 6.0,
+        series_stiffness_n_per_m: 2.2e6,
+        backlash_half_m: 0.035e-3,
+        load_cell_offset_n: 4.0,
+        vmi: None,
+    }
+}
+
+/// Relative error.
+fn rel(a: f64, b: f64) -> f64 {
+    (a / b - 1.0).abs()
+}
+
+/// Tally of 95 % interval coverage.
+#[derive(Default)]
+struct Coverage {
+    hits: usize,
+    total: usize,
+    lines: Vec<String>,
+}
+
+impl Coverage {
+    fn check(&mut self, what: &str, e: benchproc::fit::uncertainty::Estimate, truth: f64) {
+        self.total += 1;
+        let inside = e.lo95() <= truth && truth <= e.hi95();
+        if inside {
+            self.hits += 1;
+        }
+        self.lines.push(format!("{what}: {:.6e} +- {:.2e} vs {truth:.6e} {}", e.value, e.se, if inside { "" } else { "MISS" }));
+    }
+}
+
+fn check_take(fit: &TakeFit, p: &DeviceParams, cov: &mut Coverage) {
+    let omega = 2.0 * std::f64::consts::PI * fit.run.frequency_hz;
+    let noise = fit.force_noise_n.unwrap();
+    let peak = p.inertance_kg * fit.run.amplitude_mm * 1e-3 * omega * omega;
+    let id = &fit.take_id;
+    assert_ne!(fit.status, Status::Failed, "{id}: {}", fit.message);
+    assert!(!fit.flags.iter().any(|f| f == "tracking_error"), "{id}: {:?}", fit.flags);
+    if peak >= 20.0 * noise {
+        let b = fit.b.unwrap_or_else(|| panic!("{id}: b missing, flags {:?}", fit.flags));
+        assert!(rel(b.value, p.inertance_kg) < 0.02, "{id}: b {b:?}");
+        cov.check(&format!("{id} b"), b, p.inertance_kg);
+        let c = fit.c.unwrap();
+        assert!(rel(c.value, p.damping_ns_per_m) < 0.05, "{id}: c {c:?}");
+        cov.check(&format!("{id} c"), c, p.damping_ns_per_m);
+        let f = fit.f.unwrap();
+        assert!(rel(f.value, p.friction_n()) < 0.10, "{id}: f {f:?}");
+        cov.check(&format!("{id} f"), f, p.friction_n());
+        let ratio = p.inertance_kg * omega * omega / p.series_stiffness_n_per_m;
+        if let Some(k) = fit.k_e {
+            if ratio >= 0.05 {
+                assert!(rel(k.value, p.series_stiffness_n_per_m) < 0.15, "{id}: k_e {k:?}");
+                cov.check(&format!("{id} k_e"), k, p.series_stiffness_n_per_m);
+            }
+        } else {
+            assert!(fit.flags.iter().any(|f| f == "k_e_unidentifiable"), "{id}: {:?}", fit.flags);
+        }
+        if let Some(bl) = fit.backlash_m {
+            assert!((bl.value - 2.0 * p.backlash_half_m).abs() < 0.02e-3, "{id}: backlash {bl:?}");
+            cov.check(&format!("{id} backlash"), bl, 2.0 * p.backlash_half_m);
+        } else {
+            assert!(fit.flags.iter().any(|f| f == "backlash_unidentifiable"), "{id}: {:?}", fit.flags);
+        }
+    }
+}
+
+#[test]
+fn cf_takes_recover_the_truth_with_covering_intervals() {
+    let rig = RigConstants::default();
+    let opts = FitOptions::default();
+    let mut cov = Coverage::default();
+    let takes = [
+        (run(Config::CF, Wave::Sin, 10.0, 1.0), 8u32, 21u64),
+        (run(Config::CF, Wave::Sin, 8.0, 2.0), 12, 22),
+        (run(Config::CF, Wave::Sin, 5.0, 0.5), 5, 23),
+    ];
+    for (r, cycles, seed) in takes {
+        let p = device_a();
+        let series = synth_take(&p, &r, cycles, seed, false);
+        let t0 = std::time::Instant::now();
+        let fit = fit_take(&r, 1, &r.id(), &series, &rig, &opts);
+        eprintln!("{} in {:.2} s: {:?} flags {:?}", r.id(), t0.elapsed().as_secs_f64(), fit.status, fit.flags);
+        eprintln!("  diag {:?} noise {:?} peak {:?} b {:?} c {:?} f {:?} cycles {} n {}", fit.diagnostics, fit.force_noise_n, fit.peak_inertial_n, fit.b, fit.c, fit.f, fit.cycles_used, fit.n_samples);
+        check_take(&fit, &p, &mut cov);
+    }
+    for l in &cov.lines {
+        eprintln!("{l}");
+    }
+    assert!(cov.total >= 9);
+    assert!(cov.hits as f64 >= 0.8 * cov.total as f64, "coverage {}/{}", cov.hits, cov.total);
+}
+
+#[test]
+fn slow_small_take_leaves_inertance_and_stiffness_empty_and_flagged() {
+    let rig = RigConstants::default();
+    let r = run(Config::CF, Wave::Sin, 3.0, 0.05);
+    let p = device_a();
+    let series = synth_take(&p, &r, 3, 5, false);
+    let fit = fit_take(&r, 1, &r.id(), &series, &rig, &FitOptions::default());
+    assert_eq!(fit.status, Status::Flagged, "{fit:?}");
+    assert!(fit.b.is_none() && fit.flags.iter().any(|f| f == "b_unidentifiable"), "{:?}", fit.flags);
+    assert!(fit.k_e.is_none() && fit.flags.iter().any(|f| f == "k_e_unidentifiable"), "{:?}", fit.flags);
+    // Friction is still well determined at 3 mm / 0.05 Hz (it dominates the force).
+    let f = fit.f.expect("friction");
+    assert!(rel(f.value, p.friction_n()) < 0.10, "{f:?}");
+    // The CSV has empty cells for them.
+    let row = table::row(&fit, rig.transmission_rad_per_m());
+    assert_eq!(row[7], "");
+    assert_eq!(row[13], "");
+}
+
+#[test]
+fn a_take_the_frame_cannot_follow_is_flagged() {
+    // 15 mm at 5 Hz needs 0.47 m/s; the servo delivers 0.30 m/s.
+    let rig = RigConstants::default();
+    let r = run(Config::CF, Wave::Sin, 15.0, 5.0);
+    let series = synth_take(&device_a(), &r, 20, 9, false);
+    let fit = fit_take(&r, 1, &r.id(), &series, &rig, &FitOptions { output_error: false, ..FitOptions::default() });
+    assert_eq!(fit.status, Status::Flagged);
+    assert!(fit.flags.iter().any(|f| f == "tracking_error"), "{:?}", fit.flags);
+}
+
+#[test]
+fn encoder_take_gives_the_backlash_within_two_hundredths_of_a_millimetre() {
+    let rig = RigConstants::default();
+    let g2 = rig.transmission_rad_per_m().powi(2);
+    let p = DeviceParams {
+        inertance_kg: 1.2e-5 * g2,
+        damping_ns_per_m: 2300.0,
+        motor_friction_n: 28.0,
+        flywheel_friction_n: 3.0,
+        series_stiffness_n_per_m: 2.6e6,
+        backlash_half_m: 0.08e-3,
+        load_cell_offset_n: -7.0,
+        vmi: None,
+    };
+    for (r, seed) in [(run(Config::Enco, Wave::Sin, 8.0, 0.5), 31u64), (run(Config::Enco, Wave::Sin, 5.0, 1.0), 32)] {
+        let series = synth_take(&p, &r, 6, seed, true);
+        // The device's series stiffness, as the campaign's pooled CF fit would give it.
+        let prior = benchproc::fit::uncertainty::Estimate::new(2.5e6, 0.1e6);
+        let opts = FitOptions { series_stiffness_prior: Some(prior), ..FitOptions::default() };
+        let fit = fit_take(&r, 1, &r.id(), &series, &rig, &opts);
+        let bl = fit.backlash_m.unwrap_or_else(|| panic!("{}: {:?} {}", r.id(), fit.flags, fit.message));
+        eprintln!("{}: backlash {:?} rate {:?} ppm", r.id(), bl, fit.encoder_rate_ppm);
+        assert!((bl.value - 2.0 * p.backlash_half_m).abs() < 0.02e-3, "{}: {bl:?}", r.id());
+        let row = table::row(&fit, rig.transmission_rad_per_m());
+        let deg: f64 = row[18].parse().unwrap();
+        assert!((deg - (bl.value * rig.transmission_rad_per_m()).to_degrees()).abs() < 1e-9);
+    }
+}
+
+#[test]
+fn csv_has_the_design_columns_and_is_deterministic() {
+    let rig = RigConstants::default();
+    let r = run(Config::CF, Wave::Sin, 10.0, 1.0);
+    let series = synth_take(&device_a(), &r, 6, 77, false);
+    let opts = FitOptions { output_error: false, ..FitOptions::default() };
+    let a = table::to_csv(&[fit_take(&r, 1, &r.id(), &series, &rig, &opts)], rig.transmission_rad_per_m());
+    let b = table::to_csv(&[fit_take(&r, 1, &r.id(), &series, &rig, &opts)], rig.transmission_rad_per_m());
+    assert_eq!(a, b);
+    let header = a.lines().next().unwrap();
+    assert_eq!(
+        header,
+        "run_id,take,config,wave,amplitude_mm,frequency_hz,status,b_kg,b_se,c_ns_per_m,c_se,f_n,f_se,\
+k_e_n_per_m,k_e_se,f0_n,backlash_mm,backlash_se,backlash_deg,j_kg_m2,nrmse,r2,n_samples,cycles_used,flags"
+    );
+    let row: Vec<&str> = a.lines().nth(1).unwrap().split(',').collect();
+    assert_eq!(row.len(), 25);
+    assert_eq!(&row[..4], &["CF-sin10-1", "1", "CF", "sin"]);
+}
+
+#[test]
+#[ignore]
+fn scratch_debug() {
+    let rig = RigConstants::default();
+    let r = run(Config::CF, Wave::Sin, 10.0, 1.0);
+    for (name, p) in [
+        ("default-like", device_a()),
+        ("no backlash", DeviceParams { backlash_half_m: 0.0, ..device_a() }),
+        ("no backlash stiff", DeviceParams { backlash_half_m: 0.0, series_stiffness_n_per_m: 1e12, ..device_a() }),
+    ] {
+        let series = synth_take(&p, &r, 8, 21, false);
+        let fit = fit_take(&r, 1, &r.id(), &series, &rig, &FitOptions { output_error: false, ..FitOptions::default() });
+        eprintln!("{name}: rigid b {:?} chi2 {:?} noise {:?} c {:?} f {:?} flags {:?}", fit.diagnostics.rigid_b_kg, fit.diagnostics.reduced_chi2, fit.force_noise_n, fit.c, fit.f, fit.flags);
+    }
+}
+
