@@ -139,7 +139,8 @@ fn check_take(fit: &TakeFit, p: &DeviceParams, cov: &mut Coverage) {
 #[test]
 fn cf_takes_recover_the_truth_with_covering_intervals() {
     let rig = RigConstants::default();
-    let opts = FitOptions::default();
+    let share: f64 = std::env::var("SHARE").ok().and_then(|v| v.parse().ok()).unwrap_or(FitOptions::default().flywheel_friction_share);
+    let opts = FitOptions { flywheel_friction_share: share, ..FitOptions::default() };
     let mut cov = Coverage::default();
     let takes = [
         (run(Config::CF, Wave::Sin, 10.0, 1.0), 8u32, 21u64),

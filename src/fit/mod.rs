@@ -546,9 +546,9 @@ fn fit_take_inner(run: &RunName, series: &TakeSeries, rig: &RigConstants, opts: 
     // Full model by output error, where the inertial dynamics are visible.
     let mut k_e: Option<Estimate> = None;
     let mut backlash: Option<Estimate> = None;
-    if opts.output_error && b_verdict.ok() && run.config != Config::VF {
+    if opts.output_error && run.config != Config::VF {
         let start = DeviceParams {
-            inertance_kg: b.value,
+            inertance_kg: b.value.max(0.0),
             damping_ns_per_m: c.value,
             motor_friction_n: f.value * (1.0 - opts.flywheel_friction_share),
             flywheel_friction_n: f.value * opts.flywheel_friction_share,
@@ -557,9 +557,11 @@ fn fit_take_inner(run: &RunName, series: &TakeSeries, rig: &RigConstants, opts: 
             load_cell_offset_n: f0.value,
             vmi: None,
         };
-        let oe = output_error::fit_output_error(&prep, rig, &start, opts)?;
+        let oe = output_error::fit_output_error(&prep, rig, &start, b_verdict.ok(), opts)?;
         out.diagnostics.output_error_iterations = Some(oe.evaluations);
-        b = oe.b;
+        if b_verdict.ok() {
+            b = oe.b;
+        }
         c = oe.c;
         f = oe.f;
         f0 = oe.f0;

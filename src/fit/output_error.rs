@@ -49,6 +49,9 @@ pub struct OutputErrorFit {
     pub reduced_chi2: f64,
 }
 
+/// Most harmonics the output-error fit compares.
+pub const OE_HARMONICS: usize = 256;
+
 /// Ramp the first pre-roll cycle in (off: start abruptly like the MTS function generator).
 const RAMP: bool = false;
 
@@ -81,10 +84,15 @@ impl<'a> PeriodicBench<'a> {
     pub fn new(prep: &Prepared, rig: &'a RigConstants, cycles_pre: usize, friction_share: f64) -> PeriodicBench<'a> {
         let avg = prep.window.n_cycles.clamp(1, 4);
         let w = &prep.window;
-        let k_max = prep.k_max;
-        // Points per cycle: the data rate, and enough for the harmonics kept.
+        // Harmonics compared: those of the window, at most OE_HARMONICS (at 0.05 Hz the
+        // 200 Hz cut-off would be 4000 harmonics, while the friction and gap transitions of
+        // a slow take take a few per cent of the cycle and live in the first hundred).
+        let k_max = prep.k_max.min(OE_HARMONICS);
+        // Points per cycle: the data rate, but no more than needed to resolve the kept
+        // harmonics with margin (the simulator is L-stable and treats modes faster than the
+        // step quasi-statically, which is what they are at low speed).
         let per = (w.len as f64 / w.n_cycles as f64).round() as usize;
-        let points = per.max(2 * k_max + 2);
+        let points = per.min(8 * k_max + 8).max(2 * k_max + 2);
         let one = w.one_period(&prep.s_harm, points);
         // Start where the window starts, at an upward crossing, from rest, as the MTS does:
         // with backlash impacts the bench can settle into one of two mirror-image periodic
@@ -208,7 +216,7 @@ fn steps(p: &[f64], typical: &[f64; NP]) -> [f64; NP] {
 }
 
 /// LM problem over the parameters listed in `free`; the others stay at `fixed`.
-struct Problem<'a, 'b> {
+pub(crate) struct Problem<'a, 'b> {
     bench: &'b PeriodicBench<'a>,
     fixed: [f64; NP],
     free: Vec<usize>,
@@ -239,7 +247,7 @@ impl Problem<'_, '_> {
         j
     }
 
-    fn cost(&self) -> f64 {
+    pub(crate) fn cost(&self) -> f64 {
         self.r.norm_squared()
     }
 }
@@ -269,7 +277,7 @@ impl LeastSquaresProblem<f64, Dyn, Dyn> for Problem<'_, '_> {
 }
 
 /// Minimise over `free` from `start`; returns the solved problem.
-fn solve<'a, 'b>(
+pub(crate) fn solve<'a, 'b>(
     bench: &'b PeriodicBench<'a>,
     start: [f64; NP],
     free: &[usize],
@@ -289,6 +297,25 @@ fn solve<'a, 'b>(
     solved.set_params(&p);
     solved.fixed = solved.full(&p);
     solved
+}
+
+/// Series resonance `w_e` (rad/s) from the rigid form's residual: the odd harmonic (from
+/// the third up) with the largest noise-weighted misfit, if it stands out (10x the noise power).
+fn resonance_from_rigid_residual(prep: &Prepared, start: &DeviceParams, bench: &PeriodicBench) -> Option<f64> {
+    let w = &prep.window;
+    let k_max = bench.k_max;
+    let cols = super::linear::rigid_columns(w, &prep.s_harm[..=k_max], &prep.velocity_m_s);
+    let theta = [start.inertance_kg, start.damping_ns_per_m, start.motor_friction_n + start.flywheel_friction_n, start.load_cell_offset_n];
+    let noise = bench.noise.as_ref()?;
+    let mut best: Option<(f64, usize)> = None;
+    for k in (3..=k_max).step_by(2) {
+        let model: Complex64 = cols.iter().zip(&theta).map(|(c, t)| c[k] * *t).sum();
+        let score = (prep.f_harm[k] - model).norm_sqr() / noise[k];
+        if best.is_none_or(|b| score > b.0) {
+            best = Some((score, k));
+        }
+    }
+    best.filter(|b| b.0 > 10.0).map(|(_, k)| w.omega(k))
 }
 
 /// `|Z|^2` of the series connection of `k_e` with `b s^2 + c s` at `s = i w`.
@@ -315,7 +342,16 @@ const DELTA_GRID_M: [f64; 14] =
 /// half-gap of a grid, a short refit of `b, c, f, C`, keeping the best; (3) all five from
 /// there, inside the optimum's smooth basin. `F0` (which does not enter the odd harmonics)
 /// is the mean force minus the model's mean.
-pub fn fit_output_error(prep: &Prepared, rig: &RigConstants, start: &DeviceParams, opts: &FitOptions) -> Result<OutputErrorFit, FitError> {
+///
+/// `fit_inertance = false` keeps `b` at the start value (a take whose inertial force is
+/// below the noise still shows friction, damping and the elastic and gap transitions).
+pub fn fit_output_error(
+    prep: &Prepared,
+    rig: &RigConstants,
+    start: &DeviceParams,
+    fit_inertance: bool,
+    opts: &FitOptions,
+) -> Result<OutputErrorFit, FitError> {
     let f = prep.window.fundamental_hz();
     let omega = prep.omega();
     let b0 = start.inertance_kg.max(1e-3);
@@ -339,16 +375,24 @@ pub fn fit_output_error(prep: &Prepared, rig: &RigConstants, start: &DeviceParam
         noise_n,
         0.01 * prep.amplitude_m.max(1e-4),
     ];
-    // Stage 1: a coarse grid in (half-gap, compliance) with b, c, f of the start (the
-    // response is too erratic in these two far from the optimum for a gradient method).
-    let ratio_grid = [0.003, 0.01, 0.02, 0.04, 0.07, 0.12, 0.2, 0.35];
+    // Stage 1: a grid in (half-gap, compliance) with b, c, f of the start (the response is
+    // too erratic in these two far from the optimum for a gradient method). The compliance
+    // sets the series resonance `w_e = sqrt(k_e / b)`, which the friction reversals and the
+    // impacts ring at: the harmonic where the rigid form's residual peaks locates it, and a
+    // fine grid around that value (the basin is narrow in `C`) joins a coarse one.
+    let mut compliances: Vec<f64> =
+        [0.003, 0.01, 0.02, 0.04, 0.07, 0.12, 0.2, 0.35].iter().map(|r| r / (b0 * omega * omega)).collect();
+    if let Some(w_e) = resonance_from_rigid_residual(prep, start, &bench) {
+        let c_e = 1.0 / (b0 * w_e * w_e);
+        compliances.extend([0.6, 0.7, 0.8, 0.9, 1.0, 1.12, 1.25, 1.4, 1.6].iter().map(|m| m * c_e));
+    }
     let mut grid: Vec<(f64, [f64; NP])> = Vec::new();
     for &delta in std::iter::once(&0.0).chain(DELTA_GRID_M.iter()) {
         if delta > 0.5 * prep.amplitude_m {
             break;
         }
-        for ratio in ratio_grid {
-            let q = [start.inertance_kg, start.damping_ns_per_m, f_start, ratio / (b0 * omega * omega), 0.0, delta];
+        for &compliance in &compliances {
+            let q = [start.inertance_kg, start.damping_ns_per_m, f_start, compliance, 0.0, delta];
             let cost: f64 = bench.residuals(&q).iter().map(|v| v * v).sum();
             if cost.is_finite() {
                 grid.push((cost, q));
@@ -362,7 +406,8 @@ pub fn fit_output_error(prep: &Prepared, rig: &RigConstants, start: &DeviceParam
     }
     let bench = bench;
     // Stage 2: LM in all five from the best few grid points; keep the best end point.
-    let free = [0usize, 1, 2, 3, 5];
+    let free: Vec<usize> = if fit_inertance { vec![0, 1, 2, 3, 5] } else { vec![1, 2, 3, 5] };
+    let col_of = |i: usize| free.iter().position(|&x| x == i);
     let mut best: Option<([f64; NP], f64)> = None;
     for (_, q) in grid.iter().take(3) {
         let mut q = *q;
@@ -377,8 +422,8 @@ pub fn fit_output_error(prep: &Prepared, rig: &RigConstants, start: &DeviceParam
     let (best, best_cost) = best.ok_or_else(|| FitError::Singular("output-error fit: no finite start".into()))?;
     let q = best;
     let r = {
-        let mut again = Problem { bench: &bench, fixed: q, free: free.to_vec(), p: DVector::zeros(5), r: DVector::zeros(1), typical };
-        again.set_params(&DVector::from_iterator(5, free.iter().map(|&i| q[i])));
+        let mut again = Problem { bench: &bench, fixed: q, free: free.to_vec(), p: DVector::zeros(free.len()), r: DVector::zeros(1), typical };
+        again.set_params(&DVector::from_iterator(free.len(), free.iter().map(|&i| q[i])));
         again.r.clone()
     };
     let _ = best_cost;
@@ -398,8 +443,8 @@ pub fn fit_output_error(prep: &Prepared, rig: &RigConstants, start: &DeviceParam
     qf[4] = f0;
     let predicted = bench.harmonics(&qf);
     let predicted_force = bench.window_force(&qf, prep.window.len, prep.window.dt_s);
-    let est = |col: usize| Estimate::new(q[free[col]], cov.se(col));
-    let compliance = Estimate::new(q[3].abs(), cov.se(3));
+    let se = |i: usize| col_of(i).map(|c| cov.se(c)).unwrap_or(f64::INFINITY);
+    let compliance = Estimate::new(q[3].abs(), se(3));
     let k_e = if compliance.value > 0.0 {
         let k = 1.0 / compliance.value;
         Some(Estimate::new(k, compliance.se * k * k))
@@ -407,12 +452,12 @@ pub fn fit_output_error(prep: &Prepared, rig: &RigConstants, start: &DeviceParam
         None
     };
     Ok(OutputErrorFit {
-        b: est(0),
-        c: est(1),
-        f: Estimate::new(q[2].abs(), cov.se(2)),
+        b: Estimate::new(q[0], se(0)),
+        c: Estimate::new(q[1], se(1)),
+        f: Estimate::new(q[2].abs(), se(2)),
         k_e,
         f0: Estimate::new(f0, f0_se),
-        backlash_band: Estimate::new(2.0 * q[5].abs(), 2.0 * cov.se(4)),
+        backlash_band: Estimate::new(2.0 * q[5].abs(), 2.0 * se(5)),
         predicted,
         predicted_force,
         evaluations: bench.evaluations.get(),
@@ -481,7 +526,7 @@ mod tests {
             vmi: None,
         };
         eprintln!("rigid start {start:?}");
-        let fit = fit_output_error(&prep, &rig, &start, &FitOptions::default()).unwrap();
+        let fit = fit_output_error(&prep, &rig, &start, true, &FitOptions::default()).unwrap();
         let k = fit.k_e.unwrap();
         assert!((fit.b.value / p.inertance_kg - 1.0).abs() < 0.02, "b {:?}", fit.b);
         assert!((fit.c.value / p.damping_ns_per_m - 1.0).abs() < 0.05, "c {:?}", fit.c);
