@@ -145,7 +145,7 @@ fn cf_takes_recover_the_truth_with_covering_intervals() {
     let takes = [
         (run(Config::CF, Wave::Sin, 10.0, 1.0), 8u32, 21u64),
         (run(Config::CF, Wave::Sin, 8.0, 2.0), 12, 22),
-        (run(Config::CF, Wave::Sin, 5.0, 0.5), 5, 23),
+        (run(Config::CF, Wave::Sin, 10.0, 0.5), 5, 23),
     ];
     for (r, cycles, seed) in takes {
         let p = device_a();

@@ -27,6 +27,9 @@ fn split(prep: &Prepared, n_fit: usize, cutoff_hz: f64) -> Option<(Prepared, Pre
     let m2 = prep.mismatch - m1;
     let a = Prepared::new(w1, prep.start, prep.displacement_m[..cut].to_vec(), prep.force_n[..cut].to_vec(), m1, cutoff_hz);
     let b = Prepared::new(w2, prep.start + cut, prep.displacement_m[cut..].to_vec(), prep.force_n[cut..].to_vec(), m2, cutoff_hz);
+    let (mut a, mut b) = (a, b);
+    a.excluded = prep.excluded.clone();
+    b.excluded = prep.excluded.clone();
     Some((a, b))
 }
 

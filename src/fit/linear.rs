@@ -152,8 +152,18 @@ pub fn rigid_stiffness2(b: f64, c: f64, omega: f64) -> f64 {
 /// noise plus displacement noise through the fitted dynamic stiffness), iterated from the
 /// force-noise-only weights until the weights settle.
 pub fn fit_rigid_prepared(prep: &super::Prepared) -> Result<RigidFit, FitError> {
-    let mut fit = fit_rigid(&prep.window, &prep.s_harm, &prep.velocity_m_s, &prep.f_harm, prep.f_noise.clone())?;
-    for _ in 0..4 {
+    // Start from weights for a generously large device (1e4 kg, 1e5 N s/m): the first fit
+    // then leans on the low harmonics, where the displacement noise is negligible, and is
+    // nearly unbiased; starting from the force noise alone can lock onto b ~ 0 (the diluted
+    // fit and its own weights agree with each other).
+    let mut fit = fit_rigid(
+        &prep.window,
+        &prep.s_harm,
+        &prep.velocity_m_s,
+        &prep.f_harm,
+        prep.effective_noise(|w| rigid_stiffness2(1e4, 1e5, w)),
+    )?;
+    for _ in 0..6 {
         let (b, c) = (fit.b(), fit.c());
         let noise = prep.effective_noise(|w| rigid_stiffness2(b, c, w));
         let next = fit_rigid(&prep.window, &prep.s_harm, &prep.velocity_m_s, &prep.f_harm, noise)?;

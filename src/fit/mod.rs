@@ -279,6 +279,8 @@ pub struct Prepared {
     pub f_noise: Option<Vec<f64>>,
     /// Displacement noise power around each harmonic.
     pub s_noise: Option<Vec<f64>>,
+    /// Harmonics left out of every fit (mains hum sitting exactly on them).
+    pub excluded: Vec<usize>,
     /// Periodic (noise-free) velocity and its amplitude.
     pub velocity_m_s: Vec<f64>,
     pub amplitude_m: f64,
@@ -321,6 +323,7 @@ impl Prepared {
             f_harm,
             f_noise,
             s_noise,
+            excluded: Vec::new(),
             velocity_m_s: velocity,
             amplitude_m: 0.5 * (hi - lo),
         }
@@ -340,7 +343,12 @@ impl Prepared {
         let ps = self.s_noise.as_ref();
         Some(
             (0..=self.k_max)
-                .map(|k| pf[k] + ps.map(|p| p[k] * stiffness(self.window.omega(k))).unwrap_or(0.0))
+                .map(|k| {
+                    if self.excluded.contains(&k) {
+                        return f64::INFINITY; // weight zero
+                    }
+                    pf[k] + ps.map(|p| p[k] * stiffness(self.window.omega(k))).unwrap_or(0.0)
+                })
                 .collect(),
         )
     }
@@ -498,7 +506,21 @@ fn fit_take_inner(run: &RunName, series: &TakeSeries, rig: &RigConstants, opts: 
         let pred = prep.rigid_force(&rigid.solution.theta);
         prep.force_n.iter().zip(&pred).map(|(a, b)| a - b).collect()
     };
-    if let Some(hum) = preprocess::find_hum(
+    // Mains hum exactly on a drive harmonic (50 Hz is a multiple of most grid frequencies)
+    // cannot be told from the device's own harmonic: that harmonic (and the one at twice the
+    // mains frequency) is left out. Off the harmonics a hum line is found in the residual
+    // of the rigid fit and subtracted.
+    let bin_hz = 1.0 / (prep.window.len as f64 * prep.window.dt_s);
+    let f_w = prep.window.fundamental_hz();
+    let on_harmonic = |hz: f64| {
+        let k = (hz / f_w).round();
+        ((k * f_w - hz).abs() < 2.0 * bin_hz).then_some(k as usize)
+    };
+    let hum_on = on_harmonic(opts.hum_hz);
+    if hum_on.is_some() {
+        prep.excluded = [opts.hum_hz, 2.0 * opts.hum_hz].iter().filter_map(|&h| on_harmonic(h)).collect();
+        rigid = linear::fit_rigid_prepared(&prep)?;
+    } else if let Some(hum) = preprocess::find_hum(
         &residual,
         prep.window.dt_s,
         opts.hum_hz - opts.hum_band_hz,
@@ -509,7 +531,9 @@ fn fit_take_inner(run: &RunName, series: &TakeSeries, rig: &RigConstants, opts: 
         out.diagnostics.hum_n = Some(hum.amplitude_n);
         let dt = prep.window.dt_s;
         let cleaned: Vec<f64> = prep.force_n.iter().enumerate().map(|(i, v)| v - hum.at(i as f64 * dt)).collect();
+        let excluded = prep.excluded.clone();
         prep = prep.with_force(cleaned, opts.cutoff_hz);
+        prep.excluded = excluded;
         rigid = linear::fit_rigid_prepared(&prep)?;
     }
     out.diagnostics.rigid_b_kg = Some(rigid.b());

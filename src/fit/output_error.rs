@@ -299,6 +299,59 @@ pub(crate) fn solve<'a, 'b>(
     solved
 }
 
+/// Nelder-Mead minimisation of `f` over `n` coordinates from the origin, initial simplex
+/// edge `step`, at most `max_evals` evaluations. Returns the best point and value.
+pub fn nelder_mead(f: &dyn Fn(&[f64]) -> f64, n: usize, step: f64, max_evals: usize) -> (Vec<f64>, f64) {
+    let mut pts: Vec<Vec<f64>> = (0..=n)
+        .map(|i| {
+            let mut x = vec![0.0; n];
+            if i > 0 {
+                x[i - 1] = step;
+            }
+            x
+        })
+        .collect();
+    let mut vals: Vec<f64> = pts.iter().map(|x| f(x)).collect();
+    let mut evals = n + 1;
+    while evals < max_evals {
+        let mut order: Vec<usize> = (0..=n).collect();
+        order.sort_by(|&a, &b| vals[a].total_cmp(&vals[b]));
+        pts = order.iter().map(|&i| pts[i].clone()).collect();
+        vals = order.iter().map(|&i| vals[i]).collect();
+        if (vals[n] - vals[0]).abs() <= 1e-9 * vals[0].abs().max(1e-300) {
+            break;
+        }
+        let centroid: Vec<f64> = (0..n).map(|j| pts[..n].iter().map(|p| p[j]).sum::<f64>() / n as f64).collect();
+        let along = |t: f64| -> Vec<f64> { (0..n).map(|j| centroid[j] + t * (pts[n][j] - centroid[j])).collect() };
+        let xr = along(-1.0);
+        let fr = f(&xr);
+        evals += 1;
+        if fr < vals[0] {
+            let xe = along(-2.0);
+            let fe = f(&xe);
+            evals += 1;
+            if fe < fr { (pts[n], vals[n]) = (xe, fe) } else { (pts[n], vals[n]) = (xr, fr) }
+        } else if fr < vals[n - 1] {
+            (pts[n], vals[n]) = (xr, fr);
+        } else {
+            let xc = if fr < vals[n] { along(-0.5) } else { along(0.5) };
+            let fc = f(&xc);
+            evals += 1;
+            if fc < vals[n].min(fr) {
+                (pts[n], vals[n]) = (xc, fc);
+            } else {
+                for i in 1..=n {
+                    pts[i] = (0..n).map(|j| pts[0][j] + 0.5 * (pts[i][j] - pts[0][j])).collect();
+                    vals[i] = f(&pts[i]);
+                    evals += 1;
+                }
+            }
+        }
+    }
+    let i = (0..=n).min_by(|&a, &b| vals[a].total_cmp(&vals[b])).unwrap_or(0);
+    (pts[i].clone(), vals[i])
+}
+
 /// Series resonance `w_e` (rad/s) from the rigid form's residual: the odd harmonic (from
 /// the third up) with the largest noise-weighted misfit, if it stands out (10x the noise power).
 fn resonance_from_rigid_residual(prep: &Prepared, start: &DeviceParams, bench: &PeriodicBench) -> Option<f64> {
@@ -386,41 +439,85 @@ pub fn fit_output_error(
         let c_e = 1.0 / (b0 * w_e * w_e);
         compliances.extend([0.6, 0.7, 0.8, 0.9, 1.0, 1.12, 1.25, 1.4, 1.6].iter().map(|m| m * c_e));
     }
-    let mut grid: Vec<(f64, [f64; NP])> = Vec::new();
-    for &delta in std::iter::once(&0.0).chain(DELTA_GRID_M.iter()) {
-        if delta > 0.5 * prep.amplitude_m {
-            break;
-        }
-        for &compliance in &compliances {
-            let q = [start.inertance_kg, start.damping_ns_per_m, f_start, compliance, 0.0, delta];
-            let cost: f64 = bench.residuals(&q).iter().map(|v| v * v).sum();
-            if cost.is_finite() {
-                grid.push((cost, q));
-            }
-        }
-    }
-    grid.sort_by(|a, b| a.0.total_cmp(&b.0));
-    if let Some((_, q)) = grid.first() {
-        let (b, c, k) = (q[0], q[1], 1.0 / q[3].abs().max(1e-30));
-        bench.noise = prep.effective_noise(|w| series_stiffness2(b, c, k, w));
-    }
-    let bench = bench;
-    // Stage 2: LM in all five from the best few grid points; keep the best end point.
     let free: Vec<usize> = if fit_inertance { vec![0, 1, 2, 3, 5] } else { vec![1, 2, 3, 5] };
     let col_of = |i: usize| free.iter().position(|&x| x == i);
-    let mut best: Option<([f64; NP], f64)> = None;
-    for (_, q) in grid.iter().take(3) {
-        let mut q = *q;
-        if q[5] == 0.0 {
-            q[5] = 1e-3 * DELTA_GRID_M[0];
+    let grid_search = |bench: &PeriodicBench, bcf: [f64; 3]| -> Vec<(f64, [f64; NP])> {
+        let mut grid: Vec<(f64, [f64; NP])> = Vec::new();
+        for &delta in std::iter::once(&0.0).chain(DELTA_GRID_M.iter()) {
+            if delta > 0.5 * prep.amplitude_m {
+                break;
+            }
+            for &compliance in &compliances {
+                let q = [bcf[0], bcf[1], bcf[2], compliance, 0.0, delta];
+                let cost: f64 = bench.residuals(&q).iter().map(|v| v * v).sum();
+                if cost.is_finite() {
+                    grid.push((cost, q));
+                }
+            }
         }
-        let solved = solve(&bench, q, &free, typical, 8);
-        if best.as_ref().is_none_or(|b| solved.cost() < b.1) {
-            best = Some((solved.fixed, solved.cost()));
+        grid.sort_by(|a, b| a.0.total_cmp(&b.0));
+        grid
+    };
+    // Stage 2: LM in all five from the best few grid points; keep the best end point. Then
+    // once more: a grid with the improved b, c, f (the rigid form's c and f are biased by
+    // the dead band, and the grid's basin depends on them), and LM from its best points.
+    let mut best: Option<([f64; NP], f64)> = None;
+    let mut bcf = [start.inertance_kg, start.damping_ns_per_m, f_start];
+    for round in 0..2 {
+        let grid = grid_search(&bench, bcf);
+        if round == 0 {
+            if let Some((_, q)) = grid.first() {
+                let (b, c, k) = (q[0], q[1], 1.0 / q[3].abs().max(1e-30));
+                bench.noise = prep.effective_noise(|w| series_stiffness2(b, c, k, w));
+            }
+        }
+        for (_, q) in grid.iter().take(3) {
+            let mut q = *q;
+            if q[5] == 0.0 {
+                q[5] = 1e-3 * DELTA_GRID_M[0];
+            }
+            let solved = solve(&bench, q, &free, typical, 8);
+            if best.as_ref().is_none_or(|b| solved.cost() < b.1) {
+                best = Some((solved.fixed, solved.cost()));
+            }
+        }
+        if let Some((q, _)) = &best {
+            bcf = [q[0], q[1], q[2]];
         }
     }
+    let bench = bench;
     let (best, best_cost) = best.ok_or_else(|| FitError::Singular("output-error fit: no finite start".into()))?;
+    // Stage 3: a derivative-free polish (Nelder-Mead), which the event jitter of the
+    // simulation cannot stall the way it can stall LM's finite differences.
+    let (mut best, mut best_cost) = (best, best_cost);
+    for _restart in 0..2 {
+        let cost_of = |x: &[f64]| -> f64 {
+            let mut q = best;
+            for (j, &i) in free.iter().enumerate() {
+                q[i] = best[i] + x[j] * typical[i].max(best[i].abs()) ;
+            }
+            let c: f64 = bench.residuals(&q).iter().map(|v| v * v).sum();
+            if c.is_finite() { c } else { f64::INFINITY }
+        };
+        let (x, c) = nelder_mead(&cost_of, free.len(), 0.02, 60 * free.len());
+        if c < best_cost {
+            let mut q = best;
+            for (j, &i) in free.iter().enumerate() {
+                q[i] = best[i] + x[j] * typical[i].max(best[i].abs());
+            }
+            let solved = solve(&bench, q, &free, typical, 4);
+            (best, best_cost) = if solved.cost() < c { (solved.fixed, solved.cost()) } else { (q, c) };
+        } else {
+            break;
+        }
+    }
     let q = best;
+    if let Ok(t) = std::env::var("BENCHPROC_DEBUG_TRUTH") {
+        let v: Vec<f64> = t.split(',').map(|x| x.parse().unwrap()).collect();
+        let qt = [v[0], v[1], v[2], v[3], 0.0, v[4]];
+        let ct: f64 = bench.residuals(&qt).iter().map(|v| v * v).sum();
+        eprintln!("OE found cost {best_cost:.4e} at {q:?}; truth cost {ct:.4e}");
+    }
     let r = {
         let mut again = Problem { bench: &bench, fixed: q, free: free.to_vec(), p: DVector::zeros(free.len()), r: DVector::zeros(1), typical };
         again.set_params(&DVector::from_iterator(free.len(), free.iter().map(|&i| q[i])));
