@@ -3,3 +3,5 @@
 mod common;
 mod ingest;
 mod fit;
+mod model;
+mod synth;
