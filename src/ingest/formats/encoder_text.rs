@@ -3,10 +3,10 @@
 
 use crate::rig::RigConfig;
 
-use super::blocks::{truncated_or_fail, Assembled, Collector, Fail};
-use super::roles::{decide_angle_unit, AngleUnit};
-use super::text::{self, numeric_line, read_rows, Cursor, NumFmt, Stop, Text};
 use super::Layout;
+use super::blocks::{Assembled, BlockHead, Collector, Fail, truncated_or_fail};
+use super::roles::{AngleUnit, decide_angle_unit};
+use super::text::{self, Cursor, NumFmt, Stop, Text, numeric_line, read_rows};
 
 /// Read a headerless (time, angle) log.
 pub(crate) fn parse(t: &Text<'_>, rig: &RigConfig) -> Result<Assembled, Fail> {
@@ -34,9 +34,13 @@ pub(crate) fn parse(t: &Text<'_>, rig: &RigConfig) -> Result<Assembled, Fail> {
     let fmt = NumFmt { sep, dec };
     let mut a = Assembled::new(Layout::EncoderText, dec);
     let mut col = Collector::default();
-    let est = (buf.len() - cur.pos) / (first.len() + 1).max(4) + 1;
+    let est = text::estimate_rows(buf.len() - cur.pos, first.len(), 2);
     let names = vec!["Time".to_string(), "Angle".to_string()];
-    let target = col.begin(cur.line, "data", names, vec!["s".into(), String::new()], None, None, est);
+    let target = col.begin(
+        BlockHead { line: cur.line, label: "data", names, units: vec!["s".into(), String::new()], declared_rows: None },
+        None,
+        est,
+    );
     let table = col.table(target);
     table.anchor(cur.line);
     loop {
@@ -52,6 +56,9 @@ pub(crate) fn parse(t: &Text<'_>, rig: &RigConfig) -> Result<Assembled, Fail> {
                     table.anchor(cur.line);
                     continue;
                 }
+                if let Some(m) = text::bad_first_field(l, fmt, 2) {
+                    return Err(Fail::at(cur.line, m));
+                }
                 return Err(Fail::at(
                     cur.line,
                     format!("expected a data row of 2 numeric fields {}, found `{}`", fmt.describe(), text::show(l)),
@@ -64,19 +71,22 @@ pub(crate) fn parse(t: &Text<'_>, rig: &RigConfig) -> Result<Assembled, Fail> {
         }
     }
     let (series, _) = col.finish();
-    let mut series = series.unwrap_or_default();
-    let unit = match decide_angle_unit(&series.cols[1], rig, "column 2 (angle)", &mut a.notes) {
+    let mut series = series.ok_or_else(|| Fail::file("no data rows"))?;
+    let angle = series.cols.get(1).map_or(&[][..], Vec::as_slice);
+    let unit = match decide_angle_unit(angle, rig, "column 2 (angle)", &mut a.notes) {
         AngleUnit::Counts => "counts",
         AngleUnit::Degrees => "deg",
     };
-    series.units[1] = unit.to_string();
+    if let Some(u) = series.units.get_mut(1) {
+        *u = unit.to_string();
+    }
     a.series = series;
     Ok(a)
 }
 
 #[cfg(test)]
 mod tests {
-    use crate::ingest::formats::{parse_bytes, Layout, Role};
+    use crate::ingest::formats::{Layout, Role, parse_bytes};
     use crate::rig::{EncoderAngleUnit, RigConfig};
     use std::f64::consts::TAU;
     use std::path::Path;

@@ -6,8 +6,8 @@
 
 use crate::rig::RigConfig;
 
-use super::blocks::{Assembled, Collector, Fail};
-use super::text::{self, to_string, Cursor, Sep, Text};
+use super::blocks::{Assembled, BlockHead, Collector, Fail};
+use super::text::{self, Cursor, Sep, Text, to_string};
 use super::{Encoding, Layout};
 
 const END_OF_HEADER: &[u8] = b"***End_of_Header***";
@@ -55,7 +55,7 @@ fn header_number(s: &str, dec: u8) -> Option<f64> {
 fn is_data_row(fields: &[&[u8]], dec: u8) -> bool {
     match fields {
         [first, ..] if is_number(first, dec) => true,
-        [first, second, ..] if first.is_empty() => is_number(second, dec),
+        [[], second, ..] => is_number(second, dec),
         _ => false,
     }
 }
@@ -111,7 +111,9 @@ pub(crate) fn parse(t: &Text<'_>, _rig: &RigConfig) -> Result<Assembled, Fail> {
         None | Some("One") => XColumns::One,
         Some("No") => XColumns::No,
         Some("Multi") => XColumns::Multi,
-        Some(other) => return Err(Fail::file(format!("LVM header: X_Columns `{other}`: expected `No`, `One` or `Multi`"))),
+        Some(other) => {
+            return Err(Fail::file(format!("LVM header: X_Columns `{other}`: expected `No`, `One` or `Multi`")));
+        }
     };
     let declared_dec = match meta("Decimal_Separator") {
         None => None,
@@ -181,15 +183,17 @@ pub(crate) fn parse(t: &Text<'_>, _rig: &RigConfig) -> Result<Assembled, Fail> {
             if hdr.entries.is_empty() && (is_data_row(&f, dec) || f[0].is_empty()) {
                 return Err(Fail::at(
                     n,
-                    format!("expected a segment header (`Channels`, `Samples`, ... `***End_of_Header***`), found `{}`", text::show(l)),
+                    format!(
+                        "expected a segment header (`Channels`, `Samples`, ... `***End_of_Header***`), found `{}`",
+                        text::show(l)
+                    ),
                 ));
             }
             hdr.entries.push((to_string(f[0], enc), f[1..].iter().map(|v| to_string(v, enc)).collect()));
         }
-        let nch: usize = hdr
-            .get("Channels", 0, XColumns::One)
-            .and_then(|v| v.parse().ok())
-            .ok_or_else(|| Fail::at(seg_line, format!("{label}: expected `Channels` with a count in the segment header")))?;
+        let nch: usize = hdr.get("Channels", 0, XColumns::One).and_then(|v| v.parse().ok()).ok_or_else(|| {
+            Fail::at(seg_line, format!("{label}: expected `Channels` with a count in the segment header"))
+        })?;
 
         // names row (optional)
         let mut names_row: Option<(usize, Vec<String>)> = None;
@@ -240,7 +244,10 @@ pub(crate) fn parse(t: &Text<'_>, _rig: &RigConfig) -> Result<Assembled, Fail> {
         }
         let nx = layout.iter().filter(|c| **c == Col::X).count();
         if xcols != XColumns::No && nx == 0 {
-            return Err(Fail::at(seg_line, format!("{label}: X_Columns {xcols:?} but no `X_Value` column in the names row")));
+            return Err(Fail::at(
+                seg_line,
+                format!("{label}: X_Columns {xcols:?} but no `X_Value` column in the names row"),
+            ));
         }
 
         // rows
@@ -270,7 +277,12 @@ pub(crate) fn parse(t: &Text<'_>, _rig: &RigConfig) -> Result<Assembled, Fail> {
                 }
                 return Err(Fail::at(
                     n,
-                    format!("expected {needed} fields separated by {}, found {}: `{}`", sep.describe(), f.len(), text::show(l)),
+                    format!(
+                        "expected {needed} fields separated by {}, found {}: `{}`",
+                        sep.describe(),
+                        f.len(),
+                        text::show(l)
+                    ),
                 ));
             }
             let mut row_y: Vec<f64> = Vec::with_capacity(ny);
@@ -292,7 +304,11 @@ pub(crate) fn parse(t: &Text<'_>, _rig: &RigConfig) -> Result<Assembled, Fail> {
                     let dname = if dec == b',' { "decimal comma" } else { "decimal point" };
                     return Err(Fail::at(
                         n,
-                        format!("expected a number ({dname}) in field {} (`{what}`), found `{}`", ci + 1, text::show(field)),
+                        format!(
+                            "expected a number ({dname}) in field {} (`{what}`), found `{}`",
+                            ci + 1,
+                            text::show(field)
+                        ),
                     ));
                 };
                 match kind {
@@ -317,7 +333,10 @@ pub(crate) fn parse(t: &Text<'_>, _rig: &RigConfig) -> Result<Assembled, Fail> {
             let x0 = hdr.get("X0", 0, xcols).and_then(|s| header_number(s, dec));
             let dx = hdr.get("Delta_X", 0, xcols).and_then(|s| header_number(s, dec));
             let (Some(x0), Some(dx)) = (x0, dx) else {
-                return Err(Fail::at(seg_line, format!("{label}: X_Columns No needs numeric `X0` and `Delta_X` in the segment header")));
+                return Err(Fail::at(
+                    seg_line,
+                    format!("{label}: X_Columns No needs numeric `X0` and `Delta_X` in the segment header"),
+                ));
             };
             // time = X0 + i * Delta_X (LVM format, X_Columns No)
             (0..rows).map(|i| x0 + i as f64 * dx).collect()
@@ -374,8 +393,12 @@ pub(crate) fn parse(t: &Text<'_>, _rig: &RigConfig) -> Result<Assembled, Fail> {
                 list.join(", ")
             ));
         }
+        if rows == 0 {
+            a.notes.push(format!("line {seg_line}: {label} holds no rows"));
+        }
         let declared = hdr.get("Samples", 0, xcols).and_then(|s| s.parse::<usize>().ok());
-        let target = col.begin(seg_line, &label, names, units, None, declared, rows);
+        let target =
+            col.begin(BlockHead { line: seg_line, label: &label, names, units, declared_rows: declared }, None, rows);
         let table = col.table(target);
         table.anchor(first_row_line);
         for (c, v) in table.cols.iter_mut().zip(values) {
@@ -389,4 +412,71 @@ pub(crate) fn parse(t: &Text<'_>, _rig: &RigConfig) -> Result<Assembled, Fail> {
     a.series = series.unwrap_or_default();
     a.kept_out = kept;
     Ok(a)
+}
+
+#[cfg(test)]
+mod tests {
+    use crate::ingest::formats::{Layout, ParseError, ParsedFile, Role, parse_bytes};
+    use crate::rig::RigConfig;
+    use std::path::Path;
+
+    fn parse_str(s: &str) -> Result<ParsedFile, ParseError> {
+        parse_bytes(Path::new("e.lvm"), s.as_bytes(), &RigConfig::default())
+    }
+
+    const HEAD_COMMA: &str = "LabVIEW Measurement,\nWriter_Version,2\nSeparator,Comma\nDecimal_Separator,.\nX_Columns,One\n***End_of_Header***,\n\n";
+
+    fn seg_comma(channel: &str, unit: &str, rows: &[(f64, f64)]) -> String {
+        let mut s = format!(
+            "Channels,1,\nSamples,{},\nY_Unit_Label,{unit},\nX_Dimension,Time,\nX0,0.0,\nDelta_X,0.00333,\n***End_of_Header***,,\nX_Value,{channel},Comment\n",
+            rows.len()
+        );
+        for (t, v) in rows {
+            s.push_str(&format!("{t},{v}\n"));
+        }
+        s
+    }
+
+    #[test]
+    fn comma_separated_unitless_winkel_in_degrees() {
+        let s = format!("{HEAD_COMMA}{}", seg_comma("Winkel", "", &[(0.0, 0.0), (0.5, 0.3515625), (1.0, 0.703125)]));
+        let p = parse_str(&s).unwrap();
+        assert_eq!(p.layout, Layout::Lvm);
+        let th = p.channel(Role::EncoderAngle).unwrap();
+        assert_eq!(th.name, "Winkel");
+        assert_eq!(th.values[2], 0.703125 * (std::f64::consts::PI / 180.0));
+        assert!(p.notes.iter().any(|n| n.contains("fractional values => degrees")), "{:?}", p.notes);
+        assert_eq!(p.sample_rate_hz, Some(2.0));
+    }
+
+    #[test]
+    fn segments_with_other_channels_are_kept_out_and_time_restarts_warn() {
+        let s = format!(
+            "{HEAD_COMMA}{}\n{}\n{}",
+            seg_comma("Encoder", "counts", &[(0.0, 0.0), (1.0, 4.0)]),
+            seg_comma("Encoder", "counts", &[(0.0, 8.0), (1.0, 12.0)]),
+            seg_comma("Volt", "V", &[(0.0, 1.5)])
+        );
+        let p = parse_str(&s).unwrap();
+        assert_eq!((p.rows, p.blocks), (4, 2));
+        assert_eq!(p.summary_blocks.len(), 1);
+        assert_eq!(p.summary_blocks[0].label, "segment 3");
+        assert!(p.warnings.iter().any(|w| w.starts_with("line 27: time restarts at 0 s")), "{:?}", p.warnings);
+        assert!(
+            p.warnings.iter().any(|w| w.contains("block `segment 3`") && w.contains("channels differ")),
+            "{:?}",
+            p.warnings
+        );
+    }
+
+    #[test]
+    fn bad_value_names_line_and_field() {
+        let s = format!("{HEAD_COMMA}{}", seg_comma("Encoder", "counts", &[(0.0, 0.0), (1.0, 4.0)]))
+            .replace("1,4\n", "1,4x\n");
+        let e = parse_str(&s).unwrap_err();
+        assert_eq!(e.line, Some(17));
+        assert_eq!(e.message, "expected a number (decimal point) in field 2 (`Encoder`), found `4x`");
+        let e = parse_str("LabVIEW Measurement\t\nWriter_Version\t2\n").unwrap_err();
+        assert!(e.message.contains("header is not closed"), "{}", e.message);
+    }
 }

@@ -9,12 +9,13 @@
 
 use crate::rig::RigConfig;
 
-use super::blocks::{truncated_or_fail, Assembled, Collector, Fail, Target};
-use super::text::{self, read_rows, split_fields, to_string, Cursor, NumFmt, Sep, Stop, Text};
+use super::blocks::{Assembled, BlockHead, Collector, Fail, Target, truncated_or_fail};
+use super::text::{self, Cursor, NumFmt, Sep, Stop, Text, read_rows, split_fields, to_string};
 use super::{Encoding, Layout};
 
 /// Time labels of tag lines in the UI languages of MTS 793.
-const TIME_LABELS: &[&str] = &["time:", "zeit:", "tiempo:", "temps:", "tempo:", "tijd:", "czas:", "tid:", "čas:", "aika:"];
+const TIME_LABELS: &[&str] =
+    &["time:", "zeit:", "tiempo:", "temps:", "tempo:", "tijd:", "czas:", "tid:", "čas:", "aika:"];
 
 /// Words that make a first field an acquisition tag by itself.
 const TAG_WORDS: &[&str] =
@@ -35,6 +36,18 @@ fn first_field_is_number(line: &[u8]) -> bool {
     text::parse_field(f, b'.').is_some() || text::parse_field(f, b',').is_some()
 }
 
+/// Does a line look like a data row rather than a header row? Its first field is a number and so
+/// are most of its fields (a names row may start with a transducer serial number, `2157`).
+fn looks_like_data(line: &[u8]) -> bool {
+    if !first_field_is_number(line) {
+        return false;
+    }
+    let f = split_fields(line, Sep::Tab);
+    let numeric =
+        f.iter().filter(|x| text::parse_field(x, b'.').is_some() || text::parse_field(x, b',').is_some()).count();
+    2 * numeric > f.len()
+}
+
 fn has_time_label(line: &[u8], enc: Encoding) -> bool {
     line.split(|&b| b == b'\t').any(|f| {
         let f = text::trim(f);
@@ -52,7 +65,7 @@ fn block_structure(buf: &[u8], pos: usize) -> Option<usize> {
         if text::is_blank(l) {
             break;
         }
-        if first_field_is_number(l) {
+        if looks_like_data(l) {
             data_follows = true;
             break;
         }
@@ -80,11 +93,7 @@ fn tag_label(buf: &[u8], pos: usize, enc: Encoding) -> Option<String> {
     let label = to_string(ff, enc);
     let lower = label.to_lowercase();
     let known = TAG_WORDS.iter().any(|w| lower.contains(w));
-    if known || (has_time_label(line, enc) && block_structure(buf, next).is_some()) {
-        Some(label)
-    } else {
-        None
-    }
+    if known || (has_time_label(line, enc) && block_structure(buf, next).is_some()) { Some(label) } else { None }
 }
 
 /// Line number (1-based) of the first tag line among the first `max_lines` lines.
@@ -112,10 +121,10 @@ fn operator_section_len(cur: &Cursor<'_>, enc: Encoding) -> Option<usize> {
     for k in 1..=500 {
         let (_, l) = probe.next_line()?;
         let t = to_string(text::trim(l), enc).to_lowercase();
-        if let Some(rest) = t.strip_prefix(&title) {
-            if SECTION_ENDS.contains(&rest.trim()) {
-                return Some(k + 1);
-            }
+        if let Some(rest) = t.strip_prefix(&title)
+            && SECTION_ENDS.contains(&rest.trim())
+        {
+            return Some(k + 1);
         }
     }
     None
@@ -179,7 +188,10 @@ pub(crate) fn parse(t: &Text<'_>, rig: &RigConfig) -> Result<Assembled, Fail> {
         }
         (Some(d), _) => d,
         (None, Some(i)) => {
-            a.notes.push(format!("signature masked or without a decimal separator: `{}` inferred from the numbers", i as char));
+            a.notes.push(format!(
+                "signature masked or without a decimal separator: `{}` inferred from the numbers",
+                i as char
+            ));
             i
         }
         (None, None) => b'.',
@@ -200,18 +212,27 @@ pub(crate) fn parse(t: &Text<'_>, rig: &RigConfig) -> Result<Assembled, Fail> {
         }
         let line_no = cur.line;
         let (line, _) = cur.peek().expect("not at end");
-        if let Some(n) = operator_section_len(&cur, enc) {
-            if !is_tag_word(line, enc) {
-                a.notes.push(format!(
-                    "lines {line_no}-{}: section `{}` skipped",
-                    line_no + n - 1,
-                    to_string(first_field(line), enc)
-                ));
-                for _ in 0..n {
-                    cur.next_line();
+        if let Some(n) = operator_section_len(&cur, enc)
+            && !is_tag_word(line, enc)
+        {
+            a.notes.push(format!(
+                "lines {line_no}-{}: section `{}` read into the metadata, not the data",
+                line_no + n - 1,
+                to_string(first_field(line), enc)
+            ));
+            cur.next_line();
+            for _ in 1..n.saturating_sub(1) {
+                let (_, l) = cur.next_line().expect("section lines counted");
+                let f = split_fields(l, Sep::Tab);
+                let key = to_string(f.first().copied().unwrap_or(b""), enc);
+                let key = key.trim().trim_end_matches(':').trim();
+                let value: Vec<String> = f.iter().skip(1).map(|v| to_string(v, enc)).collect();
+                if !key.is_empty() {
+                    a.metadata.entry(key.to_string()).or_insert_with(|| value.join(" ").trim().to_string());
                 }
-                continue;
             }
+            cur.next_line();
+            continue;
         }
         let Some(label) = tag_label(buf, cur.pos, enc) else {
             return Err(Fail::at(
@@ -253,13 +274,16 @@ fn read_block(
     let (tag_line, _) = cur.next_line().expect("tag line present");
     let mut hdr: Vec<(usize, &[u8])> = Vec::new();
     while let Some((l, _)) = cur.peek() {
-        if text::is_blank(l) || first_field_is_number(l) {
+        if text::is_blank(l) || looks_like_data(l) {
             break;
         }
         if hdr.len() >= MAX_HEADER_LINES {
             return Err(Fail::at(
                 cur.line,
-                format!("block `{label}` (line {tag_line}): expected data rows after a names and a units row, found more header lines: `{}`", text::show(l)),
+                format!(
+                    "block `{label}` (line {tag_line}): expected data rows after a names and a units row, found more header lines: `{}`",
+                    text::show(l)
+                ),
             ));
         }
         hdr.push(cur.next_line().expect("peeked"));
@@ -267,7 +291,11 @@ fn read_block(
     if hdr.len() < 2 {
         return Err(Fail::at(
             tag_line,
-            format!("block `{label}`: expected a names row and a units row after the tag line, found {} header line{}", hdr.len(), if hdr.len() == 1 { "" } else { "s" }),
+            format!(
+                "block `{label}`: expected a names row and a units row after the tag line, found {} header line{}",
+                hdr.len(),
+                if hdr.len() == 1 { "" } else { "s" }
+            ),
         ));
     }
     let (names_line, names_raw) = hdr[hdr.len() - 2];
@@ -284,12 +312,19 @@ fn read_block(
     let mut names = decode_fields(names_raw, enc);
     let mut units = decode_fields(units_raw, enc);
     if names.is_empty() {
-        return Err(Fail::at(names_line, format!("block `{label}`: expected a row of channel names, found an empty row")));
+        return Err(Fail::at(
+            names_line,
+            format!("block `{label}`: expected a row of channel names, found an empty row"),
+        ));
     }
     if units.len() > names.len() {
         return Err(Fail::at(
             units_line,
-            format!("block `{label}`: the units row has {} fields but the names row (line {names_line}) has {}", units.len(), names.len()),
+            format!(
+                "block `{label}`: the units row has {} fields but the names row (line {names_line}) has {}",
+                units.len(),
+                names.len()
+            ),
         ));
     }
     units.resize(names.len(), String::new());
@@ -301,49 +336,56 @@ fn read_block(
     let ncols = names.len();
     let (first_data, _) = cur.peek().unwrap_or((b"", 0));
     let remaining = buf.len() - cur.pos;
-    let est = remaining / (first_data.len() + 1).max(2 * ncols) + 1;
-    let target = col.begin(tag_line, label, names.clone(), units.clone(), time_override, declared_rows, est);
+    let est = text::estimate_rows(remaining, first_data.len(), ncols);
+    let target = col.begin(
+        BlockHead { line: tag_line, label, names: names.clone(), units: units.clone(), declared_rows },
+        time_override,
+        est,
+    );
     let table = col.table(target);
     table.anchor(cur.line);
     loop {
-        match read_rows(cur, fmt, &mut table.cols) {
+        let fault = match read_rows(cur, fmt, &mut table.cols) {
             Ok(Stop::End) => break,
-            Ok(Stop::NotData) => {
-                let (l, _) = cur.peek().expect("NotData stops on a line");
-                if text::is_blank(l) {
-                    break;
-                }
-                let fields = decode_fields(l, enc);
-                if fields == names || fields == units {
-                    // a repeated header inside the block
-                    cur.next_line();
-                    if fields == names {
-                        if let Some((u, _)) = cur.peek() {
-                            if decode_fields(u, enc) == units {
-                                cur.next_line();
-                            }
-                        }
-                    }
-                    table.anchor(cur.line);
-                    continue;
-                }
-                if tag_label(buf, cur.pos, enc).is_some() {
-                    break;
-                }
-                return Err(Fail::at(
-                    cur.line,
-                    format!(
-                        "block `{label}`: expected a data row of {ncols} numeric fields {}, a blank line or a new block, found `{}`",
-                        fmt.describe(),
-                        text::show(l)
-                    ),
-                ));
-            }
-            Err(fault) => {
-                truncated_or_fail(cur, fault, fmt, ncols, &mut a.warnings)?;
-                break;
-            }
+            Ok(Stop::NotData) => None,
+            Err(f) => Some(f),
+        };
+        // the cursor is at the line that stopped the rows
+        let (l, _) = cur.peek().expect("rows stop on a line");
+        if fault.is_none() && text::is_blank(l) {
+            break;
         }
+        let fields = decode_fields(l, enc);
+        if fields == names || fields == units {
+            // a repeated header inside the block
+            cur.next_line();
+            if fields == names
+                && let Some((u, _)) = cur.peek()
+                && decode_fields(u, enc) == units
+            {
+                cur.next_line();
+            }
+            table.anchor(cur.line);
+            continue;
+        }
+        if let Some(f) = fault {
+            truncated_or_fail(cur, f, fmt, ncols, &mut a.warnings)?;
+            break;
+        }
+        if tag_label(buf, cur.pos, enc).is_some() {
+            break;
+        }
+        if let Some(m) = text::bad_first_field(l, fmt, ncols) {
+            return Err(Fail::at(cur.line, m));
+        }
+        return Err(Fail::at(
+            cur.line,
+            format!(
+                "block `{label}`: expected a data row of {ncols} numeric fields {}, a blank line or a new block, found `{}`",
+                fmt.describe(),
+                text::show(l)
+            ),
+        ));
     }
     if target != Target::Series && table.rows() == 0 && declared_rows.is_none() {
         a.notes.push(format!("line {tag_line}: block `{label}` holds no rows"));
@@ -354,14 +396,15 @@ fn read_block(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::ingest::formats::{parse_bytes, Role};
+    use crate::ingest::formats::{Layout, Role, parse_bytes};
     use std::path::Path;
 
     fn parse_str(s: &str) -> Result<crate::ingest::formats::ParsedFile, crate::ingest::formats::ParseError> {
         parse_bytes(Path::new("t.dat"), s.as_bytes(), &RigConfig::default())
     }
 
-    const HEAD: &str = "MTS793|MPT|ENU|1|0|.|/|:|1|0|0|A\r\n\r\nData Acquisition\t\t\t\t\t\tTime:\t1.5\tSec\t1/1/2024 10:00:00\r\n";
+    const HEAD: &str =
+        "MTS793|MPT|ENU|1|0|.|/|:|1|0|0|A\r\n\r\nData Acquisition\t\t\t\t\t\tTime:\t1.5\tSec\t1/1/2024 10:00:00\r\n";
 
     #[test]
     fn repeated_header_inside_a_block() {
@@ -390,7 +433,10 @@ mod tests {
         let s = "MTS793|MPT|ENU|1|0|.|/|:|1|0|0|A\nMy DAQ 3\tTime:\t12.0\tSec\t1/1/2024\nTime\tLoad\nSec\tlbf\n0\t1\n0.25\t2\n";
         let p = parse_str(s).unwrap();
         assert_eq!(p.segments[0].label, "My DAQ 3");
-        assert_eq!(p.channel(Role::Force).unwrap().values, vec![crate::ingest::formats::units::LBF_N, 2.0 * crate::ingest::formats::units::LBF_N]);
+        assert_eq!(
+            p.channel(Role::Force).unwrap().values,
+            vec![crate::ingest::formats::units::LBF_N, 2.0 * crate::ingest::formats::units::LBF_N]
+        );
     }
 
     #[test]
@@ -399,7 +445,9 @@ mod tests {
         let e = parse_str(&s).unwrap_err();
         assert_eq!(e.line, Some(8));
         assert!(e.message.contains("time goes backwards"), "{}", e.message);
-        let s = format!("{HEAD}Time\tA\nSec\tmm\n0\t1\n1\t2\n\nData Acquisition\tTime:\t2\tSec\nTime\tA\nSec\tmm\n0\t3\n1\t4\n");
+        let s = format!(
+            "{HEAD}Time\tA\nSec\tmm\n0\t1\n1\t2\n\nData Acquisition\tTime:\t2\tSec\nTime\tA\nSec\tmm\n0\t3\n1\t4\n"
+        );
         let p = parse_str(&s).unwrap();
         assert_eq!((p.rows, p.blocks), (4, 2));
         assert!(p.warnings.iter().any(|w| w.starts_with("line 12: time restarts at 0 s")), "{:?}", p.warnings);
@@ -415,5 +463,52 @@ mod tests {
         let e = parse_str(&s).unwrap_err();
         assert_eq!(e.line, Some(7));
         assert_eq!(e.message, "expected 3 numeric fields separated by tabs, decimal point, found 2: `1\\t2`");
+    }
+
+    #[test]
+    fn spanish_latin1_cyclic_blocks_with_repeating_time() {
+        let mut b: Vec<u8> = b"MTS793|MPT|ESP|1|0|,|/|:|1|0|0|A\r\n\r\n".to_vec();
+        b.extend_from_slice(b"Informaci\xF3n del operador\t\t\tTiempo:\t1,0\tSeg\r\nOperador : \tJos\xE9\r\nInformaci\xF3n del operador Fin\r\n\r\n");
+        for (k, t0) in [(0, "0,5"), (1, "1,0")] {
+            b.extend_from_slice(b"Adquisici\xF3n c\xEDclica\t\t\tTiempo:\t2,0\tSeg\t1/1/2024\r\nPuntos: \t2\r\n");
+            b.extend_from_slice(b"Tiempo\tAxial Desplazamiento\tAxial Fuerza\tAxial Cuenta\r\nSeg\tmm\tkN\tciclos\r\n");
+            let t1 = if k == 0 { "1,0" } else { "1,5" };
+            b.extend_from_slice(format!("{t0}\t0,1\t-2,5e-1\t{k}\r\n{t1}\t0,2\t1,5E+0\t{k}\r\n\r\n").as_bytes());
+        }
+        let p = parse_bytes(Path::new("es.dat"), &b, &RigConfig::default()).unwrap();
+        assert_eq!(p.encoding, crate::ingest::formats::Encoding::Latin1);
+        assert_eq!(p.language.as_deref(), Some("ESP"));
+        assert_eq!(p.metadata["Operador"], "José");
+        assert_eq!((p.rows, p.blocks), (4, 2));
+        assert_eq!(p.segments[1].label, "Adquisición cíclica");
+        let roles: Vec<Role> = p.channels.iter().map(|c| c.role).collect();
+        assert_eq!(roles, [Role::Time, Role::Displacement, Role::Force, Role::Other]);
+        assert_eq!(p.channel(Role::Force).unwrap().values, vec![-250.0, 1500.0, -250.0, 1500.0]);
+        assert!(p.warnings.iter().any(|w| w.starts_with("line 18: time repeats 1 s")), "{:?}", p.warnings);
+        assert!(!p.warnings.iter().any(|w| w.contains("declares")), "Puntos: 2 matches");
+    }
+
+    #[test]
+    fn english_operator_section_and_no_signature_line() {
+        let s = "Operator Information\tTime:\t3.5\tSec\nName :\tAnn\nOperator Information End\n\nData Acquisition\tTime:\t4\tSec\nTime\tPosition\tLoad\nms\tin\tlbf\n0\t1\t2\n500\t2\t3\n";
+        let p = parse_str(s).unwrap();
+        assert_eq!(p.layout, Layout::Mts793);
+        assert_eq!(p.metadata["Name"], "Ann");
+        assert_eq!(p.decimal_separator, '.');
+        assert_eq!(p.channel(Role::Time).unwrap().values, vec![0.0, 0.5]);
+        assert_eq!(p.channel(Role::Displacement).unwrap().values, vec![0.0254, 0.0508]);
+        assert_eq!(p.sample_rate_hz, Some(2.0));
+    }
+
+    #[test]
+    fn names_row_starting_with_a_serial_number() {
+        let s =
+            format!("{HEAD}2157\tTime\tForce\r\nmm\ts\tN\r\n1\t0\t5\r\n2157\tTime\tForce\r\nmm\ts\tN\r\n2\t1\t6\r\n");
+        let p = parse_str(&s).unwrap();
+        assert_eq!(p.rows, 2);
+        let names: Vec<&str> = p.channels.iter().map(|c| c.name.as_str()).collect();
+        assert_eq!(names, ["2157", "Time", "Force"]);
+        assert_eq!(p.channel(Role::Time).unwrap().values, vec![0.0, 1.0]);
+        assert_eq!(p.channel(Role::Displacement).unwrap().values, vec![0.001, 0.002]);
     }
 }

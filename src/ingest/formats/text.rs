@@ -57,12 +57,23 @@ pub(crate) fn decode(bytes: &[u8]) -> Text<'_> {
     Text { body, encoding, line_ending, had_bom }
 }
 
+/// Line ending from the first 64 KiB (enough lines for any export; the whole file would cost as
+/// much as parsing it).
 fn detect_line_ending(b: &[u8]) -> LineEnding {
-    let lf = b.iter().filter(|&&c| c == b'\n').count();
-    if lf == 0 {
-        return if b.contains(&b'\r') { LineEnding::Cr } else { LineEnding::None };
+    let head = &b[..b.len().min(64 * 1024)];
+    let (mut lf, mut crlf, mut cr) = (0usize, 0usize, false);
+    let mut prev = 0u8;
+    for &c in head {
+        if c == b'\n' {
+            lf += 1;
+            crlf += (prev == b'\r') as usize;
+        }
+        cr |= c == b'\r';
+        prev = c;
     }
-    let crlf = b.windows(2).filter(|w| w == b"\r\n").count();
+    if lf == 0 {
+        return if cr { LineEnding::Cr } else { LineEnding::None };
+    }
     if crlf == 0 {
         LineEnding::Lf
     } else if crlf == lf {
@@ -91,7 +102,8 @@ pub(crate) fn binary_byte(body: &[u8]) -> Option<(usize, u8)> {
 /// Show a byte string in an error message: decoded lossily, tabs visible, shortened.
 pub(crate) fn show(bytes: &[u8]) -> String {
     let s = encoding_rs::WINDOWS_1252.decode_without_bom_handling(bytes).0;
-    let s: String = if std::str::from_utf8(bytes).is_ok() { String::from_utf8_lossy(bytes).into_owned() } else { s.into_owned() };
+    let s: String =
+        if std::str::from_utf8(bytes).is_ok() { String::from_utf8_lossy(bytes).into_owned() } else { s.into_owned() };
     let mut out = String::new();
     for (i, ch) in s.chars().enumerate() {
         if i >= 80 {
@@ -234,8 +246,8 @@ pub(crate) fn line_at(buf: &[u8], pos: usize) -> (&[u8], usize) {
 // ---------------------------------------------------------------------------------------------
 
 const POW10: [f64; 23] = [
-    1e0, 1e1, 1e2, 1e3, 1e4, 1e5, 1e6, 1e7, 1e8, 1e9, 1e10, 1e11, 1e12, 1e13, 1e14, 1e15, 1e16, 1e17, 1e18, 1e19,
-    1e20, 1e21, 1e22,
+    1e0, 1e1, 1e2, 1e3, 1e4, 1e5, 1e6, 1e7, 1e8, 1e9, 1e10, 1e11, 1e12, 1e13, 1e14, 1e15, 1e16, 1e17, 1e18, 1e19, 1e20,
+    1e21, 1e22,
 ];
 
 /// Parse a number at `b[i..]` with decimal separator `dec` (`.` or `,`): optional sign, digits,
@@ -265,11 +277,11 @@ pub(crate) fn scan_number(b: &[u8], mut i: usize, dec: u8) -> Option<(f64, usize
         }
         any_digit = true;
         if mant != 0 || d != 0 {
-            sig_digits += 1;
+            sig_digits = sig_digits.saturating_add(1);
             if sig_digits <= 19 {
                 mant = mant * 10 + d as u64;
             } else {
-                exp10 += 1;
+                exp10 = exp10.saturating_add(1);
             }
         }
         i += 1;
@@ -283,13 +295,13 @@ pub(crate) fn scan_number(b: &[u8], mut i: usize, dec: u8) -> Option<(f64, usize
             }
             any_digit = true;
             if mant != 0 || d != 0 {
-                sig_digits += 1;
+                sig_digits = sig_digits.saturating_add(1);
                 if sig_digits <= 19 {
                     mant = mant * 10 + d as u64;
-                    exp10 -= 1;
+                    exp10 = exp10.saturating_sub(1);
                 }
             } else {
-                exp10 -= 1;
+                exp10 = exp10.saturating_sub(1);
             }
             i += 1;
         }
@@ -462,6 +474,24 @@ impl NumFmt {
     }
 }
 
+/// For a line that starts like a number but is not one (`10,0x2\t...`), the message a bad row
+/// gets: which field was expected to be a number and what was found instead.
+pub(crate) fn bad_first_field(line: &[u8], fmt: NumFmt, ncols: usize) -> Option<String> {
+    let t = line.iter().position(|b| !(*b == b' ' || *b == b'\t')).map_or(&line[..0], |i| &line[i..]);
+    let c = *t.first()?;
+    if !(c.is_ascii_digit() || c == b'-' || c == b'+' || c == fmt.dec) {
+        return None;
+    }
+    let end = t.iter().position(|&b| fmt.sep.is_sep(b)).unwrap_or(t.len());
+    let tok = trim(&t[..end]);
+    Some(format!(
+        "expected {ncols} numeric field{} {}, found `{}` in field 1",
+        if ncols == 1 { "" } else { "s" },
+        fmt.describe(),
+        show(tok)
+    ))
+}
+
 /// What went wrong in a data row.
 #[derive(Debug, Clone)]
 pub(crate) enum RowFaultKind {
@@ -488,7 +518,8 @@ impl RowFault {
     /// The message naming what was expected and what was found.
     pub fn message(&self, buf: &[u8], ncols: usize, fmt: NumFmt) -> String {
         let line = &buf[self.line_start..self.line_end];
-        let expected = format!("expected {ncols} numeric field{} {}", if ncols == 1 { "" } else { "s" }, fmt.describe());
+        let expected =
+            format!("expected {ncols} numeric field{} {}", if ncols == 1 { "" } else { "s" }, fmt.describe());
         match &self.kind {
             RowFaultKind::BadField { index, token } => {
                 let tok = &buf[token.0..token.1];
@@ -637,6 +668,30 @@ fn token_end(buf: &[u8], start: usize, sep: Sep) -> usize {
     e
 }
 
+/// The sample interval of a time column: the median of the positive differences, refined as the
+/// mean of the differences within ±50 % of that median. Gaps between blocks and float32 stalls
+/// (zero steps) do not count; the mean removes the bias of float32-quantised steps (a 100 Hz
+/// clock printed as float32 near 82 s steps by 0.0100021 or 0.0099945, never by 0.01).
+pub(crate) fn sample_interval(t: &[f64]) -> Option<f64> {
+    let m = median_positive_interval(t)?;
+    let (mut sum, mut n) = (0.0, 0usize);
+    for w in t.windows(2) {
+        let d = w[1] - w[0];
+        if (d - m).abs() <= 0.5 * m {
+            sum += d;
+            n += 1;
+        }
+    }
+    Some(if n > 0 { sum / n as f64 } else { m })
+}
+
+/// Rows to reserve for a table whose first data line has `first_line_len` bytes: generous
+/// (lines shorter by a quarter still fit), so the columns are allocated once.
+pub(crate) fn estimate_rows(remaining_bytes: usize, first_line_len: usize, ncols: usize) -> usize {
+    let per_row = ((first_line_len + 1) * 3 / 4).max(2 * ncols).max(2);
+    remaining_bytes / per_row + 16
+}
+
 /// Median of the positive differences of a time column, if there is any.
 pub(crate) fn median_positive_interval(t: &[f64]) -> Option<f64> {
     let mut d: Vec<f64> = t.windows(2).map(|w| w[1] - w[0]).filter(|d| *d > 0.0 && d.is_finite()).collect();
@@ -677,7 +732,7 @@ mod tests {
         assert_eq!(num("+2", b'.'), Some(2.0));
         assert_eq!(num("-0", b'.').map(|v| v.is_sign_negative()), Some(true));
         // more digits than the fast path holds, huge and tiny exponents: the slow path
-        assert_eq!(num("0,12345678901234567890123", b','), Some(0.12345678901234567890123));
+        assert_eq!(num("0,12345678901234567890123", b','), Some("0.12345678901234567890123".parse().unwrap()));
         assert_eq!(num("1e300", b'.'), Some(1e300));
         assert_eq!(num("2,5e-300", b','), Some(2.5e-300));
         assert_eq!(num("123456789012345678901234567890", b'.'), Some(1.2345678901234568e29));
@@ -764,6 +819,17 @@ mod tests {
         let t = decode(b"a\rb\r");
         assert_eq!(t.line_ending, LineEnding::Cr);
         assert_eq!(&*t.body, b"a\nb\n");
+    }
+
+    #[test]
+    fn sample_interval_from_float32_steps() {
+        // 100 Hz printed as float32 near 82 s: intervals alternate 0.0100021 / 0.0099945
+        let t = [81.9909973144531, 82.0009994506836, 82.0110015869141, 82.0210037231445, 82.0309982299805];
+        let dt = sample_interval(&t).unwrap();
+        assert!((dt - (t[4] - t[0]) / 4.0).abs() < 1e-15, "{dt}");
+        // a gap between blocks and a stall do not move it
+        let t = [0.0, 1.0, 2.0, 2.0, 3.0, 50.0, 51.0];
+        assert_eq!(sample_interval(&t), Some(1.0));
     }
 
     #[test]
