@@ -103,7 +103,8 @@ impl Coverage {
 
 fn check_take(fit: &TakeFit, p: &DeviceParams, cov: &mut Coverage) {
     let omega = 2.0 * std::f64::consts::PI * fit.run.frequency_hz;
-    let noise = fit.force_noise_n.unwrap();
+    // "Force noise" of the done criterion: the load cell's (the synthetic campaign's 1.5 N).
+    let noise = MeasurementParams::default().force_noise_n;
     let peak = p.inertance_kg * fit.run.amplitude_mm * 1e-3 * omega * omega;
     let id = &fit.take_id;
     assert_ne!(fit.status, Status::Failed, "{id}: {}", fit.message);
@@ -139,8 +140,7 @@ fn check_take(fit: &TakeFit, p: &DeviceParams, cov: &mut Coverage) {
 #[test]
 fn cf_takes_recover_the_truth_with_covering_intervals() {
     let rig = RigConstants::default();
-    let share: f64 = std::env::var("SHARE").ok().and_then(|v| v.parse().ok()).unwrap_or(FitOptions::default().flywheel_friction_share);
-    let opts = FitOptions { flywheel_friction_share: share, ..FitOptions::default() };
+    let opts = FitOptions::default();
     let mut cov = Coverage::default();
     let takes = [
         (run(Config::CF, Wave::Sin, 10.0, 1.0), 8u32, 21u64),
@@ -240,21 +240,5 @@ k_e_n_per_m,k_e_se,f0_n,backlash_mm,backlash_se,backlash_deg,j_kg_m2,nrmse,r2,n_
     let row: Vec<&str> = a.lines().nth(1).unwrap().split(',').collect();
     assert_eq!(row.len(), 25);
     assert_eq!(&row[..4], &["CF-sin10-1", "1", "CF", "sin"]);
-}
-
-#[test]
-#[ignore]
-fn scratch_debug() {
-    let rig = RigConstants::default();
-    let r = run(Config::CF, Wave::Sin, 10.0, 1.0);
-    for (name, p) in [
-        ("default-like", device_a()),
-        ("no backlash", DeviceParams { backlash_half_m: 0.0, ..device_a() }),
-        ("no backlash stiff", DeviceParams { backlash_half_m: 0.0, series_stiffness_n_per_m: 1e12, ..device_a() }),
-    ] {
-        let series = synth_take(&p, &r, 8, 21, false);
-        let fit = fit_take(&r, 1, &r.id(), &series, &rig, &FitOptions { output_error: false, ..FitOptions::default() });
-        eprintln!("{name}: rigid b {:?} chi2 {:?} noise {:?} c {:?} f {:?} flags {:?}", fit.diagnostics.rigid_b_kg, fit.diagnostics.reduced_chi2, fit.force_noise_n, fit.c, fit.f, fit.flags);
-    }
 }
 

@@ -46,7 +46,6 @@ pub fn holdout_nrmse(prep: &Prepared, run: &RunName, rig: &RigConstants, opts: &
     }
     let n_fit = n.div_ceil(2);
     let (fit_part, test_part) = split(prep, n_fit, opts.cutoff_hz)?;
-    let k = fit_part.k_max.min(test_part.k_max);
     let theta = if run.config == Config::VF {
         // b(omega) nodes scale with the take's top speed: predict the held-out cycles through
         // the rigid equivalent (effective b) of the fit part.

@@ -97,7 +97,8 @@ pub struct FitOptions {
     /// Run the nonlinear output-error stage (off: rigid form only).
     pub output_error: bool,
     /// Share of the Coulomb friction acting on the flywheel bearing (`f_w / f`) in the
-    /// simulation; the rest acts at the motor. Only matters while the backlash gap is open.
+    /// simulation; the rest acts at the motor. Only matters while the backlash gap is open;
+    /// default 0.15: seal friction dominant, bearing friction small (model.md, thesis 4.3).
     pub flywheel_friction_share: f64,
     /// Speed nodes of the piecewise-linear `b(omega)` of VF takes.
     pub vf_nodes: usize,
@@ -122,7 +123,7 @@ impl Default for FitOptions {
             cf_rel_se_max: 0.25,
             backlash_se_max_m: 0.01e-3,
             output_error: true,
-            flywheel_friction_share: 0.0,
+            flywheel_friction_share: 0.15,
             vf_nodes: 6,
             series_stiffness_prior: None,
         }

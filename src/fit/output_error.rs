@@ -287,11 +287,8 @@ pub(crate) fn solve<'a, 'b>(
     let mut problem = Problem { bench, fixed: start, free: free.to_vec(), p: DVector::zeros(free.len()), r: DVector::zeros(1), typical };
     let x0 = DVector::from_iterator(free.len(), free.iter().map(|&i| start[i]));
     problem.set_params(&x0);
-    let (mut solved, report) =
+    let (mut solved, _report) =
         LevenbergMarquardt::new().with_ftol(1e-8).with_xtol(1e-8).with_patience(patience).minimize(problem);
-    if std::env::var_os("BENCHPROC_DEBUG_LM").is_some() {
-        eprintln!("LM {:?} evals {} cost {:.4e} p {:?}", report.termination, report.number_of_evaluations, solved.cost(), solved.full(&solved.p));
-    }
     // LM may end on a rejected trial point: make sure the stored state is the parameters.
     let p = solved.p.clone();
     solved.set_params(&p);
@@ -512,12 +509,6 @@ pub fn fit_output_error(
         }
     }
     let q = best;
-    if let Ok(t) = std::env::var("BENCHPROC_DEBUG_TRUTH") {
-        let v: Vec<f64> = t.split(',').map(|x| x.parse().unwrap()).collect();
-        let qt = [v[0], v[1], v[2], v[3], 0.0, v[4]];
-        let ct: f64 = bench.residuals(&qt).iter().map(|v| v * v).sum();
-        eprintln!("OE found cost {best_cost:.4e} at {q:?}; truth cost {ct:.4e}");
-    }
     let r = {
         let mut again = Problem { bench: &bench, fixed: q, free: free.to_vec(), p: DVector::zeros(free.len()), r: DVector::zeros(1), typical };
         again.set_params(&DVector::from_iterator(free.len(), free.iter().map(|&i| q[i])));
