@@ -90,18 +90,12 @@ pub fn fit_campaign(store: &Store, takes: &[TakeRecord], rig: &RigConfig, opts: 
     fits
 }
 
-/// `benchproc fit`.
-pub fn run_cli(args: FitArgs, g: GlobalOpts) -> anyhow::Result<Outcome> {
+/// Fit every take of a store, pool per configuration, and write `fits.parquet`,
+/// `b_omega.parquet`, `pooled.parquet` and the CSV at `csv_path`; failed takes are named on stderr.
+pub fn fit_store(store: &Store, rig: &RigConfig, opts: &FitOptions, csv_path: &std::path::Path, quiet: bool) -> anyhow::Result<FitSummary> {
     let t_start = std::time::Instant::now();
-    let root = args.store.clone().unwrap_or_else(|| PathBuf::from(DEFAULT_STORE));
-    let store = Store::open(&root)?;
-    let rig = match &args.rig {
-        Some(p) => RigConfig::load(p)?,
-        None => RigConfig::default(),
-    };
-    let opts = FitOptions { output_error: !args.rigid_only, ..FitOptions::default() };
     let takes = store.takes()?;
-    let mut fits = fit_campaign(&store, &takes, &rig, &opts, g.quiet || g.json);
+    let mut fits = fit_campaign(store, &takes, rig, opts, quiet);
     let pooled = pooled::pooled_parameters(&fits);
     pooled::check_vmi_bounds(&mut fits, &pooled);
 
@@ -112,15 +106,14 @@ pub fn run_cli(args: FitArgs, g: GlobalOpts) -> anyhow::Result<Outcome> {
     store.write_parquet("b_omega.parquet", &mut bo)?;
     let mut pf = pooled_frame(&pooled).map_err(|e| anyhow::anyhow!("building pooled table: {e}"))?;
     store.write_parquet("pooled.parquet", &mut pf)?;
-    let csv_path = args.out.clone().unwrap_or_else(|| store.path("fits.csv"));
-    write_atomic(&csv_path, table::to_csv(&fits, gr).as_bytes())
+    write_atomic(csv_path, table::to_csv(&fits, gr).as_bytes())
         .with_context(|| format!("writing {}", csv_path.display()))?;
 
     for f in fits.iter().filter(|f| f.status == Status::Failed) {
         eprintln!("failed: {}: {} ({})", f.take_id, f.message, f.flags_joined());
     }
     let count = |s: Status| fits.iter().filter(|f| f.status == s).count();
-    let summary = FitSummary {
+    Ok(FitSummary {
         takes: fits.len(),
         ok: count(Status::Ok),
         flagged: count(Status::Flagged),
@@ -138,7 +131,20 @@ pub fn run_cli(args: FitArgs, g: GlobalOpts) -> anyhow::Result<Outcome> {
                 consistent: p.consistent,
             })
             .collect(),
+    })
+}
+
+/// `benchproc fit`.
+pub fn run_cli(args: FitArgs, g: GlobalOpts) -> anyhow::Result<Outcome> {
+    let root = args.store.clone().unwrap_or_else(|| PathBuf::from(DEFAULT_STORE));
+    let store = Store::open(&root)?;
+    let rig = match &args.rig {
+        Some(p) => RigConfig::load(p)?,
+        None => RigConfig::default(),
     };
+    let opts = FitOptions { output_error: !args.rigid_only, ..FitOptions::default() };
+    let csv_path = args.out.clone().unwrap_or_else(|| store.path("fits.csv"));
+    let summary = fit_store(&store, &rig, &opts, &csv_path, g.quiet || g.json)?;
     if g.json {
         println!("{}", serde_json::to_string_pretty(&summary)?);
     } else if !g.quiet {

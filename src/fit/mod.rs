@@ -29,7 +29,7 @@ pub mod table;
 pub mod uncertainty;
 pub mod vf;
 
-pub use cli::{FitArgs, run_cli};
+pub use cli::{FitArgs, FitSummary, fit_store, run_cli};
 
 use rustfft::num_complex::Complex64;
 
