@@ -152,7 +152,11 @@ fn ingest_and_compare(layout: &str) {
             let le = catalog.iter().find(|e| e.path == path_of(&enc.file)).unwrap();
             assert_eq!(le.rows, Some(enc.samples as u64));
             // X values are printed with 6 decimals
-            assert!((le.sample_rate_hz.unwrap() / enc.rate_hz - 1.0).abs() <= 1e-6 * enc.rate_hz, "{:?}", le.sample_rate_hz);
+            assert!(
+                (le.sample_rate_hz.unwrap() / enc.rate_hz - 1.0).abs() <= 1e-6 * enc.rate_hz,
+                "{:?}",
+                le.sample_rate_hz
+            );
         }
     }
     // the SI series in the store: the force's rest level is F0, the displacement's peak the servo truth

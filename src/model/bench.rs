@@ -86,6 +86,13 @@ pub struct BenchOptions {
 /// Parameters outside their physical range are clamped to it (negative damping, friction,
 /// inertance or backlash to 0, `k_e` to at least 1 N/m) so that a fitter probing the boundary
 /// gets a finite answer; a fitter should bound its parameters itself.
+///
+/// The force responds to the displacement as the device does: above the series resonance
+/// `sqrt(k_e / b)` white noise in `S` comes through as `k_e` times that noise, so measured
+/// displacements are best low-passed before they are fed in.
+///
+/// # Panics
+/// If `dt_s` is not a positive finite number.
 pub fn simulate_bench(params: &DeviceParams, rig: &RigConstants, dt_s: f64, displacement_m: &[f64]) -> BenchResponse {
     run(params, rig, dt_s, displacement_m, &BenchOptions::default(), None)
 }
@@ -117,7 +124,7 @@ pub fn substeps_per_sample(params: &DeviceParams, rig: &RigConstants, dt_s: f64)
             return 1;
         }
         let m = (rate * dt_s / per_step).ceil();
-        if m > 16.0 || m < 1.0 { 1 } else { m as usize }
+        if !(1.0..=16.0).contains(&m) { 1 } else { m as usize }
     };
     let w_e = if b_min > 0.0 { (k / b_min).sqrt() } else { f64::INFINITY };
     let lambda = if c > 0.0 { k / c } else { f64::INFINITY };
@@ -283,6 +290,7 @@ impl Core {
     /// Engaged step from history values `hx`, `hp` (BDF2 or BE by `beta`) to `s1`, inertance `b1`:
     /// `x' = v`, `(b v)' = k (S - x) - c v - f sgn v`.
     #[inline(always)]
+    #[allow(clippy::too_many_arguments)]
     fn engaged(&self, h: f64, beta: f64, hx: f64, hp: f64, s1: f64, b1: f64, c: f64, fm: f64) -> Engaged {
         let bh = beta * h;
         let a = b1 / bh + c + bh * self.k;
@@ -505,10 +513,11 @@ fn run(
         e.stored_j.reserve(n);
         e.contact.reserve(n);
     }
+    assert!(dt_s > 0.0 && dt_s.is_finite(), "simulate_bench: sample interval dt_s = {dt_s} must be positive");
     if n == 0 {
         return out;
     }
-    let m = if dt_s > 0.0 && dt_s.is_finite() { substeps_per_sample(params, rig, dt_s) } else { 1 };
+    let m = substeps_per_sample(params, rig, dt_s);
     let h = dt_s / m as f64;
     for i in 0..n {
         if i > 0 {

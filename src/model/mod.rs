@@ -7,7 +7,7 @@ pub mod measurement;
 pub mod params;
 pub mod servo;
 
-pub use bench::{BenchResponse, simulate_bench};
+pub use bench::{BenchEnergy, BenchOptions, BenchResponse, simulate_bench, simulate_bench_with};
 pub use excitation::Excitation;
 pub use params::{DeviceParams, ParamError, VmiParams};
 pub use servo::ServoParams;

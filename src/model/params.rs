@@ -204,7 +204,7 @@ impl VmiParams {
                 return Err(bad(field, v, "expected a finite number >= 0"));
             }
         }
-        if !(self.slider_mass_total_kg > 0.0) {
+        if self.slider_mass_total_kg <= 0.0 {
             return Err(bad("slider_mass_total_kg", self.slider_mass_total_kg, "expected a slider mass > 0"));
         }
         if !(self.gamma_max_m.is_finite() && self.gamma_max_m > self.gamma_min_m) {
