@@ -23,6 +23,7 @@ pub use write::MtsLayout;
 /// The same seed and parameters give byte-identical files.
 ///
 /// Example: `benchproc synth --out campaign/ --seed 7 --preset small`
+///
 /// Parameters: `benchproc synth --print-params > params.toml`, edit, then `--params params.toml`.
 #[derive(Debug, clap::Args)]
 pub struct SynthArgs {
