@@ -126,6 +126,10 @@ pub fn exported_params(store: &Store, rig: &RigConfig, created: &str) -> anyhow:
             Some(Estimate { value: value * scale, se: Some(se * scale), takes: Vec::new() })
         };
         let inertance_table = if cfg == Config::VF { b_omega.as_ref().and_then(pooled_b_omega) } else { None };
+        // A free VMI flywheel is described by its b(omega); without one there is nothing to simulate.
+        if cfg == Config::VF && inertance_table.is_none() {
+            continue;
+        }
         let mut all_takes: Vec<String> = rows.iter().map(|&i| label(i)).collect();
         all_takes.sort();
         out.push(ExportedParams {
@@ -167,7 +171,8 @@ fn pooled_b_omega(df: &DataFrame) -> Option<InertanceTable> {
             }
         }
     }
-    if bins.is_empty() {
+    // The simulator reads a table of at least two bins with b >= 0.
+    if bins.len() < 2 || bins.values().flatten().any(|(_, b, _)| *b < 0.0) {
         return None;
     }
     let mut t = InertanceTable::default();

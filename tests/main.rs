@@ -5,6 +5,7 @@ mod formats;
 mod ingest;
 mod fit;
 mod model;
+mod pipeline;
 mod report;
 mod sim;
 mod synth;

@@ -5,6 +5,7 @@ pub mod bench;
 pub mod excitation;
 pub mod measurement;
 pub mod params;
+pub mod smoothing;
 pub mod servo;
 
 pub use bench::{BenchEnergy, BenchOptions, BenchResponse, simulate_bench, simulate_bench_with};

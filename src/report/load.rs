@@ -7,6 +7,7 @@ use rayon::prelude::*;
 use super::input::{BOmegaBin, CatalogRow, FitRow, FitStatus, ReportInput, TakeInput};
 use crate::model::DeviceParams;
 use crate::model::bench::simulate_bench;
+use crate::model::smoothing::{drive_cutoff_hz, lowpass};
 use crate::rig::RigConstants;
 use crate::runname::{Config, RunName, Wave};
 use crate::store::{Store, StoreError};
@@ -140,7 +141,10 @@ pub fn load(store: &Store, rig: &RigConstants, title: &str) -> Result<ReportInpu
             let model_force_n = fit
                 .and_then(device_of)
                 .filter(|_| dt > 0.0)
-                .map(|d| simulate_bench(&d, rig, dt, &series.displacement_m).force_n);
+                .map(|d| {
+                    let drive = lowpass(&series.displacement_m, dt, drive_cutoff_hz(record.run.frequency_hz));
+                    simulate_bench(&d, rig, dt, &drive).force_n
+                });
             Ok(TakeInput { record, series, model_force_n, encoder_alignment: None })
         })
         .collect();

@@ -14,10 +14,13 @@ use crate::model::{DeviceParams, VmiParams};
 use crate::rig::RigConstants;
 use crate::runname::Wave;
 
-/// The bench device an exported file describes. The file carries the total friction `f` only:
-/// it is put on the motor side (`f_m = f`, `f_w = 0`), which is the same force while engaged;
-/// the split only matters inside the backlash gap.
-pub fn device_from_export(p: &ExportedParams) -> anyhow::Result<DeviceParams> {
+/// The bench device an exported file describes, with notes on what had to be assumed. The file
+/// carries the total friction `f` only: it is put on the motor side (`f_m = f`, `f_w = 0`), the
+/// same force while engaged (the split only matters inside the backlash gap). Without a series
+/// stiffness the device is rigid, and a backlash gap closing on a rigid coupling is an impulse
+/// the data never showed, so the backlash is then left out (and said so).
+pub fn device_from_export(p: &ExportedParams) -> anyhow::Result<(DeviceParams, Vec<String>)> {
+    let mut notes = Vec::new();
     let vmi: Option<VmiParams> = p.vmi.as_ref().map(|v| v.to_model());
     let g2 = p.transmission_rad_per_m.powi(2);
     let inertance_kg = match (&p.inertance_kg, &vmi) {
@@ -31,12 +34,22 @@ pub fn device_from_export(p: &ExportedParams) -> anyhow::Result<DeviceParams> {
         motor_friction_n: p.friction_n.as_ref().map_or(0.0, |e| e.value),
         flywheel_friction_n: 0.0,
         series_stiffness_n_per_m: p.series_stiffness_n_per_m.as_ref().map_or(1e12, |e| e.value),
-        backlash_half_m: p.backlash_m.as_ref().map_or(0.0, |e| e.value / 2.0),
+        backlash_half_m: match (&p.backlash_m, &p.series_stiffness_n_per_m) {
+            (Some(b), Some(_)) => b.value / 2.0,
+            (Some(b), None) if b.value > 0.0 => {
+                notes.push(format!(
+                    "the file gives a backlash of {:.3} mm but no series stiffness: simulated rigid and without the gap",
+                    b.value * 1e3
+                ));
+                0.0
+            }
+            _ => 0.0,
+        },
         load_cell_offset_n: 0.0,
         vmi,
     };
     device.validate().map_err(|e| anyhow::anyhow!("{e}"))?;
-    Ok(device)
+    Ok((device, notes))
 }
 
 /// What one bench simulation gave.
@@ -58,7 +71,12 @@ pub struct BenchSummary {
 
 pub fn run_bench(a: BenchArgs, g: GlobalOpts) -> anyhow::Result<Outcome> {
     let p = read_params_file(&a.params)?;
-    let device = device_from_export(&p).with_context(|| format!("parameter file {}", a.params.display()))?;
+    let (device, notes) = device_from_export(&p).with_context(|| format!("parameter file {}", a.params.display()))?;
+    if !g.quiet {
+        for n in &notes {
+            eprintln!("benchproc: warning: {}: {n}", a.params.display());
+        }
+    }
     if !(a.amplitude_mm > 0.0 && a.amplitude_mm.is_finite()) {
         anyhow::bail!("--amplitude-mm must be a positive number, got {}", a.amplitude_mm);
     }
