@@ -208,6 +208,8 @@ pub struct Diagnostics {
     pub hum_n: Option<f64>,
     pub output_error_iterations: Option<usize>,
     pub reduced_chi2: Option<f64>,
+    /// Dead band of the output-error fit (force only), mm.
+    pub backlash_force_mm: Option<f64>,
 }
 
 impl TakeFit {
@@ -591,7 +593,11 @@ fn fit_take_inner(run: &RunName, series: &TakeSeries, rig: &RigConstants, opts: 
         f = oe.f;
         f0 = oe.f0;
         k_e = oe.k_e;
-        backlash = Some(oe.backlash_band);
+        // The dead band as the force sees it is kept as a diagnostic only: on synthetic
+        // campaigns its error exceeded 0.02 mm with standard errors ten times smaller (the
+        // impact dynamics make the optimum hard to find), so it is not reported as the
+        // take's backlash; the encoder's dead band is.
+        out.diagnostics.backlash_force_mm = Some(oe.backlash_band.value * 1e3);
         predicted = oe.predicted_force.clone();
     }
     let (nrmse, r2) = prep.goodness(&predicted);
@@ -599,7 +605,10 @@ fn fit_take_inner(run: &RunName, series: &TakeSeries, rig: &RigConstants, opts: 
     out.r2 = Some(r2);
 
     // Encoder: backlash from the dead band of G (S - F/k_e) - theta.
-    if let Some(enc) = &series.encoder {
+    // On a triangle wave the shaft reaches each reversal at full speed and coasts through
+    // the gap, which the play operator of `encoder` does not model (the thesis uses its
+    // triangle encoder takes for friction only): no encoder dead band from those.
+    if let Some(enc) = series.encoder.as_ref().filter(|_| run.wave == crate::runname::Wave::Sin) {
         let stiffness = k_e.filter(|k| k.rel_se() <= opts.k_e_rel_se_max).or(opts.series_stiffness_prior);
         let t0 = series.t_s[0] + prep.start as f64 * prep.window.dt_s;
         let span = (t0, t0 + prep.window.len as f64 * prep.window.dt_s);

@@ -164,6 +164,7 @@ pub fn fits_frame(fits: &[TakeFit], g: f64) -> PolarsResult<DataFrame> {
         f64col("tracking_distortion", &|f| f.diagnostics.tracking_distortion),
         f64col("hum_n", &|f| f.diagnostics.hum_n),
         f64col("reduced_chi2", &|f| f.diagnostics.reduced_chi2),
+        f64col("backlash_force_mm", &|f| f.diagnostics.backlash_force_mm),
         strcol("message", &|f| f.message.clone()),
     ]);
     DataFrame::new(fits.len(), cols)
