@@ -3,6 +3,8 @@
 
 use anyhow::Context;
 use polars::prelude::*;
+
+use crate::store::parquet_io::{opt_f64_column, str_column};
 use serde::Serialize;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -46,20 +48,6 @@ pub struct ExportSummary {
     pub skipped: Vec<String>,
 }
 
-/// A float column as options (missing column: all `None`).
-fn opt_f64(df: &DataFrame, name: &str) -> Vec<Option<f64>> {
-    match df.column(name).ok().and_then(|c| c.cast(&DataType::Float64).ok()) {
-        Some(c) => c.f64().map(|ca| ca.iter().map(|v| v.filter(|x| x.is_finite())).collect()).unwrap_or_default(),
-        None => vec![None; df.height()],
-    }
-}
-
-fn strings(df: &DataFrame, name: &str) -> Vec<String> {
-    match df.column(name).ok().and_then(|c| c.str().ok().cloned()) {
-        Some(ca) => ca.iter().map(|v| v.unwrap_or_default().to_string()).collect(),
-        None => vec![String::new(); df.height()],
-    }
-}
 
 /// Precision-weighted mean of per-take estimates (value, se, take label).
 fn weighted(values: &[(f64, f64, String)]) -> Option<Estimate> {
@@ -80,7 +68,7 @@ pub fn exported_params(store: &Store, rig: &RigConfig, created: &str) -> anyhow:
 
     // Pooled values: (config, parameter) -> (value, se, n_takes).
     let (pc, pp, pv, ps) =
-        (strings(&pooled, "config"), strings(&pooled, "parameter"), opt_f64(&pooled, "value"), opt_f64(&pooled, "se"));
+        (str_column(&pooled, "config"), str_column(&pooled, "parameter"), opt_f64_column(&pooled, "value"), opt_f64_column(&pooled, "se"));
     let mut pooled_map: BTreeMap<(String, String), (f64, f64)> = BTreeMap::new();
     for i in 0..pooled.height() {
         if let (Some(v), Some(s)) = (pv[i], ps[i]) {
@@ -88,12 +76,12 @@ pub fn exported_params(store: &Store, rig: &RigConfig, created: &str) -> anyhow:
         }
     }
 
-    let run_id = strings(&fits, "run_id");
-    let config = strings(&fits, "config");
-    let status = strings(&fits, "status");
-    let take = opt_f64(&fits, "take");
+    let run_id = str_column(&fits, "run_id");
+    let config = str_column(&fits, "config");
+    let status = str_column(&fits, "status");
+    let take = opt_f64_column(&fits, "take");
     let cols = ["b_kg", "b_se", "c_ns_per_m", "c_se", "f_n", "f_se"];
-    let v: BTreeMap<&str, Vec<Option<f64>>> = cols.iter().map(|c| (*c, opt_f64(&fits, c))).collect();
+    let v: BTreeMap<&str, Vec<Option<f64>>> = cols.iter().map(|c| (*c, opt_f64_column(&fits, c))).collect();
     let label = |i: usize| format!("{}#{}", run_id[i], take[i].map_or(1, |t| t as u32));
 
     let g = rig.constants.transmission_rad_per_m();
@@ -162,7 +150,7 @@ pub fn exported_params(store: &Store, rig: &RigConfig, created: &str) -> anyhow:
 /// precision weighting (bins of different takes share centres when the fitter uses a fixed grid;
 /// otherwise each bin stays its own row), sorted by speed.
 fn pooled_b_omega(df: &DataFrame) -> Option<InertanceTable> {
-    let (w, b, s) = (opt_f64(df, "omega_rad_s"), opt_f64(df, "b_kg"), opt_f64(df, "b_se"));
+    let (w, b, s) = (opt_f64_column(df, "omega_rad_s"), opt_f64_column(df, "b_kg"), opt_f64_column(df, "b_se"));
     let mut bins: BTreeMap<i64, Vec<(f64, f64, f64)>> = BTreeMap::new();
     for i in 0..df.height() {
         if let (Some(w), Some(b), Some(s)) = (w[i], b[i], s[i]) {

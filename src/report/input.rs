@@ -119,34 +119,8 @@ pub struct FitRow {
     pub flags: Vec<String>,
 }
 
-/// design.md's `fit` CSV header, in order.
-pub const FIT_COLUMNS: [&str; 25] = [
-    "run_id",
-    "take",
-    "config",
-    "wave",
-    "amplitude_mm",
-    "frequency_hz",
-    "status",
-    "b_kg",
-    "b_se",
-    "c_ns_per_m",
-    "c_se",
-    "f_n",
-    "f_se",
-    "k_e_n_per_m",
-    "k_e_se",
-    "f0_n",
-    "backlash_mm",
-    "backlash_se",
-    "backlash_deg",
-    "j_kg_m2",
-    "nrmse",
-    "r2",
-    "n_samples",
-    "cycles_used",
-    "flags",
-];
+/// design.md's `fit` CSV header, in order (the fitter's own).
+pub use crate::fit::table::COLUMNS as FIT_COLUMNS;
 
 impl FitRow {
     /// A row with every parameter empty (the fitter's "failed" shape); handy for loaders and tests.

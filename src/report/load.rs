@@ -2,9 +2,11 @@
 //! (`fits.parquet`, `b_omega.parquet`) and the fitted bench model's force for the overlay.
 
 use polars::prelude::*;
+
+use crate::store::parquet_io::{opt_f64_column, str_column};
 use rayon::prelude::*;
 
-use super::input::{BOmegaBin, CatalogRow, FitRow, FitStatus, ReportInput, TakeInput};
+use super::input::{FIT_COLUMNS, BOmegaBin, CatalogRow, FitRow, FitStatus, ReportInput, TakeInput};
 use crate::model::DeviceParams;
 use crate::model::bench::simulate_bench;
 use crate::model::smoothing::{drive_cutoff_hz, lowpass};
@@ -12,48 +14,15 @@ use crate::rig::RigConstants;
 use crate::runname::{Config, RunName, Wave};
 use crate::store::{Store, StoreError};
 
-fn f64s(df: &DataFrame, name: &str) -> Vec<Option<f64>> {
-    match df.column(name).ok().and_then(|c| c.cast(&DataType::Float64).ok()) {
-        Some(c) => c.f64().map(|ca| ca.iter().map(|v| v.filter(|x| x.is_finite())).collect()).unwrap_or_default(),
-        None => vec![None; df.height()],
-    }
-}
-
-fn strs(df: &DataFrame, name: &str) -> Vec<String> {
-    match df.column(name).ok().and_then(|c| c.str().ok().cloned()) {
-        Some(ca) => ca.iter().map(|v| v.unwrap_or_default().to_string()).collect(),
-        None => vec![String::new(); df.height()],
-    }
-}
 
 /// The rows of `fits.parquet` (design.md columns).
 pub fn fit_rows(df: &DataFrame) -> Vec<FitRow> {
-    let s = |n: &str| strs(df, n);
-    let f = |n: &str| f64s(df, n);
+    let s = |n: &str| str_column(df, n);
+    let f = |n: &str| opt_f64_column(df, n);
     let (run_id, config, wave, status, flags) = (s("run_id"), s("config"), s("wave"), s("status"), s("flags"));
     let (take, amp, freq) = (f("take"), f("amplitude_mm"), f("frequency_hz"));
-    let cols: Vec<Vec<Option<f64>>> = [
-        "b_kg",
-        "b_se",
-        "c_ns_per_m",
-        "c_se",
-        "f_n",
-        "f_se",
-        "k_e_n_per_m",
-        "k_e_se",
-        "f0_n",
-        "backlash_mm",
-        "backlash_se",
-        "backlash_deg",
-        "j_kg_m2",
-        "nrmse",
-        "r2",
-        "n_samples",
-        "cycles_used",
-    ]
-    .iter()
-    .map(|n| f(n))
-    .collect();
+    // b_kg .. cycles_used: the numeric parameter columns, in design.md order.
+    let cols: Vec<Vec<Option<f64>>> = FIT_COLUMNS[7..24].iter().map(|n| f(n)).collect();
     (0..df.height())
         .filter_map(|i| {
             let run = RunName {
@@ -111,8 +80,8 @@ pub fn load(store: &Store, rig: &RigConstants, title: &str) -> Result<ReportInpu
     };
     let b_omega = match store.read_parquet("b_omega.parquet") {
         Ok(df) => {
-            let (run_id, take) = (strs(&df, "run_id"), f64s(&df, "take"));
-            let (w, b, se) = (f64s(&df, "omega_rad_s"), f64s(&df, "b_kg"), f64s(&df, "b_se"));
+            let (run_id, take) = (str_column(&df, "run_id"), opt_f64_column(&df, "take"));
+            let (w, b, se) = (opt_f64_column(&df, "omega_rad_s"), opt_f64_column(&df, "b_kg"), opt_f64_column(&df, "b_se"));
             (0..df.height())
                 .filter_map(|i| {
                     Some(BOmegaBin {

@@ -82,3 +82,19 @@ pub fn encoder_frame(take_id: &str, t_s: &[f64], theta_rad: &[f64]) -> PolarsRes
         ],
     )
 }
+
+/// A numeric column as options, non-finite values and nulls as `None` (missing column: all `None`).
+pub fn opt_f64_column(df: &DataFrame, name: &str) -> Vec<Option<f64>> {
+    match df.column(name).ok().and_then(|c| c.cast(&DataType::Float64).ok()) {
+        Some(c) => c.f64().map(|ca| ca.iter().map(|v| v.filter(|x| x.is_finite())).collect()).unwrap_or_default(),
+        None => vec![None; df.height()],
+    }
+}
+
+/// A string column, nulls as empty strings (missing column: all empty).
+pub fn str_column(df: &DataFrame, name: &str) -> Vec<String> {
+    match df.column(name).ok().and_then(|c| c.str().ok().cloned()) {
+        Some(ca) => ca.iter().map(|v| v.unwrap_or_default().to_string()).collect(),
+        None => vec![String::new(); df.height()],
+    }
+}
