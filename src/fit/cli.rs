@@ -147,7 +147,7 @@ pub fn run_cli(args: FitArgs, g: GlobalOpts) -> anyhow::Result<Outcome> {
             summary.takes, summary.ok, summary.flagged, summary.failed, summary.seconds, summary.csv
         );
         for p in &summary.pooled {
-            if p.config != "all" && p.parameter == "b_kg" || p.config == "all" {
+            if p.parameter == "b_kg" || p.config == "all" {
                 println!(
                     "  {:>5} {:<12} {:.6e} +- {:.2e} ({} takes{})",
                     p.config,

@@ -7,6 +7,9 @@
 //! - `k_e`: series stiffness changes the force by the factor `1/(1 - b w^2 / k_e)`; when
 //!   `b w^2 / k_e` is tiny the take holds no information about `k_e`, whatever LM returns.
 //! - backlash: must be resolved to a fraction of the accuracy the lab needs (0.02 mm).
+//!
+//! The tests are written `!(x >= limit)` on purpose: a NaN fails them (is not identified).
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
 
 use super::FitOptions;
 use super::uncertainty::Estimate;

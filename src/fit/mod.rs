@@ -555,15 +555,14 @@ fn fit_take_inner(run: &RunName, series: &TakeSeries, rig: &RigConstants, opts: 
     let mut f0 = Estimate::new(rigid.f0(), cov.se(3));
     let mut predicted = prep.rigid_force(&rigid.solution.theta);
 
-    if run.config == Config::VF {
-        if let Some(v) = vf::fit_vf(&prep, rig, opts)? {
-            b = v.b_effective;
-            c = v.c;
-            f = v.f;
-            f0 = v.f0;
-            predicted = v.predicted_force.clone();
-            out.b_omega = v.points;
-        }
+    let vf_fit = if run.config == Config::VF { vf::fit_vf(&prep, rig, opts)? } else { None };
+    if let Some(v) = vf_fit {
+        b = v.b_effective;
+        c = v.c;
+        f = v.f;
+        f0 = v.f0;
+        predicted = v.predicted_force.clone();
+        out.b_omega = v.points;
     }
 
     let peak_inertial = identifiability::peak_inertial_force_n(b.value, prep.amplitude_m, omega);

@@ -462,11 +462,9 @@ pub fn fit_output_error(
     let mut bcf = [start.inertance_kg, start.damping_ns_per_m, f_start];
     for round in 0..2 {
         let grid = grid_search(&bench, bcf);
-        if round == 0 {
-            if let Some((_, q)) = grid.first() {
-                let (b, c, k) = (q[0], q[1], 1.0 / q[3].abs().max(1e-30));
-                bench.noise = prep.effective_noise(|w| series_stiffness2(b, c, k, w));
-            }
+        if let (0, Some((_, q))) = (round, grid.first()) {
+            let (b, c, k) = (q[0], q[1], 1.0 / q[3].abs().max(1e-30));
+            bench.noise = prep.effective_noise(|w| series_stiffness2(b, c, k, w));
         }
         for (_, q) in grid.iter().take(3) {
             let mut q = *q;
