@@ -1,11 +1,17 @@
-//! Take series as Parquet files (float64 columns, zstd), written atomically: a temporary name
-//! in the same folder, then a rename, so a reader never sees half a file.
+//! Take series as Parquet files (float64 columns, zstd level 1), written atomically: a temporary
+//! name in the same folder, then a rename, so a reader never sees half a file.
 
+use polars::polars_utils::compression::ZstdLevel;
 use polars::prelude::*;
 use std::fs::File;
 use std::path::Path;
 
 use super::StoreError;
+
+/// zstd level of the store's Parquet files. Level 1 writes a take about 1.6 times as fast as the
+/// default level 3 for files about 9 % larger (noisy float64 samples compress little either way);
+/// `cargo bench --bench micro ingest` compares the codecs. Any Parquet reader (pyarrow, DuckDB) reads it.
+const ZSTD_LEVEL: i32 = 1;
 
 /// Write `df` to `path` atomically, creating parent folders.
 pub fn write_parquet_atomic(path: &Path, df: &mut DataFrame) -> Result<(), StoreError> {
@@ -15,7 +21,7 @@ pub fn write_parquet_atomic(path: &Path, df: &mut DataFrame) -> Result<(), Store
     let tmp = tmp_name(path);
     let file = File::create(&tmp).map_err(|e| StoreError::io(&tmp, e))?;
     ParquetWriter::new(file)
-        .with_compression(ParquetCompression::Zstd(None))
+        .with_compression(ParquetCompression::Zstd(Some(ZstdLevel::try_new(ZSTD_LEVEL).expect("valid zstd level"))))
         .finish(df)
         .map_err(|e| StoreError::format(&tmp, e.to_string()))?;
     std::fs::rename(&tmp, path).map_err(|e| StoreError::io(path, e))

@@ -253,74 +253,79 @@ const POW10: [f64; 23] = [
 /// Parse a number at `b[i..]` with decimal separator `dec` (`.` or `,`): optional sign, digits,
 /// optional fraction, optional exponent (`e`/`E`), or `NaN`/`Inf`/`Infinity`.
 /// Returns the value and the index just after the number. Exactly rounded: the Clinger fast
-/// path when the digits fit, else `fast_float2` on the token.
+/// path when at most 19 digits are written (the mantissa is then exact in a `u64`), it is at most
+/// 2^53 and the power of ten at most 22, else `fast_float2` on the token. Fraction digits are
+/// taken eight at a time (SWAR) when eight follow.
 #[inline]
 pub(crate) fn scan_number(b: &[u8], mut i: usize, dec: u8) -> Option<(f64, usize)> {
-    let n = b.len();
     let start = i;
     let mut neg = false;
-    if i < n && (b[i] == b'-' || b[i] == b'+') {
-        neg = b[i] == b'-';
-        i += 1;
+    match b.get(i) {
+        Some(b'-') => {
+            neg = true;
+            i += 1;
+        }
+        Some(b'+') => i += 1,
+        Some(c) if !c.is_ascii_digit() && *c != dec => return scan_special(b, i, false),
+        _ => {}
     }
-    if i < n && b[i].is_ascii_alphabetic() {
+    if b.get(i).is_some_and(u8::is_ascii_alphabetic) {
         return scan_special(b, i, neg);
     }
+    // digits are accumulated with wrapping arithmetic: exact whenever there are at most 19
     let mut mant: u64 = 0;
-    let mut sig_digits: u32 = 0; // digits counted from the first non-zero one
-    let mut any_digit = false;
-    let mut exp10: i64 = 0;
-    while i < n {
-        let d = b[i].wrapping_sub(b'0');
+    let int_start = i;
+    while let Some(&c) = b.get(i) {
+        let d = c.wrapping_sub(b'0');
         if d > 9 {
             break;
         }
-        any_digit = true;
-        if mant != 0 || d != 0 {
-            sig_digits = sig_digits.saturating_add(1);
-            if sig_digits <= 19 {
-                mant = mant * 10 + d as u64;
-            } else {
-                exp10 = exp10.saturating_add(1);
-            }
-        }
+        mant = mant.wrapping_mul(10).wrapping_add(d as u64);
         i += 1;
     }
-    if i < n && b[i] == dec {
+    let mut ndigits = i - int_start;
+    let mut frac_digits = 0usize;
+    if b.get(i) == Some(&dec) {
         i += 1;
-        while i < n {
-            let d = b[i].wrapping_sub(b'0');
+        let frac_start = i;
+        while let Some(chunk) = b.get(i..i + 8) {
+            let v = u64::from_le_bytes(chunk.try_into().expect("8 bytes"));
+            if !is_eight_digits(v) {
+                break;
+            }
+            mant = mant.wrapping_mul(100_000_000).wrapping_add(eight_digits(v));
+            i += 8;
+        }
+        while let Some(&c) = b.get(i) {
+            let d = c.wrapping_sub(b'0');
             if d > 9 {
                 break;
             }
-            any_digit = true;
-            if mant != 0 || d != 0 {
-                sig_digits = sig_digits.saturating_add(1);
-                if sig_digits <= 19 {
-                    mant = mant * 10 + d as u64;
-                    exp10 = exp10.saturating_sub(1);
-                }
-            } else {
-                exp10 = exp10.saturating_sub(1);
-            }
+            mant = mant.wrapping_mul(10).wrapping_add(d as u64);
             i += 1;
         }
+        frac_digits = i - frac_start;
+        ndigits += frac_digits;
     }
-    if !any_digit {
+    if ndigits == 0 {
         return None;
     }
-    if i < n && (b[i] == b'e' || b[i] == b'E') {
+    let mut exp10 = -(frac_digits as i64);
+    if let Some(b'e' | b'E') = b.get(i) {
         let mut j = i + 1;
         let mut eneg = false;
-        if j < n && (b[j] == b'-' || b[j] == b'+') {
-            eneg = b[j] == b'-';
+        if let Some(&s @ (b'-' | b'+')) = b.get(j) {
+            eneg = s == b'-';
             j += 1;
         }
-        if j < n && b[j].is_ascii_digit() {
+        if b.get(j).is_some_and(u8::is_ascii_digit) {
             let mut e: i64 = 0;
-            while j < n && b[j].is_ascii_digit() {
+            while let Some(&c) = b.get(j) {
+                if !c.is_ascii_digit() {
+                    break;
+                }
                 if e < 100_000 {
-                    e = e * 10 + (b[j] - b'0') as i64;
+                    e = e * 10 + (c - b'0') as i64;
                 }
                 j += 1;
             }
@@ -328,15 +333,38 @@ pub(crate) fn scan_number(b: &[u8], mut i: usize, dec: u8) -> Option<(f64, usize
             i = j;
         }
     }
-    if mant == 0 {
-        return Some((if neg { -0.0 } else { 0.0 }, i));
-    }
-    if sig_digits <= 19 && mant <= (1u64 << 53) && (-22..=22).contains(&exp10) {
-        let m = mant as f64;
-        let v = if exp10 >= 0 { m * POW10[exp10 as usize] } else { m / POW10[(-exp10) as usize] };
-        return Some((if neg { -v } else { v }, i));
+    if ndigits <= 19 {
+        if mant == 0 {
+            return Some((if neg { -0.0 } else { 0.0 }, i));
+        }
+        if mant <= (1u64 << 53) && (-22..=22).contains(&exp10) {
+            let m = mant as f64;
+            let v = if exp10 >= 0 { m * POW10[exp10 as usize] } else { m / POW10[(-exp10) as usize] };
+            return Some((if neg { -v } else { v }, i));
+        }
     }
     slow_parse(&b[start..i], dec).map(|v| (v, i))
+}
+
+/// Are the eight bytes of `v` (little endian) all ASCII digits?
+#[inline(always)]
+fn is_eight_digits(v: u64) -> bool {
+    let a = v.wrapping_add(0x4646_4646_4646_4646);
+    let b = v.wrapping_sub(0x3030_3030_3030_3030);
+    (a | b) & 0x8080_8080_8080_8080 == 0
+}
+
+/// The value of eight ASCII digits packed little endian in `v` (first digit in the low byte).
+#[inline(always)]
+fn eight_digits(v: u64) -> u64 {
+    const MASK: u64 = 0x0000_00FF_0000_00FF;
+    const MUL1: u64 = 0x000F_4240_0000_0064; // 100 + (1000000 << 32)
+    const MUL2: u64 = 0x0000_2710_0000_0001; // 1 + (10000 << 32)
+    let v = v.wrapping_sub(0x3030_3030_3030_3030);
+    let v = v.wrapping_mul(10).wrapping_add(v >> 8);
+    let v1 = (v & MASK).wrapping_mul(MUL1);
+    let v2 = ((v >> 16) & MASK).wrapping_mul(MUL2);
+    (v1.wrapping_add(v2) >> 32) as u32 as u64
 }
 
 #[cold]
@@ -742,6 +770,53 @@ mod tests {
             assert_eq!(num(bad, b'.'), None, "{bad}");
         }
         assert_eq!(num("1.5", b','), None);
+    }
+
+    #[test]
+    fn eight_digit_blocks_and_digit_counts_match_std() {
+        // fraction lengths around the 8-digit SWAR step and the 19-digit exactness limit
+        for frac in 0..=24usize {
+            for int in ["0", "7", "-12", "4096", "1234567890"] {
+                let digits: String = (0..frac).map(|k| char::from(b'0' + ((k * 7 + 3) % 10) as u8)).collect();
+                for tail in ["", "e-5", "E+3", "\t"] {
+                    let s = if frac == 0 { format!("{int}.{tail}") } else { format!("{int}.{digits}{tail}") };
+                    let tok = s.trim_end_matches('\t');
+                    let expect: f64 = tok.parse().unwrap();
+                    let (v, end) = scan_number(s.as_bytes(), 0, b'.').unwrap();
+                    assert_eq!((v, end), (expect, tok.len()), "{s}");
+                    let c = s.replace('.', ",");
+                    assert_eq!(scan_number(c.as_bytes(), 0, b',').map(|r| r.0), Some(expect), "{c}");
+                }
+            }
+        }
+        // a digit run interrupted inside an 8-byte window
+        assert_eq!(scan_number(b"0.1234x678", 0, b'.'), Some((0.1234, 6)));
+        assert_eq!(scan_number(b"0.12345678\t1", 0, b'.'), Some((0.12345678, 10)));
+    }
+
+    #[test]
+    fn printed_f32_and_f64_match_std() {
+        // what MTS 793 (float32, 8 digits) and TestSuite (15 digits) print, against the standard library
+        let mut x: u64 = 0x2545F4914F6CDD1D;
+        for _ in 0..100_000 {
+            x ^= x << 13;
+            x ^= x >> 7;
+            x ^= x << 17;
+            let mag = 10f64.powi(((x >> 56) % 12) as i32 - 6);
+            let v = ((x >> 11) as f64 / (1u64 << 53) as f64 - 0.5) * mag;
+            for s in [
+                format!("{}", v as f32),
+                format!("{:.8}", v as f32),
+                format!("{:e}", v as f32),
+                format!("{:.15}", v),
+                format!("{v:e}"),
+                format!("{v}"),
+            ] {
+                let expect: f64 = s.parse().unwrap();
+                assert_eq!(num(&s, b'.'), Some(expect), "{s}");
+                assert_eq!(num(&s.replace('.', ","), b','), Some(expect), "{s}");
+            }
+        }
     }
 
     #[test]
