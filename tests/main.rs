@@ -3,6 +3,8 @@
 mod common;
 mod formats;
 mod ingest;
+mod fit;
 mod model;
+mod report;
 mod sim;
 mod synth;
