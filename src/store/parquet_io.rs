@@ -14,6 +14,11 @@ use super::StoreError;
 const ZSTD_LEVEL: i32 = 1;
 
 /// Write `df` to `path` atomically, creating parent folders.
+///
+/// Columns are encoded on the calling thread (`set_parallel(false)`): callers already write
+/// one file per rayon task, and a parallel writer blocking inside a rayon task lets that
+/// worker steal further tasks (whole files) onto its stack, so an ingest held every parsed
+/// take of the campaign in memory at once (1.5 GB for the 1 GB thesis campaign).
 pub fn write_parquet_atomic(path: &Path, df: &mut DataFrame) -> Result<(), StoreError> {
     if let Some(dir) = path.parent() {
         std::fs::create_dir_all(dir).map_err(|e| StoreError::io(dir, e))?;
@@ -22,6 +27,7 @@ pub fn write_parquet_atomic(path: &Path, df: &mut DataFrame) -> Result<(), Store
     let file = File::create(&tmp).map_err(|e| StoreError::io(&tmp, e))?;
     ParquetWriter::new(file)
         .with_compression(ParquetCompression::Zstd(Some(ZstdLevel::try_new(ZSTD_LEVEL).expect("valid zstd level"))))
+        .set_parallel(false)
         .finish(df)
         .map_err(|e| StoreError::format(&tmp, e.to_string()))?;
     std::fs::rename(&tmp, path).map_err(|e| StoreError::io(path, e))
