@@ -10,7 +10,14 @@ the resident set sizes of the process tree), and the ratios; then the accuracy o
 against the campaign's truth.json.
 
 usage: python3 bench/compare.py [--preset thesis|small] [--seed N] [--rounds N] [--work DIR]
+                               [--bin PATH] [--campaign DIR] [--no-build]
        (run from the repository root; installs pandas and SciPy with pip if missing)
+
+--bin uses another benchproc binary than target/release/benchproc (e.g. one built with its own
+CARGO_TARGET_DIR; implies --no-build); --campaign reuses an existing synthetic campaign (it must
+have been written by `benchproc synth`, with its truth.json). Until `benchproc nightly` exists,
+the rerun with nothing new is measured as `benchproc ingest` + `benchproc fit` over an
+up-to-date store, and labelled so.
 """
 import argparse
 import csv
@@ -70,17 +77,31 @@ def measure(cmd, label, env=None):
     t0 = time.perf_counter()
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=env)
     peak = [0]
+    done = threading.Event()
+    err_chunks = []
 
     def poll():
-        while proc.poll() is None:
+        while not done.is_set():
             peak[0] = max(peak[0], tree_rss_kib(proc.pid))
             time.sleep(0.02)
 
+    def drain():
+        err_chunks.append(proc.stderr.read())
+
     th = threading.Thread(target=poll, daemon=True)
     th.start()
-    _, err = proc.communicate()
+    reader = threading.Thread(target=drain, daemon=True)
+    reader.start()
+    # wait4 gives the child's own peak resident set (ru_maxrss, KiB on Linux), which sampling
+    # can miss for a short-lived peak; the sampled tree sum covers multiprocessing workers.
+    _, status, usage = os.wait4(proc.pid, 0)
     wall = time.perf_counter() - t0
+    proc.returncode = os.waitstatus_to_exitcode(status)
+    done.set()
     th.join()
+    reader.join()
+    err = b"".join(err_chunks)
+    peak[0] = max(peak[0], usage.ru_maxrss)
     after = os.times()
     cpu = (after.children_user - before.children_user) + (after.children_system - before.children_system)
     if proc.returncode not in (0, 1):
@@ -166,13 +187,21 @@ def main():
     ap.add_argument("--rounds", type=int, default=2, help="alternating rounds of peer / benchproc")
     ap.add_argument("--work", default=os.path.join(ROOT, "target", "bench-work"))
     ap.add_argument("--no-build", action="store_true")
+    ap.add_argument("--bin", default=None, help="benchproc binary to time (implies --no-build)")
+    ap.add_argument("--campaign", default=None, help="existing campaign folder to reuse")
     a = ap.parse_args()
 
+    global BIN
+    if a.bin:
+        BIN = os.path.abspath(a.bin)
+        a.no_build = True
     ensure_peer_deps()
     if not a.no_build:
         run(["cargo", "build", "--release", "--locked", "--manifest-path", os.path.join(ROOT, "Cargo.toml")])
+    if not os.access(BIN, os.X_OK):
+        raise SystemExit(f"no benchproc binary at {BIN}: build it (cargo build --release) or pass --bin")
     os.makedirs(a.work, exist_ok=True)
-    camp = os.path.join(a.work, f"campaign-{a.preset}-{a.seed}")
+    camp = os.path.abspath(a.campaign) if a.campaign else os.path.join(a.work, f"campaign-{a.preset}-{a.seed}")
     if not os.path.isdir(camp):
         t = measure([BIN, "synth", "--out", camp, "--seed", str(a.seed), "--preset", a.preset, "--quiet"], "synth")
         print(f"synth {a.preset}: {t['wall_s']:.1f} s wall, {t['cpu_s']:.1f} s CPU", flush=True)
@@ -184,18 +213,30 @@ def main():
     report = os.path.join(a.work, "report")
     peer_csv = os.path.join(a.work, "peer.csv")
     ours_csv = os.path.join(a.work, "fits.csv")
-    results = {"peer": [], "benchproc ingest+fit": [], "benchproc report": [], "benchproc nightly rerun": []}
+    has_nightly = subprocess.run([BIN, "nightly", "--help"], stdout=subprocess.DEVNULL,
+                                 stderr=subprocess.DEVNULL).returncode == 0
+    rerun_key = "benchproc nightly rerun" if has_nightly else "benchproc ingest+fit rerun"
+    results = {"peer": [], "benchproc ingest+fit": [], "  of which ingest": [], "benchproc report": [],
+               rerun_key: [], "  of which ingest rerun": []}
     for rnd in range(a.rounds):
         results["peer"].append(measure([sys.executable, PEER, camp, peer_csv], "peer"))
         shutil.rmtree(store, ignore_errors=True)
         ing = measure([BIN, "ingest", camp, "--store", store, "--quiet"], "ingest")
         fit = measure([BIN, "fit", "--store", store, "--out", ours_csv, "--quiet"], "fit")
         results["benchproc ingest+fit"].append(sum_runs(ing, fit))
+        results["  of which ingest"].append(ing)
         shutil.rmtree(report, ignore_errors=True)
         results["benchproc report"].append(measure([BIN, "report", "--store", store, "--out", report, "--quiet"], "report"))
-        measure([BIN, "nightly", camp, "--store", store, "--out", report, "--quiet"], "nightly")
-        results["benchproc nightly rerun"].append(
-            measure([BIN, "nightly", camp, "--store", store, "--out", report, "--quiet"], "nightly rerun"))
+        if has_nightly:
+            measure([BIN, "nightly", camp, "--store", store, "--out", report, "--quiet"], "nightly")
+            results[rerun_key].append(
+                measure([BIN, "nightly", camp, "--store", store, "--out", report, "--quiet"], "nightly rerun"))
+        else:
+            # no `nightly` yet: the same check by hand, nothing new in the folder
+            ing2 = measure([BIN, "ingest", camp, "--store", store, "--quiet"], "ingest rerun")
+            fit2 = measure([BIN, "fit", "--store", store, "--out", ours_csv, "--quiet"], "fit rerun")
+            results[rerun_key].append(sum_runs(ing2, fit2))
+            results["  of which ingest rerun"].append(ing2)
         print(f"round {rnd + 1}: peer {results['peer'][-1]['wall_s']:.2f} s, "
               f"benchproc {results['benchproc ingest+fit'][-1]['wall_s']:.2f} s", flush=True)
 
@@ -203,6 +244,8 @@ def main():
     print(f"{'task':28} {'wall s':>9} {'CPU s':>9} {'peak MiB':>9}   (best of {a.rounds})")
     best = {}
     for k, runs in results.items():
+        if not runs:
+            continue
         r = min(runs, key=lambda x: x["wall_s"])
         best[k] = r
         print(f"{k:28} {r['wall_s']:9.2f} {r['cpu_s']:9.2f} {r['peak_mib']:9.0f}")

@@ -48,10 +48,15 @@ fn tmp_name(path: &Path) -> std::path::PathBuf {
     path.with_file_name(format!(".{name}.{}.tmp", std::process::id()))
 }
 
-/// Read a whole Parquet file.
+/// Read a whole Parquet file, on the calling thread (`ParallelStrategy::None`): readers run one
+/// take per rayon task, and a parallel read blocking inside a task lets the worker steal other
+/// takes onto its stack (`fit` then held most of the campaign in memory at once).
 pub fn read_parquet(path: &Path) -> Result<DataFrame, StoreError> {
     let file = File::open(path).map_err(|e| StoreError::io(path, e))?;
-    ParquetReader::new(file).finish().map_err(|e| StoreError::format(path, e.to_string()))
+    ParquetReader::new(file)
+        .read_parallel(ParallelStrategy::None)
+        .finish()
+        .map_err(|e| StoreError::format(path, e.to_string()))
 }
 
 /// A float64 column of `df` as a vector (nulls become NaN).
