@@ -1,13 +1,24 @@
-//! Take series as Parquet files (float64 columns, zstd), written atomically: a temporary name
-//! in the same folder, then a rename, so a reader never sees half a file.
+//! Take series as Parquet files (float64 columns, zstd level 1), written atomically: a temporary
+//! name in the same folder, then a rename, so a reader never sees half a file.
 
+use polars::polars_utils::compression::ZstdLevel;
 use polars::prelude::*;
 use std::fs::File;
 use std::path::Path;
 
 use super::StoreError;
 
+/// zstd level of the store's Parquet files. Level 1 writes a take about 1.6 times as fast as the
+/// default level 3 for files about 9 % larger (noisy float64 samples compress little either way);
+/// `cargo bench --bench micro ingest` compares the codecs. Any Parquet reader (pyarrow, DuckDB) reads it.
+const ZSTD_LEVEL: i32 = 1;
+
 /// Write `df` to `path` atomically, creating parent folders.
+///
+/// Columns are encoded on the calling thread (`set_parallel(false)`): callers already write
+/// one file per rayon task, and a parallel writer blocking inside a rayon task lets that
+/// worker steal further tasks (whole files) onto its stack, so an ingest held every parsed
+/// take of the campaign in memory at once (1.5 GB for the 1 GB thesis campaign).
 pub fn write_parquet_atomic(path: &Path, df: &mut DataFrame) -> Result<(), StoreError> {
     if let Some(dir) = path.parent() {
         std::fs::create_dir_all(dir).map_err(|e| StoreError::io(dir, e))?;
@@ -15,7 +26,8 @@ pub fn write_parquet_atomic(path: &Path, df: &mut DataFrame) -> Result<(), Store
     let tmp = tmp_name(path);
     let file = File::create(&tmp).map_err(|e| StoreError::io(&tmp, e))?;
     ParquetWriter::new(file)
-        .with_compression(ParquetCompression::Zstd(None))
+        .with_compression(ParquetCompression::Zstd(Some(ZstdLevel::try_new(ZSTD_LEVEL).expect("valid zstd level"))))
+        .set_parallel(false)
         .finish(df)
         .map_err(|e| StoreError::format(&tmp, e.to_string()))?;
     std::fs::rename(&tmp, path).map_err(|e| StoreError::io(path, e))
@@ -36,10 +48,15 @@ fn tmp_name(path: &Path) -> std::path::PathBuf {
     path.with_file_name(format!(".{name}.{}.tmp", std::process::id()))
 }
 
-/// Read a whole Parquet file.
+/// Read a whole Parquet file, on the calling thread (`ParallelStrategy::None`): readers run one
+/// take per rayon task, and a parallel read blocking inside a task lets the worker steal other
+/// takes onto its stack (`fit` then held most of the campaign in memory at once).
 pub fn read_parquet(path: &Path) -> Result<DataFrame, StoreError> {
     let file = File::open(path).map_err(|e| StoreError::io(path, e))?;
-    ParquetReader::new(file).finish().map_err(|e| StoreError::format(path, e.to_string()))
+    ParquetReader::new(file)
+        .read_parallel(ParallelStrategy::None)
+        .finish()
+        .map_err(|e| StoreError::format(path, e.to_string()))
 }
 
 /// A float64 column of `df` as a vector (nulls become NaN).
