@@ -153,10 +153,10 @@ fn pooled_b_omega(df: &DataFrame) -> Option<InertanceTable> {
     let (w, b, s) = (opt_f64_column(df, "omega_rad_s"), opt_f64_column(df, "b_kg"), opt_f64_column(df, "b_se"));
     let mut bins: BTreeMap<i64, Vec<(f64, f64, f64)>> = BTreeMap::new();
     for i in 0..df.height() {
-        if let (Some(w), Some(b), Some(s)) = (w[i], b[i], s[i]) {
-            if s > 0.0 {
-                bins.entry((w * 1e6).round() as i64).or_default().push((w, b, s));
-            }
+        if let (Some(w), Some(b), Some(s)) = (w[i], b[i], s[i])
+            && s > 0.0
+        {
+            bins.entry((w * 1e6).round() as i64).or_default().push((w, b, s));
         }
     }
     // The simulator reads a table of at least two bins with b >= 0.

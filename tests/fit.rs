@@ -28,7 +28,7 @@ fn synth_take(p: &DeviceParams, run: &RunName, cycles: u32, seed: u64, encoder: 
     let resp = simulate_bench(p, &rig, dt, &s);
     let meas = MeasurementParams::default();
     let mut rng = NoiseRng::new(seed);
-    let hum_phase = rng.range(0.0, 6.28);
+    let hum_phase = rng.range(0.0, std::f64::consts::TAU);
     let force = meas.measure_force(&resp.force_n, dt, hum_phase, &mut rng);
     let disp = meas.measure_displacement(&s, &mut rng);
     let enc = encoder.then(|| {

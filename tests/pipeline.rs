@@ -144,9 +144,9 @@ fn exported_parameters_reproduce_the_campaign_forces() {
     let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
     let (mm, mf) = (mean(&model[from..to]), mean(&take.force_n[from..to]));
     let (mut se, mut ss) = (0.0, 0.0);
-    for i in from..to {
-        se += ((model[i] - mm) - (take.force_n[i] - mf)).powi(2);
-        ss += (take.force_n[i] - mf).powi(2);
+    for (m, f) in model[from..to].iter().zip(&take.force_n[from..to]) {
+        se += ((m - mm) - (f - mf)).powi(2);
+        ss += (f - mf).powi(2);
     }
     let nrmse = (se / ss).sqrt();
     eprintln!("round trip CF-sin10-1 take 2: normalised RMS error {nrmse:.4} ({notes:?})");

@@ -557,13 +557,6 @@ mod tests {
     use crate::fit::spectral::CycleWindow;
     use crate::model::simulate_bench;
 
-    pub(super) fn truth_pub() -> DeviceParams {
-        truth()
-    }
-    pub(super) fn take_pub(p: &DeviceParams, amp: f64, freq: f64, cycles: usize, noise: f64, seed: u64) -> Prepared {
-        take(p, amp, freq, cycles, noise, seed)
-    }
-
     fn truth() -> DeviceParams {
         // Friction split as the fit assumes (15 % at the bearing); with all friction at the
         // motor instead, f comes out ~11 % high on this take (the split acts in the gap).

@@ -272,15 +272,14 @@ fn ingest_one(
         .map(|d| d.as_nanos());
     let series_ok = |p: &CatalogEntry| p.series_path.as_ref().is_none_or(|s| store.path(s).is_file());
     // Fast path: same size and modification time as when hashed, series still in place.
-    if let (Some(p), Some(m)) = (prev, meta.as_ref()) {
-        if p.mtime_ns.is_some()
-            && p.mtime_ns == mtime_ns
-            && p.size_bytes == m.len()
-            && series_ok(p)
-            && p.duplicate_of.is_none()
-        {
-            return Fresh::Unchanged(p.clone());
-        }
+    if let (Some(p), Some(m)) = (prev, meta.as_ref())
+        && p.mtime_ns.is_some()
+        && p.mtime_ns == mtime_ns
+        && p.size_bytes == m.len()
+        && series_ok(p)
+        && p.duplicate_of.is_none()
+    {
+        return Fresh::Unchanged(p.clone());
     }
     let bytes = match std::fs::read(path) {
         Ok(b) => b,
@@ -291,12 +290,14 @@ fn ingest_one(
         }
     };
     let hash = blake3::hash(&bytes).to_hex().to_string();
-    if let Some(p) = prev {
-        if p.hash == hash && series_ok(p) && p.duplicate_of.is_none() {
-            let mut same = p.clone();
-            same.mtime_ns = mtime_ns;
-            return Fresh::Unchanged(same);
-        }
+    if let Some(p) = prev
+        && p.hash == hash
+        && series_ok(p)
+        && p.duplicate_of.is_none()
+    {
+        let mut same = p.clone();
+        same.mtime_ns = mtime_ns;
+        return Fresh::Unchanged(same);
     }
     let was_known = prev.is_some();
     let size = bytes.len() as u64;

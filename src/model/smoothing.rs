@@ -14,7 +14,7 @@ pub fn drive_cutoff_hz(frequency_hz: f64) -> f64 {
 /// with a raised-cosine taper over the last 20 % of the pass band, and the line is added back.
 pub fn lowpass(x: &[f64], dt_s: f64, cutoff_hz: f64) -> Vec<f64> {
     let n = x.len();
-    if n < 4 || !(dt_s > 0.0) || !(cutoff_hz > 0.0) {
+    if n < 4 || dt_s.is_nan() || dt_s <= 0.0 || cutoff_hz.is_nan() || cutoff_hz <= 0.0 {
         return x.to_vec();
     }
     let (a, b) = (x[0], x[n - 1]);
@@ -36,7 +36,7 @@ pub fn lowpass(x: &[f64], dt_s: f64, cutoff_hz: f64) -> Vec<f64> {
         *v *= gain;
     }
     planner.plan_fft_inverse(n).process(&mut buf);
-    (0..n).map(|i| buf[i].re / n as f64 + line(i)).collect()
+    buf.iter().enumerate().map(|(i, v)| v.re / n as f64 + line(i)).collect()
 }
 
 #[cfg(test)]
@@ -52,9 +52,9 @@ mod tests {
         let w = 2.0 * std::f64::consts::PI;
         let x: Vec<f64> = (0..n).map(|i| (w * i as f64 * dt).sin() + 0.1 * (300.0 * w * i as f64 * dt).sin()).collect();
         let y = lowpass(&x, dt, 20.0);
-        for i in n / 10..n - n / 10 {
+        for (i, yi) in y.iter().enumerate().take(n - n / 10).skip(n / 10) {
             let clean = (w * i as f64 * dt).sin();
-            assert!((y[i] - clean).abs() < 1e-3, "sample {i}: {} vs {clean}", y[i]);
+            assert!((yi - clean).abs() < 1e-3, "sample {i}: {yi} vs {clean}");
         }
     }
 }

@@ -114,8 +114,8 @@ pub fn run_bench(a: BenchArgs, g: GlobalOpts) -> anyhow::Result<Outcome> {
         let file = std::fs::File::create(out).with_context(|| format!("cannot write {}", out.display()))?;
         let mut w = std::io::BufWriter::new(file);
         writeln!(w, "t_s,displacement_m,force_n,inertance_kg")?;
-        for i in 0..n {
-            writeln!(w, "{},{},{},{}", i as f64 * dt, s[i], resp.force_n[i], resp.inertance_kg[i])?;
+        for (i, ((s, f), b)) in s.iter().zip(&resp.force_n).zip(&resp.inertance_kg).enumerate() {
+            writeln!(w, "{},{},{},{}", i as f64 * dt, s, f, b)?;
         }
         w.flush()?;
     }
