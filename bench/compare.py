@@ -213,8 +213,9 @@ def main():
     report = os.path.join(a.work, "report")
     peer_csv = os.path.join(a.work, "peer.csv")
     ours_csv = os.path.join(a.work, "fits.csv")
-    has_nightly = subprocess.run([BIN, "nightly", "--help"], stdout=subprocess.DEVNULL,
-                                 stderr=subprocess.DEVNULL).returncode == 0
+    # the `nightly` placeholder also answers --help, but takes no folder and no --store
+    probe = subprocess.run([BIN, "nightly", "--help"], capture_output=True, text=True)
+    has_nightly = probe.returncode == 0 and "--store" in probe.stdout
     rerun_key = "benchproc nightly rerun" if has_nightly else "benchproc ingest+fit rerun"
     results = {"peer": [], "benchproc ingest+fit": [], "  of which ingest": [], "benchproc report": [],
                rerun_key: [], "  of which ingest rerun": []}
