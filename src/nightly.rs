@@ -28,7 +28,7 @@ pub struct NightlyArgs {
     /// Store [default: ./store].
     #[arg(long)]
     pub store: Option<PathBuf>,
-    /// Report folder [default: ./report].
+    /// Report folder [default: ./reports].
     #[arg(long)]
     pub out: Option<PathBuf>,
     /// Rig configuration (TOML).
@@ -109,7 +109,7 @@ pub fn nightly(args: &NightlyArgs, g: GlobalOpts) -> anyhow::Result<NightlySumma
     let started_unix_s =
         std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_secs()).unwrap_or(0);
     let store_root = args.store.clone().unwrap_or_else(|| PathBuf::from(store::DEFAULT_STORE));
-    let out = args.out.clone().unwrap_or_else(|| PathBuf::from("report"));
+    let out = args.out.clone().unwrap_or_else(|| PathBuf::from("reports"));
     let rig = match &args.rig {
         Some(p) => RigConfig::load(p)?,
         None => RigConfig::default(),

@@ -38,7 +38,7 @@ pub struct ReportArgs {
     #[arg(long, default_value = crate::store::DEFAULT_STORE)]
     pub store: PathBuf,
     /// Directory for index.html, the SVG figures and the parameter tables.
-    #[arg(long, default_value = "report")]
+    #[arg(long, default_value = "reports")]
     pub out: PathBuf,
     /// Rig configuration (TOML): the transmission ratio for the encoder figures.
     #[arg(long)]
