@@ -148,8 +148,12 @@ impl Status {
     }
 }
 
-/// Flags that inform without questioning the fit (the status stays `ok`).
-pub const INFORMATIONAL_FLAGS: [&str; 2] = ["warmup_excluded", "hum_removed"];
+/// Flags that inform without questioning the fit (the status stays `ok`). The series stiffness
+/// and the backlash are invisible in most takes by design of the test (k_e below a few Hz, the
+/// backlash without an encoder): those values are empty and flagged, but the take's b, c and f
+/// are no less trustworthy for it, so a campaign's good takes are not all marked `flagged`.
+pub const INFORMATIONAL_FLAGS: [&str; 4] =
+    ["warmup_excluded", "hum_removed", "k_e_unidentifiable", "backlash_unidentifiable"];
 
 /// One point of the identified `b(omega)` of a VF take.
 #[derive(Debug, Clone, Copy, PartialEq)]

@@ -48,7 +48,7 @@ pub struct ReportArgs {
 /// Read the store into a `ReportInput` and write the report; the title is the store's folder name.
 pub fn report_store(store: &crate::store::Store, rig: &crate::rig::RigConstants, out: &Path) -> anyhow::Result<ReportSummary> {
     let title = store.root.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_else(|| "campaign".into());
-    let input = load::load(store, rig, &format!("benchproc report: {title}"))?;
+    let input = load::load(store, rig, &title)?;
     Ok(run_report(&input, out)?)
 }
 
