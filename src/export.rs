@@ -207,10 +207,7 @@ pub fn export(store: &Store, rig: &RigConfig, dir: &Path, created: &str) -> anyh
 pub fn run_cli(args: ExportArgs, g: GlobalOpts) -> anyhow::Result<Outcome> {
     let root = args.store.clone().unwrap_or_else(|| PathBuf::from(DEFAULT_STORE));
     let store = Store::open(&root)?;
-    let rig = match &args.rig {
-        Some(p) => RigConfig::load(p)?,
-        None => RigConfig::default(),
-    };
+    let rig = crate::rig::RigConfig::load_or_default(args.rig.as_deref())?;
     let dir = args.out.clone().unwrap_or_else(|| store.path("params"));
     let created = args.created.clone().unwrap_or_else(now_utc_rfc3339);
     let summary = export(&store, &rig, &dir, &created)?;

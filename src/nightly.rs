@@ -110,10 +110,7 @@ pub fn nightly(args: &NightlyArgs, g: GlobalOpts) -> anyhow::Result<NightlySumma
         std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_secs()).unwrap_or(0);
     let store_root = args.store.clone().unwrap_or_else(|| PathBuf::from(store::DEFAULT_STORE));
     let out = args.out.clone().unwrap_or_else(|| PathBuf::from("reports"));
-    let rig = match &args.rig {
-        Some(p) => RigConfig::load(p)?,
-        None => RigConfig::default(),
-    };
+    let rig = crate::rig::RigConfig::load_or_default(args.rig.as_deref())?;
     if !args.dir.is_dir() {
         anyhow::bail!("{} is not a folder", args.dir.display());
     }

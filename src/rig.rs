@@ -80,6 +80,11 @@ pub enum RigError {
 }
 
 impl RigConfig {
+    /// The rig configuration a command was given, or the documented defaults without `--rig`.
+    pub fn load_or_default(path: Option<&Path>) -> Result<RigConfig, RigError> {
+        path.map_or_else(|| Ok(RigConfig::default()), RigConfig::load)
+    }
+
     /// Read and validate a rig configuration (TOML).
     pub fn load(path: &Path) -> Result<RigConfig, RigError> {
         let p = path.display().to_string();

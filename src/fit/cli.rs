@@ -138,10 +138,7 @@ pub fn fit_store(store: &Store, rig: &RigConfig, opts: &FitOptions, csv_path: &s
 pub fn run_cli(args: FitArgs, g: GlobalOpts) -> anyhow::Result<Outcome> {
     let root = args.store.clone().unwrap_or_else(|| PathBuf::from(DEFAULT_STORE));
     let store = Store::open(&root)?;
-    let rig = match &args.rig {
-        Some(p) => RigConfig::load(p)?,
-        None => RigConfig::default(),
-    };
+    let rig = crate::rig::RigConfig::load_or_default(args.rig.as_deref())?;
     let opts = FitOptions { output_error: !args.rigid_only, ..FitOptions::default() };
     let csv_path = args.out.clone().unwrap_or_else(|| store.path("fits.csv"));
     let summary = fit_store(&store, &rig, &opts, &csv_path, g.quiet || g.json)?;

@@ -59,10 +59,7 @@ impl IngestConfig {
         if !a.dir.is_dir() {
             anyhow::bail!("{} is not a folder", a.dir.display());
         }
-        let rig = match &a.rig {
-            Some(p) => RigConfig::load(p)?,
-            None => RigConfig::default(),
-        };
+        let rig = crate::rig::RigConfig::load_or_default(a.rig.as_deref())?;
         Ok(IngestConfig {
             dir: a.dir.clone(),
             store: a.store.clone().unwrap_or_else(|| PathBuf::from(store::DEFAULT_STORE)),
@@ -504,10 +501,7 @@ fn with_path(path: &str, message: &str) -> String {
 
 /// `benchproc inspect`.
 pub fn inspect_cli(args: InspectArgs, g: GlobalOpts) -> anyhow::Result<Outcome> {
-    let rig = match &args.rig {
-        Some(p) => RigConfig::load(p)?,
-        None => RigConfig::default(),
-    };
+    let rig = crate::rig::RigConfig::load_or_default(args.rig.as_deref())?;
     let parsed = formats::parse_file(&args.file, &rig)?;
     if g.json {
         println!("{}", serde_json::to_string_pretty(&parsed)?);

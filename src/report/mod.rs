@@ -55,10 +55,7 @@ pub fn report_store(store: &crate::store::Store, rig: &crate::rig::RigConstants,
 /// `benchproc report`.
 pub fn run_cli(args: ReportArgs, g: GlobalOpts) -> anyhow::Result<Outcome> {
     let store = crate::store::Store::open(&args.store)?;
-    let rig = match &args.rig {
-        Some(p) => crate::rig::RigConfig::load(p)?,
-        None => crate::rig::RigConfig::default(),
-    };
+    let rig = crate::rig::RigConfig::load_or_default(args.rig.as_deref())?;
     let summary = report_store(&store, &rig.constants, &args.out)?;
     if g.json {
         println!("{}", serde_json::to_string_pretty(&summary)?);
