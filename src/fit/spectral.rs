@@ -29,8 +29,35 @@
 //! sides of the model equation and introduces no bias; it only discards information above
 //! the cut-off, which holds mostly noise.
 
-use rustfft::FftPlanner;
+use std::cell::RefCell;
+use std::sync::Arc;
+
 use rustfft::num_complex::Complex64;
+use rustfft::{Fft, FftPlanner};
+
+thread_local! {
+    /// One planner per thread: it caches its plans by length, and planning (twiddle factors,
+    /// Rader/Bluestein set-up for the odd lengths of real windows) costs far more than the
+    /// transform itself when the output-error fit transforms one simulated cycle per call.
+    static PLANNER: RefCell<FftPlanner<f64>> = RefCell::new(FftPlanner::new());
+}
+
+/// Longest transform whose plan is kept: the output-error fit's simulated cycles are below it;
+/// a take's whole window (up to ~2e5 samples, transformed a few times per take) is planned
+/// afresh, so the cache does not grow with the campaign's many window lengths.
+const CACHED_PLAN_MAX: usize = 1 << 15;
+
+/// The forward or inverse plan for length `len` (cached per thread when short).
+pub fn plan(len: usize, inverse: bool) -> Arc<dyn Fft<f64>> {
+    if len > CACHED_PLAN_MAX {
+        let mut p = FftPlanner::new();
+        return if inverse { p.plan_fft_inverse(len) } else { p.plan_fft_forward(len) };
+    }
+    PLANNER.with(|p| {
+        let mut p = p.borrow_mut();
+        if inverse { p.plan_fft_inverse(len) } else { p.plan_fft_forward(len) }
+    })
+}
 
 /// Forward FFT of a real series (unnormalised: `X_j = sum_n x_n e^{-2 pi i j n / M}`).
 pub fn forward(x: &[f64]) -> Vec<Complex64> {
@@ -38,8 +65,7 @@ pub fn forward(x: &[f64]) -> Vec<Complex64> {
     if buf.is_empty() {
         return buf;
     }
-    let mut planner = FftPlanner::<f64>::new();
-    planner.plan_fft_forward(buf.len()).process(&mut buf);
+    plan(buf.len(), false).process(&mut buf);
     buf
 }
 
@@ -50,8 +76,7 @@ pub fn inverse_real(spec: &[Complex64]) -> Vec<f64> {
         return Vec::new();
     }
     let m = buf.len();
-    let mut planner = FftPlanner::<f64>::new();
-    planner.plan_fft_inverse(m).process(&mut buf);
+    plan(m, true).process(&mut buf);
     buf.iter().map(|c| c.re / m as f64).collect()
 }
 
