@@ -36,22 +36,38 @@ use rustfft::num_complex::Complex64;
 use rustfft::{Fft, FftPlanner};
 
 thread_local! {
-    /// One planner per thread: it caches its plans by length, and planning (twiddle factors,
-    /// Rader/Bluestein set-up for the odd lengths of real windows) costs far more than the
-    /// transform itself when the output-error fit transforms one simulated cycle per call.
+    /// One planner per thread for short transforms: it caches its plans by length, and
+    /// planning (twiddle factors, Rader/Bluestein set-up for the odd lengths of real windows)
+    /// costs far more than the transform itself when the output-error fit transforms one
+    /// simulated cycle per call.
     static PLANNER: RefCell<FftPlanner<f64>> = RefCell::new(FftPlanner::new());
+    /// The few most recent long plans (a take's whole window, transformed a dozen times while
+    /// that take is fitted), most recent first.
+    static RECENT_LONG: RefCell<Vec<(usize, bool, Arc<dyn Fft<f64>>)>> = const { RefCell::new(Vec::new()) };
 }
 
-/// Longest transform whose plan is kept: the output-error fit's simulated cycles are below it;
-/// a take's whole window (up to ~2e5 samples, transformed a few times per take) is planned
-/// afresh, so the cache does not grow with the campaign's many window lengths.
+/// Longest transform kept in the per-thread planner; longer plans (up to ~2e5 points, some
+/// MB each) are kept only among the [`RECENT_LONG_PLANS`] most recent, so memory does not grow
+/// with the number of distinct window lengths of a campaign.
 const CACHED_PLAN_MAX: usize = 1 << 15;
+const RECENT_LONG_PLANS: usize = 4;
 
-/// The forward or inverse plan for length `len` (cached per thread when short).
+/// The forward or inverse plan for length `len`, cached per thread.
 pub fn plan(len: usize, inverse: bool) -> Arc<dyn Fft<f64>> {
     if len > CACHED_PLAN_MAX {
-        let mut p = FftPlanner::new();
-        return if inverse { p.plan_fft_inverse(len) } else { p.plan_fft_forward(len) };
+        return RECENT_LONG.with(|r| {
+            let mut r = r.borrow_mut();
+            if let Some(i) = r.iter().position(|(l, inv, _)| *l == len && *inv == inverse) {
+                let hit = r.remove(i);
+                r.insert(0, hit);
+            } else {
+                let mut p = FftPlanner::new();
+                let fft = if inverse { p.plan_fft_inverse(len) } else { p.plan_fft_forward(len) };
+                r.insert(0, (len, inverse, fft));
+                r.truncate(RECENT_LONG_PLANS);
+            }
+            r[0].2.clone()
+        });
     }
     PLANNER.with(|p| {
         let mut p = p.borrow_mut();
