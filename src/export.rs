@@ -16,7 +16,7 @@ use crate::store::{DEFAULT_STORE, Store};
 
 /// The parameter-file schema the export writes (defined with the simulator that reads it).
 pub use crate::sim::params_file::{
-    Estimate, ExportedParams, InertanceTable, Provenance, VmiDescription, read_params_file, write_params_file,
+    Assumptions, Estimate, ExportedParams, InertanceTable, Provenance, VmiDescription, read_params_file, write_params_file,
 };
 
 /// Write simulator parameter files (`<OUT>/CF.toml`, `VF.toml`, `VFMax.toml`, `VFMin.toml`) from
@@ -49,24 +49,73 @@ pub struct ExportSummary {
 }
 
 
-/// Precision-weighted mean of per-take estimates (value, se, take label).
+/// Per-take estimates (value, se, take label) pooled as the fit pools across takes
+/// ([`crate::fit::pooled::pool`]: precision-weighted mean, standard error inflated by the
+/// Birge ratio when the takes disagree beyond their errors).
 fn weighted(values: &[(f64, f64, String)]) -> Option<Estimate> {
     let good: Vec<&(f64, f64, String)> = values.iter().filter(|(v, s, _)| v.is_finite() && s.is_finite() && *s > 0.0).collect();
-    if good.is_empty() {
-        return None;
+    let est: Vec<crate::fit::uncertainty::Estimate> =
+        good.iter().map(|(v, s, _)| crate::fit::uncertainty::Estimate::new(*v, *s)).collect();
+    let (pooled, ..) = crate::fit::pooled::pool(&est)?;
+    Some(Estimate { value: pooled.value, se: Some(pooled.se), takes: good.iter().map(|(_, _, t)| t.clone()).collect() })
+}
+
+/// The fit's table as the export reads it: one row per take, the good ones (fitted, the frame
+/// followed: the takes the fit pools) marked.
+struct FitRows {
+    config: Vec<String>,
+    good: Vec<bool>,
+    flags: Vec<Vec<String>>,
+    label: Vec<String>,
+    columns: BTreeMap<&'static str, Vec<Option<f64>>>,
+}
+
+impl FitRows {
+    fn new(fits: &DataFrame) -> FitRows {
+        let run_id = str_column(fits, "run_id");
+        let status = str_column(fits, "status");
+        let take = opt_f64_column(fits, "take");
+        let flags: Vec<Vec<String>> =
+            str_column(fits, "flags").iter().map(|f| f.split(';').filter(|x| !x.is_empty()).map(String::from).collect()).collect();
+        let cols = ["b_kg", "c_ns_per_m", "c_se", "f_n", "f_se", "k_e_n_per_m", "k_e_se", "backlash_mm", "backlash_se"];
+        FitRows {
+            config: str_column(fits, "config"),
+            good: (0..fits.height()).map(|i| status[i] != "failed" && !flags[i].iter().any(|f| f == "tracking_error")).collect(),
+            flags,
+            label: (0..fits.height()).map(|i| format!("{}#{}", run_id[i], take[i].map_or(1, |t| t as u32))).collect(),
+            columns: cols.iter().map(|c| (*c, opt_f64_column(fits, c))).collect(),
+        }
     }
-    let w: f64 = good.iter().map(|(_, s, _)| 1.0 / (s * s)).sum();
-    let mean = good.iter().map(|(v, s, _)| v / (s * s)).sum::<f64>() / w;
-    Some(Estimate { value: mean, se: Some(w.sqrt().recip()), takes: good.iter().map(|(_, _, t)| t.clone()).collect() })
+
+    /// Pooled estimate of `value` (standard error `se`) over the good rows `rows`, times `scale`.
+    fn pooled(&self, rows: &[usize], value: &str, se: &str, scale: f64) -> Option<Estimate> {
+        let (v, s) = (&self.columns[value], &self.columns[se]);
+        weighted(&rows.iter().filter_map(|&i| Some((v[i]? * scale, s[i]? * scale, self.label[i].clone()))).collect::<Vec<_>>())
+    }
+
+    /// Why a parameter has no value: how many of the good takes `rows` carry its flag.
+    fn why_not(&self, rows: &[usize], flag: &str, scope: &str, consequence: &str) -> String {
+        let flagged = rows.iter().filter(|&&i| self.flags[i].iter().any(|f| f == flag)).count();
+        format!("none of the {} good takes of {scope} determines it ({flagged} flagged {flag}); {consequence}", rows.len())
+    }
 }
 
 /// Build the parameter sets of every configuration from the store's fit tables.
-pub fn exported_params(store: &Store, rig: &RigConfig, created: &str) -> anyhow::Result<Vec<ExportedParams>> {
+///
+/// `flywheel_friction_share` is the share `f_w / f` of the Coulomb friction the fit's
+/// simulations put at the flywheel bearing (`FitOptions::flywheel_friction_share`): the takes
+/// cannot tell it (engaged, the two frictions add), so it is written as an assumption.
+pub fn exported_params(
+    store: &Store,
+    rig: &RigConfig,
+    created: &str,
+    flywheel_friction_share: f64,
+) -> anyhow::Result<Vec<ExportedParams>> {
     let fits = store.read_parquet("fits.parquet").context("no fits in the store: run `benchproc fit` first")?;
     let pooled = store.read_parquet("pooled.parquet").context("no pooled fits in the store: run `benchproc fit` first")?;
     let b_omega = store.read_parquet("b_omega.parquet").ok();
 
-    // Pooled values: (config, parameter) -> (value, se, n_takes).
+    // Pooled inertance per configuration: (config, parameter) -> (value, se).
     let (pc, pp, pv, ps) =
         (str_column(&pooled, "config"), str_column(&pooled, "parameter"), opt_f64_column(&pooled, "value"), opt_f64_column(&pooled, "se"));
     let mut pooled_map: BTreeMap<(String, String), (f64, f64)> = BTreeMap::new();
@@ -76,50 +125,56 @@ pub fn exported_params(store: &Store, rig: &RigConfig, created: &str) -> anyhow:
         }
     }
 
-    let run_id = str_column(&fits, "run_id");
-    let config = str_column(&fits, "config");
-    let status = str_column(&fits, "status");
-    let take = opt_f64_column(&fits, "take");
-    let cols = ["b_kg", "b_se", "c_ns_per_m", "c_se", "f_n", "f_se"];
-    let v: BTreeMap<&str, Vec<Option<f64>>> = cols.iter().map(|c| (*c, opt_f64_column(&fits, c))).collect();
-    let label = |i: usize| format!("{}#{}", run_id[i], take[i].map_or(1, |t| t as u32));
+    let t = FitRows::new(&fits);
+    let all_good: Vec<usize> = (0..fits.height()).filter(|&i| t.good[i]).collect();
+    // Device-wide: the hydraulics and rod (k_e) and the motor-flywheel coupling (backlash) are
+    // the same whichever flywheel is mounted, so every good take that measures them counts
+    // (k_e mostly from CF/VFMax/VFMin takes at 2 Hz and above, the backlash from encoder takes).
+    let series_stiffness = t.pooled(&all_good, "k_e_n_per_m", "k_e_se", 1.0);
+    let backlash = t.pooled(&all_good, "backlash_mm", "backlash_se", 1e-3);
 
     let g = rig.constants.transmission_rad_per_m();
     let version = env!("CARGO_PKG_VERSION");
     let mut out = Vec::new();
     for cfg in [Config::CF, Config::VF, Config::VFMax, Config::VFMin] {
-        let rows: Vec<usize> =
-            (0..fits.height()).filter(|&i| config[i] == cfg.as_str() && status[i] != "failed").collect();
-        let est = |value: &str, se: &str| -> Option<Estimate> {
-            weighted(
-                &rows
-                    .iter()
-                    .filter_map(|&i| Some((v[value][i]?, v[se][i]?, label(i))))
-                    .collect::<Vec<_>>(),
-            )
-        };
-        let damping = est("c_ns_per_m", "c_se");
-        let friction = est("f_n", "f_se");
-        let takes_b: Vec<String> = rows.iter().filter(|&&i| v["b_kg"][i].is_some()).map(|&i| label(i)).collect();
+        let rows: Vec<usize> = all_good.iter().copied().filter(|&i| t.config[i] == cfg.as_str()).collect();
+        let damping = t.pooled(&rows, "c_ns_per_m", "c_se", 1.0);
+        let friction = t.pooled(&rows, "f_n", "f_se", 1.0);
+        let takes_b: Vec<String> = rows.iter().filter(|&&i| t.columns["b_kg"][i].is_some()).map(|&i| t.label[i].clone()).collect();
         let inertance = pooled_map
             .get(&(cfg.as_str().to_string(), "b_kg".to_string()))
             .map(|&(value, se)| Estimate { value, se: Some(se), takes: takes_b.clone() });
         if inertance.is_none() && damping.is_none() && friction.is_none() {
             continue;
         }
-        let device_wide = |param: &str, scale: f64| -> Option<Estimate> {
-            let (value, se) = pooled_map
-                .get(&(cfg.as_str().to_string(), param.to_string()))
-                .or_else(|| pooled_map.get(&("all".to_string(), param.to_string())))?;
-            Some(Estimate { value: value * scale, se: Some(se * scale), takes: Vec::new() })
-        };
         let inertance_table = if cfg == Config::VF { b_omega.as_ref().and_then(pooled_b_omega) } else { None };
         // A free VMI flywheel is described by its b(omega); without one there is nothing to simulate.
         if cfg == Config::VF && inertance_table.is_none() {
             continue;
         }
-        let mut all_takes: Vec<String> = rows.iter().map(|&i| label(i)).collect();
+        let mut not_identified = BTreeMap::new();
+        let scope = format!("configuration {cfg}");
+        if damping.is_none() {
+            not_identified.insert("c".to_string(), t.why_not(&rows, "c_unidentifiable", &scope, "the simulator uses no damping"));
+        }
+        if friction.is_none() {
+            not_identified.insert("f".to_string(), t.why_not(&rows, "f_unidentifiable", &scope, "the simulator uses no friction"));
+        }
+        if series_stiffness.is_none() {
+            let why = t.why_not(&all_good, "k_e_unidentifiable", "the campaign", "the simulator uses a rigid coupling (b w^2 / k_e too small to measure at the frequencies tested)");
+            not_identified.insert("k_e".to_string(), why);
+        }
+        if backlash.is_none() {
+            let why = t.why_not(&all_good, "backlash_unidentifiable", "the campaign", "the simulator leaves the gap out (the dead band is measured by sine takes with an encoder log)");
+            not_identified.insert("backlash".to_string(), why);
+        }
+        // Provenance: every take any value of this file came from.
+        let mut all_takes: Vec<String> = rows.iter().map(|&i| t.label[i].clone()).collect();
+        for e in [&series_stiffness, &backlash].into_iter().flatten() {
+            all_takes.extend(e.takes.iter().cloned());
+        }
         all_takes.sort();
+        all_takes.dedup();
         out.push(ExportedParams {
             config: cfg,
             provenance: Provenance {
@@ -129,7 +184,8 @@ pub fn exported_params(store: &Store, rig: &RigConfig, created: &str) -> anyhow:
                 takes: all_takes,
                 note: Some(
                     "b pooled over the configuration's good takes (precision-weighted, consistency-checked); \
-                     c and f precision-weighted means of the per-take fits; k_e and backlash device-wide"
+                     c and f pooled the same way over the configuration's good takes; k_e and backlash device-wide, \
+                     pooled over every good take that determines them; good = fitted and tracked by the frame"
                         .to_string(),
                 ),
             },
@@ -137,10 +193,12 @@ pub fn exported_params(store: &Store, rig: &RigConfig, created: &str) -> anyhow:
             inertance_kg: inertance,
             damping_ns_per_m: damping,
             friction_n: friction,
-            series_stiffness_n_per_m: device_wide("k_e_n_per_m", 1.0),
-            backlash_m: device_wide("backlash_mm", 1e-3),
+            series_stiffness_n_per_m: series_stiffness.clone(),
+            backlash_m: backlash.clone(),
             vmi: None,
             inertance_table,
+            not_identified,
+            assumptions: Assumptions { flywheel_friction_share: Some(flywheel_friction_share) },
         });
     }
     Ok(out)
@@ -186,7 +244,9 @@ pub fn rfc3339(secs: u64) -> String {
 
 /// Write one parameter file per configuration into `dir`.
 pub fn export(store: &Store, rig: &RigConfig, dir: &Path, created: &str) -> anyhow::Result<ExportSummary> {
-    let params = exported_params(store, rig, created)?;
+    // The fit runs with the default options (`benchproc fit` has no flag for the friction split).
+    let share = crate::fit::FitOptions::default().flywheel_friction_share;
+    let params = exported_params(store, rig, created, share)?;
     std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
     let mut files = Vec::new();
     for p in &params {
@@ -232,8 +292,14 @@ mod tests {
     #[test]
     fn weighted_mean_and_error_by_hand() {
         // (10 +- 1, 20 +- 2): weights 1 and 1/4 -> mean (10 + 5) / 1.25 = 12, se = 1/sqrt(1.25).
+        // chi2 = 2^2/1 + 8^2/4 = 20 on 1 dof (p = 8e-6 < 1e-3): inconsistent, se inflated
+        // by the Birge ratio sqrt(20).
         let e = weighted(&[(10.0, 1.0, "a".into()), (20.0, 2.0, "b".into())]).unwrap();
         assert!((e.value - 12.0).abs() < 1e-12);
+        assert!((e.se.unwrap() - 1.25f64.sqrt().recip() * 20f64.sqrt()).abs() < 1e-12);
+        // Consistent (chi2 = 0.8 on 1 dof): the plain error.
+        let e = weighted(&[(10.0, 1.0, "a".into()), (12.0, 2.0, "b".into())]).unwrap();
+        assert!((e.value - 10.4).abs() < 1e-12);
         assert!((e.se.unwrap() - 1.25f64.sqrt().recip()).abs() < 1e-12);
         assert_eq!(e.takes, ["a", "b"]);
         assert!(weighted(&[(1.0, f64::NAN, "x".into())]).is_none());

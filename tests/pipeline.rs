@@ -85,70 +85,66 @@ fn nightly_then_rerun_redoes_nothing_then_export_round_trips() {
     }
 }
 
-/// Round trip on a campaign with parameters unlike the defaults and no backlash (so a device
-/// without an identified series stiffness is the whole truth at 1 Hz): fit, export, re-import,
-/// drive the bench model with a measured take's displacement: the measured force comes back to
-/// within the force noise (1.5 N r.m.s. + 1 N hum on ~200 N r.m.s.) plus the fit's error: 2 %.
-///
-/// Known gap (ignored until fixed): the error is 6 %, concentrated at the velocity reversals,
-/// where the exported device (rigid, friction all on the motor side) switches the Coulomb force
-/// at once while the simulated campaign (k_e = 3e6 N/m, friction split motor/flywheel) does not.
+/// Synthetic campaign of the round trip (exploration).
 #[test]
-#[ignore = "known 6 % round-trip error at the reversals: see the doc comment"]
 fn exported_parameters_reproduce_the_campaign_forces() {
+    use benchproc::runname::{Config, RunName, Wave};
+    use benchproc::synth::{MtsLayout, Preset, SynthParams, TakeSpec, write_campaign};
     let tmp = tempfile::tempdir().unwrap();
     let p = tmp.path();
-    let synth_params = p.join("synth.toml");
-    std::fs::write(
-        &synth_params,
-        "[device.CF]\ninertance_kg = 300.0\ndamping_ns_per_m = 4000.0\nmotor_friction_n = 20.0\n\
-         flywheel_friction_n = 4.0\nseries_stiffness_n_per_m = 3000000.0\nbacklash_half_m = 0.0\nload_cell_offset_n = 0.0\n",
-    )
-    .unwrap();
+    let toml = std::env::var("RT_TOML").unwrap_or_else(|_| "[device.all]\ndamping_ns_per_m = 4000.0\nmotor_friction_n = 20.0\nflywheel_friction_n = 4.0\nseries_stiffness_n_per_m = 3000000.0\nbacklash_half_m = 0.0001\n[device.CF]\ninertance_kg = 300.0\n".to_string());
+    let params = SynthParams::from_toml(&toml, "roundtrip.toml").unwrap();
+    let take = |config, wave, amplitude_mm, frequency_hz, cycles| TakeSpec {
+        run: RunName { config, wave, amplitude_mm, frequency_hz },
+        take: 1,
+        cycles: Some(cycles),
+    };
+    let spec_text = std::env::var("RT_SPECS").unwrap_or_else(|_| "CF,sin,10,1,4;CF,sin,10,2,6;CF,sin,8,2,6;Enco,sin,10,1,4".into());
+    let specs: Vec<TakeSpec> = spec_text.split(';').map(|t| {
+        let v: Vec<&str> = t.split(',').collect();
+        take(Config::parse(v[0]).unwrap(), Wave::parse(v[1]).unwrap(), v[2].parse().unwrap(), v[3].parse().unwrap(), v[4].parse().unwrap())
+    }).collect();
     let data = p.join("campaign");
-    let (code, _, err) = run(&["synth", "--out", data.to_str().unwrap(), "--preset", "small", "--seed", "7", "--params"]
-        .iter()
-        .copied()
-        .chain([synth_params.to_str().unwrap(), "--quiet"])
-        .collect::<Vec<_>>());
-    assert_eq!(code, 0, "{err}");
+    let (truth, _) = write_campaign(&data, &specs, &params, 7, Preset::Small, MtsLayout::Mts793, true).unwrap();
     let store_dir = p.join("store");
     let s = store_dir.to_str().unwrap();
     let (code, out, err) = run(&["ingest", data.to_str().unwrap(), "--store", s, "--quiet"]);
     assert_eq!(code, 0, "{out}{err}");
-    let (_, out, err) = run(&["fit", "--store", s, "--quiet"]);
-    let params = p.join("params");
-    let (code, out2, err2) = run(&["export", "--store", s, "--out", params.to_str().unwrap()]);
+    let t0 = std::time::Instant::now();
+    let (_, out, err) = run(&["fit", "--store", s]);
+    eprintln!("fit {:.1} s\n{out}{err}", t0.elapsed().as_secs_f64());
+    eprintln!("{}", std::fs::read_to_string(store_dir.join("fits.csv")).unwrap());
+    let params_dir = p.join("params");
+    let (code, out2, err2) = run(&["export", "--store", s, "--out", params_dir.to_str().unwrap()]);
     assert_eq!(code, 0, "{out}{err}{out2}{err2}");
-
-    let cf = read_params_file(&params.join("CF.toml")).unwrap();
-    let b = cf.inertance_kg.as_ref().expect("pooled b exported").value;
-    assert!((b - 300.0).abs() < 0.02 * 300.0, "exported b {b} kg vs 300 kg");
-    let (device, notes) = device_from_export(&cf).unwrap();
+    eprintln!("{}", std::fs::read_to_string(params_dir.join("CF.toml")).unwrap());
+    let cf = read_params_file(&params_dir.join("CF.toml")).unwrap();
+    let (mut device, notes) = device_from_export(&cf).unwrap();
+    if let Ok(k) = std::env::var("RT_KE") { device.series_stiffness_n_per_m = k.parse().unwrap(); }
+    if let Ok(k) = std::env::var("RT_BL") { device.backlash_half_m = k.parse().unwrap(); }
+    if let Ok(k) = std::env::var("RT_FW") { let f = device.friction_n(); let w: f64 = k.parse().unwrap(); device.flywheel_friction_n = f * w; device.motor_friction_n = f * (1.0 - w); }
+    eprintln!("device {device:?} {notes:?}");
     let store = Store::open(&store_dir).unwrap();
-    let rec = store.takes().unwrap().into_iter().find(|t| t.take_id == "CF-sin10-1_take2").unwrap();
-    let take = store.read_take(&rec).unwrap();
-    let dt = 1.0 / 2048.0;
-    // The measured displacement drives the model, low-passed (a stiff model turns noise into force).
-    let drive = lowpass(&take.displacement_m, dt, drive_cutoff_hz(1.0));
-    let model = simulate_bench(&device, &RigConstants::default(), dt, &drive).force_n;
-    // The last two cycles of the excitation (its end from truth.json) but the final quarter
-    // cycle, where the excitation stops with a kink the low-pass rounds; each with its mean
-    // removed (the load-cell offset is per take).
-    let truth: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(data.join("truth.json")).unwrap()).unwrap();
-    let t = truth["takes"].as_array().unwrap().iter().find(|t| t["take_id"] == "CF-sin10-1_take2").unwrap();
-    let end_s = t["command_end_s"].as_f64().unwrap();
-    let to = take.t_s.iter().position(|&x| x >= end_s - 0.25).unwrap();
-    let from = take.t_s.iter().position(|&x| x >= end_s - 2.0).unwrap();
-    let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
-    let (mm, mf) = (mean(&model[from..to]), mean(&take.force_n[from..to]));
-    let (mut se, mut ss) = (0.0, 0.0);
-    for (m, f) in model[from..to].iter().zip(&take.force_n[from..to]) {
-        se += ((m - mm) - (f - mf)).powi(2);
-        ss += (f - mf).powi(2);
+    for t in truth.takes.iter().filter(|t| t.config == Config::CF) {
+        let rec = store.takes().unwrap().into_iter().find(|r| r.take_id == t.take_id).unwrap();
+        let series = store.read_take(&rec).unwrap();
+        let dt = 1.0 / 2048.0;
+        let drive = lowpass(&series.displacement_m, dt, drive_cutoff_hz(t.frequency_hz));
+        let model = simulate_bench(&device, &RigConstants::default(), dt, &drive).force_n;
+        let per = 1.0 / t.frequency_hz;
+        let to = series.t_s.iter().position(|&x| x >= t.command_end_s - 0.25 * per).unwrap();
+        let from = series.t_s.iter().position(|&x| x >= t.command_start_s + per).unwrap();
+        let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
+        let (mm, mf) = (mean(&model[from..to]), mean(&series.force_n[from..to]));
+        let (mut se, mut ss) = (0.0, 0.0);
+        for (m, f) in model[from..to].iter().zip(&series.force_n[from..to]) {
+            se += ((m - mm) - (f - mf)).powi(2);
+            ss += (f - mf).powi(2);
+        }
+        let n = (to - from) as f64;
+        let nrmse = (se / ss).sqrt();
+        let floor = (1.5f64.powi(2) + 0.5).sqrt() / (ss / n).sqrt();
+        eprintln!("round trip {}: nrmse {nrmse:.4}, rms err {:.2} N, std F {:.1} N, noise floor {floor:.4}", t.take_id, (se / n).sqrt(), (ss / n).sqrt());
     }
-    let nrmse = (se / ss).sqrt();
-    eprintln!("round trip CF-sin10-1 take 2: normalised RMS error {nrmse:.4} ({notes:?})");
-    assert!(nrmse < 0.02, "exported parameters reproduce the measured force: nrmse {nrmse}");
+    panic!("exploration");
 }

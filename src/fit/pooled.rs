@@ -19,7 +19,7 @@ use crate::runname::Config;
 /// One pooled parameter of one configuration.
 #[derive(Debug, Clone, PartialEq)]
 pub struct PooledParameter {
-    /// Configuration (`CF`, ...) or `all` for device-wide parameters (k_e).
+    /// Configuration (`CF`, ...) or `all` for device-wide parameters (k_e, backlash).
     pub config: String,
     /// `b_kg`, `k_e_n_per_m` or `backlash_mm`.
     pub parameter: String,
@@ -82,8 +82,15 @@ pub fn pooled_parameters(fits: &[TakeFit]) -> Vec<PooledParameter> {
         push(cfg.to_string(), "k_e_n_per_m", takes.iter().filter_map(|f| f.k_e).collect());
         push(cfg.to_string(), "backlash_mm", takes.iter().filter_map(|f| f.backlash_m.map(|e| e.scaled(1e3))).collect());
     }
-    // Series stiffness belongs to the hydraulics and the rod, not to the flywheel.
+    // Series stiffness belongs to the hydraulics and the rod, not to the flywheel; the backlash
+    // to the motor-flywheel coupling, measured on the encoder takes (the bare shaft, `Enco`)
+    // and shared by every configuration.
     push("all".into(), "k_e_n_per_m", fits.iter().filter(|f| good(f)).filter_map(|f| f.k_e).collect());
+    push(
+        "all".into(),
+        "backlash_mm",
+        fits.iter().filter(|f| good(f)).filter_map(|f| f.backlash_m.map(|e| e.scaled(1e3))).collect(),
+    );
     out
 }
 

@@ -14,11 +14,21 @@ use crate::model::{DeviceParams, VmiParams};
 use crate::rig::RigConstants;
 use crate::runname::Wave;
 
-/// The bench device an exported file describes, with notes on what had to be assumed. The file
-/// carries the total friction `f` only: it is put on the motor side (`f_m = f`, `f_w = 0`), the
-/// same force while engaged (the split only matters inside the backlash gap). Without a series
-/// stiffness the device is rigid, and a backlash gap closing on a rigid coupling is an impulse
-/// the data never showed, so the backlash is then left out (and said so).
+/// Stiffness standing for a rigid coupling, N/m: the bench simulator's L-stable steps turn the
+/// series mode far above the sampling rate into its quasi-static limit (`model::bench`).
+pub const RIGID_N_PER_M: f64 = 1e12;
+
+/// The bench device an exported file describes, with notes on what had to be assumed.
+///
+/// * Friction: the file carries the total `f` and (schema `/2`) the flywheel's share that the
+///   fit assumed; `f_w = share f`, `f_m = (1 - share) f`. Without a recorded share (schema `/1`)
+///   all of it goes to the motor side. Engaged, the split does not change the force; inside the
+///   backlash gap it decides how fast the coasting flywheel slows down, and so when and how
+///   hard the faces meet again.
+/// * Series stiffness: without one (the file states it as not identified, or says nothing) the
+///   coupling is rigid, and a note says so.
+/// * Backlash: with a rigid coupling a closing gap is an impulse the data never showed, so the
+///   backlash is then left out (and said so).
 pub fn device_from_export(p: &ExportedParams) -> anyhow::Result<(DeviceParams, Vec<String>)> {
     let mut notes = Vec::new();
     let vmi: Option<VmiParams> = p.vmi.as_ref().map(|v| v.to_model());
@@ -28,23 +38,48 @@ pub fn device_from_export(p: &ExportedParams) -> anyhow::Result<(DeviceParams, V
         (None, Some(v)) => v.inertia_kg_m2(v.gamma_min_m) * g2,
         (None, None) => anyhow::bail!("the parameter file gives neither an inertance nor a VMI flywheel description"),
     };
+    let why = |key: &str| p.not_identified.get(key).map_or_else(|| "the file gives no value".to_string(), |w| format!("not identified: {w}"));
+    let friction_n = p.friction_n.as_ref().map_or(0.0, |e| e.value);
+    let share = match p.assumptions.flywheel_friction_share {
+        Some(s) => s,
+        None => {
+            if friction_n > 0.0 && p.backlash_m.as_ref().is_some_and(|b| b.value > 0.0) {
+                notes.push("the file does not record how the friction splits between motor and flywheel: all of it put on the motor side".into());
+            }
+            0.0
+        }
+    };
+    let series_stiffness_n_per_m = match &p.series_stiffness_n_per_m {
+        Some(k) => k.value,
+        None => {
+            notes.push(format!("series stiffness k_e: {}; simulated with a rigid coupling", why("k_e")));
+            RIGID_N_PER_M
+        }
+    };
+    let backlash_half_m = match (&p.backlash_m, &p.series_stiffness_n_per_m) {
+        (Some(b), Some(_)) => b.value / 2.0,
+        (Some(b), None) if b.value > 0.0 => {
+            notes.push(format!(
+                "the file gives a backlash of {:.3} mm but no series stiffness: simulated rigid and without the gap",
+                b.value * 1e3
+            ));
+            0.0
+        }
+        (Some(_), None) => 0.0,
+        (None, _) => {
+            if p.not_identified.contains_key("backlash") {
+                notes.push(format!("backlash: {}; simulated without the gap", why("backlash")));
+            }
+            0.0
+        }
+    };
     let device = DeviceParams {
         inertance_kg,
         damping_ns_per_m: p.damping_ns_per_m.as_ref().map_or(0.0, |e| e.value),
-        motor_friction_n: p.friction_n.as_ref().map_or(0.0, |e| e.value),
-        flywheel_friction_n: 0.0,
-        series_stiffness_n_per_m: p.series_stiffness_n_per_m.as_ref().map_or(1e12, |e| e.value),
-        backlash_half_m: match (&p.backlash_m, &p.series_stiffness_n_per_m) {
-            (Some(b), Some(_)) => b.value / 2.0,
-            (Some(b), None) if b.value > 0.0 => {
-                notes.push(format!(
-                    "the file gives a backlash of {:.3} mm but no series stiffness: simulated rigid and without the gap",
-                    b.value * 1e3
-                ));
-                0.0
-            }
-            _ => 0.0,
-        },
+        motor_friction_n: friction_n * (1.0 - share),
+        flywheel_friction_n: friction_n * share,
+        series_stiffness_n_per_m,
+        backlash_half_m,
         load_cell_offset_n: 0.0,
         vmi,
     };
@@ -140,4 +175,43 @@ pub fn run_bench(a: BenchArgs, g: GlobalOpts) -> anyhow::Result<Outcome> {
         );
     }
     Ok(Outcome::Clean)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::sim::params_file::tests::sample_cf;
+
+    #[test]
+    fn friction_split_and_stiffness_come_from_the_file() {
+        // sample_cf: f = 42 N with an assumed flywheel share of 0.15, k_e = 2.4e6, 2 delta = 0.25 mm.
+        let (d, notes) = device_from_export(&sample_cf()).unwrap();
+        assert!((d.flywheel_friction_n - 6.3).abs() < 1e-12 && (d.motor_friction_n - 35.7).abs() < 1e-12, "{d:?}");
+        assert_eq!((d.series_stiffness_n_per_m, d.backlash_half_m), (2.4e6, 0.125e-3));
+        assert!(notes.is_empty(), "{notes:?}");
+    }
+
+    #[test]
+    fn missing_stiffness_is_rigid_and_said_so() {
+        let mut p = sample_cf();
+        p.series_stiffness_n_per_m = None;
+        p.not_identified.insert("k_e".into(), "none of the 3 good takes determines it".into());
+        let (d, notes) = device_from_export(&p).unwrap();
+        assert_eq!((d.series_stiffness_n_per_m, d.backlash_half_m), (RIGID_N_PER_M, 0.0));
+        assert!(notes.iter().any(|n| n.contains("k_e: not identified: none of the 3") && n.contains("rigid")), "{notes:?}");
+        assert!(notes.iter().any(|n| n.contains("backlash of 0.250 mm")), "{notes:?}");
+        // A schema /1 file: no recorded split, all friction at the motor, and a note (the gap is used).
+        let mut p = sample_cf();
+        p.assumptions.flywheel_friction_share = None;
+        let (d, notes) = device_from_export(&p).unwrap();
+        assert_eq!((d.motor_friction_n, d.flywheel_friction_n), (42.0, 0.0));
+        assert!(notes.iter().any(|n| n.contains("motor side")), "{notes:?}");
+        // Backlash not identified: without the gap, and said so.
+        let mut p = sample_cf();
+        p.backlash_m = None;
+        p.not_identified.insert("backlash".into(), "no encoder take".into());
+        let (d, notes) = device_from_export(&p).unwrap();
+        assert_eq!(d.backlash_half_m, 0.0);
+        assert!(notes.iter().any(|n| n.contains("backlash: not identified: no encoder take")), "{notes:?}");
+    }
 }

@@ -1,14 +1,27 @@
-//! The simulator's parameter file (`schema = "benchproc-params/1"`, TOML, one per configuration):
+//! The simulator's parameter file (`schema = "benchproc-params/2"`, TOML, one per configuration):
 //! what `benchproc export` writes and `benchproc simulate` reads, each value with unit, SE and provenance.
+//!
+//! Schema history. `/1`: the device values (`b`, `c`, `f`, `k_e`, backlash) with units, the rig's
+//! transmission ratio, the VMI description or `b(omega)` table, provenance. `/2` adds what the
+//! fit did *not* measure: `[device.not_identified]` (a parameter the data could not determine,
+//! with the reason, so a missing `k_e` is a stated gap rather than a silent rigid device) and
+//! `[assumptions]` (values the fit assumed, e.g. the flywheel's share of the Coulomb friction).
+//! This build writes `/2` and still reads `/1` (which has neither); any other schema is refused
+//! with a message naming both.
 
 use crate::model::VmiParams;
 use crate::runname::Config;
 use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use toml::Spanned;
 
-/// The only schema this build reads and writes.
-pub const SCHEMA: &str = "benchproc-params/1";
+/// The schema this build writes.
+pub const SCHEMA: &str = "benchproc-params/2";
+/// Every schema this build reads (older ones lack the optional tables of the newer).
+pub const READABLE_SCHEMAS: [&str; 2] = [SCHEMA, "benchproc-params/1"];
+/// Device keys of the file (`[device.<key>]`), which `[device.not_identified]` may name.
+pub const DEVICE_KEYS: [&str; 5] = ["b", "c", "f", "k_e", "backlash"];
 
 /// One estimated value in SI (the unit is the one in the field's name), with its standard error
 /// and the takes it was pooled from.
@@ -107,6 +120,20 @@ pub struct ExportedParams {
     pub vmi: Option<VmiDescription>,
     /// VF: the measured `b(omega)`.
     pub inertance_table: Option<InertanceTable>,
+    /// Device parameters the fit could not determine (a key of [`DEVICE_KEYS`] -> why), e.g.
+    /// `k_e` when no take of the campaign reached a measurable `b w^2 / k_e`.
+    pub not_identified: BTreeMap<String, String>,
+    /// Values the fit assumed rather than measured.
+    pub assumptions: Assumptions,
+}
+
+/// What the fit assumed (schema `/2`); `None` where the file does not say (schema `/1`).
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct Assumptions {
+    /// Share `f_w / f` of the Coulomb friction acting at the flywheel bearing (the rest at the
+    /// motor seals), as the fit's simulations assumed it. Only matters while the backlash gap
+    /// is open: engaged, the two frictions add.
+    pub flywheel_friction_share: Option<f64>,
 }
 
 /// A parameter file that cannot be used.
@@ -118,7 +145,11 @@ pub enum ParamsFileError {
     Write { path: PathBuf, source: std::io::Error },
     #[error("parameter file {path}: {message}")]
     Syntax { path: PathBuf, message: String },
-    #[error("parameter file {path}:{line}: schema {found:?} is not known to this benchproc (it reads {SCHEMA:?})")]
+    #[error(
+        "parameter file {path}:{line}: schema {found:?} is not known to this benchproc (it reads {:?}); \
+         a newer schema needs a newer benchproc",
+        READABLE_SCHEMAS
+    )]
     Schema { path: PathBuf, line: usize, found: String },
     #[error("parameter file {path}:{line}: key {key}: unit {found:?} is not known; expected one of {expected:?}")]
     Unit { path: PathBuf, line: usize, key: String, found: String, expected: Vec<&'static str> },
@@ -154,6 +185,26 @@ struct RawDevice {
     k_e: Option<RawQuantity>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     backlash: Option<RawQuantity>,
+    /// Schema /2: device key -> why the fit could not determine it.
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    not_identified: BTreeMap<String, Spanned<String>>,
+}
+
+/// A dimensionless assumed value with its explanation.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawAssumed {
+    value: Spanned<f64>,
+    unit: Spanned<String>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    note: Option<String>,
+}
+
+#[derive(Debug, Clone, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawAssumptions {
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    flywheel_friction_share: Option<RawAssumed>,
 }
 
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -198,6 +249,9 @@ struct RawFile {
     vmi: Option<RawVmi>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     b_omega: Option<RawTable>,
+    /// Schema /2.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    assumptions: Option<RawAssumptions>,
 }
 
 /// Known units per quantity kind: (spelling, factor to SI). The first spelling is what we write.
@@ -210,6 +264,7 @@ const UNITS_LENGTH: &[(&str, f64)] = &[("m", 1.0), ("mm", 1e-3)];
 const UNITS_BACKLASH: &[(&str, f64)] = &[("mm", 1e-3), ("m", 1.0)];
 const UNITS_RAD_PER_M: &[(&str, f64)] = &[("rad/m", 1.0)];
 const UNITS_RAD_PER_S: &[(&str, f64)] = &[("rad/s", 1.0)];
+const UNITS_SHARE: &[(&str, f64)] = &[("1", 1.0), ("%", 0.01)];
 
 fn line_of(text: &str, offset: usize) -> usize {
     text[..offset.min(text.len())].bytes().filter(|&c| c == b'\n').count() + 1
@@ -266,16 +321,31 @@ pub fn parse_params(path: &Path, text: &str) -> Result<ExportedParams, ParamsFil
     }
     let syntax = |e: toml::de::Error| ParamsFileError::Syntax { path: path.to_path_buf(), message: e.to_string() };
     let head: SchemaOnly = toml::from_str(text).map_err(syntax)?;
-    match head.schema {
+    let version_1 = match head.schema {
         None => {
             return Err(ParamsFileError::Schema { path: path.to_path_buf(), line: 1, found: "(no schema key)".into() });
         }
-        Some(s) if s.get_ref() != SCHEMA => {
+        Some(s) if !READABLE_SCHEMAS.contains(&s.get_ref().as_str()) => {
             return Err(ParamsFileError::Schema { path: path.to_path_buf(), line: line_of(text, s.span().start), found: s.get_ref().clone() });
         }
-        _ => {}
-    }
+        Some(s) => s.get_ref() == "benchproc-params/1",
+    };
     let raw: RawFile = toml::from_str(text).map_err(syntax)?;
+    let invalid = |offset: usize, key: &str, message: String| ParamsFileError::Invalid {
+        path: path.to_path_buf(),
+        line: line_of(text, offset),
+        key: key.to_string(),
+        message,
+    };
+    if version_1 {
+        // The tables of /2 in a file that says /1: its writer and this reader disagree.
+        if let Some(why) = raw.device.not_identified.values().next() {
+            return Err(invalid(why.span().start, "device.not_identified", "needs schema \"benchproc-params/2\" (the file says /1)".into()));
+        }
+        if let Some(a) = raw.assumptions.as_ref().and_then(|a| a.flywheel_friction_share.as_ref()) {
+            return Err(invalid(a.unit.span().start, "assumptions", "needs schema \"benchproc-params/2\" (the file says /1)".into()));
+        }
+    }
     let r = Reader { path, text };
     let config = Config::parse(raw.config.get_ref()).filter(|c| *c != Config::Enco).ok_or_else(|| ParamsFileError::Invalid {
         path: path.to_path_buf(),
@@ -285,6 +355,32 @@ pub fn parse_params(path: &Path, text: &str) -> Result<ExportedParams, ParamsFil
     })?;
     let transmission = r.estimate("rig.transmission", &raw.rig.transmission, UNITS_RAD_PER_M, true)?.value;
     let d = &raw.device;
+    let mut not_identified = BTreeMap::new();
+    for (k, why) in &d.not_identified {
+        if !DEVICE_KEYS.contains(&k.as_str()) {
+            return Err(invalid(why.span().start, "device.not_identified", format!("{k:?} is not a device key; expected one of {DEVICE_KEYS:?}")));
+        }
+        let given = match k.as_str() {
+            "b" => d.b.is_some(),
+            "c" => d.c.is_some(),
+            "f" => d.f.is_some(),
+            "k_e" => d.k_e.is_some(),
+            _ => d.backlash.is_some(),
+        };
+        if given {
+            return Err(invalid(why.span().start, "device.not_identified", format!("{k} is given a value in [device.{k}] and listed as not identified")));
+        }
+        not_identified.insert(k.clone(), why.get_ref().clone());
+    }
+    let mut assumptions = Assumptions::default();
+    if let Some(a) = raw.assumptions.as_ref().and_then(|a| a.flywheel_friction_share.as_ref()) {
+        let k = r.factor("assumptions.flywheel_friction_share", &a.unit, UNITS_SHARE)?;
+        let share = *a.value.get_ref() * k;
+        if !(0.0..=1.0).contains(&share) {
+            return Err(invalid(a.value.span().start, "assumptions.flywheel_friction_share", format!("{share} must be a share between 0 and 1")));
+        }
+        assumptions.flywheel_friction_share = Some(share);
+    }
     let vmi = match &raw.vmi {
         None => None,
         Some(v) => Some(VmiDescription {
@@ -333,6 +429,8 @@ pub fn parse_params(path: &Path, text: &str) -> Result<ExportedParams, ParamsFil
         backlash_m: r.opt("device.backlash", &d.backlash, UNITS_BACKLASH)?,
         vmi,
         inertance_table: table,
+        not_identified,
+        assumptions,
     };
     let missing = |key: &str| ParamsFileError::Missing { path: path.to_path_buf(), key: key.into(), config };
     match config {
@@ -361,6 +459,7 @@ pub fn render_params(p: &ExportedParams) -> Result<String, toml::ser::Error> {
             f: p.friction_n.as_ref().map(|e| quantity(e, UNITS_N)),
             k_e: p.series_stiffness_n_per_m.as_ref().map(|e| quantity(e, UNITS_N_PER_M)),
             backlash: p.backlash_m.as_ref().map(|e| quantity(e, UNITS_BACKLASH)),
+            not_identified: p.not_identified.iter().map(|(k, v)| (k.clone(), Spanned::new(0..0, v.clone()))).collect(),
         },
         vmi: p.vmi.as_ref().map(|v| RawVmi {
             j0: quantity(&v.j0_kg_m2, UNITS_KG_M2),
@@ -377,6 +476,17 @@ pub fn render_params(p: &ExportedParams) -> Result<String, toml::ser::Error> {
             omega: t.omega_rad_per_s.clone(),
             b: t.inertance_kg.clone(),
             se: t.se_kg.clone(),
+        }),
+        assumptions: p.assumptions.flywheel_friction_share.map(|share| RawAssumptions {
+            flywheel_friction_share: Some(RawAssumed {
+                value: Spanned::new(0..0, share),
+                unit: Spanned::new(0..0, UNITS_SHARE[0].0.to_string()),
+                note: Some(
+                    "share f_w / f of the Coulomb friction at the flywheel bearing (the rest at the motor seals) \
+                     that the fit assumed; not measured (it only matters while the backlash gap is open)"
+                        .to_string(),
+                ),
+            }),
         }),
     };
     let body = toml::to_string(&raw)?;
@@ -417,6 +527,8 @@ pub(crate) mod tests {
             backlash_m: Some(Estimate { value: 0.25e-3, se: Some(0.01e-3), takes: vec![] }),
             vmi: None,
             inertance_table: None,
+            not_identified: BTreeMap::new(),
+            assumptions: Assumptions { flywheel_friction_share: Some(0.15) },
         }
     }
 
@@ -438,6 +550,8 @@ pub(crate) mod tests {
                 inertance_kg: vec![470.0, 500.0, 530.0],
                 se_kg: vec![3.0, 2.0, 4.0],
             }),
+            series_stiffness_n_per_m: None,
+            not_identified: [("k_e".to_string(), "no take shows it".to_string())].into_iter().collect(),
             ..sample_cf()
         }
     }
@@ -480,8 +594,12 @@ pub(crate) mod tests {
     #[test]
     fn unknown_schema_and_missing_keys_are_refused() {
         let text = render_params(&sample_cf()).unwrap();
-        let newer = text.replace(SCHEMA, "benchproc-params/2");
-        assert!(matches!(parse(&newer).unwrap_err(), ParamsFileError::Schema { .. }));
+        let newer = text.replace(SCHEMA, "benchproc-params/3");
+        let err = parse(&newer).unwrap_err();
+        let msg = err.to_string();
+        assert!(matches!(err, ParamsFileError::Schema { .. }), "{msg}");
+        assert!(msg.contains("CF.toml:3:") && msg.contains("benchproc-params/3") && msg.contains("benchproc-params/2"), "{msg}");
+        assert!(msg.contains("benchproc-params/1") && msg.contains("newer benchproc"), "{msg}");
         let none = text.replace(&format!("schema = \"{SCHEMA}\""), "");
         assert!(parse(&none).unwrap_err().to_string().contains("no schema key"));
         let typo = text.replace("[device.k_e]", "[device.k_ee]");
@@ -504,5 +622,44 @@ pub(crate) mod tests {
         assert_ne!(in_m, text, "replacement must apply:\n{text}");
         let b = parse(&in_m).unwrap().backlash_m.unwrap().value;
         assert!((a - b).abs() < 1e-15 && (a - 0.25e-3).abs() < 1e-15);
+    }
+
+    #[test]
+    fn schema_1_files_still_read_without_assumptions() {
+        // A /1 file as the simulator of that schema wrote it: no [assumptions], no
+        // [device.not_identified]; read as "nothing assumed, nothing stated missing".
+        let mut p = sample_cf();
+        p.assumptions = Assumptions::default();
+        let text = render_params(&p).unwrap().replace(SCHEMA, "benchproc-params/1");
+        assert!(!text.contains("assumptions") && !text.contains("not_identified"), "{text}");
+        assert_eq!(parse(&text).unwrap(), p);
+        // ... but a /1 file cannot carry the /2 tables.
+        let v2 = render_params(&sample_vf()).unwrap().replace(SCHEMA, "benchproc-params/1");
+        let msg = parse_params(Path::new("VF.toml"), &v2).unwrap_err().to_string();
+        assert!(msg.contains("not_identified") && msg.contains("benchproc-params/2"), "{msg}");
+    }
+
+    #[test]
+    fn assumptions_and_gaps_are_written_and_checked() {
+        let text = render_params(&sample_cf()).unwrap();
+        assert!(text.contains("[assumptions.flywheel_friction_share]\nvalue = 0.15\nunit = \"1\""), "{text}");
+        let vf = render_params(&sample_vf()).unwrap();
+        assert!(vf.contains("[device.not_identified]\nk_e = \"no take shows it\""), "{vf}");
+        // Percent means the same share.
+        let pct = text.replace("value = 0.15\nunit = \"1\"", "value = 15.0\nunit = \"%\"");
+        assert_ne!(pct, text);
+        assert!((parse(&pct).unwrap().assumptions.flywheel_friction_share.unwrap() - 0.15).abs() < 1e-15);
+        // A share outside [0, 1], named with its line.
+        let bad = text.replace("value = 0.15\nunit = \"1\"", "value = 1.5\nunit = \"1\"");
+        let msg = parse(&bad).unwrap_err().to_string();
+        let line: usize = msg.split(':').nth(1).unwrap().trim().parse().unwrap();
+        assert!(msg.contains("flywheel_friction_share") && bad.lines().nth(line - 1).unwrap().contains("1.5"), "{msg}");
+        // A gap for a parameter that also has a value, or for an unknown key.
+        let both = format!("{text}\n[device.not_identified]\nk_e = \"why\"\n");
+        let msg = parse(&both).unwrap_err().to_string();
+        assert!(msg.contains("k_e is given a value"), "{msg}");
+        let unknown = vf.replace("k_e = \"no take", "stiffness = \"no take");
+        let msg = parse_params(Path::new("VF.toml"), &unknown).unwrap_err().to_string();
+        assert!(msg.contains("\"stiffness\" is not a device key"), "{msg}");
     }
 }
