@@ -93,10 +93,11 @@ impl FitRows {
         weighted(&rows.iter().filter_map(|&i| Some((v[i]? * scale, s[i]? * scale, self.label[i].clone()))).collect::<Vec<_>>())
     }
 
-    /// Why a parameter has no value: how many of the good takes `rows` carry its flag.
-    fn why_not(&self, rows: &[usize], flag: &str, scope: &str, consequence: &str) -> String {
+    /// Why a parameter has no value: how many of the good takes `rows` carry its flag, and what
+    /// the flag means.
+    fn why_not(&self, rows: &[usize], flag: &str, scope: &str, meaning: &str) -> String {
         let flagged = rows.iter().filter(|&&i| self.flags[i].iter().any(|f| f == flag)).count();
-        format!("none of the {} good takes of {scope} determines it ({flagged} flagged {flag}); {consequence}", rows.len())
+        format!("none of the {} good takes of {scope} determines it ({flagged} flagged {flag}: {meaning})", rows.len())
     }
 }
 
@@ -154,19 +155,20 @@ pub fn exported_params(
         }
         let mut not_identified = BTreeMap::new();
         let scope = format!("configuration {cfg}");
+        let imprecise = "its relative standard error above the fit's limit";
         if damping.is_none() {
-            not_identified.insert("c".to_string(), t.why_not(&rows, "c_unidentifiable", &scope, "the simulator uses no damping"));
+            not_identified.insert("c".to_string(), t.why_not(&rows, "c_unidentifiable", &scope, imprecise));
         }
         if friction.is_none() {
-            not_identified.insert("f".to_string(), t.why_not(&rows, "f_unidentifiable", &scope, "the simulator uses no friction"));
+            not_identified.insert("f".to_string(), t.why_not(&rows, "f_unidentifiable", &scope, imprecise));
         }
         if series_stiffness.is_none() {
-            let why = t.why_not(&all_good, "k_e_unidentifiable", "the campaign", "the simulator uses a rigid coupling (b w^2 / k_e too small to measure at the frequencies tested)");
-            not_identified.insert("k_e".to_string(), why);
+            let meaning = "b w^2 / k_e below the fit's limit at the take's frequency, or k_e too imprecise";
+            not_identified.insert("k_e".to_string(), t.why_not(&all_good, "k_e_unidentifiable", "the campaign", meaning));
         }
         if backlash.is_none() {
-            let why = t.why_not(&all_good, "backlash_unidentifiable", "the campaign", "the simulator leaves the gap out (the dead band is measured by sine takes with an encoder log)");
-            not_identified.insert("backlash".to_string(), why);
+            let meaning = "the dead band is measured on sine takes with an encoder log, none of which resolved it";
+            not_identified.insert("backlash".to_string(), t.why_not(&all_good, "backlash_unidentifiable", "the campaign", meaning));
         }
         // Provenance: every take any value of this file came from.
         let mut all_takes: Vec<String> = rows.iter().map(|&i| t.label[i].clone()).collect();

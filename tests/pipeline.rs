@@ -1,5 +1,6 @@
 //! The whole chain on the sample campaign of `data/`: `nightly` (ingest + fit + report) and its
-//! rerun that redoes nothing, then `export` and the round trip through `simulate bench`'s model.
+//! rerun that redoes nothing, then `export`; and the round trip of a synthetic campaign through
+//! fit, export and the bench model of `simulate bench`.
 
 use std::path::Path;
 use std::process::Command;
@@ -83,68 +84,146 @@ fn nightly_then_rerun_redoes_nothing_then_export_round_trips() {
     if params.join("VF.toml").is_file() {
         read_params_file(&params.join("VF.toml")).unwrap();
     }
+    // No good take of the sample shows the series stiffness (its only 5 Hz take is velocity
+    // limited; at 1 Hz b w^2 / k_e = 0.005): the file says so, and the simulator goes rigid and says so.
+    let cf = read_params_file(&params.join("CF.toml")).unwrap();
+    assert!(cf.series_stiffness_n_per_m.is_none());
+    assert!(cf.not_identified["k_e"].contains("flagged k_e_unidentifiable"), "{:?}", cf.not_identified);
+    assert_eq!(cf.assumptions.flywheel_friction_share, Some(0.15));
+    let (device, notes) = device_from_export(&cf).unwrap();
+    assert_eq!(device.series_stiffness_n_per_m, benchproc::sim::bench::RIGID_N_PER_M);
+    assert!(notes.iter().any(|n| n.contains("k_e: not identified") && n.contains("rigid")), "{notes:?}");
 }
 
-/// Synthetic campaign of the round trip (exploration).
+/// Round trip of issue 6: a synthetic campaign whose parameters the fit can observe is fitted,
+/// exported, re-imported, and the bench model driven by each measured CF take's displacement
+/// must give back the take's force.
+///
+/// The campaign (values unlike the defaults: b = 300 kg, c = 4000 N s/m, f = 24 N, k_e = 3e6 N/m,
+/// backlash 2 delta = 0.2 mm), four short takes:
+/// * `Enco-sin10-1`, run first (so it, not a CF take, carries the cold start): the backlash,
+///   from the encoder's dead band;
+/// * `CF-sin10-1`: b, c, f (`b w^2 / k_e` = 0.004: the series stiffness is invisible);
+/// * `CF-sin10-2`, `CF-sin8-2`: k_e (`b w^2 / k_e` = 0.016: the fit finds the series resonance,
+///   at which the friction reversals and the impacts ring). At 5 Hz and above, where the ratio
+///   exceeds 0.05, the fit loses b and k_e today (also on the thesis campaign), so those takes
+///   would show nothing more;
+/// * the friction split `f_w / f` = 0.15, the fit's assumption, which the file records: no
+///   take can observe it (engaged, the two frictions add), so a campaign "whose parameters
+///   are observable" has the split the fit assumes.
+///
+/// The error model behind the tolerance, per take (normalised by the force's standard deviation
+/// over the compared span, all cycles but the first and the last quarter cycle):
+/// * `e_force`: the load cell's white noise (1.5 N r.m.s.) and the mains hum (1 N amplitude,
+///   0.71 N r.m.s.) are in the measured force but not in the model: 1.66 N r.m.s.;
+/// * `e_drive`: the model is driven by the *measured* displacement, whose noise (1 um r.m.s.)
+///   comes through the series spring and moves the impacts at the backlash: estimated by
+///   driving the exported device again with a second, independent noise of that size;
+/// * `e_noise = sqrt(e_force^2 + e_drive^2)` is what perfect parameters would score.
+///
+/// The exported parameters must score `e <= 3 e_noise`, i.e. the parameters and the
+/// recorded assumption may add a model error of at most `sqrt(3^2 - 1) = 2.8` times the noise:
+/// the round trip reproduces the campaign to the order of its noise. That the bound
+/// discriminates is checked on the device the export gave before (rigid, all friction at the
+/// motor), which must fail it.
 #[test]
 fn exported_parameters_reproduce_the_campaign_forces() {
+    use benchproc::model::measurement::NoiseRng;
     use benchproc::runname::{Config, RunName, Wave};
     use benchproc::synth::{MtsLayout, Preset, SynthParams, TakeSpec, write_campaign};
     let tmp = tempfile::tempdir().unwrap();
     let p = tmp.path();
-    let toml = std::env::var("RT_TOML").unwrap_or_else(|_| "[device.all]\ndamping_ns_per_m = 4000.0\nmotor_friction_n = 20.0\nflywheel_friction_n = 4.0\nseries_stiffness_n_per_m = 3000000.0\nbacklash_half_m = 0.0001\n[device.CF]\ninertance_kg = 300.0\n".to_string());
-    let params = SynthParams::from_toml(&toml, "roundtrip.toml").unwrap();
+    let synth_params = SynthParams::from_toml(
+        "[device.all]\ndamping_ns_per_m = 4000.0\nmotor_friction_n = 20.4\nflywheel_friction_n = 3.6\n\
+         series_stiffness_n_per_m = 3.0e6\nbacklash_half_m = 1.0e-4\n[device.CF]\ninertance_kg = 300.0\n",
+        "round-trip.toml",
+    )
+    .unwrap();
     let take = |config, wave, amplitude_mm, frequency_hz, cycles| TakeSpec {
         run: RunName { config, wave, amplitude_mm, frequency_hz },
         take: 1,
         cycles: Some(cycles),
     };
-    let spec_text = std::env::var("RT_SPECS").unwrap_or_else(|_| "CF,sin,10,1,4;CF,sin,10,2,6;CF,sin,8,2,6;Enco,sin,10,1,4".into());
-    let specs: Vec<TakeSpec> = spec_text.split(';').map(|t| {
-        let v: Vec<&str> = t.split(',').collect();
-        take(Config::parse(v[0]).unwrap(), Wave::parse(v[1]).unwrap(), v[2].parse().unwrap(), v[3].parse().unwrap(), v[4].parse().unwrap())
-    }).collect();
+    let specs = [
+        take(Config::Enco, Wave::Sin, 10.0, 1.0, 4),
+        take(Config::CF, Wave::Sin, 10.0, 1.0, 4),
+        take(Config::CF, Wave::Sin, 10.0, 2.0, 6),
+        take(Config::CF, Wave::Sin, 8.0, 2.0, 6),
+    ];
     let data = p.join("campaign");
-    let (truth, _) = write_campaign(&data, &specs, &params, 7, Preset::Small, MtsLayout::Mts793, true).unwrap();
+    let (truth, _) = write_campaign(&data, &specs, &synth_params, 7, Preset::Small, MtsLayout::Mts793, true).unwrap();
     let store_dir = p.join("store");
     let s = store_dir.to_str().unwrap();
     let (code, out, err) = run(&["ingest", data.to_str().unwrap(), "--store", s, "--quiet"]);
     assert_eq!(code, 0, "{out}{err}");
-    let t0 = std::time::Instant::now();
-    let (_, out, err) = run(&["fit", "--store", s]);
-    eprintln!("fit {:.1} s\n{out}{err}", t0.elapsed().as_secs_f64());
-    eprintln!("{}", std::fs::read_to_string(store_dir.join("fits.csv")).unwrap());
+    let (code, out, err) = run(&["fit", "--store", s, "--quiet"]);
+    assert_eq!(code, 0, "{out}{err}");
     let params_dir = p.join("params");
-    let (code, out2, err2) = run(&["export", "--store", s, "--out", params_dir.to_str().unwrap()]);
-    assert_eq!(code, 0, "{out}{err}{out2}{err2}");
-    eprintln!("{}", std::fs::read_to_string(params_dir.join("CF.toml")).unwrap());
+    let (code, out, err) = run(&["export", "--store", s, "--out", params_dir.to_str().unwrap()]);
+    assert_eq!(code, 0, "{out}{err}");
+
+    // What the file says: every parameter the campaign shows, with its takes, and the assumption.
     let cf = read_params_file(&params_dir.join("CF.toml")).unwrap();
-    let (mut device, notes) = device_from_export(&cf).unwrap();
-    if let Ok(k) = std::env::var("RT_KE") { device.series_stiffness_n_per_m = k.parse().unwrap(); }
-    if let Ok(k) = std::env::var("RT_BL") { device.backlash_half_m = k.parse().unwrap(); }
-    if let Ok(k) = std::env::var("RT_FW") { let f = device.friction_n(); let w: f64 = k.parse().unwrap(); device.flywheel_friction_n = f * w; device.motor_friction_n = f * (1.0 - w); }
-    eprintln!("device {device:?} {notes:?}");
+    let value = |e: &Option<benchproc::sim::params_file::Estimate>| e.as_ref().map(|e| e.value);
+    let b = value(&cf.inertance_kg).expect("b exported");
+    let k_e = value(&cf.series_stiffness_n_per_m).expect("k_e exported");
+    let backlash = value(&cf.backlash_m).expect("backlash exported");
+    assert!((b / 300.0 - 1.0).abs() < 0.01, "b {b} kg vs 300 kg");
+    assert!((k_e / 3.0e6 - 1.0).abs() < 0.02, "k_e {k_e} N/m vs 3e6 N/m");
+    assert!((backlash - 0.2e-3).abs() < 0.01e-3, "backlash {backlash} m vs 0.2 mm");
+    let k_e_takes = &cf.series_stiffness_n_per_m.as_ref().unwrap().takes;
+    assert_eq!(k_e_takes, &["CF-sin10-2#1", "CF-sin8-2#1"]);
+    assert_eq!(cf.backlash_m.as_ref().unwrap().takes, ["Enco-sin10-1#1"]);
+    assert!(cf.not_identified.is_empty(), "{:?}", cf.not_identified);
+    assert_eq!(cf.assumptions.flywheel_friction_share, Some(0.15));
+    let (device, notes) = device_from_export(&cf).unwrap();
+    assert!(notes.is_empty(), "{notes:?}");
+    // The device the export gave before: rigid, no gap, all friction at the motor.
+    let mut old = cf.clone();
+    old.series_stiffness_n_per_m = None;
+    old.assumptions.flywheel_friction_share = None;
+    let (rigid, _) = device_from_export(&old).unwrap();
+
     let store = Store::open(&store_dir).unwrap();
+    let records = store.takes().unwrap();
+    let m = &truth.params.measurement;
+    let force_noise_n = (m.force_noise_n.powi(2) + 0.5 * m.mains_hum_n.powi(2)).sqrt();
+    let dt = 1.0 / 2048.0;
+    // The low-pass rings at its cut-off: keep that far above the series resonance it would excite.
+    let resonance_hz = (k_e / b).sqrt() / (2.0 * std::f64::consts::PI);
     for t in truth.takes.iter().filter(|t| t.config == Config::CF) {
-        let rec = store.takes().unwrap().into_iter().find(|r| r.take_id == t.take_id).unwrap();
-        let series = store.read_take(&rec).unwrap();
-        let dt = 1.0 / 2048.0;
-        let drive = lowpass(&series.displacement_m, dt, drive_cutoff_hz(t.frequency_hz));
-        let model = simulate_bench(&device, &RigConstants::default(), dt, &drive).force_n;
+        let rec = records.iter().find(|r| r.take_id == t.take_id).unwrap();
+        let series = store.read_take(rec).unwrap();
         let per = 1.0 / t.frequency_hz;
-        let to = series.t_s.iter().position(|&x| x >= t.command_end_s - 0.25 * per).unwrap();
         let from = series.t_s.iter().position(|&x| x >= t.command_start_s + per).unwrap();
-        let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
-        let (mm, mf) = (mean(&model[from..to]), mean(&series.force_n[from..to]));
-        let (mut se, mut ss) = (0.0, 0.0);
-        for (m, f) in model[from..to].iter().zip(&series.force_n[from..to]) {
-            se += ((m - mm) - (f - mf)).powi(2);
-            ss += (f - mf).powi(2);
-        }
-        let n = (to - from) as f64;
-        let nrmse = (se / ss).sqrt();
-        let floor = (1.5f64.powi(2) + 0.5).sqrt() / (ss / n).sqrt();
-        eprintln!("round trip {}: nrmse {nrmse:.4}, rms err {:.2} N, std F {:.1} N, noise floor {floor:.4}", t.take_id, (se / n).sqrt(), (ss / n).sqrt());
+        let to = series.t_s.iter().position(|&x| x >= t.command_end_s - 0.25 * per).unwrap();
+        let cutoff = drive_cutoff_hz(t.frequency_hz).max(5.0 * resonance_hz);
+        let drive = lowpass(&series.displacement_m, dt, cutoff);
+        let force = |dev: &benchproc::model::DeviceParams, drive: &[f64]| simulate_bench(dev, &RigConstants::default(), dt, drive).force_n;
+        // r.m.s. of the difference of two forces over the span, each without its mean (the
+        // load-cell offset is per take).
+        let rms_diff = |a: &[f64], b: &[f64]| {
+            let (a, b) = (&a[from..to], &b[from..to]);
+            let n = a.len() as f64;
+            let (ma, mb) = (a.iter().sum::<f64>() / n, b.iter().sum::<f64>() / n);
+            (a.iter().zip(b).map(|(x, y)| ((x - ma) - (y - mb)).powi(2)).sum::<f64>() / n).sqrt()
+        };
+        let std_f = rms_diff(&series.force_n, &vec![0.0; series.force_n.len()]);
+        let model = force(&device, &drive);
+        let e = rms_diff(&model, &series.force_n) / std_f;
+        let mut rng = NoiseRng::new(11);
+        let noisier: Vec<f64> = series.displacement_m.iter().map(|x| x + m.displacement_noise_m * rng.normal()).collect();
+        let e_drive = rms_diff(&force(&device, &lowpass(&noisier, dt, cutoff)), &model) / std_f;
+        let e_force = force_noise_n / std_f;
+        let e_noise = e_force.hypot(e_drive);
+        let e_old = rms_diff(&force(&rigid, &drive), &series.force_n) / std_f;
+        eprintln!(
+            "round trip {}: normalised r.m.s. error {e:.4} (force std {std_f:.1} N); noise alone {e_noise:.4} \
+             (load cell {e_force:.4}, drive {e_drive:.4}); bound {:.4}; the old rigid export {e_old:.4}",
+            t.take_id,
+            3.0 * e_noise
+        );
+        assert!(e <= 3.0 * e_noise, "{}: round-trip error {e:.4} above 3 x the noise-only {e_noise:.4}", t.take_id);
+        assert!(e_old > 3.0 * e_noise, "{}: the rigid device ({e_old:.4}) should fail the bound", t.take_id);
     }
-    panic!("exploration");
 }

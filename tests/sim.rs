@@ -345,6 +345,8 @@ fn simulate_bench_dissipates_the_closed_form_energy_per_cycle() {
         backlash_m: Some(Estimate::design(0.0)),
         vmi: None,
         inertance_table: None,
+        not_identified: Default::default(),
+        assumptions: Default::default(),
     };
     write_params_file(&file, &p).unwrap();
     let csv = tmp.path().join("bench.csv");
