@@ -178,6 +178,11 @@ fn exported_parameters_reproduce_the_campaign_forces() {
     assert_eq!(cf.assumptions.flywheel_friction_share, Some(0.15));
     let (device, notes) = device_from_export(&cf).unwrap();
     assert!(notes.is_empty(), "{notes:?}");
+    let show = |e: &Option<benchproc::sim::params_file::Estimate>| e.as_ref().map_or("-".into(), |e| format!("{:.6e} +- {:.1e}", e.value, e.se.unwrap_or(f64::NAN)));
+    eprintln!(
+        "exported CF: b {}, c {}, f {}, k_e {}, backlash {} (truth 300, 4000, 24, 3e6, 2e-4)",
+        show(&cf.inertance_kg), show(&cf.damping_ns_per_m), show(&cf.friction_n), show(&cf.series_stiffness_n_per_m), show(&cf.backlash_m)
+    );
     // The device the export gave before: rigid, no gap, all friction at the motor.
     let mut old = cf.clone();
     old.series_stiffness_n_per_m = None;
