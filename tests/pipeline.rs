@@ -112,20 +112,26 @@ fn nightly_then_rerun_redoes_nothing_then_export_round_trips() {
 ///   take can observe it (engaged, the two frictions add), so a campaign "whose parameters
 ///   are observable" has the split the fit assumes.
 ///
-/// The error model behind the tolerance, per take (normalised by the force's standard deviation
-/// over the compared span, all cycles but the first and the last quarter cycle):
+/// The error model behind the bound, per take (everything normalised by the standard deviation
+/// of the measured force over the compared span: all cycles but the first and the last quarter
+/// cycle, each force without its mean, as the load-cell offset is per take):
 /// * `e_force`: the load cell's white noise (1.5 N r.m.s.) and the mains hum (1 N amplitude,
-///   0.71 N r.m.s.) are in the measured force but not in the model: 1.66 N r.m.s.;
-/// * `e_drive`: the model is driven by the *measured* displacement, whose noise (1 um r.m.s.)
-///   comes through the series spring and moves the impacts at the backlash: estimated by
-///   driving the exported device again with a second, independent noise of that size;
-/// * `e_noise = sqrt(e_force^2 + e_drive^2)` is what perfect parameters would score.
+///   0.71 N r.m.s.) are in the measured force, not in the model: 1.66 N r.m.s.;
+/// * `e_drive`: the model is driven by the *measured* displacement; its noise (1 um r.m.s.)
+///   comes through the series spring and moves the impacts at the backlash. Estimated by driving
+///   the exported device again with a second, independent noise of that size added;
+/// * `e_param`: the exported standard errors carried into the force, each value of the file
+///   moved by its standard error, one at a time, summed in quadrature (k_e dominates at 2 Hz:
+///   the ringing after each impact is at its resonance);
+/// * bound `sqrt(e_noise^2 + (3 e_param)^2)`, `e_noise = sqrt(e_force^2 + e_drive^2)`: what the
+///   noise leaves plus three standard errors of the prediction. A parameter wrong by several of
+///   its standard errors (a bias) shows above it; so does a grossly wrong assumption, but not a
+///   mild one (the thesis split 1/6 against the assumed 0.15 gave 2.7 % at 1 Hz, inside).
 ///
-/// The exported parameters must score `e <= 3 e_noise`, i.e. the parameters and the
-/// recorded assumption may add a model error of at most `sqrt(3^2 - 1) = 2.8` times the noise:
-/// the round trip reproduces the campaign to the order of its noise. That the bound
-/// discriminates is checked on the device the export gave before (rigid, all friction at the
-/// motor), which must fail it.
+/// That the bound discriminates is checked on the device the export gave before this test was
+/// made honest (rigid, no gap, all friction at the motor: 26-31 %, against bounds of 3-11 %) and,
+/// at 1 Hz, where the gap is crossed slowly, on the exported device with all friction at the motor
+/// (18 %). Seeds 7-12 of this campaign passed with the error at 13-64 % of the bound.
 #[test]
 fn exported_parameters_reproduce_the_campaign_forces() {
     use benchproc::model::measurement::NoiseRng;
@@ -183,11 +189,16 @@ fn exported_parameters_reproduce_the_campaign_forces() {
         "exported CF: b {}, c {}, f {}, k_e {}, backlash {} (truth 300, 4000, 24, 3e6, 2e-4)",
         show(&cf.inertance_kg), show(&cf.damping_ns_per_m), show(&cf.friction_n), show(&cf.series_stiffness_n_per_m), show(&cf.backlash_m)
     );
-    // The device the export gave before: rigid, no gap, all friction at the motor.
+    // The device the export gave before: rigid, no gap, all friction at the motor; and the
+    // exported one but for the friction split (all at the motor).
     let mut old = cf.clone();
     old.series_stiffness_n_per_m = None;
     old.assumptions.flywheel_friction_share = None;
     let (rigid, _) = device_from_export(&old).unwrap();
+    let mut unsplit = cf.clone();
+    unsplit.assumptions.flywheel_friction_share = None;
+    let (unsplit, _) = device_from_export(&unsplit).unwrap();
+    let mut fails_unsplit = Vec::new();
 
     let store = Store::open(&store_dir).unwrap();
     let records = store.takes().unwrap();
@@ -221,14 +232,47 @@ fn exported_parameters_reproduce_the_campaign_forces() {
         let e_drive = rms_diff(&force(&device, &lowpass(&noisier, dt, cutoff)), &model) / std_f;
         let e_force = force_noise_n / std_f;
         let e_noise = e_force.hypot(e_drive);
+        // The parameters' own uncertainty carried into the force: each exported value moved by
+        // its standard error, one at a time.
+        let se = |e: &Option<benchproc::sim::params_file::Estimate>| e.as_ref().and_then(|e| e.se).unwrap_or(0.0);
+        let moves: [(&str, f64); 5] = [
+            ("b", se(&cf.inertance_kg)),
+            ("c", se(&cf.damping_ns_per_m)),
+            ("f", se(&cf.friction_n)),
+            ("k_e", se(&cf.series_stiffness_n_per_m)),
+            ("backlash", se(&cf.backlash_m)),
+        ];
+        let mut parts = Vec::new();
+        for (name, step) in moves {
+            let mut d = device.clone();
+            match name {
+                "b" => d.inertance_kg += step,
+                "c" => d.damping_ns_per_m += step,
+                "f" => {
+                    d.motor_friction_n += 0.85 * step;
+                    d.flywheel_friction_n += 0.15 * step;
+                }
+                "k_e" => d.series_stiffness_n_per_m += step,
+                _ => d.backlash_half_m += step / 2.0,
+            }
+            parts.push((name, rms_diff(&force(&d, &drive), &model) / std_f));
+        }
+        let e_param = parts.iter().map(|(_, x)| x * x).sum::<f64>().sqrt();
+        let bound = e_noise.hypot(3.0 * e_param);
         let e_old = rms_diff(&force(&rigid, &drive), &series.force_n) / std_f;
+        let e_unsplit = rms_diff(&force(&unsplit, &drive), &series.force_n) / std_f;
         eprintln!(
-            "round trip {}: normalised r.m.s. error {e:.4} (force std {std_f:.1} N); noise alone {e_noise:.4} \
-             (load cell {e_force:.4}, drive {e_drive:.4}); bound {:.4}; the old rigid export {e_old:.4}",
-            t.take_id,
-            3.0 * e_noise
+            "round trip {}: normalised r.m.s. error {e:.4} of {std_f:.1} N | noise alone {e_noise:.4} (load cell {e_force:.4}, \
+             drive {e_drive:.4}) | parameters' se {e_param:.4} {parts:.4?} | bound {bound:.4} | rigid export {e_old:.4}, \
+             friction all at the motor {e_unsplit:.4}",
+            t.take_id
         );
-        assert!(e <= 3.0 * e_noise, "{}: round-trip error {e:.4} above 3 x the noise-only {e_noise:.4}", t.take_id);
-        assert!(e_old > 3.0 * e_noise, "{}: the rigid device ({e_old:.4}) should fail the bound", t.take_id);
+        assert!(e <= bound, "{}: round-trip error {e:.4} above the bound {bound:.4}", t.take_id);
+        assert!(e_old > bound, "{}: the rigid device ({e_old:.4}) should fail the bound", t.take_id);
+        if e_unsplit > bound {
+            fails_unsplit.push(t.take_id.clone());
+        }
     }
+    // Where the gap is crossed slowly the split decides how the coasting flywheel slows down.
+    assert!(fails_unsplit.contains(&"CF-sin10-1".to_string()), "the split should matter at 1 Hz: {fails_unsplit:?}");
 }
