@@ -1,5 +1,6 @@
 //! The whole chain on the sample campaign of `data/`: `nightly` (ingest + fit + report) and its
-//! rerun that redoes nothing, then `export` and the round trip through `simulate bench`'s model.
+//! rerun that redoes nothing, then `export`; and the round trip of a synthetic campaign through
+//! fit, export and the bench model of `simulate bench`.
 
 use std::path::Path;
 use std::process::Command;
@@ -83,72 +84,195 @@ fn nightly_then_rerun_redoes_nothing_then_export_round_trips() {
     if params.join("VF.toml").is_file() {
         read_params_file(&params.join("VF.toml")).unwrap();
     }
+    // No good take of the sample shows the series stiffness (its only 5 Hz take is velocity
+    // limited; at 1 Hz b w^2 / k_e = 0.005): the file says so, and the simulator goes rigid and says so.
+    let cf = read_params_file(&params.join("CF.toml")).unwrap();
+    assert!(cf.series_stiffness_n_per_m.is_none());
+    assert!(cf.not_identified["k_e"].contains("flagged k_e_unidentifiable"), "{:?}", cf.not_identified);
+    assert_eq!(cf.assumptions.flywheel_friction_share, Some(0.15));
+    let (device, notes) = device_from_export(&cf).unwrap();
+    assert_eq!(device.series_stiffness_n_per_m, benchproc::sim::bench::RIGID_N_PER_M);
+    assert!(notes.iter().any(|n| n.contains("k_e: not identified") && n.contains("rigid")), "{notes:?}");
 }
 
-/// Round trip on a campaign with parameters unlike the defaults and no backlash (so a device
-/// without an identified series stiffness is the whole truth at 1 Hz): fit, export, re-import,
-/// drive the bench model with a measured take's displacement: the measured force comes back to
-/// within the force noise (1.5 N r.m.s. + 1 N hum on ~200 N r.m.s.) plus the fit's error: 2 %.
+/// Round trip of issue 6: a synthetic campaign whose parameters the fit can observe is fitted,
+/// exported, re-imported, and the bench model driven by each measured CF take's displacement
+/// must give back the take's force.
 ///
-/// Known gap (ignored until fixed): the error is 6 %, concentrated at the velocity reversals,
-/// where the exported device (rigid, friction all on the motor side) switches the Coulomb force
-/// at once while the simulated campaign (k_e = 3e6 N/m, friction split motor/flywheel) does not.
+/// The campaign (values unlike the defaults: b = 300 kg, c = 4000 N s/m, f = 24 N, k_e = 3e6 N/m,
+/// backlash 2 delta = 0.2 mm), four short takes:
+/// * `Enco-sin10-1`, run first (so it, not a CF take, carries the cold start): the backlash,
+///   from the encoder's dead band;
+/// * `CF-sin10-1`: b, c, f (`b w^2 / k_e` = 0.004: the series stiffness is invisible);
+/// * `CF-sin10-2`, `CF-sin8-2`: k_e (`b w^2 / k_e` = 0.016: the fit finds the series resonance,
+///   at which the friction reversals and the impacts ring). At 5 Hz and above, where the ratio
+///   exceeds 0.05, the fit loses b and k_e today (also on the thesis campaign), so those takes
+///   would show nothing more;
+/// * the friction split `f_w / f` = 0.15, the fit's assumption, which the file records: no
+///   take can observe it (engaged, the two frictions add), so a campaign "whose parameters
+///   are observable" has the split the fit assumes.
+///
+/// The error model behind the bound, per take (everything normalised by the standard deviation
+/// of the measured force over the compared span: all cycles but the first and the last quarter
+/// cycle, each force without its mean, as the load-cell offset is per take):
+/// * `e_force`: the load cell's white noise (1.5 N r.m.s.) and the mains hum (1 N amplitude,
+///   0.71 N r.m.s.) are in the measured force, not in the model: 1.66 N r.m.s.;
+/// * `e_drive`: the model is driven by the *measured* displacement; its noise (1 um r.m.s.)
+///   comes through the series spring and moves the impacts at the backlash. Estimated by driving
+///   the exported device again with a second, independent noise of that size added;
+/// * `e_param`: the exported standard errors carried into the force, each value of the file
+///   moved by its standard error, one at a time, summed in quadrature (k_e dominates at 2 Hz:
+///   the ringing after each impact is at its resonance);
+/// * bound `sqrt(e_noise^2 + (3 e_param)^2)`, `e_noise = sqrt(e_force^2 + e_drive^2)`: what the
+///   noise leaves plus three standard errors of the prediction. A parameter wrong by several of
+///   its standard errors (a bias) shows above it; so does a grossly wrong assumption, but not a
+///   mild one (the thesis split 1/6 against the assumed 0.15 gave 2.7 % at 1 Hz, inside).
+///
+/// That the bound discriminates is checked on the device the export gave before this test was
+/// made honest (rigid, no gap, all friction at the motor: 26-31 %, against bounds of 3-11 %) and,
+/// at 1 Hz, where the gap is crossed slowly, on the exported device with all friction at the motor
+/// (18 %). Seeds 7-12 of this campaign passed with the error at 13-64 % of the bound.
 #[test]
-#[ignore = "known 6 % round-trip error at the reversals: see the doc comment"]
 fn exported_parameters_reproduce_the_campaign_forces() {
+    use benchproc::model::measurement::NoiseRng;
+    use benchproc::runname::{Config, RunName, Wave};
+    use benchproc::synth::{MtsLayout, Preset, SynthParams, TakeSpec, write_campaign};
     let tmp = tempfile::tempdir().unwrap();
     let p = tmp.path();
-    let synth_params = p.join("synth.toml");
-    std::fs::write(
-        &synth_params,
-        "[device.CF]\ninertance_kg = 300.0\ndamping_ns_per_m = 4000.0\nmotor_friction_n = 20.0\n\
-         flywheel_friction_n = 4.0\nseries_stiffness_n_per_m = 3000000.0\nbacklash_half_m = 0.0\nload_cell_offset_n = 0.0\n",
+    let synth_params = SynthParams::from_toml(
+        "[device.all]\ndamping_ns_per_m = 4000.0\nmotor_friction_n = 20.4\nflywheel_friction_n = 3.6\n\
+         series_stiffness_n_per_m = 3.0e6\nbacklash_half_m = 1.0e-4\n[device.CF]\ninertance_kg = 300.0\n",
+        "round-trip.toml",
     )
     .unwrap();
+    let take = |config, wave, amplitude_mm, frequency_hz, cycles| TakeSpec {
+        run: RunName { config, wave, amplitude_mm, frequency_hz },
+        take: 1,
+        cycles: Some(cycles),
+    };
+    let specs = [
+        take(Config::Enco, Wave::Sin, 10.0, 1.0, 4),
+        take(Config::CF, Wave::Sin, 10.0, 1.0, 4),
+        take(Config::CF, Wave::Sin, 10.0, 2.0, 6),
+        take(Config::CF, Wave::Sin, 8.0, 2.0, 6),
+    ];
     let data = p.join("campaign");
-    let (code, _, err) = run(&["synth", "--out", data.to_str().unwrap(), "--preset", "small", "--seed", "7", "--params"]
-        .iter()
-        .copied()
-        .chain([synth_params.to_str().unwrap(), "--quiet"])
-        .collect::<Vec<_>>());
-    assert_eq!(code, 0, "{err}");
+    let (truth, _) = write_campaign(&data, &specs, &synth_params, 7, Preset::Small, MtsLayout::Mts793, true).unwrap();
     let store_dir = p.join("store");
     let s = store_dir.to_str().unwrap();
     let (code, out, err) = run(&["ingest", data.to_str().unwrap(), "--store", s, "--quiet"]);
     assert_eq!(code, 0, "{out}{err}");
-    let (_, out, err) = run(&["fit", "--store", s, "--quiet"]);
-    let params = p.join("params");
-    let (code, out2, err2) = run(&["export", "--store", s, "--out", params.to_str().unwrap()]);
-    assert_eq!(code, 0, "{out}{err}{out2}{err2}");
+    let (code, out, err) = run(&["fit", "--store", s, "--quiet"]);
+    assert_eq!(code, 0, "{out}{err}");
+    let params_dir = p.join("params");
+    let (code, out, err) = run(&["export", "--store", s, "--out", params_dir.to_str().unwrap()]);
+    assert_eq!(code, 0, "{out}{err}");
 
-    let cf = read_params_file(&params.join("CF.toml")).unwrap();
-    let b = cf.inertance_kg.as_ref().expect("pooled b exported").value;
-    assert!((b - 300.0).abs() < 0.02 * 300.0, "exported b {b} kg vs 300 kg");
+    // What the file says: every parameter the campaign shows, with its takes, and the assumption.
+    let cf = read_params_file(&params_dir.join("CF.toml")).unwrap();
+    let value = |e: &Option<benchproc::sim::params_file::Estimate>| e.as_ref().map(|e| e.value);
+    let b = value(&cf.inertance_kg).expect("b exported");
+    let k_e = value(&cf.series_stiffness_n_per_m).expect("k_e exported");
+    let backlash = value(&cf.backlash_m).expect("backlash exported");
+    assert!((b / 300.0 - 1.0).abs() < 0.01, "b {b} kg vs 300 kg");
+    assert!((k_e / 3.0e6 - 1.0).abs() < 0.02, "k_e {k_e} N/m vs 3e6 N/m");
+    assert!((backlash - 0.2e-3).abs() < 0.01e-3, "backlash {backlash} m vs 0.2 mm");
+    let k_e_takes = &cf.series_stiffness_n_per_m.as_ref().unwrap().takes;
+    assert_eq!(k_e_takes, &["CF-sin10-2#1", "CF-sin8-2#1"]);
+    assert_eq!(cf.backlash_m.as_ref().unwrap().takes, ["Enco-sin10-1#1"]);
+    assert!(cf.not_identified.is_empty(), "{:?}", cf.not_identified);
+    assert_eq!(cf.assumptions.flywheel_friction_share, Some(0.15));
     let (device, notes) = device_from_export(&cf).unwrap();
+    assert!(notes.is_empty(), "{notes:?}");
+    let show = |e: &Option<benchproc::sim::params_file::Estimate>| e.as_ref().map_or("-".into(), |e| format!("{:.6e} +- {:.1e}", e.value, e.se.unwrap_or(f64::NAN)));
+    eprintln!(
+        "exported CF: b {}, c {}, f {}, k_e {}, backlash {} (truth 300, 4000, 24, 3e6, 2e-4)",
+        show(&cf.inertance_kg), show(&cf.damping_ns_per_m), show(&cf.friction_n), show(&cf.series_stiffness_n_per_m), show(&cf.backlash_m)
+    );
+    // The device the export gave before: rigid, no gap, all friction at the motor; and the
+    // exported one but for the friction split (all at the motor).
+    let mut old = cf.clone();
+    old.series_stiffness_n_per_m = None;
+    old.assumptions.flywheel_friction_share = None;
+    let (rigid, _) = device_from_export(&old).unwrap();
+    let mut unsplit = cf.clone();
+    unsplit.assumptions.flywheel_friction_share = None;
+    let (unsplit, _) = device_from_export(&unsplit).unwrap();
+    let mut fails_unsplit = Vec::new();
+
     let store = Store::open(&store_dir).unwrap();
-    let rec = store.takes().unwrap().into_iter().find(|t| t.take_id == "CF-sin10-1_take2").unwrap();
-    let take = store.read_take(&rec).unwrap();
+    let records = store.takes().unwrap();
+    let m = &truth.params.measurement;
+    let force_noise_n = (m.force_noise_n.powi(2) + 0.5 * m.mains_hum_n.powi(2)).sqrt();
     let dt = 1.0 / 2048.0;
-    // The measured displacement drives the model, low-passed (a stiff model turns noise into force).
-    let drive = lowpass(&take.displacement_m, dt, drive_cutoff_hz(1.0));
-    let model = simulate_bench(&device, &RigConstants::default(), dt, &drive).force_n;
-    // The last two cycles of the excitation (its end from truth.json) but the final quarter
-    // cycle, where the excitation stops with a kink the low-pass rounds; each with its mean
-    // removed (the load-cell offset is per take).
-    let truth: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(data.join("truth.json")).unwrap()).unwrap();
-    let t = truth["takes"].as_array().unwrap().iter().find(|t| t["take_id"] == "CF-sin10-1_take2").unwrap();
-    let end_s = t["command_end_s"].as_f64().unwrap();
-    let to = take.t_s.iter().position(|&x| x >= end_s - 0.25).unwrap();
-    let from = take.t_s.iter().position(|&x| x >= end_s - 2.0).unwrap();
-    let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
-    let (mm, mf) = (mean(&model[from..to]), mean(&take.force_n[from..to]));
-    let (mut se, mut ss) = (0.0, 0.0);
-    for (m, f) in model[from..to].iter().zip(&take.force_n[from..to]) {
-        se += ((m - mm) - (f - mf)).powi(2);
-        ss += (f - mf).powi(2);
+    // The low-pass rings at its cut-off: keep that far above the series resonance it would excite.
+    let resonance_hz = (k_e / b).sqrt() / (2.0 * std::f64::consts::PI);
+    for t in truth.takes.iter().filter(|t| t.config == Config::CF) {
+        let rec = records.iter().find(|r| r.take_id == t.take_id).unwrap();
+        let series = store.read_take(rec).unwrap();
+        let per = 1.0 / t.frequency_hz;
+        let from = series.t_s.iter().position(|&x| x >= t.command_start_s + per).unwrap();
+        let to = series.t_s.iter().position(|&x| x >= t.command_end_s - 0.25 * per).unwrap();
+        let cutoff = drive_cutoff_hz(t.frequency_hz).max(5.0 * resonance_hz);
+        let drive = lowpass(&series.displacement_m, dt, cutoff);
+        let force = |dev: &benchproc::model::DeviceParams, drive: &[f64]| simulate_bench(dev, &RigConstants::default(), dt, drive).force_n;
+        // r.m.s. of the difference of two forces over the span, each without its mean (the
+        // load-cell offset is per take).
+        let rms_diff = |a: &[f64], b: &[f64]| {
+            let (a, b) = (&a[from..to], &b[from..to]);
+            let n = a.len() as f64;
+            let (ma, mb) = (a.iter().sum::<f64>() / n, b.iter().sum::<f64>() / n);
+            (a.iter().zip(b).map(|(x, y)| ((x - ma) - (y - mb)).powi(2)).sum::<f64>() / n).sqrt()
+        };
+        let std_f = rms_diff(&series.force_n, &vec![0.0; series.force_n.len()]);
+        let model = force(&device, &drive);
+        let e = rms_diff(&model, &series.force_n) / std_f;
+        let mut rng = NoiseRng::new(11);
+        let noisier: Vec<f64> = series.displacement_m.iter().map(|x| x + m.displacement_noise_m * rng.normal()).collect();
+        let e_drive = rms_diff(&force(&device, &lowpass(&noisier, dt, cutoff)), &model) / std_f;
+        let e_force = force_noise_n / std_f;
+        let e_noise = e_force.hypot(e_drive);
+        // The parameters' own uncertainty carried into the force: each exported value moved by
+        // its standard error, one at a time.
+        let se = |e: &Option<benchproc::sim::params_file::Estimate>| e.as_ref().and_then(|e| e.se).unwrap_or(0.0);
+        let moves: [(&str, f64); 5] = [
+            ("b", se(&cf.inertance_kg)),
+            ("c", se(&cf.damping_ns_per_m)),
+            ("f", se(&cf.friction_n)),
+            ("k_e", se(&cf.series_stiffness_n_per_m)),
+            ("backlash", se(&cf.backlash_m)),
+        ];
+        let mut parts = Vec::new();
+        for (name, step) in moves {
+            let mut d = device.clone();
+            match name {
+                "b" => d.inertance_kg += step,
+                "c" => d.damping_ns_per_m += step,
+                "f" => {
+                    d.motor_friction_n += 0.85 * step;
+                    d.flywheel_friction_n += 0.15 * step;
+                }
+                "k_e" => d.series_stiffness_n_per_m += step,
+                _ => d.backlash_half_m += step / 2.0,
+            }
+            parts.push((name, rms_diff(&force(&d, &drive), &model) / std_f));
+        }
+        let e_param = parts.iter().map(|(_, x)| x * x).sum::<f64>().sqrt();
+        let bound = e_noise.hypot(3.0 * e_param);
+        let e_old = rms_diff(&force(&rigid, &drive), &series.force_n) / std_f;
+        let e_unsplit = rms_diff(&force(&unsplit, &drive), &series.force_n) / std_f;
+        eprintln!(
+            "round trip {}: normalised r.m.s. error {e:.4} of {std_f:.1} N | noise alone {e_noise:.4} (load cell {e_force:.4}, \
+             drive {e_drive:.4}) | parameters' se {e_param:.4} {parts:.4?} | bound {bound:.4} | rigid export {e_old:.4}, \
+             friction all at the motor {e_unsplit:.4}",
+            t.take_id
+        );
+        assert!(e <= bound, "{}: round-trip error {e:.4} above the bound {bound:.4}", t.take_id);
+        assert!(e_old > bound, "{}: the rigid device ({e_old:.4}) should fail the bound", t.take_id);
+        if e_unsplit > bound {
+            fails_unsplit.push(t.take_id.clone());
+        }
     }
-    let nrmse = (se / ss).sqrt();
-    eprintln!("round trip CF-sin10-1 take 2: normalised RMS error {nrmse:.4} ({notes:?})");
-    assert!(nrmse < 0.02, "exported parameters reproduce the measured force: nrmse {nrmse}");
+    // Where the gap is crossed slowly the split decides how the coasting flywheel slows down.
+    assert!(fails_unsplit.contains(&"CF-sin10-1".to_string()), "the split should matter at 1 Hz: {fails_unsplit:?}");
 }
