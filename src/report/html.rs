@@ -5,7 +5,7 @@ use std::collections::BTreeMap;
 use std::fmt::Write as _;
 
 use super::figures::{Z95, config_label, file_safe, sig};
-use super::input::{CatalogRow, FIT_COLUMNS, FileStatus, FitRow, FitStatus, ReportInput};
+use super::input::{Campaign, CatalogRow, FIT_COLUMNS, FileStatus, FitRow, FitStatus};
 use crate::runname::Config;
 
 /// A figure as a page shows it.
@@ -258,7 +258,7 @@ fn param_table_html(rows: &[&FitRow], take_pages: &BTreeMap<String, String>) -> 
 
 /// Everything the index page shows.
 pub struct IndexParts<'a> {
-    pub input: &'a ReportInput,
+    pub input: &'a Campaign<'a>,
     pub matrix: Option<FigureRef>,
     pub campaign: Vec<FigureRef>,
     pub compare_page: Option<String>,
@@ -325,11 +325,11 @@ pub fn index_html(p: &IndexParts) -> String {
     let title = if input.title.is_empty() {
         "campaign".to_string()
     } else {
-        input.title.clone()
+        input.title.to_string()
     };
     let mut s = page_start(&format!("benchproc report: {title}"));
     let _ = writeln!(s, "<h1>benchproc report: {}</h1>", esc(&title));
-    if let Some(n) = &input.generated_note {
+    if let Some(n) = input.generated_note {
         let _ = writeln!(s, "<p class=\"note\">{}</p>", esc(n));
     }
     s.push_str("<nav><a href=\"#summary\">Summary</a><a href=\"#matrix\">Run matrix</a><a href=\"#problems\">Flagged and rejected</a><a href=\"#parameters\">Parameters</a><a href=\"#campaign\">Campaign figures</a>");
@@ -343,9 +343,9 @@ pub fn index_html(p: &IndexParts) -> String {
     let mut totals = [0usize; 5];
     for c in Config::ALL {
         let takes = input
-            .takes
+            .records
             .iter()
-            .filter(|t| t.record.run.config == c)
+            .filter(|r| r.run.config == c)
             .count();
         let count = |st: FitStatus| {
             input
@@ -372,7 +372,7 @@ pub fn index_html(p: &IndexParts) -> String {
         for (t, n) in totals.iter_mut().zip(row) {
             *t += n;
         }
-        let band = super::figures::config_b_band(&input.fits, c)
+        let band = super::figures::config_b_band(input.fits, c)
             .map(|(m, h, n)| {
                 let how = if n >= 2 {
                     format!("mean &#177; 1.96 sd, {n} takes")
@@ -414,7 +414,7 @@ pub fn index_html(p: &IndexParts) -> String {
         s,
         "<p>{} input files in the catalog; {} takes ingested; {} fits.</p>",
         input.catalog.len(),
-        input.takes.len(),
+        input.records.len(),
         input.fits.len()
     );
 
@@ -425,7 +425,7 @@ pub fn index_html(p: &IndexParts) -> String {
     }
 
     s.push_str("<h2 id=\"problems\">Flagged, failed and rejected</h2>\n");
-    let probs = problems(&input.fits, &input.catalog, &p.take_pages);
+    let probs = problems(input.fits, input.catalog, &p.take_pages);
     if probs.is_empty() {
         s.push_str("<p>None: every file was ingested and every fit is clean.</p>\n");
     } else {
@@ -451,7 +451,7 @@ pub fn index_html(p: &IndexParts) -> String {
 
     s.push_str("<h2 id=\"parameters\">Identified parameters</h2>\n<p>Values are estimate &#177; 1.96 se (95 %); &#8212; marks a parameter the data could not determine (see the flags). Also as <a href=\"parameters.csv\">CSV</a> (design.md's columns) and <a href=\"parameters.md\">Markdown</a>.</p>\n");
     for c in Config::ALL {
-        let rows: Vec<&FitRow> = sorted_fits(&input.fits)
+        let rows: Vec<&FitRow> = sorted_fits(input.fits)
             .into_iter()
             .filter(|r| r.config == c)
             .collect();

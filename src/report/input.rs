@@ -1,6 +1,8 @@
 //! What the report is made from, as plain in-memory data: takes with their series and model
 //! overlay, fit rows (design.md columns), catalog rows and the `b(omega)` bins of VF takes.
 
+use std::borrow::Cow;
+
 use crate::rig::RigConstants;
 use crate::runname::{Config, RunName, Wave};
 use crate::store::{TakeRecord, TakeSeries};
@@ -33,6 +35,48 @@ pub struct ReportInput {
     pub catalog: Vec<CatalogRow>,
     /// `b(omega)` bins of VF takes (`b_omega.parquet`).
     pub b_omega: Vec<BOmegaBin>,
+}
+
+impl ReportInput {
+    /// The campaign-level view of this input (every take's record, no series).
+    pub fn campaign(&self) -> Campaign<'_> {
+        Campaign {
+            title: &self.title,
+            generated_note: self.generated_note.as_deref(),
+            rig: &self.rig,
+            records: self.takes.iter().map(|t| &t.record).collect(),
+            fits: &self.fits,
+            catalog: &self.catalog,
+            b_omega: &self.b_omega,
+        }
+    }
+}
+
+/// What the campaign-level parts of the report (index, run matrix, parameter figures, tables)
+/// need: every take's record but none of the series, which a `TakeSource` hands out one at a time.
+#[derive(Debug, Clone)]
+pub struct Campaign<'a> {
+    pub title: &'a str,
+    pub generated_note: Option<&'a str>,
+    pub rig: &'a RigConstants,
+    /// Every ingested take, in the source's order (`TakeSource::take(i)` is `records[i]`).
+    pub records: Vec<&'a TakeRecord>,
+    pub fits: &'a [FitRow],
+    pub catalog: &'a [CatalogRow],
+    pub b_omega: &'a [BOmegaBin],
+}
+
+/// Where the takes' series come from, one take at a time, so the report holds only the takes it
+/// is drawing (an in-memory `ReportInput` lends them; the store reads them on demand).
+pub trait TakeSource: Sync {
+    /// The take of `Campaign::records[i]`, with its series and model overlay.
+    fn take(&self, i: usize) -> Result<Cow<'_, TakeInput>, super::ReportError>;
+}
+
+impl TakeSource for ReportInput {
+    fn take(&self, i: usize) -> Result<Cow<'_, TakeInput>, super::ReportError> {
+        Ok(Cow::Borrowed(&self.takes[i]))
+    }
 }
 
 /// One take: its record, its series, and the model force for the overlay.

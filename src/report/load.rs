@@ -1,18 +1,20 @@
-//! The store as a `ReportInput`: the catalog, every take's series, the fit tables
-//! (`fits.parquet`, `b_omega.parquet`) and the fitted bench model's force for the overlay.
+//! The store as the report's input: the catalog and fit tables (`fits.parquet`, `b_omega.parquet`)
+//! in memory, each take's series and fitted-model overlay read only when the report draws it.
 
 use polars::prelude::*;
 
-use crate::store::parquet_io::{opt_f64_column, str_column};
-use rayon::prelude::*;
+use std::borrow::Cow;
 
-use super::input::{FIT_COLUMNS, BOmegaBin, CatalogRow, FitRow, FitStatus, ReportInput, TakeInput};
+use crate::store::parquet_io::{opt_f64_column, str_column};
+
+use super::ReportError;
+use super::input::{FIT_COLUMNS, BOmegaBin, Campaign, CatalogRow, FitRow, FitStatus, TakeInput, TakeSource};
 use crate::model::DeviceParams;
 use crate::model::bench::simulate_bench;
 use crate::model::smoothing::{drive_cutoff_hz, lowpass};
 use crate::rig::RigConstants;
 use crate::runname::{Config, RunName, Wave};
-use crate::store::{Store, StoreError};
+use crate::store::{Store, StoreError, TakeRecord};
 
 
 /// The rows of `fits.parquet` (design.md columns).
@@ -64,66 +66,91 @@ pub fn device_of(row: &FitRow) -> Option<DeviceParams> {
     })
 }
 
-/// Read everything the report shows from a store.
-pub fn load(store: &Store, rig: &RigConstants, title: &str) -> Result<ReportInput, StoreError> {
-    let catalog = store
-        .catalog()?
-        .into_iter()
-        .map(|e| {
-            let run = e.run_id.as_deref().and_then(|id| crate::runname::parse_stem(id).ok()).map(|p| p.run);
-            CatalogRow { file: e.path, run, take: e.take.unwrap_or(1), status: e.status, message: e.message }
-        })
-        .collect();
-    let fits = match store.read_parquet("fits.parquet") {
-        Ok(df) => fit_rows(&df),
-        Err(_) => Vec::new(),
-    };
-    let b_omega = match store.read_parquet("b_omega.parquet") {
-        Ok(df) => {
-            let (run_id, take) = (str_column(&df, "run_id"), opt_f64_column(&df, "take"));
-            let (w, b, se) = (opt_f64_column(&df, "omega_rad_s"), opt_f64_column(&df, "b_kg"), opt_f64_column(&df, "b_se"));
-            (0..df.height())
-                .filter_map(|i| {
-                    Some(BOmegaBin {
-                        run_id: run_id[i].clone(),
-                        take: take[i].map_or(1, |t| t as u32),
-                        omega_rad_per_s: w[i]?,
-                        b_kg: b[i]?,
-                        b_se: se[i],
+/// A store as the report reads it: the catalog, the fit tables and every take's record in
+/// memory; a take's series (and its model overlay) only when `TakeSource::take` asks for it.
+pub struct StoreCampaign {
+    store: Store,
+    title: String,
+    rig: RigConstants,
+    records: Vec<TakeRecord>,
+    fits: Vec<FitRow>,
+    catalog: Vec<CatalogRow>,
+    b_omega: Vec<BOmegaBin>,
+}
+
+impl StoreCampaign {
+    /// Read the catalog, `fits.parquet` and `b_omega.parquet` of a store (each empty when absent).
+    pub fn open(store: &Store, rig: &RigConstants, title: &str) -> Result<StoreCampaign, StoreError> {
+        let catalog = store
+            .catalog()?
+            .into_iter()
+            .map(|e| {
+                let run = e.run_id.as_deref().and_then(|id| crate::runname::parse_stem(id).ok()).map(|p| p.run);
+                CatalogRow { file: e.path, run, take: e.take.unwrap_or(1), status: e.status, message: e.message }
+            })
+            .collect();
+        let fits = match store.read_parquet("fits.parquet") {
+            Ok(df) => fit_rows(&df),
+            Err(_) => Vec::new(),
+        };
+        let b_omega = match store.read_parquet("b_omega.parquet") {
+            Ok(df) => {
+                let (run_id, take) = (str_column(&df, "run_id"), opt_f64_column(&df, "take"));
+                let (w, b, se) = (opt_f64_column(&df, "omega_rad_s"), opt_f64_column(&df, "b_kg"), opt_f64_column(&df, "b_se"));
+                (0..df.height())
+                    .filter_map(|i| {
+                        Some(BOmegaBin {
+                            run_id: run_id[i].clone(),
+                            take: take[i].map_or(1, |t| t as u32),
+                            omega_rad_per_s: w[i]?,
+                            b_kg: b[i]?,
+                            b_se: se[i],
+                        })
                     })
-                })
-                .collect()
-        }
-        Err(_) => Vec::new(),
-    };
-    let records = store.takes()?;
-    let takes: Result<Vec<TakeInput>, StoreError> = records
-        .into_par_iter()
-        .map(|record| {
-            let series = store.read_take(&record)?;
-            let fit = fits.iter().find(|f| f.take_id() == record.take_id);
-            let dt = if series.t_s.len() > 1 {
-                (series.t_s[series.t_s.len() - 1] - series.t_s[0]) / (series.t_s.len() - 1) as f64
-            } else {
-                0.0
-            };
-            let model_force_n = fit
-                .and_then(device_of)
-                .filter(|_| dt > 0.0)
-                .map(|d| {
-                    let drive = lowpass(&series.displacement_m, dt, drive_cutoff_hz(record.run.frequency_hz));
-                    simulate_bench(&d, rig, dt, &drive).force_n
-                });
-            Ok(TakeInput { record, series, model_force_n, encoder_alignment: None })
+                    .collect()
+            }
+            Err(_) => Vec::new(),
+        };
+        Ok(StoreCampaign {
+            store: store.clone(),
+            title: title.to_string(),
+            rig: rig.clone(),
+            records: store.takes()?,
+            fits,
+            catalog,
+            b_omega,
         })
-        .collect();
-    Ok(ReportInput {
-        title: title.to_string(),
-        generated_note: None,
-        rig: rig.clone(),
-        takes: takes?,
-        fits,
-        catalog,
-        b_omega,
-    })
+    }
+
+    /// The campaign-level view (records, fits, catalog; no series).
+    pub fn campaign(&self) -> Campaign<'_> {
+        Campaign {
+            title: &self.title,
+            generated_note: None,
+            rig: &self.rig,
+            records: self.records.iter().collect(),
+            fits: &self.fits,
+            catalog: &self.catalog,
+            b_omega: &self.b_omega,
+        }
+    }
+}
+
+impl TakeSource for StoreCampaign {
+    /// Read the take's series and simulate the fitted bench model for the overlay.
+    fn take(&self, i: usize) -> Result<Cow<'_, TakeInput>, ReportError> {
+        let record = self.records[i].clone();
+        let series = self.store.read_take(&record)?;
+        let fit = self.fits.iter().find(|f| f.take_id() == record.take_id);
+        let dt = if series.t_s.len() > 1 {
+            (series.t_s[series.t_s.len() - 1] - series.t_s[0]) / (series.t_s.len() - 1) as f64
+        } else {
+            0.0
+        };
+        let model_force_n = fit.and_then(device_of).filter(|_| dt > 0.0).map(|d| {
+            let drive = lowpass(&series.displacement_m, dt, drive_cutoff_hz(record.run.frequency_hz));
+            simulate_bench(&d, &self.rig, dt, &drive).force_n
+        });
+        Ok(Cow::Owned(TakeInput { record, series, model_force_n, encoder_alignment: None }))
+    }
 }

@@ -6,7 +6,7 @@ use std::collections::{BTreeMap, BTreeSet};
 use plotters::prelude::*;
 use plotters::style::text_anchor::{HPos, Pos, VPos};
 
-use super::input::{FileStatus, FitStatus, ReportInput};
+use super::input::{Campaign, FileStatus, FitStatus, ReportInput};
 use super::plot::{Colour, FONT, FigureError, SvgFigure, text_width_px};
 use crate::runname::{Config, Wave, fmt_number};
 
@@ -109,6 +109,11 @@ fn letter(k: usize) -> String {
 impl RunMatrix {
     /// Build from the report input: every run seen in takes, fits or the catalog.
     pub fn from_input(input: &ReportInput) -> RunMatrix {
+        RunMatrix::from_campaign(&input.campaign())
+    }
+
+    /// Build from the campaign view (takes' records, fits, catalog; no series needed).
+    pub fn from_campaign(input: &Campaign) -> RunMatrix {
         let mut m = RunMatrix::default();
         fn cell<'m>(m: &'m mut RunMatrix, run: &crate::runname::RunName) -> &'m mut Cell {
             m.grids
@@ -122,9 +127,9 @@ impl RunMatrix {
                 })
         }
         let mut takes_per_run: BTreeMap<(Config, Wave, i64, i64), BTreeSet<u32>> = BTreeMap::new();
-        for t in &input.takes {
-            cell(&mut m, &t.record.run);
-            let r = t.record.run;
+        for rec in &input.records {
+            cell(&mut m, &rec.run);
+            let r = rec.run;
             takes_per_run
                 .entry((
                     r.config,
@@ -133,10 +138,10 @@ impl RunMatrix {
                     milli(r.frequency_hz),
                 ))
                 .or_default()
-                .insert(t.record.take);
+                .insert(rec.take);
         }
         let mut fitted: BTreeMap<(Config, Wave, i64, i64), Vec<CellStatus>> = BTreeMap::new();
-        for f in &input.fits {
+        for f in input.fits {
             let run = f.run();
             let c = cell(&mut m, &run);
             for fl in &f.flags {
@@ -159,7 +164,7 @@ impl RunMatrix {
             takes_per_run.entry(k).or_default().insert(f.take);
         }
         let mut rejected = BTreeSet::new();
-        for c in &input.catalog {
+        for c in input.catalog {
             if let Some(run) = &c.run {
                 cell(&mut m, run);
                 let k = (

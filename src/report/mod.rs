@@ -1,5 +1,5 @@
 //! The `report` command: SVG figures like thesis Figures 4.10-4.16 and an HTML index with
-//! parameter tables (HTML, CSV, Markdown), built from an in-memory `ReportInput`.
+//! parameter tables (HTML, CSV, Markdown), drawn take by take from a store or a `ReportInput`.
 
 pub mod figures;
 pub mod html;
@@ -17,11 +17,12 @@ use rayon::prelude::*;
 
 use crate::cli::{GlobalOpts, Outcome};
 use crate::runname::{Config, Wave};
+use crate::store::TakeRecord;
 use figures::TakeData;
 use html::FigureRef;
 pub use input::{
-    BOmegaBin, CatalogRow, EncoderAlignment, FileStatus, FitCsvError, FitRow, FitStatus,
-    ReportInput, TakeInput, read_fit_csv,
+    BOmegaBin, Campaign, CatalogRow, EncoderAlignment, FileStatus, FitCsvError, FitRow, FitStatus,
+    ReportInput, TakeInput, TakeSource, read_fit_csv,
 };
 pub use plot::FigureError;
 use plot::SvgFigure;
@@ -45,11 +46,11 @@ pub struct ReportArgs {
     pub rig: Option<PathBuf>,
 }
 
-/// Read the store into a `ReportInput` and write the report; the title is the store's folder name.
+/// Write the report of a store, reading one take at a time; the title is the store's folder name.
 pub fn report_store(store: &crate::store::Store, rig: &crate::rig::RigConstants, out: &Path) -> anyhow::Result<ReportSummary> {
     let title = store.root.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_else(|| "campaign".into());
-    let input = load::load(store, rig, &title)?;
-    Ok(run_report(&input, out)?)
+    let source = load::StoreCampaign::open(store, rig, &title)?;
+    Ok(write_report(&source.campaign(), &source, out)?)
 }
 
 /// `benchproc report`.
@@ -98,6 +99,8 @@ pub enum ReportError {
     Input { take_id: String, message: String },
     #[error(transparent)]
     Figure(#[from] FigureError),
+    #[error(transparent)]
+    Store(#[from] crate::store::StoreError),
     #[error("cannot write {path}: {source}")]
     Io {
         path: String,
@@ -175,27 +178,102 @@ fn write_file(out_dir: &Path, rel: &str, bytes: &[u8]) -> Result<bool, ReportErr
 
 /// Build every figure, table and page from `input` and write them under `out_dir`.
 /// Identical input gives byte-identical files (nothing depends on time, locale or fonts).
+/// Every take is checked before anything is written.
 pub fn run_report(input: &ReportInput, out_dir: &Path) -> Result<ReportSummary, ReportError> {
     for t in &input.takes {
         check_take(t)?;
     }
-    let g = input.rig.transmission_rad_per_m();
-    let fit_of: BTreeMap<(String, u32), &FitRow> = input
-        .fits
-        .iter()
-        .map(|r| ((r.run_id.clone(), r.take), r))
-        .collect();
-    let mut takes: Vec<&TakeInput> = input.takes.iter().collect();
-    takes.sort_by(|a, b| {
-        let (ra, rb) = (&a.record.run, &b.record.run);
-        (ra.config, ra.wave)
-            .cmp(&(rb.config, rb.wave))
-            .then(ra.amplitude_mm.total_cmp(&rb.amplitude_mm))
-            .then(ra.frequency_hz.total_cmp(&rb.frequency_hz))
-            .then(a.record.take.cmp(&b.record.take))
-            .then(a.record.take_id.cmp(&b.record.take_id))
-    });
-    fn data<'t>(t: &'t TakeInput, fit_of: &BTreeMap<(String, u32), &'t FitRow>) -> TakeData<'t> {
+    write_report(&input.campaign(), input, out_dir)
+}
+
+/// Sort key of a take in every list of the report: configuration, wave, amplitude, frequency,
+/// take number, take id.
+fn take_order(a: &TakeRecord, b: &TakeRecord) -> std::cmp::Ordering {
+    let (ra, rb) = (&a.run, &b.run);
+    (ra.config, ra.wave)
+        .cmp(&(rb.config, rb.wave))
+        .then(ra.amplitude_mm.total_cmp(&rb.amplitude_mm))
+        .then(ra.frequency_hz.total_cmp(&rb.frequency_hz))
+        .then(a.take.cmp(&b.take))
+        .then(a.take_id.cmp(&b.take_id))
+}
+
+/// Excitation of a VMI comparison: wave, amplitude and frequency in thousandths.
+type GroupKey = (Wave, i64, i64);
+
+/// What one worker draws with the takes it holds: a single take, or the takes (one per
+/// configuration) of a VF/VFMax/VFMin comparison, drawn together and then dropped.
+enum Unit {
+    Take(usize),
+    Compare(GroupKey, Vec<(Config, usize)>),
+}
+
+/// What a unit wrote: the figures of each of its takes, its comparison figures, the files.
+#[derive(Default)]
+struct UnitOut {
+    /// (index into `records`, figures of its page, note on a figure that could not be drawn).
+    takes: Vec<(usize, Vec<FigureRef>, Option<String>)>,
+    compare: Vec<FigureRef>,
+    files: Vec<String>,
+    figures: usize,
+    written: usize,
+}
+
+/// Render `fig`, write it, and return how the pages refer to it.
+fn put_figure(out_dir: &Path, fig: &dyn SvgFigure, out: &mut UnitOut) -> Result<FigureRef, ReportError> {
+    let svg = fig.render_svg()?;
+    out.written += usize::from(write_file(out_dir, fig.file_name(), svg.as_bytes())?);
+    out.files.push(fig.file_name().to_string());
+    out.figures += 1;
+    Ok(FigureRef {
+        file: fig.file_name().to_string(),
+        caption: fig.caption().to_string(),
+    })
+}
+
+/// The figures of one take (and a note when one could not be drawn), in page order.
+fn take_figures(d: &TakeData, t: &TakeInput, g: f64) -> (Vec<plot::PlotFigure>, Option<String>) {
+    let mut figs: Vec<plot::PlotFigure> = vec![figures::time_history(d)];
+    figs.extend(figures::model_overlay(d));
+    figs.push(figures::loops(d));
+    figs.extend(figures::energy(d));
+    let mut note = None;
+    if t.series.encoder.is_some() {
+        figs.extend(figures::encoder_history(d));
+        match figures::backlash(d, g, t.encoder_alignment) {
+            Some(f) => figs.push(f),
+            None => {
+                note = Some(format!(
+                    "{}: no backlash figure (the encoder log could not be aligned to the MTS record)",
+                    d.take_id
+                ))
+            }
+        }
+    }
+    (figs, note)
+}
+
+/// Draw and write the figures and pages of one unit. The unit's takes are loaded (and checked)
+/// before anything is written; they are dropped when it returns.
+fn run_unit(
+    unit: &Unit,
+    c: &Campaign,
+    src: &dyn TakeSource,
+    fit_of: &BTreeMap<(String, u32), &FitRow>,
+    out_dir: &Path,
+    out: &mut UnitOut,
+) -> Result<(), ReportError> {
+    let idx: Vec<usize> = match unit {
+        Unit::Take(i) => vec![*i],
+        Unit::Compare(_, members) => members.iter().map(|(_, i)| *i).collect(),
+    };
+    let mut held = Vec::with_capacity(idx.len());
+    for &i in &idx {
+        let t = src.take(i)?;
+        check_take(&t)?;
+        held.push(t);
+    }
+    fn take_data<'t>(t: &'t TakeInput, fit_of: &BTreeMap<(String, u32), &'t FitRow>) -> TakeData<'t> {
         TakeData {
             take_id: &t.record.take_id,
             run: t.record.run,
@@ -204,196 +282,162 @@ pub fn run_report(input: &ReportInput, out_dir: &Path) -> Result<ReportSummary, 
             fit: fit_of.get(&(t.record.run.id(), t.record.take)).copied(),
         }
     }
-
-    let mut all: Vec<Box<dyn SvgFigure>> = Vec::new();
-    let mut skipped = Vec::new();
-    // Per take.
-    let mut take_figs: BTreeMap<String, Vec<FigureRef>> = BTreeMap::new();
-    let mut take_order: Vec<String> = Vec::new();
-    // Figures of each take, built in parallel (alignment and decimation are the costly part),
-    // collected in take order.
-    let per_take: Vec<(Vec<plot::PlotFigure>, Option<String>)> = takes
-        .par_iter()
-        .map(|t| {
-            let d = data(t, &fit_of);
-            let mut figs: Vec<plot::PlotFigure> = vec![figures::time_history(&d)];
-            figs.extend(figures::model_overlay(&d));
-            figs.push(figures::loops(&d));
-            figs.extend(figures::energy(&d));
-            let mut note = None;
-            if t.series.encoder.is_some() {
-                figs.extend(figures::encoder_history(&d));
-                match figures::backlash(&d, g, t.encoder_alignment) {
-                    Some(f) => figs.push(f),
-                    None => note = Some(format!("{}: no backlash figure (the encoder log could not be aligned to the MTS record)", d.take_id)),
-                }
-            }
-            (figs, note)
-        })
-        .collect();
-    for (t, (figs, note)) in takes.iter().zip(per_take) {
-        skipped.extend(note);
-        let refs = figs
-            .iter()
-            .map(|f| FigureRef {
-                file: f.file_name.clone(),
-                caption: f.caption.clone(),
-            })
-            .collect();
-        take_order.push(t.record.take_id.clone());
-        take_figs.insert(t.record.take_id.clone(), refs);
-        all.extend(figs.into_iter().map(|f| Box::new(f) as Box<dyn SvgFigure>));
+    let g = c.rig.transmission_rad_per_m();
+    for (&i, t) in idx.iter().zip(&held) {
+        let (figs, note) = take_figures(&take_data(t, fit_of), t, g);
+        let mut refs = Vec::with_capacity(figs.len());
+        for f in &figs {
+            refs.push(put_figure(out_dir, f, out)?);
+        }
+        let id = &t.record.take_id;
+        let fit = c.fits.iter().rev().find(|r| r.take_id() == *id);
+        let page_path = html::take_page_path(id);
+        let page = html::take_html(id, fit, &refs);
+        out.written += usize::from(write_file(out_dir, &page_path, page.as_bytes())?);
+        out.files.push(page_path);
+        out.takes.push((i, refs, note));
     }
+    if let Unit::Compare((wave, a, f), members) = unit {
+        let with_data: Vec<(Config, TakeData)> =
+            members.iter().zip(&held).map(|((cfg, _), t)| (*cfg, take_data(t, fit_of))).collect();
+        for fig in figures::vmi_comparison(*wave, *a as f64 / 1000.0, *f as f64 / 1000.0, &with_data) {
+            let r = put_figure(out_dir, &fig, out)?;
+            out.compare.push(r);
+        }
+    }
+    Ok(())
+}
+
+/// Write the report of campaign `c` whose takes come from `src`, one unit of takes per worker at
+/// a time (a take, or the VF/VFMax/VFMin takes of one comparison), so peak memory is a few takes
+/// whatever the campaign size. Output is the same for any thread count.
+pub fn write_report(c: &Campaign, src: &dyn TakeSource, out_dir: &Path) -> Result<ReportSummary, ReportError> {
+    let fit_of: BTreeMap<(String, u32), &FitRow> = c.fits.iter().map(|r| ((r.run_id.clone(), r.take), r)).collect();
+    let mut order: Vec<usize> = (0..c.records.len()).collect();
+    order.sort_by(|&a, &b| take_order(c.records[a], c.records[b]));
 
     // VMI comparisons: one take (the first) per configuration at each excitation.
-    let mut groups: BTreeMap<(Wave, i64, i64), BTreeMap<Config, &TakeInput>> = BTreeMap::new();
-    for t in &takes {
-        let r = t.record.run;
+    let mut groups: BTreeMap<GroupKey, BTreeMap<Config, usize>> = BTreeMap::new();
+    for &i in &order {
+        let r = c.records[i].run;
         if matches!(r.config, Config::VF | Config::VFMax | Config::VFMin) {
-            let key = (
-                r.wave,
-                (r.amplitude_mm * 1000.0).round() as i64,
-                (r.frequency_hz * 1000.0).round() as i64,
-            );
-            groups.entry(key).or_default().entry(r.config).or_insert(t);
+            let key = (r.wave, (r.amplitude_mm * 1000.0).round() as i64, (r.frequency_hz * 1000.0).round() as i64);
+            groups.entry(key).or_default().entry(r.config).or_insert(i);
         }
     }
-    let compare_figs: Vec<plot::PlotFigure> = groups
+    let mut in_group = vec![false; c.records.len()];
+    let mut units: Vec<Unit> = Vec::new();
+    for (key, by_cfg) in &groups {
+        if by_cfg.len() >= 2 {
+            for &i in by_cfg.values() {
+                in_group[i] = true;
+            }
+            units.push(Unit::Compare(*key, by_cfg.iter().map(|(c, i)| (*c, *i)).collect()));
+        }
+    }
+    units.extend(order.iter().filter(|&&i| !in_group[i]).map(|&i| Unit::Take(i)));
+
+    // Each worker holds one unit's takes at a time; nothing inside a unit runs on the pool, so a
+    // worker never steals another unit while holding takes.
+    let outs: Vec<Result<UnitOut, ReportError>> = units
         .par_iter()
-        .filter(|(_, by_cfg)| by_cfg.len() >= 2)
-        .flat_map_iter(|((wave, a, f), by_cfg)| {
-            let members: Vec<(Config, TakeData)> =
-                by_cfg.iter().map(|(c, t)| (*c, data(t, &fit_of))).collect();
-            figures::vmi_comparison(*wave, *a as f64 / 1000.0, *f as f64 / 1000.0, &members)
+        .map(|u| {
+            let mut out = UnitOut::default();
+            run_unit(u, c, src, &fit_of, out_dir, &mut out).map(|()| out)
         })
         .collect();
-    let compare_refs: Vec<FigureRef> = compare_figs
-        .iter()
-        .map(|f| FigureRef {
-            file: f.file_name.clone(),
-            caption: f.caption.clone(),
-        })
-        .collect();
-    all.extend(
-        compare_figs
-            .into_iter()
-            .map(|f| Box::new(f) as Box<dyn SvgFigure>),
-    );
+    let mut per_take: Vec<Option<(Vec<FigureRef>, Option<String>)>> = vec![None; c.records.len()];
+    let mut compare_refs: Vec<FigureRef> = Vec::new();
+    let mut files = Vec::new();
+    let (mut n_figures, mut written) = (0usize, 0usize);
+    for out in outs {
+        let out = out?;
+        for (i, refs, note) in out.takes {
+            per_take[i] = Some((refs, note));
+        }
+        // Units of comparisons come first, in excitation order.
+        compare_refs.extend(out.compare);
+        files.extend(out.files);
+        n_figures += out.figures;
+        written += out.written;
+    }
 
-    // Campaign.
-    let mut campaign = Vec::new();
-    let rm = matrix::RunMatrix::from_input(input);
-    let matrix_ref = if rm.grids.is_empty() {
-        None
-    } else {
-        let mf = matrix::MatrixFigure::new(rm);
-        let r = FigureRef {
-            file: mf.file_name.clone(),
-            caption: mf.caption.clone(),
-        };
-        all.push(Box::new(mf));
-        Some(r)
-    };
+    let mut skipped = Vec::new();
+    let mut take_figure_counts: BTreeMap<String, usize> = BTreeMap::new();
+    let mut take_pages: BTreeMap<String, String> = BTreeMap::new();
+    for &i in &order {
+        let id = &c.records[i].take_id;
+        let (refs, note) = per_take[i].take().unwrap_or_default();
+        skipped.extend(note);
+        take_figure_counts.insert(id.clone(), refs.len());
+        take_pages.insert(id.clone(), html::take_page_path(id));
+    }
+
+    // Campaign figures: from the fit rows and records only.
+    let mut campaign_figs: Vec<Box<dyn SvgFigure>> = Vec::new();
+    let rm = matrix::RunMatrix::from_campaign(c);
+    let has_matrix = !rm.grids.is_empty();
+    if has_matrix {
+        campaign_figs.push(Box::new(matrix::MatrixFigure::new(rm)));
+    }
     for p in &figures::PARAMS {
-        if let Some(f) = figures::parameter_figure(p, &input.fits) {
-            campaign.push(FigureRef {
-                file: f.file_name.clone(),
-                caption: f.caption.clone(),
-            });
-            all.push(Box::new(f));
+        if let Some(f) = figures::parameter_figure(p, c.fits) {
+            campaign_figs.push(Box::new(f));
         }
     }
-    if let Some(f) = figures::b_omega_figure(&input.b_omega, &input.fits) {
-        campaign.push(FigureRef {
-            file: f.file_name.clone(),
-            caption: f.caption.clone(),
-        });
-        all.push(Box::new(f));
+    if let Some(f) = figures::b_omega_figure(c.b_omega, c.fits) {
+        campaign_figs.push(Box::new(f));
     }
-
-    // Render in parallel; write in a fixed order.
-    let rendered: Vec<(String, String)> = all
+    let rendered: Vec<(String, String)> = campaign_figs
         .par_iter()
         .map(|f| f.render_svg().map(|svg| (f.file_name().to_string(), svg)))
         .collect::<Result<_, _>>()?;
-    let mut files = Vec::new();
-    let mut written = 0usize;
     for (name, svg) in &rendered {
         written += usize::from(write_file(out_dir, name, svg.as_bytes())?);
         files.push(name.clone());
     }
+    n_figures += rendered.len();
+    let mut refs = campaign_figs.iter().map(|f| FigureRef {
+        file: f.file_name().to_string(),
+        caption: f.caption().to_string(),
+    });
+    let matrix_ref = if has_matrix { refs.next() } else { None };
+    let campaign: Vec<FigureRef> = refs.collect();
 
-    let take_pages: BTreeMap<String, String> = take_order
-        .iter()
-        .map(|id| (id.clone(), html::take_page_path(id)))
-        .collect();
-    let fit_by_take: BTreeMap<String, &FitRow> =
-        input.fits.iter().map(|r| (r.take_id(), r)).collect();
-    for id in &take_order {
-        let page = html::take_html(id, fit_by_take.get(id).copied(), &take_figs[id]);
-        written += usize::from(write_file(out_dir, &take_pages[id], page.as_bytes())?);
-        files.push(take_pages[id].clone());
-    }
     let compare_page = if compare_refs.is_empty() {
         None
     } else {
-        let page = html::compare_html(&input.title, &compare_refs);
+        let page = html::compare_html(c.title, &compare_refs);
         written += usize::from(write_file(out_dir, "compare.html", page.as_bytes())?);
         files.push("compare.html".into());
         Some("compare.html".to_string())
     };
-    let csv = html::parameters_csv(&input.fits);
+    let csv = html::parameters_csv(c.fits);
     written += usize::from(write_file(out_dir, "parameters.csv", csv.as_bytes())?);
-    let md = html::parameters_md(
-        if input.title.is_empty() {
-            "campaign"
-        } else {
-            &input.title
-        },
-        &input.fits,
-    );
+    let md = html::parameters_md(if c.title.is_empty() { "campaign" } else { c.title }, c.fits);
     written += usize::from(write_file(out_dir, "parameters.md", md.as_bytes())?);
     files.extend(["parameters.csv".to_string(), "parameters.md".to_string()]);
 
     let parts = html::IndexParts {
-        input,
+        input: c,
         matrix: matrix_ref,
         campaign,
         compare_page,
         n_compare: compare_refs.len(),
-        take_figure_counts: take_figs
-            .iter()
-            .map(|(k, v)| (k.clone(), v.len()))
-            .collect(),
+        take_figure_counts,
         take_pages,
         skipped: skipped.clone(),
     };
-    written += usize::from(write_file(
-        out_dir,
-        "index.html",
-        html::index_html(&parts).as_bytes(),
-    )?);
+    written += usize::from(write_file(out_dir, "index.html", html::index_html(&parts).as_bytes())?);
     files.push("index.html".into());
     files.sort();
 
     Ok(ReportSummary {
-        figures: rendered.len(),
-        take_pages: take_order.len(),
-        flagged: input
-            .fits
-            .iter()
-            .filter(|r| r.status == FitStatus::Flagged)
-            .count(),
-        failed: input
-            .fits
-            .iter()
-            .filter(|r| r.status == FitStatus::Failed)
-            .count(),
-        rejected_files: input
-            .catalog
-            .iter()
-            .filter(|c| c.status == FileStatus::Rejected)
-            .count(),
+        figures: n_figures,
+        take_pages: order.len(),
+        flagged: c.fits.iter().filter(|r| r.status == FitStatus::Flagged).count(),
+        failed: c.fits.iter().filter(|r| r.status == FitStatus::Failed).count(),
+        rejected_files: c.catalog.iter().filter(|r| r.status == FileStatus::Rejected).count(),
         files,
         skipped,
         written,
