@@ -8,8 +8,8 @@ use std::path::{Path, PathBuf};
 use benchproc::report::input::take_id;
 use benchproc::report::xml::{self, XmlSummary};
 use benchproc::report::{
-    BOmegaBin, CatalogRow, FileStatus, FitRow, FitStatus, ReportError, ReportInput, TakeInput,
-    run_report,
+    BOmegaBin, CatalogRow, FileStatus, FitRow, FitStatus, MANIFEST, ReportError, ReportInput,
+    TakeInput, TakeSource, run_report, write_report,
 };
 use benchproc::rig::RigConstants;
 use benchproc::runname::{RunName, parse_stem};
@@ -637,6 +637,141 @@ fn inconsistent_take_is_named() {
         }
         other => panic!("{other:?}"),
     }
+}
+
+/// Every file under `root`, relative, `/`-separated, sorted.
+fn files_on_disk(root: &Path) -> Vec<String> {
+    fn walk(root: &Path, d: &Path, out: &mut Vec<String>) {
+        for e in std::fs::read_dir(d).unwrap() {
+            let p = e.unwrap().path();
+            if p.is_dir() {
+                walk(root, &p, out);
+            } else {
+                out.push(p.strip_prefix(root).unwrap().to_string_lossy().replace('\\', "/"));
+            }
+        }
+    }
+    let mut v = Vec::new();
+    walk(root, root, &mut v);
+    v.sort();
+    v
+}
+
+fn manifest_files(dir: &Path) -> Vec<String> {
+    let m: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(dir.join(MANIFEST)).unwrap()).unwrap();
+    m["files"].as_array().unwrap().iter().map(|v| v.as_str().unwrap().to_string()).collect()
+}
+
+/// The campaign without the given takes (and their fit rows).
+fn without(mut input: ReportInput, ids: &[&str]) -> ReportInput {
+    input.takes.retain(|t| !ids.contains(&t.record.take_id.as_str()));
+    input.fits.retain(|r| !ids.contains(&r.take_id().as_str()));
+    input
+}
+
+#[test]
+fn files_of_takes_gone_from_the_store_are_deleted_and_nothing_else() {
+    let input = campaign();
+    let (_k, dir) = out_dir("stale");
+    let first = run_report(&input, &dir).unwrap();
+    assert!(first.removed.is_empty() && first.warnings.is_empty());
+    // The manifest lists every file written but itself.
+    let mut listed = manifest_files(&dir);
+    listed.push(MANIFEST.to_string());
+    listed.sort();
+    assert_eq!(listed, first.files);
+    // Files the report did not write, beside and among its own.
+    std::fs::write(dir.join("notes.txt"), "mine").unwrap();
+    std::fs::write(dir.join("takes/CF-sin15-5-annotated.svg"), "<svg/>").unwrap();
+
+    // CF-sin15-5 is a take of its own; VFMin-sin10-0.5 leaves VF-sin10-0.5 without a partner,
+    // so the sin 10 mm / 0.5 Hz comparison goes too.
+    let second_input = without(input, &["CF-sin15-5", "VFMin-sin10-0.5"]);
+    let second = run_report(&second_input, &dir).unwrap();
+    let expected_gone: Vec<String> =
+        first.files.iter().filter(|f| !second.files.contains(f)).cloned().collect();
+    assert_eq!(second.removed, expected_gone);
+    for f in [
+        "takes/CF-sin15-5-time.svg",
+        "takes/CF-sin15-5-loops.svg",
+        "takes/CF-sin15-5.html",
+        "takes/VFMin-sin10-0.5-time.svg",
+        "takes/VFMin-sin10-0.5.html",
+        "compare/vmi-sin10-0.5.svg",
+        "compare/vmi-sin10-0.5-closeup.svg",
+    ] {
+        assert!(second.removed.iter().any(|r| r == f), "{f} not removed: {:?}", second.removed);
+        assert!(!dir.join(f).exists(), "{f} left behind");
+    }
+    // The remaining take of the broken-up comparison keeps its own figures.
+    assert!(dir.join("takes/VF-sin10-0.5-time.svg").is_file());
+    let mut expected_on_disk = second.files.clone();
+    expected_on_disk.extend(["notes.txt".to_string(), "takes/CF-sin15-5-annotated.svg".to_string()]);
+    expected_on_disk.sort();
+    assert_eq!(files_on_disk(&dir), expected_on_disk);
+    check_links(&dir, "index.html");
+    check_links(&dir, "compare.html");
+}
+
+/// A store stand-in that lends the takes of a `ReportInput`, counts loads, and fails on one take.
+struct Counting<'a> {
+    input: &'a ReportInput,
+    loads: Vec<std::sync::atomic::AtomicUsize>,
+    fail: Option<usize>,
+}
+
+impl TakeSource for Counting<'_> {
+    fn take(&self, i: usize) -> Result<std::borrow::Cow<'_, TakeInput>, ReportError> {
+        self.loads[i].fetch_add(1, std::sync::atomic::Ordering::SeqCst);
+        if self.fail == Some(i) {
+            return Err(ReportError::Input { take_id: self.input.takes[i].record.take_id.clone(), message: "unreadable".into() });
+        }
+        Ok(std::borrow::Cow::Owned(self.input.takes[i].clone()))
+    }
+}
+
+#[test]
+fn each_take_is_loaded_once_and_a_failed_load_keeps_the_manifest_whole() {
+    let input = campaign();
+    let counting = |fail| Counting {
+        input: &input,
+        loads: (0..input.takes.len()).map(|_| Default::default()).collect(),
+        fail,
+    };
+    let (_k, a) = out_dir("lazy");
+    let src = counting(None);
+    let lazy = write_report(&input.campaign(), &src, &a).unwrap();
+    for (t, n) in input.takes.iter().zip(&src.loads) {
+        assert_eq!(n.load(std::sync::atomic::Ordering::SeqCst), 1, "{}", t.record.take_id);
+    }
+    // Lending or loading: the same report.
+    let (_k2, b) = out_dir("lent");
+    let lent = run_report(&input, &b).unwrap();
+    assert_eq!(lazy, lent);
+    for f in &lent.files {
+        assert_eq!(std::fs::read(a.join(f)).unwrap(), std::fs::read(b.join(f)).unwrap(), "{f}");
+    }
+
+    // A take that cannot be read stops the report with its name; the files other takes wrote
+    // meanwhile are added to the manifest, so a later report can still clean them up.
+    let (_k3, c) = out_dir("fails");
+    let bad = input.takes.iter().position(|t| t.record.take_id == "CF-sin8-2").unwrap();
+    match write_report(&input.campaign(), &counting(Some(bad)), &c) {
+        Err(ReportError::Input { take_id, .. }) => assert_eq!(take_id, "CF-sin8-2"),
+        other => panic!("{other:?}"),
+    }
+    let listed = manifest_files(&c);
+    let mut on_disk = files_on_disk(&c);
+    on_disk.retain(|f| f != MANIFEST);
+    assert_eq!(listed, on_disk);
+    assert!(!listed.iter().any(|f| f.starts_with("takes/CF-sin8-2")), "{listed:?}");
+    assert!(listed.iter().any(|f| f == "takes/CF-sin3-0.2.html"), "{listed:?}");
+    let smaller = without(input.clone(), &["CF-sin3-0.2"]);
+    let after = run_report(&smaller, &c).unwrap();
+    assert!(after.removed.iter().any(|f| f == "takes/CF-sin3-0.2.html"), "{:?}", after.removed);
+    let mut expected = after.files.clone();
+    expected.sort();
+    assert_eq!(files_on_disk(&c), expected);
 }
 
 /// Load the report in headless Debian chromium, screenshot it, check it rendered with every image.

@@ -5,6 +5,7 @@ pub mod figures;
 pub mod html;
 pub mod input;
 pub mod load;
+pub mod manifest;
 pub mod matrix;
 pub mod plot;
 pub mod signal;
@@ -24,6 +25,7 @@ pub use input::{
     BOmegaBin, Campaign, CatalogRow, EncoderAlignment, FileStatus, FitCsvError, FitRow, FitStatus,
     ReportInput, TakeInput, TakeSource, read_fit_csv,
 };
+pub use manifest::MANIFEST;
 pub use plot::FigureError;
 use plot::SvgFigure;
 
@@ -69,9 +71,15 @@ pub fn run_cli(args: ReportArgs, g: GlobalOpts) -> anyhow::Result<Outcome> {
             summary.written,
             args.out.join("index.html").display()
         );
+        if !summary.removed.is_empty() {
+            println!("report: removed {} stale files of an earlier report", summary.removed.len());
+        }
         for s in &summary.skipped {
             eprintln!("report: skipped {s}");
         }
+    }
+    for w in &summary.warnings {
+        eprintln!("report: warning: {w}");
     }
     Ok(Outcome::Clean)
 }
@@ -90,6 +98,12 @@ pub struct ReportSummary {
     pub skipped: Vec<String>,
     /// How many of `files` were (re)written; the others already held identical bytes.
     pub written: usize,
+    /// Files an earlier report wrote (listed in its `MANIFEST`) that this one no longer writes,
+    /// deleted (e.g. the figures of a take since removed from the store).
+    pub removed: Vec<String>,
+    /// Problems with the output folder that did not stop the report (an unreadable manifest,
+    /// a stale file that could not be deleted).
+    pub warnings: Vec<String>,
 }
 
 /// The report could not be written.
@@ -311,7 +325,49 @@ fn run_unit(
 /// Write the report of campaign `c` whose takes come from `src`, one unit of takes per worker at
 /// a time (a take, or the VF/VFMax/VFMin takes of one comparison), so peak memory is a few takes
 /// whatever the campaign size. Output is the same for any thread count.
+///
+/// The files written are listed in `out_dir/MANIFEST`; files the previous manifest lists that
+/// this report no longer writes are deleted, and nothing else is. When the report fails midway
+/// the manifest keeps both lists (so a later run still knows every file it wrote).
 pub fn write_report(c: &Campaign, src: &dyn TakeSource, out_dir: &Path) -> Result<ReportSummary, ReportError> {
+    let mut warnings = Vec::new();
+    let before = manifest::read(out_dir).unwrap_or_else(|e| {
+        warnings.push(e);
+        Vec::new()
+    });
+    let mut files = Vec::new();
+    match write_all(c, src, out_dir, &mut files) {
+        Ok(mut summary) => {
+            files.sort();
+            files.dedup();
+            summary.written += usize::from(write_file(out_dir, MANIFEST, manifest::render(&files).as_bytes())?);
+            let (removed, problems) = manifest::remove_stale(out_dir, &before, &files);
+            files.push(MANIFEST.to_string());
+            files.sort();
+            summary.files = files;
+            summary.removed = removed;
+            warnings.extend(problems);
+            summary.warnings = warnings;
+            Ok(summary)
+        }
+        Err(e) => {
+            files.extend(before);
+            files.sort();
+            files.dedup();
+            // Best effort: the report's own error is the one to show.
+            let _ = write_file(out_dir, MANIFEST, manifest::render(&files).as_bytes());
+            Err(e)
+        }
+    }
+}
+
+/// Everything but the manifest; every file written is pushed to `files` as soon as it is.
+fn write_all(
+    c: &Campaign,
+    src: &dyn TakeSource,
+    out_dir: &Path,
+    files: &mut Vec<String>,
+) -> Result<ReportSummary, ReportError> {
     let fit_of: BTreeMap<(String, u32), &FitRow> = c.fits.iter().map(|r| ((r.run_id.clone(), r.take), r)).collect();
     let mut order: Vec<usize> = (0..c.records.len()).collect();
     order.sort_by(|&a, &b| take_order(c.records[a], c.records[b]));
@@ -339,25 +395,30 @@ pub fn write_report(c: &Campaign, src: &dyn TakeSource, out_dir: &Path) -> Resul
 
     // Each worker holds one unit's takes at a time; nothing inside a unit runs on the pool, so a
     // worker never steals another unit while holding takes.
-    let outs: Vec<Result<UnitOut, ReportError>> = units
+    let outs: Vec<(UnitOut, Option<ReportError>)> = units
         .par_iter()
         .map(|u| {
             let mut out = UnitOut::default();
-            run_unit(u, c, src, &fit_of, out_dir, &mut out).map(|()| out)
+            let err = run_unit(u, c, src, &fit_of, out_dir, &mut out).err();
+            (out, err)
         })
         .collect();
+    // Every unit's files first: a failed unit may have written some before failing.
+    for (out, _) in &outs {
+        files.extend(out.files.iter().cloned());
+    }
     let mut per_take: Vec<Option<(Vec<FigureRef>, Option<String>)>> = vec![None; c.records.len()];
     let mut compare_refs: Vec<FigureRef> = Vec::new();
-    let mut files = Vec::new();
     let (mut n_figures, mut written) = (0usize, 0usize);
-    for out in outs {
-        let out = out?;
+    for (out, err) in outs {
+        if let Some(e) = err {
+            return Err(e);
+        }
         for (i, refs, note) in out.takes {
             per_take[i] = Some((refs, note));
         }
         // Units of comparisons come first, in excitation order.
         compare_refs.extend(out.compare);
-        files.extend(out.files);
         n_figures += out.figures;
         written += out.written;
     }
@@ -430,7 +491,6 @@ pub fn write_report(c: &Campaign, src: &dyn TakeSource, out_dir: &Path) -> Resul
     };
     written += usize::from(write_file(out_dir, "index.html", html::index_html(&parts).as_bytes())?);
     files.push("index.html".into());
-    files.sort();
 
     Ok(ReportSummary {
         figures: n_figures,
@@ -438,9 +498,11 @@ pub fn write_report(c: &Campaign, src: &dyn TakeSource, out_dir: &Path) -> Resul
         flagged: c.fits.iter().filter(|r| r.status == FitStatus::Flagged).count(),
         failed: c.fits.iter().filter(|r| r.status == FitStatus::Failed).count(),
         rejected_files: c.catalog.iter().filter(|r| r.status == FileStatus::Rejected).count(),
-        files,
+        files: Vec::new(),
         skipped,
         written,
+        removed: Vec::new(),
+        warnings: Vec::new(),
     })
 }
 
