@@ -639,6 +639,48 @@ fn inconsistent_take_is_named() {
     }
 }
 
+#[test]
+fn residual_panel_states_rms_and_nrmse_over_the_fit_window() {
+    let mut input = campaign();
+    // A start-up knock of +500 N in the first cycle (before the first armed upward crossing
+    // at 0.5 s, so outside any window of whole cycles the fitter cuts); the overlay model
+    // does not have it.
+    let t = input.takes.iter_mut().find(|t| t.record.take_id == "CF-sin8-2").unwrap();
+    let mut knock = 0;
+    for (ti, f) in t.series.t_s.iter().zip(t.series.force_n.iter_mut()) {
+        if (0.05..0.15).contains(ti) {
+            *f += 500.0;
+            knock += 1;
+        }
+    }
+    assert!(knock > 200);
+    let model = t.model_force_n.clone().unwrap();
+    let resid: Vec<f64> = t.series.force_n.iter().zip(&model).map(|(f, m)| f - m).collect();
+    let whole_rms = (resid.iter().map(|r| r * r).sum::<f64>() / resid.len() as f64).sqrt();
+    assert!(whole_rms > 90.0, "{whole_rms}");
+    let (_k, dir) = out_dir("window");
+    run_report(&input, &dir).unwrap();
+    let s = svg(&dir, "takes/CF-sin8-2-model.svg");
+    let title = s.texts.iter().find(|t| t.starts_with("(b) residual")).unwrap();
+    // In the window only the synthetic noise is left (uniform +-8 N: RMS 8/sqrt(3) = 4.62 N).
+    // std(F) of b S'' + c S' + f sgn S' at A = 8 mm, w = 4 pi: var = (b A w^2)^2 / 2 + (c A w)^2 / 2
+    // + f^2 + 2 (c A w) f (2 / pi) = 400.6^2 N^2, so NRMSE = 4.62 / 400.6 = 0.0115.
+    let num = |after: &str| -> f64 {
+        let rest = &title[title.find(after).unwrap_or_else(|| panic!("{title}")) + after.len()..];
+        rest.split([' ', ',']).next().unwrap().parse().unwrap()
+    };
+    assert!(title.starts_with("(b) residual F - F_model in the fit window: RMS "), "{title}");
+    let (rms, nrmse) = (num("window: RMS "), num("N, NRMSE "));
+    assert!((rms - 4.62).abs() < 0.15, "{title}");
+    assert!((nrmse - 0.0115).abs() < 0.0006, "{title}");
+    assert!(title.ends_with("(fit: NRMSE 0.021, R² 0.9991)"), "{title}");
+    assert!(s.has_text("fit window, 3 cycles") || s.has_text("fit window, 2 cycles"), "{:?}", s.texts);
+    let page = std::fs::read_to_string(dir.join("takes/CF-sin8-2.html")).unwrap();
+    let whole = format!("the overlay&#39;s residual RMS is {} N", benchproc::report::figures::sig(whole_rms, 3));
+    assert!(page.contains(&whole), "no `{whole}` in the caption");
+    assert!(page.contains("is the fitter&#39;s analysis window"), "{page}");
+}
+
 /// Every file under `root`, relative, `/`-separated, sorted.
 fn files_on_disk(root: &Path) -> Vec<String> {
     fn walk(root: &Path, d: &Path, out: &mut Vec<String>) {

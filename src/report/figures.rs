@@ -152,27 +152,34 @@ pub fn time_history(d: &TakeData) -> PlotFigure {
     }
 }
 
-/// Measured force with the fitted model overlaid, and the residual.
+/// Measured force with the fitted model overlaid, and the residual. The residual panel states
+/// its r.m.s. and NRMSE over the fitter's analysis window (shaded), the samples over which the
+/// table's NRMSE is computed, beside that NRMSE; the caption gives the whole-record r.m.s.,
+/// start and stop transients included.
 pub fn model_overlay(d: &TakeData) -> Option<PlotFigure> {
     let model = d.model_force_n?;
     let s = d.series;
     let px = plot_columns_px(WIDTH_PX, 1);
     let resid: Vec<f64> = s.force_n.iter().zip(model).map(|(f, m)| f - m).collect();
-    let finite: Vec<f64> = resid.iter().copied().filter(|v| v.is_finite()).collect();
-    let rms = (finite.iter().map(|v| v * v).sum::<f64>() / finite.len().max(1) as f64).sqrt();
+    let (rms_all, _) = signal::rms_and_nrmse(&s.force_n, &resid, 0..resid.len());
     let fit_note = d
         .fit
         .map(|f| {
-            let nrmse = f
-                .nrmse
-                .map(|v| format!(", NRMSE {}", sig(v, 3)))
-                .unwrap_or_default();
-            let r2 =
-                f.r2.map(|v| format!(", R² {}", sig(v, 4)))
-                    .unwrap_or_default();
-            format!("{nrmse}{r2}")
+            let parts: Vec<String> = [
+                f.nrmse.map(|v| format!("NRMSE {}", sig(v, 3))),
+                f.r2.map(|v| format!("R² {}", sig(v, 4))),
+            ]
+            .into_iter()
+            .flatten()
+            .collect();
+            if parts.is_empty() {
+                String::new()
+            } else {
+                format!(" (fit: {})", parts.join(", "))
+            }
         })
         .unwrap_or_default();
+    let window = signal::fit_window(&d.run, d.take_id, s).ok().filter(|w| w.start + w.len <= resid.len());
     let a = Panel::new(
         "(a) measured force and fitted bench model",
         Axis::new("time t (s)"),
@@ -188,20 +195,48 @@ pub fn model_overlay(d: &TakeData) -> Option<PlotFigure> {
         signal::decimate_minmax(&s.t_s, model, px),
         Style::dashed(palette::VERMILLION),
     ));
-    let b = Panel::new(
-        format!("(b) residual F - F_model (RMS {} N{fit_note})", sig(rms, 3)),
-        Axis::new("time t (s)"),
-        Axis::new("residual F - F_model (N)"),
-    )
-    .with(Series::line(
+    let b_title = match window {
+        Some(w) => {
+            let (rms, nrmse) = signal::rms_and_nrmse(&s.force_n, &resid, w.range());
+            format!(
+                "(b) residual F - F_model in the fit window: RMS {} N, NRMSE {}{fit_note}",
+                sig(rms, 3),
+                sig(nrmse, 3)
+            )
+        }
+        None => format!("(b) residual F - F_model, whole record: RMS {} N{fit_note}", sig(rms_all, 3)),
+    };
+    let mut b = Panel::new(b_title, Axis::new("time t (s)"), Axis::new("residual F - F_model (N)")).with(Series::line(
         "measured - model",
         signal::decimate_minmax(&s.t_s, &resid, px),
         Style::line(palette::BLUE).thin(),
     ));
+    let window_note = match window {
+        Some(w) => {
+            let (t0, t1) = (s.t_s[w.start], s.t_s[w.start + w.len - 1]);
+            b.regions.push(Region {
+                shade: Shade::XSpan(t0, t1),
+                colour: palette::ORANGE,
+                opacity: 0.2,
+                label: format!("fit window, {} cycles", w.cycles),
+            });
+            // The fitter's count, when it differs, means the fit was cut with other options.
+            let other = d.fit.and_then(|f| f.n_samples).filter(|n| *n != w.len as u64);
+            format!(
+                " The shaded span ({} to {} s, {} whole cycles after the warm-up) is the fitter's analysis window{}. (b) states this overlay's RMS and NRMSE = RMS / std(F) over it; the fit's NRMSE is over the same samples but of the fitter's own steady-state prediction, which also uses the stiffness and force-seen dead band it could not report (the overlay takes an undetermined k_e as rigid and an undetermined backlash as zero), so it can be lower. Over the whole record, start and stop transients included, the overlay's residual RMS is {} N.",
+                sig(t0, 4),
+                sig(t1, 4),
+                w.cycles,
+                other.map(|n| format!(" as default fit options cut it (the fit used {n} samples)")).unwrap_or_default(),
+                sig(rms_all, 3)
+            )
+        }
+        None => " The fitter found no analysis window in this take, so (b) states the RMS over the whole record.".to_string(),
+    };
     Some(PlotFigure {
         file_name: format!("takes/{}-model.svg", file_safe(d.take_id)),
         caption: format!(
-            "{}: measured force with the fitted model overlaid (a) and the residual (b).",
+            "{}: measured force with the fitted model overlaid (a) and the residual (b).{window_note}",
             d.take_id
         ),
         spec: one_column(

@@ -2,6 +2,9 @@
 //! phase, dissipated energy per cycle, and a fallback encoder-clock alignment.
 
 use super::input::EncoderAlignment;
+use crate::rig::RigConstants;
+use crate::runname::RunName;
+use crate::store::TakeSeries;
 
 /// Keep, for each of `buckets` consecutive index ranges, the samples with the smallest and the
 /// largest `y`, in index order (min/max per pixel column), so spikes survive decimation.
@@ -345,6 +348,49 @@ impl<'a> Cursor<'a> {
         let w = if x1 > x0 { (at - x0) / (x1 - x0) } else { 0.0 };
         Some(self.y[i] + w * (self.y[i + 1] - self.y[i]))
     }
+}
+
+/// The samples the fitter analyses: whole cycles after the warm-up, as `fit::prepare` cuts them
+/// with default options (its NRMSE and R² are over these samples only).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FitWindow {
+    /// First sample of the window in the take.
+    pub start: usize,
+    /// Number of samples.
+    pub len: usize,
+    pub cycles: usize,
+}
+
+impl FitWindow {
+    pub fn range(&self) -> std::ops::Range<usize> {
+        self.start..self.start + self.len
+    }
+}
+
+/// The fitter's analysis window of a take, or why there is none (the fitter's message).
+pub fn fit_window(run: &RunName, take_id: &str, series: &TakeSeries) -> Result<FitWindow, String> {
+    let opts = crate::fit::FitOptions::default();
+    // `prepare` records what it cut in a `TakeFit`; `TakeFit::empty` is private to the fitter,
+    // and `fit_take` on an empty series returns that blank (failed, too short) row at once.
+    let mut scratch = crate::fit::fit_take(run, 1, take_id, &TakeSeries::default(), &RigConstants::default(), &opts);
+    let (prep, _) = crate::fit::prepare(run, series, &opts, &mut scratch).map_err(|e| e.to_string())?;
+    Ok(FitWindow { start: prep.start, len: prep.window.len, cycles: prep.window.n_cycles })
+}
+
+/// Root mean square of `resid` and its ratio to the standard deviation of `force`, over `range`
+/// (the fitter's `nrmse = rms(residual) / std(F)`); non-finite samples left out.
+pub fn rms_and_nrmse(force: &[f64], resid: &[f64], range: std::ops::Range<usize>) -> (f64, f64) {
+    let pairs: Vec<(f64, f64)> = force[range.clone()]
+        .iter()
+        .zip(&resid[range])
+        .map(|(f, r)| (*f, *r))
+        .filter(|(f, r)| f.is_finite() && r.is_finite())
+        .collect();
+    let n = pairs.len().max(1) as f64;
+    let mean = pairs.iter().map(|p| p.0).sum::<f64>() / n;
+    let ss_tot: f64 = pairs.iter().map(|p| (p.0 - mean).powi(2)).sum();
+    let ss_res: f64 = pairs.iter().map(|p| p.1 * p.1).sum();
+    ((ss_res / n).sqrt(), (ss_res / ss_tot).sqrt())
 }
 
 /// Linear interpolation of `y(x)` at `at` for increasing `x`; `None` outside the range.
