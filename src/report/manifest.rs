@@ -20,10 +20,7 @@ struct Manifest {
 
 /// The manifest's text for `files` (sorted by the caller): one path a line, deterministic.
 pub fn render(files: &[String]) -> String {
-    let m = Manifest {
-        schema: SCHEMA.to_string(),
-        files: files.to_vec(),
-    };
+    let m = Manifest { schema: SCHEMA.to_string(), files: files.to_vec() };
     let mut s = serde_json::to_string_pretty(&m).expect("a list of strings serialises");
     s.push('\n');
     s
@@ -41,11 +38,7 @@ pub fn read(out_dir: &Path) -> Result<Vec<String>, String> {
     };
     match serde_json::from_str::<Manifest>(&text) {
         Ok(m) if m.schema == SCHEMA => Ok(m.files),
-        Ok(m) => Err(format!(
-            "{}: schema `{}`, expected `{SCHEMA}`; no stale file deleted",
-            path.display(),
-            m.schema
-        )),
+        Ok(m) => Err(format!("{}: schema `{}`, expected `{SCHEMA}`; no stale file deleted", path.display(), m.schema)),
         Err(e) => Err(format!(
             "{}, line {}: {e} (expected {{\"schema\": \"{SCHEMA}\", \"files\": [...]}}); no stale file deleted",
             path.display(),
@@ -125,9 +118,8 @@ mod tests {
         for f in ["index.html", "takes/a.svg", "takes/b.svg", "old/gone.svg", "mine.svg", "notes.txt"] {
             std::fs::write(d.join(f), "x").unwrap();
         }
-        let before: Vec<String> = ["index.html", "takes/a.svg", "takes/b.svg", "old/gone.svg", "../outside.svg"]
-            .map(String::from)
-            .to_vec();
+        let before: Vec<String> =
+            ["index.html", "takes/a.svg", "takes/b.svg", "old/gone.svg", "../outside.svg"].map(String::from).to_vec();
         let now: Vec<String> = ["index.html", "takes/a.svg"].map(String::from).to_vec();
         let (removed, problems) = remove_stale(d, &before, &now);
         assert_eq!(removed, vec!["old/gone.svg".to_string(), "takes/b.svg".to_string()]);
@@ -147,7 +139,11 @@ mod tests {
         let files = vec!["index.html".to_string(), "takes/a.svg".to_string()];
         std::fs::write(dir.path().join(MANIFEST), render(&files)).unwrap();
         assert_eq!(read(dir.path()).unwrap(), files);
-        std::fs::write(dir.path().join(MANIFEST), "{\n  \"schema\": \"benchproc-report-files/1\",\n  \"files\": [1]\n}\n").unwrap();
+        std::fs::write(
+            dir.path().join(MANIFEST),
+            "{\n  \"schema\": \"benchproc-report-files/1\",\n  \"files\": [1]\n}\n",
+        )
+        .unwrap();
         let e = read(dir.path()).unwrap_err();
         assert!(e.contains(MANIFEST) && e.contains("line 3") && e.contains("no stale file deleted"), "{e}");
         std::fs::write(dir.path().join(MANIFEST), "{\"schema\": \"other/2\", \"files\": []}").unwrap();
