@@ -1,27 +1,58 @@
 //! Encoder takes: align the flywheel-angle log (DAQ clock) with the MTS file (time offset and
-//! clock-rate difference), then identify the backlash as the dead band between the motor-side
-//! displacement `x_n = S - (F - F0)/k_e` and the flywheel, `theta / G` (model.md).
+//! clock-rate difference), then measure the backlash as the dead band of `x_n - theta / G` (model.md).
 //!
-//! The flywheel of an encoder take is the bare shaft: at each reversal the motor side turns
-//! back while the shaft, nearly at rest, stays until the far face of the gap reaches it. That
-//! is the play (backlash) operator `y = clamp(y_prev, x_n - delta, x_n + delta)`. The model
-//! `theta = theta0 + g G play_delta(x_n)(t_m(t_d))` with `t_m = tau + r (t_d - t_mid)` is
-//! fitted by Levenberg-Marquardt in `(tau, r, delta, theta0, g)` (and the compliance `1/k_e`
-//! when no prior is given); `g` absorbs the encoder direction and a transmission ratio
-//! that differs from the nominal `G`. The clock ratio starts from the ratio of the drive
-//! frequencies seen on the two clocks and the offset from a cross-correlation. Fitting
-//! `delta` jointly with the alignment matters: a phase fit alone would absorb part of the
-//! dead band into the offset (the dead band shifts the angle's fundamental by ~`4 delta/(pi A)` rad).
+//! # Plateaus, not a play operator
 //!
-//! Standard errors: time-domain residuals (quantisation, unmodelled shaft dynamics) are
-//! correlated, so the covariance is scaled by their integrated autocorrelation time.
+//! While the coupling is engaged the flywheel moves with the motor side on one face of the gap:
+//! `theta = theta0 + gG (x_n - s delta)` with the face `s = +-1` and `x_n = S - (F - F0) / k_e`
+//! (`g` absorbs the encoder direction and a ratio that differs from the nominal `G`). The gap
+//! signal `x_n - (theta - theta0) / gG` therefore sits on one of two plateaus `2 delta` apart, and
+//! the model of an engaged sample is exact. *When* the faces swap depends on the shaft: where
+//! its bearing friction beats its inertial force (`f_w > b |x_n''|`, the slow takes) the shaft
+//! stops when the motor reverses and waits for the far face (the play operator); where it does
+//! not (the bare shaft from ~2 Hz at 8-10 mm, all takes at 5-10 Hz) the shaft runs ahead while
+//! the motor decelerates and crosses the gap *before* the reversal. A play operator fitted to
+//! the second kind switches a quarter period late; least squares then answered with a dead band
+//! near 0 and a tiny standard error. Here the switching is not modelled at all: samples are
+//! classified as engaged on a face or crossing the gap, and only engaged samples enter the fit.
+//!
+//! # Steps
+//!
+//! 1. Coarse: clock ratio from the drive frequency seen on the two clocks, offset from a
+//!    cross-correlation on a 200 Hz grid (one FFT).
+//! 2. Classification: Gauss-Newton in `(theta0, gG, gG delta, tau, r, 1/k_e)` with the face labels
+//!    held, then every sample re-labelled to the nearer plateau (or "in the gap" when farther
+//!    than `tol` from both), until the labels settle. Started from the play labels `sgn x_n'` and
+//!    from the coasting labels `sgn x_n''`; the start that explains more samples wins.
+//! 3. Final fit on the central half of every engaged run (half a run away from separation and
+//!    impact, where a sample within a count of a plateau may already be in the gap), one level per
+//!    run (fixed effects: the common parameters come from the motion within runs only),
+//!    Gauss-Newton in `(gG, tau, r, 1/k_e)` with the analytic Jacobian (checked against finite
+//!    differences in the tests) and the series-stiffness prior as a pseudo-observation.
+//! 4. Dead band: the run levels against their face, `L_k = c - s_k delta`.
+//!
+//! # Standard error, honest by construction
+//!
+//! Everything that differs from run to run (quantisation, noise, transients, a mislabelled
+//! sample) shows in the scatter of the run levels about the two-level model; with few runs the
+//! Student-t quantile is used and the standard error reported as its normal equivalent (so that
+//! `+-1.96 se` is the t interval). What is common to all runs (alignment, angle scale and above
+//! all the compliance `1/k_e`, whose error moves the two plateaus apart by about `2 f / k_e` error
+//! where the friction switches with the face) is propagated from the covariance of the common
+//! parameters through the Jacobian of the levels. Where the data cannot fix the compliance (slow
+//! takes without a stiffness prior) that term is infinite and the caller flags the backlash.
+//!
+//! # Cost
+//!
+//! Every pass is one evaluation of the Catmull-Rom interpolants per encoder sample and a 4x4 to
+//! 6x6 normal-equation solve; ~20-40 passes per take instead of a Levenberg-Marquardt with a
+//! finite-difference Jacobian on the play operator (three starts, QR of a 12000 x 6 matrix).
 
-use levenberg_marquardt::{LeastSquaresProblem, LevenbergMarquardt};
-use nalgebra::{DMatrix, DVector, Dyn, Owned};
+use nalgebra::{DMatrix, DVector};
 
 use super::preprocess::{find_cycles, uniform_dt};
 use super::spectral::{forward, inverse_real};
-use super::uncertainty::{Estimate, Whitening, autocorrelation_time, covariance};
+use super::uncertainty::{Estimate, Z95, autocorrelation_time};
 use super::{FitError, FitOptions};
 use crate::rig::RigConstants;
 use crate::store::{EncoderSeries, TakeSeries};
@@ -34,16 +65,68 @@ pub struct EncoderFit {
     pub offset_s: f64,
     /// Clock-rate difference `r - 1` in parts per million (`t_m = tau + r (t_d - t_mid)`).
     pub rate_ppm: f64,
-    /// Full dead band `2 delta`, m of terminal displacement.
+    /// Full dead band `2 delta`, m of terminal displacement. The standard error is infinite
+    /// when the take cannot tell (no two plateaus, too few runs, compliance unknown where it matters).
     pub backlash_band: Estimate,
     /// Angle scale relative to `G` (sign = encoder direction).
     pub angle_scale: f64,
-    /// Series compliance used (fixed from the prior or fitted), m/N.
+    /// Series compliance used (from the prior and the data), m/N.
     pub compliance_m_per_n: f64,
     /// Mid time of the analysed encoder samples on the DAQ clock, s.
     pub mid_log_s: f64,
     /// Standard error of the rate, ppm.
     pub rate_se_ppm: f64,
+    /// Engaged runs (one face each) whose levels give the dead band.
+    pub runs: usize,
+    /// Drive phase of the gap crossings after the velocity peak (`S = A sin phi`), deg: ~90-110
+    /// where the shaft waits for the motor's reversal (play operator), well below 90 where it
+    /// coasts across while the motor decelerates.
+    pub gap_phase_deg: f64,
+    /// Why the band is left undetermined, when it is.
+    pub note: Option<String>,
+}
+
+/// Catmull-Rom cubic through `s[i-1..=i+2]` at fraction `u` of `[i, i+1]` (the interpolant of
+/// `model::bench`), and its derivative with respect to `u`.
+#[inline(always)]
+fn catmull_rom_d(s: &[f64], i: usize, u: f64) -> (f64, f64) {
+    let n = s.len();
+    let p1 = s[i];
+    let p2 = s[(i + 1).min(n - 1)];
+    let p0 = if i > 0 { s[i - 1] } else { 2.0 * p1 - p2 };
+    let p3 = if i + 2 < n { s[i + 2] } else { 2.0 * p2 - p1 };
+    let a1 = p2 - p0;
+    let a2 = 2.0 * p0 - 5.0 * p1 + 4.0 * p2 - p3;
+    let a3 = 3.0 * p1 - p0 - 3.0 * p2 + p3;
+    (0.5 * (2.0 * p1 + u * (a1 + u * (a2 + u * a3))), 0.5 * (a1 + u * (2.0 * a2 + 3.0 * u * a3)))
+}
+
+/// The MTS channels as smooth functions of MTS time.
+struct Mts<'a> {
+    s: &'a [f64],
+    f: &'a [f64],
+    t0: f64,
+    dt: f64,
+    f0: f64,
+}
+
+impl Mts<'_> {
+    /// `(S, S', F - F0, F')` at MTS time `t` (clamped to the record).
+    #[inline(always)]
+    fn at(&self, t: f64) -> [f64; 4] {
+        let n = self.s.len();
+        let u = ((t - self.t0) / self.dt).clamp(0.0, (n - 1) as f64);
+        let i = (u.floor() as usize).min(n - 2);
+        let a = u - i as f64;
+        let (s, sd) = catmull_rom_d(self.s, i, a);
+        let (f, fd) = catmull_rom_d(self.f, i, a);
+        [s, sd / self.dt, f - self.f0, fd / self.dt]
+    }
+
+    /// Linear interpolation (for the coarse grid only).
+    fn linear(&self, x: &[f64], t: f64) -> f64 {
+        interp(x, self.t0, self.dt, t)
+    }
 }
 
 /// Linear interpolation of a uniformly sampled series at time `t` (clamped at the ends).
@@ -54,104 +137,474 @@ fn interp(x: &[f64], t0: f64, dt: f64, t: f64) -> f64 {
     x[i] * (1.0 - a) + x[i + 1] * a
 }
 
-/// The play operator with half-width `delta`, starting engaged on the face given by `dir`.
-pub fn play(x: &[f64], delta: f64, dir: f64) -> Vec<f64> {
-    let mut y = x.first().map(|v| v - delta * dir).unwrap_or(0.0);
-    x.iter()
-        .map(|&xi| {
-            y = y.clamp(xi - delta, xi + delta);
-            y
+/// The analysed encoder samples.
+struct Samples {
+    t_d: Vec<f64>,
+    theta: Vec<f64>,
+    t_mid: f64,
+}
+
+/// Clock alignment and compliance: `t_m = tau + r (t_d - t_mid)`, `x_n = S - c (F - F0)`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Align {
+    tau: f64,
+    r: f64,
+    c: f64,
+}
+
+/// `x_n`, `x_n'` and `F - F0` at encoder sample `i`.
+#[derive(Debug, Clone, Copy)]
+struct Motor {
+    x: f64,
+    xd: f64,
+    f: f64,
+    /// `t_d - t_mid`.
+    dtd: f64,
+}
+
+impl Samples {
+    fn motor(&self, mts: &Mts, a: &Align, i: usize) -> Motor {
+        let dtd = self.t_d[i] - self.t_mid;
+        let [s, sd, f, fd] = mts.at(a.tau + a.r * dtd);
+        Motor { x: s - a.c * f, xd: sd - a.c * fd, f, dtd }
+    }
+}
+
+/// Compliance prior `(value, se)`, m/N, from a series-stiffness estimate.
+fn compliance_prior(k: &Estimate) -> Option<(f64, f64)> {
+    let c = 1.0 / k.value;
+    let se = k.se / (k.value * k.value);
+    (c.is_finite() && c > 0.0 && se.is_finite() && se > 0.0).then_some((c, se))
+}
+
+/// Solve the symmetric normal equations `N d = g` with column equilibration, dropping the
+/// directions the data do not determine (eigenvalues below `1e-10` of the largest): no step along
+/// them, and variance `1e300` in the returned inverse (i.e. "unknown").
+fn solve_normal(n: &DMatrix<f64>, g: &DVector<f64>) -> (DVector<f64>, DMatrix<f64>) {
+    let p = n.nrows();
+    let d: Vec<f64> = (0..p).map(|i| 1.0 / n[(i, i)].abs().sqrt().max(1e-300)).collect();
+    let ns = DMatrix::from_fn(p, p, |i, j| n[(i, j)] * d[i] * d[j]);
+    let gs = DVector::from_fn(p, |i, _| g[i] * d[i]);
+    let eig = ns.symmetric_eigen();
+    let lmax = eig.eigenvalues.iter().cloned().fold(0.0, f64::max);
+    let mut step = DVector::zeros(p);
+    let mut inv = DMatrix::zeros(p, p);
+    for (k, &l) in eig.eigenvalues.iter().enumerate() {
+        let v = eig.eigenvectors.column(k);
+        if l > 1e-10 * lmax && l > 0.0 {
+            step += v * (v.dot(&gs) / l);
+            inv += v * v.transpose() / l;
+        } else {
+            inv += v * v.transpose() * 1e300;
+        }
+    }
+    (
+        DVector::from_fn(p, |i, _| step[i] * d[i]),
+        DMatrix::from_fn(p, p, |i, j| inv[(i, j)] * d[i] * d[j]),
+    )
+}
+
+/// Two-sided 95 % quantile of Student's t with `dof` degrees of freedom: exact for 1 and 2,
+/// Cornish-Fisher expansion to `1/dof^4` beyond (within 0.12 % at 3, 1e-5 from 8 on).
+fn student_t95(dof: usize) -> f64 {
+    match dof {
+        0 => f64::INFINITY,
+        1 => (std::f64::consts::PI * 0.475).tan(),
+        2 => 0.95 * (2.0f64 / (4.0 * 0.975 * 0.025)).sqrt(),
+        _ => {
+            let z = Z95;
+            let v = dof as f64;
+            let (z3, z5, z7, z9) = (z.powi(3), z.powi(5), z.powi(7), z.powi(9));
+            z + (z3 + z) / (4.0 * v)
+                + (5.0 * z5 + 16.0 * z3 + 3.0 * z) / (96.0 * v * v)
+                + (3.0 * z7 + 19.0 * z5 + 17.0 * z3 - 15.0 * z) / (384.0 * v.powi(3))
+                + (79.0 * z9 + 776.0 * z7 + 1482.0 * z5 - 1920.0 * z3 - 945.0 * z) / (92160.0 * v.powi(4))
+        }
+    }
+}
+
+/// Median of absolute values (scratch copy).
+fn median_abs(x: impl Iterator<Item = f64>) -> f64 {
+    let mut v: Vec<f64> = x.map(f64::abs).collect();
+    if v.is_empty() {
+        return f64::NAN;
+    }
+    let m = v.len() / 2;
+    *v.select_nth_unstable_by(m, |a, b| a.total_cmp(b)).1
+}
+
+/// Face labels: +1 (`x_n - y = +delta`), -1, or 0 (crossing the gap / not used).
+type Labels = Vec<i8>;
+
+/// State of the classification (step 2): `theta = theta0 + p x_n - q s`, `q = p delta`.
+#[derive(Debug, Clone)]
+struct Classified {
+    theta0: f64,
+    p: f64,
+    q: f64,
+    align: Align,
+    labels: Labels,
+    /// Robust residual scatter of the engaged samples, rad.
+    sigma: f64,
+    tol: f64,
+    engaged: usize,
+}
+
+/// Jacobian row of the classification model `theta0 + p x_n(t_m) - q s` in
+/// `(theta0, p, q, tau, r, c)`.
+#[inline(always)]
+fn classify_row(m: &Motor, p: f64, s: f64) -> [f64; 6] {
+    [1.0, m.x, -s, p * m.xd, p * m.xd * m.dtd, -p * m.f]
+}
+
+/// Jacobian row of the run model `a_k + p x_n(t_m)` in the common parameters `(p, tau, r, c)`.
+#[inline(always)]
+fn run_row(m: &Motor, p: f64) -> [f64; 4] {
+    [m.x, p * m.xd, p * m.xd * m.dtd, -p * m.f]
+}
+
+struct Problem<'a> {
+    mts: Mts<'a>,
+    smp: Samples,
+    /// One encoder count, rad.
+    quantum: f64,
+    period_s: f64,
+    /// Compliance prior (value, se), m/N.
+    prior: Option<(f64, f64)>,
+}
+
+impl Problem<'_> {
+    /// Weight of the compliance pseudo-observation against data residuals of variance `s2`.
+    fn prior_term(&self, c: f64, s2: f64) -> Option<(f64, f64)> {
+        self.prior.map(|(c0, se)| {
+            let w = s2 / (se * se);
+            (w, w * (c0 - c))
+        })
+    }
+
+    /// Start of step 2 from given labels: `theta0` from the labelled samples, no band yet.
+    fn start(&self, align: Align, p0: f64, labels: Labels) -> Classified {
+        let (mut s0, mut cnt) = (0.0f64, 0.0f64);
+        for (i, &l) in labels.iter().enumerate() {
+            if l != 0 {
+                s0 += self.smp.theta[i] - p0 * self.smp.motor(&self.mts, &align, i).x;
+                cnt += 1.0;
+            }
+        }
+        Classified {
+            theta0: s0 / cnt.max(1.0),
+            p: p0,
+            q: 0.0,
+            align,
+            labels,
+            sigma: self.quantum / 12f64.sqrt(),
+            tol: f64::INFINITY,
+            engaged: 0,
+        }
+    }
+
+    /// Step 2: alternate Gauss-Newton (labels held) and re-labelling of every `stride`-th sample
+    /// until the labels settle or `max_iter` rounds.
+    fn refine(&self, st: &mut Classified, max_iter: usize, stride: usize) {
+        let n = self.smp.t_d.len();
+        let mut motors: Vec<Motor> = vec![Motor { x: 0.0, xd: 0.0, f: 0.0, dtd: 0.0 }; n];
+        for _iter in 0..max_iter {
+            for _gn in 0..2 {
+                let mut nm = DMatrix::<f64>::zeros(6, 6);
+                let mut g = DVector::<f64>::zeros(6);
+                for i in (0..n).step_by(stride) {
+                    let s = st.labels[i];
+                    if s == 0 {
+                        continue;
+                    }
+                    let m = self.smp.motor(&self.mts, &st.align, i);
+                    let s = s as f64;
+                    let res = self.smp.theta[i] - (st.theta0 + st.p * m.x - st.q * s);
+                    let row = classify_row(&m, st.p, s);
+                    for a in 0..6 {
+                        g[a] += row[a] * res;
+                        for b in a..6 {
+                            nm[(a, b)] += row[a] * row[b];
+                        }
+                    }
+                }
+                for a in 0..6 {
+                    for b in 0..a {
+                        nm[(a, b)] = nm[(b, a)];
+                    }
+                }
+                if let Some((w, wr)) = self.prior_term(st.align.c, st.sigma * st.sigma / stride as f64) {
+                    nm[(5, 5)] += w;
+                    g[5] += wr;
+                }
+                let (d, _) = solve_normal(&nm, &g);
+                st.theta0 += d[0];
+                st.p += d[1];
+                st.q += d[2];
+                st.align.tau += d[3].clamp(-0.05 * self.period_s, 0.05 * self.period_s);
+                st.align.r += d[4].clamp(-1e-3, 1e-3);
+                st.align.c += d[5];
+            }
+            // Re-label every sample to the nearer plateau.
+            for i in (0..n).step_by(stride) {
+                motors[i] = self.smp.motor(&self.mts, &st.align, i);
+            }
+            let dev = (0..n).step_by(stride).filter(|&i| st.labels[i] != 0).map(|i| {
+                self.smp.theta[i] - (st.theta0 + st.p * motors[i].x - st.q * st.labels[i] as f64)
+            });
+            st.sigma = (1.4826 * median_abs(dev)).max(0.05 * self.quantum);
+            st.tol = (4.0 * st.sigma).max(0.75 * self.quantum);
+            let mut changed = false;
+            let mut engaged = 0;
+            for i in (0..n).step_by(stride) {
+                let lab = self.nearest_face(st, &motors[i], i);
+                if lab != 0 {
+                    engaged += 1;
+                }
+                if lab != st.labels[i] {
+                    changed = true;
+                    st.labels[i] = lab;
+                }
+            }
+            st.engaged = engaged;
+            if !changed || engaged < 20 {
+                break;
+            }
+        }
+    }
+
+    /// Face of sample `i` under the state `st`: the nearer plateau, or 0 beyond `st.tol` from both.
+    #[inline(always)]
+    fn nearest_face(&self, st: &Classified, m: &Motor, i: usize) -> i8 {
+        let e = self.smp.theta[i] - st.theta0 - st.p * m.x;
+        let (dp, dm) = ((e + st.q).abs(), (e - st.q).abs());
+        if dp.min(dm) > st.tol {
+            0
+        } else if dp <= dm {
+            1
+        } else {
+            -1
+        }
+    }
+
+    /// Re-label all samples under `st` (after a strided refinement).
+    fn relabel_all(&self, st: &mut Classified) {
+        let mut engaged = 0;
+        for i in 0..self.smp.t_d.len() {
+            let m = self.smp.motor(&self.mts, &st.align, i);
+            st.labels[i] = self.nearest_face(st, &m, i);
+            engaged += (st.labels[i] != 0) as usize;
+        }
+        st.engaged = engaged;
+    }
+
+    /// `sum_i min(d_i^2, cut^2)` over every `stride`-th sample, `d_i` the distance of sample `i`
+    /// from the nearer plateau.
+    fn truncated_loss(&self, st: &Classified, cut: f64, stride: usize) -> f64 {
+        (0..self.smp.t_d.len())
+            .step_by(stride)
+            .map(|i| {
+                let e = self.smp.theta[i] - st.theta0 - st.p * self.smp.motor(&self.mts, &st.align, i).x;
+                let d = (e + st.q).abs().min((e - st.q).abs());
+                d.min(cut).powi(2)
+            })
+            .sum()
+    }
+
+    /// Orient the labels physically: `s = +1` is the face `x_n - y = +delta` (band `q/p > 0`).
+    fn orient(st: &mut Classified) {
+        if st.q / st.p < 0.0 {
+            st.q = -st.q;
+            for l in st.labels.iter_mut() {
+                *l = -*l;
+            }
+        }
+    }
+}
+
+/// One engaged run: its face and the indices of its central samples.
+#[derive(Debug, Clone)]
+struct Run {
+    face: i8,
+    central: Vec<usize>,
+}
+
+/// Runs of equal face among the engaged samples (samples in the gap do not split a run), runs
+/// of fewer than `min_len` engaged samples dropped, and of each run the central half.
+fn engaged_runs(labels: &[i8], min_len: usize) -> Vec<Run> {
+    // (face, engaged indices)
+    let mut raw: Vec<(i8, Vec<usize>)> = Vec::new();
+    for (i, &l) in labels.iter().enumerate() {
+        if l == 0 {
+            continue;
+        }
+        match raw.last_mut() {
+            Some((f, v)) if *f == l => v.push(i),
+            _ => raw.push((l, vec![i])),
+        }
+    }
+    raw.retain(|(_, v)| v.len() >= min_len);
+    let mut merged: Vec<(i8, Vec<usize>)> = Vec::new();
+    for (f, v) in raw {
+        match merged.last_mut() {
+            Some((mf, mv)) if *mf == f => mv.extend(v),
+            _ => merged.push((f, v)),
+        }
+    }
+    // Partial runs at the ends of the record (cut by the window, not by a transition) keep their
+    // cut end: trimming a quarter of a short remnant would leave samples near its transition.
+    // They are dropped when much shorter than the typical run.
+    let spans: Vec<usize> = merged.iter().map(|(_, v)| v[v.len() - 1] - v[0]).collect();
+    let typical = {
+        let mut s = spans.clone();
+        if s.is_empty() {
+            return Vec::new();
+        }
+        let m = s.len() / 2;
+        *s.select_nth_unstable(m).1
+    };
+    let last = merged.len() - 1;
+    merged
+        .into_iter()
+        .enumerate()
+        .filter(|(k, _)| !((*k == 0 || *k == last) && 4 * spans[*k] < 3 * typical))
+        .filter_map(|(_, (face, v))| {
+            let (a, b) = (v[0], v[v.len() - 1]);
+            let quarter = (b - a) / 4;
+            let central: Vec<usize> = v.into_iter().filter(|&i| i >= a + quarter && i <= b - quarter).collect();
+            (central.len() >= 2).then_some(Run { face, central })
         })
         .collect()
 }
 
-struct Data<'a> {
-    s: &'a [f64],
-    f: &'a [f64],
-    t0: f64,
-    dt: f64,
-    f0: f64,
-    t_d: Vec<f64>,
-    theta: Vec<f64>,
-    t_mid: f64,
-    g: f64,
-    /// Fixed compliance, or None when fitted (then it is parameter 5).
-    compliance: Option<f64>,
+/// Result of step 3-4.
+#[derive(Debug, Clone)]
+struct Levels {
+    p: f64,
+    align: Align,
+    /// Covariance of `(p, tau, r, c)`.
+    cov: DMatrix<f64>,
+    band_m: f64,
+    /// Normal-equivalent standard error of the band from the run-to-run scatter.
+    se_scatter_m: f64,
+    /// Gradient of the band with respect to `(p, tau, r, c)`.
+    grad: [f64; 4],
 }
 
-impl Data<'_> {
-    fn n_params(&self) -> usize {
-        if self.compliance.is_some() { 5 } else { 6 }
-    }
-
-    /// Residuals `theta - model` for `q = [tau, r, delta, theta0, scale, (C)]`.
-    fn residuals(&self, q: &[f64]) -> Vec<f64> {
-        let c = self.compliance.unwrap_or_else(|| q[5].abs());
-        let x: Vec<f64> = self
-            .t_d
-            .iter()
-            .map(|&td| {
-                let tm = q[0] + q[1] * (td - self.t_mid);
-                let s = interp(self.s, self.t0, self.dt, tm);
-                let f = interp(self.f, self.t0, self.dt, tm);
-                s - (f - self.f0) * c
-            })
-            .collect();
-        let dir = if x.len() > 1 && x[1] < x[0] { -1.0 } else { 1.0 };
-        let y = play(&x, q[2].abs(), dir);
-        self.theta.iter().zip(&y).map(|(th, yi)| th - (q[3] + q[4] * self.g * yi)).collect()
-    }
-
-    fn steps(&self, q: &[f64]) -> Vec<f64> {
-        let mut h = vec![1e-4 * self.dt.max(1e-5) * 10.0, 1e-7, 1e-7, 1e-4, 1e-6];
-        if self.compliance.is_none() {
-            h.push(1e-3 * q[5].abs().max(1e-9));
-        }
-        h
-    }
-
-    fn jacobian(&self, q: &[f64], r: &[f64]) -> DMatrix<f64> {
-        let h = self.steps(q);
-        let p = self.n_params();
-        let mut j = DMatrix::zeros(r.len(), p);
-        for i in 0..p {
-            let mut qq = q.to_vec();
-            qq[i] += h[i];
-            let rq = self.residuals(&qq);
-            for (row, (a, b)) in rq.iter().zip(r).enumerate() {
-                j[(row, i)] = (a - b) / h[i];
+impl Problem<'_> {
+    /// Step 3: fixed-effects Gauss-Newton in `(p, tau, r, c)` on the central samples of the runs;
+    /// step 4: the band from the run levels.
+    fn levels(&self, runs: &[Run], p0: f64, align0: Align, sigma0: f64) -> Levels {
+        let mut p = p0;
+        let mut align = align0;
+        let n_used: usize = runs.iter().map(|r| r.central.len()).sum();
+        let mut s2eff = sigma0 * sigma0;
+        let mut cov = DMatrix::zeros(4, 4);
+        let mut within: Vec<f64> = Vec::with_capacity(n_used);
+        for iter in 0..8 {
+            let mut nm = DMatrix::<f64>::zeros(4, 4);
+            let mut g = DVector::<f64>::zeros(4);
+            within.clear();
+            let mut rows: Vec<([f64; 4], f64)> = Vec::new();
+            for run in runs {
+                rows.clear();
+                for &i in &run.central {
+                    let m = self.smp.motor(&self.mts, &align, i);
+                    rows.push((run_row(&m, p), self.smp.theta[i] - p * m.x));
+                }
+                let k = rows.len() as f64;
+                let mut mean_row = [0.0; 4];
+                let mut mean_e = 0.0;
+                for (row, e) in &rows {
+                    for a in 0..4 {
+                        mean_row[a] += row[a] / k;
+                    }
+                    mean_e += e / k;
+                }
+                for (row, e) in &rows {
+                    let res = e - mean_e;
+                    within.push(res);
+                    let dr: [f64; 4] = std::array::from_fn(|a| row[a] - mean_row[a]);
+                    for a in 0..4 {
+                        g[a] += dr[a] * res;
+                        for b in 0..4 {
+                            nm[(a, b)] += dr[a] * dr[b];
+                        }
+                    }
+                }
+            }
+            // Residual variance of the within-run fit, times the integrated autocorrelation
+            // time (neighbouring samples share quantisation steps at low speed).
+            let dof = (n_used as f64 - runs.len() as f64 - 4.0).max(1.0);
+            let s2 = within.iter().map(|v| v * v).sum::<f64>() / dof;
+            if iter > 0 || s2 > 0.0 {
+                s2eff = s2.max(1e-30) * autocorrelation_time(&within);
+            }
+            nm /= s2eff;
+            g /= s2eff;
+            if let Some((w, wr)) = self.prior_term(align.c, 1.0) {
+                nm[(3, 3)] += w;
+                g[3] += wr;
+            }
+            let (d, inv) = solve_normal(&nm, &g);
+            cov = inv;
+            p += d[0];
+            align.tau += d[1].clamp(-0.01 * self.period_s, 0.01 * self.period_s);
+            align.r += d[2].clamp(-1e-4, 1e-4);
+            align.c += d[3];
+            let small = (d[1] * p).abs() < 1e-6 * self.quantum && (d[0] / p).abs() < 1e-9;
+            if small && iter > 0 {
+                break;
             }
         }
-        j
+        // Run levels L_k = mean(theta)/p - mean(x_n) and their derivatives.
+        let k = runs.len();
+        let mut level = vec![0.0; k];
+        let mut dlevel = vec![[0.0; 4]; k];
+        for (j, run) in runs.iter().enumerate() {
+            let m_n = run.central.len() as f64;
+            let (mut th, mut x, mut xd, mut xdt, mut f) = (0.0, 0.0, 0.0, 0.0, 0.0);
+            for &i in &run.central {
+                let m = self.smp.motor(&self.mts, &align, i);
+                th += self.smp.theta[i] / m_n;
+                x += m.x / m_n;
+                xd += m.xd / m_n;
+                xdt += m.xd * m.dtd / m_n;
+                f += m.f / m_n;
+            }
+            level[j] = th / p - x;
+            dlevel[j] = [-th / (p * p), -xd, -xdt, f];
+        }
+        // OLS of L_k on [1, -s_k]: band = 2 delta.
+        let (mut s1, mut ss, mut sl, mut ssl) = (0.0, 0.0, 0.0, 0.0);
+        for (j, run) in runs.iter().enumerate() {
+            let s = -(run.face as f64);
+            s1 += s;
+            ss += s * s;
+            sl += level[j];
+            ssl += s * level[j];
+        }
+        let kf = k as f64;
+        let det = kf * ss - s1 * s1;
+        // weights of delta = sum_k w_k L_k
+        let w: Vec<f64> = runs.iter().map(|r| (kf * -(r.face as f64) - s1) / det).collect();
+        let delta = (kf * ssl - s1 * sl) / det;
+        let alpha = (sl - delta * s1) / kf;
+        let rss: f64 = runs.iter().enumerate().map(|(j, r)| (level[j] - alpha + delta * r.face as f64).powi(2)).sum();
+        let dof = k.saturating_sub(2);
+        let var_delta = if dof > 0 { rss / dof as f64 * kf / det } else { f64::INFINITY };
+        let se_scatter_m = 2.0 * var_delta.sqrt() * student_t95(dof) / Z95;
+        let mut grad = [0.0; 4];
+        for j in 0..k {
+            for a in 0..4 {
+                grad[a] += 2.0 * w[j] * dlevel[j][a];
+            }
+        }
+        Levels { p, align, cov, band_m: 2.0 * delta, se_scatter_m, grad }
     }
 }
 
-struct Problem<'a, 'b> {
-    data: &'b Data<'a>,
-    q: DVector<f64>,
-    r: DVector<f64>,
-}
-
-impl LeastSquaresProblem<f64, Dyn, Dyn> for Problem<'_, '_> {
-    type ResidualStorage = Owned<f64, Dyn>;
-    type JacobianStorage = Owned<f64, Dyn, Dyn>;
-    type ParameterStorage = Owned<f64, Dyn>;
-    fn set_params(&mut self, x: &DVector<f64>) {
-        self.q = x.clone();
-        self.r = DVector::from_vec(self.data.residuals(x.as_slice()));
-    }
-    fn params(&self) -> DVector<f64> {
-        self.q.clone()
-    }
-    fn residuals(&self) -> Option<DVector<f64>> {
-        Some(self.r.clone())
-    }
-    fn jacobian(&self) -> Option<DMatrix<f64>> {
-        Some(self.data.jacobian(self.q.as_slice(), self.r.as_slice()))
-    }
-}
-
-/// Lag (s) maximising the normalised cross-covariance of `a` (later series) against `b`,
+/// Lag (s) maximising the cross-covariance of `a` (later series) against `b`,
 /// both on grids of step `h` starting at `a0` and `b0`; returns (lag, sign of correlation).
 fn coarse_offset(a: &[f64], a0: f64, b: &[f64], b0: f64, h: f64, min_overlap: usize) -> Option<(f64, f64)> {
     let mean = |x: &[f64]| x.iter().sum::<f64>() / x.len() as f64;
@@ -177,7 +630,7 @@ fn coarse_offset(a: &[f64], a0: f64, b: &[f64], b0: f64, h: f64, min_overlap: us
         if overlap < min_overlap {
             continue;
         }
-        let score = v / overlap as f64;
+        let score = v;
         if best.is_none_or(|bst| score.abs() > bst.0) {
             best = Some((score.abs(), lag as f64, score.signum()));
         }
@@ -191,7 +644,12 @@ fn coarse_offset(a: &[f64], a0: f64, b: &[f64], b0: f64, h: f64, min_overlap: us
 ///
 /// `window_s` is the MTS time span of the analysed (post-warm-up) cycles, `frequency_hz`
 /// the drive frequency on the MTS clock, `f0_n` the load-cell offset, `stiffness` the
-/// series stiffness (when known: fixed; otherwise fitted).
+/// series stiffness (when known: a prior on the compliance; otherwise the compliance is fitted
+/// from the encoder alone, which determines it only where the shaft coasts).
+///
+/// A take that cannot tell the band gets an infinite standard error (and a `note`), which the
+/// caller's identifiability test turns into `backlash_unidentifiable`; errors are reserved for
+/// logs that cannot be aligned at all.
 #[allow(clippy::too_many_arguments)]
 pub fn backlash_from_encoder(
     series: &TakeSeries,
@@ -216,18 +674,21 @@ pub fn backlash_from_encoder(
         .map_err(|e| FitError::Encoder(format!("no cycles in the angle: {e}")))?;
     let r0 = enc_cycles.frequency_hz / frequency_hz;
     let g = rig.transmission_rad_per_m();
-    let compliance0 = stiffness.map(|k| 1.0 / k.value).unwrap_or(0.0);
-    let t0 = series.t_s[0];
+    let prior = stiffness.as_ref().and_then(compliance_prior);
+    let compliance0 = prior.map(|p| p.0).unwrap_or(0.0);
+    let mts = Mts { s: &series.displacement_m, f: &series.force_n, t0: series.t_s[0], dt: dt_m, f0: f0_n };
 
-    // Coarse offset on a common 200 Hz grid in MTS time (encoder time scaled by r0).
+    // Step 1. Coarse offset on a common 200 Hz grid in MTS time (encoder time scaled by r0),
+    // over the whole records: the drive is periodic, so only its start and end (the rest before,
+    // the ramp) make the lag unique; the unnormalised correlation favours the full overlap.
     let h = 1.0 / 200.0;
+    let tm0 = series.t_s[0];
     let xg: Vec<f64> = {
-        let n = ((window_s.1 - window_s.0) / h) as usize;
+        let n = ((series.t_s[series.t_s.len() - 1] - tm0) / h) as usize;
         (0..n)
             .map(|i| {
-                let t = window_s.0 + i as f64 * h;
-                interp(&series.displacement_m, t0, dt_m, t)
-                    - (interp(&series.force_n, t0, dt_m, t) - f0_n) * compliance0
+                let t = tm0 + i as f64 * h;
+                mts.linear(mts.s, t) - (mts.linear(mts.f, t) - f0_n) * compliance0
             })
             .collect()
     };
@@ -238,11 +699,10 @@ pub fn backlash_from_encoder(
         .collect();
     let min_overlap = ((2.0 / frequency_hz / h) as usize).min(xg.len().min(thg.len()) / 2).max(8);
     // t_mts = t_enc_scaled + lag: thg index i is at scaled time r0 * (te0 + i h / r0) = r0 te0 + i h.
-    let (lag, sign) = coarse_offset(&thg, r0 * te0, &xg, window_s.0, h, min_overlap)
-        .ok_or_else(|| FitError::Encoder("the encoder log does not overlap the analysed cycles".into()))?;
-    // t_m = lag + r0 * t_d  =>  tau (at t_mid) = lag + r0 t_mid
+    let (lag, sign) = coarse_offset(&thg, r0 * te0, &xg, tm0, h, min_overlap)
+        .ok_or_else(|| FitError::Encoder("the encoder log does not overlap the MTS record".into()))?;
     let period = 1.0 / frequency_hz;
-    let margin = 0.05 * period;
+    let margin = 0.05 * period + 4.0 * dt_m;
     let in_window = |td: f64| {
         let tm = lag + r0 * td;
         tm >= window_s.0 + margin && tm <= window_s.1 - margin
@@ -254,88 +714,244 @@ pub fn backlash_from_encoder(
     let t_d: Vec<f64> = idx.iter().map(|&i| enc.t_s[i]).collect();
     let theta: Vec<f64> = idx.iter().map(|&i| enc.theta_rad[i]).collect();
     let t_mid = 0.5 * (t_d[0] + t_d[t_d.len() - 1]);
-    let data = Data {
-        s: &series.displacement_m,
-        f: &series.force_n,
-        t0,
-        dt: dt_m,
-        f0: f0_n,
-        t_d,
-        theta,
-        t_mid,
-        g,
-        compliance: stiffness.map(|_| compliance0),
+    let problem = Problem {
+        mts,
+        smp: Samples { t_d, theta, t_mid },
+        quantum: 2.0 * std::f64::consts::PI / rig.encoder_counts_per_rev,
+        period_s: period,
+        prior,
     };
-    let theta_mean = data.theta.iter().sum::<f64>() / data.theta.len() as f64;
-    let x_mean = xg.iter().sum::<f64>() / xg.len() as f64;
-    let mut q0 = vec![lag + r0 * t_mid, r0, 0.0, theta_mean - sign * g * x_mean, sign];
-    if stiffness.is_none() {
-        q0.push(1e-7);
-    }
-    // Start the gap from a few sizes and keep the best (the play operator makes the cost
-    // non-convex in delta for large steps).
-    let mut best: Option<(Problem, f64)> = None;
-    for delta0 in [0.01e-3, 0.05e-3, 0.2e-3] {
-        let mut q = q0.clone();
-        q[2] = delta0;
-        let mut p = Problem { data: &data, q: DVector::zeros(q.len()), r: DVector::zeros(1) };
-        p.set_params(&DVector::from_vec(q));
-        let (solved, _report) = LevenbergMarquardt::new().with_patience(20).minimize(p);
-        let cost = solved.r.norm_squared();
-        if best.as_ref().is_none_or(|b| cost < b.1) {
-            best = Some((solved, cost));
+    let n = problem.smp.t_d.len();
+    let align0 = Align { tau: lag + r0 * t_mid, r: r0, c: compliance0 };
+
+    // Step 2. Starts: the faces swap once per half cycle at a drive phase `phi_s` after the
+    // velocity peak (`S = A sin phi`), from ~0-50 deg (the shaft coasts across while the motor
+    // decelerates) to ~90-110 deg (it waits for the reversal, play operator). Each candidate
+    // `phi_s` labels the samples within +-45 deg of the middle of each face's half cycle; two
+    // rounds on every 4th sample, then the start with the least truncated loss is refined on all.
+    let w = 2.0 * std::f64::consts::PI * frequency_hz;
+    let phase: Vec<f64> = {
+        let sv: Vec<[f64; 4]> =
+            (0..n).map(|i| problem.mts.at(align0.tau + align0.r * (problem.smp.t_d[i] - t_mid))).collect();
+        let mean = sv.iter().map(|v| v[0]).sum::<f64>() / n as f64;
+        sv.iter().map(|v| ((v[0] - mean) * w).atan2(v[1])).collect()
+    };
+    let wrap = |x: f64| (x + std::f64::consts::PI).rem_euclid(2.0 * std::f64::consts::PI) - std::f64::consts::PI;
+    let p0 = sign * g;
+    const STRIDE: usize = 4;
+    let quarter = 0.25 * std::f64::consts::PI;
+    let mut starts: Vec<(f64, Classified)> = (0..=8)
+        .map(|k| {
+            let phi_s = (15.0 * k as f64).to_radians();
+            let labels: Labels = (0..n)
+                .map(|i| {
+                    if i % STRIDE != 0 {
+                        0
+                    } else if wrap(phase[i] - (phi_s - 2.0 * quarter)).abs() < quarter {
+                        1
+                    } else if wrap(phase[i] - (phi_s + 2.0 * quarter)).abs() < quarter {
+                        -1
+                    } else {
+                        0
+                    }
+                })
+                .collect();
+            let mut st = problem.start(align0, p0, labels);
+            problem.refine(&mut st, 2, STRIDE);
+            (phi_s, st)
+        })
+        .collect();
+    let cut = starts.iter().map(|(_, s)| s.tol).fold(f64::INFINITY, f64::min);
+    let losses: Vec<f64> = starts.iter().map(|(_, s)| problem.truncated_loss(s, cut, STRIDE)).collect();
+    let best = (0..starts.len()).min_by(|&a, &b| losses[a].total_cmp(&losses[b])).expect("nine starts");
+    let (_, mut cl) = starts.swap_remove(best);
+    problem.relabel_all(&mut cl);
+    problem.refine(&mut cl, 12, 1);
+    Problem::orient(&mut cl);
+    // Drive phase of the gap crossings (median over the samples in the gap, folded to a half cycle).
+    let gap_phase_deg = {
+        let mut v: Vec<f64> = (0..n)
+            .filter(|&i| cl.labels[i] == 0)
+            .map(|i| phase[i].rem_euclid(std::f64::consts::PI).to_degrees())
+            .collect();
+        if v.is_empty() {
+            f64::NAN
+        } else {
+            let m = v.len() / 2;
+            *v.select_nth_unstable_by(m, |a, b| a.total_cmp(b)).1
         }
-    }
-    let (solved, _) = best.expect("three starts");
-    let q = solved.q.as_slice().to_vec();
-    let r = solved.r.as_slice().to_vec();
-    let j = data.jacobian(&q, &r);
-    let tau = autocorrelation_time(&r);
-    let cov = covariance(&j, &DVector::from_vec(r.clone()), Whitening::Unknown, tau)?;
-    let mut se_delta = cov.se(2);
-    // A fixed stiffness prior is uncertain too: propagate its error into delta by refitting
-    // delta alone with the compliance moved by one standard error.
-    if let Some(k) = stiffness {
-        let dc = k.se / (k.value * k.value);
-        if dc.is_finite() && dc > 0.0 {
-            let shifted = Data { compliance: Some(compliance0 + dc), ..data_clone(&data) };
-            let mut p = Problem { data: &shifted, q: DVector::zeros(q.len()), r: DVector::zeros(1) };
-            p.set_params(&DVector::from_vec(q.clone()));
-            let (s2, _) = LevenbergMarquardt::new().with_patience(10).minimize(p);
-            let dd = (s2.q[2].abs() - q[2].abs()).abs();
-            se_delta = se_delta.hypot(dd);
-        }
-    }
-    Ok(EncoderFit {
-        offset_s: q[0] - t_mid,
-        rate_ppm: (q[1] - 1.0) * 1e6,
-        backlash_band: Estimate::new(2.0 * q[2].abs(), 2.0 * se_delta),
-        angle_scale: q[4],
-        compliance_m_per_n: data.compliance.unwrap_or_else(|| q[5].abs()),
+    };
+
+    let mut fit = EncoderFit {
+        offset_s: cl.align.tau - t_mid,
+        rate_ppm: (cl.align.r - 1.0) * 1e6,
+        backlash_band: Estimate::new(2.0 * cl.q / cl.p, f64::INFINITY),
+        angle_scale: cl.p / g,
+        compliance_m_per_n: cl.align.c,
         mid_log_s: t_mid,
-        rate_se_ppm: cov.se(1) * 1e6,
-    })
+        rate_se_ppm: f64::INFINITY,
+        runs: 0,
+        gap_phase_deg,
+        note: None,
+    };
+    // Two plateaus must stand apart: the band at least twice the classification tolerance.
+    if !(cl.q.abs() > cl.tol) || cl.engaged < n / 4 {
+        fit.note = Some(format!(
+            "no dead band resolved: plateaus {:.1} counts apart, tolerance {:.1} counts, {} of {n} samples engaged",
+            2.0 * cl.q.abs() / problem.quantum,
+            cl.tol / problem.quantum,
+            cl.engaged
+        ));
+        return Ok(fit);
+    }
+
+    // Steps 3-4.
+    let runs = engaged_runs(&cl.labels, 4);
+    if std::env::var_os("ENC_DEBUG").is_some() {
+        let mut rl = Vec::new();
+        let mut cur = (0i8, 0usize);
+        for &l in &cl.labels {
+            if l == cur.0 { cur.1 += 1 } else { rl.push(cur); cur = (l, 1) }
+        }
+        rl.push(cur);
+        eprintln!("label runs {:?}", rl);
+        eprintln!("runs {:?}", runs.iter().map(|r| (r.face, r.central.len(), r.central[0])).collect::<Vec<_>>());
+    }
+    fit.runs = runs.len();
+    if runs.len() < 4 {
+        fit.note = Some(format!("only {} engaged runs", runs.len()));
+        return Ok(fit);
+    }
+    let lv = problem.levels(&runs, cl.p, cl.align, cl.sigma);
+    let gv = DVector::from_row_slice(&lv.grad);
+    let var_common = (gv.transpose() * &lv.cov * &gv)[(0, 0)].max(0.0);
+    let se = (lv.se_scatter_m.powi(2) + var_common).sqrt();
+    fit.offset_s = lv.align.tau - t_mid;
+    fit.rate_ppm = (lv.align.r - 1.0) * 1e6;
+    fit.rate_se_ppm = lv.cov[(2, 2)].max(0.0).sqrt() * 1e6;
+    fit.angle_scale = lv.p / g;
+    fit.compliance_m_per_n = lv.align.c;
+    fit.backlash_band = Estimate::new(lv.band_m, if se.is_finite() && se < 1.0 { se } else { f64::INFINITY });
+    if !fit.backlash_band.se.is_finite() {
+        fit.note = Some("the series compliance is not determined and the dead band depends on it".into());
+    }
+    Ok(fit)
 }
 
-fn data_clone<'a>(d: &Data<'a>) -> Data<'a> {
-    Data {
-        s: d.s,
-        f: d.f,
-        t0: d.t0,
-        dt: d.dt,
-        f0: d.f0,
-        t_d: d.t_d.clone(),
-        theta: d.theta.clone(),
-        t_mid: d.t_mid,
-        g: d.g,
-        compliance: d.compliance,
+#[cfg(test)]
+mod tests_support {
+    use super::*;
+    use std::f64::consts::PI;
+
+    /// A simulated bare-shaft take (model.md bench, `model::bench`) with the instruments of
+    /// `model::measurement`: sine of `amp_m` at `freq_hz` for `dur_s`, backlash half-width `delta`,
+    /// force noise and hum, displacement noise, encoder at 300 Hz on a clock `ppm` off, started
+    /// `lead_s` before the MTS, zero at a random fraction of a count.
+    pub struct SimTake {
+        pub series: TakeSeries,
+        pub enc: EncoderSeries,
+        pub device: crate::model::DeviceParams,
     }
+
+    pub fn simulate_take(amp_m: f64, freq_hz: f64, dur_s: f64, delta: f64, seed: u64) -> SimTake {
+        use crate::model::measurement::{EncoderClock, MeasurementParams, NoiseRng, encoder_counts};
+        use crate::model::{DeviceParams, simulate_bench};
+        let rig = RigConstants::default();
+        let mut device = DeviceParams::thesis_default(crate::runname::Config::Enco, &rig);
+        device.backlash_half_m = delta;
+        device.series_stiffness_n_per_m = 2.4e6;
+        device.load_cell_offset_n = -6.0;
+        let dt = 1.0 / rig.mts_rate_hz;
+        let n = (dur_s / dt) as usize;
+        let w = 2.0 * PI * freq_hz;
+        // A half-cosine ramp over the first second, as a servo would start.
+        let s: Vec<f64> = (0..n)
+            .map(|i| {
+                let t = i as f64 * dt;
+                let ramp = if t < 1.0 { 0.5 - 0.5 * (PI * t).cos() } else { 1.0 };
+                amp_m * ramp * (w * t).sin()
+            })
+            .collect();
+        let resp = simulate_bench(&device, &rig, dt, &s);
+        let mut meas = MeasurementParams::default();
+        if std::env::var_os("NONOISE").is_some() {
+            meas.force_noise_n = 0.0;
+            meas.mains_hum_n = 0.0;
+            meas.displacement_noise_m = 0.0;
+        }
+        let mut rng = NoiseRng::new(seed);
+        let hum = rng.range(0.0, 2.0 * PI);
+        let force = meas.measure_force(&resp.force_n, dt, hum, &mut rng);
+        let disp = meas.measure_displacement(&s, &mut rng);
+        let lead = rng.range(0.5, 4.0);
+        let ppm = rng.range(-50.0, 50.0);
+        let samples = ((dur_s + lead + 1.0) * rig.encoder_rate_hz) as usize;
+        let clock = EncoderClock { offset_s: -lead, rate_error_ppm: ppm, delta_x_s: 1.0 / rig.encoder_rate_hz, samples };
+        let counts = encoder_counts(
+            &resp.flywheel_m,
+            dt,
+            rig.transmission_rad_per_m(),
+            rig.encoder_counts_per_rev,
+            &clock,
+            rng.uniform(),
+        );
+        let per_count = 2.0 * PI / rig.encoder_counts_per_rev;
+        let theta_rad: Vec<f64> = if std::env::var_os("NOQUANT").is_some() {
+            (0..samples).map(|k| rig.transmission_rad_per_m() * crate::model::measurement::sample_at(&resp.flywheel_m, dt, clock.mts_time_s(k))).collect()
+        } else {
+            counts.iter().map(|c| *c as f64 * per_count).collect()
+        };
+        SimTake {
+            series: TakeSeries {
+                t_s: (0..n).map(|i| i as f64 * dt).collect(),
+                displacement_m: disp,
+                force_n: force,
+                command_m: None,
+                encoder: None,
+            },
+            enc: EncoderSeries {
+                t_s: (0..samples).map(|k| k as f64 / rig.encoder_rate_hz).collect(),
+                theta_rad,
+            },
+            device,
+        }
+    }
+
+    pub fn fit_sim(t: &SimTake, freq_hz: f64, stiffness: Option<Estimate>) -> EncoderFit {
+        let rig = RigConstants::default();
+        let dur = t.series.t_s[t.series.t_s.len() - 1];
+        backlash_from_encoder(
+            &t.series,
+            &t.enc,
+            &rig,
+            (2.0, dur - 0.5),
+            freq_hz,
+            t.device.load_cell_offset_n,
+            stiffness,
+            &FitOptions::default(),
+        )
+        .unwrap()
+    }
+
 }
 
 #[cfg(test)]
 mod tests {
+    use super::tests_support::*;
     use super::*;
     use std::f64::consts::PI;
+
+    /// The play operator with half-width `delta`, starting engaged on the face given by `dir`:
+    /// the flywheel of a shaft whose friction stops it whenever the motor lets go.
+    fn play(x: &[f64], delta: f64, dir: f64) -> Vec<f64> {
+        let mut y = x.first().map(|v| v - delta * dir).unwrap_or(0.0);
+        x.iter()
+            .map(|&xi| {
+                y = y.clamp(xi - delta, xi + delta);
+                y
+            })
+            .collect()
+    }
 
     #[test]
     fn play_operator_dead_band() {
@@ -345,6 +961,81 @@ mod tests {
         let hi = d.iter().cloned().fold(f64::MIN, f64::max);
         let lo = d.iter().cloned().fold(f64::MAX, f64::min);
         assert!((hi - 0.1).abs() < 1e-12 && (lo + 0.1).abs() < 1e-12, "{lo} {hi}");
+    }
+
+    #[test]
+    fn student_t_quantiles_match_the_tables() {
+        // Two-sided 95 % points of t (any statistics table).
+        for (dof, t) in [(1, 12.7062), (2, 4.3027), (3, 3.1824), (4, 2.7764), (5, 2.5706), (10, 2.2281), (30, 2.0423)] {
+            assert!((student_t95(dof) / t - 1.0).abs() < 1.5e-3, "{dof}: {} vs {t}", student_t95(dof));
+        }
+        assert!((student_t95(100_000) - Z95).abs() < 1e-4);
+    }
+
+    #[test]
+    fn catmull_rom_derivative_matches_finite_differences() {
+        let s: Vec<f64> = (0..50).map(|i| (0.3 * i as f64).sin() + 0.01 * (i * i) as f64).collect();
+        for (i, u) in [(0usize, 0.3), (7, 0.0), (20, 0.77), (48, 0.5)] {
+            let h = 1e-6;
+            let (v, d) = catmull_rom_d(&s, i, u);
+            let (vp, _) = catmull_rom_d(&s, i, u + h);
+            let (vm, _) = catmull_rom_d(&s, i, u - h);
+            assert!(((vp - vm) / (2.0 * h) - d).abs() < 1e-7, "{i} {u}");
+            assert!((v - crate::model::bench::catmull_rom(&s, i, u)).abs() < 1e-14);
+        }
+    }
+
+    #[test]
+    fn analytic_jacobians_match_finite_differences() {
+        let fs = 2048.0;
+        let t: Vec<f64> = (0..(3.0 * fs) as usize).map(|i| i as f64 / fs).collect();
+        let w = 2.0 * PI * 1.3;
+        let s: Vec<f64> = t.iter().map(|t| 0.008 * (w * t).sin()).collect();
+        let f: Vec<f64> = t.iter().map(|t| 200.0 * (w * t).cos() + 30.0 * (5.0 * (w * t).cos()).tanh()).collect();
+        let t_d: Vec<f64> = (0..200).map(|k| 1.0 + k as f64 / 300.0).collect();
+        let pr = Problem {
+            mts: Mts { s: &s, f: &f, t0: 0.0, dt: 1.0 / fs, f0: 3.0 },
+            smp: Samples { theta: vec![0.0; t_d.len()], t_d, t_mid: 1.3 },
+            quantum: 2.0 * PI / 1024.0,
+            period_s: 1.0 / 1.3,
+            prior: None,
+        };
+        let (p, q, theta0) = (-721.0, 0.07, 0.4);
+        let base = Align { tau: 1.31, r: 1.0 + 40e-6, c: 3e-7 };
+        let model1 = |th0: f64, p: f64, q: f64, a: &Align, i: usize, lab: f64| th0 + p * pr.smp.motor(&pr.mts, a, i).x - q * lab;
+        for i in [3usize, 50, 121, 199] {
+            let lab = if i % 2 == 0 { 1.0 } else { -1.0 };
+            let m = pr.smp.motor(&pr.mts, &base, i);
+            let row = classify_row(&m, p, lab);
+            let m0 = model1(theta0, p, q, &base, i, lab);
+            for (k, h) in [1e-6, 1e-6, 1e-6, 1e-7, 1e-8, 1e-12].iter().enumerate() {
+                let (mut th, mut pp, mut qq, mut a) = (theta0, p, q, base);
+                match k {
+                    0 => th += h,
+                    1 => pp += h,
+                    2 => qq += h,
+                    3 => a.tau += h,
+                    4 => a.r += h,
+                    _ => a.c += h,
+                }
+                let fd = (model1(th, pp, qq, &a, i, lab) - m0) / h;
+                assert!((fd - row[k]).abs() <= 1e-4 * row[k].abs().max(1e-3), "classify {i} {k}: {fd} vs {}", row[k]);
+            }
+            let rr = run_row(&m, p);
+            let run_model = |p: f64, a: &Align| p * pr.smp.motor(&pr.mts, a, i).x;
+            let r0 = run_model(p, &base);
+            for (k, h) in [1e-6, 1e-7, 1e-8, 1e-12].iter().enumerate() {
+                let (mut pp, mut a) = (p, base);
+                match k {
+                    0 => pp += h,
+                    1 => a.tau += h,
+                    2 => a.r += h,
+                    _ => a.c += h,
+                }
+                let fd = (run_model(pp, &a) - r0) / h;
+                assert!((fd - rr[k]).abs() <= 1e-4 * rr[k].abs().max(1e-3), "run {i} {k}: {fd} vs {}", rr[k]);
+            }
+        }
     }
 
     #[test]
@@ -392,6 +1083,8 @@ mod tests {
         let k = Estimate::new(k_e, 0.02 * k_e);
         let fit = backlash_from_encoder(&series, &enc, &rig, (6.0, 22.0), freq, 10.0, Some(k), &FitOptions::default())
             .unwrap();
+        eprintln!("{fit:?}");
+        assert!(fit.gap_phase_deg > 85.0, "{fit:?}");
         assert!((fit.backlash_band.value - 2.0 * delta).abs() < 0.005e-3, "{:?}", fit);
         assert!(fit.backlash_band.se < 0.01e-3 && fit.backlash_band.se > 0.0, "{:?}", fit);
         // t_m = start + t_d / rate: rate difference 1/rate - 1 = -80 ppm in our convention.
@@ -404,5 +1097,71 @@ mod tests {
         assert!((halves - halves.round()).abs() * (0.5 / freq) < 2e-4, "offset {got} vs {expect}");
         let sign = if (halves.round() as i64).rem_euclid(2) == 0 { -1.0 } else { 1.0 };
         assert!((fit.angle_scale - sign).abs() < 1e-3, "{fit:?}");
+    }
+
+    #[test]
+    fn coasting_shaft_at_5_hz_gives_the_dead_band_not_zero() {
+        // Bare shaft (b = 5.2 kg, f_w = 5 N): at 5 mm / 5 Hz the motor decelerates at up to
+        // 4.9 m/s^2, the shaft's friction only at 0.96 m/s^2, so the shaft crosses the gap while
+        // the motor slows down, a quarter period before the play operator would switch.
+        let band = 0.2e-3;
+        let t = simulate_take(0.005, 5.0, 12.0, band / 2.0, 41);
+        let k = Estimate::new(t.device.series_stiffness_n_per_m * 1.01, 0.03 * t.device.series_stiffness_n_per_m);
+        let fit = fit_sim(&t, 5.0, Some(k));
+        eprintln!("{fit:?}");
+        assert!(fit.gap_phase_deg < 60.0, "{fit:?}");
+        let e = fit.backlash_band;
+        assert!((e.value - band).abs() < 0.005e-3, "{e:?}");
+        assert!(e.se > 0.0 && e.se < 0.005e-3, "{e:?}");
+        assert!((e.value - band).abs() < 3.0 * e.se, "{e:?}");
+    }
+}
+#[cfg(test)]
+mod explore {
+    use super::tests_support::*;
+    use super::*;
+    #[test]
+    #[ignore]
+    fn explore_seeds() {
+        let spec: Vec<(f64, f64)> = std::env::var("EXP").unwrap_or("0.005,5".into()).split(';').map(|x| { let v: Vec<f64> = x.split(',').map(|a| a.parse().unwrap()).collect(); (v[0], v[1]) }).collect();
+        let rel: f64 = std::env::var("PRIOR_SE").ok().and_then(|v| v.parse().ok()).unwrap_or(0.01);
+        for (amp, f) in spec {
+            for seed in 1..=6u64 {
+                let t = simulate_take(amp, f, std::env::var("DUR").ok().and_then(|v| v.parse().ok()).unwrap_or(12.0), 1e-4, seed);
+                let k = t.device.series_stiffness_n_per_m;
+                let fit = fit_sim(&t, f, Some(Estimate::new(k, rel * k)));
+                let e = fit.backlash_band;
+                eprintln!("A {amp} f {f} seed {seed}: band {:.5} mm se {:.5} z {:.2} runs {} phase {:.0} C {:.4e} (truth {:.4e})", e.value * 1e3, e.se * 1e3, (e.value - 2e-4) / e.se, fit.runs, fit.gap_phase_deg, fit.compliance_m_per_n, 1.0 / k);
+            }
+        }
+    }
+}
+#[cfg(test)]
+mod explore2 {
+    use std::f64::consts::PI;
+    #[test]
+    #[ignore]
+    fn contact_sequence() {
+        use crate::model::{DeviceParams, simulate_bench_with, BenchEnergy, BenchOptions};
+        use crate::rig::RigConstants;
+        let rig = RigConstants::default();
+        let mut device = DeviceParams::thesis_default(crate::runname::Config::Enco, &rig);
+        device.series_stiffness_n_per_m = 2.4e6;
+        let (amp, f): (f64, f64) = (std::env::var("A").unwrap().parse().unwrap(), std::env::var("F").unwrap().parse().unwrap());
+        let dt = 1.0 / 2048.0;
+        let n = (6.0 / dt) as usize;
+        let s: Vec<f64> = (0..n).map(|i| amp * (2.0 * PI * f * i as f64 * dt).sin()).collect();
+        let mut e = BenchEnergy::default();
+        let r = simulate_bench_with(&device, &rig, dt, &s, &BenchOptions::default(), Some(&mut e));
+        let per = (1.0 / (f * dt)) as usize;
+        let i0 = n - 2 * per;
+        let mut runs: Vec<(i8, usize, f64)> = Vec::new();
+        for i in i0..n {
+            let ph = ((2.0 * PI * f * i as f64 * dt).rem_euclid(2.0 * PI)).to_degrees();
+            match runs.last_mut() { Some((c, k, _)) if *c == e.contact[i] => *k += 1, _ => runs.push((e.contact[i], 1, ph)) }
+        }
+        eprintln!("{:?}", runs);
+        let gap: Vec<f64> = (i0..n).map(|i| (r.motor_m[i] - r.flywheel_m[i]) * 1e6).collect();
+        eprintln!("gap um every 8th: {:?}", gap.iter().step_by(8).map(|g| g.round()).collect::<Vec<_>>());
     }
 }
