@@ -19,44 +19,55 @@
 //! # Steps
 //!
 //! 1. Coarse: clock ratio from the drive frequency seen on the two clocks, offset from a
-//!    cross-correlation on a 200 Hz grid (one FFT).
-//! 2. Classification: Gauss-Newton in `(theta0, gG, gG delta, tau, r, 1/k_e)` with the face labels
-//!    held, then every sample re-labelled to the nearer plateau (or "in the gap" when farther
-//!    than `tol` from both), until the labels settle. Started from the play labels `sgn x_n'` and
-//!    from the coasting labels `sgn x_n''`; the start that explains more samples wins.
-//! 3. Final fit on the central half of every engaged run (half a run away from separation and
-//!    impact, where a sample within a count of a plateau may already be in the gap), one level per
-//!    run (fixed effects: the common parameters come from the motion within runs only),
-//!    Gauss-Newton in `(gG, tau, r, 1/k_e)` with the analytic Jacobian (checked against finite
-//!    differences in the tests) and the series-stiffness prior as a pseudo-observation.
-//! 4. Dead band: the run levels against their face, `L_k = c - s_k delta`.
+//!    cross-correlation of the whole records on a 200 Hz grid (one FFT).
+//! 2. Classification: Gauss-Newton in `(theta0, gG, gG delta, tau, r[, 1/k_e])` with the face
+//!    labels held, then every sample re-labelled to the nearer plateau (or "in the gap" when
+//!    farther than `tol` from both), until the labels settle. The faces swap at some drive phase
+//!    after the velocity peak, unknown (0-50 deg when the shaft coasts, 90-110 deg for the play
+//!    operator): nine candidate phases are tried for two rounds on every 4th sample, and the one
+//!    with the least truncated loss is refined on all samples.
+//! 3. Final fit of the same model on the central two thirds of every engaged run (away from
+//!    separation and impact, where a sample within a count of a plateau may already be in the
+//!    gap), with the analytic Jacobian (checked against finite differences in the tests).
+//!    With a series-stiffness prior the compliance is held at it (the encoder's own information
+//!    on `1/k_e` is the friction step in `F`, and the force noise in that regressor would bias it
+//!    low, errors in variables); without one it is fitted.
 //!
 //! # Standard error, honest by construction
 //!
-//! Everything that differs from run to run (quantisation, noise, transients, a mislabelled
-//! sample) shows in the scatter of the run levels about the two-level model; with few runs the
-//! Student-t quantile is used and the standard error reported as its normal equivalent (so that
-//! `+-1.96 se` is the t interval). What is common to all runs (alignment, angle scale and above
-//! all the compliance `1/k_e`, whose error moves the two plateaus apart by about `2 f / k_e` error
-//! where the friction switches with the face) is propagated from the covariance of the common
-//! parameters through the Jacobian of the levels. Where the data cannot fix the compliance (slow
-//! takes without a stiffness prior) that term is infinite and the caller flags the backlash.
+//! The drive frequencies divide the 300 Hz log rate and the DAQ clock is only tens of ppm off,
+//! so every cycle is sampled at the same drive phases and the flywheel, periodic, is read at the
+//! same angles: the quantisation error of a sample recurs, identical, in every cycle. Errors are
+//! therefore treated as shared by all samples of one drive-phase bin (one encoder step wide):
+//! `Cov = s^2 N^-1 (sum_c a_c a_c^T) N^-1`, `a_c` the sum of the Jacobian rows of bin `c`, with a
+//! Student-t quantile on (bins - parameters) degrees of freedom, reported as its normal
+//! equivalent (so `+-1.96 se` is the t interval). (Treating the samples as independent, as the
+//! autocorrelation time of the residual series did, gave intervals that covered the truth on
+//! 2 of 32 takes.) Independently, the dead band is measured per engaged run and the scatter of
+//! the run levels (t quantile on runs - 2) catches what differs from run to run (transients, a
+//! mislabelled sample, a slipped count); the larger of the two is kept. The compliance prior's
+//! error is propagated through the sensitivity of the band to `1/k_e` (about `2 f / k_e` where
+//! the friction switches with the face). Where the data cannot fix the compliance (slow takes
+//! without a prior) that term is infinite and the caller flags the backlash.
 //!
 //! # Cost
 //!
-//! Every pass is one evaluation of the Catmull-Rom interpolants per encoder sample and a 4x4 to
-//! 6x6 normal-equation solve; ~20-40 passes per take instead of a Levenberg-Marquardt with a
-//! finite-difference Jacobian on the play operator (three starts, QR of a 12000 x 6 matrix).
+//! Each pass evaluates two Catmull-Rom cubics per encoder sample and solves a 6x6 normal
+//! system: ~60 passes, most of them on a quarter of the samples, instead of a Levenberg-Marquardt
+//! with a finite-difference Jacobian on the play operator (three starts, QR of a 12000 x 6 matrix).
 
 use nalgebra::{DMatrix, DVector};
 
 use super::preprocess::{find_cycles, uniform_dt};
 use super::spectral::{forward, inverse_real};
-use super::uncertainty::{Estimate, Z95, autocorrelation_time};
+use super::uncertainty::{Estimate, Z95};
 use super::{FitError, FitOptions};
+use crate::model::bench::catmull_rom;
 use crate::rig::RigConstants;
 use crate::store::{EncoderSeries, TakeSeries};
 use rustfft::num_complex::Complex64;
+
+use std::f64::consts::PI;
 
 /// Result of the encoder analysis of one take.
 #[derive(Debug, Clone, PartialEq)]
@@ -70,13 +81,13 @@ pub struct EncoderFit {
     pub backlash_band: Estimate,
     /// Angle scale relative to `G` (sign = encoder direction).
     pub angle_scale: f64,
-    /// Series compliance used (from the prior and the data), m/N.
+    /// Series compliance used (the prior's, or fitted from the angle when there is none), m/N.
     pub compliance_m_per_n: f64,
     /// Mid time of the analysed encoder samples on the DAQ clock, s.
     pub mid_log_s: f64,
     /// Standard error of the rate, ppm.
     pub rate_se_ppm: f64,
-    /// Engaged runs (one face each) whose levels give the dead band.
+    /// Engaged runs (one face each) in the final fit.
     pub runs: usize,
     /// Drive phase of the gap crossings after the velocity peak (`S = A sin phi`), deg: ~90-110
     /// where the shaft waits for the motor's reversal (play operator), well below 90 where it
@@ -86,28 +97,23 @@ pub struct EncoderFit {
     pub note: Option<String>,
 }
 
-/// Catmull-Rom cubic through `s[i-1..=i+2]` at fraction `u` of `[i, i+1]` (the interpolant of
-/// `model::bench`), and its derivative with respect to `u`.
-#[inline(always)]
-fn catmull_rom_d(s: &[f64], i: usize, u: f64) -> (f64, f64) {
-    let n = s.len();
-    let p1 = s[i];
-    let p2 = s[(i + 1).min(n - 1)];
-    let p0 = if i > 0 { s[i - 1] } else { 2.0 * p1 - p2 };
-    let p3 = if i + 2 < n { s[i + 2] } else { 2.0 * p2 - p1 };
-    let a1 = p2 - p0;
-    let a2 = 2.0 * p0 - 5.0 * p1 + 4.0 * p2 - p3;
-    let a3 = 3.0 * p1 - p0 - 3.0 * p2 + p3;
-    (0.5 * (2.0 * p1 + u * (a1 + u * (a2 + u * a3))), 0.5 * (a1 + u * (2.0 * a2 + 3.0 * u * a3)))
-}
-
-/// The MTS channels as smooth functions of MTS time.
+/// The MTS channels as smooth functions of MTS time: values by the Catmull-Rom cubic (the
+/// interpolant of `model::bench`), slopes by a central difference over `+-h`.
+///
+/// The slope enters only the Jacobian (the clock parameters' columns). The exact slope of the
+/// interpolant carries the differentiated displacement noise (1 um at 2048 Hz is ~1.4 mm/s),
+/// 15 % of the velocity of a 3 mm / 0.5 Hz take; in the band-versus-offset direction, which only
+/// the variation of the velocity along a stroke separates, that noise swamped the signal and
+/// Gauss-Newton crept instead of converging. With `h = period / 64` the noise is ~30 times
+/// smaller and the slope is off by `(w h)^2 / 6 = 0.16 %`, which only slows convergence
+/// (Gauss-Newton's fixed point, `J^T r = 0`, stays unbiased: the noise is independent of `r`).
 struct Mts<'a> {
     s: &'a [f64],
     f: &'a [f64],
     t0: f64,
     dt: f64,
     f0: f64,
+    h: f64,
 }
 
 impl Mts<'_> {
@@ -118,14 +124,12 @@ impl Mts<'_> {
         let u = ((t - self.t0) / self.dt).clamp(0.0, (n - 1) as f64);
         let i = (u.floor() as usize).min(n - 2);
         let a = u - i as f64;
-        let (s, sd) = catmull_rom_d(self.s, i, a);
-        let (f, fd) = catmull_rom_d(self.f, i, a);
-        [s, sd / self.dt, f - self.f0, fd / self.dt]
-    }
-
-    /// Linear interpolation (for the coarse grid only).
-    fn linear(&self, x: &[f64], t: f64) -> f64 {
-        interp(x, self.t0, self.dt, t)
+        let s = catmull_rom(self.s, i, a);
+        let f = catmull_rom(self.f, i, a);
+        let (lo, hi) = (t - self.h, t + self.h);
+        let sd = (interp(self.s, self.t0, self.dt, hi) - interp(self.s, self.t0, self.dt, lo)) / (2.0 * self.h);
+        let fd = (interp(self.f, self.t0, self.dt, hi) - interp(self.f, self.t0, self.dt, lo)) / (2.0 * self.h);
+        [s, sd, f - self.f0, fd]
     }
 }
 
@@ -152,8 +156,8 @@ struct Align {
     c: f64,
 }
 
-/// `x_n`, `x_n'` and `F - F0` at encoder sample `i`.
-#[derive(Debug, Clone, Copy)]
+/// `x_n`, `x_n'` and `F - F0` at an encoder sample.
+#[derive(Debug, Clone, Copy, Default)]
 struct Motor {
     x: f64,
     xd: f64,
@@ -163,6 +167,7 @@ struct Motor {
 }
 
 impl Samples {
+    #[inline(always)]
     fn motor(&self, mts: &Mts, a: &Align, i: usize) -> Motor {
         let dtd = self.t_d[i] - self.t_mid;
         let [s, sd, f, fd] = mts.at(a.tau + a.r * dtd);
@@ -174,7 +179,7 @@ impl Samples {
 fn compliance_prior(k: &Estimate) -> Option<(f64, f64)> {
     let c = 1.0 / k.value;
     let se = k.se / (k.value * k.value);
-    (c.is_finite() && c > 0.0 && se.is_finite() && se > 0.0).then_some((c, se))
+    (c.is_finite() && c > 0.0 && se.is_finite() && se >= 0.0).then_some((c, se))
 }
 
 /// Solve the symmetric normal equations `N d = g` with column equilibration, dropping the
@@ -198,10 +203,7 @@ fn solve_normal(n: &DMatrix<f64>, g: &DVector<f64>) -> (DVector<f64>, DMatrix<f6
             inv += v * v.transpose() * 1e300;
         }
     }
-    (
-        DVector::from_fn(p, |i, _| step[i] * d[i]),
-        DMatrix::from_fn(p, p, |i, j| inv[(i, j)] * d[i] * d[j]),
-    )
+    (DVector::from_fn(p, |i, _| step[i] * d[i]), DMatrix::from_fn(p, p, |i, j| inv[(i, j)] * d[i] * d[j]))
 }
 
 /// Two-sided 95 % quantile of Student's t with `dof` degrees of freedom: exact for 1 and 2,
@@ -209,7 +211,7 @@ fn solve_normal(n: &DMatrix<f64>, g: &DVector<f64>) -> (DVector<f64>, DMatrix<f6
 fn student_t95(dof: usize) -> f64 {
     match dof {
         0 => f64::INFINITY,
-        1 => (std::f64::consts::PI * 0.475).tan(),
+        1 => (PI * 0.475).tan(),
         2 => 0.95 * (2.0f64 / (4.0 * 0.975 * 0.025)).sqrt(),
         _ => {
             let z = Z95;
@@ -223,7 +225,7 @@ fn student_t95(dof: usize) -> f64 {
     }
 }
 
-/// Median of absolute values (scratch copy).
+/// Median of absolute values.
 fn median_abs(x: impl Iterator<Item = f64>) -> f64 {
     let mut v: Vec<f64> = x.map(f64::abs).collect();
     if v.is_empty() {
@@ -236,7 +238,8 @@ fn median_abs(x: impl Iterator<Item = f64>) -> f64 {
 /// Face labels: +1 (`x_n - y = +delta`), -1, or 0 (crossing the gap / not used).
 type Labels = Vec<i8>;
 
-/// State of the classification (step 2): `theta = theta0 + p x_n - q s`, `q = p delta`.
+/// The two-plateau model `theta = theta0 + p x_n(t_m) - q s` (`p = gG`, `q = p delta`) and the
+/// state of the classification.
 #[derive(Debug, Clone)]
 struct Classified {
     theta0: f64,
@@ -250,17 +253,21 @@ struct Classified {
     engaged: usize,
 }
 
-/// Jacobian row of the classification model `theta0 + p x_n(t_m) - q s` in
-/// `(theta0, p, q, tau, r, c)`.
+/// Number of model parameters `(theta0, p, q, tau, r, c)`.
+const NP: usize = 6;
+
+/// Jacobian row of the model `theta0 + p x_n(t_m) - q s` in `(theta0, p, q, tau, r, c)`.
 #[inline(always)]
-fn classify_row(m: &Motor, p: f64, s: f64) -> [f64; 6] {
+fn model_row(m: &Motor, p: f64, s: f64) -> [f64; NP] {
     [1.0, m.x, -s, p * m.xd, p * m.xd * m.dtd, -p * m.f]
 }
 
-/// Jacobian row of the run model `a_k + p x_n(t_m)` in the common parameters `(p, tau, r, c)`.
-#[inline(always)]
-fn run_row(m: &Motor, p: f64) -> [f64; 4] {
-    [m.x, p * m.xd, p * m.xd * m.dtd, -p * m.f]
+/// Normal equations of one Gauss-Newton pass.
+struct Normal {
+    n: DMatrix<f64>,
+    g: DVector<f64>,
+    rss: f64,
+    count: usize,
 }
 
 struct Problem<'a> {
@@ -269,17 +276,59 @@ struct Problem<'a> {
     /// One encoder count, rad.
     quantum: f64,
     period_s: f64,
-    /// Compliance prior (value, se), m/N.
-    prior: Option<(f64, f64)>,
+    /// The compliance is fitted (no prior) or held.
+    fit_c: bool,
 }
 
 impl Problem<'_> {
-    /// Weight of the compliance pseudo-observation against data residuals of variance `s2`.
-    fn prior_term(&self, c: f64, s2: f64) -> Option<(f64, f64)> {
-        self.prior.map(|(c0, se)| {
-            let w = s2 / (se * se);
-            (w, w * (c0 - c))
-        })
+    /// Normal equations at `st` over the samples `(index, face)`; a held compliance gets a unit
+    /// diagonal and no gradient (so the solve leaves it).
+    fn normal(&self, st: &Classified, used: impl Iterator<Item = (usize, i8)>) -> Normal {
+        let mut n = DMatrix::<f64>::zeros(NP, NP);
+        let mut g = DVector::<f64>::zeros(NP);
+        let (mut rss, mut count) = (0.0, 0);
+        for (i, s) in used {
+            let m = self.smp.motor(&self.mts, &st.align, i);
+            let s = s as f64;
+            let res = self.smp.theta[i] - (st.theta0 + st.p * m.x - st.q * s);
+            let row = model_row(&m, st.p, s);
+            for a in 0..NP {
+                g[a] += row[a] * res;
+                for b in a..NP {
+                    n[(a, b)] += row[a] * row[b];
+                }
+            }
+            rss += res * res;
+            count += 1;
+        }
+        for a in 0..NP {
+            for b in 0..a {
+                n[(a, b)] = n[(b, a)];
+            }
+        }
+        Normal { n, g, rss, count }
+    }
+
+    /// Apply a Gauss-Newton step (the clock parameters limited to a fraction of a period).
+    fn step(&self, st: &mut Classified, nm: &Normal) -> DVector<f64> {
+        let mut n = nm.n.clone();
+        let mut g = nm.g.clone();
+        if !self.fit_c {
+            for a in 0..NP {
+                n[(a, 5)] = 0.0;
+                n[(5, a)] = 0.0;
+            }
+            n[(5, 5)] = 1.0;
+            g[5] = 0.0;
+        }
+        let (d, _) = solve_normal(&n, &g);
+        st.theta0 += d[0];
+        st.p += d[1];
+        st.q += d[2];
+        st.align.tau += d[3].clamp(-0.05 * self.period_s, 0.05 * self.period_s);
+        st.align.r += d[4].clamp(-1e-3, 1e-3);
+        st.align.c += d[5];
+        d
     }
 
     /// Start of step 2 from given labels: `theta0` from the labelled samples, no band yet.
@@ -307,73 +356,46 @@ impl Problem<'_> {
     /// until the labels settle or `max_iter` rounds.
     fn refine(&self, st: &mut Classified, max_iter: usize, stride: usize) {
         let n = self.smp.t_d.len();
-        let mut motors: Vec<Motor> = vec![Motor { x: 0.0, xd: 0.0, f: 0.0, dtd: 0.0 }; n];
-        for _iter in 0..max_iter {
-            for _gn in 0..2 {
-                let mut nm = DMatrix::<f64>::zeros(6, 6);
-                let mut g = DVector::<f64>::zeros(6);
-                for i in (0..n).step_by(stride) {
-                    let s = st.labels[i];
-                    if s == 0 {
-                        continue;
-                    }
-                    let m = self.smp.motor(&self.mts, &st.align, i);
-                    let s = s as f64;
-                    let res = self.smp.theta[i] - (st.theta0 + st.p * m.x - st.q * s);
-                    let row = classify_row(&m, st.p, s);
-                    for a in 0..6 {
-                        g[a] += row[a] * res;
-                        for b in a..6 {
-                            nm[(a, b)] += row[a] * row[b];
-                        }
-                    }
+        let mut motors: Vec<Motor> = vec![Motor::default(); n];
+        for _ in 0..max_iter {
+            for _ in 0..std::env::var("GNSTEPS").ok().and_then(|v| v.parse().ok()).unwrap_or(2) {
+                let used = (0..n).step_by(stride).map(|i| (i, st.labels[i])).filter(|u| u.1 != 0);
+                let nm = self.normal(st, used);
+                let d = self.step(st, &nm);
+                if std::env::var_os("ENC_DEBUG3").is_some() {
+                    eprintln!("    gn: q/p {:.4e} p {:.3} tau {:.6} r {:.7} rss {:.3e} n {} step {:?}", st.q / st.p, st.p, st.align.tau, st.align.r, nm.rss, nm.count, d.as_slice());
                 }
-                for a in 0..6 {
-                    for b in 0..a {
-                        nm[(a, b)] = nm[(b, a)];
-                    }
-                }
-                if let Some((w, wr)) = self.prior_term(st.align.c, st.sigma * st.sigma / stride as f64) {
-                    nm[(5, 5)] += w;
-                    g[5] += wr;
-                }
-                let (d, _) = solve_normal(&nm, &g);
-                st.theta0 += d[0];
-                st.p += d[1];
-                st.q += d[2];
-                st.align.tau += d[3].clamp(-0.05 * self.period_s, 0.05 * self.period_s);
-                st.align.r += d[4].clamp(-1e-3, 1e-3);
-                st.align.c += d[5];
             }
-            // Re-label every sample to the nearer plateau.
             for i in (0..n).step_by(stride) {
                 motors[i] = self.smp.motor(&self.mts, &st.align, i);
             }
-            let dev = (0..n).step_by(stride).filter(|&i| st.labels[i] != 0).map(|i| {
-                self.smp.theta[i] - (st.theta0 + st.p * motors[i].x - st.q * st.labels[i] as f64)
-            });
+            let dev = (0..n)
+                .step_by(stride)
+                .filter(|&i| st.labels[i] != 0)
+                .map(|i| self.smp.theta[i] - (st.theta0 + st.p * motors[i].x - st.q * st.labels[i] as f64));
             st.sigma = (1.4826 * median_abs(dev)).max(0.05 * self.quantum);
             st.tol = (4.0 * st.sigma).max(0.75 * self.quantum);
             let mut changed = false;
             let mut engaged = 0;
             for i in (0..n).step_by(stride) {
                 let lab = self.nearest_face(st, &motors[i], i);
-                if lab != 0 {
-                    engaged += 1;
-                }
+                engaged += (lab != 0) as usize;
                 if lab != st.labels[i] {
                     changed = true;
                     st.labels[i] = lab;
                 }
             }
             st.engaged = engaged;
+            if std::env::var_os("ENC_DEBUG2").is_some() {
+                eprintln!("  round: q/p {:.4e} p {:.2} tau {:.5} r {:.7} sigma {:.2} tol {:.2} engaged {engaged}", st.q / st.p, st.p, st.align.tau, st.align.r, st.sigma / self.quantum, st.tol / self.quantum);
+            }
             if !changed || engaged < 20 {
                 break;
             }
         }
     }
 
-    /// Face of sample `i` under the state `st`: the nearer plateau, or 0 beyond `st.tol` from both.
+    /// Face of sample `i` under `st`: the nearer plateau, or 0 beyond `st.tol` from both.
     #[inline(always)]
     fn nearest_face(&self, st: &Classified, m: &Motor, i: usize) -> i8 {
         let e = self.smp.theta[i] - st.theta0 - st.p * m.x;
@@ -430,7 +452,7 @@ struct Run {
 }
 
 /// Runs of equal face among the engaged samples (samples in the gap do not split a run), runs
-/// of fewer than `min_len` engaged samples dropped, and of each run the central half.
+/// of fewer than `min_len` engaged samples dropped, and of each run its central two thirds.
 fn engaged_runs(labels: &[i8], min_len: usize) -> Vec<Run> {
     // (face, engaged indices)
     let mut raw: Vec<(i8, Vec<usize>)> = Vec::new();
@@ -451,15 +473,15 @@ fn engaged_runs(labels: &[i8], min_len: usize) -> Vec<Run> {
             _ => merged.push((f, v)),
         }
     }
-    // Partial runs at the ends of the record (cut by the window, not by a transition) keep their
-    // cut end: trimming a quarter of a short remnant would leave samples near its transition.
-    // They are dropped when much shorter than the typical run.
+    if merged.is_empty() {
+        return Vec::new();
+    }
+    // Partial runs at the ends of the record (cut by the window, not by a transition): trimming
+    // a sixth of a short remnant would leave samples near its transition; they are dropped when
+    // much shorter than the typical run.
     let spans: Vec<usize> = merged.iter().map(|(_, v)| v[v.len() - 1] - v[0]).collect();
     let typical = {
         let mut s = spans.clone();
-        if s.is_empty() {
-            return Vec::new();
-        }
         let m = s.len() / 2;
         *s.select_nth_unstable(m).1
     };
@@ -470,137 +492,127 @@ fn engaged_runs(labels: &[i8], min_len: usize) -> Vec<Run> {
         .filter(|(k, _)| !((*k == 0 || *k == last) && 4 * spans[*k] < 3 * typical))
         .filter_map(|(_, (face, v))| {
             let (a, b) = (v[0], v[v.len() - 1]);
-            let quarter = (b - a) / 4;
-            let central: Vec<usize> = v.into_iter().filter(|&i| i >= a + quarter && i <= b - quarter).collect();
+            let trim = (b - a) / 6;
+            let central: Vec<usize> = v.into_iter().filter(|&i| i >= a + trim && i <= b - trim).collect();
             (central.len() >= 2).then_some(Run { face, central })
         })
         .collect()
 }
 
-/// Result of step 3-4.
+/// The dead band and its error budget from the final fit (step 3).
 #[derive(Debug, Clone)]
-struct Levels {
-    p: f64,
-    align: Align,
-    /// Covariance of `(p, tau, r, c)`.
-    cov: DMatrix<f64>,
+struct Band {
+    st: Classified,
     band_m: f64,
-    /// Normal-equivalent standard error of the band from the run-to-run scatter.
-    se_scatter_m: f64,
-    /// Gradient of the band with respect to `(p, tau, r, c)`.
-    grad: [f64; 4],
+    /// Normal-equivalent standard errors, m: phase-bin clusters, run scatter, compliance prior.
+    se_cluster_m: f64,
+    se_runs_m: f64,
+    se_compliance_m: f64,
+    rate_se: f64,
 }
 
 impl Problem<'_> {
-    /// Step 3: fixed-effects Gauss-Newton in `(p, tau, r, c)` on the central samples of the runs;
-    /// step 4: the band from the run levels.
-    fn levels(&self, runs: &[Run], p0: f64, align0: Align, sigma0: f64) -> Levels {
-        let mut p = p0;
-        let mut align = align0;
-        let n_used: usize = runs.iter().map(|r| r.central.len()).sum();
-        let mut s2eff = sigma0 * sigma0;
-        let mut cov = DMatrix::zeros(4, 4);
-        let mut within: Vec<f64> = Vec::with_capacity(n_used);
-        for iter in 0..8 {
-            let mut nm = DMatrix::<f64>::zeros(4, 4);
-            let mut g = DVector::<f64>::zeros(4);
-            within.clear();
-            let mut rows: Vec<([f64; 4], f64)> = Vec::new();
-            for run in runs {
-                rows.clear();
-                for &i in &run.central {
-                    let m = self.smp.motor(&self.mts, &align, i);
-                    rows.push((run_row(&m, p), self.smp.theta[i] - p * m.x));
-                }
-                let k = rows.len() as f64;
-                let mut mean_row = [0.0; 4];
-                let mut mean_e = 0.0;
-                for (row, e) in &rows {
-                    for a in 0..4 {
-                        mean_row[a] += row[a] / k;
-                    }
-                    mean_e += e / k;
-                }
-                for (row, e) in &rows {
-                    let res = e - mean_e;
-                    within.push(res);
-                    let dr: [f64; 4] = std::array::from_fn(|a| row[a] - mean_row[a]);
-                    for a in 0..4 {
-                        g[a] += dr[a] * res;
-                        for b in 0..4 {
-                            nm[(a, b)] += dr[a] * dr[b];
-                        }
-                    }
-                }
-            }
-            // Residual variance of the within-run fit, times the integrated autocorrelation
-            // time (neighbouring samples share quantisation steps at low speed).
-            let dof = (n_used as f64 - runs.len() as f64 - 4.0).max(1.0);
-            let s2 = within.iter().map(|v| v * v).sum::<f64>() / dof;
-            if iter > 0 || s2 > 0.0 {
-                s2eff = s2.max(1e-30) * autocorrelation_time(&within);
-            }
-            nm /= s2eff;
-            g /= s2eff;
-            if let Some((w, wr)) = self.prior_term(align.c, 1.0) {
-                nm[(3, 3)] += w;
-                g[3] += wr;
-            }
-            let (d, inv) = solve_normal(&nm, &g);
-            cov = inv;
-            p += d[0];
-            align.tau += d[1].clamp(-0.01 * self.period_s, 0.01 * self.period_s);
-            align.r += d[2].clamp(-1e-4, 1e-4);
-            align.c += d[3];
-            let small = (d[1] * p).abs() < 1e-6 * self.quantum && (d[0] / p).abs() < 1e-9;
-            if small && iter > 0 {
+    /// Step 3: the two-plateau model on the central samples of the runs, its covariance with
+    /// errors shared within drive-phase bins, and the dead band per run.
+    fn final_fit(&self, cl: &Classified, runs: &[Run], frequency_hz: f64, dt_e: f64, c_se: f64) -> Band {
+        let mut st = cl.clone();
+        let used: Vec<(usize, i8)> = runs.iter().flat_map(|r| r.central.iter().map(move |&i| (i, r.face))).collect();
+        for it in 0..10 {
+            let nm = self.normal(&st, used.iter().copied());
+            let d = self.step(&mut st, &nm);
+            if it > 0 && (d[3] * 2.0 * PI * frequency_hz).abs() < 1e-9 && (d[1] / st.p).abs() < 1e-10 {
                 break;
             }
         }
-        // Run levels L_k = mean(theta)/p - mean(x_n) and their derivatives.
-        let k = runs.len();
-        let mut level = vec![0.0; k];
-        let mut dlevel = vec![[0.0; 4]; k];
-        for (j, run) in runs.iter().enumerate() {
-            let m_n = run.central.len() as f64;
-            let (mut th, mut x, mut xd, mut xdt, mut f) = (0.0, 0.0, 0.0, 0.0, 0.0);
-            for &i in &run.central {
-                let m = self.smp.motor(&self.mts, &align, i);
-                th += self.smp.theta[i] / m_n;
-                x += m.x / m_n;
-                xd += m.xd / m_n;
-                xdt += m.xd * m.dtd / m_n;
-                f += m.f / m_n;
+        // Jacobian rows, residuals and drive-phase bins at the solution.
+        let k = if self.fit_c { NP } else { NP - 1 };
+        let w = 2.0 * PI * frequency_hz;
+        let bins_per_cycle = (1.0 / (frequency_hz * dt_e)).floor().max(1.0);
+        let mut nmat = DMatrix::<f64>::zeros(NP, NP);
+        let mut clusters: std::collections::BTreeMap<i64, [f64; NP]> = std::collections::BTreeMap::new();
+        let mut run_dev: Vec<f64> = Vec::with_capacity(runs.len());
+        let mut pos = 0;
+        for run in runs {
+            let mut sum = 0.0;
+            for _ in &run.central {
+                let (i, s) = used[pos];
+                pos += 1;
+                let m = self.smp.motor(&self.mts, &st.align, i);
+                let s = s as f64;
+                let res = self.smp.theta[i] - (st.theta0 + st.p * m.x - st.q * s);
+                let row = model_row(&m, st.p, s);
+                for a in 0..NP {
+                    for b in 0..NP {
+                        nmat[(a, b)] += row[a] * row[b];
+                    }
+                }
+                let t_m = st.align.tau + st.align.r * m.dtd;
+                let bin = ((w * t_m).rem_euclid(2.0 * PI) / (2.0 * PI) * bins_per_cycle).floor() as i64;
+                let acc = clusters.entry(bin).or_insert([0.0; NP]);
+                for a in 0..NP {
+                    acc[a] += row[a] * res;
+                }
+                sum += res;
             }
-            level[j] = th / p - x;
-            dlevel[j] = [-th / (p * p), -xd, -xdt, f];
+            run_dev.push(sum / run.central.len() as f64);
         }
-        // OLS of L_k on [1, -s_k]: band = 2 delta.
+        // Restrict to the fitted parameters (a held compliance is a separate budget line).
+        let idx: Vec<usize> = (0..k).collect();
+        let sub = |m: &DMatrix<f64>| DMatrix::from_fn(k, k, |a, b| m[(idx[a], idx[b])]);
+        let (_, ninv) = solve_normal(&sub(&nmat), &DVector::zeros(k));
+        let mut meat = DMatrix::<f64>::zeros(k, k);
+        for acc in clusters.values() {
+            for a in 0..k {
+                for b in 0..k {
+                    meat[(a, b)] += acc[a] * acc[b];
+                }
+            }
+        }
+        // CR1 small-sample factor G / (G - 1) (the residual dof correction is negligible here).
+        let g_bins = clusters.len() as f64;
+        let cov = &ninv * meat * &ninv * (g_bins / (g_bins - 1.0).max(1.0));
+        // band = 2 q / p
+        let mut grad = DVector::<f64>::zeros(k);
+        grad[1] = -2.0 * st.q / (st.p * st.p);
+        grad[2] = 2.0 / st.p;
+        let var_cl = (grad.transpose() * &cov * &grad)[(0, 0)].max(0.0);
+        let dof_cl = clusters.len().saturating_sub(k);
+        let se_cluster_m = var_cl.sqrt() * student_t95(dof_cl) / Z95;
+        // Held compliance: d(band)/dc with the other parameters re-fitted, -N^-1 N_{.,c}.
+        let se_compliance_m = if self.fit_c {
+            0.0
+        } else {
+            let ncol = DVector::from_fn(k, |a, _| nmat[(a, 5)]);
+            let dbeta = -(&ninv * ncol);
+            (grad.dot(&dbeta) * c_se).abs()
+        };
+        // Per-run dead band: the run's mean residual moves its plateau; OLS of the plateau
+        // offsets on [1, face] with the t quantile on runs - 2.
+        let kr = runs.len() as f64;
         let (mut s1, mut ss, mut sl, mut ssl) = (0.0, 0.0, 0.0, 0.0);
-        for (j, run) in runs.iter().enumerate() {
-            let s = -(run.face as f64);
+        for (run, dev) in runs.iter().zip(&run_dev) {
+            let s = run.face as f64;
             s1 += s;
             ss += s * s;
-            sl += level[j];
-            ssl += s * level[j];
+            sl += dev;
+            ssl += s * dev;
         }
-        let kf = k as f64;
-        let det = kf * ss - s1 * s1;
-        // weights of delta = sum_k w_k L_k
-        let w: Vec<f64> = runs.iter().map(|r| (kf * -(r.face as f64) - s1) / det).collect();
-        let delta = (kf * ssl - s1 * sl) / det;
-        let alpha = (sl - delta * s1) / kf;
-        let rss: f64 = runs.iter().enumerate().map(|(j, r)| (level[j] - alpha + delta * r.face as f64).powi(2)).sum();
-        let dof = k.saturating_sub(2);
-        let var_delta = if dof > 0 { rss / dof as f64 * kf / det } else { f64::INFINITY };
-        let se_scatter_m = 2.0 * var_delta.sqrt() * student_t95(dof) / Z95;
-        let mut grad = [0.0; 4];
-        for j in 0..k {
-            for a in 0..4 {
-                grad[a] += 2.0 * w[j] * dlevel[j][a];
-            }
+        let det = kr * ss - s1 * s1;
+        let beta = (kr * ssl - s1 * sl) / det;
+        let alpha = (sl - beta * s1) / kr;
+        let rss_runs: f64 = runs.iter().zip(&run_dev).map(|(r, d)| (d - alpha - beta * r.face as f64).powi(2)).sum();
+        let dof_runs = runs.len().saturating_sub(2);
+        // theta = theta0 + p x_n - q s: a run offset d with face s moves q by -s d; band = 2q/p.
+        let var_beta = if dof_runs > 0 && det > 0.0 { rss_runs / dof_runs as f64 * kr / det } else { f64::INFINITY };
+        let se_runs_m = 2.0 * var_beta.sqrt() / st.p.abs() * student_t95(dof_runs) / Z95;
+        Band {
+            band_m: 2.0 * st.q / st.p,
+            se_cluster_m,
+            se_runs_m,
+            se_compliance_m,
+            rate_se: cov[(4, 4)].max(0.0).sqrt() * student_t95(dof_cl) / Z95,
+            st,
         }
-        Levels { p, align, cov, band_m: 2.0 * delta, se_scatter_m, grad }
     }
 }
 
@@ -630,9 +642,8 @@ fn coarse_offset(a: &[f64], a0: f64, b: &[f64], b0: f64, h: f64, min_overlap: us
         if overlap < min_overlap {
             continue;
         }
-        let score = v;
-        if best.is_none_or(|bst| score.abs() > bst.0) {
-            best = Some((score.abs(), lag as f64, score.signum()));
+        if best.is_none_or(|bst| v.abs() > bst.0) {
+            best = Some((v.abs(), lag as f64, v.signum()));
         }
     }
     // a[i + lag] at time a0 + (i + lag) h corresponds to b[i] at b0 + i h:
@@ -644,8 +655,9 @@ fn coarse_offset(a: &[f64], a0: f64, b: &[f64], b0: f64, h: f64, min_overlap: us
 ///
 /// `window_s` is the MTS time span of the analysed (post-warm-up) cycles, `frequency_hz`
 /// the drive frequency on the MTS clock, `f0_n` the load-cell offset, `stiffness` the
-/// series stiffness (when known: a prior on the compliance; otherwise the compliance is fitted
-/// from the encoder alone, which determines it only where the shaft coasts).
+/// series stiffness (when known: the compliance is held at it and its error propagated;
+/// otherwise the compliance is fitted from the angle, which determines it only where the shaft
+/// coasts across the gap mid-stroke).
 ///
 /// A take that cannot tell the band gets an infinite standard error (and a `note`), which the
 /// caller's identifiability test turns into `backlash_unidentifiable`; errors are reserved for
@@ -676,7 +688,14 @@ pub fn backlash_from_encoder(
     let g = rig.transmission_rad_per_m();
     let prior = stiffness.as_ref().and_then(compliance_prior);
     let compliance0 = prior.map(|p| p.0).unwrap_or(0.0);
-    let mts = Mts { s: &series.displacement_m, f: &series.force_n, t0: series.t_s[0], dt: dt_m, f0: f0_n };
+    let mts = Mts {
+        s: &series.displacement_m,
+        f: &series.force_n,
+        t0: series.t_s[0],
+        dt: dt_m,
+        f0: f0_n,
+        h: (1.0 / frequency_hz / 64.0).max(dt_m),
+    };
 
     // Step 1. Coarse offset on a common 200 Hz grid in MTS time (encoder time scaled by r0),
     // over the whole records: the drive is periodic, so only its start and end (the rest before,
@@ -688,15 +707,14 @@ pub fn backlash_from_encoder(
         (0..n)
             .map(|i| {
                 let t = tm0 + i as f64 * h;
-                mts.linear(mts.s, t) - (mts.linear(mts.f, t) - f0_n) * compliance0
+                interp(mts.s, tm0, dt_m, t) - (interp(mts.f, tm0, dt_m, t) - f0_n) * compliance0
             })
             .collect()
     };
     let te0 = enc.t_s[0];
     let span_e = (enc.t_s[enc.t_s.len() - 1] - te0) * r0;
-    let thg: Vec<f64> = (0..(span_e / h) as usize)
-        .map(|i| interp(&enc.theta_rad, te0, dt_e, te0 + i as f64 * h / r0))
-        .collect();
+    let thg: Vec<f64> =
+        (0..(span_e / h) as usize).map(|i| interp(&enc.theta_rad, te0, dt_e, te0 + i as f64 * h / r0)).collect();
     let min_overlap = ((2.0 / frequency_hz / h) as usize).min(xg.len().min(thg.len()) / 2).max(8);
     // t_mts = t_enc_scaled + lag: thg index i is at scaled time r0 * (te0 + i h / r0) = r0 te0 + i h.
     let (lag, sign) = coarse_offset(&thg, r0 * te0, &xg, tm0, h, min_overlap)
@@ -717,30 +735,30 @@ pub fn backlash_from_encoder(
     let problem = Problem {
         mts,
         smp: Samples { t_d, theta, t_mid },
-        quantum: 2.0 * std::f64::consts::PI / rig.encoder_counts_per_rev,
+        quantum: 2.0 * PI / rig.encoder_counts_per_rev,
         period_s: period,
-        prior,
+        fit_c: prior.is_none(),
     };
     let n = problem.smp.t_d.len();
-    let align0 = Align { tau: lag + r0 * t_mid, r: r0, c: compliance0 };
+    let mut align0 = Align { tau: lag + r0 * t_mid, r: r0, c: compliance0 };
+    if let Ok(v) = std::env::var("FORCE_TAU") { let v: Vec<f64> = v.split(",").map(|x| x.parse().unwrap()).collect(); align0.tau = v[0]; align0.r = v[1]; }
 
     // Step 2. Starts: the faces swap once per half cycle at a drive phase `phi_s` after the
-    // velocity peak (`S = A sin phi`), from ~0-50 deg (the shaft coasts across while the motor
-    // decelerates) to ~90-110 deg (it waits for the reversal, play operator). Each candidate
-    // `phi_s` labels the samples within +-45 deg of the middle of each face's half cycle; two
-    // rounds on every 4th sample, then the start with the least truncated loss is refined on all.
-    let w = 2.0 * std::f64::consts::PI * frequency_hz;
+    // velocity peak; each candidate labels the samples within +-45 deg of the middle of each
+    // face's half cycle; two rounds on every 4th sample, then the start with the least
+    // truncated loss is refined on all samples.
+    let w = 2.0 * PI * frequency_hz;
     let phase: Vec<f64> = {
         let sv: Vec<[f64; 4]> =
             (0..n).map(|i| problem.mts.at(align0.tau + align0.r * (problem.smp.t_d[i] - t_mid))).collect();
         let mean = sv.iter().map(|v| v[0]).sum::<f64>() / n as f64;
         sv.iter().map(|v| ((v[0] - mean) * w).atan2(v[1])).collect()
     };
-    let wrap = |x: f64| (x + std::f64::consts::PI).rem_euclid(2.0 * std::f64::consts::PI) - std::f64::consts::PI;
+    let wrap = |x: f64| (x + PI).rem_euclid(2.0 * PI) - PI;
     let p0 = sign * g;
     const STRIDE: usize = 4;
-    let quarter = 0.25 * std::f64::consts::PI;
-    let mut starts: Vec<(f64, Classified)> = (0..=8)
+    let quarter = 0.25 * PI;
+    let mut starts: Vec<Classified> = (0..=8)
         .map(|k| {
             let phi_s = (15.0 * k as f64).to_radians();
             let labels: Labels = (0..n)
@@ -758,22 +776,25 @@ pub fn backlash_from_encoder(
                 .collect();
             let mut st = problem.start(align0, p0, labels);
             problem.refine(&mut st, 2, STRIDE);
-            (phi_s, st)
+            st
         })
         .collect();
-    let cut = starts.iter().map(|(_, s)| s.tol).fold(f64::INFINITY, f64::min);
-    let losses: Vec<f64> = starts.iter().map(|(_, s)| problem.truncated_loss(s, cut, STRIDE)).collect();
+    let cut = starts.iter().map(|s| s.tol).fold(f64::INFINITY, f64::min);
+    let losses: Vec<f64> = starts.iter().map(|s| problem.truncated_loss(s, cut, STRIDE)).collect();
     let best = (0..starts.len()).min_by(|&a, &b| losses[a].total_cmp(&losses[b])).expect("nine starts");
-    let (_, mut cl) = starts.swap_remove(best);
+    if std::env::var_os("ENC_DEBUG").is_some() {
+        for (k, (s, l)) in starts.iter().zip(&losses).enumerate() {
+            eprintln!("start {}: loss {:.3e} q/p {:.4e} p {:.2} tol {:.2} engaged {} tau {:.5} r {:.7}", 15 * k, l, s.q / s.p, s.p, s.tol / problem.quantum, s.engaged, s.align.tau, s.align.r);
+        }
+    }
+    let mut cl = starts.swap_remove(best);
     problem.relabel_all(&mut cl);
     problem.refine(&mut cl, 12, 1);
     Problem::orient(&mut cl);
     // Drive phase of the gap crossings (median over the samples in the gap, folded to a half cycle).
     let gap_phase_deg = {
-        let mut v: Vec<f64> = (0..n)
-            .filter(|&i| cl.labels[i] == 0)
-            .map(|i| phase[i].rem_euclid(std::f64::consts::PI).to_degrees())
-            .collect();
+        let mut v: Vec<f64> =
+            (0..n).filter(|&i| cl.labels[i] == 0).map(|i| phase[i].rem_euclid(PI).to_degrees()).collect();
         if v.is_empty() {
             f64::NAN
         } else {
@@ -794,7 +815,7 @@ pub fn backlash_from_encoder(
         gap_phase_deg,
         note: None,
     };
-    // Two plateaus must stand apart: the band at least twice the classification tolerance.
+    // Two plateaus must stand apart: the band wider than the classification tolerance.
     if !(cl.q.abs() > cl.tol) || cl.engaged < n / 4 {
         fit.note = Some(format!(
             "no dead band resolved: plateaus {:.1} counts apart, tolerance {:.1} counts, {} of {n} samples engaged",
@@ -805,33 +826,31 @@ pub fn backlash_from_encoder(
         return Ok(fit);
     }
 
-    // Steps 3-4.
+    // Step 3.
     let runs = engaged_runs(&cl.labels, 4);
-    if std::env::var_os("ENC_DEBUG").is_some() {
-        let mut rl = Vec::new();
-        let mut cur = (0i8, 0usize);
-        for &l in &cl.labels {
-            if l == cur.0 { cur.1 += 1 } else { rl.push(cur); cur = (l, 1) }
-        }
-        rl.push(cur);
-        eprintln!("label runs {:?}", rl);
-        eprintln!("runs {:?}", runs.iter().map(|r| (r.face, r.central.len(), r.central[0])).collect::<Vec<_>>());
-    }
     fit.runs = runs.len();
     if runs.len() < 4 {
         fit.note = Some(format!("only {} engaged runs", runs.len()));
         return Ok(fit);
     }
-    let lv = problem.levels(&runs, cl.p, cl.align, cl.sigma);
-    let gv = DVector::from_row_slice(&lv.grad);
-    let var_common = (gv.transpose() * &lv.cov * &gv)[(0, 0)].max(0.0);
-    let se = (lv.se_scatter_m.powi(2) + var_common).sqrt();
-    fit.offset_s = lv.align.tau - t_mid;
-    fit.rate_ppm = (lv.align.r - 1.0) * 1e6;
-    fit.rate_se_ppm = lv.cov[(2, 2)].max(0.0).sqrt() * 1e6;
-    fit.angle_scale = lv.p / g;
-    fit.compliance_m_per_n = lv.align.c;
-    fit.backlash_band = Estimate::new(lv.band_m, if se.is_finite() && se < 1.0 { se } else { f64::INFINITY });
+    let band = problem.final_fit(&cl, &runs, frequency_hz, dt_e, prior.map(|p| p.1).unwrap_or(0.0));
+    let se = (band.se_cluster_m.max(band.se_runs_m).powi(2) + band.se_compliance_m.powi(2)).sqrt();
+    if std::env::var_os("ENC_DEBUG").is_some() {
+        eprintln!(
+            "band {:.5} mm: se cluster {:.5} runs {:.5} compliance {:.5} mm",
+            band.band_m * 1e3,
+            band.se_cluster_m * 1e3,
+            band.se_runs_m * 1e3,
+            band.se_compliance_m * 1e3
+        );
+    }
+    let st = &band.st;
+    fit.offset_s = st.align.tau - t_mid;
+    fit.rate_ppm = (st.align.r - 1.0) * 1e6;
+    fit.rate_se_ppm = band.rate_se * 1e6;
+    fit.angle_scale = st.p / g;
+    fit.compliance_m_per_n = st.align.c;
+    fit.backlash_band = Estimate::new(band.band_m, if se.is_finite() && se < 1.0 { se } else { f64::INFINITY });
     if !fit.backlash_band.se.is_finite() {
         fit.note = Some("the series compliance is not determined and the dead band depends on it".into());
     }
@@ -851,6 +870,8 @@ mod tests_support {
         pub series: TakeSeries,
         pub enc: EncoderSeries,
         pub device: crate::model::DeviceParams,
+        pub lead: f64,
+        pub ppm: f64,
     }
 
     pub fn simulate_take(amp_m: f64, freq_hz: f64, dur_s: f64, delta: f64, seed: u64) -> SimTake {
@@ -914,6 +935,8 @@ mod tests_support {
                 theta_rad,
             },
             device,
+            lead,
+            ppm,
         }
     }
 
@@ -973,20 +996,7 @@ mod tests {
     }
 
     #[test]
-    fn catmull_rom_derivative_matches_finite_differences() {
-        let s: Vec<f64> = (0..50).map(|i| (0.3 * i as f64).sin() + 0.01 * (i * i) as f64).collect();
-        for (i, u) in [(0usize, 0.3), (7, 0.0), (20, 0.77), (48, 0.5)] {
-            let h = 1e-6;
-            let (v, d) = catmull_rom_d(&s, i, u);
-            let (vp, _) = catmull_rom_d(&s, i, u + h);
-            let (vm, _) = catmull_rom_d(&s, i, u - h);
-            assert!(((vp - vm) / (2.0 * h) - d).abs() < 1e-7, "{i} {u}");
-            assert!((v - crate::model::bench::catmull_rom(&s, i, u)).abs() < 1e-14);
-        }
-    }
-
-    #[test]
-    fn analytic_jacobians_match_finite_differences() {
+    fn analytic_jacobian_matches_finite_differences() {
         let fs = 2048.0;
         let t: Vec<f64> = (0..(3.0 * fs) as usize).map(|i| i as f64 / fs).collect();
         let w = 2.0 * PI * 1.3;
@@ -994,20 +1004,23 @@ mod tests {
         let f: Vec<f64> = t.iter().map(|t| 200.0 * (w * t).cos() + 30.0 * (5.0 * (w * t).cos()).tanh()).collect();
         let t_d: Vec<f64> = (0..200).map(|k| 1.0 + k as f64 / 300.0).collect();
         let pr = Problem {
-            mts: Mts { s: &s, f: &f, t0: 0.0, dt: 1.0 / fs, f0: 3.0 },
+            mts: Mts { s: &s, f: &f, t0: 0.0, dt: 1.0 / fs, f0: 3.0, h: 1.0 / 1.3 / 64.0 },
             smp: Samples { theta: vec![0.0; t_d.len()], t_d, t_mid: 1.3 },
             quantum: 2.0 * PI / 1024.0,
             period_s: 1.0 / 1.3,
-            prior: None,
+            fit_c: true,
         };
-        let (p, q, theta0) = (-721.0, 0.07, 0.4);
+        let (p, q, theta0): (f64, f64, f64) = (-721.0, 0.07, 0.4);
         let base = Align { tau: 1.31, r: 1.0 + 40e-6, c: 3e-7 };
-        let model1 = |th0: f64, p: f64, q: f64, a: &Align, i: usize, lab: f64| th0 + p * pr.smp.motor(&pr.mts, a, i).x - q * lab;
+        let model = |th0: f64, p: f64, q: f64, a: &Align, i: usize, lab: f64| th0 + p * pr.smp.motor(&pr.mts, a, i).x - q * lab;
+        // Largest |slope| terms: p (S' + c F') at the peaks, times |t_d - t_mid| for r.
+        let vpk = 0.008 * w + base.c * (200.0 + 150.0) * w;
+        let peak = [0.0, 0.0, 0.0, p.abs() * vpk, p.abs() * vpk * 0.4];
         for i in [3usize, 50, 121, 199] {
             let lab = if i % 2 == 0 { 1.0 } else { -1.0 };
             let m = pr.smp.motor(&pr.mts, &base, i);
-            let row = classify_row(&m, p, lab);
-            let m0 = model1(theta0, p, q, &base, i, lab);
+            let row = model_row(&m, p, lab);
+            let m0 = model(theta0, p, q, &base, i, lab);
             for (k, h) in [1e-6, 1e-6, 1e-6, 1e-7, 1e-8, 1e-12].iter().enumerate() {
                 let (mut th, mut pp, mut qq, mut a) = (theta0, p, q, base);
                 match k {
@@ -1018,22 +1031,11 @@ mod tests {
                     4 => a.r += h,
                     _ => a.c += h,
                 }
-                let fd = (model1(th, pp, qq, &a, i, lab) - m0) / h;
-                assert!((fd - row[k]).abs() <= 1e-4 * row[k].abs().max(1e-3), "classify {i} {k}: {fd} vs {}", row[k]);
-            }
-            let rr = run_row(&m, p);
-            let run_model = |p: f64, a: &Align| p * pr.smp.motor(&pr.mts, a, i).x;
-            let r0 = run_model(p, &base);
-            for (k, h) in [1e-6, 1e-7, 1e-8, 1e-12].iter().enumerate() {
-                let (mut pp, mut a) = (p, base);
-                match k {
-                    0 => pp += h,
-                    1 => a.tau += h,
-                    2 => a.r += h,
-                    _ => a.c += h,
-                }
-                let fd = (run_model(pp, &a) - r0) / h;
-                assert!((fd - rr[k]).abs() <= 1e-4 * rr[k].abs().max(1e-3), "run {i} {k}: {fd} vs {}", rr[k]);
+                let fd = (model(th, pp, qq, &a, i, lab) - m0) / h;
+                // tau, r: the slope is a central difference over +-period/64, off by
+                // (w h)^2 / 6 = 0.16 % of the peak slope (see `Mts`)
+                let tol = if k == 3 || k == 4 { 2e-3 * peak[k] } else { 1e-4 * row[k].abs().max(1e-3) };
+                assert!((fd - row[k]).abs() <= tol, "sample {i} parameter {k}: {fd} vs {}", row[k]);
             }
         }
     }
@@ -1131,6 +1133,25 @@ mod explore {
                 let k = t.device.series_stiffness_n_per_m;
                 let fit = fit_sim(&t, f, Some(Estimate::new(k, rel * k)));
                 let e = fit.backlash_band;
+                if std::env::var_os("TRUTHCHECK").is_some() {
+                    let mts = Mts { s: &t.series.displacement_m, f: &t.series.force_n, t0: 0.0, dt: 1.0 / 2048.0, f0: t.device.load_cell_offset_n, h: 0.01 };
+                    let r = 1.0 / (1.0 + t.ppm * 1e-6);
+                    let g = RigConstants::default().transmission_rad_per_m();
+                    let mut res = Vec::new();
+                    for (k, (&td, &th)) in t.enc.t_s.iter().zip(&t.enc.theta_rad).enumerate() {
+                        let tm = -t.lead + td * r;
+                        if tm < 2.5 || tm > 11.0 { continue; }
+                        let [s, _, fo, _] = mts.at(tm);
+                        let x = s - fo / t.device.series_stiffness_n_per_m;
+                        res.push((k, th - g * x));
+                    }
+                    let med = { let mut v: Vec<f64> = res.iter().map(|r| r.1).collect(); v.sort_by(|a, b| a.total_cmp(b)); v[v.len() / 2] };
+                    let q = 2.0 * PI / 1024.0;
+                    let mut h = std::collections::BTreeMap::new();
+                    for (_, r) in &res { *h.entry(((r - med) / q).round() as i64).or_insert(0) += 1; }
+                    eprintln!("truth tau {:.5} r {:.7}", -t.lead + fit.mid_log_s * r, r);
+                    eprintln!("truth residual histogram (counts from median): {:?}", h);
+                }
                 eprintln!("A {amp} f {f} seed {seed}: band {:.5} mm se {:.5} z {:.2} runs {} phase {:.0} C {:.4e} (truth {:.4e})", e.value * 1e3, e.se * 1e3, (e.value - 2e-4) / e.se, fit.runs, fit.gap_phase_deg, fit.compliance_m_per_n, 1.0 / k);
             }
         }
