@@ -321,6 +321,16 @@ impl Problem<'_> {
             n[(5, 5)] = 1.0;
             g[5] = 0.0;
         }
+        if std::env::var_os("FREEZE_CLOCK").is_some() {
+            for c in [3usize, 4] {
+                for a in 0..NP {
+                    n[(a, c)] = 0.0;
+                    n[(c, a)] = 0.0;
+                }
+                n[(c, c)] = 1.0;
+                g[c] = 0.0;
+            }
+        }
         let (d, _) = solve_normal(&n, &g);
         st.theta0 += d[0];
         st.p += d[1];
@@ -520,6 +530,9 @@ impl Problem<'_> {
         for it in 0..10 {
             let nm = self.normal(&st, used.iter().copied());
             let d = self.step(&mut st, &nm);
+            if std::env::var_os("ENC_DEBUG").is_some() {
+                eprintln!("  final gn {it}: rss {:.4e} n {} p {:.4} tau {:.6} q/p {:.5e} step {:?}", nm.rss, nm.count, st.p, st.align.tau, st.q / st.p, d.as_slice());
+            }
             if it > 0 && (d[3] * 2.0 * PI * frequency_hz).abs() < 1e-9 && (d[1] / st.p).abs() < 1e-10 {
                 break;
             }
@@ -743,6 +756,14 @@ pub fn backlash_from_encoder(
     let mut align0 = Align { tau: lag + r0 * t_mid, r: r0, c: compliance0 };
     if let Ok(v) = std::env::var("FORCE_TAU") { let v: Vec<f64> = v.split(",").map(|x| x.parse().unwrap()).collect(); align0.tau = v[0]; align0.r = v[1]; }
 
+    if std::env::var_os("ENC_DEBUG4").is_some() {
+        let q = problem.quantum;
+        let res: Vec<f64> = (0..n).map(|i| problem.smp.theta[i] - g * problem.smp.motor(&problem.mts, &align0, i).x).collect();
+        let med = { let mut a = res.clone(); a.sort_by(|x, y| x.total_cmp(y)); a[a.len() / 2] };
+        let mut h = std::collections::BTreeMap::new();
+        for r in &res { *h.entry(((r - med) / q).round() as i64).or_insert(0) += 1; }
+        eprintln!("align0 {:?} t_mid {t_mid} n {n} first t_d {} hist {:?}", align0, problem.smp.t_d[0], h);
+    }
     // Step 2. Starts: the faces swap once per half cycle at a drive phase `phi_s` after the
     // velocity peak; each candidate labels the samples within +-45 deg of the middle of each
     // face's half cycle; two rounds on every 4th sample, then the start with the least
@@ -845,6 +866,9 @@ pub fn backlash_from_encoder(
         );
     }
     let st = &band.st;
+    if std::env::var_os("ENC_DEBUG").is_some() {
+        eprintln!("classified: p {:.4} tau {:.6} r {:.8} q/p {:.5e} engaged {}/{n}; final: p {:.4} tau {:.6} r {:.8} q/p {:.5e} t_mid {:.4} runs {} gap phase {:.1}", cl.p, cl.align.tau, cl.align.r, cl.q / cl.p, cl.engaged, st.p, st.align.tau, st.align.r, st.q / st.p, t_mid, runs.len(), gap_phase_deg);
+    }
     fit.offset_s = st.align.tau - t_mid;
     fit.rate_ppm = (st.align.r - 1.0) * 1e6;
     fit.rate_se_ppm = band.rate_se * 1e6;
@@ -1184,5 +1208,51 @@ mod explore2 {
         eprintln!("{:?}", runs);
         let gap: Vec<f64> = (i0..n).map(|i| (r.motor_m[i] - r.flywheel_m[i]) * 1e6).collect();
         eprintln!("gap um every 8th: {:?}", gap.iter().step_by(8).map(|g| g.round()).collect::<Vec<_>>());
+    }
+}
+#[cfg(test)]
+mod explore_store {
+    #[test]
+    #[ignore]
+    fn store_takes() {
+        use crate::fit::{FitOptions, fit_take};
+        use crate::store::Store;
+        let root = std::env::var("BENCH_STORE").unwrap();
+        let ids: Vec<String> = std::env::var("TAKES").unwrap().split(',').map(String::from).collect();
+        let store = Store::open(std::path::Path::new(&root)).unwrap();
+        let rig = crate::rig::RigConstants::default();
+        let prior = super::Estimate::new(3.001041e6, 1826.8);
+        let opts = FitOptions { series_stiffness_prior: Some(prior), ..FitOptions::default() };
+        for rec in store.takes().unwrap().iter().filter(|r| ids.contains(&r.take_id)) {
+            let series = store.read_take(rec).unwrap();
+            let fit = fit_take(&rec.run, rec.take, &rec.take_id, &series, &rig, &opts);
+            eprintln!("{}: backlash {:?} flags {:?} {}", rec.take_id, fit.backlash_m, fit.flags, fit.message);
+            if let Ok(v) = std::env::var("TRUTH") {
+                let v: Vec<f64> = v.split(',').map(|x| x.parse().unwrap()).collect();
+                let (off, ppm, f0, k, freq) = (v[0], v[1], v[2], v[3], rec.run.frequency_hz);
+                let enc = series.encoder.as_ref().unwrap();
+                let mts = super::Mts { s: &series.displacement_m, f: &series.force_n, t0: series.t_s[0], dt: 1.0 / 2048.0, f0, h: 0.001 };
+                let g = rig.transmission_rad_per_m();
+                let nb = 40usize;
+                let mut bins = vec![(0.0, 0usize, f64::MAX, f64::MIN); nb];
+                let mut all = Vec::new();
+                for (&td, &th) in enc.t_s.iter().zip(&enc.theta_rad) {
+                    let tm = off + td / (1.0 + ppm * 1e-6);
+                    if tm < 20.0 || tm > 38.0 { continue; }
+                    let [s, sd, fo, _] = mts.at(tm);
+                    let x = s - fo / k;
+                    all.push(th - g * x);
+                    let ph = ((s * 2.0 * std::f64::consts::PI * freq).atan2(sd)).rem_euclid(2.0 * std::f64::consts::PI);
+                    let b = ((ph / (2.0 * std::f64::consts::PI)) * nb as f64) as usize % nb;
+                    bins[b].0 += th - g * x; bins[b].1 += 1;
+                    bins[b].2 = bins[b].2.min(th - g * x); bins[b].3 = bins[b].3.max(th - g * x);
+                }
+                let q = 2.0 * std::f64::consts::PI / 1024.0;
+                let med = { let mut a = all.clone(); a.sort_by(|x, y| x.total_cmp(y)); a[a.len() / 2] };
+                for (b, (sum, n, lo, hi)) in bins.iter().enumerate() {
+                    eprintln!("phase {:5.1}: mean {:7.2} min {:7.2} max {:7.2} counts (n {n})", (b as f64 + 0.5) * 360.0 / nb as f64, (sum / *n as f64 - med) / q, (lo - med) / q, (hi - med) / q);
+                }
+            }
+        }
     }
 }

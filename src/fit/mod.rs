@@ -612,7 +612,7 @@ fn fit_take_inner(run: &RunName, series: &TakeSeries, rig: &RigConstants, opts: 
     // the gap, which the play operator of `encoder` does not model (the thesis uses its
     // triangle encoder takes for friction only): no encoder dead band from those.
     if let Some(enc) = series.encoder.as_ref().filter(|_| run.wave == crate::runname::Wave::Sin) {
-        let stiffness = k_e.filter(|k| k.rel_se() <= opts.k_e_rel_se_max).or(opts.series_stiffness_prior);
+        let stiffness = k_e.filter(|k| identifiability::series_stiffness(k, identifiability::stiffness_ratio(b.value, omega, k.value), opts).ok()).or(opts.series_stiffness_prior);
         let t0 = series.t_s[0] + prep.start as f64 * prep.window.dt_s;
         let span = (t0, t0 + prep.window.len as f64 * prep.window.dt_s);
         let e = encoder::backlash_from_encoder(series, enc, rig, span, prep.window.fundamental_hz(), f0.value, stiffness, opts)?;
