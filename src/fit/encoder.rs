@@ -117,9 +117,10 @@ struct Mts<'a> {
 }
 
 impl Mts<'_> {
-    /// `(S, S', F - F0, F')` at MTS time `t` (clamped to the record).
+    /// `(S, S', F - F0, F', F_iv - F0)` at MTS time `t` (clamped to the record); `F_iv` is the
+    /// mean of `F` at `t +- h`, the instrument for the compliance (see `model_row`).
     #[inline(always)]
-    fn at(&self, t: f64) -> [f64; 4] {
+    fn at(&self, t: f64) -> [f64; 5] {
         let n = self.s.len();
         let u = ((t - self.t0) / self.dt).clamp(0.0, (n - 1) as f64);
         let i = (u.floor() as usize).min(n - 2);
@@ -128,8 +129,8 @@ impl Mts<'_> {
         let f = catmull_rom(self.f, i, a);
         let (lo, hi) = (t - self.h, t + self.h);
         let sd = (interp(self.s, self.t0, self.dt, hi) - interp(self.s, self.t0, self.dt, lo)) / (2.0 * self.h);
-        let fd = (interp(self.f, self.t0, self.dt, hi) - interp(self.f, self.t0, self.dt, lo)) / (2.0 * self.h);
-        [s, sd, f - self.f0, fd]
+        let (f_lo, f_hi) = (interp(self.f, self.t0, self.dt, lo), interp(self.f, self.t0, self.dt, hi));
+        [s, sd, f - self.f0, (f_hi - f_lo) / (2.0 * self.h), 0.5 * (f_lo + f_hi) - self.f0]
     }
 }
 
@@ -162,6 +163,8 @@ struct Motor {
     x: f64,
     xd: f64,
     f: f64,
+    /// Instrument for `f`: its mean at `t_m +- h` (independent of the force noise at `t_m`).
+    f_iv: f64,
     /// `t_d - t_mid`.
     dtd: f64,
 }
@@ -170,8 +173,8 @@ impl Samples {
     #[inline(always)]
     fn motor(&self, mts: &Mts, a: &Align, i: usize) -> Motor {
         let dtd = self.t_d[i] - self.t_mid;
-        let [s, sd, f, fd] = mts.at(a.tau + a.r * dtd);
-        Motor { x: s - a.c * f, xd: sd - a.c * fd, f, dtd }
+        let [s, sd, f, fd, f_iv] = mts.at(a.tau + a.r * dtd);
+        Motor { x: s - a.c * f, xd: sd - a.c * fd, f, f_iv, dtd }
     }
 }
 
@@ -257,17 +260,24 @@ struct Classified {
 const NP: usize = 6;
 
 /// Jacobian row of the model `theta0 + p x_n(t_m) - q s` in `(theta0, p, q, tau, r, c)`.
+///
+/// The compliance column is `-p F` with `F` taken at `t_m +- h` (mean of the two) instead of at
+/// `t_m`: the measured force carries noise and hum that the flywheel does not see, and with `F`
+/// itself in the column least squares attenuates `c` towards zero (errors in variables; on a
+/// slow take, where the friction switches with the face and the rest of `F` is nearly collinear
+/// with the clock and scale columns, it returned 6 % of the true compliance with a small standard
+/// error). The neighbours' noise is independent of the sample's, so the fixed point `J^T r = 0`
+/// is an instrumental-variable estimate, consistent; where the take holds no information on `c`
+/// its standard error is large instead of its estimate wrong.
 #[inline(always)]
 fn model_row(m: &Motor, p: f64, s: f64) -> [f64; NP] {
-    [1.0, m.x, -s, p * m.xd, p * m.xd * m.dtd, -p * m.f]
+    [1.0, m.x, -s, p * m.xd, p * m.xd * m.dtd, -p * m.f_iv]
 }
 
 /// Normal equations of one Gauss-Newton pass.
 struct Normal {
     n: DMatrix<f64>,
     g: DVector<f64>,
-    rss: f64,
-    count: usize,
 }
 
 struct Problem<'a> {
@@ -286,7 +296,6 @@ impl Problem<'_> {
     fn normal(&self, st: &Classified, used: impl Iterator<Item = (usize, i8)>) -> Normal {
         let mut n = DMatrix::<f64>::zeros(NP, NP);
         let mut g = DVector::<f64>::zeros(NP);
-        let (mut rss, mut count) = (0.0, 0);
         for (i, s) in used {
             let m = self.smp.motor(&self.mts, &st.align, i);
             let s = s as f64;
@@ -298,15 +307,13 @@ impl Problem<'_> {
                     n[(a, b)] += row[a] * row[b];
                 }
             }
-            rss += res * res;
-            count += 1;
         }
         for a in 0..NP {
             for b in 0..a {
                 n[(a, b)] = n[(b, a)];
             }
         }
-        Normal { n, g, rss, count }
+        Normal { n, g }
     }
 
     /// Apply a Gauss-Newton step (the clock parameters limited to a fraction of a period).
@@ -321,16 +328,7 @@ impl Problem<'_> {
             n[(5, 5)] = 1.0;
             g[5] = 0.0;
         }
-        if std::env::var_os("FREEZE_CLOCK").is_some() {
-            for c in [3usize, 4] {
-                for a in 0..NP {
-                    n[(a, c)] = 0.0;
-                    n[(c, a)] = 0.0;
-                }
-                n[(c, c)] = 1.0;
-                g[c] = 0.0;
-            }
-        }
+
         let (d, _) = solve_normal(&n, &g);
         st.theta0 += d[0];
         st.p += d[1];
@@ -368,13 +366,10 @@ impl Problem<'_> {
         let n = self.smp.t_d.len();
         let mut motors: Vec<Motor> = vec![Motor::default(); n];
         for _ in 0..max_iter {
-            for _ in 0..std::env::var("GNSTEPS").ok().and_then(|v| v.parse().ok()).unwrap_or(2) {
+            for _ in 0..2 {
                 let used = (0..n).step_by(stride).map(|i| (i, st.labels[i])).filter(|u| u.1 != 0);
                 let nm = self.normal(st, used);
-                let d = self.step(st, &nm);
-                if std::env::var_os("ENC_DEBUG3").is_some() {
-                    eprintln!("    gn: q/p {:.4e} p {:.3} tau {:.6} r {:.7} rss {:.3e} n {} step {:?}", st.q / st.p, st.p, st.align.tau, st.align.r, nm.rss, nm.count, d.as_slice());
-                }
+                self.step(st, &nm);
             }
             for i in (0..n).step_by(stride) {
                 motors[i] = self.smp.motor(&self.mts, &st.align, i);
@@ -396,9 +391,6 @@ impl Problem<'_> {
                 }
             }
             st.engaged = engaged;
-            if std::env::var_os("ENC_DEBUG2").is_some() {
-                eprintln!("  round: q/p {:.4e} p {:.2} tau {:.5} r {:.7} sigma {:.2} tol {:.2} engaged {engaged}", st.q / st.p, st.p, st.align.tau, st.align.r, st.sigma / self.quantum, st.tol / self.quantum);
-            }
             if !changed || engaged < 20 {
                 break;
             }
@@ -486,9 +478,9 @@ fn engaged_runs(labels: &[i8], min_len: usize) -> Vec<Run> {
     if merged.is_empty() {
         return Vec::new();
     }
-    // Partial runs at the ends of the record (cut by the window, not by a transition): trimming
-    // a sixth of a short remnant would leave samples near its transition; they are dropped when
-    // much shorter than the typical run.
+    // Runs at the ends of the analysed span are cut by the window, not by a transition, when
+    // shorter than the typical run: they are trimmed on their transition side only, by a sixth
+    // of the typical run.
     let spans: Vec<usize> = merged.iter().map(|(_, v)| v[v.len() - 1] - v[0]).collect();
     let typical = {
         let mut s = spans.clone();
@@ -499,11 +491,16 @@ fn engaged_runs(labels: &[i8], min_len: usize) -> Vec<Run> {
     merged
         .into_iter()
         .enumerate()
-        .filter(|(k, _)| !((*k == 0 || *k == last) && 4 * spans[*k] < 3 * typical))
-        .filter_map(|(_, (face, v))| {
+        .filter_map(|(k, (face, v))| {
             let (a, b) = (v[0], v[v.len() - 1]);
-            let trim = (b - a) / 6;
-            let central: Vec<usize> = v.into_iter().filter(|&i| i >= a + trim && i <= b - trim).collect();
+            let cut = 10 * spans[k] < 9 * typical;
+            let (lo, hi) = match (k == 0 && cut, k == last && cut) {
+                (true, true) => (a, b),
+                (true, false) => (a, b.saturating_sub(typical / 6)),
+                (false, true) => (a + typical / 6, b),
+                (false, false) => (a + spans[k] / 6, b - spans[k] / 6),
+            };
+            let central: Vec<usize> = v.into_iter().filter(|&i| i >= lo && i <= hi).collect();
             (central.len() >= 2).then_some(Run { face, central })
         })
         .collect()
@@ -530,9 +527,7 @@ impl Problem<'_> {
         for it in 0..10 {
             let nm = self.normal(&st, used.iter().copied());
             let d = self.step(&mut st, &nm);
-            if std::env::var_os("ENC_DEBUG").is_some() {
-                eprintln!("  final gn {it}: rss {:.4e} n {} p {:.4} tau {:.6} q/p {:.5e} step {:?}", nm.rss, nm.count, st.p, st.align.tau, st.q / st.p, d.as_slice());
-            }
+
             if it > 0 && (d[3] * 2.0 * PI * frequency_hz).abs() < 1e-9 && (d[1] / st.p).abs() < 1e-10 {
                 break;
             }
@@ -707,7 +702,7 @@ pub fn backlash_from_encoder(
         t0: series.t_s[0],
         dt: dt_m,
         f0: f0_n,
-        h: (1.0 / frequency_hz / 64.0).max(dt_m),
+        h: (1.0 / frequency_hz / 64.0).max(2.0 * dt_m),
     };
 
     // Step 1. Coarse offset on a common 200 Hz grid in MTS time (encoder time scaled by r0),
@@ -753,24 +748,15 @@ pub fn backlash_from_encoder(
         fit_c: prior.is_none(),
     };
     let n = problem.smp.t_d.len();
-    let mut align0 = Align { tau: lag + r0 * t_mid, r: r0, c: compliance0 };
-    if let Ok(v) = std::env::var("FORCE_TAU") { let v: Vec<f64> = v.split(",").map(|x| x.parse().unwrap()).collect(); align0.tau = v[0]; align0.r = v[1]; }
+    let align0 = Align { tau: lag + r0 * t_mid, r: r0, c: compliance0 };
 
-    if std::env::var_os("ENC_DEBUG4").is_some() {
-        let q = problem.quantum;
-        let res: Vec<f64> = (0..n).map(|i| problem.smp.theta[i] - g * problem.smp.motor(&problem.mts, &align0, i).x).collect();
-        let med = { let mut a = res.clone(); a.sort_by(|x, y| x.total_cmp(y)); a[a.len() / 2] };
-        let mut h = std::collections::BTreeMap::new();
-        for r in &res { *h.entry(((r - med) / q).round() as i64).or_insert(0) += 1; }
-        eprintln!("align0 {:?} t_mid {t_mid} n {n} first t_d {} hist {:?}", align0, problem.smp.t_d[0], h);
-    }
     // Step 2. Starts: the faces swap once per half cycle at a drive phase `phi_s` after the
     // velocity peak; each candidate labels the samples within +-45 deg of the middle of each
     // face's half cycle; two rounds on every 4th sample, then the start with the least
     // truncated loss is refined on all samples.
     let w = 2.0 * PI * frequency_hz;
     let phase: Vec<f64> = {
-        let sv: Vec<[f64; 4]> =
+        let sv: Vec<[f64; 5]> =
             (0..n).map(|i| problem.mts.at(align0.tau + align0.r * (problem.smp.t_d[i] - t_mid))).collect();
         let mean = sv.iter().map(|v| v[0]).sum::<f64>() / n as f64;
         sv.iter().map(|v| ((v[0] - mean) * w).atan2(v[1])).collect()
@@ -803,11 +789,6 @@ pub fn backlash_from_encoder(
     let cut = starts.iter().map(|s| s.tol).fold(f64::INFINITY, f64::min);
     let losses: Vec<f64> = starts.iter().map(|s| problem.truncated_loss(s, cut, STRIDE)).collect();
     let best = (0..starts.len()).min_by(|&a, &b| losses[a].total_cmp(&losses[b])).expect("nine starts");
-    if std::env::var_os("ENC_DEBUG").is_some() {
-        for (k, (s, l)) in starts.iter().zip(&losses).enumerate() {
-            eprintln!("start {}: loss {:.3e} q/p {:.4e} p {:.2} tol {:.2} engaged {} tau {:.5} r {:.7}", 15 * k, l, s.q / s.p, s.p, s.tol / problem.quantum, s.engaged, s.align.tau, s.align.r);
-        }
-    }
     let mut cl = starts.swap_remove(best);
     problem.relabel_all(&mut cl);
     problem.refine(&mut cl, 12, 1);
@@ -850,25 +831,14 @@ pub fn backlash_from_encoder(
     // Step 3.
     let runs = engaged_runs(&cl.labels, 4);
     fit.runs = runs.len();
-    if runs.len() < 4 {
+    // At least three runs (one degree of freedom for their scatter) and both faces.
+    if runs.len() < 3 || !runs.iter().any(|r| r.face > 0) || !runs.iter().any(|r| r.face < 0) {
         fit.note = Some(format!("only {} engaged runs", runs.len()));
         return Ok(fit);
     }
     let band = problem.final_fit(&cl, &runs, frequency_hz, dt_e, prior.map(|p| p.1).unwrap_or(0.0));
     let se = (band.se_cluster_m.max(band.se_runs_m).powi(2) + band.se_compliance_m.powi(2)).sqrt();
-    if std::env::var_os("ENC_DEBUG").is_some() {
-        eprintln!(
-            "band {:.5} mm: se cluster {:.5} runs {:.5} compliance {:.5} mm",
-            band.band_m * 1e3,
-            band.se_cluster_m * 1e3,
-            band.se_runs_m * 1e3,
-            band.se_compliance_m * 1e3
-        );
-    }
     let st = &band.st;
-    if std::env::var_os("ENC_DEBUG").is_some() {
-        eprintln!("classified: p {:.4} tau {:.6} r {:.8} q/p {:.5e} engaged {}/{n}; final: p {:.4} tau {:.6} r {:.8} q/p {:.5e} t_mid {:.4} runs {} gap phase {:.1}", cl.p, cl.align.tau, cl.align.r, cl.q / cl.p, cl.engaged, st.p, st.align.tau, st.align.r, st.q / st.p, t_mid, runs.len(), gap_phase_deg);
-    }
     fit.offset_s = st.align.tau - t_mid;
     fit.rate_ppm = (st.align.r - 1.0) * 1e6;
     fit.rate_se_ppm = band.rate_se * 1e6;
@@ -918,12 +888,7 @@ mod tests_support {
             })
             .collect();
         let resp = simulate_bench(&device, &rig, dt, &s);
-        let mut meas = MeasurementParams::default();
-        if std::env::var_os("NONOISE").is_some() {
-            meas.force_noise_n = 0.0;
-            meas.mains_hum_n = 0.0;
-            meas.displacement_noise_m = 0.0;
-        }
+        let meas = MeasurementParams::default();
         let mut rng = NoiseRng::new(seed);
         let hum = rng.range(0.0, 2.0 * PI);
         let force = meas.measure_force(&resp.force_n, dt, hum, &mut rng);
@@ -941,11 +906,7 @@ mod tests_support {
             rng.uniform(),
         );
         let per_count = 2.0 * PI / rig.encoder_counts_per_rev;
-        let theta_rad: Vec<f64> = if std::env::var_os("NOQUANT").is_some() {
-            (0..samples).map(|k| rig.transmission_rad_per_m() * crate::model::measurement::sample_at(&resp.flywheel_m, dt, clock.mts_time_s(k))).collect()
-        } else {
-            counts.iter().map(|c| *c as f64 * per_count).collect()
-        };
+        let theta_rad: Vec<f64> = counts.iter().map(|c| *c as f64 * per_count).collect();
         SimTake {
             series: TakeSeries {
                 t_s: (0..n).map(|i| i as f64 * dt).collect(),
@@ -1039,7 +1000,7 @@ mod tests {
         let model = |th0: f64, p: f64, q: f64, a: &Align, i: usize, lab: f64| th0 + p * pr.smp.motor(&pr.mts, a, i).x - q * lab;
         // Largest |slope| terms: p (S' + c F') at the peaks, times |t_d - t_mid| for r.
         let vpk = 0.008 * w + base.c * (200.0 + 150.0) * w;
-        let peak = [0.0, 0.0, 0.0, p.abs() * vpk, p.abs() * vpk * 0.4];
+        let peak = [0.0, 0.0, 0.0, p.abs() * vpk, p.abs() * vpk * 0.4, p.abs() * 230.0];
         for i in [3usize, 50, 121, 199] {
             let lab = if i % 2 == 0 { 1.0 } else { -1.0 };
             let m = pr.smp.motor(&pr.mts, &base, i);
@@ -1058,7 +1019,8 @@ mod tests {
                 let fd = (model(th, pp, qq, &a, i, lab) - m0) / h;
                 // tau, r: the slope is a central difference over +-period/64, off by
                 // (w h)^2 / 6 = 0.16 % of the peak slope (see `Mts`)
-                let tol = if k == 3 || k == 4 { 2e-3 * peak[k] } else { 1e-4 * row[k].abs().max(1e-3) };
+                // c: the instrument is F at t +- h, off by F'' h^2 / 2 (0.5 % of F's peak).
+                let tol = if k == 3 || k == 4 || k == 5 { 5e-3 * peak[k] } else { 1e-4 * row[k].abs().max(1e-3) };
                 assert!((fd - row[k]).abs() <= tol, "sample {i} parameter {k}: {fd} vs {}", row[k]);
             }
         }
@@ -1125,134 +1087,121 @@ mod tests {
         assert!((fit.angle_scale - sign).abs() < 1e-3, "{fit:?}");
     }
 
+    /// Stiffness prior as the campaign's pooled CF fit gives it: 1 % off, 1 % standard error.
+    fn prior_for(t: &SimTake) -> Estimate {
+        let k = t.device.series_stiffness_n_per_m;
+        Estimate::new(1.01 * k, 0.01 * k)
+    }
+
     #[test]
     fn coasting_shaft_at_5_hz_gives_the_dead_band_not_zero() {
         // Bare shaft (b = 5.2 kg, f_w = 5 N): at 5 mm / 5 Hz the motor decelerates at up to
         // 4.9 m/s^2, the shaft's friction only at 0.96 m/s^2, so the shaft crosses the gap while
-        // the motor slows down, a quarter period before the play operator would switch.
+        // the motor slows down (from ~16 to ~52 deg after the velocity peak in the simulation),
+        // not after the reversal where the play operator puts it.
         let band = 0.2e-3;
         let t = simulate_take(0.005, 5.0, 12.0, band / 2.0, 41);
-        let k = Estimate::new(t.device.series_stiffness_n_per_m * 1.01, 0.03 * t.device.series_stiffness_n_per_m);
-        let fit = fit_sim(&t, 5.0, Some(k));
-        eprintln!("{fit:?}");
-        assert!(fit.gap_phase_deg < 60.0, "{fit:?}");
+        let fit = fit_sim(&t, 5.0, Some(prior_for(&t)));
+        assert!(fit.gap_phase_deg > 15.0 && fit.gap_phase_deg < 60.0, "{fit:?}");
         let e = fit.backlash_band;
         assert!((e.value - band).abs() < 0.005e-3, "{e:?}");
-        assert!(e.se > 0.0 && e.se < 0.005e-3, "{e:?}");
-        assert!((e.value - band).abs() < 3.0 * e.se, "{e:?}");
+        assert!(e.se > 0.0 && e.se < 0.01e-3, "{e:?}");
+        assert!((e.value - band).abs() < 2.5 * e.se, "{e:?}");
+        // The clock: t_m = -lead + t_d / (1 + ppm), i.e. a rate difference of -ppm.
+        assert!((fit.rate_ppm + t.ppm).abs() < 4.0 * fit.rate_se_ppm + 0.5, "{} vs {}: {fit:?}", fit.rate_ppm, -t.ppm);
+        let offset_truth = -t.lead + fit.mid_log_s / (1.0 + t.ppm * 1e-6) - fit.mid_log_s;
+        let cycles = (fit.offset_s - offset_truth) * 5.0;
+        assert!((cycles - cycles.round()).abs() < 1e-3, "offset {} vs {offset_truth} (mod a period)", fit.offset_s);
     }
-}
-#[cfg(test)]
-mod explore {
-    use super::tests_support::*;
-    use super::*;
+
     #[test]
-    #[ignore]
-    fn explore_seeds() {
-        let spec: Vec<(f64, f64)> = std::env::var("EXP").unwrap_or("0.005,5".into()).split(';').map(|x| { let v: Vec<f64> = x.split(',').map(|a| a.parse().unwrap()).collect(); (v[0], v[1]) }).collect();
-        let rel: f64 = std::env::var("PRIOR_SE").ok().and_then(|v| v.parse().ok()).unwrap_or(0.01);
-        for (amp, f) in spec {
-            for seed in 1..=6u64 {
-                let t = simulate_take(amp, f, std::env::var("DUR").ok().and_then(|v| v.parse().ok()).unwrap_or(12.0), 1e-4, seed);
-                let k = t.device.series_stiffness_n_per_m;
-                let fit = fit_sim(&t, f, Some(Estimate::new(k, rel * k)));
-                let e = fit.backlash_band;
-                if std::env::var_os("TRUTHCHECK").is_some() {
-                    let mts = Mts { s: &t.series.displacement_m, f: &t.series.force_n, t0: 0.0, dt: 1.0 / 2048.0, f0: t.device.load_cell_offset_n, h: 0.01 };
-                    let r = 1.0 / (1.0 + t.ppm * 1e-6);
-                    let g = RigConstants::default().transmission_rad_per_m();
-                    let mut res = Vec::new();
-                    for (k, (&td, &th)) in t.enc.t_s.iter().zip(&t.enc.theta_rad).enumerate() {
-                        let tm = -t.lead + td * r;
-                        if tm < 2.5 || tm > 11.0 { continue; }
-                        let [s, _, fo, _] = mts.at(tm);
-                        let x = s - fo / t.device.series_stiffness_n_per_m;
-                        res.push((k, th - g * x));
-                    }
-                    let med = { let mut v: Vec<f64> = res.iter().map(|r| r.1).collect(); v.sort_by(|a, b| a.total_cmp(b)); v[v.len() / 2] };
-                    let q = 2.0 * PI / 1024.0;
-                    let mut h = std::collections::BTreeMap::new();
-                    for (_, r) in &res { *h.entry(((r - med) / q).round() as i64).or_insert(0) += 1; }
-                    eprintln!("truth tau {:.5} r {:.7}", -t.lead + fit.mid_log_s * r, r);
-                    eprintln!("truth residual histogram (counts from median): {:?}", h);
-                }
-                eprintln!("A {amp} f {f} seed {seed}: band {:.5} mm se {:.5} z {:.2} runs {} phase {:.0} C {:.4e} (truth {:.4e})", e.value * 1e3, e.se * 1e3, (e.value - 2e-4) / e.se, fit.runs, fit.gap_phase_deg, fit.compliance_m_per_n, 1.0 / k);
+    fn slow_take_waits_for_the_reversal_and_gives_the_dead_band() {
+        // 3 mm / 0.2 Hz: the shaft's friction holds it whenever the motor lets go (play operator).
+        let band = 0.16e-3;
+        let t = simulate_take(0.003, 0.2, 22.0, band / 2.0, 42);
+        let fit = fit_sim(&t, 0.2, Some(prior_for(&t)));
+        assert!(fit.gap_phase_deg > 85.0 && fit.gap_phase_deg < 130.0, "{fit:?}");
+        let e = fit.backlash_band;
+        assert!((e.value - band).abs() < 0.005e-3 && (e.value - band).abs() < 2.5 * e.se, "{fit:?}");
+    }
+
+    #[test]
+    fn intervals_cover_the_truth_across_regimes_and_noise_draws() {
+        // Play, borderline and coasting takes, each with two noise/clock draws: the 95 %
+        // intervals (+-1.96 se) must hold the truth on at least 11 of 12, and no estimate may
+        // miss by more than 3 se or the lab's 0.02 mm.
+        let band = 0.2e-3;
+        let mut hits = 0;
+        let mut lines = Vec::new();
+        let cases = [(0.005, 0.5), (0.008, 1.0), (0.008, 2.0), (0.005, 5.0), (0.003, 10.0), (0.010, 10.0)];
+        for (k, (amp, f)) in cases.iter().enumerate() {
+            for seed in [1u64, 2] {
+                let t = simulate_take(*amp, *f, 10.0, band / 2.0, 100 + 10 * k as u64 + seed);
+                let e = fit_sim(&t, *f, Some(prior_for(&t))).backlash_band;
+                let z = (e.value - band) / e.se;
+                lines.push(format!("{amp} m {f} Hz seed {seed}: {:.5} +- {:.5} mm, z {z:.2}", e.value * 1e3, e.se * 1e3));
+                assert!(z.abs() < 3.0 && (e.value - band).abs() < 0.02e-3, "{lines:?}");
+                hits += (z.abs() <= Z95) as usize;
             }
         }
+        assert!(hits >= 11, "{hits}/12 covered: {lines:?}");
     }
-}
-#[cfg(test)]
-mod explore2 {
-    use std::f64::consts::PI;
+
     #[test]
-    #[ignore]
-    fn contact_sequence() {
-        use crate::model::{DeviceParams, simulate_bench_with, BenchEnergy, BenchOptions};
-        use crate::rig::RigConstants;
-        let rig = RigConstants::default();
-        let mut device = DeviceParams::thesis_default(crate::runname::Config::Enco, &rig);
-        device.series_stiffness_n_per_m = 2.4e6;
-        let (amp, f): (f64, f64) = (std::env::var("A").unwrap().parse().unwrap(), std::env::var("F").unwrap().parse().unwrap());
-        let dt = 1.0 / 2048.0;
-        let n = (6.0 / dt) as usize;
-        let s: Vec<f64> = (0..n).map(|i| amp * (2.0 * PI * f * i as f64 * dt).sin()).collect();
-        let mut e = BenchEnergy::default();
-        let r = simulate_bench_with(&device, &rig, dt, &s, &BenchOptions::default(), Some(&mut e));
-        let per = (1.0 / (f * dt)) as usize;
-        let i0 = n - 2 * per;
-        let mut runs: Vec<(i8, usize, f64)> = Vec::new();
-        for i in i0..n {
-            let ph = ((2.0 * PI * f * i as f64 * dt).rem_euclid(2.0 * PI)).to_degrees();
-            match runs.last_mut() { Some((c, k, _)) if *c == e.contact[i] => *k += 1, _ => runs.push((e.contact[i], 1, ph)) }
-        }
-        eprintln!("{:?}", runs);
-        let gap: Vec<f64> = (i0..n).map(|i| (r.motor_m[i] - r.flywheel_m[i]) * 1e6).collect();
-        eprintln!("gap um every 8th: {:?}", gap.iter().step_by(8).map(|g| g.round()).collect::<Vec<_>>());
+    fn no_dead_band_is_reported_unresolved_not_as_a_number() {
+        // No backlash at all: one plateau, so no band (the caller flags it).
+        let t = simulate_take(0.005, 1.0, 10.0, 0.0, 43);
+        let fit = fit_sim(&t, 1.0, Some(prior_for(&t)));
+        assert!(!fit.backlash_band.se.is_finite(), "{fit:?}");
+        assert!(fit.note.as_deref().unwrap_or("").contains("no dead band"), "{fit:?}");
     }
-}
-#[cfg(test)]
-mod explore_store {
+
     #[test]
-    #[ignore]
-    fn store_takes() {
-        use crate::fit::{FitOptions, fit_take};
-        use crate::store::Store;
-        let root = std::env::var("BENCH_STORE").unwrap();
-        let ids: Vec<String> = std::env::var("TAKES").unwrap().split(',').map(String::from).collect();
-        let store = Store::open(std::path::Path::new(&root)).unwrap();
-        let rig = crate::rig::RigConstants::default();
-        let prior = super::Estimate::new(3.001041e6, 1826.8);
-        let opts = FitOptions { series_stiffness_prior: Some(prior), ..FitOptions::default() };
-        for rec in store.takes().unwrap().iter().filter(|r| ids.contains(&r.take_id)) {
-            let series = store.read_take(rec).unwrap();
-            let fit = fit_take(&rec.run, rec.take, &rec.take_id, &series, &rig, &opts);
-            eprintln!("{}: backlash {:?} flags {:?} {}", rec.take_id, fit.backlash_m, fit.flags, fit.message);
-            if let Ok(v) = std::env::var("TRUTH") {
-                let v: Vec<f64> = v.split(',').map(|x| x.parse().unwrap()).collect();
-                let (off, ppm, f0, k, freq) = (v[0], v[1], v[2], v[3], rec.run.frequency_hz);
-                let enc = series.encoder.as_ref().unwrap();
-                let mts = super::Mts { s: &series.displacement_m, f: &series.force_n, t0: series.t_s[0], dt: 1.0 / 2048.0, f0, h: 0.001 };
-                let g = rig.transmission_rad_per_m();
-                let nb = 40usize;
-                let mut bins = vec![(0.0, 0usize, f64::MAX, f64::MIN); nb];
-                let mut all = Vec::new();
-                for (&td, &th) in enc.t_s.iter().zip(&enc.theta_rad) {
-                    let tm = off + td / (1.0 + ppm * 1e-6);
-                    if tm < 20.0 || tm > 38.0 { continue; }
-                    let [s, sd, fo, _] = mts.at(tm);
-                    let x = s - fo / k;
-                    all.push(th - g * x);
-                    let ph = ((s * 2.0 * std::f64::consts::PI * freq).atan2(sd)).rem_euclid(2.0 * std::f64::consts::PI);
-                    let b = ((ph / (2.0 * std::f64::consts::PI)) * nb as f64) as usize % nb;
-                    bins[b].0 += th - g * x; bins[b].1 += 1;
-                    bins[b].2 = bins[b].2.min(th - g * x); bins[b].3 = bins[b].3.max(th - g * x);
-                }
-                let q = 2.0 * std::f64::consts::PI / 1024.0;
-                let med = { let mut a = all.clone(); a.sort_by(|x, y| x.total_cmp(y)); a[a.len() / 2] };
-                for (b, (sum, n, lo, hi)) in bins.iter().enumerate() {
-                    eprintln!("phase {:5.1}: mean {:7.2} min {:7.2} max {:7.2} counts (n {n})", (b as f64 + 0.5) * 360.0 / nb as f64, (sum / *n as f64 - med) / q, (lo - med) / q, (hi - med) / q);
-                }
-            }
-        }
+    fn without_a_stiffness_the_slow_take_cannot_tell_and_the_fast_one_can() {
+        // Where the faces swap at the reversals the friction force switches with the face, so an
+        // unknown compliance moves the plateaus apart by 2 f c: the band is undetermined. Where the
+        // shaft coasts across mid-stroke the friction step falls inside a run and the angle itself
+        // fixes the compliance.
+        let slow = simulate_take(0.005, 0.5, 12.0, 1e-4, 44);
+        let fit = fit_sim(&slow, 0.5, None);
+        let opts = FitOptions::default();
+        assert!(!super::super::identifiability::backlash(&fit.backlash_band, &opts).ok(), "{fit:?}");
+        let fast = simulate_take(0.005, 5.0, 12.0, 1e-4, 45);
+        let fit = fit_sim(&fast, 5.0, None);
+        let e = fit.backlash_band;
+        assert!((e.value - 2e-4).abs() < 0.005e-3 && (e.value - 2e-4).abs() < 3.0 * e.se, "{fit:?}");
+        let c = 1.0 / fast.device.series_stiffness_n_per_m;
+        assert!((fit.compliance_m_per_n / c - 1.0).abs() < 0.1, "{fit:?}");
+    }
+
+    #[test]
+    fn runs_merge_across_gap_samples_and_trim_their_ends() {
+        // faces: 12 x (+1), gap, 30 x (-1) with one gap sample inside, gap, 30 x (+1), 2 x (-1)
+        // (too short: dropped, so the +1 runs around it merge), 30 x (+1), gap, 10 x (-1) cut by
+        // the end of the record.
+        let mut l: Vec<i8> = Vec::new();
+        l.extend(std::iter::repeat_n(1, 12));
+        l.extend([0, 0, 0]);
+        l.extend(std::iter::repeat_n(-1, 15));
+        l.push(0);
+        l.extend(std::iter::repeat_n(-1, 15));
+        l.extend([0, 0]);
+        l.extend(std::iter::repeat_n(1, 30));
+        l.extend([-1, -1]);
+        l.extend(std::iter::repeat_n(1, 30));
+        l.extend([0, 0]);
+        l.extend(std::iter::repeat_n(-1, 10));
+        let runs = engaged_runs(&l, 4);
+        let faces: Vec<i8> = runs.iter().map(|r| r.face).collect();
+        assert_eq!(faces, vec![1, -1, 1, -1]);
+        // the first run is cut by the record: only its transition end is trimmed (typical span
+        // 31 samples -> 5), the interior -1 run loses a sixth of its 30-sample span at each end
+        assert_eq!(runs[0].central, (0..=6).collect::<Vec<_>>());
+        assert_eq!(runs[1].central.first(), Some(&(15 + 5)));
+        assert_eq!(runs[1].central.last(), Some(&(15 + 30 - 5)));
+        assert!(!runs[1].central.contains(&30));
+        // the merged +1 run spans 64 samples (two dropped -1 samples inside)
+        let r2 = &runs[2].central;
+        assert!(r2.len() > 30 && !r2.iter().any(|i| l[*i] != 1), "{r2:?}");
     }
 }
