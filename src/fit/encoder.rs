@@ -37,18 +37,20 @@
 //!
 //! The drive frequencies divide the 300 Hz log rate and the DAQ clock is only tens of ppm off,
 //! so every cycle is sampled at the same drive phases and the flywheel, periodic, is read at the
-//! same angles: the quantisation error of a sample recurs, identical, in every cycle. Errors are
-//! therefore treated as shared by all samples of one drive-phase bin (one encoder step wide):
-//! `Cov = s^2 N^-1 (sum_c a_c a_c^T) N^-1`, `a_c` the sum of the Jacobian rows of bin `c`, with a
-//! Student-t quantile on (bins - parameters) degrees of freedom, reported as its normal
-//! equivalent (so `+-1.96 se` is the t interval). (Treating the samples as independent, as the
-//! autocorrelation time of the residual series did, gave intervals that covered the truth on
-//! 2 of 32 takes.) Independently, the dead band is measured per engaged run and the scatter of
-//! the run levels (t quantile on runs - 2) catches what differs from run to run (transients, a
-//! mislabelled sample, a slipped count); the larger of the two is kept. The compliance prior's
-//! error is propagated through the sensitivity of the band to `1/k_e` (about `2 f / k_e` where
-//! the friction switches with the face). Where the data cannot fix the compliance (slow takes
-//! without a prior) that term is infinite and the caller flags the backlash.
+//! same angles: the quantisation error of a sample recurs, identical, in every cycle. (Treating
+//! the samples as independent, as the autocorrelation time of the residual series did, gave
+//! intervals that covered the truth on 2 of 32 takes.) The samples are therefore grouped by
+//! drive-phase bin (one encoder step wide) and the covariance is the delete-one-bin jackknife of
+//! the linearised fit (`-(N - N_c)^-1 u_c` per bin): a cluster-robust estimate that allows for
+//! any correlation within a bin and, unlike the plain cluster sandwich, for the leverage of a
+//! bin when a fast take offers only ~30 phases for five parameters; Student-t on
+//! (bins - parameters) degrees of freedom, reported as the normal equivalent (so `+-1.96 se` is
+//! the t interval). Independently, the dead band is measured per engaged run and the scatter of
+//! the run levels (t on runs - 2) catches what differs from run to run (transients, a mislabelled
+//! sample, a slipped count); the larger of the two is kept. The compliance prior's error is
+//! propagated through the sensitivity of the band to `1/k_e` (about `2 f / k_e` where the
+//! friction switches with the face). Where the data cannot fix the compliance (slow takes
+//! without a prior) its variance, and so the band's, is huge and the caller flags the backlash.
 //!
 //! # Cost
 //!
@@ -157,13 +159,12 @@ struct Align {
     c: f64,
 }
 
-/// `x_n`, `x_n'` and `F - F0` at an encoder sample.
+/// `x_n`, `x_n'` and the force instrument at an encoder sample.
 #[derive(Debug, Clone, Copy, Default)]
 struct Motor {
     x: f64,
     xd: f64,
-    f: f64,
-    /// Instrument for `f`: its mean at `t_m +- h` (independent of the force noise at `t_m`).
+    /// Instrument for `F - F0`: its mean at `t_m +- h` (independent of the force noise at `t_m`).
     f_iv: f64,
     /// `t_d - t_mid`.
     dtd: f64,
@@ -174,7 +175,7 @@ impl Samples {
     fn motor(&self, mts: &Mts, a: &Align, i: usize) -> Motor {
         let dtd = self.t_d[i] - self.t_mid;
         let [s, sd, f, fd, f_iv] = mts.at(a.tau + a.r * dtd);
-        Motor { x: s - a.c * f, xd: sd - a.c * fd, f, f_iv, dtd }
+        Motor { x: s - a.c * f, xd: sd - a.c * fd, f_iv, dtd }
     }
 }
 
@@ -537,7 +538,8 @@ impl Problem<'_> {
         let w = 2.0 * PI * frequency_hz;
         let bins_per_cycle = (1.0 / (frequency_hz * dt_e)).floor().max(1.0);
         let mut nmat = DMatrix::<f64>::zeros(NP, NP);
-        let mut clusters: std::collections::BTreeMap<i64, [f64; NP]> = std::collections::BTreeMap::new();
+        // per drive-phase bin: sum of J^T J and of J^T r
+        let mut clusters: std::collections::BTreeMap<i64, ([[f64; NP]; NP], [f64; NP])> = std::collections::BTreeMap::new();
         let mut run_dev: Vec<f64> = Vec::with_capacity(runs.len());
         let mut pos = 0;
         for run in runs {
@@ -556,9 +558,12 @@ impl Problem<'_> {
                 }
                 let t_m = st.align.tau + st.align.r * m.dtd;
                 let bin = ((w * t_m).rem_euclid(2.0 * PI) / (2.0 * PI) * bins_per_cycle).floor() as i64;
-                let acc = clusters.entry(bin).or_insert([0.0; NP]);
+                let (cn, cu) = clusters.entry(bin).or_insert(([[0.0; NP]; NP], [0.0; NP]));
                 for a in 0..NP {
-                    acc[a] += row[a] * res;
+                    cu[a] += row[a] * res;
+                    for b in 0..NP {
+                        cn[a][b] += row[a] * row[b];
+                    }
                 }
                 sum += res;
             }
@@ -568,17 +573,27 @@ impl Problem<'_> {
         let idx: Vec<usize> = (0..k).collect();
         let sub = |m: &DMatrix<f64>| DMatrix::from_fn(k, k, |a, b| m[(idx[a], idx[b])]);
         let (_, ninv) = solve_normal(&sub(&nmat), &DVector::zeros(k));
-        let mut meat = DMatrix::<f64>::zeros(k, k);
-        for acc in clusters.values() {
-            for a in 0..k {
-                for b in 0..k {
-                    meat[(a, b)] += acc[a] * acc[b];
-                }
-            }
+        // Delete-one-bin jackknife of the linearised fit: without bin c the estimate moves by
+        // -(N - N_c)^-1 u_c (N_c, u_c its J^T J and J^T r). Unlike the plain cluster sandwich it
+        // accounts for the leverage of a bin, which matters when a fast take is sampled at only
+        // ~30 drive phases and five parameters are fitted to them.
+        let g_bins = clusters.len();
+        let nk = sub(&nmat);
+        let deltas: Vec<DVector<f64>> = clusters
+            .values()
+            .map(|(cn, cu)| {
+                let without = DMatrix::from_fn(k, k, |a, b| nk[(a, b)] - cn[a][b]);
+                let (d, _) = solve_normal(&without, &DVector::from_fn(k, |a, _| -cu[a]));
+                d
+            })
+            .collect();
+        let mean = deltas.iter().fold(DVector::<f64>::zeros(k), |acc, d| acc + d) / g_bins.max(1) as f64;
+        let mut cov = DMatrix::<f64>::zeros(k, k);
+        for d in &deltas {
+            let e = d - &mean;
+            cov += &e * e.transpose();
         }
-        // CR1 small-sample factor G / (G - 1) (the residual dof correction is negligible here).
-        let g_bins = clusters.len() as f64;
-        let cov = &ninv * meat * &ninv * (g_bins / (g_bins - 1.0).max(1.0));
+        cov *= (g_bins as f64 - 1.0) / g_bins.max(1) as f64;
         // band = 2 q / p
         let mut grad = DVector::<f64>::zeros(k);
         grad[1] = -2.0 * st.q / (st.p * st.p);
