@@ -29,9 +29,13 @@
 //! 3. Final fit of the same model on the central two thirds of every engaged run (away from
 //!    separation and impact, where a sample within a count of a plateau may already be in the
 //!    gap), with the analytic Jacobian (checked against finite differences in the tests).
-//!    With a series-stiffness prior the compliance is held at it (the encoder's own information
-//!    on `1/k_e` is the friction step in `F`, and the force noise in that regressor would bias it
-//!    low, errors in variables); without one it is fitted.
+//!    The compliance is held at the series-stiffness estimate. It cannot come from the angle:
+//!    where the faces swap at the reversals the friction force switches with the face and the rest
+//!    of `F` (viscous, inertial) is collinear with the clock offset and the angle scale, so `1/k_e`
+//!    trades against the band itself; fitted anyway (also with the force at `t +- h` as an
+//!    instrument against the force noise) it gave bands off by up to 230 % with small errors on
+//!    the campaign's slow takes. Without a stiffness the band is left undetermined: even where the
+//!    shaft coasts it moves by ~30 um per 100 % of compliance.
 //!
 //! # Standard error, honest by construction
 //!
@@ -49,8 +53,7 @@
 //! the run levels (t on runs - 2) catches what differs from run to run (transients, a mislabelled
 //! sample, a slipped count); the larger of the two is kept. The compliance prior's error is
 //! propagated through the sensitivity of the band to `1/k_e` (about `2 f / k_e` where the
-//! friction switches with the face). Where the data cannot fix the compliance (slow takes
-//! without a prior) its variance, and so the band's, is huge and the caller flags the backlash.
+//! friction switches with the face, more where the faces hold different parts of the stroke).
 //!
 //! # Cost
 //!
@@ -119,10 +122,9 @@ struct Mts<'a> {
 }
 
 impl Mts<'_> {
-    /// `(S, S', F - F0, F', F_iv - F0)` at MTS time `t` (clamped to the record); `F_iv` is the
-    /// mean of `F` at `t +- h`, the instrument for the compliance (see `model_row`).
+    /// `(S, S', F - F0, F')` at MTS time `t` (clamped to the record).
     #[inline(always)]
-    fn at(&self, t: f64) -> [f64; 5] {
+    fn at(&self, t: f64) -> [f64; 4] {
         let n = self.s.len();
         let u = ((t - self.t0) / self.dt).clamp(0.0, (n - 1) as f64);
         let i = (u.floor() as usize).min(n - 2);
@@ -131,8 +133,8 @@ impl Mts<'_> {
         let f = catmull_rom(self.f, i, a);
         let (lo, hi) = (t - self.h, t + self.h);
         let sd = (interp(self.s, self.t0, self.dt, hi) - interp(self.s, self.t0, self.dt, lo)) / (2.0 * self.h);
-        let (f_lo, f_hi) = (interp(self.f, self.t0, self.dt, lo), interp(self.f, self.t0, self.dt, hi));
-        [s, sd, f - self.f0, (f_hi - f_lo) / (2.0 * self.h), 0.5 * (f_lo + f_hi) - self.f0]
+        let fd = (interp(self.f, self.t0, self.dt, hi) - interp(self.f, self.t0, self.dt, lo)) / (2.0 * self.h);
+        [s, sd, f - self.f0, fd]
     }
 }
 
@@ -159,13 +161,12 @@ struct Align {
     c: f64,
 }
 
-/// `x_n`, `x_n'` and the force instrument at an encoder sample.
+/// `x_n`, `x_n'` and `F - F0` at an encoder sample.
 #[derive(Debug, Clone, Copy, Default)]
 struct Motor {
     x: f64,
     xd: f64,
-    /// Instrument for `F - F0`: its mean at `t_m +- h` (independent of the force noise at `t_m`).
-    f_iv: f64,
+    f: f64,
     /// `t_d - t_mid`.
     dtd: f64,
 }
@@ -174,8 +175,8 @@ impl Samples {
     #[inline(always)]
     fn motor(&self, mts: &Mts, a: &Align, i: usize) -> Motor {
         let dtd = self.t_d[i] - self.t_mid;
-        let [s, sd, f, fd, f_iv] = mts.at(a.tau + a.r * dtd);
-        Motor { x: s - a.c * f, xd: sd - a.c * fd, f_iv, dtd }
+        let [s, sd, f, fd] = mts.at(a.tau + a.r * dtd);
+        Motor { x: s - a.c * f, xd: sd - a.c * fd, f, dtd }
     }
 }
 
@@ -260,19 +261,11 @@ struct Classified {
 /// Number of model parameters `(theta0, p, q, tau, r, c)`.
 const NP: usize = 6;
 
-/// Jacobian row of the model `theta0 + p x_n(t_m) - q s` in `(theta0, p, q, tau, r, c)`.
-///
-/// The compliance column is `-p F` with `F` taken at `t_m +- h` (mean of the two) instead of at
-/// `t_m`: the measured force carries noise and hum that the flywheel does not see, and with `F`
-/// itself in the column least squares attenuates `c` towards zero (errors in variables; on a
-/// slow take, where the friction switches with the face and the rest of `F` is nearly collinear
-/// with the clock and scale columns, it returned 6 % of the true compliance with a small standard
-/// error). The neighbours' noise is independent of the sample's, so the fixed point `J^T r = 0`
-/// is an instrumental-variable estimate, consistent; where the take holds no information on `c`
-/// its standard error is large instead of its estimate wrong.
+/// Jacobian row of the model `theta0 + p x_n(t_m) - q s` in `(theta0, p, q, tau, r, c)`. The
+/// compliance is held (at the stiffness prior); its column serves the sensitivity of the band.
 #[inline(always)]
 fn model_row(m: &Motor, p: f64, s: f64) -> [f64; NP] {
-    [1.0, m.x, -s, p * m.xd, p * m.xd * m.dtd, -p * m.f_iv]
+    [1.0, m.x, -s, p * m.xd, p * m.xd * m.dtd, -p * m.f]
 }
 
 /// Normal equations of one Gauss-Newton pass.
@@ -287,13 +280,10 @@ struct Problem<'a> {
     /// One encoder count, rad.
     quantum: f64,
     period_s: f64,
-    /// The compliance is fitted (no prior) or held.
-    fit_c: bool,
 }
 
 impl Problem<'_> {
-    /// Normal equations at `st` over the samples `(index, face)`; a held compliance gets a unit
-    /// diagonal and no gradient (so the solve leaves it).
+    /// Normal equations at `st` over the samples `(index, face)`.
     fn normal(&self, st: &Classified, used: impl Iterator<Item = (usize, i8)>) -> Normal {
         let mut n = DMatrix::<f64>::zeros(NP, NP);
         let mut g = DVector::<f64>::zeros(NP);
@@ -319,24 +309,21 @@ impl Problem<'_> {
 
     /// Apply a Gauss-Newton step (the clock parameters limited to a fraction of a period).
     fn step(&self, st: &mut Classified, nm: &Normal) -> DVector<f64> {
+        // The compliance is held: a unit diagonal and no gradient leave it.
         let mut n = nm.n.clone();
         let mut g = nm.g.clone();
-        if !self.fit_c {
-            for a in 0..NP {
-                n[(a, 5)] = 0.0;
-                n[(5, a)] = 0.0;
-            }
-            n[(5, 5)] = 1.0;
-            g[5] = 0.0;
+        for a in 0..NP {
+            n[(a, 5)] = 0.0;
+            n[(5, a)] = 0.0;
         }
-
+        n[(5, 5)] = 1.0;
+        g[5] = 0.0;
         let (d, _) = solve_normal(&n, &g);
         st.theta0 += d[0];
         st.p += d[1];
         st.q += d[2];
         st.align.tau += d[3].clamp(-0.05 * self.period_s, 0.05 * self.period_s);
         st.align.r += d[4].clamp(-1e-3, 1e-3);
-        st.align.c += d[5];
         d
     }
 
@@ -534,7 +521,7 @@ impl Problem<'_> {
             }
         }
         // Jacobian rows, residuals and drive-phase bins at the solution.
-        let k = if self.fit_c { NP } else { NP - 1 };
+        let k = NP - 1;
         let w = 2.0 * PI * frequency_hz;
         let bins_per_cycle = (1.0 / (frequency_hz * dt_e)).floor().max(1.0);
         let mut nmat = DMatrix::<f64>::zeros(NP, NP);
@@ -602,9 +589,7 @@ impl Problem<'_> {
         let dof_cl = clusters.len().saturating_sub(k);
         let se_cluster_m = var_cl.sqrt() * student_t95(dof_cl) / Z95;
         // Held compliance: d(band)/dc with the other parameters re-fitted, -N^-1 N_{.,c}.
-        let se_compliance_m = if self.fit_c {
-            0.0
-        } else {
+        let se_compliance_m = {
             let ncol = DVector::from_fn(k, |a, _| nmat[(a, 5)]);
             let dbeta = -(&ninv * ncol);
             (grad.dot(&dbeta) * c_se).abs()
@@ -678,9 +663,8 @@ fn coarse_offset(a: &[f64], a0: f64, b: &[f64], b0: f64, h: f64, min_overlap: us
 ///
 /// `window_s` is the MTS time span of the analysed (post-warm-up) cycles, `frequency_hz`
 /// the drive frequency on the MTS clock, `f0_n` the load-cell offset, `stiffness` the
-/// series stiffness (when known: the compliance is held at it and its error propagated;
-/// otherwise the compliance is fitted from the angle, which determines it only where the shaft
-/// coasts across the gap mid-stroke).
+/// series stiffness (the compliance is held at it and its error propagated; without it the
+/// clock is still aligned but the band is left undetermined, see the module doc).
 ///
 /// A take that cannot tell the band gets an infinite standard error (and a `note`), which the
 /// caller's identifiability test turns into `backlash_unidentifiable`; errors are reserved for
@@ -760,7 +744,6 @@ pub fn backlash_from_encoder(
         smp: Samples { t_d, theta, t_mid },
         quantum: 2.0 * PI / rig.encoder_counts_per_rev,
         period_s: period,
-        fit_c: prior.is_none(),
     };
     let n = problem.smp.t_d.len();
     let align0 = Align { tau: lag + r0 * t_mid, r: r0, c: compliance0 };
@@ -771,7 +754,7 @@ pub fn backlash_from_encoder(
     // truncated loss is refined on all samples.
     let w = 2.0 * PI * frequency_hz;
     let phase: Vec<f64> = {
-        let sv: Vec<[f64; 5]> =
+        let sv: Vec<[f64; 4]> =
             (0..n).map(|i| problem.mts.at(align0.tau + align0.r * (problem.smp.t_d[i] - t_mid))).collect();
         let mean = sv.iter().map(|v| v[0]).sum::<f64>() / n as f64;
         sv.iter().map(|v| ((v[0] - mean) * w).atan2(v[1])).collect()
@@ -860,8 +843,11 @@ pub fn backlash_from_encoder(
     fit.angle_scale = st.p / g;
     fit.compliance_m_per_n = st.align.c;
     fit.backlash_band = Estimate::new(band.band_m, if se.is_finite() && se < 1.0 { se } else { f64::INFINITY });
-    if !fit.backlash_band.se.is_finite() {
-        fit.note = Some("the series compliance is not determined and the dead band depends on it".into());
+    if prior.is_none() {
+        fit.backlash_band.se = f64::INFINITY;
+        fit.note = Some("no series stiffness: the plateaus hold F/k_e, the band depends on it".into());
+    } else if !fit.backlash_band.se.is_finite() {
+        fit.note = Some("the band's standard error is not finite".into());
     }
     Ok(fit)
 }
@@ -1008,14 +994,13 @@ mod tests {
             smp: Samples { theta: vec![0.0; t_d.len()], t_d, t_mid: 1.3 },
             quantum: 2.0 * PI / 1024.0,
             period_s: 1.0 / 1.3,
-            fit_c: true,
         };
         let (p, q, theta0): (f64, f64, f64) = (-721.0, 0.07, 0.4);
         let base = Align { tau: 1.31, r: 1.0 + 40e-6, c: 3e-7 };
         let model = |th0: f64, p: f64, q: f64, a: &Align, i: usize, lab: f64| th0 + p * pr.smp.motor(&pr.mts, a, i).x - q * lab;
         // Largest |slope| terms: p (S' + c F') at the peaks, times |t_d - t_mid| for r.
         let vpk = 0.008 * w + base.c * (200.0 + 150.0) * w;
-        let peak = [0.0, 0.0, 0.0, p.abs() * vpk, p.abs() * vpk * 0.4, p.abs() * 230.0];
+        let peak = [0.0, 0.0, 0.0, p.abs() * vpk, p.abs() * vpk * 0.4];
         for i in [3usize, 50, 121, 199] {
             let lab = if i % 2 == 0 { 1.0 } else { -1.0 };
             let m = pr.smp.motor(&pr.mts, &base, i);
@@ -1034,8 +1019,7 @@ mod tests {
                 let fd = (model(th, pp, qq, &a, i, lab) - m0) / h;
                 // tau, r: the slope is a central difference over +-period/64, off by
                 // (w h)^2 / 6 = 0.16 % of the peak slope (see `Mts`)
-                // c: the instrument is F at t +- h, off by F'' h^2 / 2 (0.5 % of F's peak).
-                let tol = if k == 3 || k == 4 || k == 5 { 5e-3 * peak[k] } else { 1e-4 * row[k].abs().max(1e-3) };
+                let tol = if k == 3 || k == 4 { 2e-3 * peak[k] } else { 1e-4 * row[k].abs().max(1e-3) };
                 assert!((fd - row[k]).abs() <= tol, "sample {i} parameter {k}: {fd} vs {}", row[k]);
             }
         }
@@ -1172,21 +1156,18 @@ mod tests {
     }
 
     #[test]
-    fn without_a_stiffness_the_slow_take_cannot_tell_and_the_fast_one_can() {
-        // Where the faces swap at the reversals the friction force switches with the face, so an
-        // unknown compliance moves the plateaus apart by 2 f c: the band is undetermined. Where the
-        // shaft coasts across mid-stroke the friction step falls inside a run and the angle itself
-        // fixes the compliance.
-        let slow = simulate_take(0.005, 0.5, 12.0, 1e-4, 44);
-        let fit = fit_sim(&slow, 0.5, None);
-        let opts = FitOptions::default();
-        assert!(!super::super::identifiability::backlash(&fit.backlash_band, &opts).ok(), "{fit:?}");
-        let fast = simulate_take(0.005, 5.0, 12.0, 1e-4, 45);
-        let fit = fit_sim(&fast, 5.0, None);
-        let e = fit.backlash_band;
-        assert!((e.value - 2e-4).abs() < 0.005e-3 && (e.value - 2e-4).abs() < 3.0 * e.se, "{fit:?}");
-        let c = 1.0 / fast.device.series_stiffness_n_per_m;
-        assert!((fit.compliance_m_per_n / c - 1.0).abs() < 0.1, "{fit:?}");
+    fn without_a_stiffness_the_band_is_left_undetermined() {
+        // x_n = S - F/k_e: the elastic deflection differs between the faces (friction, and the
+        // parts of the stroke each face holds), so the band is only as good as 1/k_e. Held at 0
+        // (rigid) it would be off by tens of microns; the clock is still aligned.
+        let t = simulate_take(0.005, 5.0, 12.0, 1e-4, 45);
+        let fit = fit_sim(&t, 5.0, None);
+        assert!(!fit.backlash_band.se.is_finite() && fit.note.as_deref().unwrap_or("").contains("stiffness"), "{fit:?}");
+        assert!(!super::super::identifiability::backlash(&fit.backlash_band, &FitOptions::default()).ok());
+        assert!((fit.rate_ppm + t.ppm).abs() < 2.0, "{fit:?}");
+        let rigid_error = (fit.backlash_band.value - 2e-4).abs();
+        let with = fit_sim(&t, 5.0, Some(prior_for(&t))).backlash_band;
+        assert!(rigid_error > 0.01e-3 && (with.value - 2e-4).abs() < 0.005e-3, "rigid {fit:?} vs {with:?}");
     }
 
     #[test]
