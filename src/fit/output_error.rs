@@ -49,26 +49,54 @@ pub struct OutputErrorFit {
     pub reduced_chi2: f64,
 }
 
+/// Simulated points per period of the highest compared harmonic (before rounding up to a
+/// power of two, and at most the data rate): 2 would be Nyquist; the friction and contact
+/// events fall between the points and are located by interpolation.
+const POINTS_PER_HARMONIC: usize = 6;
+
 /// Most harmonics the output-error fit compares.
 pub const OE_HARMONICS: usize = 256;
-
-/// Ramp the first pre-roll cycle in (off: start abruptly like the MTS function generator).
-const RAMP: bool = false;
 
 /// Number of parameters: b, c, f, C, F0, delta.
 const NP: usize = 6;
 
+/// How one evaluation simulates the steady state: `points` samples per cycle (a power of
+/// two, so that the cycle's transform is a radix-2 FFT), `pre` cycles of pre-roll from rest,
+/// then `avg` cycles whose average is compared.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct SimPlan {
+    pub points: usize,
+    pub pre: usize,
+    pub avg: usize,
+}
+
+impl SimPlan {
+    /// The plan for a window whose compared harmonics go up to `k_max`: `oversampling`
+    /// points per period of the highest harmonic, rounded up to a power of two, but never
+    /// more than the data rate rounded up to one (the simulator is L-stable and treats modes
+    /// faster than its step quasi-statically, which is what they are at low speed).
+    pub fn new(prep: &Prepared, k_max: usize, oversampling: usize, pre: usize, avg: usize) -> SimPlan {
+        let w = &prep.window;
+        let per = (w.len as f64 / w.n_cycles as f64).round() as usize;
+        let points = (oversampling * (k_max + 1)).min(per).max(2 * k_max + 2).next_power_of_two();
+        SimPlan { points, pre, avg: avg.clamp(1, w.n_cycles.max(1)) }
+    }
+
+    /// Simulated steps per evaluation.
+    pub fn steps(&self) -> usize {
+        (self.pre + self.avg) * self.points
+    }
+}
+
 /// The steady-state simulation of one cycle and its comparison with the measurement.
 pub struct PeriodicBench<'a> {
     rig: &'a RigConstants,
-    /// Input displacement: pre-roll plus `avg` periods of `points` samples (ramped first period).
+    /// Input displacement: `pre + avg` periods of `points` samples, starting where the
+    /// window starts (an upward crossing), from rest, as the MTS does: with backlash impacts
+    /// the bench can settle into one of two mirror-image periodic motions (even harmonics of
+    /// opposite sign), and the start decides which.
     input: Vec<f64>,
-    points: usize,
-    /// Simulated cycles averaged for the comparison (the impacts at the backlash make the
-    /// motion vary from cycle to cycle; the window's harmonics are an average over its cycles).
-    avg: usize,
-    /// Rotation of the period (input starts `shift` samples into the window's cycle).
-    shift: usize,
+    plan: SimPlan,
     dt_sim: f64,
     /// Window length over period points: converts one-period bins to window bins.
     scale: f64,
@@ -79,48 +107,39 @@ pub struct PeriodicBench<'a> {
     pub evaluations: std::cell::Cell<usize>,
 }
 
+/// One period of the window's band-limited displacement on `points` equally spaced phases:
+/// the inverse transform of its harmonics below the simulation's Nyquist frequency (exact
+/// resampling of a band-limited periodic signal; harmonics above `points / 2` cannot be
+/// represented on the simulation grid and are left out rather than aliased).
+fn one_period(prep: &Prepared, points: usize) -> Vec<f64> {
+    let ratio = points as f64 / prep.window.len as f64;
+    let k_top = prep.k_max.min(points / 2 - 1);
+    let mut spec = vec![Complex64::new(0.0, 0.0); points];
+    spec[0] = Complex64::new(prep.s_harm[0].re * ratio, 0.0);
+    for k in 1..=k_top {
+        spec[k] = prep.s_harm[k] * ratio;
+        spec[points - k] = spec[k].conj();
+    }
+    super::spectral::inverse_real(&spec)
+}
+
 impl<'a> PeriodicBench<'a> {
-    /// Set up for a window; `cycles_pre` cycles of pre-roll before the compared one.
-    pub fn new(prep: &Prepared, rig: &'a RigConstants, cycles_pre: usize, friction_share: f64) -> PeriodicBench<'a> {
-        let avg = prep.window.n_cycles.clamp(1, 4);
+    /// Set up for a window with the given simulation plan.
+    pub fn new(prep: &Prepared, rig: &'a RigConstants, plan: SimPlan, friction_share: f64) -> PeriodicBench<'a> {
         let w = &prep.window;
-        // Harmonics compared: those of the window, at most OE_HARMONICS (at 0.05 Hz the
-        // 200 Hz cut-off would be 4000 harmonics, while the friction and gap transitions of
-        // a slow take take a few per cent of the cycle and live in the first hundred).
-        let k_max = prep.k_max.min(OE_HARMONICS);
-        // Points per cycle: the data rate, but no more than needed to resolve the kept
-        // harmonics with margin (the simulator is L-stable and treats modes faster than the
-        // step quasi-statically, which is what they are at low speed).
-        let per = (w.len as f64 / w.n_cycles as f64).round() as usize;
-        let points = per.min(8 * k_max + 8).max(2 * k_max + 2);
-        let one = w.one_period(&prep.s_harm, points);
-        // Start where the window starts, at an upward crossing, from rest, as the MTS does:
-        // with backlash impacts the bench can settle into one of two mirror-image periodic
-        // motions (even harmonics of opposite sign), and the start decides which.
-        let shift = 0;
-        let rotated: Vec<f64> = (0..points).map(|i| one[(i + shift) % points]).collect();
-        let mean = rotated.iter().sum::<f64>() / points as f64;
-        let total = cycles_pre + avg;
-        let mut input = Vec::with_capacity(total * points + 1);
-        for cyc in 0..total {
-            for (i, &v) in rotated.iter().enumerate() {
-                let env = if RAMP && cyc == 0 && cycles_pre > 0 {
-                    let u = i as f64 / points as f64;
-                    0.5 - 0.5 * (std::f64::consts::PI * u).cos()
-                } else {
-                    1.0
-                };
-                input.push(mean + env * (v - mean));
-            }
+        let k_max = compared_harmonics(prep);
+        assert!(plan.points > 2 * k_max, "simulation grid too coarse for the compared harmonics");
+        let one = one_period(prep, plan.points);
+        let mut input = Vec::with_capacity(plan.steps() + 1);
+        for _ in 0..plan.pre + plan.avg {
+            input.extend_from_slice(&one);
         }
         PeriodicBench {
             rig,
             input,
-            points,
-            avg,
-            shift,
-            dt_sim: 1.0 / (w.fundamental_hz() * points as f64),
-            scale: w.len as f64 / (avg * points) as f64,
+            plan,
+            dt_sim: 1.0 / (w.fundamental_hz() * plan.points as f64),
+            scale: w.len as f64 / plan.points as f64,
             k_max,
             measured: prep.f_harm.clone(),
             noise: prep.f_noise.clone(),
@@ -146,38 +165,50 @@ impl<'a> PeriodicBench<'a> {
     }
 
     /// Force harmonics `0..=K` of the simulated steady-state cycle, in window normalisation.
+    /// (The transform of the average of the last `avg` cycles: its bin `k` is bin `k avg`
+    /// of their concatenation over `avg`, at a quarter of the cost or less.)
     pub fn harmonics(&self, p: &[f64]) -> Vec<Complex64> {
         self.evaluations.set(self.evaluations.get() + 1);
-        // Undo the rotation: sample i of the window's cycle is sample (i - shift) of the last cycles.
-        let cycles = self.cycles_force(p);
-        let spec = forward(&cycles);
-        (0..=self.k_max).map(|k| spec[k * self.avg] * self.scale).collect()
+        self.harmonics_of_cycle(&self.cycle_force(p))
     }
 
-    /// The last `avg` simulated cycles (unrotated: sample 0 = start of a window cycle).
-    pub fn cycles_force(&self, p: &[f64]) -> Vec<f64> {
-        let r = simulate_bench(&self.device(p), self.rig, self.dt_sim, &self.input);
-        let n = self.avg * self.points;
-        let last = &r.force_n[r.force_n.len() - n..];
-        (0..n).map(|i| last[(i + n - self.shift % n) % n]).collect()
+    /// Harmonics `0..=K` of one simulated cycle, in window normalisation.
+    pub fn harmonics_of_cycle(&self, cycle: &[f64]) -> Vec<Complex64> {
+        let spec = forward(cycle);
+        (0..=self.k_max).map(|k| spec[k] * self.scale).collect()
     }
 
-    /// The simulated steady state averaged over `avg` cycles, one cycle long.
+    /// The simulated steady state averaged over the last `avg` cycles, one cycle long
+    /// (sample 0 = start of a window cycle).
     pub fn cycle_force(&self, p: &[f64]) -> Vec<f64> {
-        let all = self.cycles_force(p);
-        (0..self.points).map(|i| (0..self.avg).map(|c| all[c * self.points + i]).sum::<f64>() / self.avg as f64).collect()
+        let r = simulate_bench(&self.device(p), self.rig, self.dt_sim, &self.input);
+        let (points, avg) = (self.plan.points, self.plan.avg);
+        let last = &r.force_n[r.force_n.len() - avg * points..];
+        let mut cycle = last[..points].to_vec();
+        for c in 1..avg {
+            for (acc, v) in cycle.iter_mut().zip(&last[c * points..(c + 1) * points]) {
+                *acc += v;
+            }
+        }
+        cycle.iter_mut().for_each(|v| *v /= avg as f64);
+        cycle
     }
 
     /// The simulated cycle on `len` window samples of step `dt` (linear interpolation in phase).
     pub fn window_force(&self, p: &[f64], len: usize, dt: f64) -> Vec<f64> {
-        let cycle = self.cycle_force(p);
-        let per = self.dt_sim * self.points as f64;
+        self.window_force_of_cycle(&self.cycle_force(p), len, dt)
+    }
+
+    /// One simulated cycle on `len` window samples of step `dt`.
+    pub fn window_force_of_cycle(&self, cycle: &[f64], len: usize, dt: f64) -> Vec<f64> {
+        let points = self.plan.points;
+        let per = self.dt_sim * points as f64;
         (0..len)
             .map(|n| {
-                let u = ((n as f64 * dt) / per).fract() * self.points as f64;
-                let i = u.floor() as usize % self.points;
+                let u = ((n as f64 * dt) / per).fract() * points as f64;
+                let i = u.floor() as usize % points;
                 let a = u - u.floor();
-                cycle[i] * (1.0 - a) + cycle[(i + 1) % self.points] * a
+                cycle[i] * (1.0 - a) + cycle[(i + 1) % points] * a
             })
             .collect()
     }
@@ -202,6 +233,19 @@ impl<'a> PeriodicBench<'a> {
         }
         out
     }
+
+    /// Sum of squared whitened residuals (infinite when the simulation is not finite).
+    pub fn cost(&self, p: &[f64]) -> f64 {
+        let c: f64 = self.residuals(p).iter().map(|v| v * v).sum();
+        if c.is_finite() { c } else { f64::INFINITY }
+    }
+}
+
+/// Harmonics the output-error fit compares: those of the window, at most [`OE_HARMONICS`]
+/// (at 0.05 Hz the 200 Hz cut-off would be 4000 harmonics, while the friction and gap
+/// transitions of a slow take take a few per cent of the cycle and live in the first hundred).
+pub fn compared_harmonics(prep: &Prepared) -> usize {
+    prep.k_max.min(OE_HARMONICS)
 }
 
 /// Finite-difference steps per parameter around `p`, relative to typical magnitudes. The
@@ -215,7 +259,29 @@ fn steps(p: &[f64], typical: &[f64; NP]) -> [f64; NP] {
     h
 }
 
-/// LM problem over the parameters listed in `free`; the others stay at `fixed`.
+/// Forward-difference Jacobian of the residuals `r` at `q` in the parameters `free`.
+fn fd_jacobian(bench: &PeriodicBench, q: &[f64; NP], free: &[usize], typical: &[f64; NP], r: &DVector<f64>) -> DMatrix<f64> {
+    let h = steps(q, typical);
+    let mut j = DMatrix::zeros(r.len(), free.len());
+    for (col, &i) in free.iter().enumerate() {
+        let mut qq = *q;
+        qq[i] += h[i];
+        let rq = DVector::from_vec(bench.residuals(&qq));
+        j.set_column(col, &((rq - r) / h[i]));
+    }
+    j
+}
+
+/// LM problem over the parameters listed in `free`; the others stay at `fixed`. It declines
+/// a Jacobian (which ends the minimisation) once `max_jacobians` have been computed.
+///
+/// Jacobians: a forward-difference one (one simulation per free parameter) at the start,
+/// then Broyden's rank-one secant updates from every point LM evaluates, trial points it
+/// rejects included, in parameters scaled by their typical magnitudes; a fresh finite-
+/// difference Jacobian after two rejected trials in a row (the secant model has gone stale)
+/// and every `refresh` Jacobians. A secant update costs no simulation; with backlash the
+/// forward differences themselves jitter at the 1e-4 step (see the tests), so the secant
+/// over LM's much longer steps is no worse a model of the cost's slope there.
 pub(crate) struct Problem<'a, 'b> {
     bench: &'b PeriodicBench<'a>,
     fixed: [f64; NP],
@@ -223,9 +289,38 @@ pub(crate) struct Problem<'a, 'b> {
     p: DVector<f64>,
     r: DVector<f64>,
     typical: [f64; NP],
+    jacobians: std::cell::Cell<usize>,
+    max_jacobians: usize,
+    /// Finite-difference Jacobian every this many (1: always).
+    refresh: usize,
+    /// Secant model: anchor point, its residuals, the Jacobian there; rejected trials since.
+    secant: std::cell::RefCell<Option<(DVector<f64>, DVector<f64>, DMatrix<f64>)>>,
+    rejected: std::cell::Cell<usize>,
+    /// Lowest cost evaluated, with its parameters and residuals.
+    best: Option<(f64, [f64; NP], DVector<f64>)>,
 }
 
-impl Problem<'_, '_> {
+impl<'a, 'b> Problem<'a, 'b> {
+    fn new(bench: &'b PeriodicBench<'a>, start: [f64; NP], free: &[usize], typical: [f64; NP], max_jacobians: usize, refresh: usize) -> Self {
+        let mut problem = Problem {
+            bench,
+            fixed: start,
+            free: free.to_vec(),
+            p: DVector::zeros(free.len()),
+            r: DVector::zeros(1),
+            typical,
+            jacobians: std::cell::Cell::new(0),
+            max_jacobians,
+            refresh: refresh.max(1),
+            secant: std::cell::RefCell::new(None),
+            rejected: std::cell::Cell::new(0),
+            best: None,
+        };
+        let x0 = DVector::from_iterator(free.len(), free.iter().map(|&i| start[i]));
+        problem.set_params(&x0);
+        problem
+    }
+
     fn full(&self, x: &DVector<f64>) -> [f64; NP] {
         let mut q = self.fixed;
         for (j, &i) in self.free.iter().enumerate() {
@@ -235,20 +330,24 @@ impl Problem<'_, '_> {
     }
 
     fn jacobian_at(&self, x: &DVector<f64>, r: &DVector<f64>) -> DMatrix<f64> {
-        let q = self.full(x);
-        let h = steps(&q, &self.typical);
-        let mut j = DMatrix::zeros(r.len(), self.free.len());
-        for (col, &i) in self.free.iter().enumerate() {
-            let mut qq = q;
-            qq[i] += h[i];
-            let rq = DVector::from_vec(self.bench.residuals(&qq));
-            j.set_column(col, &((rq - r) / h[i]));
-        }
-        j
+        fd_jacobian(self.bench, &self.full(x), &self.free, &self.typical, r)
     }
 
-    pub(crate) fn cost(&self) -> f64 {
-        self.r.norm_squared()
+    /// Broyden update of the secant model with the point `x`, residuals `r`.
+    fn secant_update(&mut self, x: &DVector<f64>, r: &DVector<f64>) {
+        let scale: Vec<f64> = self.free.iter().map(|&i| self.typical[i].max(1e-300)).collect();
+        if let Some((xa, ra, j)) = self.secant.get_mut().as_mut() {
+            let dx = x - &*xa;
+            let dxs2: f64 = dx.iter().zip(&scale).map(|(d, s)| (d / s).powi(2)).sum();
+            if dxs2 > 0.0 && dxs2.is_finite() {
+                let u = (r - &*ra) - &*j * &dx;
+                let v = DVector::from_iterator(dx.len(), dx.iter().zip(&scale).map(|(d, s)| d / (s * s) / dxs2));
+                *j += u * v.transpose();
+            }
+            if r.norm_squared() >= ra.norm_squared() {
+                self.rejected.set(self.rejected.get() + 1);
+            }
+        }
     }
 }
 
@@ -258,9 +357,21 @@ impl LeastSquaresProblem<f64, Dyn, Dyn> for Problem<'_, '_> {
     type ParameterStorage = Owned<f64, Dyn>;
 
     fn set_params(&mut self, x: &DVector<f64>) {
-        self.p = x.clone();
         let q = self.full(x);
-        self.r = DVector::from_vec(self.bench.residuals(&q));
+        // LM re-sets the accepted point after a rejected final trial: no new simulation.
+        let r = match &self.best {
+            Some((_, qb, rb)) if *qb == q => rb.clone(),
+            _ => DVector::from_vec(self.bench.residuals(&q)),
+        };
+        if r.iter().all(|v| v.is_finite()) {
+            self.secant_update(x, &r);
+        }
+        let cost = r.norm_squared();
+        if cost.is_finite() && self.best.as_ref().is_none_or(|b| cost < b.0) {
+            self.best = Some((cost, q, r.clone()));
+        }
+        self.p = x.clone();
+        self.r = r;
     }
 
     fn params(&self) -> DVector<f64> {
@@ -272,28 +383,43 @@ impl LeastSquaresProblem<f64, Dyn, Dyn> for Problem<'_, '_> {
     }
 
     fn jacobian(&self) -> Option<DMatrix<f64>> {
-        Some(self.jacobian_at(&self.p, &self.r))
+        let n = self.jacobians.get();
+        if n >= self.max_jacobians {
+            return None;
+        }
+        self.jacobians.set(n + 1);
+        let mut secant = self.secant.borrow_mut();
+        let fresh = secant.is_none() || self.rejected.get() >= 2 || n % self.refresh == 0;
+        let j = if fresh { self.jacobian_at(&self.p, &self.r) } else { secant.as_ref().map(|s| s.2.clone())? };
+        *secant = Some((self.p.clone(), self.r.clone(), j.clone()));
+        self.rejected.set(0);
+        Some(j)
     }
 }
 
-/// Minimise over `free` from `start`; returns the solved problem.
-pub(crate) fn solve<'a, 'b>(
-    bench: &'b PeriodicBench<'a>,
-    start: [f64; NP],
-    free: &[usize],
-    typical: [f64; NP],
-    patience: usize,
-) -> Problem<'a, 'b> {
-    let mut problem = Problem { bench, fixed: start, free: free.to_vec(), p: DVector::zeros(free.len()), r: DVector::zeros(1), typical };
-    let x0 = DVector::from_iterator(free.len(), free.iter().map(|&i| start[i]));
-    problem.set_params(&x0);
-    let (mut solved, _report) =
-        LevenbergMarquardt::new().with_ftol(1e-8).with_xtol(1e-8).with_patience(patience).minimize(problem);
-    // LM may end on a rejected trial point: make sure the stored state is the parameters.
-    let p = solved.p.clone();
-    solved.set_params(&p);
-    solved.fixed = solved.full(&p);
-    solved
+/// Nelder-Mead evaluations per free parameter in the polish.
+const NELDER_MEAD_EVALUATIONS: usize = 40;
+
+/// LM iterations (Jacobians) per start, and finite-difference Jacobians every this many.
+const LM_ITERATIONS: usize = 12;
+const LM_REFRESH: usize = 4;
+
+/// A local optimum: parameters, cost and whitened residuals.
+#[derive(Debug, Clone)]
+struct Solved {
+    q: [f64; NP],
+    cost: f64,
+    r: DVector<f64>,
+}
+
+/// Minimise over `free` from `start` with at most `max_jacobians` LM iterations; the lowest
+/// point evaluated is returned (LM may end on a rejected trial point).
+fn solve(bench: &PeriodicBench, start: [f64; NP], free: &[usize], typical: [f64; NP], max_jacobians: usize, refresh: usize) -> Option<Solved> {
+    let problem = Problem::new(bench, start, free, typical, max_jacobians, refresh);
+    // Tolerances: a relative change of 1e-5 in the cost is a hundredth of a chi-square unit
+    // at the costs met here (1e2..1e5), and 1e-5 in the parameters is far below their errors.
+    let (solved, _report) = LevenbergMarquardt::new().with_ftol(1e-5).with_xtol(1e-5).with_patience(max_jacobians + 2).minimize(problem);
+    solved.best.map(|(cost, q, r)| Solved { q, cost, r })
 }
 
 /// Nelder-Mead minimisation of `f` over `n` coordinates from the origin, initial simplex
@@ -350,13 +476,16 @@ pub fn nelder_mead(f: &dyn Fn(&[f64]) -> f64, n: usize, step: f64, max_evals: us
 }
 
 /// Series resonance `w_e` (rad/s) from the rigid form's residual: the odd harmonic (from
-/// the third up) with the largest noise-weighted misfit, if it stands out (10x the noise power).
-fn resonance_from_rigid_residual(prep: &Prepared, start: &DeviceParams, bench: &PeriodicBench) -> Option<f64> {
+/// the third up) with the largest misfit against the effective noise `noise`, if it stands
+/// out (10x the noise power). A rough locator: the peak sits up to ~40 % below the resonance
+/// (the effective noise grows with frequency), and where the gap transitions dominate the
+/// residual it is not the resonance at all, which is why the grid keeps coarse stiffness
+/// ratios beside the points around it.
+fn resonance_from_rigid_residual(prep: &Prepared, start: &DeviceParams, k_max: usize, noise: Option<&[f64]>) -> Option<f64> {
     let w = &prep.window;
-    let k_max = bench.k_max;
+    let noise = noise?;
     let cols = super::linear::rigid_columns(w, &prep.s_harm[..=k_max], &prep.velocity_m_s);
     let theta = [start.inertance_kg, start.damping_ns_per_m, start.motor_friction_n + start.flywheel_friction_n, start.load_cell_offset_n];
-    let noise = bench.noise.as_ref()?;
     let mut best: Option<(f64, usize)> = None;
     for k in (3..=k_max).step_by(2) {
         let model: Complex64 = cols.iter().zip(&theta).map(|(c, t)| c[k] * *t).sum();
@@ -374,27 +503,86 @@ pub fn series_stiffness2(b: f64, c: f64, k: f64, w: f64) -> f64 {
     (z * k / (z + k)).norm_sqr()
 }
 
-/// Pre-roll cycles so that the series resonance (decay rate `c / 2b`) has died out.
-pub fn preroll_cycles(b: f64, c: f64, frequency_hz: f64) -> usize {
-    let tau = if c > 0.0 { 2.0 * b / c } else { f64::INFINITY };
-    ((4.0 * tau * frequency_hz).ceil() as usize).clamp(1, 30)
+/// Pre-roll cycles for the start-up transient to decay by `e^-e_folds`. Starting from rest
+/// at an upward crossing (full speed), the flywheel is set in motion through the series
+/// spring and rings at `w_e` with amplitude ~ `v sqrt(k_e b)` (kN at 2 Hz), decaying at the
+/// rate `c / 2b`; twelve e-folds bring a 4 kN transient to 25 mN, below the noise of one
+/// harmonic (the force noise over the square root of the window's samples).
+pub fn preroll_cycles(b: f64, c: f64, frequency_hz: f64, e_folds: f64) -> usize {
+    let tau = if c > 0.0 { 2.0 * b.max(0.0) / c } else { f64::INFINITY };
+    let cycles = e_folds * tau * frequency_hz;
+    if cycles.is_finite() { (cycles.ceil() as usize).clamp(1, 40) } else { 40 }
 }
 
 /// Half-gaps tried when the backlash search starts, m.
 const DELTA_GRID_M: [f64; 14] =
     [0.005e-3, 0.01e-3, 0.02e-3, 0.03e-3, 0.04e-3, 0.05e-3, 0.06e-3, 0.08e-3, 0.1e-3, 0.12e-3, 0.15e-3, 0.2e-3, 0.25e-3, 0.3e-3];
 
+/// Compliances around the one of the series resonance found in the rigid residual (the
+/// basin of the optimum is a few per cent wide in `C`).
+const RESONANCE_GRID: [f64; 9] = [0.6, 0.7, 0.8, 0.9, 1.0, 1.12, 1.25, 1.4, 1.6];
+
+/// Stiffness ratios `b w^2 / k_e` tried besides, from barely visible to dominant.
+const RATIO_GRID: [f64; 8] = [0.003, 0.01, 0.02, 0.04, 0.07, 0.12, 0.2, 0.35];
+
+/// Friction ramps `2 f C` (m) tried: at each reversal the motor sticks while the spring force
+/// swings from `+f` to `-f`, over this much travel; with the gap it shapes the reversal,
+/// which holds the friction's upper harmonics (see [`fit_output_error`]).
+const RAMP_GRID_M: [f64; 3] = [0.0, 0.01e-3, 0.04e-3];
+
+/// Points of the grid search with their costs, best first.
+fn grid_search(bench: &PeriodicBench, bcf: [f64; 3], compliances: &[f64], deltas: &[f64]) -> Vec<(f64, [f64; NP])> {
+    let mut grid: Vec<(f64, [f64; NP])> = Vec::with_capacity(compliances.len() * deltas.len());
+    for &delta in deltas {
+        for &compliance in compliances {
+            let q = [bcf[0], bcf[1], bcf[2], compliance, 0.0, delta];
+            let cost = bench.cost(&q);
+            if cost.is_finite() {
+                grid.push((cost, q));
+            }
+        }
+    }
+    grid.sort_by(|a, b| a.0.total_cmp(&b.0));
+    grid
+}
+
 /// Fit the full model, starting from `start` (usually the rigid-form solution).
 ///
-/// Backlash impacts make the simulated response an erratic function of the parameters far
-/// from the optimum (the impact velocity depends on the ringing left by the previous impact),
-/// so the fit is staged: (1) `b, c, f, C` without backlash, a smooth problem; (2) for each
-/// half-gap of a grid, a short refit of `b, c, f, C`, keeping the best; (3) all five from
-/// there, inside the optimum's smooth basin. `F0` (which does not enter the odd harmonics)
-/// is the mean force minus the model's mean.
+/// Backlash impacts make the simulated response an erratic function of the gap and the
+/// compliance far from the optimum (the impact velocity depends on the ringing left by the
+/// previous impact; the optimum's basin is a few per cent wide in both), and LM's finite
+/// differences jitter with the events on the time grid, so the fit is staged:
+/// 1. a grid in (half-gap, compliance) with `b, c, f` of the start;
+/// 2. Levenberg-Marquardt in all free parameters from the best three grid points;
+/// 3. where LM moved `b`, `c` or `f` by more than 10 % (the rigid form's `c` and `f` are
+///    biased by the dead band, and the grid's ranking depends on them), the grid once more
+///    with the improved values, and LM from its best point outside the current basin;
+/// 4. a Nelder-Mead polish, which the jitter cannot stall, and LM from its end point.
 ///
-/// `fit_inertance = false` keeps `b` at the start value (a take whose inertial force is
-/// below the noise still shows friction, damping and the elastic and gap transitions).
+/// The grid and Nelder-Mead only rank points, and do so on a cheaper simulation (half the
+/// pre-roll e-folds, one compared cycle instead of two; checked on the thesis campaign:
+/// the grid's best points are the same); LM and the standard errors use the full one.
+/// `F0` (which does not enter the odd harmonics) is the mean force minus the model's mean.
+///
+/// `fit_inertance = false`: the take's inertial force is below the noise, or `b` is
+/// imprecise. `b` is then held at the rigid form's value made physical (`>= 0`): every `b`
+/// between zero and the noise bound `inertial_snr_min sigma / (A w^2)` predicts the same
+/// force within the noise, the rigid value among them, and a negative inertance is no
+/// device (the rigid `b` at 0.05 Hz is noise, -1e3 kg and worse; it was used as the
+/// simulated inertance, `b = 0`, with a compliance grid scaled by `1 / (b w^2)` and so
+/// absurd, `k_e ~ 0.01 N/m`: the fit then lost the force entirely). `b` cannot matter
+/// beyond that: it enters through the inertial force, below the noise, and through the
+/// flywheel's coasting in the gap, which lasts `b v / f_w` at the reversal speed `v`
+/// (~0.1 s of a 10-20 s cycle on the thesis device).
+///
+/// The compliance is fitted in every case, not only for `k_e` (which needs `b w^2 / k_e`
+/// to be reported) but for the friction: at each reversal the motor sticks while the spring
+/// force swings from `+f` to `-f`, over `2 f / k_e` of travel (20 um on the thesis device),
+/// and together with the gap that ramp shapes the reversal, whose upper harmonics are what
+/// tells friction from damping (both are in phase with the velocity at the fundamental).
+/// With a rigid spring `c` and `f` came out 10-20 % off at 0.05-0.1 Hz on synthetic takes,
+/// within 1-3 % with the compliance free. Its grid holds friction ramps for that, and,
+/// where `b > 0`, stiffness ratios and the resonance found in the rigid residual.
 pub fn fit_output_error(
     prep: &Prepared,
     rig: &RigConstants,
@@ -402,133 +590,130 @@ pub fn fit_output_error(
     fit_inertance: bool,
     opts: &FitOptions,
 ) -> Result<OutputErrorFit, FitError> {
-    let f = prep.window.fundamental_hz();
+    let f_hz = prep.window.fundamental_hz();
     let omega = prep.omega();
-    let b0 = start.inertance_kg.max(1e-3);
-    let pre = preroll_cycles(b0, start.damping_ns_per_m, f);
-    let mut bench = PeriodicBench::new(prep, rig, pre, opts.flywheel_friction_share);
-    // Effective noise (displacement noise through the dynamic stiffness), first with the
-    // rigid-form stiffness, after the grid with the series spring of the best grid point.
-    let (b_r, c_r) = (start.inertance_kg, start.damping_ns_per_m);
-    bench.noise = prep.effective_noise(|w| super::linear::rigid_stiffness2(b_r, c_r, w));
-    let c_start = 0.01 / (b0 * omega * omega);
+    let k_max = compared_harmonics(prep);
     // The rigid form confuses friction with damping when a dead band is present (its f can
     // even come out negative): start friction at least at 5 % of the force amplitude.
     let force_amplitude = 2.0 * prep.f_harm.get(1).map(|c| c.norm()).unwrap_or(0.0) / prep.window.len as f64;
-    let f_start = (start.motor_friction_n + start.flywheel_friction_n).abs().max(0.05 * force_amplitude);
+    let f_start = (start.motor_friction_n + start.flywheel_friction_n).abs().max(0.05 * force_amplitude).max(1e-3);
+    let c_start = start.damping_ns_per_m.max(0.0);
     let noise_n = prep.force_noise_std().unwrap_or(1.0).max(1e-6);
-    let typical = [
-        b0,
-        start.damping_ns_per_m.abs().max(1.0),
-        f_start.abs().max(1.0),
-        c_start,
-        noise_n,
-        0.01 * prep.amplitude_m.max(1e-4),
-    ];
-    // Stage 1: a grid in (half-gap, compliance) with b, c, f of the start (the response is
-    // too erratic in these two far from the optimum for a gradient method). The compliance
-    // sets the series resonance `w_e = sqrt(k_e / b)`, which the friction reversals and the
-    // impacts ring at: the harmonic where the rigid form's residual peaks locates it, and a
-    // fine grid around that value (the basin is narrow in `C`) joins a coarse one.
-    let mut compliances: Vec<f64> =
-        [0.003, 0.01, 0.02, 0.04, 0.07, 0.12, 0.2, 0.35].iter().map(|r| r / (b0 * omega * omega)).collect();
-    if let Some(w_e) = resonance_from_rigid_residual(prep, start, &bench) {
-        let c_e = 1.0 / (b0 * w_e * w_e);
-        compliances.extend([0.6, 0.7, 0.8, 0.9, 1.0, 1.12, 1.25, 1.4, 1.6].iter().map(|m| m * c_e));
+    let b0 = if start.inertance_kg.is_finite() { start.inertance_kg.max(0.0) } else { 0.0 };
+    let fit_b = fit_inertance && b0 > 0.0;
+    // Gaps up to half the amplitude (a larger one would never close).
+    let deltas: Vec<f64> = std::iter::once(0.0).chain(DELTA_GRID_M.iter().copied()).filter(|&d| d <= 0.5 * prep.amplitude_m).collect();
+    let fine = SimPlan::new(prep, k_max, POINTS_PER_HARMONIC, preroll_cycles(b0, c_start, f_hz, 12.0), 2);
+    let cheap = SimPlan::new(prep, k_max, POINTS_PER_HARMONIC, preroll_cycles(b0, c_start, f_hz, 6.0), 1);
+    let mut bench = PeriodicBench::new(prep, rig, fine, opts.flywheel_friction_share);
+    let mut coarse = PeriodicBench::new(prep, rig, cheap, opts.flywheel_friction_share);
+    // Effective noise (displacement noise through the dynamic stiffness), first with the
+    // rigid-form stiffness, after the grid with the series spring of the best grid point.
+    bench.noise = prep.effective_noise(|w| super::linear::rigid_stiffness2(b0, c_start, w));
+    coarse.noise = bench.noise.clone();
+    let mut compliances: Vec<f64> = RAMP_GRID_M.iter().map(|r| r / (2.0 * f_start)).collect();
+    if b0 > 0.0 {
+        // The compliance sets the series resonance `w_e = sqrt(k_e / b)`, which the
+        // friction reversals and the impacts ring at: stiffness ratios from barely visible
+        // to dominant, and a fine grid around the resonance the rigid residual points at.
+        compliances.extend(RATIO_GRID.iter().map(|r| r / (b0 * omega * omega)));
+        if let Some(w_e) = resonance_from_rigid_residual(prep, start, k_max, bench.noise.as_deref()) {
+            compliances.extend(RESONANCE_GRID.iter().map(|m| m / (b0 * w_e * w_e)));
+        }
     }
-    let free: Vec<usize> = if fit_inertance { vec![0, 1, 2, 3, 5] } else { vec![1, 2, 3, 5] };
-    let col_of = |i: usize| free.iter().position(|&x| x == i);
-    let grid_search = |bench: &PeriodicBench, bcf: [f64; 3]| -> Vec<(f64, [f64; NP])> {
-        let mut grid: Vec<(f64, [f64; NP])> = Vec::new();
-        for &delta in std::iter::once(&0.0).chain(DELTA_GRID_M.iter()) {
-            if delta > 0.5 * prep.amplitude_m {
-                break;
-            }
-            for &compliance in &compliances {
-                let q = [bcf[0], bcf[1], bcf[2], compliance, 0.0, delta];
-                let cost: f64 = bench.residuals(&q).iter().map(|v| v * v).sum();
-                if cost.is_finite() {
-                    grid.push((cost, q));
-                }
-            }
-        }
-        grid.sort_by(|a, b| a.0.total_cmp(&b.0));
-        grid
-    };
-    // Stage 2: LM in all five from the best few grid points; keep the best end point. Then
-    // once more: a grid with the improved b, c, f (the rigid form's c and f are biased by
-    // the dead band, and the grid's basin depends on them), and LM from its best points.
-    let mut best: Option<([f64; NP], f64)> = None;
-    let mut bcf = [start.inertance_kg, start.damping_ns_per_m, f_start];
-    for round in 0..2 {
-        let grid = grid_search(&bench, bcf);
-        if let (0, Some((_, q))) = (round, grid.first()) {
-            let (b, c, k) = (q[0], q[1], 1.0 / q[3].abs().max(1e-30));
-            bench.noise = prep.effective_noise(|w| series_stiffness2(b, c, k, w));
-        }
-        for (_, q) in grid.iter().take(3) {
+    let c_typical = if b0 > 0.0 { 0.01 / (b0 * omega * omega) } else { RAMP_GRID_M[1] / (2.0 * f_start) };
+    let typical = [b0.max(1.0), c_start.max(1.0), f_start.max(1.0), c_typical, noise_n, 0.01 * prep.amplitude_m.max(1e-4)];
+    let free: Vec<usize> = if fit_b { vec![0, 1, 2, 3, 5] } else { vec![1, 2, 3, 5] };
+    let lm_from = |bench: &PeriodicBench, grid: &[(f64, [f64; NP])], starts: usize| -> Option<Solved> {
+        let mut best: Option<Solved> = None;
+        for (_, q) in grid.iter().take(starts) {
             let mut q = *q;
             if q[5] == 0.0 {
                 q[5] = 1e-3 * DELTA_GRID_M[0];
             }
-            let solved = solve(&bench, q, &free, typical, 8);
-            if best.as_ref().is_none_or(|b| solved.cost() < b.1) {
-                best = Some((solved.fixed, solved.cost()));
+            if let Some(s) = solve(bench, q, &free, typical, LM_ITERATIONS, LM_REFRESH)
+                && best.as_ref().is_none_or(|b| s.cost < b.cost)
+            {
+                best = Some(s);
             }
         }
-        if let Some((q, _)) = &best {
-            bcf = [q[0], q[1], q[2]];
-        }
-    }
-    let bench = bench;
-    let (best, best_cost) = best.ok_or_else(|| FitError::Singular("output-error fit: no finite start".into()))?;
-    // Stage 3: a derivative-free polish (Nelder-Mead), which the event jitter of the
-    // simulation cannot stall the way it can stall LM's finite differences.
-    let (mut best, mut best_cost) = (best, best_cost);
-    for _restart in 0..2 {
-        let cost_of = |x: &[f64]| -> f64 {
-            let mut q = best;
-            for (j, &i) in free.iter().enumerate() {
-                q[i] = best[i] + x[j] * typical[i].max(best[i].abs()) ;
-            }
-            let c: f64 = bench.residuals(&q).iter().map(|v| v * v).sum();
-            if c.is_finite() { c } else { f64::INFINITY }
-        };
-        let (x, c) = nelder_mead(&cost_of, free.len(), 0.02, 60 * free.len());
-        if c < best_cost {
-            let mut q = best;
-            for (j, &i) in free.iter().enumerate() {
-                q[i] = best[i] + x[j] * typical[i].max(best[i].abs());
-            }
-            let solved = solve(&bench, q, &free, typical, 4);
-            (best, best_cost) = if solved.cost() < c { (solved.fixed, solved.cost()) } else { (q, c) };
-        } else {
-            break;
-        }
-    }
-    let q = best;
-    let r = {
-        let mut again = Problem { bench: &bench, fixed: q, free: free.to_vec(), p: DVector::zeros(free.len()), r: DVector::zeros(1), typical };
-        again.set_params(&DVector::from_iterator(free.len(), free.iter().map(|&i| q[i])));
-        again.r.clone()
+        best
     };
-    let _ = best_cost;
-    let x = DVector::from_iterator(free.len(), free.iter().map(|&i| q[i]));
-    let jp = Problem { bench: &bench, fixed: q, free: free.to_vec(), p: x.clone(), r: r.clone(), typical };
-    let j = jp.jacobian_at(&x, &r);
+    // Stages 1 and 2.
+    let bcf0 = [b0, c_start, f_start];
+    let grid = grid_search(&coarse, bcf0, &compliances, &deltas);
+    if let Some((_, q)) = grid.first()
+        && q[3] > 0.0
+    {
+        let (b, c, k) = (q[0], q[1], 1.0 / q[3]);
+        bench.noise = prep.effective_noise(|w| series_stiffness2(b, c, k, w));
+        coarse.noise = bench.noise.clone();
+    }
+    let mut best = lm_from(&bench, &grid, 3).ok_or_else(|| FitError::Singular("output-error fit: no finite start".into()))?;
+    // Stage 3.
+    let moved = (0..3).any(|i| (best.q[i] - bcf0[i]).abs() > 0.1 * bcf0[i].abs().max(typical[i]));
+    if moved {
+        let bcf = [best.q[0], best.q[1], best.q[2]];
+        let mut grid = grid_search(&coarse, bcf, &compliances, &deltas);
+        // A grid point in the current optimum's basin (within 10 % in gap and compliance)
+        // would lead LM back there: only new basins are worth the simulations.
+        let (d, c) = (best.q[5].abs(), best.q[3].abs());
+        grid.retain(|(_, q)| !((q[5] - d).abs() <= 0.1 * d.max(DELTA_GRID_M[0]) && (q[3] - c).abs() <= 0.1 * c));
+        if let Some(s) = lm_from(&bench, &grid, 1)
+            && s.cost < best.cost
+        {
+            best = s;
+        }
+    }
+    // Stage 4, with steps relative to the parameters (2 % of each to start with).
+    let base = best.q;
+    let at = |x: &[f64]| -> [f64; NP] {
+        let mut q = base;
+        for (j, &i) in free.iter().enumerate() {
+            q[i] = base[i] + x[j] * typical[i].max(base[i].abs());
+        }
+        q
+    };
+    let start_cost = coarse.cost(&base);
+    let (x, c) = nelder_mead(&|x: &[f64]| coarse.cost(&at(x)), free.len(), 0.02, NELDER_MEAD_EVALUATIONS * free.len());
+    if c < start_cost
+        && let Some(s) = solve(&bench, at(&x), &free, typical, 4, 1)
+        && s.cost < best.cost
+    {
+        best = s;
+    }
+    finish(prep, &bench, best, &free, typical, noise_n, coarse.evaluations.get())
+}
+
+/// Standard errors at the optimum, the offset from the mean force, and the prediction.
+/// `other_evaluations`: simulations run on other benches (the grid's), for the count.
+fn finish(
+    prep: &Prepared,
+    bench: &PeriodicBench,
+    best: Solved,
+    free: &[usize],
+    typical: [f64; NP],
+    noise_n: f64,
+    other_evaluations: usize,
+) -> Result<OutputErrorFit, FitError> {
+    let q = best.q;
+    let j = fd_jacobian(bench, &q, free, &typical, &best.r);
     let whitening = if prep.f_noise.is_some() { Whitening::MeasuredNoise } else { Whitening::Unknown };
-    let cov = covariance(&j, &r, whitening, 1.0)?;
-    // F0 from the mean force: the model's mean with F0 = 0 against the measured mean.
+    let cov = covariance(&j, &best.r, whitening, 1.0)?;
+    // F0 from the mean force: the model's mean with F0 = 0 against the measured mean. The
+    // offset adds to the simulated force, so one simulation gives the prediction as well.
     let mut q0 = q;
     q0[4] = 0.0;
-    let h0 = bench.harmonics(&q0);
+    let cycle0 = bench.cycle_force(&q0);
+    bench.evaluations.set(bench.evaluations.get() + 1);
     let m = prep.window.len as f64;
-    let f0 = (prep.f_harm[0].re - h0[0].re) / m;
+    let mean0 = cycle0.iter().sum::<f64>() / cycle0.len() as f64;
+    let f0 = prep.f_harm[0].re / m - mean0;
     let f0_se = prep.f_noise.as_ref().map(|p| p[0].sqrt() / m).unwrap_or(noise_n / m.sqrt());
-    let mut qf = q;
-    qf[4] = f0;
-    let predicted = bench.harmonics(&qf);
-    let predicted_force = bench.window_force(&qf, prep.window.len, prep.window.dt_s);
+    let cycle: Vec<f64> = cycle0.iter().map(|v| v + f0).collect();
+    let predicted = bench.harmonics_of_cycle(&cycle);
+    let predicted_force = bench.window_force_of_cycle(&cycle, prep.window.len, prep.window.dt_s);
+    let col_of = |i: usize| free.iter().position(|&x| x == i);
     let se = |i: usize| col_of(i).map(|c| cov.se(c)).unwrap_or(f64::INFINITY);
     let compliance = Estimate::new(q[3].abs(), se(3));
     let k_e = if compliance.value > 0.0 {
@@ -546,7 +731,7 @@ pub fn fit_output_error(
         backlash_band: Estimate::new(2.0 * q[5].abs(), 2.0 * se(5)),
         predicted,
         predicted_force,
-        evaluations: bench.evaluations.get(),
+        evaluations: bench.evaluations.get() + other_evaluations,
         reduced_chi2: cov.chi2 / cov.dof as f64,
     })
 }
@@ -617,6 +802,7 @@ mod tests {
         assert!((fit.f0.value - p.load_cell_offset_n).abs() < 1.0, "{:?}", fit.f0);
         // Budget: two rounds of the (gap, compliance) grid (15 x 17), six LM polishes and two
         // Nelder-Mead restarts of at most 300 simulations each.
+        eprintln!("{} simulations", fit.evaluations);
         assert!(fit.evaluations < 2000, "{} simulations", fit.evaluations);
     }
 
@@ -630,14 +816,13 @@ mod tests {
         let p = DeviceParams { backlash_half_m: 0.0, ..truth() };
         let prep = take(&p, 0.008, 1.0, 3, 1.0, 5);
         let rig = RigConstants::default();
-        let bench = PeriodicBench::new(&prep, &rig, 3, 0.0);
+        let bench = PeriodicBench::new(&prep, &rig, SimPlan::new(&prep, compared_harmonics(&prep), 8, 3, 4), 0.0);
         let x = [p.inertance_kg, p.damping_ns_per_m, p.motor_friction_n, 1.0 / p.series_stiffness_n_per_m, -6.0, 0.0];
         let typical = [400.0, 2000.0, 50.0, 1e-6, 1.0, 1e-5];
         let free = vec![0usize, 1, 2];
         let xv = DVector::from_iterator(3, free.iter().map(|&i| x[i]));
-        let r = DVector::from_vec(bench.residuals(&x));
-        let problem = Problem { bench: &bench, fixed: x, free: free.clone(), p: xv.clone(), r: r.clone(), typical };
-        let j = problem.jacobian_at(&xv, &r);
+        let problem = Problem::new(&bench, x, &free, typical, 1, 1);
+        let j = problem.jacobian_at(&xv, &problem.r);
         let h = steps(&x, &typical);
         for (col, &i) in free.iter().enumerate() {
             let (mut a, mut b) = (x, x);
@@ -649,6 +834,178 @@ mod tests {
             let num: f64 = central.iter().zip(j.column(col).iter()).map(|(c, f)| (c - f).powi(2)).sum::<f64>().sqrt();
             let den: f64 = central.iter().map(|c| c * c).sum::<f64>().sqrt();
             assert!(num <= 0.02 * den, "parameter {i}: |J_fd - J_cd| = {num} of {den}");
+        }
+    }
+}
+
+#[cfg(test)]
+mod experiments {
+    use super::*;
+    use crate::fit::spectral::CycleWindow;
+    use crate::model::simulate_bench;
+
+    fn cf() -> DeviceParams {
+        DeviceParams {
+            inertance_kg: 365.0,
+            damping_ns_per_m: 6000.0,
+            motor_friction_n: 25.0,
+            flywheel_friction_n: 5.0,
+            series_stiffness_n_per_m: 3e6,
+            backlash_half_m: 0.1e-3,
+            load_cell_offset_n: -6.0,
+            vmi: None,
+        }
+    }
+
+    /// Take simulated at `over` x 2048 Hz, sampled at 2048 Hz.
+    fn take(p: &DeviceParams, amp: f64, freq: f64, cycles: usize, noise: f64, over: usize) -> Prepared {
+        let fs = 2048.0;
+        let rig = RigConstants::default();
+        let per = fs / freq;
+        let pre = 3.0f64.max((3.0 * freq).ceil());
+        let n = ((cycles as f64 + pre + 1.0) * per).round() as usize + 1;
+        let fh = fs * over as f64;
+        let s: Vec<f64> = (0..n * over).map(|i| -amp * (2.0 * std::f64::consts::PI * freq * i as f64 / fh).cos()).collect();
+        let r = simulate_bench(p, &rig, 1.0 / fh, &s);
+        let mut g = crate::fit::testutil::gauss(7);
+        let force: Vec<f64> = (0..n).map(|i| r.force_n[i * over] + noise * g()).collect();
+        let s: Vec<f64> = (0..n).map(|i| s[i * over]).collect();
+        let start = (pre * per).round() as usize + (per / 4.0).round() as usize;
+        let len = (cycles as f64 * per).round() as usize;
+        let w = CycleWindow { len, n_cycles: cycles, dt_s: 1.0 / fs };
+        Prepared::new(w, start, s[start..start + len].to_vec(), force[start..start + len].to_vec(), 0.0, 200.0)
+    }
+
+    pub fn cf_pub() -> DeviceParams { cf() }
+    pub fn take_pub(p: &DeviceParams, amp: f64, freq: f64, cycles: usize, noise: f64, over: usize) -> Prepared { take(p, amp, freq, cycles, noise, over) }
+
+    #[test]
+    #[ignore]
+    fn convergence_of_the_simulated_harmonics() {
+        let p = cf();
+        let rig = RigConstants::default();
+        for &(amp, freq, cycles) in &[(0.01, 0.05, 2), (0.01, 0.2, 4), (0.01, 0.5, 4), (0.01, 2.0, 8), (0.003, 5.0, 8)] {
+            for &over in &[1usize, 8] {
+                let prep = take(&p, amp, freq, cycles, 1.5, over);
+                let k_max = compared_harmonics(&prep);
+                let x = [p.inertance_kg, p.damping_ns_per_m, p.friction_n(), 1.0 / p.series_stiffness_n_per_m, 0.0, p.backlash_half_m];
+                let mut line = format!("f {freq} over {over} k_max {k_max}:");
+                for &os in &[2usize, 4, 8, 16, 64] {
+                    for &(pre, avg) in &[(1usize, 1usize), (1, 2), (3, 4)] {
+                        let plan = SimPlan::new(&prep, k_max, os, pre, avg);
+                        let mut bench = PeriodicBench::new(&prep, &rig, plan, p.flywheel_friction_n / p.friction_n());
+                        bench.noise = prep.effective_noise(|w| series_stiffness2(p.inertance_kg, p.damping_ns_per_m, p.series_stiffness_n_per_m, w));
+                        let r = bench.residuals(&x);
+                        let chi = r.iter().map(|v| v * v).sum::<f64>() / r.len() as f64;
+                        line += &format!(" [{} {pre}/{avg}] {chi:.2}", plan.points);
+                    }
+                }
+                eprintln!("{line}");
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod landscape {
+    use super::*;
+
+    #[test]
+    #[ignore]
+    fn cost_landscape() {
+        let p = super::experiments::cf_pub();
+        let rig = RigConstants::default();
+        for &(amp, freq, cycles) in &[(0.01, 0.5, 4), (0.01, 2.0, 8), (0.003, 2.0, 8), (0.008, 5.0, 8)] {
+            let prep = super::experiments::take_pub(&p, amp, freq, cycles, 1.5, 1);
+            let k_max = compared_harmonics(&prep);
+            let pre = (12.0 * 2.0 * p.inertance_kg / p.damping_ns_per_m * freq).ceil() as usize;
+            let plan = SimPlan::new(&prep, k_max, 8, pre.max(1), 2);
+            let mut bench = PeriodicBench::new(&prep, &rig, plan, p.flywheel_friction_n / p.friction_n());
+            bench.noise = prep.effective_noise(|w| series_stiffness2(p.inertance_kg, p.damping_ns_per_m, p.series_stiffness_n_per_m, w));
+            let x = [p.inertance_kg, p.damping_ns_per_m, p.friction_n(), 1.0 / p.series_stiffness_n_per_m, 0.0, p.backlash_half_m];
+            let rigid = crate::fit::linear::fit_rigid_prepared(&prep).unwrap();
+            let xr = [rigid.b(), rigid.c(), rigid.f(), x[3], 0.0, x[5]];
+            let n = bench.residuals(&x).len() as f64;
+            eprintln!("f {freq} a {amp} plan {plan:?} rigid b {:.1} c {:.1} f {:.2}; chi2/n at truth {:.2}", rigid.b(), rigid.c(), rigid.f(), bench.cost(&x) / n);
+            let ms = [0.3, 0.5, 0.7, 0.8, 0.9, 0.95, 1.0, 1.05, 1.1, 1.25, 1.5, 2.0, 3.0];
+            for (label, base) in [("truth", x), ("rigid", xr)] {
+                let mut l = format!("  {label} delta x:");
+                for m in ms { let mut q = base; q[5] *= m; l += &format!(" {:.3e}", bench.cost(&q) / n); }
+                eprintln!("{l}");
+                let mut l = format!("  {label} C x:    ");
+                for m in ms { let mut q = base; q[3] *= m; l += &format!(" {:.3e}", bench.cost(&q) / n); }
+                eprintln!("{l}");
+            }
+            // 2-D at rigid b c f
+            for mc in [0.5, 0.7, 0.85, 1.0, 1.2, 1.5] {
+                let mut l = format!("  rigid C x{mc:<4}: ");
+                for md in [0.0, 0.25, 0.5, 0.75, 1.0, 1.25, 1.5, 2.0] { let mut q = xr; q[3] *= mc; q[5] *= md; l += &format!(" {:.2e}", bench.cost(&q) / n); }
+                eprintln!("{l}");
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod resolution {
+    use super::*;
+
+    #[test]
+    #[ignore]
+    fn estimates_against_points() {
+        let p = super::experiments::cf_pub();
+        let rig = RigConstants::default();
+        for &(amp, freq, cycles) in &[(0.01, 0.2, 4), (0.01, 0.5, 4), (0.01, 1.0, 6), (0.01, 2.0, 8), (0.005, 2.0, 8)] {
+            for over in [1usize, 8] {
+                let prep = super::experiments::take_pub(&p, amp, freq, cycles, 1.5, over);
+                let k_max = compared_harmonics(&prep);
+                let pre = ((12.0 * 2.0 * p.inertance_kg / p.damping_ns_per_m * freq).ceil() as usize).max(1);
+                let x = [p.inertance_kg, p.damping_ns_per_m, p.friction_n(), 1.0 / p.series_stiffness_n_per_m, 0.0, p.backlash_half_m];
+                let typical = [p.inertance_kg, 6000.0, 30.0, x[3], 1.0, 1e-6];
+                for (os, avg) in [(2usize, 2usize), (4, 2), (8, 2), (16, 2), (8, 4)] {
+                    let plan = SimPlan::new(&prep, k_max, os, pre, avg);
+                    let mut bench = PeriodicBench::new(&prep, &rig, plan, p.flywheel_friction_n / p.friction_n());
+                    bench.noise = prep.effective_noise(|w| series_stiffness2(p.inertance_kg, p.damping_ns_per_m, p.series_stiffness_n_per_m, w));
+                    let n = bench.residuals(&x).len() as f64;
+                    let c0 = bench.cost(&x) / n;
+                    let solved = solve(&bench, x, &[0, 1, 2, 3, 5], typical, 8, 1).unwrap();
+                    let q = solved.q;
+                    eprintln!(
+                        "f {freq} a {amp} over {over} pts {} avg {avg} pre {pre}: chi2 {c0:.2} -> {:.2} ({} sims) | b {:+.4} c {:+.4} f {:+.4} k {:+.4} d {:+.4}",
+                        plan.points, solved.cost / n, bench.evaluations.get(),
+                        q[0] / x[0] - 1.0, q[1] / x[1] - 1.0, q[2] / x[2] - 1.0, x[3] / q[3] - 1.0, q[5] / x[5] - 1.0
+                    );
+                }
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod lowfreq {
+    use super::*;
+
+    #[test]
+    #[ignore]
+    fn low_frequency_variants() {
+        let p = super::experiments::cf_pub();
+        let rig = RigConstants::default();
+        for &(amp, freq, cycles, bt) in &[(0.01, 0.1, 3, 365.0), (0.003, 0.1, 3, 365.0), (0.01, 0.05, 2, 365.0), (0.003, 0.2, 4, 365.0), (0.003, 1.0, 4, 5.0)] {
+            let p = DeviceParams { inertance_kg: bt, ..p.clone() };
+            let prep = super::experiments::take_pub(&p, amp, freq, cycles, 1.5, 1);
+            let rigid = crate::fit::linear::fit_rigid_prepared(&prep).unwrap();
+            eprintln!("f {freq} a {amp}: rigid b {:.1} c {:+.4} f {:+.4}", rigid.b(), rigid.c() / 6000.0 - 1.0, rigid.f() / 30.0 - 1.0);
+            let k_max = compared_harmonics(&prep);
+            for (label, b, cmp, share) in [("b0 C0", 0.0, 0.0, 0.15), ("b0 Ctrue", 0.0, 1.0 / 3e6, 0.15), ("bt Ctrue", bt, 1.0 / 3e6, 0.15), ("b0 C/3", 0.0, 1.0 / 1e6, 0.15), ("b0 Ctrue share", 0.0, 1.0 / 3e6, 5.0 / 30.0)] {
+                let plan = SimPlan::new(&prep, k_max, 8, preroll_cycles(b, 6000.0, freq, 12.0), 2);
+                let mut bench = PeriodicBench::new(&prep, &rig, plan, share);
+                bench.noise = prep.effective_noise(|w| crate::fit::linear::rigid_stiffness2(b, 6000.0, w));
+                let x = [b, rigid.c(), rigid.f().abs().max(5.0), cmp, 0.0, 0.1e-3];
+                let typical = [1.0, 6000.0, 30.0, 3e-7, 1.0, 1e-5];
+                let s = solve(&bench, x, &[1, 2, 3, 5], typical, 10, 1).unwrap();
+                let n = s.r.len() as f64;
+                eprintln!("  {label:18} chi2/n {:.2} c {:+.4} f {:+.4} k {:+.4} d {:+.4} ({} sims)", s.cost / n, s.q[1] / 6000.0 - 1.0, s.q[2] / 30.0 - 1.0, 1.0 / (3e6 * s.q[3]) - 1.0, s.q[5] / 1e-4 - 1.0, bench.evaluations.get());
+            }
         }
     }
 }
