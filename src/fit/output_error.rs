@@ -273,15 +273,10 @@ fn fd_jacobian(bench: &PeriodicBench, q: &[f64; NP], free: &[usize], typical: &[
 }
 
 /// LM problem over the parameters listed in `free`; the others stay at `fixed`. It declines
-/// a Jacobian (which ends the minimisation) once `max_jacobians` have been computed.
-///
-/// Jacobians: a forward-difference one (one simulation per free parameter) at the start,
-/// then Broyden's rank-one secant updates from every point LM evaluates, trial points it
-/// rejects included, in parameters scaled by their typical magnitudes; a fresh finite-
-/// difference Jacobian after two rejected trials in a row (the secant model has gone stale)
-/// and every `refresh` Jacobians. A secant update costs no simulation; with backlash the
-/// forward differences themselves jitter at the 1e-4 step (see the tests), so the secant
-/// over LM's much longer steps is no worse a model of the cost's slope there.
+/// a Jacobian (which ends the minimisation) once `max_jacobians` have been computed: each
+/// costs one simulation per free parameter. (Broyden's secant updates instead of most
+/// finite-difference Jacobians were tried: a third fewer simulations, but LM then stalled in
+/// worse basins on a quarter of the thesis campaign's 2 Hz takes.)
 pub(crate) struct Problem<'a, 'b> {
     bench: &'b PeriodicBench<'a>,
     fixed: [f64; NP],
@@ -291,17 +286,12 @@ pub(crate) struct Problem<'a, 'b> {
     typical: [f64; NP],
     jacobians: std::cell::Cell<usize>,
     max_jacobians: usize,
-    /// Finite-difference Jacobian every this many (1: always).
-    refresh: usize,
-    /// Secant model: anchor point, its residuals, the Jacobian there; rejected trials since.
-    secant: std::cell::RefCell<Option<(DVector<f64>, DVector<f64>, DMatrix<f64>)>>,
-    rejected: std::cell::Cell<usize>,
     /// Lowest cost evaluated, with its parameters and residuals.
     best: Option<(f64, [f64; NP], DVector<f64>)>,
 }
 
 impl<'a, 'b> Problem<'a, 'b> {
-    fn new(bench: &'b PeriodicBench<'a>, start: [f64; NP], free: &[usize], typical: [f64; NP], max_jacobians: usize, refresh: usize) -> Self {
+    fn new(bench: &'b PeriodicBench<'a>, start: [f64; NP], free: &[usize], typical: [f64; NP], max_jacobians: usize) -> Self {
         let mut problem = Problem {
             bench,
             fixed: start,
@@ -311,9 +301,6 @@ impl<'a, 'b> Problem<'a, 'b> {
             typical,
             jacobians: std::cell::Cell::new(0),
             max_jacobians,
-            refresh: refresh.max(1),
-            secant: std::cell::RefCell::new(None),
-            rejected: std::cell::Cell::new(0),
             best: None,
         };
         let x0 = DVector::from_iterator(free.len(), free.iter().map(|&i| start[i]));
@@ -332,23 +319,6 @@ impl<'a, 'b> Problem<'a, 'b> {
     fn jacobian_at(&self, x: &DVector<f64>, r: &DVector<f64>) -> DMatrix<f64> {
         fd_jacobian(self.bench, &self.full(x), &self.free, &self.typical, r)
     }
-
-    /// Broyden update of the secant model with the point `x`, residuals `r`.
-    fn secant_update(&mut self, x: &DVector<f64>, r: &DVector<f64>) {
-        let scale: Vec<f64> = self.free.iter().map(|&i| self.typical[i].max(1e-300)).collect();
-        if let Some((xa, ra, j)) = self.secant.get_mut().as_mut() {
-            let dx = x - &*xa;
-            let dxs2: f64 = dx.iter().zip(&scale).map(|(d, s)| (d / s).powi(2)).sum();
-            if dxs2 > 0.0 && dxs2.is_finite() {
-                let u = (r - &*ra) - &*j * &dx;
-                let v = DVector::from_iterator(dx.len(), dx.iter().zip(&scale).map(|(d, s)| d / (s * s) / dxs2));
-                *j += u * v.transpose();
-            }
-            if r.norm_squared() >= ra.norm_squared() {
-                self.rejected.set(self.rejected.get() + 1);
-            }
-        }
-    }
 }
 
 impl LeastSquaresProblem<f64, Dyn, Dyn> for Problem<'_, '_> {
@@ -363,9 +333,6 @@ impl LeastSquaresProblem<f64, Dyn, Dyn> for Problem<'_, '_> {
             Some((_, qb, rb)) if *qb == q => rb.clone(),
             _ => DVector::from_vec(self.bench.residuals(&q)),
         };
-        if r.iter().all(|v| v.is_finite()) {
-            self.secant_update(x, &r);
-        }
         let cost = r.norm_squared();
         if cost.is_finite() && self.best.as_ref().is_none_or(|b| cost < b.0) {
             self.best = Some((cost, q, r.clone()));
@@ -388,21 +355,9 @@ impl LeastSquaresProblem<f64, Dyn, Dyn> for Problem<'_, '_> {
             return None;
         }
         self.jacobians.set(n + 1);
-        let mut secant = self.secant.borrow_mut();
-        let fresh = secant.is_none() || self.rejected.get() >= 2 || n % self.refresh == 0;
-        let j = if fresh { self.jacobian_at(&self.p, &self.r) } else { secant.as_ref().map(|s| s.2.clone())? };
-        *secant = Some((self.p.clone(), self.r.clone(), j.clone()));
-        self.rejected.set(0);
-        Some(j)
+        Some(self.jacobian_at(&self.p, &self.r))
     }
 }
-
-/// Nelder-Mead evaluations per free parameter in the polish.
-const NELDER_MEAD_EVALUATIONS: usize = 40;
-
-/// LM iterations (Jacobians) per start, and finite-difference Jacobians every this many.
-const LM_ITERATIONS: usize = 12;
-const LM_REFRESH: usize = 4;
 
 /// A local optimum: parameters, cost and whitened residuals.
 #[derive(Debug, Clone)]
@@ -414,13 +369,19 @@ struct Solved {
 
 /// Minimise over `free` from `start` with at most `max_jacobians` LM iterations; the lowest
 /// point evaluated is returned (LM may end on a rejected trial point).
-fn solve(bench: &PeriodicBench, start: [f64; NP], free: &[usize], typical: [f64; NP], max_jacobians: usize, refresh: usize) -> Option<Solved> {
-    let problem = Problem::new(bench, start, free, typical, max_jacobians, refresh);
+fn solve(bench: &PeriodicBench, start: [f64; NP], free: &[usize], typical: [f64; NP], max_jacobians: usize) -> Option<Solved> {
+    let problem = Problem::new(bench, start, free, typical, max_jacobians);
     // Tolerances: a relative change of 1e-5 in the cost is a hundredth of a chi-square unit
     // at the costs met here (1e2..1e5), and 1e-5 in the parameters is far below their errors.
     let (solved, _report) = LevenbergMarquardt::new().with_ftol(1e-5).with_xtol(1e-5).with_patience(max_jacobians + 2).minimize(problem);
     solved.best.map(|(cost, q, r)| Solved { q, cost, r })
 }
+
+/// Nelder-Mead evaluations per free parameter in the polish.
+const NELDER_MEAD_EVALUATIONS: usize = 40;
+
+/// LM iterations (Jacobians) per start.
+const LM_ITERATIONS: usize = 8;
 
 /// Nelder-Mead minimisation of `f` over `n` coordinates from the origin, initial simplex
 /// edge `step`, at most `max_evals` evaluations. Returns the best point and value.
@@ -509,7 +470,8 @@ pub fn series_stiffness2(b: f64, c: f64, k: f64, w: f64) -> f64 {
 /// rate `c / 2b`; twelve e-folds bring a 4 kN transient to 25 mN, below the noise of one
 /// harmonic (the force noise over the square root of the window's samples).
 pub fn preroll_cycles(b: f64, c: f64, frequency_hz: f64, e_folds: f64) -> usize {
-    let tau = if c > 0.0 { 2.0 * b.max(0.0) / c } else { f64::INFINITY };
+    // Without inertia nothing rings (the massless motor side follows its spring at once).
+    let tau = if b <= 0.0 { 0.0 } else if c > 0.0 { 2.0 * b / c } else { f64::INFINITY };
     let cycles = e_folds * tau * frequency_hz;
     if cycles.is_finite() { (cycles.ceil() as usize).clamp(1, 40) } else { 40 }
 }
@@ -604,9 +566,9 @@ pub fn fit_output_error(
     // Gaps up to half the amplitude (a larger one would never close).
     let deltas: Vec<f64> = std::iter::once(0.0).chain(DELTA_GRID_M.iter().copied()).filter(|&d| d <= 0.5 * prep.amplitude_m).collect();
     let fine = SimPlan::new(prep, k_max, POINTS_PER_HARMONIC, preroll_cycles(b0, c_start, f_hz, 12.0), 2);
-    let cheap = SimPlan::new(prep, k_max, POINTS_PER_HARMONIC, preroll_cycles(b0, c_start, f_hz, 6.0), 1);
+    let ranking = SimPlan::new(prep, k_max, POINTS_PER_HARMONIC, preroll_cycles(b0, c_start, f_hz, 6.0), 1);
     let mut bench = PeriodicBench::new(prep, rig, fine, opts.flywheel_friction_share);
-    let mut coarse = PeriodicBench::new(prep, rig, cheap, opts.flywheel_friction_share);
+    let mut coarse = PeriodicBench::new(prep, rig, ranking, opts.flywheel_friction_share);
     // Effective noise (displacement noise through the dynamic stiffness), first with the
     // rigid-form stiffness, after the grid with the series spring of the best grid point.
     bench.noise = prep.effective_noise(|w| super::linear::rigid_stiffness2(b0, c_start, w));
@@ -620,6 +582,16 @@ pub fn fit_output_error(
         if let Some(w_e) = resonance_from_rigid_residual(prep, start, k_max, bench.noise.as_deref()) {
             compliances.extend(RESONANCE_GRID.iter().map(|m| m / (b0 * w_e * w_e)));
         }
+        // The three sets overlap: one point per 8 % (the basin is a few per cent wide,
+        // the resonance set's spacing is 10-15 %).
+        compliances.sort_by(f64::total_cmp);
+        let mut kept: Vec<f64> = Vec::with_capacity(compliances.len());
+        for c in compliances {
+            if kept.last().is_none_or(|&l| l == 0.0 || c > 1.08 * l) {
+                kept.push(c);
+            }
+        }
+        compliances = kept;
     }
     let c_typical = if b0 > 0.0 { 0.01 / (b0 * omega * omega) } else { RAMP_GRID_M[1] / (2.0 * f_start) };
     let typical = [b0.max(1.0), c_start.max(1.0), f_start.max(1.0), c_typical, noise_n, 0.01 * prep.amplitude_m.max(1e-4)];
@@ -631,7 +603,7 @@ pub fn fit_output_error(
             if q[5] == 0.0 {
                 q[5] = 1e-3 * DELTA_GRID_M[0];
             }
-            if let Some(s) = solve(bench, q, &free, typical, LM_ITERATIONS, LM_REFRESH)
+            if let Some(s) = solve(bench, q, &free, typical, LM_ITERATIONS)
                 && best.as_ref().is_none_or(|b| s.cost < b.cost)
             {
                 best = Some(s);
@@ -677,7 +649,7 @@ pub fn fit_output_error(
     let start_cost = coarse.cost(&base);
     let (x, c) = nelder_mead(&|x: &[f64]| coarse.cost(&at(x)), free.len(), 0.02, NELDER_MEAD_EVALUATIONS * free.len());
     if c < start_cost
-        && let Some(s) = solve(&bench, at(&x), &free, typical, 4, 1)
+        && let Some(s) = solve(&bench, at(&x), &free, typical, 4)
         && s.cost < best.cost
     {
         best = s;
@@ -800,10 +772,49 @@ mod tests {
         assert!((k.value / p.series_stiffness_n_per_m - 1.0).abs() < 0.15, "k_e {k:?}");
         assert!((fit.backlash_band.value - 2.0 * p.backlash_half_m).abs() < 0.02e-3, "{:?}", fit.backlash_band);
         assert!((fit.f0.value - p.load_cell_offset_n).abs() < 1.0, "{:?}", fit.f0);
-        // Budget: two rounds of the (gap, compliance) grid (15 x 17), six LM polishes and two
-        // Nelder-Mead restarts of at most 300 simulations each.
+        // Budget: two rounds of the (gap, compliance) grid (15 x 17 here), four LM runs of at
+        // most 8 iterations, a Nelder-Mead polish of 200 and the standard errors (was 2000).
         eprintln!("{} simulations", fit.evaluations);
-        assert!(fit.evaluations < 2000, "{} simulations", fit.evaluations);
+        assert!(fit.evaluations < 950, "{} simulations", fit.evaluations);
+    }
+
+    /// The rigid-form start of the pipeline for a prepared take.
+    fn rigid_start(prep: &Prepared) -> DeviceParams {
+        let rigid = crate::fit::linear::fit_rigid(&prep.window, &prep.s_harm, &prep.velocity_m_s, &prep.f_harm, prep.f_noise.clone()).unwrap();
+        DeviceParams {
+            inertance_kg: rigid.b().max(0.0),
+            damping_ns_per_m: rigid.c(),
+            motor_friction_n: rigid.f(),
+            flywheel_friction_n: 0.0,
+            series_stiffness_n_per_m: f64::INFINITY,
+            backlash_half_m: 0.0,
+            load_cell_offset_n: rigid.f0(),
+            vmi: None,
+        }
+    }
+
+    #[test]
+    fn recovers_damping_and_friction_at_low_frequency_where_b_is_below_the_noise() {
+        // 0.1 Hz, 12 mm: the peak inertial force b A w^2 = 2.0 N is below three noise
+        // standard deviations (2 N), so b is not identified; c and f still are.
+        let p = truth();
+        let (amp, freq, noise) = (0.012, 0.1, 2.0);
+        let inertial = p.inertance_kg * amp * (2.0 * std::f64::consts::PI * freq).powi(2);
+        assert!(inertial < 3.0 * noise, "premise: inertial force {inertial} N below the noise");
+        let prep = take(&p, amp, freq, 3, noise, 23);
+        let rig = RigConstants::default();
+        let start = rigid_start(&prep);
+        eprintln!("rigid start {start:?}");
+        let fit = fit_output_error(&prep, &rig, &start, false, &FitOptions::default()).unwrap();
+        eprintln!("{} simulations; c {:?} f {:?}", fit.evaluations, fit.c, fit.f);
+        assert!((fit.c.value / p.damping_ns_per_m - 1.0).abs() < 0.05, "c {:?}", fit.c);
+        assert!((fit.f.value / p.friction_n() - 1.0).abs() < 0.1, "f {:?}", fit.f);
+        assert!((fit.f0.value - p.load_cell_offset_n).abs() < 1.0, "{:?}", fit.f0);
+        // The model force follows the measured one to near the noise (the force's r.m.s.
+        // is ~50 N, the noise 2 N): not the ~1.0 of a fit that lost the force.
+        let (nrmse, _) = prep.goodness(&fit.predicted_force);
+        assert!(nrmse < 0.1, "nrmse {nrmse}");
+        assert!(fit.evaluations < 600, "{} simulations", fit.evaluations);
     }
 
     #[test]
@@ -821,7 +832,7 @@ mod tests {
         let typical = [400.0, 2000.0, 50.0, 1e-6, 1.0, 1e-5];
         let free = vec![0usize, 1, 2];
         let xv = DVector::from_iterator(3, free.iter().map(|&i| x[i]));
-        let problem = Problem::new(&bench, x, &free, typical, 1, 1);
+        let problem = Problem::new(&bench, x, &free, typical, 1);
         let j = problem.jacobian_at(&xv, &problem.r);
         let h = steps(&x, &typical);
         for (col, &i) in free.iter().enumerate() {
@@ -834,178 +845,6 @@ mod tests {
             let num: f64 = central.iter().zip(j.column(col).iter()).map(|(c, f)| (c - f).powi(2)).sum::<f64>().sqrt();
             let den: f64 = central.iter().map(|c| c * c).sum::<f64>().sqrt();
             assert!(num <= 0.02 * den, "parameter {i}: |J_fd - J_cd| = {num} of {den}");
-        }
-    }
-}
-
-#[cfg(test)]
-mod experiments {
-    use super::*;
-    use crate::fit::spectral::CycleWindow;
-    use crate::model::simulate_bench;
-
-    fn cf() -> DeviceParams {
-        DeviceParams {
-            inertance_kg: 365.0,
-            damping_ns_per_m: 6000.0,
-            motor_friction_n: 25.0,
-            flywheel_friction_n: 5.0,
-            series_stiffness_n_per_m: 3e6,
-            backlash_half_m: 0.1e-3,
-            load_cell_offset_n: -6.0,
-            vmi: None,
-        }
-    }
-
-    /// Take simulated at `over` x 2048 Hz, sampled at 2048 Hz.
-    fn take(p: &DeviceParams, amp: f64, freq: f64, cycles: usize, noise: f64, over: usize) -> Prepared {
-        let fs = 2048.0;
-        let rig = RigConstants::default();
-        let per = fs / freq;
-        let pre = 3.0f64.max((3.0 * freq).ceil());
-        let n = ((cycles as f64 + pre + 1.0) * per).round() as usize + 1;
-        let fh = fs * over as f64;
-        let s: Vec<f64> = (0..n * over).map(|i| -amp * (2.0 * std::f64::consts::PI * freq * i as f64 / fh).cos()).collect();
-        let r = simulate_bench(p, &rig, 1.0 / fh, &s);
-        let mut g = crate::fit::testutil::gauss(7);
-        let force: Vec<f64> = (0..n).map(|i| r.force_n[i * over] + noise * g()).collect();
-        let s: Vec<f64> = (0..n).map(|i| s[i * over]).collect();
-        let start = (pre * per).round() as usize + (per / 4.0).round() as usize;
-        let len = (cycles as f64 * per).round() as usize;
-        let w = CycleWindow { len, n_cycles: cycles, dt_s: 1.0 / fs };
-        Prepared::new(w, start, s[start..start + len].to_vec(), force[start..start + len].to_vec(), 0.0, 200.0)
-    }
-
-    pub fn cf_pub() -> DeviceParams { cf() }
-    pub fn take_pub(p: &DeviceParams, amp: f64, freq: f64, cycles: usize, noise: f64, over: usize) -> Prepared { take(p, amp, freq, cycles, noise, over) }
-
-    #[test]
-    #[ignore]
-    fn convergence_of_the_simulated_harmonics() {
-        let p = cf();
-        let rig = RigConstants::default();
-        for &(amp, freq, cycles) in &[(0.01, 0.05, 2), (0.01, 0.2, 4), (0.01, 0.5, 4), (0.01, 2.0, 8), (0.003, 5.0, 8)] {
-            for &over in &[1usize, 8] {
-                let prep = take(&p, amp, freq, cycles, 1.5, over);
-                let k_max = compared_harmonics(&prep);
-                let x = [p.inertance_kg, p.damping_ns_per_m, p.friction_n(), 1.0 / p.series_stiffness_n_per_m, 0.0, p.backlash_half_m];
-                let mut line = format!("f {freq} over {over} k_max {k_max}:");
-                for &os in &[2usize, 4, 8, 16, 64] {
-                    for &(pre, avg) in &[(1usize, 1usize), (1, 2), (3, 4)] {
-                        let plan = SimPlan::new(&prep, k_max, os, pre, avg);
-                        let mut bench = PeriodicBench::new(&prep, &rig, plan, p.flywheel_friction_n / p.friction_n());
-                        bench.noise = prep.effective_noise(|w| series_stiffness2(p.inertance_kg, p.damping_ns_per_m, p.series_stiffness_n_per_m, w));
-                        let r = bench.residuals(&x);
-                        let chi = r.iter().map(|v| v * v).sum::<f64>() / r.len() as f64;
-                        line += &format!(" [{} {pre}/{avg}] {chi:.2}", plan.points);
-                    }
-                }
-                eprintln!("{line}");
-            }
-        }
-    }
-}
-
-#[cfg(test)]
-mod landscape {
-    use super::*;
-
-    #[test]
-    #[ignore]
-    fn cost_landscape() {
-        let p = super::experiments::cf_pub();
-        let rig = RigConstants::default();
-        for &(amp, freq, cycles) in &[(0.01, 0.5, 4), (0.01, 2.0, 8), (0.003, 2.0, 8), (0.008, 5.0, 8)] {
-            let prep = super::experiments::take_pub(&p, amp, freq, cycles, 1.5, 1);
-            let k_max = compared_harmonics(&prep);
-            let pre = (12.0 * 2.0 * p.inertance_kg / p.damping_ns_per_m * freq).ceil() as usize;
-            let plan = SimPlan::new(&prep, k_max, 8, pre.max(1), 2);
-            let mut bench = PeriodicBench::new(&prep, &rig, plan, p.flywheel_friction_n / p.friction_n());
-            bench.noise = prep.effective_noise(|w| series_stiffness2(p.inertance_kg, p.damping_ns_per_m, p.series_stiffness_n_per_m, w));
-            let x = [p.inertance_kg, p.damping_ns_per_m, p.friction_n(), 1.0 / p.series_stiffness_n_per_m, 0.0, p.backlash_half_m];
-            let rigid = crate::fit::linear::fit_rigid_prepared(&prep).unwrap();
-            let xr = [rigid.b(), rigid.c(), rigid.f(), x[3], 0.0, x[5]];
-            let n = bench.residuals(&x).len() as f64;
-            eprintln!("f {freq} a {amp} plan {plan:?} rigid b {:.1} c {:.1} f {:.2}; chi2/n at truth {:.2}", rigid.b(), rigid.c(), rigid.f(), bench.cost(&x) / n);
-            let ms = [0.3, 0.5, 0.7, 0.8, 0.9, 0.95, 1.0, 1.05, 1.1, 1.25, 1.5, 2.0, 3.0];
-            for (label, base) in [("truth", x), ("rigid", xr)] {
-                let mut l = format!("  {label} delta x:");
-                for m in ms { let mut q = base; q[5] *= m; l += &format!(" {:.3e}", bench.cost(&q) / n); }
-                eprintln!("{l}");
-                let mut l = format!("  {label} C x:    ");
-                for m in ms { let mut q = base; q[3] *= m; l += &format!(" {:.3e}", bench.cost(&q) / n); }
-                eprintln!("{l}");
-            }
-            // 2-D at rigid b c f
-            for mc in [0.5, 0.7, 0.85, 1.0, 1.2, 1.5] {
-                let mut l = format!("  rigid C x{mc:<4}: ");
-                for md in [0.0, 0.25, 0.5, 0.75, 1.0, 1.25, 1.5, 2.0] { let mut q = xr; q[3] *= mc; q[5] *= md; l += &format!(" {:.2e}", bench.cost(&q) / n); }
-                eprintln!("{l}");
-            }
-        }
-    }
-}
-
-#[cfg(test)]
-mod resolution {
-    use super::*;
-
-    #[test]
-    #[ignore]
-    fn estimates_against_points() {
-        let p = super::experiments::cf_pub();
-        let rig = RigConstants::default();
-        for &(amp, freq, cycles) in &[(0.01, 0.2, 4), (0.01, 0.5, 4), (0.01, 1.0, 6), (0.01, 2.0, 8), (0.005, 2.0, 8)] {
-            for over in [1usize, 8] {
-                let prep = super::experiments::take_pub(&p, amp, freq, cycles, 1.5, over);
-                let k_max = compared_harmonics(&prep);
-                let pre = ((12.0 * 2.0 * p.inertance_kg / p.damping_ns_per_m * freq).ceil() as usize).max(1);
-                let x = [p.inertance_kg, p.damping_ns_per_m, p.friction_n(), 1.0 / p.series_stiffness_n_per_m, 0.0, p.backlash_half_m];
-                let typical = [p.inertance_kg, 6000.0, 30.0, x[3], 1.0, 1e-6];
-                for (os, avg) in [(2usize, 2usize), (4, 2), (8, 2), (16, 2), (8, 4)] {
-                    let plan = SimPlan::new(&prep, k_max, os, pre, avg);
-                    let mut bench = PeriodicBench::new(&prep, &rig, plan, p.flywheel_friction_n / p.friction_n());
-                    bench.noise = prep.effective_noise(|w| series_stiffness2(p.inertance_kg, p.damping_ns_per_m, p.series_stiffness_n_per_m, w));
-                    let n = bench.residuals(&x).len() as f64;
-                    let c0 = bench.cost(&x) / n;
-                    let solved = solve(&bench, x, &[0, 1, 2, 3, 5], typical, 8, 1).unwrap();
-                    let q = solved.q;
-                    eprintln!(
-                        "f {freq} a {amp} over {over} pts {} avg {avg} pre {pre}: chi2 {c0:.2} -> {:.2} ({} sims) | b {:+.4} c {:+.4} f {:+.4} k {:+.4} d {:+.4}",
-                        plan.points, solved.cost / n, bench.evaluations.get(),
-                        q[0] / x[0] - 1.0, q[1] / x[1] - 1.0, q[2] / x[2] - 1.0, x[3] / q[3] - 1.0, q[5] / x[5] - 1.0
-                    );
-                }
-            }
-        }
-    }
-}
-
-#[cfg(test)]
-mod lowfreq {
-    use super::*;
-
-    #[test]
-    #[ignore]
-    fn low_frequency_variants() {
-        let p = super::experiments::cf_pub();
-        let rig = RigConstants::default();
-        for &(amp, freq, cycles, bt) in &[(0.01, 0.1, 3, 365.0), (0.003, 0.1, 3, 365.0), (0.01, 0.05, 2, 365.0), (0.003, 0.2, 4, 365.0), (0.003, 1.0, 4, 5.0)] {
-            let p = DeviceParams { inertance_kg: bt, ..p.clone() };
-            let prep = super::experiments::take_pub(&p, amp, freq, cycles, 1.5, 1);
-            let rigid = crate::fit::linear::fit_rigid_prepared(&prep).unwrap();
-            eprintln!("f {freq} a {amp}: rigid b {:.1} c {:+.4} f {:+.4}", rigid.b(), rigid.c() / 6000.0 - 1.0, rigid.f() / 30.0 - 1.0);
-            let k_max = compared_harmonics(&prep);
-            for (label, b, cmp, share) in [("b0 C0", 0.0, 0.0, 0.15), ("b0 Ctrue", 0.0, 1.0 / 3e6, 0.15), ("bt Ctrue", bt, 1.0 / 3e6, 0.15), ("b0 C/3", 0.0, 1.0 / 1e6, 0.15), ("b0 Ctrue share", 0.0, 1.0 / 3e6, 5.0 / 30.0)] {
-                let plan = SimPlan::new(&prep, k_max, 8, preroll_cycles(b, 6000.0, freq, 12.0), 2);
-                let mut bench = PeriodicBench::new(&prep, &rig, plan, share);
-                bench.noise = prep.effective_noise(|w| crate::fit::linear::rigid_stiffness2(b, 6000.0, w));
-                let x = [b, rigid.c(), rigid.f().abs().max(5.0), cmp, 0.0, 0.1e-3];
-                let typical = [1.0, 6000.0, 30.0, 3e-7, 1.0, 1e-5];
-                let s = solve(&bench, x, &[1, 2, 3, 5], typical, 10, 1).unwrap();
-                let n = s.r.len() as f64;
-                eprintln!("  {label:18} chi2/n {:.2} c {:+.4} f {:+.4} k {:+.4} d {:+.4} ({} sims)", s.cost / n, s.q[1] / 6000.0 - 1.0, s.q[2] / 30.0 - 1.0, 1.0 / (3e6 * s.q[3]) - 1.0, s.q[5] / 1e-4 - 1.0, bench.evaluations.get());
-            }
         }
     }
 }
