@@ -4,14 +4,14 @@
 //!
 //! Where the comparison happens. The take is periodic, so its steady state is one cycle: the
 //! band-limited periodic displacement of the window (its harmonics `0..=K`, noise-free) is
-//! resampled exactly onto `P` points per cycle, the simulator runs a few cycles from rest
-//! (the first cycle ramps the motion in, starting at the displacement minimum where the
-//! velocity is zero, so the start-up transient is small) until the series resonance has
-//! decayed, and the force of the last cycle is compared with the measured force harmonic by
-//! harmonic, each weighted by the force noise measured around it. This is the output error of
-//! the whole window at the cost of simulating a few cycles, its residuals are independent
-//! (see `uncertainty`), and the measurement noise of `S` does not enter the simulated force
-//! (a raw `S` would put `k_e` times its noise into it).
+//! resampled exactly onto `P` points per cycle (a power of two: the simulated cycle's
+//! transform is then a radix-2 FFT), the simulator runs from rest, starting where the window
+//! starts, until the start-up transient of the series resonance has decayed (see
+//! [`preroll_cycles`]), and the force of the last one or two cycles, averaged, is compared
+//! with the measured force harmonic by harmonic, each weighted by the force noise measured
+//! around it. This is the output error of the whole window at the cost of simulating a few
+//! cycles, its residuals are independent (see `uncertainty`), and the measurement noise of
+//! `S` does not enter the simulated force (a raw `S` would put `k_e` times its noise into it).
 //!
 //! Parameters: `b, c, f, C = 1/k_e, F0, delta`; `C` and `delta` enter as absolute values (the
 //! physical range is `>= 0` and LM may step across zero). The compliance `C` is used instead
@@ -565,7 +565,11 @@ pub fn fit_output_error(
     let fit_b = fit_inertance && b0 > 0.0;
     // Gaps up to half the amplitude (a larger one would never close).
     let deltas: Vec<f64> = std::iter::once(0.0).chain(DELTA_GRID_M.iter().copied()).filter(|&d| d <= 0.5 * prep.amplitude_m).collect();
-    let fine = SimPlan::new(prep, k_max, POINTS_PER_HARMONIC, preroll_cycles(b0, c_start, f_hz, 12.0), 2);
+    // Cycles compared: two where the flywheel has inertia (its impacts at the gap can make
+    // the motion alternate from cycle to cycle); one without, where the massless device is
+    // periodic from the first reversal on (the pre-roll cycle holds that reversal).
+    let compared = if b0 > 0.0 { 2 } else { 1 };
+    let fine = SimPlan::new(prep, k_max, POINTS_PER_HARMONIC, preroll_cycles(b0, c_start, f_hz, 12.0), compared);
     let ranking = SimPlan::new(prep, k_max, POINTS_PER_HARMONIC, preroll_cycles(b0, c_start, f_hz, 6.0), 1);
     let mut bench = PeriodicBench::new(prep, rig, fine, opts.flywheel_friction_share);
     let mut coarse = PeriodicBench::new(prep, rig, ranking, opts.flywheel_friction_share);
@@ -621,7 +625,10 @@ pub fn fit_output_error(
         bench.noise = prep.effective_noise(|w| series_stiffness2(b, c, k, w));
         coarse.noise = bench.noise.clone();
     }
-    let mut best = lm_from(&bench, &grid, 3).ok_or_else(|| FitError::Singular("output-error fit: no finite start".into()))?;
+    // Without inertia the landscape has fewer basins (no ringing whose phase the gap and the
+    // compliance set): two LM starts and a shorter polish there.
+    let (starts, polish) = if b0 > 0.0 { (3, NELDER_MEAD_EVALUATIONS) } else { (2, NELDER_MEAD_EVALUATIONS / 2) };
+    let mut best = lm_from(&bench, &grid, starts).ok_or_else(|| FitError::Singular("output-error fit: no finite start".into()))?;
     // Stage 3.
     let moved = (0..3).any(|i| (best.q[i] - bcf0[i]).abs() > 0.1 * bcf0[i].abs().max(typical[i]));
     if moved {
@@ -647,7 +654,7 @@ pub fn fit_output_error(
         q
     };
     let start_cost = coarse.cost(&base);
-    let (x, c) = nelder_mead(&|x: &[f64]| coarse.cost(&at(x)), free.len(), 0.02, NELDER_MEAD_EVALUATIONS * free.len());
+    let (x, c) = nelder_mead(&|x: &[f64]| coarse.cost(&at(x)), free.len(), 0.02, polish * free.len());
     if c < start_cost
         && let Some(s) = solve(&bench, at(&x), &free, typical, 4)
         && s.cost < best.cost
