@@ -526,7 +526,8 @@ impl Problem<'_> {
         let bins_per_cycle = (1.0 / (frequency_hz * dt_e)).floor().max(1.0);
         let mut nmat = DMatrix::<f64>::zeros(NP, NP);
         // per drive-phase bin: sum of J^T J and of J^T r
-        let mut clusters: std::collections::BTreeMap<i64, ([[f64; NP]; NP], [f64; NP])> = std::collections::BTreeMap::new();
+        let mut clusters: std::collections::BTreeMap<i64, ([[f64; NP]; NP], [f64; NP])> =
+            std::collections::BTreeMap::new();
         let mut run_dev: Vec<f64> = Vec::with_capacity(runs.len());
         let mut pos = 0;
         for run in runs {
@@ -815,8 +816,10 @@ pub fn backlash_from_encoder(
         gap_phase_deg,
         note: None,
     };
-    // Two plateaus must stand apart: the band wider than the classification tolerance.
-    if !(cl.q.abs() > cl.tol) || cl.engaged < n / 4 {
+    // Two plateaus must stand apart: the band wider than the classification tolerance (a NaN
+    // fails the test).
+    let apart = cl.q.abs().partial_cmp(&cl.tol) == Some(std::cmp::Ordering::Greater);
+    if !apart || cl.engaged < n / 4 {
         fit.note = Some(format!(
             "no dead band resolved: plateaus {:.1} counts apart, tolerance {:.1} counts, {} of {n} samples engaged",
             2.0 * cl.q.abs() / problem.quantum,
@@ -897,7 +900,8 @@ mod tests_support {
         let lead = rng.range(0.5, 4.0);
         let ppm = rng.range(-50.0, 50.0);
         let samples = ((dur_s + lead + 1.0) * rig.encoder_rate_hz) as usize;
-        let clock = EncoderClock { offset_s: -lead, rate_error_ppm: ppm, delta_x_s: 1.0 / rig.encoder_rate_hz, samples };
+        let clock =
+            EncoderClock { offset_s: -lead, rate_error_ppm: ppm, delta_x_s: 1.0 / rig.encoder_rate_hz, samples };
         let counts = encoder_counts(
             &resp.flywheel_m,
             dt,
@@ -916,10 +920,7 @@ mod tests_support {
                 command_m: None,
                 encoder: None,
             },
-            enc: EncoderSeries {
-                t_s: (0..samples).map(|k| k as f64 / rig.encoder_rate_hz).collect(),
-                theta_rad,
-            },
+            enc: EncoderSeries { t_s: (0..samples).map(|k| k as f64 / rig.encoder_rate_hz).collect(), theta_rad },
             device,
             lead,
             ppm,
@@ -941,7 +942,6 @@ mod tests_support {
         )
         .unwrap()
     }
-
 }
 
 #[cfg(test)]
@@ -997,7 +997,8 @@ mod tests {
         };
         let (p, q, theta0): (f64, f64, f64) = (-721.0, 0.07, 0.4);
         let base = Align { tau: 1.31, r: 1.0 + 40e-6, c: 3e-7 };
-        let model = |th0: f64, p: f64, q: f64, a: &Align, i: usize, lab: f64| th0 + p * pr.smp.motor(&pr.mts, a, i).x - q * lab;
+        let model =
+            |th0: f64, p: f64, q: f64, a: &Align, i: usize, lab: f64| th0 + p * pr.smp.motor(&pr.mts, a, i).x - q * lab;
         // Largest |slope| terms: p (S' + c F') at the peaks, times |t_d - t_mid| for r.
         let vpk = 0.008 * w + base.c * (200.0 + 150.0) * w;
         let peak = [0.0, 0.0, 0.0, p.abs() * vpk, p.abs() * vpk * 0.4];
@@ -1138,7 +1139,11 @@ mod tests {
                 let t = simulate_take(*amp, *f, 10.0, band / 2.0, 100 + 10 * k as u64 + seed);
                 let e = fit_sim(&t, *f, Some(prior_for(&t))).backlash_band;
                 let z = (e.value - band) / e.se;
-                lines.push(format!("{amp} m {f} Hz seed {seed}: {:.5} +- {:.5} mm, z {z:.2}", e.value * 1e3, e.se * 1e3));
+                lines.push(format!(
+                    "{amp} m {f} Hz seed {seed}: {:.5} +- {:.5} mm, z {z:.2}",
+                    e.value * 1e3,
+                    e.se * 1e3
+                ));
                 assert!(z.abs() < 3.0 && (e.value - band).abs() < 0.02e-3, "{lines:?}");
                 hits += (z.abs() <= Z95) as usize;
             }
@@ -1162,7 +1167,10 @@ mod tests {
         // (rigid) it would be off by tens of microns; the clock is still aligned.
         let t = simulate_take(0.005, 5.0, 12.0, 1e-4, 45);
         let fit = fit_sim(&t, 5.0, None);
-        assert!(!fit.backlash_band.se.is_finite() && fit.note.as_deref().unwrap_or("").contains("stiffness"), "{fit:?}");
+        assert!(
+            !fit.backlash_band.se.is_finite() && fit.note.as_deref().unwrap_or("").contains("stiffness"),
+            "{fit:?}"
+        );
         assert!(!super::super::identifiability::backlash(&fit.backlash_band, &FitOptions::default()).ok());
         assert!((fit.rate_ppm + t.ppm).abs() < 2.0, "{fit:?}");
         let rigid_error = (fit.backlash_band.value - 2e-4).abs();
