@@ -13,7 +13,7 @@
 //! cycles, its residuals are independent (see `uncertainty`), and the measurement noise of
 //! `S` does not enter the simulated force (a raw `S` would put `k_e` times its noise into it).
 //!
-//! Parameters: `b, c, f, C = 1/k_e, F0, delta`; `C` and `delta` enter as absolute values (the
+//! Parameters: `b, c, f, C = 1/k_e, F0, delta` and the friction split `f_w / f`; `C` and `delta` enter as absolute values (the
 //! physical range is `>= 0` and LM may step across zero). The compliance `C` is used instead
 //! of `k_e` because the rigid limit is `C = 0`, a regular point. The Jacobian is by forward
 //! differences of the simulation (the simulator is not differentiable in closed form at the
@@ -40,6 +40,9 @@ pub struct OutputErrorFit {
     pub f0: Estimate,
     /// Full dead band `2 delta`, m.
     pub backlash_band: Estimate,
+    /// Fitted share `f_w / f` of the friction at the flywheel bearing (`None`: held at the
+    /// assumed one, the flywheel having no inertia to tell).
+    pub flywheel_friction_share: Option<Estimate>,
     /// Model force harmonics of the window (`0..=K`, window normalisation).
     pub predicted: Vec<Complex64>,
     /// The model force on the window's samples (simulated cycle, periodically extended).
@@ -57,8 +60,9 @@ const POINTS_PER_HARMONIC: usize = 6;
 /// Most harmonics the output-error fit compares.
 pub const OE_HARMONICS: usize = 256;
 
-/// Number of parameters: b, c, f, C, F0, delta.
-const NP: usize = 6;
+/// Number of parameters: b, c, f, C, F0, delta, and the share `f_w / f` of the friction at
+/// the flywheel bearing.
+const NP: usize = 7;
 
 /// How one evaluation simulates the steady state: `points` samples per cycle (a power of
 /// two, so that the cycle's transform is a radix-2 FFT), `pre` cycles of pre-roll from rest,
@@ -148,15 +152,17 @@ impl<'a> PeriodicBench<'a> {
         }
     }
 
-    /// Device parameters of a parameter vector `[b, c, f, C, F0, delta]`.
+    /// Device parameters of a parameter vector `[b, c, f, C, F0, delta, f_w / f]` (without the
+    /// last entry, the share this bench was set up with).
     pub fn device(&self, p: &[f64]) -> DeviceParams {
         let f = p[2].abs();
+        let share = p.get(6).copied().unwrap_or(self.friction_share).clamp(0.0, 1.0);
         let compliance = p[3].abs();
         DeviceParams {
             inertance_kg: p[0].max(0.0),
             damping_ns_per_m: p[1].max(0.0),
-            motor_friction_n: f * (1.0 - self.friction_share),
-            flywheel_friction_n: f * self.friction_share,
+            motor_friction_n: f * (1.0 - share),
+            flywheel_friction_n: f * share,
             series_stiffness_n_per_m: if compliance > 0.0 { 1.0 / compliance } else { 1e15 },
             backlash_half_m: p[5].abs(),
             load_cell_offset_n: p[4],
@@ -493,11 +499,11 @@ const RATIO_GRID: [f64; 8] = [0.003, 0.01, 0.02, 0.04, 0.07, 0.12, 0.2, 0.35];
 const RAMP_GRID_M: [f64; 3] = [0.0, 0.01e-3, 0.04e-3];
 
 /// Points of the grid search with their costs, best first.
-fn grid_search(bench: &PeriodicBench, bcf: [f64; 3], compliances: &[f64], deltas: &[f64]) -> Vec<(f64, [f64; NP])> {
+fn grid_search(bench: &PeriodicBench, bcf: [f64; 3], share: f64, compliances: &[f64], deltas: &[f64]) -> Vec<(f64, [f64; NP])> {
     let mut grid: Vec<(f64, [f64; NP])> = Vec::with_capacity(compliances.len() * deltas.len());
     for &delta in deltas {
         for &compliance in compliances {
-            let q = [bcf[0], bcf[1], bcf[2], compliance, 0.0, delta];
+            let q = [bcf[0], bcf[1], bcf[2], compliance, 0.0, delta, share];
             let cost = bench.cost(&q);
             if cost.is_finite() {
                 grid.push((cost, q));
@@ -598,8 +604,16 @@ pub fn fit_output_error(
         compliances = kept;
     }
     let c_typical = if b0 > 0.0 { 0.01 / (b0 * omega * omega) } else { RAMP_GRID_M[1] / (2.0 * f_start) };
-    let typical = [b0.max(1.0), c_start.max(1.0), f_start.max(1.0), c_typical, noise_n, 0.01 * prep.amplitude_m.max(1e-4)];
-    let free: Vec<usize> = if fit_b { vec![0, 1, 2, 3, 5] } else { vec![1, 2, 3, 5] };
+    let typical = [b0.max(1.0), c_start.max(1.0), f_start.max(1.0), c_typical, noise_n, 0.01 * prep.amplitude_m.max(1e-4), 0.1];
+    // The friction split acts where the flywheel moves on its own (coasting in the gap, decelerated
+    // by its bearing friction alone): free wherever the flywheel has inertia. Held at the assumed
+    // share, it was the largest model error on the thesis campaign's 0.2-0.5 Hz takes (the force
+    // at the truth with a split of 15 % instead of the true 16.7 %: reduced chi-square 600-2200;
+    // with the true split, 0.3-2), and b came out 2-8 % low with a confident interval.
+    let mut free: Vec<usize> = if fit_b { vec![0, 1, 2, 3, 5] } else { vec![1, 2, 3, 5] };
+    if b0 > 0.0 {
+        free.push(6);
+    }
     let lm_from = |bench: &PeriodicBench, grid: &[(f64, [f64; NP])], starts: usize| -> Option<Solved> {
         let mut best: Option<Solved> = None;
         for (_, q) in grid.iter().take(starts) {
@@ -617,7 +631,7 @@ pub fn fit_output_error(
     };
     // Stages 1 and 2.
     let bcf0 = [b0, c_start, f_start];
-    let grid = grid_search(&coarse, bcf0, &compliances, &deltas);
+    let grid = grid_search(&coarse, bcf0, opts.flywheel_friction_share, &compliances, &deltas);
     if let Some((_, q)) = grid.first()
         && q[3] > 0.0
     {
@@ -633,7 +647,7 @@ pub fn fit_output_error(
     let moved = (0..3).any(|i| (best.q[i] - bcf0[i]).abs() > 0.1 * bcf0[i].abs().max(typical[i]));
     if moved {
         let bcf = [best.q[0], best.q[1], best.q[2]];
-        let mut grid = grid_search(&coarse, bcf, &compliances, &deltas);
+        let mut grid = grid_search(&coarse, bcf, best.q[6], &compliances, &deltas);
         // A grid point in the current optimum's basin (within 10 % in gap and compliance)
         // would lead LM back there: only new basins are worth the simulations.
         let (d, c) = (best.q[5].abs(), best.q[3].abs());
@@ -708,6 +722,7 @@ fn finish(
         k_e,
         f0: Estimate::new(f0, f0_se),
         backlash_band: Estimate::new(2.0 * q[5].abs(), 2.0 * se(5)),
+        flywheel_friction_share: col_of(6).map(|c| Estimate::new(q[6].clamp(0.0, 1.0), cov.se(c))),
         predicted,
         predicted_force,
         evaluations: bench.evaluations.get() + other_evaluations,
@@ -780,9 +795,10 @@ mod tests {
         assert!((fit.backlash_band.value - 2.0 * p.backlash_half_m).abs() < 0.02e-3, "{:?}", fit.backlash_band);
         assert!((fit.f0.value - p.load_cell_offset_n).abs() < 1.0, "{:?}", fit.f0);
         // Budget: two rounds of the (gap, compliance) grid (15 x 17 here), four LM runs of at
-        // most 8 iterations, a Nelder-Mead polish of 200 and the standard errors (was 2000).
+        // most 8 iterations, a Nelder-Mead polish of 200 and the standard errors (was 2000;
+        // 950 before the friction split was freed: one more simulation per Jacobian).
         eprintln!("{} simulations", fit.evaluations);
-        assert!(fit.evaluations < 950, "{} simulations", fit.evaluations);
+        assert!(fit.evaluations < 1100, "{} simulations", fit.evaluations);
     }
 
     /// The rigid-form start of the pipeline for a prepared take.
@@ -835,8 +851,8 @@ mod tests {
         let prep = take(&p, 0.008, 1.0, 3, 1.0, 5);
         let rig = RigConstants::default();
         let bench = PeriodicBench::new(&prep, &rig, SimPlan::new(&prep, compared_harmonics(&prep), 8, 3, 4), 0.0);
-        let x = [p.inertance_kg, p.damping_ns_per_m, p.motor_friction_n, 1.0 / p.series_stiffness_n_per_m, -6.0, 0.0];
-        let typical = [400.0, 2000.0, 50.0, 1e-6, 1.0, 1e-5];
+        let x = [p.inertance_kg, p.damping_ns_per_m, p.motor_friction_n, 1.0 / p.series_stiffness_n_per_m, -6.0, 0.0, 0.0];
+        let typical = [400.0, 2000.0, 50.0, 1e-6, 1.0, 1e-5, 0.1];
         let free = vec![0usize, 1, 2];
         let xv = DVector::from_iterator(3, free.iter().map(|&i| x[i]));
         let problem = Problem::new(&bench, x, &free, typical, 1);
