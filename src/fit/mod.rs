@@ -211,6 +211,8 @@ pub struct Diagnostics {
     pub tracking_distortion: Option<f64>,
     pub hum_n: Option<f64>,
     pub output_error_iterations: Option<usize>,
+    /// Reduced chi-square of the final model (the output-error fit where it ran, else the
+    /// rigid form) against the measured noise.
     pub reduced_chi2: Option<f64>,
     /// Dead band of the output-error fit (force only), mm.
     pub backlash_force_mm: Option<f64>,
@@ -589,6 +591,7 @@ fn fit_take_inner(run: &RunName, series: &TakeSeries, rig: &RigConstants, opts: 
         };
         let oe = output_error::fit_output_error(&prep, rig, &start, b_verdict.ok(), opts)?;
         out.diagnostics.output_error_iterations = Some(oe.evaluations);
+        out.diagnostics.reduced_chi2 = Some(oe.reduced_chi2);
         if b_verdict.ok() {
             b = oe.b;
         }
