@@ -11,7 +11,7 @@ use rustfft::num_complex::Complex64;
 
 use super::FitError;
 use super::spectral::{CycleWindow, differentiate, forward};
-use super::uncertainty::{Covariance, Whitening, covariance};
+use super::uncertainty::{Covariance, RowNoise, Whitening, covariance, harmonic_covariance};
 
 /// A linear least-squares problem on harmonics `0..=K`: target, regressor columns, noise.
 #[derive(Debug, Clone)]
@@ -56,6 +56,11 @@ pub fn stack_rows(values: &[Complex64], noise: Option<&[f64]>) -> Vec<f64> {
     out
 }
 
+/// Harmonic of each row of [`stack_rows`] for harmonics `0..n`.
+pub fn row_harmonics(n: usize) -> Vec<usize> {
+    (0..n).flat_map(|k| std::iter::repeat_n(k, if k == 0 { 1 } else { 2 })).collect()
+}
+
 impl HarmonicProblem {
     pub fn solve(&self) -> Result<HarmonicSolution, FitError> {
         let p = self.columns.len();
@@ -76,8 +81,17 @@ impl HarmonicProblem {
             .map_err(|e| FitError::Singular(e.to_string()))?;
         let theta: Vec<f64> = (0..p).map(|c| sol[c] / norms[c]).collect();
         let r = &y - &a * DVector::from_vec(theta.clone());
-        let whitening = if noise.is_some() { Whitening::MeasuredNoise } else { Whitening::Unknown };
-        let cov = covariance(&a, &r, whitening, 1.0)?;
+        // Rows whitened by the measured noise (force plus displacement through the rigid
+        // form's stiffness, exact for a model linear in S): unit variance each, and the model
+        // error measured band by band (`uncertainty::harmonic_covariance`).
+        let cov = match noise {
+            Some(_) => {
+                let rows = row_harmonics(self.target.len());
+                let global = covariance(&a, &r, Whitening::MeasuredNoise, 1.0)?;
+                harmonic_covariance(&a, &r, &RowNoise { output_var: &vec![1.0; m], harmonic: &rows, draws: &[] })?.at_least(&global)
+            }
+            None => covariance(&a, &r, Whitening::Unknown, 1.0)?,
+        };
         let predicted = (0..self.target.len())
             .map(|k| {
                 self.columns.iter().zip(&theta).map(|(col, t)| col[k] * *t).sum::<Complex64>()

@@ -342,6 +342,28 @@ impl Prepared {
         self.window.omega(1)
     }
 
+    /// `count` copies of the displacement harmonics with a fresh draw of the displacement
+    /// noise added: complex normal at each harmonic `k >= 1` with `E|dS_k|^2` the noise power
+    /// measured around it (`s_noise`). The mean (DC) is left alone: the model does not depend
+    /// on it. Empty when the noise is unknown (fewer than two cycles). Reproducible: the draws
+    /// depend on `seed` only.
+    pub fn displacement_noise_draws(&self, count: usize, seed: u64) -> Vec<Vec<Complex64>> {
+        let Some(noise) = self.s_noise.as_ref() else {
+            return Vec::new();
+        };
+        let mut rng = crate::model::measurement::NoiseRng::new(seed);
+        (0..count)
+            .map(|_| {
+                let mut s = self.s_harm.clone();
+                for (k, h) in s.iter_mut().enumerate().skip(1) {
+                    let a = (0.5 * noise[k]).sqrt();
+                    *h += Complex64::new(a * rng.normal(), a * rng.normal());
+                }
+                s
+            })
+            .collect()
+    }
+
     /// Noise power of each force harmonic *as the model sees it*: the load-cell noise plus
     /// the displacement noise carried through the device's dynamic stiffness `Z(i w_k)`
     /// (errors in variables). At the upper harmonics `|Z|^2` times the displacement noise

@@ -24,7 +24,7 @@ use nalgebra::{DMatrix, DVector, Dyn, Owned};
 use rustfft::num_complex::Complex64;
 
 use super::spectral::forward;
-use super::uncertainty::{Estimate, Whitening, covariance};
+use super::uncertainty::{Estimate, RowNoise, Whitening, covariance, harmonic_covariance};
 use super::{FitError, FitOptions, Prepared};
 use crate::model::{DeviceParams, simulate_bench};
 use crate::rig::RigConstants;
@@ -691,8 +691,15 @@ fn finish(
 ) -> Result<OutputErrorFit, FitError> {
     let q = best.q;
     let j = fd_jacobian(bench, &q, free, &typical, &best.r);
-    let whitening = if prep.f_noise.is_some() { Whitening::MeasuredNoise } else { Whitening::Unknown };
-    let cov = covariance(&j, &best.r, whitening, 1.0)?;
+    // Rows whitened by the measured (effective) noise: unit variance each, and the model
+    // error measured band by band where the residual exceeds it (`harmonic_covariance`).
+    let cov = if prep.f_noise.is_some() {
+        let rows: Vec<usize> = (1..=bench.k_max).step_by(2).flat_map(|k| [k, k]).collect();
+        let global = covariance(&j, &best.r, Whitening::MeasuredNoise, 1.0)?;
+        harmonic_covariance(&j, &best.r, &RowNoise { output_var: &vec![1.0; rows.len()], harmonic: &rows, draws: &[] })?.at_least(&global)
+    } else {
+        covariance(&j, &best.r, Whitening::Unknown, 1.0)?
+    };
     // F0 from the mean force: the model's mean with F0 = 0 against the measured mean. The
     // offset adds to the simulated force, so one simulation gives the prediction as well.
     let mut q0 = q;

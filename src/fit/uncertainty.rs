@@ -1,22 +1,33 @@
-//! Standard errors and 95 % intervals of least-squares estimates: covariance from the
-//! (whitened) Jacobian at the optimum scaled by the residual variance, corrected for residual
-//! autocorrelation, and the chi-square tail used by the consistency checks.
+//! Standard errors and 95 % intervals of least-squares estimates: covariance from the whitened
+//! Jacobian at the optimum with every measured source of variance, and the chi-square tail used
+//! by the consistency checks.
 //!
-//! Two situations occur in `fit`:
-//! - Fits in the harmonic domain (`linear`, `output_error`, `vf`): every residual is one
-//!   harmonic bin, whitened by the noise power measured in the non-harmonic bins around it.
-//!   Distinct DFT bins of stationary noise are uncorrelated (exactly for white noise, to
-//!   O(1/M) for coloured noise), so the whitening *is* the autocorrelation correction: a
-//!   coloured noise that would make time-domain residuals correlated simply gives its
-//!   harmonics a smaller weight. What remains is model error, which shows as a reduced
-//!   chi-square above one; the covariance is then inflated by it (never deflated below the
-//!   measured noise).
-//! - Fits in the time domain (`encoder`): residuals of neighbouring samples are strongly
-//!   correlated (quantisation steps, unmodelled dynamics). There the covariance is scaled by
-//!   the integrated autocorrelation time `tau = 1 + 2 sum_k w_k rho_k` (Bartlett weights,
-//!   the Newey-West long-run variance for a location-like parameter), i.e. by `n / n_eff`.
+//! Where the variance of the fit comes from (measured on the thesis campaign, whose truth is
+//! known; the numbers are in the session report):
+//! - Force noise, measured in the non-harmonic bins around each harmonic (`spectral`). Distinct
+//!   DFT bins of stationary noise are uncorrelated, so harmonic rows whitened by it are
+//!   independent: the measured-minus-noise-free harmonics of synthetic takes have 0.65-1.05 of
+//!   the predicted variance, and the per-cycle scatter of the noise-free force at the harmonic
+//!   bins (cycle-to-cycle variability the noise between harmonics could not see) is 1e-6..0.3
+//!   of the noise: not a source there.
+//! - Displacement noise, through the model. For the rigid form it is `|Z|^2` times the
+//!   displacement noise, part of the whitening. Through the simulation of the output-error fit
+//!   (stick-slip, impacts) it is up to 20x that at 0.2-0.5 Hz: measured by rerunning the
+//!   simulation with drawn displacement noise ([`harmonic_covariance`]).
+//! - Model error: the residual beyond what the noise leaves, measured band by band (the misfit
+//!   sits at the impacts and reversals, where the inertance gets its information; one global
+//!   chi-square factor dilutes it), and, for the output-error fit, the shifts from releasing the
+//!   assumed friction split and from a longer simulation pre-roll ([`add_systematic_shifts`]).
+//! - The Jacobian of a simulated fit by central secants wider than the simulation's event
+//!   jitter ([`central_jacobian`]).
+//!
+//! Fits in the time domain (`encoder`): residuals of neighbouring samples are strongly
+//! correlated (quantisation steps, unmodelled dynamics). There the covariance is scaled by the
+//! integrated autocorrelation time `tau = 1 + 2 sum_k w_k rho_k` (Bartlett weights, the
+//! Newey-West long-run variance for a location-like parameter), i.e. by `n / n_eff`.
 
 use nalgebra::{DMatrix, DVector};
+use rustfft::num_complex::Complex64;
 
 use super::FitError;
 
@@ -61,14 +72,42 @@ pub struct Covariance {
     pub chi2: f64,
     /// Residual degrees of freedom.
     pub dof: usize,
-    /// Factor applied to `(J^T J)^-1`: `max(1, chi2/dof)` when residuals are whitened by a
-    /// measured noise, `chi2/dof` otherwise, times any autocorrelation factor.
+    /// Factor applied to `(J^T J)^-1` by [`covariance`]: `max(1, chi2/dof)` when residuals are
+    /// whitened by a measured noise, `chi2/dof` otherwise, times any autocorrelation factor.
+    /// From [`harmonic_covariance`]: the global `max(1, chi2 / E chi2)`, for diagnostics only
+    /// (the factors applied are per band).
     pub scale: f64,
 }
 
 impl Covariance {
+    /// This covariance with each parameter's variance raised to at least `other`'s, the
+    /// correlations kept (`D^1/2 C D^1/2`, `D = diag(max(1, other_ii / C_ii))`). Used to combine
+    /// the band-by-band model-error factors with the global chi-square factor: the misfit of a
+    /// wrong model is coherent across harmonics, and a parameter informed by the clean bands
+    /// is still biased by it (on the thesis campaign, band factors alone left the k_e intervals
+    /// of the 2 Hz takes covering 7 of 12, the global factor 10 of 12).
+    pub fn at_least(mut self, other: &Covariance) -> Covariance {
+        let p = self.matrix.nrows();
+        let d: Vec<f64> = (0..p)
+            .map(|i| {
+                let (own, theirs) = (self.matrix[(i, i)], other.matrix[(i, i)]);
+                if own > 0.0 && own.is_finite() && theirs.is_finite() { (theirs / own).max(1.0).sqrt() } else { 1.0 }
+            })
+            .collect();
+        for a in 0..p {
+            for b in 0..p {
+                self.matrix[(a, b)] *= d[a] * d[b];
+            }
+        }
+        self.scale = self.scale.max(other.scale);
+        self
+    }
+
+    /// Standard error of parameter `i`; infinite when its variance is not a finite number (a
+    /// degenerate or non-finite Jacobian: the parameter is not determined).
     pub fn se(&self, i: usize) -> f64 {
-        self.matrix[(i, i)].max(0.0).sqrt()
+        let v = self.matrix[(i, i)];
+        if v.is_finite() { v.max(0.0).sqrt() } else { f64::INFINITY }
     }
 }
 
@@ -81,13 +120,10 @@ pub enum Whitening {
     Unknown,
 }
 
-/// `(J^T J)^-1` by SVD with column equilibration (parameters of wildly different units),
-/// and the scaled covariance. Rank-deficient directions give infinite variance.
-pub fn covariance(j: &DMatrix<f64>, r: &DVector<f64>, whitening: Whitening, extra_scale: f64) -> Result<Covariance, FitError> {
-    let (m, p) = j.shape();
-    if m <= p {
-        return Err(FitError::Singular(format!("{m} residuals for {p} parameters")));
-    }
+/// `(J^T J)^-1` by SVD with column equilibration (parameters of wildly different units).
+/// Rank-deficient directions give (near) infinite variance.
+pub fn normal_inverse(j: &DMatrix<f64>) -> Result<DMatrix<f64>, FitError> {
+    let p = j.ncols();
     let norms: Vec<f64> = (0..p).map(|c| j.column(c).norm().max(f64::MIN_POSITIVE)).collect();
     let mut js = j.clone();
     for (c, n) in norms.iter().enumerate() {
@@ -107,6 +143,16 @@ pub fn covariance(j: &DMatrix<f64>, r: &DVector<f64>, whitening: Whitening, extr
             inv[(a, b)] /= norms[a] * norms[b];
         }
     }
+    Ok(inv)
+}
+
+/// `(J^T J)^-1` and the scaled covariance (see [`Covariance::scale`]).
+pub fn covariance(j: &DMatrix<f64>, r: &DVector<f64>, whitening: Whitening, extra_scale: f64) -> Result<Covariance, FitError> {
+    let (m, p) = j.shape();
+    if m <= p {
+        return Err(FitError::Singular(format!("{m} residuals for {p} parameters")));
+    }
+    let inv = normal_inverse(j)?;
     let chi2 = r.norm_squared();
     let dof = m - p;
     let red = chi2 / dof as f64;
@@ -116,6 +162,245 @@ pub fn covariance(j: &DMatrix<f64>, r: &DVector<f64>, whitening: Whitening, extr
     };
     let scale = base * extra_scale.max(1.0);
     Ok(Covariance { matrix: inv * scale, chi2, dof, scale })
+}
+
+/// Harmonics pooled into one band when the residual is compared with the noise (the same
+/// pooling as the noise estimate itself, `spectral::noise_power`: 24 bins, 48 real degrees of
+/// freedom, so that a band's ratio is known to ~20 %).
+pub const MODEL_ERROR_BAND: usize = 24;
+
+/// Draws of the displacement noise propagated through a simulated model (`harmonic_covariance`):
+/// 32 draws estimate that variance to 25 % (its standard error to 12 %).
+pub const DISPLACEMENT_DRAWS: usize = 32;
+
+/// What a harmonic-domain least-squares fit knows about the noise in its whitened residual rows.
+#[derive(Debug, Clone, Copy)]
+pub struct RowNoise<'a> {
+    /// Variance of each row due to the output (force) noise, in whitened units (1 when the rows
+    /// are whitened by exactly that noise).
+    pub output_var: &'a [f64],
+    /// Harmonic of each row; the rows of one harmonic are consecutive, harmonics ascending.
+    pub harmonic: &'a [usize],
+    /// Independent variance components measured by draws, each a set of changes of the
+    /// residual vector (averaged within its set): the model driven by the measured input plus a
+    /// draw of the input's own noise; the simulation's jitter. Empty when the input noise is
+    /// already in `output_var` and the model is smooth.
+    pub draws: &'a [&'a [DVector<f64>]],
+}
+
+/// Covariance of a weighted least-squares fit in the harmonic domain: output noise, input noise
+/// carried through the model, and model error where the residual shows it.
+///
+/// Input noise (errors in variables). A model driven by the measured displacement turns the
+/// displacement noise into force errors. Where the model is linear in `S` (the rigid form) that
+/// is `|Z(i w_k)|^2` times the displacement noise and is part of the row whitening
+/// ([`super::Prepared::effective_noise`]). Through the simulation it is not: while the motor
+/// sticks the force follows `k_e S` itself, and the impacts move with `S`; measured on the
+/// thesis campaign, this term is up to 20x the linear estimate at 0.2-0.5 Hz. So it is measured:
+/// `input_draws` are the residual changes for draws `dS_m` of the measured displacement noise,
+/// and with `A = (J^T J)^-1 J^T` the covariance is
+///
+/// `Cov = A diag(s_i v_i) A^T + 1/M sum_m (A S^1/2 u_m)(A S^1/2 u_m)^T`.
+///
+/// Model error. The residual the noise alone would leave, `E r_i^2 = [(I - H) Sigma (I - H)]_ii`,
+/// is compared with the actual residual band by band ([`MODEL_ERROR_BAND`] harmonics around each
+/// harmonic): a band where the residual exceeds it carries model error, and its rows get the
+/// factor `s_i = max(1, sum r^2 / sum E r^2)` (a measured variance, never a shrink below the
+/// noise). A single global chi-square factor is not enough because the misfit is concentrated:
+/// at the backlash impacts and friction reversals, where the inertance and friction get their
+/// information, while most harmonics fit to the noise (the global factor dilutes it there).
+/// With a right model every `s_i` is ~1 (the max of 48-dof ratios costs ~3 % of SE).
+///
+/// `Covariance::scale` holds the global ratio `max(1, chi2 / E chi2)` for diagnostics.
+pub fn harmonic_covariance(j: &DMatrix<f64>, r: &DVector<f64>, noise: &RowNoise) -> Result<Covariance, FitError> {
+    let (m, p) = j.shape();
+    if m <= p {
+        return Err(FitError::Singular(format!("{m} residuals for {p} parameters")));
+    }
+    let v = noise.output_var;
+    assert!(v.len() == m && noise.harmonic.len() == m && noise.draws.iter().all(|set| set.iter().all(|u| u.len() == m)), "rows");
+    let inv = normal_inverse(j)?;
+    let a = &inv * j.transpose(); // p x m
+    // Expected squared residual of each row: output part v_i (1 - 2 h_ii) + J_i C J_i^T with
+    // C = inv (J^T diag(v) J) inv, plus the input draws after the fit, (I - H) u_m.
+    let mut b = DMatrix::<f64>::zeros(p, p);
+    for (ji, &vi) in j.row_iter().zip(v) {
+        b += ji.transpose() * ji * vi;
+    }
+    let c = &inv * b * &inv;
+    // Each draw with its set's weight 1/M, and after the fit, (I - H) u.
+    let weighted: Vec<(f64, &DVector<f64>)> =
+        noise.draws.iter().flat_map(|set| set.iter().map(move |u| (1.0 / set.len() as f64, u))).collect();
+    let after: Vec<(f64, DVector<f64>)> = weighted.iter().map(|(w, u)| (*w, *u - j * (&a * *u))).collect();
+    let expected: Vec<f64> = (0..m)
+        .map(|i| {
+            let ji = j.row(i);
+            let h: f64 = ji.iter().zip(a.column(i).iter()).map(|(x, y)| x * y).sum();
+            let out = v[i] * (1.0 - 2.0 * h) + (ji * &c * ji.transpose())[(0, 0)];
+            out.max(0.0) + after.iter().map(|(w, u)| w * u[i] * u[i]).sum::<f64>()
+        })
+        .collect();
+    // Per harmonic: observed and expected residual power; then band ratios.
+    let mut groups: Vec<(usize, f64, f64)> = Vec::new(); // (first row, observed, expected)
+    let mut group_of = vec![0usize; m];
+    for i in 0..m {
+        if i == 0 || noise.harmonic[i] != noise.harmonic[i - 1] {
+            groups.push((i, 0.0, 0.0));
+        }
+        let g = groups.len() - 1;
+        group_of[i] = g;
+        groups[g].1 += r[i] * r[i];
+        groups[g].2 += expected[i];
+    }
+    let n = groups.len();
+    let width = MODEL_ERROR_BAND.min(n);
+    let band_factor: Vec<f64> = (0..n)
+        .map(|g| {
+            let lo = g.saturating_sub(width / 2).min(n - width);
+            let (obs, exp) = groups[lo..lo + width].iter().fold((0.0, 0.0), |(o, e), x| (o + x.1, e + x.2));
+            if exp > 0.0 { (obs / exp).max(1.0) } else { 1.0 }
+        })
+        .collect();
+    let s: Vec<f64> = (0..m).map(|i| band_factor[group_of[i]]).collect();
+    let mut cov = DMatrix::<f64>::zeros(p, p);
+    for (i, col) in a.column_iter().enumerate() {
+        cov += col * col.transpose() * (v[i] * s[i]);
+    }
+    for (w, u) in &weighted {
+        let scaled = DVector::from_iterator(m, u.iter().zip(&s).map(|(x, f)| x * f.sqrt()));
+        let d = &a * scaled;
+        cov += &d * d.transpose() * *w;
+    }
+    let chi2 = r.norm_squared();
+    let total: f64 = expected.iter().sum();
+    let scale = if total > 0.0 { (chi2 / total).max(1.0) } else { 1.0 };
+    Ok(Covariance { matrix: cov, chi2, dof: m - p, scale })
+}
+
+/// Jacobian of `residuals` in the parameters `free` of `q`, by central secants of half-width
+/// `rel_step * max(|q_i|, typical_i)`. For a simulated model with events on its time grid
+/// (stick-slip, impacts) the response jitters at a small scale: a secant wider than the jitter
+/// measures the response's trend, a narrow forward difference partly the jitter (see
+/// `output_error`).
+pub fn central_jacobian(residuals: &dyn Fn(&[f64]) -> Vec<f64>, q: &[f64], free: &[usize], typical: &[f64], rel_step: f64) -> DMatrix<f64> {
+    let mut cols = Vec::with_capacity(free.len());
+    for &i in free {
+        let h = rel_step * q[i].abs().max(typical[i]);
+        let (mut up, mut down) = (q.to_vec(), q.to_vec());
+        up[i] += h;
+        down[i] -= h;
+        let (ru, rd) = (residuals(&up), residuals(&down));
+        cols.push(DVector::from_iterator(ru.len(), ru.iter().zip(&rd).map(|(a, b)| (a - b) / (2.0 * h))));
+    }
+    DMatrix::from_columns(&cols)
+}
+
+/// Add to `cov` the shifts of the estimate that releasing a fixed modelling choice would cause,
+/// as measured systematic errors (`cov += d d^T` for each shift `d`):
+/// - `nuisance`: Jacobian columns of model parameters held at an assumed value (the friction
+///   split): `d` is the parameter part of the joint Gauss-Newton step in `(theta, nuisance)`
+///   from the optimum. With a right assumption `E d d^T` is the variance the release would add
+///   (so the sum is the variance with the nuisance free); with a wrong one it is the bias.
+/// - `refinements`: the residual change at the optimum under a more accurate numerical setting
+///   (a longer pre-roll of the simulation): `d = -A u`, the estimate's numerical error.
+pub fn add_systematic_shifts(
+    cov: &mut Covariance,
+    j: &DMatrix<f64>,
+    r: &DVector<f64>,
+    nuisance: &[DVector<f64>],
+    refinements: &[DVector<f64>],
+) -> Result<(), FitError> {
+    let p = j.ncols();
+    if !nuisance.is_empty() {
+        let mut cols: Vec<DVector<f64>> = j.column_iter().map(|c| c.into_owned()).collect();
+        cols.extend(nuisance.iter().cloned());
+        let jf = DMatrix::from_columns(&cols);
+        let step = -(normal_inverse(&jf)? * (jf.transpose() * r));
+        let d = step.rows(0, p).into_owned();
+        cov.matrix += &d * d.transpose();
+    }
+    if !refinements.is_empty() {
+        let a = normal_inverse(j)? * j.transpose();
+        for u in refinements {
+            let d = -(&a * u);
+            cov.matrix += &d * d.transpose();
+        }
+    }
+    Ok(())
+}
+
+/// Whitened residuals at the optimum of a simulated fit, rerun with other displacement harmonics
+/// (`None`: the measured ones), pre-roll cycles and friction split.
+pub type Rerun<'a> = dyn Fn(Option<&[Complex64]>, usize, f64) -> Vec<f64> + 'a;
+
+/// A fit by simulation (`output_error`) at its optimum, as [`simulated_fit_covariance`] needs it.
+pub struct SimulatedFit<'a> {
+    /// Full parameter vector at the optimum, the indices fitted, and their typical magnitudes.
+    pub q: &'a [f64],
+    pub free: &'a [usize],
+    pub typical: &'a [f64],
+    /// Harmonic of each residual row.
+    pub rows: &'a [usize],
+    /// Noise power the rows are whitened by (per harmonic), `None` when unknown.
+    pub weight_noise: Option<&'a [f64]>,
+    /// Whitened residuals at a parameter vector.
+    pub residuals: &'a dyn Fn(&[f64]) -> Vec<f64>,
+    pub rerun: &'a Rerun<'a>,
+    /// Pre-roll cycles and friction split (`f_w / f`) the fit used.
+    pub pre_roll: usize,
+    pub friction_share: f64,
+}
+
+/// Relative half-width of the Jacobian's central secants for simulated fits: the contact and
+/// stick-slip events on the time grid make the response jitter at ~1e-4 of the parameters
+/// (see `output_error`); measured on the thesis campaign, forward differences at 1e-4 put the
+/// standard errors off by 1.5-4x on one take in ten, central secants at 1e-3 and 1e-4 agree in
+/// the median (1.00) and the response is linear over that range.
+pub const SIMULATED_JACOBIAN_STEP: f64 = 1e-3;
+
+/// Half-width of the secant in the friction split when it is released, `f_w / f`.
+pub const FRICTION_SHARE_STEP: f64 = 0.02;
+
+/// Covariance of an output-error fit: the force noise, the displacement noise propagated through
+/// the simulation ([`DISPLACEMENT_DRAWS`] draws), model error band by band
+/// ([`harmonic_covariance`]), and as measured systematic errors ([`add_systematic_shifts`]) the
+/// shift from releasing the assumed friction split and from a longer pre-roll (twice the cycles
+/// plus two: a start-up transient not yet decayed shows as a change).
+pub fn simulated_fit_covariance(prep: &super::Prepared, fit: &SimulatedFit) -> Result<Covariance, FitError> {
+    let r = DVector::from_vec((fit.residuals)(fit.q));
+    let j = central_jacobian(fit.residuals, fit.q, fit.free, fit.typical, SIMULATED_JACOBIAN_STEP);
+    let (Some(force_noise), Some(weights)) = (prep.f_noise.as_ref(), fit.weight_noise) else {
+        return covariance(&j, &r, Whitening::Unknown, 1.0);
+    };
+    let output_var: Vec<f64> = fit.rows.iter().map(|&k| if weights[k].is_finite() { force_noise[k] / weights[k] } else { 0.0 }).collect();
+    let rerun = |s: Option<&[Complex64]>, pre: usize, share: f64| DVector::from_vec((fit.rerun)(s, pre, share));
+    let draws: Vec<DVector<f64>> = prep
+        .displacement_noise_draws(DISPLACEMENT_DRAWS, prep.window.len as u64)
+        .iter()
+        .map(|s| rerun(Some(s), fit.pre_roll, fit.friction_share) - &r)
+        .collect();
+    // The simulation's jitter: the part of the residual change under small random parameter
+    // moves (one secant step) that the Jacobian does not explain. Zero for a smooth model; with
+    // impacts and stick-slip on the time grid, the cost is rugged at that scale and the optimum
+    // lands anywhere in its ripples, as if the jitter were noise in the data.
+    let mut rng = crate::model::measurement::NoiseRng::new(prep.window.len as u64 ^ 0x6a17);
+    let jitter: Vec<DVector<f64>> = (0..DISPLACEMENT_DRAWS)
+        .map(|_| {
+            let mut q = fit.q.to_vec();
+            let mut d = DVector::<f64>::zeros(fit.free.len());
+            for (c, &i) in fit.free.iter().enumerate() {
+                d[c] = SIMULATED_JACOBIAN_STEP * fit.q[i].abs().max(fit.typical[i]) * rng.normal();
+                q[i] += d[c];
+            }
+            DVector::from_vec((fit.residuals)(&q)) - &r - &j * d
+        })
+        .collect();
+    let mut cov = harmonic_covariance(&j, &r, &RowNoise { output_var: &output_var, harmonic: fit.rows, draws: &[&draws, &jitter] })?;
+    let (lo, hi) = ((fit.friction_share - FRICTION_SHARE_STEP).max(0.0), (fit.friction_share + FRICTION_SHARE_STEP).min(1.0));
+    let split = (rerun(None, fit.pre_roll, hi) - rerun(None, fit.pre_roll, lo)) / (hi - lo);
+    let longer = rerun(None, 2 * fit.pre_roll + 2, fit.friction_share) - &r;
+    add_systematic_shifts(&mut cov, &j, &r, &[split], &[longer])?;
+    Ok(cov)
 }
 
 /// Integrated autocorrelation time of a residual series, `tau = 1 + 2 sum_{k<=L} (1 - k/(L+1)) rho_k`
@@ -254,6 +539,126 @@ mod tests {
         // Unknown noise: scaled by chi2/dof = 0.1/8.
         let cov = covariance(&j, &r, Whitening::Unknown, 1.0).unwrap();
         assert!((cov.scale - 0.1 / 8.0).abs() < 1e-12);
+    }
+
+    /// Straight line through the origin, `y = beta x`, with noise on `y` (sd `sy`) and on the
+    /// measured regressor `x` (sd `sx`): the errors-in-variables variance of the LS slope is
+    /// `(sy^2 + beta^2 sx^2) / sum x^2` (regression dilution is negligible for this spread of x).
+    fn line_trial(seed: u64, sy: f64, sx: f64, beta: f64, draws: usize) -> (f64, Covariance) {
+        let mut g = crate::fit::testutil::gauss(seed);
+        let n = 200;
+        let x_true: Vec<f64> = (0..n).map(|i| -50.0 + 100.0 * i as f64 / (n - 1) as f64).collect();
+        let y: Vec<f64> = x_true.iter().map(|x| beta * x + sy * g()).collect();
+        let x: Vec<f64> = x_true.iter().map(|x| x + sx * g()).collect();
+        let sxx: f64 = x.iter().map(|v| v * v).sum();
+        let b = x.iter().zip(&y).map(|(a, c)| a * c).sum::<f64>() / sxx;
+        let resid = |theta: f64, xs: &[f64]| DVector::from_iterator(n, xs.iter().zip(&y).map(|(a, c)| (c - theta * a) / sy));
+        let r = resid(b, &x);
+        let j = DMatrix::from_fn(n, 1, |i, _| -x[i] / sy);
+        let u: Vec<DVector<f64>> = (0..draws)
+            .map(|_| {
+                let xd: Vec<f64> = x.iter().map(|v| v + sx * g()).collect();
+                resid(b, &xd) - &r
+            })
+            .collect();
+        let harmonic: Vec<usize> = (0..n).collect();
+        let noise = RowNoise { output_var: &vec![1.0; n], harmonic: &harmonic, draws: &[&u] };
+        (b, harmonic_covariance(&j, &r, &noise).unwrap())
+    }
+
+    #[test]
+    fn input_noise_draws_give_the_errors_in_variables_variance() {
+        let (sy, sx, beta) = (0.1, 0.1, 2.0);
+        let sxx_true: f64 = (0..200).map(|i| (-50.0 + 100.0 * i as f64 / 199.0f64).powi(2)).sum();
+        let closed = ((sy * sy + beta * beta * sx * sx) / sxx_true).sqrt();
+        let output_only = (sy * sy / sxx_true).sqrt();
+        let (mut hits, mut hits_output_only, mut se_sum) = (0, 0, 0.0);
+        let trials = 200;
+        for seed in 0..trials {
+            let (b, cov) = line_trial(seed + 100, sy, sx, beta, 64);
+            // The right model leaves the noise's residual: no model-error factor to speak of.
+            assert!(cov.scale < 1.3, "scale {}", cov.scale);
+            se_sum += cov.se(0);
+            hits += ((b - beta).abs() <= Z95 * cov.se(0)) as usize;
+            hits_output_only += ((b - beta).abs() <= Z95 * output_only) as usize;
+        }
+        let se_mean = se_sum / trials as f64;
+        // 64 draws give the variance to ~18 %; averaged over the trials, within a few per cent
+        // (plus the ~3 % the band factors' max(1, .) adds).
+        assert!((se_mean / closed - 1.0).abs() < 0.06, "mean se {se_mean} vs closed form {closed}");
+        // 95 % intervals: binomial(200, 0.95) is below 180 with probability < 1e-3.
+        assert!(hits >= 180, "coverage {hits}/{trials}");
+        // The output noise alone (sqrt(5) too small here) would not cover.
+        assert!(hits_output_only < 150, "output-only coverage {hits_output_only}/{trials}");
+    }
+
+    #[test]
+    fn model_error_is_measured_where_it_sits() {
+        // Two parameters on 200 harmonics (one row each): an offset seen by every harmonic and a
+        // parameter seen only by harmonics 120..180, where a model error of 4x the noise's
+        // standard deviation sits (random in sign from trial to trial, as an unmodelled effect
+        // is from take to take). The band factor covers the local parameter; one global
+        // chi-square factor (~5.5, 2.3x in SE) would give it 0.6 of the needed error. (The misfit
+        // spans more than a band: at its edges a band is diluted by the good harmonics.)
+        let n = 200;
+        let local = |i: usize| (120..180).contains(&i);
+        let j = DMatrix::from_fn(n, 2, |i, c| if c == 0 || local(i) { 1.0 } else { 0.0 });
+        let harmonic: Vec<usize> = (0..n).collect();
+        let (mut hits, mut hits_global, mut hits_offset) = (0, 0, 0);
+        let trials = 200;
+        for seed in 0..trials {
+            let mut g = crate::fit::testutil::gauss(seed + 1);
+            let e: Vec<f64> = (0..n).map(|i| g() * if local(i) { 4.0 } else { 1.0 }).collect();
+            // LS for y = e (truth zero): theta = (J^T J)^-1 J^T e.
+            let y = DVector::from_vec(e);
+            let inv = normal_inverse(&j).unwrap();
+            let theta = &inv * (j.transpose() * &y);
+            let r = &y - &j * &theta;
+            let cov = harmonic_covariance(&j, &r, &RowNoise { output_var: &vec![1.0; n], harmonic: &harmonic, draws: &[] }).unwrap();
+            hits += (theta[1].abs() <= Z95 * cov.se(1)) as usize;
+            hits_offset += (theta[0].abs() <= Z95 * cov.se(0)) as usize;
+            let global = covariance(&j, &r, Whitening::MeasuredNoise, 1.0).unwrap();
+            hits_global += (theta[1].abs() <= Z95 * global.se(1)) as usize;
+            assert!(cov.scale > 1.0, "global ratio {}", cov.scale);
+        }
+        assert!(hits >= 180, "local parameter coverage {hits}/{trials}");
+        assert!(hits_offset >= 180, "offset coverage {hits_offset}/{trials}");
+        assert!(hits_global < 160, "global-factor coverage {hits_global}/{trials}");
+    }
+
+    #[test]
+    fn systematic_shift_of_a_released_nuisance_is_its_bias() {
+        // y = a + n z exactly (no noise), fitted with n held at 0: the released step moves `a`
+        // by the whole bias, so the shift is exactly the error.
+        let m = 50;
+        let z: Vec<f64> = (0..m).map(|i| (i as f64 / 7.0).sin() + 0.3).collect();
+        let (a_true, n_true) = (2.0, 0.5);
+        let y: Vec<f64> = z.iter().map(|zi| a_true + n_true * zi).collect();
+        let a_hat = y.iter().sum::<f64>() / m as f64; // fit of a alone
+        let r = DVector::from_iterator(m, y.iter().map(|v| v - a_hat));
+        // residual = y - model: d r / d a = -1, d r / d n = -z
+        let j = DMatrix::from_element(m, 1, -1.0);
+        let jn = DVector::from_iterator(m, z.iter().map(|v| -v));
+        let mut cov = Covariance { matrix: DMatrix::zeros(1, 1), chi2: 0.0, dof: m - 1, scale: 1.0 };
+        add_systematic_shifts(&mut cov, &j, &r, &[jn], &[]).unwrap();
+        assert!((cov.se(0) - (a_hat - a_true).abs()).abs() < 1e-9, "{} vs {}", cov.se(0), a_hat - a_true);
+        // A refinement whose residual change is u shifts the estimate by -A u = mean(u).
+        let u = DVector::from_element(m, 0.25);
+        let mut cov = Covariance { matrix: DMatrix::zeros(1, 1), chi2: 0.0, dof: m - 1, scale: 1.0 };
+        add_systematic_shifts(&mut cov, &j, &r, &[], &[u]).unwrap();
+        assert!((cov.se(0) - 0.25).abs() < 1e-12);
+    }
+
+    #[test]
+    fn central_jacobian_of_a_quadratic_is_exact() {
+        let f = |q: &[f64]| vec![q[0] * q[0] + 3.0 * q[1], q[0] * q[1]];
+        let jac = central_jacobian(&f, &[2.0, -1.0], &[0, 1], &[1.0, 1.0], 1e-3);
+        let exact = [[4.0, 3.0], [-1.0, 2.0]];
+        for r in 0..2 {
+            for c in 0..2 {
+                assert!((jac[(r, c)] - exact[r][c]).abs() < 1e-9, "{r} {c}: {}", jac[(r, c)]);
+            }
+        }
     }
 
     #[test]
