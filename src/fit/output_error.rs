@@ -106,7 +106,7 @@ pub struct PeriodicBench<'a> {
     scale: f64,
     k_max: usize,
     measured: Vec<Complex64>,
-    noise: Option<Vec<f64>>,
+    pub noise: Option<Vec<f64>>,
     friction_share: f64,
     pub evaluations: std::cell::Cell<usize>,
 }
@@ -156,7 +156,9 @@ impl<'a> PeriodicBench<'a> {
     /// last entry, the share this bench was set up with).
     pub fn device(&self, p: &[f64]) -> DeviceParams {
         let f = p[2].abs();
-        let share = p.get(6).copied().unwrap_or(self.friction_share).clamp(0.0, 1.0);
+        // Like `C` and `delta`, the share enters as its absolute value, so that LM stepping
+        // across zero comes back (clamped at zero it stalled there, with the gradient gone).
+        let share = p.get(6).copied().unwrap_or(self.friction_share).abs().min(1.0);
         let compliance = p[3].abs();
         DeviceParams {
             inertance_kg: p[0].max(0.0),
@@ -729,7 +731,7 @@ fn finish(
         k_e,
         f0: Estimate::new(f0, f0_se),
         backlash_band: Estimate::new(2.0 * q[5].abs(), 2.0 * se(5)),
-        flywheel_friction_share: col_of(6).map(|c| Estimate::new(q[6].clamp(0.0, 1.0), cov.se(c))),
+        flywheel_friction_share: col_of(6).map(|c| Estimate::new(q[6].abs().min(1.0), cov.se(c))),
         predicted,
         predicted_force,
         evaluations: bench.evaluations.get() + other_evaluations,
