@@ -24,7 +24,7 @@ use nalgebra::{DMatrix, DVector, Dyn, Owned};
 use rustfft::num_complex::Complex64;
 
 use super::spectral::forward;
-use super::uncertainty::{Estimate, RowNoise, Whitening, covariance, harmonic_covariance};
+use super::uncertainty::{Estimate, SimulatedFit};
 use super::{FitError, FitOptions, Prepared};
 use crate::model::{DeviceParams, simulate_bench};
 use crate::rig::RigConstants;
@@ -692,16 +692,34 @@ fn finish(
     other_evaluations: usize,
 ) -> Result<OutputErrorFit, FitError> {
     let q = best.q;
-    let j = fd_jacobian(bench, &q, free, &typical, &best.r);
-    // Rows whitened by the measured (effective) noise: unit variance each, and the model
-    // error measured band by band where the residual exceeds it (`harmonic_covariance`).
-    let cov = if prep.f_noise.is_some() {
-        let rows: Vec<usize> = (1..=bench.k_max).step_by(2).flat_map(|k| [k, k]).collect();
-        let global = covariance(&j, &best.r, Whitening::MeasuredNoise, 1.0)?;
-        harmonic_covariance(&j, &best.r, &RowNoise { output_var: &vec![1.0; rows.len()], harmonic: &rows, draws: &[] })?.at_least(&global)
-    } else {
-        covariance(&j, &best.r, Whitening::Unknown, 1.0)?
+    // Covariance: see `uncertainty::simulated_fit_covariance` (the bench rerun with drawn
+    // displacement noise, small parameter moves for the simulation's jitter, a longer
+    // pre-roll and, where it is held, another friction split).
+    let rerun = |s_harm: Option<&[Complex64]>, pre: usize, share: f64| {
+        let moved = s_harm.map(|s| Prepared { s_harm: s.to_vec(), ..prep.clone() });
+        let mut other = PeriodicBench::new(moved.as_ref().unwrap_or(prep), bench.rig, SimPlan { pre, ..bench.plan }, share);
+        other.noise = bench.noise.clone();
+        let mut p = q;
+        p[6] = share;
+        let r = other.residuals(&p);
+        bench.evaluations.set(bench.evaluations.get() + 1);
+        r
     };
+    let rows: Vec<usize> = (1..=bench.k_max).step_by(2).flat_map(|k| [k, k]).collect();
+    let residuals = |p: &[f64]| bench.residuals(p);
+    let sim = SimulatedFit {
+        q: &q,
+        free,
+        typical: &typical,
+        rows: &rows,
+        weight_noise: bench.noise.as_deref(),
+        residuals: &residuals,
+        rerun: &rerun,
+        pre_roll: bench.plan.pre,
+        friction_share: q[6].abs().min(1.0),
+        share_free: free.contains(&6),
+    };
+    let cov = super::uncertainty::simulated_fit_covariance(prep, &sim)?;
     // F0 from the mean force: the model's mean with F0 = 0 against the measured mean. The
     // offset adds to the simulated force, so one simulation gives the prediction as well.
     let mut q0 = q;

@@ -346,9 +346,11 @@ pub struct SimulatedFit<'a> {
     /// Whitened residuals at a parameter vector.
     pub residuals: &'a dyn Fn(&[f64]) -> Vec<f64>,
     pub rerun: &'a Rerun<'a>,
-    /// Pre-roll cycles and friction split (`f_w / f`) the fit used.
+    /// Pre-roll cycles and friction split (`f_w / f`) the fit used, and whether the split is
+    /// one of the fitted parameters (else it is released as a systematic shift).
     pub pre_roll: usize,
     pub friction_share: f64,
+    pub share_free: bool,
 }
 
 /// Relative half-width of the Jacobian's central secants for simulated fits: the contact and
@@ -395,11 +397,17 @@ pub fn simulated_fit_covariance(prep: &super::Prepared, fit: &SimulatedFit) -> R
             DVector::from_vec((fit.residuals)(&q)) - &r - &j * d
         })
         .collect();
-    let mut cov = harmonic_covariance(&j, &r, &RowNoise { output_var: &output_var, harmonic: fit.rows, draws: &[&draws, &jitter] })?;
-    let (lo, hi) = ((fit.friction_share - FRICTION_SHARE_STEP).max(0.0), (fit.friction_share + FRICTION_SHARE_STEP).min(1.0));
-    let split = (rerun(None, fit.pre_roll, hi) - rerun(None, fit.pre_roll, lo)) / (hi - lo);
+    let global = covariance(&j, &r, Whitening::MeasuredNoise, 1.0)?;
+    let mut cov = harmonic_covariance(&j, &r, &RowNoise { output_var: &output_var, harmonic: fit.rows, draws: &[&draws, &jitter] })?.at_least(&global);
+    // The friction split, where it is held at an assumed value, as a measured systematic shift.
+    let split: Vec<DVector<f64>> = if fit.share_free {
+        Vec::new()
+    } else {
+        let (lo, hi) = ((fit.friction_share - FRICTION_SHARE_STEP).max(0.0), (fit.friction_share + FRICTION_SHARE_STEP).min(1.0));
+        vec![(rerun(None, fit.pre_roll, hi) - rerun(None, fit.pre_roll, lo)) / (hi - lo)]
+    };
     let longer = rerun(None, 2 * fit.pre_roll + 2, fit.friction_share) - &r;
-    add_systematic_shifts(&mut cov, &j, &r, &[split], &[longer])?;
+    add_systematic_shifts(&mut cov, &j, &r, &split, &[longer])?;
     Ok(cov)
 }
 
