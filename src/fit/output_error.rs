@@ -372,7 +372,6 @@ impl LeastSquaresProblem<f64, Dyn, Dyn> for Problem<'_, '_> {
 struct Solved {
     q: [f64; NP],
     cost: f64,
-    r: DVector<f64>,
 }
 
 /// Minimise over `free` from `start` with at most `max_jacobians` LM iterations; the lowest
@@ -382,7 +381,7 @@ fn solve(bench: &PeriodicBench, start: [f64; NP], free: &[usize], typical: [f64;
     // Tolerances: a relative change of 1e-5 in the cost is a hundredth of a chi-square unit
     // at the costs met here (1e2..1e5), and 1e-5 in the parameters is far below their errors.
     let (solved, _report) = LevenbergMarquardt::new().with_ftol(1e-5).with_xtol(1e-5).with_patience(max_jacobians + 2).minimize(problem);
-    solved.best.map(|(cost, q, r)| Solved { q, cost, r })
+    solved.best.map(|(cost, q, _)| Solved { q, cost })
 }
 
 /// Nelder-Mead evaluations per free parameter in the polish.
