@@ -80,7 +80,7 @@ impl FitRows {
         let cols = ["b_kg", "c_ns_per_m", "c_se", "f_n", "f_se", "k_e_n_per_m", "k_e_se", "backlash_mm", "backlash_se"];
         FitRows {
             config: str_column(fits, "config"),
-            good: (0..fits.height()).map(|i| status[i] != "failed" && !flags[i].iter().any(|f| f == "tracking_error")).collect(),
+            good: (0..fits.height()).map(|i| status[i] != "failed" && !flags[i].iter().any(|f| f == "tracking_error" || f == "model_misfit")).collect(),
             flags,
             label: (0..fits.height()).map(|i| format!("{}#{}", run_id[i], take[i].map_or(1, |t| t as u32))).collect(),
             columns: cols.iter().map(|c| (*c, opt_f64_column(fits, c))).collect(),

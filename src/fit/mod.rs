@@ -92,6 +92,11 @@ pub struct FitOptions {
     pub k_e_rel_se_max: f64,
     /// `c` and `f` need a relative standard error at most this.
     pub cf_rel_se_max: f64,
+    /// Reduced chi-square of the output-error fit above which a take with an identified `b`
+    /// is flagged `model_misfit`: the search ended outside the optimum's basin, or the take
+    /// is not what the model describes. Converged fits of the thesis campaign (<= 2 Hz) give
+    /// 0.2-25; all seven `ok` takes above 100 had b, c or f 5-76 % off.
+    pub misfit_chi2_max: f64,
     /// Backlash needs a standard error of the full band at most this, m.
     pub backlash_se_max_m: f64,
     /// Run the nonlinear output-error stage (off: rigid form only).
@@ -121,6 +126,7 @@ impl Default for FitOptions {
             stiffness_ratio_min: 0.01,
             k_e_rel_se_max: 0.1,
             cf_rel_se_max: 0.25,
+            misfit_chi2_max: 100.0,
             backlash_se_max_m: 0.01e-3,
             output_error: true,
             flywheel_friction_share: 0.15,
@@ -260,9 +266,9 @@ impl TakeFit {
         self.flags.join(";")
     }
 
-    /// Good for pooling: fitted, the frame followed.
+    /// Good for pooling: fitted, the frame followed, the model reproduced the force.
     pub fn is_good(&self) -> bool {
-        self.status != Status::Failed && !self.flags.iter().any(|f| f == "tracking_error")
+        self.status != Status::Failed && !self.flags.iter().any(|f| f == "tracking_error" || f == "model_misfit")
     }
 }
 
@@ -614,6 +620,9 @@ fn fit_take_inner(run: &RunName, series: &TakeSeries, rig: &RigConstants, opts: 
         let oe = output_error::fit_output_error(&prep, rig, &start, b_verdict.ok(), opts)?;
         out.diagnostics.output_error_iterations = Some(oe.evaluations);
         out.diagnostics.reduced_chi2 = Some(oe.reduced_chi2);
+        if b_verdict.ok() && oe.reduced_chi2 > opts.misfit_chi2_max {
+            out.flag("model_misfit");
+        }
         if b_verdict.ok() {
             b = oe.b;
         }

@@ -676,8 +676,37 @@ pub fn fit_output_error(
     {
         best = s;
     }
+    // Stage 5, only where the search missed: a model that found its optimum reproduces the
+    // force to a reduced chi-square of ~1-5 (thesis campaign, <= 2 Hz), a missed basin leaves
+    // 1e2-1e6. Then LM once more from the grid's next best points, and from grids with the
+    // inertance scaled (the rigid start's b is biased by the dead band at low speed).
+    let dof = (bench.residuals(&best.q).len().saturating_sub(free.len())).max(1) as f64;
+    if best.cost / dof > RESTART_CHI2 {
+        let mut starts: Vec<(f64, [f64; NP])> = grid_search(&coarse, [best.q[0], best.q[1], best.q[2]], best.q[6].abs().min(1.0), &compliances, &deltas)
+            .into_iter()
+            .take(RESTART_STARTS)
+            .collect();
+        if fit_b {
+            for scale in RESTART_INERTANCE_SCALES {
+                starts.extend(grid_search(&coarse, [scale * b0, c_start, f_start], opts.flywheel_friction_share, &compliances, &deltas).into_iter().take(1));
+            }
+        }
+        starts.sort_by(|a, b| a.0.total_cmp(&b.0));
+        if let Some(s) = lm_from(&bench, &starts, RESTART_STARTS)
+            && s.cost < best.cost
+        {
+            best = s;
+        }
+    }
     finish(prep, &bench, best, &free, typical, noise_n, coarse.evaluations.get())
 }
+
+/// Reduced chi-square above which the search is taken to have missed the optimum's basin.
+const RESTART_CHI2: f64 = 20.0;
+
+/// LM starts of the restart, and the inertance scales of its extra grids.
+const RESTART_STARTS: usize = 4;
+const RESTART_INERTANCE_SCALES: [f64; 3] = [0.7, 0.85, 1.2];
 
 /// Standard errors at the optimum, the offset from the mean force, and the prediction.
 /// `other_evaluations`: simulations run on other benches (the grid's), for the count.
