@@ -390,8 +390,22 @@ impl Prepared {
         )
     }
 
-    /// Force noise standard deviation (non-periodic part), N.
+    /// Force noise standard deviation (non-periodic part), N: from the median over the
+    /// harmonics of the noise power measured around each (white noise of standard deviation
+    /// `s` has bin power `M s^2`), else from all non-harmonic bins. The median is robust to
+    /// what is not sensor noise: a hum line, and the leakage of the periodic force into the
+    /// bins between its harmonics when the period is not a whole number of samples (0.6, 0.7,
+    /// 0.9 Hz at 2048 Hz), which made the all-bins estimate 90-200x the load cell's noise on
+    /// those takes of the thesis campaign and their inertance "below the noise".
     pub fn force_noise_std(&self) -> Option<f64> {
+        if let Some(p) = self.f_noise.as_ref() {
+            let mut v: Vec<f64> = p.iter().skip(1).enumerate().filter(|(k, _)| !self.excluded.contains(&(k + 1))).map(|(_, x)| *x).filter(|x| x.is_finite()).collect();
+            if !v.is_empty() {
+                let mid = v.len() / 2;
+                let (_, m, _) = v.select_nth_unstable_by(mid, f64::total_cmp);
+                return Some((*m / self.window.len as f64).sqrt());
+            }
+        }
         spectral::aperiodic_std(&self.window, &forward(&spectral::end_match(&self.force_n, self.f_next)))
     }
 
