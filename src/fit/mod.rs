@@ -725,3 +725,33 @@ pub(crate) mod testutil {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A take whose period is not a whole number of samples (0.6 Hz at 2048 Hz: 3413.33
+    /// samples) with a friction-like force (sharp reversals, many harmonics) and white noise
+    /// of 1.5 N: the noise estimate must be the 1.5 N, not the periodic force's leakage.
+    #[test]
+    fn force_noise_is_the_sensor_noise_when_the_period_is_not_whole_samples() {
+        let (fs, hz, cycles, sigma) = (2048.0, 0.6, 6usize, 1.5);
+        let len = (cycles as f64 * fs / hz).round() as usize;
+        let mut g = testutil::gauss(7);
+        let w = 2.0 * std::f64::consts::PI * hz;
+        let s: Vec<f64> = (0..len).map(|i| 0.01 * (w * i as f64 / fs).sin()).collect();
+        let force: Vec<f64> = (0..len)
+            .map(|i| {
+                let v = 0.01 * w * (w * i as f64 / fs).cos();
+                6000.0 * v + 30.0 * v.signum() + sigma * g()
+            })
+            .collect();
+        let window = CycleWindow { len, n_cycles: cycles, dt_s: 1.0 / fs };
+        let mismatch = cycles as f64 * fs / hz - len as f64;
+        let prep = Prepared::new(window, 0, s, force, mismatch, 200.0);
+        let all_bins = spectral::aperiodic_std(&prep.window, &forward(&spectral::end_match(&prep.force_n, prep.f_next))).unwrap();
+        let est = prep.force_noise_std().unwrap();
+        eprintln!("median-of-harmonics {est:.3} N, all non-harmonic bins {all_bins:.3} N");
+        assert!((est / sigma - 1.0).abs() < 0.1, "noise {est} N, expected {sigma} N");
+    }
+}
