@@ -222,6 +222,9 @@ pub struct Diagnostics {
     pub reduced_chi2: Option<f64>,
     /// Dead band of the output-error fit (force only), mm.
     pub backlash_force_mm: Option<f64>,
+    /// Share `f_w / f` of the friction at the flywheel bearing, where the output-error fit
+    /// identified it (the flywheel has inertia).
+    pub flywheel_friction_share: Option<f64>,
 }
 
 impl TakeFit {
@@ -649,6 +652,7 @@ fn fit_take_inner(run: &RunName, series: &TakeSeries, rig: &RigConstants, opts: 
         // impact dynamics make the optimum hard to find), so it is not reported as the
         // take's backlash; the encoder's dead band is.
         out.diagnostics.backlash_force_mm = Some(oe.backlash_band.value * 1e3);
+        out.diagnostics.flywheel_friction_share = oe.flywheel_friction_share.map(|e| e.value);
         predicted = oe.predicted_force.clone();
     }
     let (nrmse, r2) = prep.goodness(&predicted);

@@ -165,6 +165,7 @@ pub fn fits_frame(fits: &[TakeFit], g: f64) -> PolarsResult<DataFrame> {
         f64col("hum_n", &|f| f.diagnostics.hum_n),
         f64col("reduced_chi2", &|f| f.diagnostics.reduced_chi2),
         f64col("backlash_force_mm", &|f| f.diagnostics.backlash_force_mm),
+        f64col("flywheel_friction_share", &|f| f.diagnostics.flywheel_friction_share),
         strcol("message", &|f| f.message.clone()),
     ]);
     DataFrame::new(fits.len(), cols)
