@@ -225,6 +225,14 @@ pub struct Diagnostics {
     /// Share `f_w / f` of the friction at the flywheel bearing, where the output-error fit
     /// identified it (the flywheel has inertia).
     pub flywheel_friction_share: Option<f64>,
+    /// The parameters of the model the output-error prediction (`nrmse`) used, where that
+    /// stage ran, reported or not: b (held at the rigid value or fitted), c, f, its split
+    /// (fitted or held at the assumed share), and `k_e` (`None`: rigid, zero compliance).
+    pub model_b_kg: Option<f64>,
+    pub model_c_ns_per_m: Option<f64>,
+    pub model_f_n: Option<f64>,
+    pub model_flywheel_friction_share: Option<f64>,
+    pub model_k_e_n_per_m: Option<f64>,
 }
 
 impl TakeFit {
@@ -653,6 +661,11 @@ fn fit_take_inner(run: &RunName, series: &TakeSeries, rig: &RigConstants, opts: 
         // take's backlash; the encoder's dead band is.
         out.diagnostics.backlash_force_mm = Some(oe.backlash_band.value * 1e3);
         out.diagnostics.flywheel_friction_share = oe.flywheel_friction_share.map(|e| e.value);
+        out.diagnostics.model_b_kg = Some(oe.b.value);
+        out.diagnostics.model_c_ns_per_m = Some(oe.c.value);
+        out.diagnostics.model_f_n = Some(oe.f.value);
+        out.diagnostics.model_flywheel_friction_share = Some(out.diagnostics.flywheel_friction_share.unwrap_or(opts.flywheel_friction_share));
+        out.diagnostics.model_k_e_n_per_m = oe.k_e.map(|k| k.value);
         predicted = oe.predicted_force.clone();
     }
     let (nrmse, r2) = prep.goodness(&predicted);

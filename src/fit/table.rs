@@ -166,6 +166,11 @@ pub fn fits_frame(fits: &[TakeFit], g: f64) -> PolarsResult<DataFrame> {
         f64col("reduced_chi2", &|f| f.diagnostics.reduced_chi2),
         f64col("backlash_force_mm", &|f| f.diagnostics.backlash_force_mm),
         f64col("flywheel_friction_share", &|f| f.diagnostics.flywheel_friction_share),
+        f64col("model_b_kg", &|f| f.diagnostics.model_b_kg),
+        f64col("model_c_ns_per_m", &|f| f.diagnostics.model_c_ns_per_m),
+        f64col("model_f_n", &|f| f.diagnostics.model_f_n),
+        f64col("model_flywheel_friction_share", &|f| f.diagnostics.model_flywheel_friction_share),
+        f64col("model_k_e_n_per_m", &|f| f.diagnostics.model_k_e_n_per_m),
         strcol("message", &|f| f.message.clone()),
     ]);
     DataFrame::new(fits.len(), cols)

@@ -161,6 +161,24 @@ pub struct FitRow {
     pub cycles_used: Option<u32>,
     /// The `;`-separated `flags` column, split.
     pub flags: Vec<String>,
+    /// The model the fitter's own prediction used (fits.parquet only; empty from a CSV).
+    pub model: FittedModel,
+}
+
+/// The parameters of the model behind the fitter's prediction and `nrmse`, reported or not
+/// (fits.parquet diagnostic columns; all `None` where the output-error stage did not run, or
+/// in a store written before those columns existed).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct FittedModel {
+    pub b_kg: Option<f64>,
+    pub c_ns_per_m: Option<f64>,
+    pub f_n: Option<f64>,
+    /// Share `f_w / f` of the friction at the flywheel bearing.
+    pub flywheel_friction_share: Option<f64>,
+    /// `None`: rigid (zero compliance).
+    pub k_e_n_per_m: Option<f64>,
+    /// Full dead band as the force sees it, mm.
+    pub backlash_force_mm: Option<f64>,
 }
 
 /// design.md's `fit` CSV header, in order (the fitter's own).
@@ -195,6 +213,7 @@ impl FitRow {
             n_samples: None,
             cycles_used: None,
             flags: Vec::new(),
+            model: FittedModel::default(),
         }
     }
 
@@ -412,6 +431,7 @@ pub fn read_fit_csv(text: &str, file: &str) -> Result<Vec<FitRow>, FitCsvError> 
                 .filter(|f| !f.is_empty())
                 .map(String::from)
                 .collect(),
+            model: FittedModel::default(),
         });
     }
     Ok(rows)

@@ -8,7 +8,7 @@ use std::borrow::Cow;
 use crate::store::parquet_io::{opt_f64_column, str_column};
 
 use super::ReportError;
-use super::input::{FIT_COLUMNS, BOmegaBin, Campaign, CatalogRow, FitRow, FitStatus, TakeInput, TakeSource};
+use super::input::{FIT_COLUMNS, BOmegaBin, FittedModel, Campaign, CatalogRow, FitRow, FitStatus, TakeInput, TakeSource};
 use crate::model::DeviceParams;
 use crate::model::bench::simulate_bench;
 use crate::model::smoothing::{drive_cutoff_hz, lowpass};
@@ -25,6 +25,19 @@ pub fn fit_rows(df: &DataFrame) -> Vec<FitRow> {
     let (take, amp, freq) = (f("take"), f("amplitude_mm"), f("frequency_hz"));
     // b_kg .. cycles_used: the numeric parameter columns, in design.md order.
     let cols: Vec<Vec<Option<f64>>> = FIT_COLUMNS[7..24].iter().map(|n| f(n)).collect();
+    // The model behind the fitter's prediction (diagnostic columns; absent in older stores).
+    let model: Vec<Vec<Option<f64>>> = [
+        "model_b_kg",
+        "model_c_ns_per_m",
+        "model_f_n",
+        "model_flywheel_friction_share",
+        "flywheel_friction_share",
+        "model_k_e_n_per_m",
+        "backlash_force_mm",
+    ]
+    .iter()
+    .map(|n| f(n))
+    .collect();
     (0..df.height())
         .filter_map(|i| {
             let run = RunName {
@@ -42,26 +55,57 @@ pub fn fit_rows(df: &DataFrame) -> Vec<FitRow> {
             r.n_samples = c(15).map(|x| x as u64);
             r.cycles_used = c(16).map(|x| x as u32);
             r.flags = flags[i].split(';').filter(|x| !x.is_empty()).map(str::to_string).collect();
+            r.model = FittedModel {
+                b_kg: model[0][i],
+                c_ns_per_m: model[1][i],
+                f_n: model[2][i],
+                flywheel_friction_share: model[3][i].or(model[4][i]),
+                k_e_n_per_m: model[5][i],
+                backlash_force_mm: model[6][i],
+            };
             Some(r)
         })
         .collect()
 }
 
 /// The bench device a fit row describes, for the model overlay (`None` without an inertance).
-/// Friction goes to the motor side (same force while engaged); an undetermined `k_e` is rigid and
-/// an undetermined backlash zero.
+///
+/// Where the store has the model behind the fitter's prediction (`FittedModel`, the
+/// output-error stage), that model: its b, c, f split between motor and flywheel bearing, its
+/// compliance (`None`: rigid) and its force-seen dead band, whether reported or not, so that the
+/// overlay is the curve the fit's `nrmse` scored. Otherwise (VF takes, older stores) the reported
+/// columns: friction at the motor (same force while engaged), an undetermined `k_e` rigid and an
+/// undetermined backlash zero.
 pub fn device_of(row: &FitRow) -> Option<DeviceParams> {
     if row.status == FitStatus::Failed {
         return None;
+    }
+    const RIGID_N_PER_M: f64 = 1e12;
+    let m = &row.model;
+    let load_cell_offset_n = row.f0_n.unwrap_or(0.0);
+    if let Some(b) = m.b_kg {
+        let f = m.f_n.or(row.f_n).unwrap_or(0.0).max(0.0);
+        let share = m.flywheel_friction_share.unwrap_or(0.0).clamp(0.0, 1.0);
+        let band_mm = m.backlash_force_mm.or(row.backlash_mm).unwrap_or(0.0).max(0.0);
+        return Some(DeviceParams {
+            inertance_kg: b.max(0.0),
+            damping_ns_per_m: m.c_ns_per_m.or(row.c_ns_per_m).unwrap_or(0.0).max(0.0),
+            motor_friction_n: f * (1.0 - share),
+            flywheel_friction_n: f * share,
+            series_stiffness_n_per_m: m.k_e_n_per_m.filter(|k| *k > 0.0).unwrap_or(RIGID_N_PER_M),
+            backlash_half_m: band_mm * 0.5e-3,
+            load_cell_offset_n,
+            vmi: None,
+        });
     }
     Some(DeviceParams {
         inertance_kg: row.b_kg?.max(0.0),
         damping_ns_per_m: row.c_ns_per_m.unwrap_or(0.0).max(0.0),
         motor_friction_n: row.f_n.unwrap_or(0.0).max(0.0),
         flywheel_friction_n: 0.0,
-        series_stiffness_n_per_m: row.k_e_n_per_m.filter(|k| *k >= 1.0).unwrap_or(1e12),
+        series_stiffness_n_per_m: row.k_e_n_per_m.filter(|k| *k >= 1.0).unwrap_or(RIGID_N_PER_M),
         backlash_half_m: row.backlash_mm.unwrap_or(0.0).max(0.0) * 0.5e-3,
-        load_cell_offset_n: row.f0_n.unwrap_or(0.0),
+        load_cell_offset_n,
         vmi: None,
     })
 }
