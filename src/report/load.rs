@@ -110,6 +110,15 @@ pub fn device_of(row: &FitRow) -> Option<DeviceParams> {
     })
 }
 
+/// The overlay's model force on a take's samples (uniform step `dt_s`): the bench of
+/// [`device_of`] simulated from rest on the measured displacement, low-passed at the drive
+/// cutoff of the take's frequency. `None` without a device or a step.
+pub fn overlay_force(fit: &FitRow, rig: &RigConstants, series: &crate::store::TakeSeries, dt_s: f64) -> Option<Vec<f64>> {
+    let d = device_of(fit).filter(|_| dt_s > 0.0)?;
+    let drive = lowpass(&series.displacement_m, dt_s, drive_cutoff_hz(fit.frequency_hz));
+    Some(simulate_bench(&d, rig, dt_s, &drive).force_n)
+}
+
 /// A store as the report reads it: the catalog, the fit tables and every take's record in
 /// memory; a take's series (and its model overlay) only when `TakeSource::take` asks for it.
 pub struct StoreCampaign {
@@ -191,10 +200,91 @@ impl TakeSource for StoreCampaign {
         } else {
             0.0
         };
-        let model_force_n = fit.and_then(device_of).filter(|_| dt > 0.0).map(|d| {
-            let drive = lowpass(&series.displacement_m, dt, drive_cutoff_hz(record.run.frequency_hz));
-            simulate_bench(&d, &self.rig, dt, &drive).force_n
-        });
+        let model_force_n = fit.and_then(|f| overlay_force(f, &self.rig, &series, dt));
         Ok(Cow::Owned(TakeInput { record, series, model_force_n, encoder_alignment: None }))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::fit::{FitOptions, fit_take, table};
+
+    fn cf_run() -> RunName {
+        RunName { config: Config::CF, wave: Wave::Sin, amplitude_mm: 5.0, frequency_hz: 2.0 }
+    }
+
+    /// A row whose reported columns differ from its fitted model in every parameter.
+    fn row_with_model() -> FitRow {
+        let mut r = FitRow::empty(&cf_run(), 1, FitStatus::Flagged);
+        (r.b_kg, r.c_ns_per_m, r.f_n, r.f0_n) = (None, Some(2000.0), Some(50.0), Some(3.0));
+        (r.k_e_n_per_m, r.backlash_mm) = (None, Some(0.3));
+        r.model = FittedModel {
+            b_kg: Some(400.0),
+            c_ns_per_m: Some(1800.0),
+            f_n: Some(40.0),
+            flywheel_friction_share: Some(0.25),
+            k_e_n_per_m: Some(2.0e6),
+            backlash_force_mm: Some(0.1),
+        };
+        r
+    }
+
+    #[test]
+    fn the_overlay_is_the_model_the_fitter_identified() {
+        // By hand: f = 40 N split 25 % to the bearing gives 10 N there and 30 N at the motor;
+        // a 0.1 mm band is a half-gap of 0.05 mm; b, c and k_e as fitted though not reported,
+        // the encoder's 0.3 mm not used where the force saw its own band; F0 as reported.
+        let d = device_of(&row_with_model()).unwrap();
+        assert_eq!(
+            d,
+            DeviceParams {
+                inertance_kg: 400.0,
+                damping_ns_per_m: 1800.0,
+                motor_friction_n: 30.0,
+                flywheel_friction_n: 10.0,
+                series_stiffness_n_per_m: 2.0e6,
+                backlash_half_m: 0.05e-3,
+                load_cell_offset_n: 3.0,
+                vmi: None,
+            }
+        );
+        // A rigid fitted model (no compliance) stays rigid.
+        let mut r = row_with_model();
+        r.model.k_e_n_per_m = None;
+        assert_eq!(device_of(&r).unwrap().series_stiffness_n_per_m, 1e12);
+    }
+
+    #[test]
+    fn without_the_fitted_model_the_reported_columns_are_drawn() {
+        // An older store (or a VF take): reported b, c, f at the motor, rigid, encoder backlash.
+        let mut r = row_with_model();
+        r.model = FittedModel::default();
+        assert_eq!(device_of(&r), None, "no b reported, no fitted model: no overlay");
+        r.b_kg = Some(365.0);
+        let d = device_of(&r).unwrap();
+        assert_eq!((d.inertance_kg, d.damping_ns_per_m, d.motor_friction_n, d.flywheel_friction_n), (365.0, 2000.0, 50.0, 0.0));
+        assert_eq!((d.series_stiffness_n_per_m, d.backlash_half_m), (1e12, 0.15e-3));
+        r.status = FitStatus::Failed;
+        assert_eq!(device_of(&r), None);
+    }
+
+    #[test]
+    fn the_fitted_model_round_trips_through_the_fits_frame() {
+        // A blank (failed) TakeFit with its diagnostics filled by hand, written and read back.
+        let run = cf_run();
+        let mut tf = fit_take(&run, 1, &run.id(), &crate::store::TakeSeries::default(), &RigConstants::default(), &FitOptions::default());
+        tf.status = crate::fit::Status::Ok;
+        let dg = &mut tf.diagnostics;
+        (dg.model_b_kg, dg.model_c_ns_per_m, dg.model_f_n) = (Some(400.0), Some(1800.0), Some(40.0));
+        (dg.model_flywheel_friction_share, dg.model_k_e_n_per_m, dg.backlash_force_mm) = (Some(0.25), Some(2.0e6), Some(0.1));
+        let df = table::fits_frame(&[tf], RigConstants::default().transmission_rad_per_m()).unwrap();
+        let rows = fit_rows(&df);
+        assert_eq!(rows[0].model, row_with_model().model);
+        // The CSV keeps design.md's columns only.
+        assert!(!table::COLUMNS.iter().any(|c| c.starts_with("model_")));
+        // A frame without those columns (an older store) loads with an empty model.
+        let old = df.drop_many(["model_b_kg", "model_c_ns_per_m", "model_f_n", "model_flywheel_friction_share", "model_k_e_n_per_m", "backlash_force_mm", "flywheel_friction_share"]);
+        assert_eq!(fit_rows(&old)[0].model, FittedModel::default());
     }
 }
