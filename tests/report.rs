@@ -928,3 +928,89 @@ fn markdown_and_matrix_snapshots() {
         insta::assert_snapshot!("report_run_matrix_texts", matrix.texts.join("\n"));
     });
 }
+
+/// A CF take of the bench model (model.md) driven through the MTS servo model, with the default
+/// load-cell noise, hum and displacement noise: `cycles` of the wave from 1 s into the record.
+fn bench_take(p: &benchproc::model::DeviceParams, run: &RunName, cycles: u32, seed: u64) -> TakeSeries {
+    use benchproc::model::measurement::{MeasurementParams, NoiseRng};
+    use benchproc::model::{Excitation, ServoParams, simulate_bench};
+    let rig = RigConstants::default();
+    let dt = 1.0 / rig.mts_rate_hz;
+    let exc = Excitation { wave: run.wave, amplitude_m: run.amplitude_mm * 1e-3, frequency_hz: run.frequency_hz, cycles, start_s: 1.0 };
+    let n = ((exc.end_s() + 1.0) * rig.mts_rate_hz).round() as usize;
+    let command = exc.sample(dt, n);
+    let s = ServoParams::default().track(&command, dt);
+    let resp = simulate_bench(p, &rig, dt, &s);
+    let meas = MeasurementParams::default();
+    let mut rng = NoiseRng::new(seed);
+    let hum_phase = rng.range(0.0, 6.0);
+    TakeSeries {
+        t_s: (0..n).map(|i| i as f64 * dt).collect(),
+        force_n: meas.measure_force(&resp.force_n, dt, hum_phase, &mut rng),
+        displacement_m: meas.measure_displacement(&s, &mut rng),
+        command_m: Some(command),
+        encoder: None,
+    }
+}
+
+/// NRMSE of the report's model overlay over the fitter's window, for the fit row `row`.
+fn overlay_nrmse(row: &FitRow, run: &RunName, series: &TakeSeries) -> f64 {
+    use benchproc::report::{load, signal};
+    let dt = series.t_s[1] - series.t_s[0];
+    let model = load::overlay_force(row, &RigConstants::default(), series, dt).expect("an overlay");
+    let resid: Vec<f64> = series.force_n.iter().zip(&model).map(|(f, m)| f - m).collect();
+    let w = signal::fit_window(run, &run.id(), series).unwrap();
+    signal::rms_and_nrmse(&series.force_n, &resid, w.range()).1
+}
+
+#[test]
+fn the_overlay_scores_as_the_fit_on_takes_whose_stiffness_and_dead_band_go_unreported() {
+    use benchproc::fit::{FitOptions, fit_take, table};
+    use benchproc::report::input::FittedModel;
+    use benchproc::runname::{Config, Wave};
+    // The thesis device (k_e 3 MN/m, a 0.2 mm dead band, friction at both bearings) on CF takes
+    // (no encoder, so no backlash reported): at 5 mm / 1 Hz b w^2 / k_e = 0.005 leaves k_e
+    // unreported too; at 8 mm / 2 Hz k_e is reported.
+    let rig = RigConstants::default();
+    let truth = benchproc::model::DeviceParams { load_cell_offset_n: 4.0, ..benchproc::model::DeviceParams::thesis_default(Config::CF, &rig) };
+    let f_total = truth.motor_friction_n + truth.flywheel_friction_n;
+    let truth_model = FittedModel {
+        b_kg: Some(truth.inertance_kg),
+        c_ns_per_m: Some(truth.damping_ns_per_m),
+        f_n: Some(f_total),
+        flywheel_friction_share: Some(truth.flywheel_friction_n / f_total),
+        k_e_n_per_m: Some(truth.series_stiffness_n_per_m),
+        backlash_force_mm: Some(2e3 * truth.backlash_half_m),
+    };
+    for (amplitude_mm, frequency_hz, unreported) in
+        [(5.0, 1.0, &["k_e_unidentifiable", "backlash_unidentifiable"][..]), (8.0, 2.0, &["backlash_unidentifiable"][..])]
+    {
+        let run = RunName { config: Config::CF, wave: Wave::Sin, amplitude_mm, frequency_hz };
+        let series = bench_take(&truth, &run, 8, 11);
+        let fit = fit_take(&run, 1, &run.id(), &series, &rig, &FitOptions::default());
+        let df = table::fits_frame(std::slice::from_ref(&fit), rig.transmission_rad_per_m()).unwrap();
+        let row = benchproc::report::load::fit_rows(&df).remove(0);
+        for flag in unreported {
+            assert!(row.flags.iter().any(|f| f == flag), "{}: {:?}", run.id(), row.flags);
+        }
+        let fit_nrmse = row.nrmse.unwrap();
+        let overlay = overlay_nrmse(&row, &run, &series);
+        // The same overlay from the reported columns only (a store without the model columns).
+        let reported = overlay_nrmse(&FitRow { model: FittedModel::default(), ..row.clone() }, &run, &series);
+        // The truth drawn the same way: the floor of this overlay (noise, plus what the drive
+        // from rest on the low-passed measured S costs against the fitter's steady state).
+        let floor = overlay_nrmse(&FitRow { model: truth_model, ..row.clone() }, &run, &series);
+        // NRMSE^2 = (noise^2 + model error^2) / var F. The overlay is the fitter's model, so its
+        // error is the fit's own plus at most what the overlay's drive adds, which `floor` bounds
+        // (floor^2 >= that cost, noise included): overlay^2 <= fit^2 + floor^2, a factor of at
+        // most sqrt(1 + (floor / fit)^2) over the fit's NRMSE.
+        let bound = (fit_nrmse.powi(2) + floor.powi(2)).sqrt();
+        let msg = format!("{}: overlay {overlay}, from the reported columns {reported}, fit {fit_nrmse}, truth {floor}", run.id());
+        assert!(overlay <= bound, "{msg}");
+        // And it draws the take as well as the truth does, to within 25 %.
+        assert!(overlay <= 1.25 * floor, "{msg}");
+        // The overlay from the reported columns alone misses by far (rigid or without the dead
+        // band and the split): what this test tells apart.
+        assert!(reported > 5.0 * bound, "{msg}");
+    }
+}

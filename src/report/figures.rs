@@ -223,11 +223,16 @@ pub fn model_overlay(d: &TakeData) -> Option<PlotFigure> {
             // The fitter's count, when it differs, means the fit was cut with other options.
             let other = d.fit.and_then(|f| f.n_samples).filter(|n| *n != w.len as u64);
             format!(
-                " The shaded span ({} to {} s, {} whole cycles after the warm-up) is the fitter's analysis window{}. (b) states this overlay's RMS and NRMSE = RMS / std(F) over it; the fit's NRMSE is over the same samples but of the fitter's own steady-state prediction, which also uses the stiffness and force-seen dead band it could not report (the overlay takes an undetermined k_e as rigid and an undetermined backlash as zero), so it can be lower. Over the whole record, start and stop transients included, the overlay's residual RMS is {} N.",
+                " The shaded span ({} to {} s, {} whole cycles after the warm-up) is the fitter's analysis window{}. (b) states this overlay's RMS and NRMSE = RMS / std(F) over it; the fit's NRMSE is over the same samples but of the fitter's own steady-state prediction{}. Over the whole record, start and stop transients included, the overlay's residual RMS is {} N.",
                 sig(t0, 4),
                 sig(t1, 4),
                 w.cycles,
                 other.map(|n| format!(" as default fit options cut it (the fit used {n} samples)")).unwrap_or_default(),
+                if d.fit.is_some_and(|f| f.model.b_kg.is_some()) {
+                    ". The overlay is the model of that prediction (b, c, f and its split, the compliance and the dead band the force saw, reported or not), simulated from rest on the low-passed measured displacement"
+                } else {
+                    ", which also uses the stiffness and force-seen dead band it could not report (this overlay, from the reported parameters, takes an undetermined k_e as rigid and an undetermined backlash as zero), so it can be lower"
+                },
                 sig(rms_all, 3)
             )
         }
