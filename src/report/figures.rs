@@ -231,7 +231,7 @@ pub fn model_overlay(d: &TakeData) -> Option<PlotFigure> {
                 if d.fit.is_some_and(|f| f.model.b_kg.is_some()) {
                     ". The overlay is the model of that prediction (b, c, f and its split, the compliance and the dead band the force saw, reported or not), simulated from rest on the low-passed measured displacement"
                 } else {
-                    ", which also uses the stiffness and force-seen dead band it could not report (this overlay, from the reported parameters, takes an undetermined k_e as rigid and an undetermined backlash as zero), so it can be lower"
+                    ". The overlay draws the reported parameters (friction at the motor, an undetermined k_e as rigid, an undetermined backlash as zero), simulated from rest on the low-passed measured displacement, so the two can differ"
                 },
                 sig(rms_all, 3)
             )
