@@ -76,6 +76,25 @@ pub fn fit_campaign(store: &Store, takes: &[TakeRecord], rig: &RigConfig, opts: 
     };
     let mut fits: Vec<TakeFit> = takes.par_iter().map(|r| fit_one(r, opts)).collect();
     pb.finish_and_clear();
+    // Takes whose output-error search missed (reduced chi-square above the restart threshold;
+    // at 3-10 Hz the rigid start is far from the optimum) again, starting also from the device
+    // their configuration's other takes agree on; the refit is kept where it fits better.
+    let pooled_first = pooled::pooled_parameters(&fits);
+    let hints: Vec<Option<crate::model::DeviceParams>> = fits.iter().map(|f| configuration_hint(&fits, &pooled_first, f.run.config, opts)).collect();
+    let missed: Vec<usize> = (0..takes.len())
+        .filter(|&i| hints[i].is_some() && fits[i].status != Status::Failed && fits[i].diagnostics.reduced_chi2.is_some_and(|c| c > super::output_error::RESTART_CHI2))
+        .collect();
+    let refits: Vec<(usize, TakeFit)> =
+        missed.par_iter().map(|&i| (i, fit_one(&takes[i], &FitOptions { start_hint: hints[i].clone(), ..opts.clone() }))).collect();
+    for (i, f) in refits {
+        let better = match (f.diagnostics.reduced_chi2, fits[i].diagnostics.reduced_chi2) {
+            (Some(new), Some(old)) => new < old,
+            _ => false,
+        };
+        if better && f.status != Status::Failed {
+            fits[i] = f;
+        }
+    }
     // Second pass for takes with an encoder log: the series stiffness of the device (pooled
     // over the takes that measure it) turns the measured force into elastic deflection.
     let pooled_now = pooled::pooled_parameters(&fits);
@@ -88,6 +107,39 @@ pub fn fit_campaign(store: &Store, takes: &[TakeRecord], rig: &RigConfig, opts: 
         }
     }
     fits
+}
+
+/// The device a configuration's good takes agree on, as a start for its other takes: the pooled
+/// inertance of the configuration, the device-wide series stiffness and backlash where pooled,
+/// and the median damping, friction and friction split of its good takes. `None` without a
+/// pooled inertance (VF, Enco: no shared b).
+fn configuration_hint(fits: &[TakeFit], pooled_now: &[pooled::PooledParameter], config: crate::runname::Config, opts: &FitOptions) -> Option<crate::model::DeviceParams> {
+    let name = config.to_string();
+    let b = pooled::find(pooled_now, &name, "b_kg")?.estimate.value;
+    let good: Vec<&TakeFit> = fits.iter().filter(|f| f.run.config == config && f.is_good() && f.status == Status::Ok).collect();
+    let median = |mut v: Vec<f64>| -> Option<f64> {
+        v.retain(|x| x.is_finite());
+        if v.is_empty() {
+            return None;
+        }
+        v.sort_by(f64::total_cmp);
+        Some(v[v.len() / 2])
+    };
+    let c = median(good.iter().filter_map(|f| f.c.map(|e| e.value)).collect())?;
+    let f = median(good.iter().filter_map(|f| f.f.map(|e| e.value)).collect())?;
+    let share = median(good.iter().filter_map(|f| f.diagnostics.flywheel_friction_share).collect()).unwrap_or(opts.flywheel_friction_share);
+    let k_e = pooled::find(pooled_now, "all", "k_e_n_per_m").map_or(f64::INFINITY, |p| p.estimate.value);
+    let band_mm = pooled::find(pooled_now, "all", "backlash_mm").map_or(0.0, |p| p.estimate.value);
+    Some(crate::model::DeviceParams {
+        inertance_kg: b,
+        damping_ns_per_m: c,
+        motor_friction_n: f * (1.0 - share),
+        flywheel_friction_n: f * share,
+        series_stiffness_n_per_m: k_e,
+        backlash_half_m: 0.5e-3 * band_mm,
+        load_cell_offset_n: 0.0,
+        vmi: None,
+    })
 }
 
 /// Fit every take of a store, pool per configuration, and write `fits.parquet`,

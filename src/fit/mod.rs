@@ -110,6 +110,10 @@ pub struct FitOptions {
     /// Series stiffness to use where a take cannot measure it itself (encoder takes), with
     /// its standard error; usually the pooled CF value.
     pub series_stiffness_prior: Option<Estimate>,
+    /// A device to start the output-error search from as well (besides the rigid form and the
+    /// grid): the campaign's second pass gives the takes the search missed the pooled
+    /// parameters of their configuration (`cli::fit_campaign`).
+    pub start_hint: Option<DeviceParams>,
 }
 
 impl Default for FitOptions {
@@ -132,6 +136,7 @@ impl Default for FitOptions {
             flywheel_friction_share: 0.15,
             vf_nodes: 6,
             series_stiffness_prior: None,
+            start_hint: None,
         }
     }
 }

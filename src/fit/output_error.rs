@@ -576,8 +576,13 @@ pub fn fit_output_error(
     // the motion alternate from cycle to cycle); one without, where the massless device is
     // periodic from the first reversal on (the pre-roll cycle holds that reversal).
     let compared = if b0 > 0.0 { 2 } else { 1 };
-    let fine = SimPlan::new(prep, k_max, POINTS_PER_HARMONIC, preroll_cycles(b0, c_start, f_hz, 12.0), compared);
-    let ranking = SimPlan::new(prep, k_max, POINTS_PER_HARMONIC, preroll_cycles(b0, c_start, f_hz, 6.0), 1);
+    // Pre-roll for the slowest decay among the starts (a rigid c is too high at 5-10 Hz).
+    let (b_decay, c_decay) = match opts.start_hint.as_ref() {
+        Some(h) if b0 > 0.0 => (b0.max(h.inertance_kg), c_start.min(h.damping_ns_per_m.max(1.0))),
+        _ => (b0, c_start),
+    };
+    let fine = SimPlan::new(prep, k_max, POINTS_PER_HARMONIC, preroll_cycles(b_decay, c_decay, f_hz, 12.0), compared);
+    let ranking = SimPlan::new(prep, k_max, POINTS_PER_HARMONIC, preroll_cycles(b_decay, c_decay, f_hz, 6.0), 1);
     let mut bench = PeriodicBench::new(prep, rig, fine, opts.flywheel_friction_share);
     let mut coarse = PeriodicBench::new(prep, rig, ranking, opts.flywheel_friction_share);
     // Effective noise (displacement noise through the dynamic stiffness), first with the
@@ -630,35 +635,58 @@ pub fn fit_output_error(
         }
         best
     };
-    // Stages 1 and 2.
-    let bcf0 = [b0, c_start, f_start];
-    let grid = grid_search(&coarse, bcf0, opts.flywheel_friction_share, &compliances, &deltas);
-    if let Some((_, q)) = grid.first()
-        && q[3] > 0.0
-    {
-        let (b, c, k) = (q[0], q[1], 1.0 / q[3]);
-        bench.noise = prep.effective_noise(|w| series_stiffness2(b, c, k, w));
-        coarse.noise = bench.noise.clone();
-    }
-    // Without inertia the landscape has fewer basins (no ringing whose phase the gap and the
-    // compliance set): two LM starts and a shorter polish there.
+    // The campaign's refit of a take the search missed (`FitOptions::start_hint`): LM from the
+    // pooled device of its configuration instead of the grid, then the polish.
+    let hint_q = opts.start_hint.as_ref().filter(|_| b0 > 0.0).map(|h| {
+        let f = h.friction_n();
+        let k = h.series_stiffness_n_per_m;
+        [
+            if fit_b { h.inertance_kg } else { b0 },
+            h.damping_ns_per_m.max(1.0),
+            f,
+            if k.is_finite() && k > 0.0 { 1.0 / k } else { 0.0 },
+            0.0,
+            h.backlash_half_m.max(1e-3 * DELTA_GRID_M[0]),
+            if f > 0.0 { h.flywheel_friction_n / f } else { opts.flywheel_friction_share },
+        ]
+    });
     let (starts, polish) = if b0 > 0.0 { (3, NELDER_MEAD_EVALUATIONS) } else { (2, NELDER_MEAD_EVALUATIONS / 2) };
-    let mut best = lm_from(&bench, &grid, starts).ok_or_else(|| FitError::Singular("output-error fit: no finite start".into()))?;
-    // Stage 3.
-    let moved = (0..3).any(|i| (best.q[i] - bcf0[i]).abs() > 0.1 * bcf0[i].abs().max(typical[i]));
-    if moved {
-        let bcf = [best.q[0], best.q[1], best.q[2]];
-        let mut grid = grid_search(&coarse, bcf, best.q[6], &compliances, &deltas);
-        // A grid point in the current optimum's basin (within 10 % in gap and compliance)
-        // would lead LM back there: only new basins are worth the simulations.
-        let (d, c) = (best.q[5].abs(), best.q[3].abs());
-        grid.retain(|(_, q)| !((q[5] - d).abs() <= 0.1 * d.max(DELTA_GRID_M[0]) && (q[3] - c).abs() <= 0.1 * c));
-        if let Some(s) = lm_from(&bench, &grid, 1)
-            && s.cost < best.cost
+    let mut best = if let Some(q) = hint_q {
+        let (b, c, k) = (q[0], q[1], if q[3] > 0.0 { 1.0 / q[3] } else { f64::INFINITY });
+        bench.noise = prep.effective_noise(|w| if k.is_finite() { series_stiffness2(b, c, k, w) } else { super::linear::rigid_stiffness2(b, c, w) });
+        coarse.noise = bench.noise.clone();
+        solve(&bench, q, &free, typical, 2 * LM_ITERATIONS).ok_or_else(|| FitError::Singular("output-error fit: the hint is not a finite start".into()))?
+    } else {
+        // Stages 1 and 2.
+        let bcf0 = [b0, c_start, f_start];
+        let grid = grid_search(&coarse, bcf0, opts.flywheel_friction_share, &compliances, &deltas);
+        if let Some((_, q)) = grid.first()
+            && q[3] > 0.0
         {
-            best = s;
+            let (b, c, k) = (q[0], q[1], 1.0 / q[3]);
+            bench.noise = prep.effective_noise(|w| series_stiffness2(b, c, k, w));
+            coarse.noise = bench.noise.clone();
         }
-    }
+        // Without inertia the landscape has fewer basins (no ringing whose phase the gap and the
+        // compliance set): two LM starts and a shorter polish there (`starts`, `polish` above).
+        let mut best = lm_from(&bench, &grid, starts).ok_or_else(|| FitError::Singular("output-error fit: no finite start".into()))?;
+        // Stage 3.
+        let moved = (0..3).any(|i| (best.q[i] - bcf0[i]).abs() > 0.1 * bcf0[i].abs().max(typical[i]));
+        if moved {
+            let bcf = [best.q[0], best.q[1], best.q[2]];
+            let mut grid = grid_search(&coarse, bcf, best.q[6], &compliances, &deltas);
+            // A grid point in the current optimum's basin (within 10 % in gap and compliance)
+            // would lead LM back there: only new basins are worth the simulations.
+            let (d, c) = (best.q[5].abs(), best.q[3].abs());
+            grid.retain(|(_, q)| !((q[5] - d).abs() <= 0.1 * d.max(DELTA_GRID_M[0]) && (q[3] - c).abs() <= 0.1 * c));
+            if let Some(s) = lm_from(&bench, &grid, 1)
+                && s.cost < best.cost
+            {
+                best = s;
+            }
+        }
+        best
+    };
     // Stage 4, with steps relative to the parameters (2 % of each to start with).
     let base = best.q;
     let at = |x: &[f64]| -> [f64; NP] {
@@ -681,7 +709,7 @@ pub fn fit_output_error(
     // 1e2-1e6. Then LM once more from the grid's next best points, and from grids with the
     // inertance scaled (the rigid start's b is biased by the dead band at low speed).
     let dof = (bench.residuals(&best.q).len().saturating_sub(free.len())).max(1) as f64;
-    if best.cost / dof > RESTART_CHI2 {
+    if hint_q.is_none() && best.cost / dof > RESTART_CHI2 {
         let mut starts: Vec<(f64, [f64; NP])> = grid_search(&coarse, [best.q[0], best.q[1], best.q[2]], best.q[6].abs().min(1.0), &compliances, &deltas)
             .into_iter()
             .take(RESTART_STARTS)
@@ -702,7 +730,7 @@ pub fn fit_output_error(
 }
 
 /// Reduced chi-square above which the search is taken to have missed the optimum's basin.
-const RESTART_CHI2: f64 = 20.0;
+pub(crate) const RESTART_CHI2: f64 = 20.0;
 
 /// LM starts of the restart, and the inertance scales of its extra grids.
 const RESTART_STARTS: usize = 4;
