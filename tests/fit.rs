@@ -3,7 +3,7 @@
 //! displacement noise and (for encoder takes) a quantised encoder on its own clock.
 //! Parameter values differ from the documented defaults and between tests.
 
-use benchproc::fit::{FitOptions, Status, TakeFit, fit_take, table};
+use benchproc::fit::{FitOptions, Status, TakeFit, fit_take, refit_encoder, table};
 use benchproc::model::measurement::{EncoderClock, MeasurementParams, NoiseRng, encoder_counts};
 use benchproc::model::{DeviceParams, Excitation, ServoParams, simulate_bench};
 use benchproc::rig::RigConstants;
@@ -240,6 +240,12 @@ fn encoder_take_gives_the_backlash_within_two_hundredths_of_a_millimetre() {
         let row = table::row(&fit, rig.transmission_rad_per_m());
         let deg: f64 = row[18].parse().unwrap();
         assert!((deg - (bl.value * rig.transmission_rad_per_m()).to_degrees()).abs() < 1e-9);
+        // The campaign's second pass redoes only the encoder stage of a take fitted without
+        // the prior: the same result as the whole fit with it.
+        let first = fit_take(&r, 1, &r.id(), &series, &rig, &FitOptions::default());
+        assert!(first.backlash_m.is_none() && first.flags.iter().any(|f| f == "backlash_unidentifiable"), "{}: {:?}", r.id(), first.flags);
+        let again = refit_encoder(&first, &series, &rig, &opts);
+        assert_eq!(again, fit, "{}", r.id());
     }
 }
 

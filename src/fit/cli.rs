@@ -101,7 +101,11 @@ pub fn fit_campaign(store: &Store, takes: &[TakeRecord], rig: &RigConfig, opts: 
     if let Some(k) = pooled::find(&pooled_now, "all", "k_e_n_per_m") {
         let with_prior = FitOptions { series_stiffness_prior: Some(k.estimate), ..opts.clone() };
         let redo: Vec<usize> = (0..takes.len()).filter(|&i| takes[i].encoder_path.is_some() && fits[i].k_e.is_none()).collect();
-        let refits: Vec<(usize, TakeFit)> = redo.par_iter().map(|&i| (i, fit_one(&takes[i], &with_prior))).collect();
+        // Only the encoder stage runs again (the output-error fit does not depend on the prior).
+        let refits: Vec<(usize, TakeFit)> = redo
+            .par_iter()
+            .filter_map(|&i| store.read_take(&takes[i]).ok().map(|series| (i, super::refit_encoder(&fits[i], &series, &rig.constants, &with_prior))))
+            .collect();
         for (i, f) in refits {
             fits[i] = f;
         }

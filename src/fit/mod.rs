@@ -474,6 +474,51 @@ pub fn fit_take(run: &RunName, take: u32, take_id: &str, series: &TakeSeries, ri
     out
 }
 
+/// The encoder stage of [`fit_take`] once more, for a take `first` fitted before, with other
+/// options (the campaign's second pass brings the pooled series stiffness): the rest of `first`
+/// is kept, since nothing before the encoder stage depends on the stiffness prior. Gives the
+/// same `TakeFit` as `fit_take` with `opts`, without its output-error search.
+pub fn refit_encoder(first: &TakeFit, series: &TakeSeries, rig: &RigConstants, opts: &FitOptions) -> TakeFit {
+    let mut out = first.clone();
+    if first.status == Status::Failed {
+        return out;
+    }
+    let run = first.run;
+    let stage = |out: &mut TakeFit| -> Result<Option<Estimate>, FitError> {
+        let Some(enc) = series.encoder.as_ref().filter(|_| run.wave == crate::runname::Wave::Sin) else {
+            return Ok(None);
+        };
+        let mut scratch = TakeFit::empty(&run, first.take, &first.take_id);
+        let (prep, _) = prepare(&run, series, opts, &mut scratch)?;
+        let stiffness = first.k_e.or(opts.series_stiffness_prior);
+        let t0 = series.t_s[0] + prep.start as f64 * prep.window.dt_s;
+        let span = (t0, t0 + prep.window.len as f64 * prep.window.dt_s);
+        let f0 = first.f0.map_or(0.0, |e| e.value);
+        let e = encoder::backlash_from_encoder(series, enc, rig, span, prep.window.fundamental_hz(), f0, stiffness, opts)?;
+        out.encoder_offset_s = Some(e.offset_s);
+        out.encoder_rate_ppm = Some(e.rate_ppm);
+        Ok(Some(e.backlash_band))
+    };
+    match stage(&mut out) {
+        Ok(backlash) => {
+            out.backlash_m = None;
+            out.flags.retain(|f| f != "backlash_unidentifiable");
+            match backlash {
+                Some(bl) if identifiability::backlash(&bl, opts).ok() => out.backlash_m = Some(bl),
+                _ => out.flag("backlash_unidentifiable"),
+            }
+            let serious = out.flags.iter().any(|f| !INFORMATIONAL_FLAGS.contains(&f.as_str()));
+            out.status = if serious { Status::Flagged } else { Status::Ok };
+        }
+        Err(e) => {
+            out.status = Status::Failed;
+            out.flag(e.flag());
+            out.message = e.to_string();
+        }
+    }
+    out
+}
+
 /// Cut the take to a window of whole cycles after the warm-up.
 pub fn prepare(run: &RunName, series: &TakeSeries, opts: &FitOptions, out: &mut TakeFit) -> Result<(Prepared, Option<Vec<f64>>), FitError> {
     let n = series.t_s.len();
