@@ -743,13 +743,17 @@ fn fit_take_inner(run: &RunName, series: &TakeSeries, rig: &RigConstants, opts: 
         out.flag("b_unidentifiable");
     }
     // c and f: reported when determined to a useful precision (at the slowest, smallest takes
-    // the viscous force is itself near the noise).
-    if c.rel_se() <= opts.cf_rel_se_max {
+    // the viscous force is itself near the noise), and physical. Both are in phase with the
+    // velocity: a negative Coulomb friction means the damping took up more than the whole
+    // loop, so neither is trusted (VF triangle and 2 Hz takes of the thesis campaign: f -120 to
+    // -1300 N with c 1.3-28x the truth, one of them status `ok`).
+    let unphysical = f.value <= 0.0 || c.value <= 0.0;
+    if c.rel_se() <= opts.cf_rel_se_max && !unphysical {
         out.c = Some(c);
     } else {
         out.flag("c_unidentifiable");
     }
-    if f.rel_se() <= opts.cf_rel_se_max {
+    if f.rel_se() <= opts.cf_rel_se_max && !unphysical {
         out.f = Some(f);
     } else {
         out.flag("f_unidentifiable");
