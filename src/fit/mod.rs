@@ -277,6 +277,22 @@ impl TakeFit {
         }
     }
 
+    /// The status after a fit: `failed` with the error's flag and message, else `flagged` when
+    /// a flag beyond the informational ones was raised, else `ok`.
+    fn settle(&mut self, result: Result<(), FitError>) {
+        match result {
+            Ok(()) => {
+                let serious = self.flags.iter().any(|f| !INFORMATIONAL_FLAGS.contains(&f.as_str()));
+                self.status = if serious { Status::Flagged } else { Status::Ok };
+            }
+            Err(e) => {
+                self.status = Status::Failed;
+                self.flag(e.flag());
+                self.message = e.to_string();
+            }
+        }
+    }
+
     /// `flags` as the CSV writes them.
     pub fn flags_joined(&self) -> String {
         self.flags.join(";")
@@ -460,17 +476,8 @@ impl Prepared {
 /// Fit one take. Never panics on bad data: problems give a `failed` row with a reason.
 pub fn fit_take(run: &RunName, take: u32, take_id: &str, series: &TakeSeries, rig: &RigConstants, opts: &FitOptions) -> TakeFit {
     let mut out = TakeFit::empty(run, take, take_id);
-    match fit_take_inner(run, series, rig, opts, &mut out) {
-        Ok(()) => {
-            let serious = out.flags.iter().any(|f| !INFORMATIONAL_FLAGS.contains(&f.as_str()));
-            out.status = if serious { Status::Flagged } else { Status::Ok };
-        }
-        Err(e) => {
-            out.status = Status::Failed;
-            out.flag(e.flag());
-            out.message = e.to_string();
-        }
-    }
+    let result = fit_take_inner(run, series, rig, opts, &mut out);
+    out.settle(result);
     out
 }
 
@@ -499,23 +506,15 @@ pub fn refit_encoder(first: &TakeFit, series: &TakeSeries, rig: &RigConstants, o
         out.encoder_rate_ppm = Some(e.rate_ppm);
         Ok(Some(e.backlash_band))
     };
-    match stage(&mut out) {
-        Ok(backlash) => {
-            out.backlash_m = None;
-            out.flags.retain(|f| f != "backlash_unidentifiable");
-            match backlash {
-                Some(bl) if identifiability::backlash(&bl, opts).ok() => out.backlash_m = Some(bl),
-                _ => out.flag("backlash_unidentifiable"),
-            }
-            let serious = out.flags.iter().any(|f| !INFORMATIONAL_FLAGS.contains(&f.as_str()));
-            out.status = if serious { Status::Flagged } else { Status::Ok };
+    let result = stage(&mut out).map(|backlash| {
+        out.backlash_m = None;
+        out.flags.retain(|f| f != "backlash_unidentifiable");
+        match backlash {
+            Some(bl) if identifiability::backlash(&bl, opts).ok() => out.backlash_m = Some(bl),
+            _ => out.flag("backlash_unidentifiable"),
         }
-        Err(e) => {
-            out.status = Status::Failed;
-            out.flag(e.flag());
-            out.message = e.to_string();
-        }
-    }
+    });
+    out.settle(result);
     out
 }
 

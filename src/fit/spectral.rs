@@ -35,6 +35,9 @@ use std::sync::Arc;
 use rustfft::num_complex::Complex64;
 use rustfft::{Fft, FftPlanner};
 
+/// A cached plan for a long transform: its length, whether it is the inverse, the plan.
+type LongPlan = (usize, bool, Arc<dyn Fft<f64>>);
+
 thread_local! {
     /// One planner per thread for short transforms: it caches its plans by length, and
     /// planning (twiddle factors, Rader/Bluestein set-up for the odd lengths of real windows)
@@ -43,7 +46,7 @@ thread_local! {
     static PLANNER: RefCell<FftPlanner<f64>> = RefCell::new(FftPlanner::new());
     /// The few most recent long plans (a take's whole window, transformed a dozen times while
     /// that take is fitted), most recent first.
-    static RECENT_LONG: RefCell<Vec<(usize, bool, Arc<dyn Fft<f64>>)>> = const { RefCell::new(Vec::new()) };
+    static RECENT_LONG: RefCell<Vec<LongPlan>> = const { RefCell::new(Vec::new()) };
 }
 
 /// Longest transform kept in the per-thread planner; longer plans (up to ~2e5 points, some
