@@ -550,25 +550,7 @@ fn identical_input_gives_byte_identical_output() {
         assert!(x == y, "{f} differs between two runs");
     }
     // And nothing else was written (no temporary files left).
-    let mut on_disk = Vec::new();
-    fn walk(root: &Path, d: &Path, out: &mut Vec<String>) {
-        for e in std::fs::read_dir(d).unwrap() {
-            let p = e.unwrap().path();
-            if p.is_dir() {
-                walk(root, &p, out);
-            } else {
-                out.push(
-                    p.strip_prefix(root)
-                        .unwrap()
-                        .to_string_lossy()
-                        .replace('\\', "/"),
-                );
-            }
-        }
-    }
-    walk(&a, &a, &mut on_disk);
-    on_disk.sort();
-    assert_eq!(on_disk, sa.files);
+    assert_eq!(files_on_disk(&a), sa.files);
     assert_eq!(sa.written, sa.files.len());
     // A rerun into the same directory rewrites nothing; a changed take rewrites only its own
     // figures and pages, plus the index.

@@ -492,30 +492,56 @@ pub fn refit_encoder(first: &TakeFit, series: &TakeSeries, rig: &RigConstants, o
     }
     let run = first.run;
     let stage = |out: &mut TakeFit| -> Result<Option<Estimate>, FitError> {
-        let Some(enc) = series.encoder.as_ref().filter(|_| run.wave == crate::runname::Wave::Sin) else {
+        if series.encoder.is_none() {
             return Ok(None);
-        };
+        }
         let mut scratch = TakeFit::empty(&run, first.take, &first.take_id);
         let (prep, _) = prepare(&run, series, opts, &mut scratch)?;
         let stiffness = first.k_e.or(opts.series_stiffness_prior);
-        let t0 = series.t_s[0] + prep.start as f64 * prep.window.dt_s;
-        let span = (t0, t0 + prep.window.len as f64 * prep.window.dt_s);
-        let f0 = first.f0.map_or(0.0, |e| e.value);
-        let e = encoder::backlash_from_encoder(series, enc, rig, span, prep.window.fundamental_hz(), f0, stiffness, opts)?;
-        out.encoder_offset_s = Some(e.offset_s);
-        out.encoder_rate_ppm = Some(e.rate_ppm);
-        Ok(Some(e.backlash_band))
+        encoder_stage(&run, series, rig, &prep, first.f0.map_or(0.0, |e| e.value), stiffness, opts, out)
     };
     let result = stage(&mut out).map(|backlash| {
         out.backlash_m = None;
         out.flags.retain(|f| f != "backlash_unidentifiable");
-        match backlash {
-            Some(bl) if identifiability::backlash(&bl, opts).ok() => out.backlash_m = Some(bl),
-            _ => out.flag("backlash_unidentifiable"),
-        }
+        report_backlash(&mut out, backlash, opts);
     });
     out.settle(result);
     out
+}
+
+/// Encoder: backlash from the dead band of G (S - F/k_e) - theta over the window of `prep`,
+/// with the encoder's alignment stored in `out`; `None` without an encoder log or on a
+/// triangle wave. There the shaft reaches each reversal at full speed and coasts through the
+/// gap, which `encoder` does not model (the thesis uses its triangle encoder takes for
+/// friction only).
+#[allow(clippy::too_many_arguments)]
+fn encoder_stage(
+    run: &RunName,
+    series: &TakeSeries,
+    rig: &RigConstants,
+    prep: &Prepared,
+    f0: f64,
+    stiffness: Option<Estimate>,
+    opts: &FitOptions,
+    out: &mut TakeFit,
+) -> Result<Option<Estimate>, FitError> {
+    let Some(enc) = series.encoder.as_ref().filter(|_| run.wave == crate::runname::Wave::Sin) else {
+        return Ok(None);
+    };
+    let t0 = series.t_s[0] + prep.start as f64 * prep.window.dt_s;
+    let span = (t0, t0 + prep.window.len as f64 * prep.window.dt_s);
+    let e = encoder::backlash_from_encoder(series, enc, rig, span, prep.window.fundamental_hz(), f0, stiffness, opts)?;
+    out.encoder_offset_s = Some(e.offset_s);
+    out.encoder_rate_ppm = Some(e.rate_ppm);
+    Ok(Some(e.backlash_band))
+}
+
+/// The backlash band where it is determined, else the flag.
+fn report_backlash(out: &mut TakeFit, backlash: Option<Estimate>, opts: &FitOptions) {
+    match backlash {
+        Some(bl) if identifiability::backlash(&bl, opts).ok() => out.backlash_m = Some(bl),
+        _ => out.flag("backlash_unidentifiable"),
+    }
 }
 
 /// Cut the take to a window of whole cycles after the warm-up.
@@ -721,18 +747,10 @@ fn fit_take_inner(run: &RunName, series: &TakeSeries, rig: &RigConstants, opts: 
     out.nrmse = Some(nrmse);
     out.r2 = Some(r2);
 
-    // Encoder: backlash from the dead band of G (S - F/k_e) - theta.
-    // On a triangle wave the shaft reaches each reversal at full speed and coasts through
-    // the gap, which the play operator of `encoder` does not model (the thesis uses its
-    // triangle encoder takes for friction only): no encoder dead band from those.
-    if let Some(enc) = series.encoder.as_ref().filter(|_| run.wave == crate::runname::Wave::Sin) {
-        let stiffness = k_e.filter(|k| identifiability::series_stiffness(k, identifiability::stiffness_ratio(b.value, omega, k.value), opts).ok()).or(opts.series_stiffness_prior);
-        let t0 = series.t_s[0] + prep.start as f64 * prep.window.dt_s;
-        let span = (t0, t0 + prep.window.len as f64 * prep.window.dt_s);
-        let e = encoder::backlash_from_encoder(series, enc, rig, span, prep.window.fundamental_hz(), f0.value, stiffness, opts)?;
-        out.encoder_offset_s = Some(e.offset_s);
-        out.encoder_rate_ppm = Some(e.rate_ppm);
-        backlash = Some(e.backlash_band);
+    // Encoder: backlash from the dead band of G (S - F/k_e) - theta (`encoder_stage`).
+    let stiffness = k_e.filter(|k| identifiability::series_stiffness(k, identifiability::stiffness_ratio(b.value, omega, k.value), opts).ok()).or(opts.series_stiffness_prior);
+    if let Some(band) = encoder_stage(run, series, rig, &prep, f0.value, stiffness, opts, out)? {
+        backlash = Some(band);
     }
 
     // Identifiability of what the data could not tell.
@@ -770,10 +788,7 @@ fn fit_take_inner(run: &RunName, series: &TakeSeries, rig: &RigConstants, opts: 
         }
         None => out.flag("k_e_unidentifiable"),
     }
-    match backlash {
-        Some(bl) if identifiability::backlash(&bl, opts).ok() => out.backlash_m = Some(bl),
-        _ => out.flag("backlash_unidentifiable"),
-    }
+    report_backlash(out, backlash, opts);
 
     out.holdout_nrmse = holdout::holdout_nrmse(&prep, run, rig, opts);
     Ok(())

@@ -857,17 +857,7 @@ mod tests {
         let prep = take(&p, 0.008, 2.0, 6, 2.0, 11);
         let rig = RigConstants::default();
         // Start where the pipeline starts: the rigid-form linear fit of the same window.
-        let rigid = crate::fit::linear::fit_rigid(&prep.window, &prep.s_harm, &prep.velocity_m_s, &prep.f_harm, prep.f_noise.clone()).unwrap();
-        let start = DeviceParams {
-            inertance_kg: rigid.b(),
-            damping_ns_per_m: rigid.c(),
-            motor_friction_n: rigid.f(),
-            flywheel_friction_n: 0.0,
-            series_stiffness_n_per_m: f64::INFINITY,
-            backlash_half_m: 0.0,
-            load_cell_offset_n: rigid.f0(),
-            vmi: None,
-        };
+        let start = rigid_start(&prep);
         eprintln!("rigid start {start:?}");
         let fit = fit_output_error(&prep, &rig, &start, true, &FitOptions::default()).unwrap();
         let k = fit.k_e.unwrap();
