@@ -3,7 +3,7 @@
 //!
 //! Run: `cargo bench --bench micro` (the bench profile is release). Optional arguments:
 //! `cargo bench --bench micro -- [--mb N] [--reps N] [FILTER...]`, FILTER being any of
-//! `parse`, `ingest`, `fit`, `svg` (default: all).
+//! `parse`, `ingest`, `fit`, `simulate`, `svg` (default: all).
 //!
 //! Every case prints the median over the repetitions of wall time and of the process's CPU
 //! time (from `/proc/self/task/*/schedstat`, so a loaded machine shows in the gap between the two),
@@ -276,6 +276,34 @@ fn bench_fit(take: &SynthTake, series: &TakeSeries, text_bytes: usize, reps: usi
     }
 }
 
+/// The bench simulator as the output-error fit runs it: one evaluation's input (three cycles
+/// of 2048 points from rest) for the thesis CF device with its dead band, at slow and fast
+/// drives (the substeps per point differ: 10 at 0.1 Hz, 1 at 2 Hz).
+fn bench_simulate(reps: usize) {
+    use benchproc::model::{DeviceParams, simulate_bench, simulate_bench_force, substeps_per_sample};
+    use benchproc::runname::Config;
+    println!("-- bench simulation (thesis CF device, 3 cycles of 2048 points from rest)");
+    let rig = RigConfig::default().constants;
+    let device = DeviceParams::thesis_default(Config::CF, &rig);
+    for (amplitude_m, frequency_hz) in [(10e-3, 0.1), (10e-3, 2.0), (5e-3, 10.0)] {
+        let points = 2048;
+        let dt = 1.0 / (frequency_hz * points as f64);
+        let s: Vec<f64> = (0..3 * points).map(|i| amplitude_m * (std::f64::consts::TAU * i as f64 / points as f64).sin()).collect();
+        let steps = s.len() * substeps_per_sample(&device, &rig, dt);
+        let all = time_it(reps.max(20), || black_box(simulate_bench(&device, &rig, dt, black_box(&s))).force_n[s.len() - 1]);
+        let force = time_it(reps.max(20), || black_box(simulate_bench_force(&device, &rig, dt, black_box(&s)))[s.len() - 1]);
+        for (what, t) in [("all records", all), ("force only", force)] {
+            println!(
+                "{:38} {:>8.1} ns/step wall {:>8.1} ns/step CPU ({} steps)",
+                format!("{} mm / {} Hz, {what}", amplitude_m * 1e3, frequency_hz),
+                1e9 * t.wall_s / steps as f64,
+                1e9 * t.cpu_s.unwrap_or(f64::NAN) / steps as f64,
+                steps
+            );
+        }
+    }
+}
+
 fn bench_svg(take: &SynthTake, series: &TakeSeries, text_bytes: usize, reps: usize) {
     use benchproc::report::figures::{self, TakeData};
     use benchproc::report::plot::render_plot;
@@ -329,6 +357,9 @@ fn main() {
     }
     if want("ingest") {
         bench_ingest(&take, reps);
+    }
+    if want("simulate") {
+        bench_simulate(reps);
     }
     if want("fit") || want("svg") {
         let ch = write::MtsChannels {

@@ -26,7 +26,7 @@ use rustfft::num_complex::Complex64;
 use super::spectral::forward;
 use super::uncertainty::{Estimate, SimulatedFit};
 use super::{FitError, FitOptions, Prepared};
-use crate::model::{DeviceParams, simulate_bench};
+use crate::model::{DeviceParams, simulate_bench_force};
 use crate::rig::RigConstants;
 
 /// Result of the output-error fit.
@@ -189,9 +189,9 @@ impl<'a> PeriodicBench<'a> {
     /// The simulated steady state averaged over the last `avg` cycles, one cycle long
     /// (sample 0 = start of a window cycle).
     pub fn cycle_force(&self, p: &[f64]) -> Vec<f64> {
-        let r = simulate_bench(&self.device(p), self.rig, self.dt_sim, &self.input);
+        let force = simulate_bench_force(&self.device(p), self.rig, self.dt_sim, &self.input);
         let (points, avg) = (self.plan.points, self.plan.avg);
-        let last = &r.force_n[r.force_n.len() - avg * points..];
+        let last = &force[force.len() - avg * points..];
         let mut cycle = last[..points].to_vec();
         for c in 1..avg {
             for (acc, v) in cycle.iter_mut().zip(&last[c * points..(c + 1) * points]) {

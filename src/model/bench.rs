@@ -94,7 +94,13 @@ pub struct BenchOptions {
 /// # Panics
 /// If `dt_s` is not a positive finite number.
 pub fn simulate_bench(params: &DeviceParams, rig: &RigConstants, dt_s: f64, displacement_m: &[f64]) -> BenchResponse {
-    run(params, rig, dt_s, displacement_m, &BenchOptions::default(), None)
+    run::<true>(params, rig, dt_s, displacement_m, &BenchOptions::default(), None)
+}
+
+/// The force of [`simulate_bench`] alone (the same numbers, `force_n`), without the other
+/// records: what a fitter needs, at three quarters of the cost per step on a fast drive.
+pub fn simulate_bench_force(params: &DeviceParams, rig: &RigConstants, dt_s: f64, displacement_m: &[f64]) -> Vec<f64> {
+    run::<false>(params, rig, dt_s, displacement_m, &BenchOptions::default(), None).force_n
 }
 
 /// [`simulate_bench`] with non-model options and, if asked, the energy book-keeping.
@@ -106,7 +112,7 @@ pub fn simulate_bench_with(
     options: &BenchOptions,
     energy: Option<&mut BenchEnergy>,
 ) -> BenchResponse {
-    run(params, rig, dt_s, displacement_m, options, energy)
+    run::<true>(params, rig, dt_s, displacement_m, options, energy)
 }
 
 /// Substeps per input sample for the given parameters and sample interval (see the module doc).
@@ -214,11 +220,17 @@ impl Sliders {
     }
 }
 
-/// Set-valued Coulomb solve of `a v + f sigma = r`, `sigma in Sgn(v)`, `a > 0`: `(v, stuck)`.
+/// Set-valued Coulomb solve of `a v + f sigma = r`, `sigma in Sgn(v)`, `a > 0`, given
+/// `inv_a = 1 / a`: `(v, stuck)`. (The reciprocal, not a division: it does not depend on the
+/// state, so it is computed off the step-to-step dependency chain, which a division on it
+/// would lengthen by ~15 cycles; three of them made up most of a step's time.)
 #[inline(always)]
-fn coulomb(a: f64, r: f64, f: f64) -> (f64, bool) {
-    if r.abs() <= f { (0.0, true) } else { ((r - f.copysign(r)) / a, false) }
+fn coulomb(inv_a: f64, r: f64, f: f64) -> (f64, bool) {
+    if r.abs() <= f { (0.0, true) } else { ((r - f.copysign(r)) * inv_a, false) }
 }
+
+/// One third, for the BDF2 history `(4 q_n - q_n-1) / 3` as a product.
+const ONE_THIRD: f64 = 1.0 / 3.0;
 
 /// Result of one engaged step.
 #[derive(Debug, Clone, Copy)]
@@ -284,7 +296,7 @@ impl Core {
 
     #[inline(always)]
     fn history(&self, q: f64, q_prev: f64) -> (f64, f64) {
-        if self.hist { ((4.0 * q - q_prev) / 3.0, 2.0 / 3.0) } else { (q, 1.0) }
+        if self.hist { ((4.0 * q - q_prev) * ONE_THIRD, 2.0 / 3.0) } else { (q, 1.0) }
     }
 
     /// Engaged step from history values `hx`, `hp` (BDF2 or BE by `beta`) to `s1`, inertance `b1`:
@@ -293,9 +305,10 @@ impl Core {
     #[allow(clippy::too_many_arguments)]
     fn engaged(&self, h: f64, beta: f64, hx: f64, hp: f64, s1: f64, b1: f64, c: f64, fm: f64) -> Engaged {
         let bh = beta * h;
-        let a = b1 / bh + c + bh * self.k;
+        let inv_bh = 1.0 / bh;
+        let inv_a = 1.0 / (b1 * inv_bh + c + bh * self.k);
         let drive = self.k * (s1 - hx);
-        let (v, stuck) = coulomb(a, hp / bh + drive, fm + self.fw);
+        let (v, stuck) = coulomb(inv_a, hp * inv_bh + drive, fm + self.fw);
         Engaged { x: hx + bh * v, p: b1 * v, v, force: drive - bh * self.k * v, stuck }
     }
 
@@ -305,10 +318,10 @@ impl Core {
     fn coast(&self, h: f64, beta: f64, hx: f64, hy: f64, hp: f64, s1: f64, b1: f64, c: f64, fm: f64) -> Coast {
         let bh = beta * h;
         let drive = self.k * (s1 - hx);
-        let (w, _) = coulomb(c + bh * self.k, drive, fm);
+        let (w, _) = coulomb(1.0 / (c + bh * self.k), drive, fm);
         let lim = bh * self.fw;
         let p = if hp.abs() <= lim { 0.0 } else { hp - lim.copysign(hp) };
-        let v = if b1 > 0.0 { p / b1 } else { 0.0 };
+        let v = if b1 > 0.0 { p * (1.0 / b1) } else { 0.0 };
         Coast { x: hx + bh * w, w, y: hy + bh * v, p, v, force: drive - bh * self.k * w }
     }
 
@@ -460,7 +473,8 @@ pub(crate) fn catmull_rom(s: &[f64], i: usize, u: f64) -> f64 {
     0.5 * (2.0 * p1 + (p2 - p0) * u + (2.0 * p0 - 5.0 * p1 + 4.0 * p2 - p3) * u2 + (3.0 * p1 - p0 - 3.0 * p2 + p3) * u3)
 }
 
-fn run(
+/// The simulation; `ALL`: record the motor, flywheel and inertance as well as the force.
+fn run<const ALL: bool>(
     params: &DeviceParams,
     rig: &RigConstants,
     dt_s: f64,
@@ -500,10 +514,10 @@ fn run(
     let f0 = params.load_cell_offset_n;
     let mut out = BenchResponse {
         force_n: Vec::with_capacity(n),
-        motor_m: Vec::with_capacity(n),
-        flywheel_m: Vec::with_capacity(n),
-        inertance_kg: Vec::with_capacity(n),
-        gamma_m: core.sliders.as_ref().map(|_| Vec::with_capacity(n)),
+        motor_m: Vec::with_capacity(if ALL { n } else { 0 }),
+        flywheel_m: Vec::with_capacity(if ALL { n } else { 0 }),
+        inertance_kg: Vec::with_capacity(if ALL { n } else { 0 }),
+        gamma_m: core.sliders.as_ref().filter(|_| ALL).map(|_| Vec::with_capacity(n)),
     };
     if let Some(e) = energy.as_deref_mut() {
         e.dissipated_j.clear();
@@ -524,11 +538,16 @@ fn run(
             for j in 1..=m {
                 let s1 = if j == m { s[i] } else { catmull_rom(s, i - 1, j as f64 / m as f64) };
                 let power = core.step(h, s1);
-                core.dissipated += 0.5 * h * (core.power_last + power);
-                core.power_last = power;
+                if ALL {
+                    core.dissipated += 0.5 * h * (core.power_last + power);
+                    core.power_last = power;
+                }
             }
         }
         out.force_n.push(core.force + f0);
+        if !ALL {
+            continue;
+        }
         out.motor_m.push(core.x);
         out.flywheel_m.push(core.y);
         out.inertance_kg.push(core.inertance());
@@ -786,6 +805,21 @@ mod tests {
         let a = simulate_bench(&p, &rig, 1.0 / 2048.0, &s);
         let b = simulate_bench(&p, &rig, 1.0 / 2048.0, &s);
         assert_eq!(a, b);
+    }
+
+    #[test]
+    fn force_only_simulation_gives_the_same_force() {
+        // With the dead band, a series spring slow enough for substeps (0.2 Hz: 4 per sample
+        // at 4096 points per cycle) and the VMI flywheel: every branch of the step.
+        let rig = RigConstants::default();
+        for p in [cf(), thesis(crate::runname::Config::VF)] {
+            for (a, f, dt) in [(0.01, 1.0, 1.0 / 2048.0), (0.008, 0.2, 1.0 / 819.2)] {
+                let s = sine(a, f, dt, 2000);
+                let full = simulate_bench(&p, &rig, dt, &s).force_n;
+                let force = simulate_bench_force(&p, &rig, dt, &s);
+                assert_eq!(full, force);
+            }
+        }
     }
 
     fn thesis(c: crate::runname::Config) -> DeviceParams {

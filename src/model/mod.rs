@@ -8,7 +8,7 @@ pub mod params;
 pub mod smoothing;
 pub mod servo;
 
-pub use bench::{BenchEnergy, BenchOptions, BenchResponse, simulate_bench, simulate_bench_with};
+pub use bench::{BenchEnergy, BenchOptions, BenchResponse, simulate_bench, simulate_bench_force, simulate_bench_with, substeps_per_sample};
 pub use excitation::Excitation;
 pub use params::{DeviceParams, ParamError, VmiParams};
 pub use servo::ServoParams;

@@ -10,7 +10,7 @@ use crate::store::parquet_io::{opt_f64_column, str_column};
 use super::ReportError;
 use super::input::{FIT_COLUMNS, BOmegaBin, FittedModel, Campaign, CatalogRow, FitRow, FitStatus, TakeInput, TakeSource};
 use crate::model::DeviceParams;
-use crate::model::bench::simulate_bench;
+use crate::model::bench::simulate_bench_force;
 use crate::model::smoothing::{drive_cutoff_hz, lowpass};
 use crate::rig::RigConstants;
 use crate::runname::{Config, RunName, Wave};
@@ -116,7 +116,7 @@ pub fn device_of(row: &FitRow) -> Option<DeviceParams> {
 pub fn overlay_force(fit: &FitRow, rig: &RigConstants, series: &crate::store::TakeSeries, dt_s: f64) -> Option<Vec<f64>> {
     let d = device_of(fit).filter(|_| dt_s > 0.0)?;
     let drive = lowpass(&series.displacement_m, dt_s, drive_cutoff_hz(fit.frequency_hz));
-    Some(simulate_bench(&d, rig, dt_s, &drive).force_n)
+    Some(simulate_bench_force(&d, rig, dt_s, &drive))
 }
 
 /// A store as the report reads it: the catalog, the fit tables and every take's record in
