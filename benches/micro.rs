@@ -166,14 +166,9 @@ fn bench_ingest(take: &SynthTake, reps: usize) {
     let command = p.channel(Role::Command).map(|c| c.values.as_slice());
     let out = dir.path().join("one.parquet");
     let t = time_it(reps, || {
-        let mut df = parquet_io::mts_frame(
-            "CF-sin10-1",
-            get(Role::Time),
-            get(Role::Displacement),
-            get(Role::Force),
-            command,
-        )
-        .expect("frame");
+        let mut df =
+            parquet_io::mts_frame("CF-sin10-1", get(Role::Time), get(Role::Displacement), get(Role::Force), command)
+                .expect("frame");
         parquet_io::write_parquet_atomic(&out, &mut df).expect("parquet written");
     });
     report("DataFrame + Parquet write (store: zstd 1)", bytes.len(), &t);
@@ -264,7 +259,9 @@ fn bench_fit(take: &SynthTake, series: &TakeSeries, text_bytes: usize, reps: usi
     let t = time_it(reps, || last = Some(fit::fit_take(&run, 1, id, series, &rig, &opts)));
     report("fit_take, full (output error)", text_bytes, &t);
     if let Some(f) = last {
-        let rel = |est: Option<f64>, truth: f64| est.map_or("-".to_string(), |v| format!("{:+.2} %", 100.0 * (v / truth - 1.0)));
+        let rel = |est: Option<f64>, truth: f64| {
+            est.map_or("-".to_string(), |v| format!("{:+.2} %", 100.0 * (v / truth - 1.0)))
+        };
         println!(
             "{:38} status {}, b {} c {} f {} (relative to truth)",
             "",
@@ -288,10 +285,13 @@ fn bench_simulate(reps: usize) {
     for (amplitude_m, frequency_hz) in [(10e-3, 0.1), (10e-3, 2.0), (5e-3, 10.0)] {
         let points = 2048;
         let dt = 1.0 / (frequency_hz * points as f64);
-        let s: Vec<f64> = (0..3 * points).map(|i| amplitude_m * (std::f64::consts::TAU * i as f64 / points as f64).sin()).collect();
+        let s: Vec<f64> =
+            (0..3 * points).map(|i| amplitude_m * (std::f64::consts::TAU * i as f64 / points as f64).sin()).collect();
         let steps = s.len() * substeps_per_sample(&device, &rig, dt);
-        let all = time_it(reps.max(20), || black_box(simulate_bench(&device, &rig, dt, black_box(&s))).force_n[s.len() - 1]);
-        let force = time_it(reps.max(20), || black_box(simulate_bench_force(&device, &rig, dt, black_box(&s)))[s.len() - 1]);
+        let all =
+            time_it(reps.max(20), || black_box(simulate_bench(&device, &rig, dt, black_box(&s))).force_n[s.len() - 1]);
+        let force =
+            time_it(reps.max(20), || black_box(simulate_bench_force(&device, &rig, dt, black_box(&s)))[s.len() - 1]);
         for (what, t) in [("all records", all), ("force only", force)] {
             println!(
                 "{:38} {:>8.1} ns/step wall {:>8.1} ns/step CPU ({} steps)",

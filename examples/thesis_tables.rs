@@ -37,9 +37,17 @@ fn main() -> anyhow::Result<()> {
         }
         Ok(Case { label: "VMI".into(), params_file: root.join("VF.toml"), device })
     };
-    let cmi = Case { label: "CMI".into(), params_file: root.join("CF.toml"), device: device_from_params(&cf, DeviceKind::Ideal, form)? };
+    let cmi = Case {
+        label: "CMI".into(),
+        params_file: root.join("CF.toml"),
+        device: device_from_params(&cf, DeviceKind::Ideal, form)?,
+    };
     let thesis_csv = std::fs::read_to_string(root.join("thesis_tables.csv"))?;
-    let thesis: Vec<Vec<&str>> = thesis_csv.lines().filter(|l| !l.starts_with('#') && !l.starts_with("table")).map(|l| l.split(',').collect()).collect();
+    let thesis: Vec<Vec<&str>> = thesis_csv
+        .lines()
+        .filter(|l| !l.starts_with('#') && !l.starts_with("table"))
+        .map(|l| l.split(',').collect())
+        .collect();
     let pick = |rows: &[MetricRow], cfg: &str, input: &str, metric: &str, m2: f64| -> f64 {
         let r = rows.iter().find(|r| r.config == cfg && r.input == input && r.m2_kg == m2).expect("row");
         match metric {
@@ -50,10 +58,13 @@ fn main() -> anyhow::Result<()> {
     };
     let vehicle = Vehicle::default();
     if args.contains_key("sweep") {
-        println!("m2 = 300 kg, T = {duration} s. Columns: table metric(input) thesis CMI, ours CMI, thesis VMI, ours VMI per (form, k_s)");
+        println!(
+            "m2 = 300 kg, T = {duration} s. Columns: table metric(input) thesis CMI, ours CMI, thesis VMI, ours VMI per (form, k_s)"
+        );
         for form in [VmiForm::Physical, VmiForm::Thesis] {
             for ks in [200.0, 500.0, 1000.0, 2000.0, 5000.0, 20000.0] {
-                let study = run_study(&[cmi.clone(), case(Some(ks), form)?], &vehicle, &[300.0], &inputs, &opts, 300.0)?;
+                let study =
+                    run_study(&[cmi.clone(), case(Some(ks), form)?], &vehicle, &[300.0], &inputs, &opts, 300.0)?;
                 let mut line = format!("{form:?} k_s={ks}:");
                 for t in thesis.iter().filter(|t| t[3] == "300") {
                     let v = pick(&study.rows, "VMI", t[1], t[2], 300.0);

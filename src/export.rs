@@ -16,7 +16,8 @@ use crate::store::{DEFAULT_STORE, Store};
 
 /// The parameter-file schema the export writes (defined with the simulator that reads it).
 pub use crate::sim::params_file::{
-    Assumptions, Estimate, ExportedParams, InertanceTable, Provenance, VmiDescription, read_params_file, write_params_file,
+    Assumptions, Estimate, ExportedParams, InertanceTable, Provenance, VmiDescription, read_params_file,
+    write_params_file,
 };
 
 /// Write simulator parameter files (`<OUT>/CF.toml`, `VF.toml`, `VFMax.toml`, `VFMin.toml`) from
@@ -48,12 +49,12 @@ pub struct ExportSummary {
     pub skipped: Vec<String>,
 }
 
-
 /// Per-take estimates (value, se, take label) pooled as the fit pools across takes
 /// ([`crate::fit::pooled::pool`]: precision-weighted mean, standard error inflated by the
 /// Birge ratio when the takes disagree beyond their errors).
 fn weighted(values: &[(f64, f64, String)]) -> Option<Estimate> {
-    let good: Vec<&(f64, f64, String)> = values.iter().filter(|(v, s, _)| v.is_finite() && s.is_finite() && *s > 0.0).collect();
+    let good: Vec<&(f64, f64, String)> =
+        values.iter().filter(|(v, s, _)| v.is_finite() && s.is_finite() && *s > 0.0).collect();
     let est: Vec<crate::fit::uncertainty::Estimate> =
         good.iter().map(|(v, s, _)| crate::fit::uncertainty::Estimate::new(*v, *s)).collect();
     let (pooled, ..) = crate::fit::pooled::pool(&est)?;
@@ -75,12 +76,18 @@ impl FitRows {
         let run_id = str_column(fits, "run_id");
         let status = str_column(fits, "status");
         let take = opt_f64_column(fits, "take");
-        let flags: Vec<Vec<String>> =
-            str_column(fits, "flags").iter().map(|f| f.split(';').filter(|x| !x.is_empty()).map(String::from).collect()).collect();
+        let flags: Vec<Vec<String>> = str_column(fits, "flags")
+            .iter()
+            .map(|f| f.split(';').filter(|x| !x.is_empty()).map(String::from).collect())
+            .collect();
         let cols = ["b_kg", "c_ns_per_m", "c_se", "f_n", "f_se", "k_e_n_per_m", "k_e_se", "backlash_mm", "backlash_se"];
         FitRows {
             config: str_column(fits, "config"),
-            good: (0..fits.height()).map(|i| status[i] != "failed" && !flags[i].iter().any(|f| f == "tracking_error" || f == "model_misfit")).collect(),
+            good: (0..fits.height())
+                .map(|i| {
+                    status[i] != "failed" && !flags[i].iter().any(|f| f == "tracking_error" || f == "model_misfit")
+                })
+                .collect(),
             flags,
             label: (0..fits.height()).map(|i| format!("{}#{}", run_id[i], take[i].map_or(1, |t| t as u32))).collect(),
             columns: cols.iter().map(|c| (*c, opt_f64_column(fits, c))).collect(),
@@ -90,7 +97,12 @@ impl FitRows {
     /// Pooled estimate of `value` (standard error `se`) over the good rows `rows`, times `scale`.
     fn pooled(&self, rows: &[usize], value: &str, se: &str, scale: f64) -> Option<Estimate> {
         let (v, s) = (&self.columns[value], &self.columns[se]);
-        weighted(&rows.iter().filter_map(|&i| Some((v[i]? * scale, s[i]? * scale, self.label[i].clone()))).collect::<Vec<_>>())
+        weighted(
+            &rows
+                .iter()
+                .filter_map(|&i| Some((v[i]? * scale, s[i]? * scale, self.label[i].clone())))
+                .collect::<Vec<_>>(),
+        )
     }
 
     /// Why a parameter has no value: how many of the good takes `rows` carry its flag, and what
@@ -113,12 +125,17 @@ pub fn exported_params(
     flywheel_friction_share: f64,
 ) -> anyhow::Result<Vec<ExportedParams>> {
     let fits = store.read_parquet("fits.parquet").context("no fits in the store: run `benchproc fit` first")?;
-    let pooled = store.read_parquet("pooled.parquet").context("no pooled fits in the store: run `benchproc fit` first")?;
+    let pooled =
+        store.read_parquet("pooled.parquet").context("no pooled fits in the store: run `benchproc fit` first")?;
     let b_omega = store.read_parquet("b_omega.parquet").ok();
 
     // Pooled inertance per configuration: (config, parameter) -> (value, se).
-    let (pc, pp, pv, ps) =
-        (str_column(&pooled, "config"), str_column(&pooled, "parameter"), opt_f64_column(&pooled, "value"), opt_f64_column(&pooled, "se"));
+    let (pc, pp, pv, ps) = (
+        str_column(&pooled, "config"),
+        str_column(&pooled, "parameter"),
+        opt_f64_column(&pooled, "value"),
+        opt_f64_column(&pooled, "se"),
+    );
     let mut pooled_map: BTreeMap<(String, String), (f64, f64)> = BTreeMap::new();
     for i in 0..pooled.height() {
         if let (Some(v), Some(s)) = (pv[i], ps[i]) {
@@ -141,10 +158,13 @@ pub fn exported_params(
         let rows: Vec<usize> = all_good.iter().copied().filter(|&i| t.config[i] == cfg.as_str()).collect();
         let damping = t.pooled(&rows, "c_ns_per_m", "c_se", 1.0);
         let friction = t.pooled(&rows, "f_n", "f_se", 1.0);
-        let takes_b: Vec<String> = rows.iter().filter(|&&i| t.columns["b_kg"][i].is_some()).map(|&i| t.label[i].clone()).collect();
-        let inertance = pooled_map
-            .get(&(cfg.as_str().to_string(), "b_kg".to_string()))
-            .map(|&(value, se)| Estimate { value, se: Some(se), takes: takes_b.clone() });
+        let takes_b: Vec<String> =
+            rows.iter().filter(|&&i| t.columns["b_kg"][i].is_some()).map(|&i| t.label[i].clone()).collect();
+        let inertance = pooled_map.get(&(cfg.as_str().to_string(), "b_kg".to_string())).map(|&(value, se)| Estimate {
+            value,
+            se: Some(se),
+            takes: takes_b.clone(),
+        });
         if inertance.is_none() && damping.is_none() && friction.is_none() {
             continue;
         }
@@ -164,11 +184,15 @@ pub fn exported_params(
         }
         if series_stiffness.is_none() {
             let meaning = "b w^2 / k_e below the fit's limit at the take's frequency, or k_e too imprecise";
-            not_identified.insert("k_e".to_string(), t.why_not(&all_good, "k_e_unidentifiable", "the campaign", meaning));
+            not_identified
+                .insert("k_e".to_string(), t.why_not(&all_good, "k_e_unidentifiable", "the campaign", meaning));
         }
         if backlash.is_none() {
             let meaning = "the dead band is measured on sine takes with an encoder log, none of which resolved it";
-            not_identified.insert("backlash".to_string(), t.why_not(&all_good, "backlash_unidentifiable", "the campaign", meaning));
+            not_identified.insert(
+                "backlash".to_string(),
+                t.why_not(&all_good, "backlash_unidentifiable", "the campaign", meaning),
+            );
         }
         // Provenance: every take any value of this file came from.
         let mut all_takes: Vec<String> = rows.iter().map(|&i| t.label[i].clone()).collect();

@@ -121,10 +121,8 @@ pub fn nightly(args: &NightlyArgs, g: GlobalOpts) -> anyhow::Result<NightlySumma
     crate::ingest::report_entries(&entries, g.quiet);
     let store = Store::open(&store_root)?;
     let state_path = store.path(STATE_FILE);
-    let mut state: State = std::fs::read_to_string(&state_path)
-        .ok()
-        .and_then(|t| serde_json::from_str(&t).ok())
-        .unwrap_or_default();
+    let mut state: State =
+        std::fs::read_to_string(&state_path).ok().and_then(|t| serde_json::from_str(&t).ok()).unwrap_or_default();
 
     // 2. Fit, when any take (or the rig, or benchproc) changed.
     let key = fit_key(&store, &rig)?;
@@ -189,9 +187,17 @@ pub fn run_cli(args: NightlyArgs, g: GlobalOpts) -> anyhow::Result<Outcome> {
         println!(
             "nightly: fit {}{}, report {}{} in {:.2} s",
             s.fit,
-            if s.fit == "fitted" { format!(" ({} takes, {} failed)", s.fit_takes, s.fit_failed) } else { String::new() },
+            if s.fit == "fitted" {
+                format!(" ({} takes, {} failed)", s.fit_takes, s.fit_failed)
+            } else {
+                String::new()
+            },
             s.report,
-            if s.report == "written" { format!(" ({} files rewritten)", s.report_files_rewritten) } else { String::new() },
+            if s.report == "written" {
+                format!(" ({} files rewritten)", s.report_files_rewritten)
+            } else {
+                String::new()
+            },
             s.seconds
         );
     }

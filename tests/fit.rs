@@ -39,7 +39,8 @@ fn synth_take(p: &DeviceParams, run: &RunName, cycles: u32, seed: u64, encoder: 
         let lead = rng.range(0.5, 4.0);
         let rate = rng.range(-50.0, 50.0);
         let samples = ((n as f64 * dt + lead + 1.0) * rig.encoder_rate_hz) as usize;
-        let clock = EncoderClock { offset_s: -lead, rate_error_ppm: rate, delta_x_s: 1.0 / rig.encoder_rate_hz, samples };
+        let clock =
+            EncoderClock { offset_s: -lead, rate_error_ppm: rate, delta_x_s: 1.0 / rig.encoder_rate_hz, samples };
         let counts = encoder_counts(
             &resp.flywheel_m,
             dt,
@@ -101,7 +102,12 @@ impl Coverage {
         if inside {
             self.hits += 1;
         }
-        self.lines.push(format!("{what}: {:.6e} +- {:.2e} vs {truth:.6e} {}", e.value, e.se, if inside { "" } else { "MISS" }));
+        self.lines.push(format!(
+            "{what}: {:.6e} +- {:.2e} vs {truth:.6e} {}",
+            e.value,
+            e.se,
+            if inside { "" } else { "MISS" }
+        ));
     }
 }
 
@@ -157,7 +163,10 @@ fn cf_takes_recover_the_truth_within_the_done_tolerances() {
         let t0 = std::time::Instant::now();
         let fit = fit_take(&r, 1, &r.id(), &series, &rig, &opts);
         eprintln!("{} in {:.2} s: {:?} flags {:?}", r.id(), t0.elapsed().as_secs_f64(), fit.status, fit.flags);
-        eprintln!("  diag {:?} noise {:?} b {:?} c {:?} f {:?} k_e {:?}", fit.diagnostics, fit.force_noise_n, fit.b, fit.c, fit.f, fit.k_e);
+        eprintln!(
+            "  diag {:?} noise {:?} b {:?} c {:?} f {:?} k_e {:?}",
+            fit.diagnostics, fit.force_noise_n, fit.b, fit.c, fit.f, fit.k_e
+        );
         check_take(&fit, &p, &mut cov);
     }
     for l in &cov.lines {
@@ -225,7 +234,16 @@ fn encoder_take_gives_the_backlash_within_two_hundredths_of_a_millimetre() {
         let opts = FitOptions { series_stiffness_prior: Some(prior), ..FitOptions::default() };
         let fit = fit_take(&r, 1, &r.id(), &series, &rig, &opts);
         let bl = fit.backlash_m.unwrap_or_else(|| panic!("{}: {:?} {}", r.id(), fit.flags, fit.message));
-        eprintln!("{}: backlash {:?} rate {:?} ppm c {:?} f {:?} flags {:?} diag {:?}", r.id(), bl, fit.encoder_rate_ppm, fit.c, fit.f, fit.flags, fit.diagnostics);
+        eprintln!(
+            "{}: backlash {:?} rate {:?} ppm c {:?} f {:?} flags {:?} diag {:?}",
+            r.id(),
+            bl,
+            fit.encoder_rate_ppm,
+            fit.c,
+            fit.f,
+            fit.flags,
+            fit.diagnostics
+        );
         // Damping and friction: reported within tolerance, or empty and flagged (known gap:
         // on the bare shaft the output-error fit leaves them undetermined).
         match fit.c {
@@ -243,7 +261,12 @@ fn encoder_take_gives_the_backlash_within_two_hundredths_of_a_millimetre() {
         // The campaign's second pass redoes only the encoder stage of a take fitted without
         // the prior: the same result as the whole fit with it.
         let first = fit_take(&r, 1, &r.id(), &series, &rig, &FitOptions::default());
-        assert!(first.backlash_m.is_none() && first.flags.iter().any(|f| f == "backlash_unidentifiable"), "{}: {:?}", r.id(), first.flags);
+        assert!(
+            first.backlash_m.is_none() && first.flags.iter().any(|f| f == "backlash_unidentifiable"),
+            "{}: {:?}",
+            r.id(),
+            first.flags
+        );
         let again = refit_encoder(&first, &series, &rig, &opts);
         assert_eq!(again, fit, "{}", r.id());
     }
@@ -268,4 +291,3 @@ k_e_n_per_m,k_e_se,f0_n,backlash_mm,backlash_se,backlash_deg,j_kg_m2,nrmse,r2,n_
     assert_eq!(row.len(), 25);
     assert_eq!(&row[..4], &["CF-sin10-1", "1", "CF", "sin"]);
 }
-

@@ -1,9 +1,9 @@
 //! Integration tests of benchproc: one binary, one module per topic.
 
 mod common;
+mod fit;
 mod formats;
 mod ingest;
-mod fit;
 mod model;
 mod pipeline;
 mod report;

@@ -184,10 +184,16 @@ fn exported_parameters_reproduce_the_campaign_forces() {
     assert_eq!(cf.assumptions.flywheel_friction_share, Some(0.15));
     let (device, notes) = device_from_export(&cf).unwrap();
     assert!(notes.is_empty(), "{notes:?}");
-    let show = |e: &Option<benchproc::sim::params_file::Estimate>| e.as_ref().map_or("-".into(), |e| format!("{:.6e} +- {:.1e}", e.value, e.se.unwrap_or(f64::NAN)));
+    let show = |e: &Option<benchproc::sim::params_file::Estimate>| {
+        e.as_ref().map_or("-".into(), |e| format!("{:.6e} +- {:.1e}", e.value, e.se.unwrap_or(f64::NAN)))
+    };
     eprintln!(
         "exported CF: b {}, c {}, f {}, k_e {}, backlash {} (truth 300, 4000, 24, 3e6, 2e-4)",
-        show(&cf.inertance_kg), show(&cf.damping_ns_per_m), show(&cf.friction_n), show(&cf.series_stiffness_n_per_m), show(&cf.backlash_m)
+        show(&cf.inertance_kg),
+        show(&cf.damping_ns_per_m),
+        show(&cf.friction_n),
+        show(&cf.series_stiffness_n_per_m),
+        show(&cf.backlash_m)
     );
     // The device the export gave before: rigid, no gap, all friction at the motor; and the
     // exported one but for the friction split (all at the motor).
@@ -215,7 +221,9 @@ fn exported_parameters_reproduce_the_campaign_forces() {
         let to = series.t_s.iter().position(|&x| x >= t.command_end_s - 0.25 * per).unwrap();
         let cutoff = drive_cutoff_hz(t.frequency_hz).max(5.0 * resonance_hz);
         let drive = lowpass(&series.displacement_m, dt, cutoff);
-        let force = |dev: &benchproc::model::DeviceParams, drive: &[f64]| simulate_bench(dev, &RigConstants::default(), dt, drive).force_n;
+        let force = |dev: &benchproc::model::DeviceParams, drive: &[f64]| {
+            simulate_bench(dev, &RigConstants::default(), dt, drive).force_n
+        };
         // r.m.s. of the difference of two forces over the span, each without its mean (the
         // load-cell offset is per take).
         let rms_diff = |a: &[f64], b: &[f64]| {
@@ -228,7 +236,8 @@ fn exported_parameters_reproduce_the_campaign_forces() {
         let model = force(&device, &drive);
         let e = rms_diff(&model, &series.force_n) / std_f;
         let mut rng = NoiseRng::new(11);
-        let noisier: Vec<f64> = series.displacement_m.iter().map(|x| x + m.displacement_noise_m * rng.normal()).collect();
+        let noisier: Vec<f64> =
+            series.displacement_m.iter().map(|x| x + m.displacement_noise_m * rng.normal()).collect();
         let e_drive = rms_diff(&force(&device, &lowpass(&noisier, dt, cutoff)), &model) / std_f;
         let e_force = force_noise_n / std_f;
         let e_noise = e_force.hypot(e_drive);

@@ -8,8 +8,8 @@ use std::path::{Path, PathBuf};
 use benchproc::report::input::take_id;
 use benchproc::report::xml::{self, XmlSummary};
 use benchproc::report::{
-    BOmegaBin, CatalogRow, FileStatus, FitRow, FitStatus, MANIFEST, ReportError, ReportInput,
-    TakeInput, TakeSource, run_report, write_report,
+    BOmegaBin, CatalogRow, FileStatus, FitRow, FitStatus, MANIFEST, ReportError, ReportInput, TakeInput, TakeSource,
+    run_report, write_report,
 };
 use benchproc::rig::RigConstants;
 use benchproc::runname::{RunName, parse_stem};
@@ -19,10 +19,7 @@ use benchproc::store::{EncoderSeries, TakeRecord, TakeSeries};
 struct Noise(u64);
 impl Noise {
     fn next(&mut self) -> f64 {
-        self.0 = self
-            .0
-            .wrapping_mul(6364136223846793005)
-            .wrapping_add(1442695040888963407);
+        self.0 = self.0.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
         ((self.0 >> 11) as f64 / (1u64 << 53) as f64) * 2.0 - 1.0
     }
 }
@@ -59,11 +56,7 @@ fn take(name: &str, cycles: f64, encoder: bool) -> TakeInput {
     for i in 0..n {
         let ti = i as f64 / FS;
         let (x, v, acc) = match run.wave {
-            benchproc::runname::Wave::Sin => (
-                a * (w * ti).sin(),
-                a * w * (w * ti).cos(),
-                -a * w * w * (w * ti).sin(),
-            ),
+            benchproc::runname::Wave::Sin => (a * (w * ti).sin(), a * w * (w * ti).cos(), -a * w * w * (w * ti).sin()),
             benchproc::runname::Wave::Tri => {
                 let ph = (f * ti).fract();
                 let x = if ph < 0.25 {
@@ -73,11 +66,7 @@ fn take(name: &str, cycles: f64, encoder: bool) -> TakeInput {
                 } else {
                     4.0 * ph - 4.0
                 };
-                let v = if (0.25..0.75).contains(&ph) {
-                    -4.0 * a * f
-                } else {
-                    4.0 * a * f
-                };
+                let v = if (0.25..0.75).contains(&ph) { -4.0 * a * f } else { 4.0 * a * f };
                 (a * x, v, 0.0)
             }
         };
@@ -106,10 +95,7 @@ fn take(name: &str, cycles: f64, encoder: bool) -> TakeInput {
             th.push(g * y + 40f64.to_radians());
             k += 1;
         }
-        EncoderSeries {
-            t_s: te,
-            theta_rad: th,
-        }
+        EncoderSeries { t_s: te, theta_rad: th }
     });
     let take_no = parsed.take;
     TakeInput {
@@ -121,13 +107,7 @@ fn take(name: &str, cycles: f64, encoder: bool) -> TakeInput {
             encoder_path: None,
             source_hashes: vec![],
         },
-        series: TakeSeries {
-            t_s: t,
-            displacement_m: s,
-            force_n: force,
-            command_m: None,
-            encoder: enc,
-        },
+        series: TakeSeries { t_s: t, displacement_m: s, force_n: force, command_m: None, encoder: enc },
         model_force_n: Some(model),
         encoder_alignment: None,
     }
@@ -187,12 +167,7 @@ pub fn campaign() -> ReportInput {
         .map(|t| {
             let id = t.record.run.id();
             match id.as_str() {
-                "CF-sin15-5" => fit(
-                    &t.record.run,
-                    1,
-                    FitStatus::Flagged,
-                    &["tracking_error", "warmup_excluded"],
-                ),
+                "CF-sin15-5" => fit(&t.record.run, 1, FitStatus::Flagged, &["tracking_error", "warmup_excluded"]),
                 "CF-sin3-0.2" => fit(&t.record.run, 1, FitStatus::Flagged, &["b_unidentifiable"]),
                 _ => fit(&t.record.run, 1, FitStatus::Ok, &[]),
             }
@@ -201,7 +176,13 @@ pub fn campaign() -> ReportInput {
     let failed = parse_stem("VFMax-sin10-0.5").unwrap().run;
     fits.push(fit(&failed, 1, FitStatus::Failed, &["no_convergence"]));
     let catalog = vec![
-        CatalogRow { file: "data/CF-sin3-0.2.txt".into(), run: Some(parse_stem("CF-sin3-0.2").unwrap().run), take: 1, status: FileStatus::Ok, message: String::new() },
+        CatalogRow {
+            file: "data/CF-sin3-0.2.txt".into(),
+            run: Some(parse_stem("CF-sin3-0.2").unwrap().run),
+            take: 1,
+            status: FileStatus::Ok,
+            message: String::new(),
+        },
         CatalogRow {
             file: "data/CF-sin5-1.txt".into(),
             run: Some(parse_stem("CF-sin5-1").unwrap().run),
@@ -209,7 +190,13 @@ pub fn campaign() -> ReportInput {
             status: FileStatus::Rejected,
             message: "data/CF-sin5-1.txt, line 812: expected 4 numeric columns, found 2 (file truncated?)".into(),
         },
-        CatalogRow { file: "data/notes <old>.txt".into(), run: None, take: 1, status: FileStatus::Rejected, message: "`notes <old>` is not a run name".into() },
+        CatalogRow {
+            file: "data/notes <old>.txt".into(),
+            run: None,
+            take: 1,
+            status: FileStatus::Rejected,
+            message: "`notes <old>` is not a run name".into(),
+        },
     ];
     let g = RigConstants::default().transmission_rad_per_m();
     let mut b_omega = Vec::new();
@@ -270,46 +257,24 @@ fn every_svg_is_well_formed_with_its_series_and_labels() {
         let s = svg(&dir, f);
         assert_eq!(s.root, "svg", "{f}");
         let bytes = std::fs::metadata(dir.join(f)).unwrap().len();
-        assert!(
-            bytes < 350_000,
-            "{f} is {bytes} bytes: decimation should keep it small"
-        );
+        assert!(bytes < 350_000, "{f} is {bytes} bytes: decimation should keep it small");
     }
     // Per take: excitation and force (Figs 4.10/4.11) for every take; 4 figures for a fitted take.
     for t in &input.takes {
         let s = svg(&dir, &format!("takes/{}-time.svg", t.record.take_id));
-        for label in [
-            "time t (s)",
-            "displacement S (mm)",
-            "force F (N)",
-            "measured S",
-            "measured F",
-        ] {
+        for label in ["time t (s)", "displacement S (mm)", "force F (N)", "measured S", "measured F"] {
             assert!(s.has_text(label), "{}: no `{label}`", t.record.take_id);
         }
         assert!(s.count("polyline") >= 2);
     }
     let s = svg(&dir, "takes/CF-sin3-0.2-time.svg");
-    assert!(
-        s.has_text("(a) excitation: x(t) = 0.003 sin(0.4 π t)"),
-        "{:?}",
-        s.texts
-    );
+    assert!(s.has_text("(a) excitation: x(t) = 0.003 sin(0.4 π t)"), "{:?}", s.texts);
     let s = svg(&dir, "takes/CF-sin8-2-model.svg");
-    for label in [
-        "measured F",
-        "model F (fit)",
-        "residual F - F_model (N)",
-        "measured - model",
-    ] {
+    for label in ["measured F", "model F (fit)", "residual F - F_model (N)", "measured - model"] {
         assert!(s.has_text(label), "model figure: no `{label}`");
     }
     // The residual is the synthetic noise, uniform in +-8 N: RMS 8/sqrt(3) = 4.6 N.
-    let title = s
-        .texts
-        .iter()
-        .find(|t| t.starts_with("(b) residual"))
-        .unwrap();
+    let title = s.texts.iter().find(|t| t.starts_with("(b) residual")).unwrap();
     assert!(title.contains("RMS 4.6"), "{title}");
     let s = svg(&dir, "takes/CF-sin8-2-loops.svg");
     for label in [
@@ -324,20 +289,11 @@ fn every_svg_is_well_formed_with_its_series_and_labels() {
     let s = svg(&dir, "takes/CF-sin8-2-energy.svg");
     assert!(s.has_text("energy per cycle E (J)") && s.has_text("cycle number"));
     // 5 cycles of 2 Hz sampled from t = 0: 3 complete cycles between the 4 armed upward crossings.
-    assert_eq!(
-        s.count("circle"),
-        3 + 1,
-        "3 measured cycles + the legend marker"
-    );
+    assert_eq!(s.count("circle"), 3 + 1, "3 measured cycles + the legend marker");
 
     // Encoder take: Figs 4.15 and 4.16.
     let s = svg(&dir, "takes/Enco-sin10-0.2-encoder.svg");
-    for label in [
-        "MTS time t (s)",
-        "encoder (DAQ) time (s)",
-        "angle θ (deg)",
-        "encoder θ",
-    ] {
+    for label in ["MTS time t (s)", "encoder (DAQ) time (s)", "angle θ (deg)", "encoder θ"] {
         assert!(s.has_text(label), "encoder: no `{label}`");
     }
     let s = svg(&dir, "takes/Enco-sin10-0.2-backlash.svg");
@@ -347,13 +303,9 @@ fn every_svg_is_well_formed_with_its_series_and_labels() {
         benchproc::report::figures::sig((2.0 * BACKLASH_HALF_M * g).to_degrees(), 3)
     );
     assert!(s.has_text(&band), "no `{band}` in {:?}", s.texts);
-    for label in [
-        "theoretical G S",
-        "measured θ",
-        "theoretical angle G S (deg)",
-        "measured angle θ (deg)",
-        "θ − G (S − F/k_e)",
-    ] {
+    for label in
+        ["theoretical G S", "measured θ", "theoretical angle G S (deg)", "measured angle θ (deg)", "θ − G (S − F/k_e)"]
+    {
         assert!(s.has_text(label), "backlash: no `{label}`");
     }
     assert!(s.has_text_containing("clock offset estimated by the report"));
@@ -375,14 +327,7 @@ fn every_svg_is_well_formed_with_its_series_and_labels() {
         assert!(colours.contains(c), "compare: no {c} curve in {colours:?}");
     }
     let s = svg(&dir, "compare/vmi-sin8-2-closeup.svg");
-    for label in [
-        "(I) peak",
-        "(II) zero crossing",
-        "(III) valley",
-        "VF",
-        "VFMax",
-        "VFMin",
-    ] {
+    for label in ["(I) peak", "(II) zero crossing", "(III) valley", "VF", "VFMax", "VFMin"] {
         assert!(s.has_text(label), "close-up: no `{label}`");
     }
     // Only VF and VFMin at 10 mm 0.5 Hz (the VFMax fit failed, and it has no take): two curves.
@@ -405,25 +350,12 @@ fn every_svg_is_well_formed_with_its_series_and_labels() {
     let s = svg(&dir, "campaign/param-k_e_n_per_m.svg");
     assert!(s.has_text("series stiffness k_e (MN/m)"));
     let s = svg(&dir, "campaign/b-omega.svg");
-    for label in [
-        "flywheel speed ω (rad/s)",
-        "inertance b (kg)",
-        "VF sin 8 mm",
-        "VF tri 10 mm",
-    ] {
+    for label in ["flywheel speed ω (rad/s)", "inertance b (kg)", "VF sin 8 mm", "VF tri 10 mm"] {
         assert!(s.has_text(label), "b(omega): no `{label}` in {:?}", s.texts);
     }
     // Bands: mean +- 1.96 sd of the ok fits (VFMin: 471 and 469.5 kg) and 1.96 se of a single one.
-    assert!(
-        s.has_text("VFMin: b = 470.2 ± 2.1 kg (mean ± 1.96 sd, 2 takes)"),
-        "{:?}",
-        s.texts
-    );
-    assert!(
-        s.has_text("VFMax: b = 533 ± 5.5 kg (± 1.96 se, 1 take)"),
-        "{:?}",
-        s.texts
-    );
+    assert!(s.has_text("VFMin: b = 470.2 ± 2.1 kg (mean ± 1.96 sd, 2 takes)"), "{:?}", s.texts);
+    assert!(s.has_text("VFMax: b = 533 ± 5.5 kg (± 1.96 se, 1 take)"), "{:?}", s.texts);
     let s = svg(&dir, "campaign/run-matrix.svg");
     for label in [
         "Table 4.1: CF sin",
@@ -455,28 +387,17 @@ fn check_links(dir: &Path, page: &str) -> usize {
     let text = std::fs::read_to_string(dir.join(page)).unwrap();
     let s = xml::check(&text).unwrap_or_else(|e| panic!("{page} is not well-formed: {e}"));
     let base = dir.join(page).parent().unwrap().to_path_buf();
-    let ids: BTreeSet<&str> = s
-        .attributes
-        .iter()
-        .filter(|(_, a, _)| a == "id")
-        .map(|(_, _, v)| v.as_str())
-        .collect();
+    let ids: BTreeSet<&str> = s.attributes.iter().filter(|(_, a, _)| a == "id").map(|(_, _, v)| v.as_str()).collect();
     let mut n = 0;
     for (el, attr, v) in &s.attributes {
         if !(attr == "href" || attr == "src") {
             continue;
         }
-        assert!(
-            !v.contains("://"),
-            "{page}: <{el} {attr}=\"{v}\"> points off the disk"
-        );
+        assert!(!v.contains("://"), "{page}: <{el} {attr}=\"{v}\"> points off the disk");
         if let Some(id) = v.strip_prefix('#') {
             assert!(ids.contains(id), "{page}: no id `{id}`");
         } else {
-            assert!(
-                base.join(v).is_file(),
-                "{page}: <{el} {attr}=\"{v}\"> does not resolve"
-            );
+            assert!(base.join(v).is_file(), "{page}: <{el} {attr}=\"{v}\"> does not resolve");
         }
         n += 1;
     }
@@ -522,16 +443,9 @@ fn every_link_and_image_in_the_report_resolves() {
     );
     assert_eq!(lines.clone().count(), input.fits.len());
     let failed = lines.find(|l| l.starts_with("VFMax-sin10-0.5,")).unwrap();
-    assert_eq!(
-        failed,
-        "VFMax-sin10-0.5,1,VFMax,sin,10,0.5,failed,,,,,,,,,,,,,,,,,,no_convergence"
-    );
+    assert_eq!(failed, "VFMax-sin10-0.5,1,VFMax,sin,10,0.5,failed,,,,,,,,,,,,,,,,,,no_convergence");
     let md = std::fs::read_to_string(dir.join("parameters.md")).unwrap();
-    assert!(
-        md.contains("## CF (CMI flywheel)")
-            && md.contains("| CF-sin8-2 | 8 | 2 | ok | 367 ± 5.5 |"),
-        "{md}"
-    );
+    assert!(md.contains("## CF (CMI flywheel)") && md.contains("| CF-sin8-2 | 8 | 2 | ok | 367 ± 5.5 |"), "{md}");
 }
 
 #[test]
@@ -543,10 +457,7 @@ fn identical_input_gives_byte_identical_output() {
     let sb = run_report(&input, &b).unwrap();
     assert_eq!(sa, sb);
     for f in &sa.files {
-        let (x, y) = (
-            std::fs::read(a.join(f)).unwrap(),
-            std::fs::read(b.join(f)).unwrap(),
-        );
+        let (x, y) = (std::fs::read(a.join(f)).unwrap(), std::fs::read(b.join(f)).unwrap());
         assert!(x == y, "{f} differs between two runs");
     }
     // And nothing else was written (no temporary files left).
@@ -559,11 +470,7 @@ fn identical_input_gives_byte_identical_output() {
     let mut changed = input.clone();
     changed.takes[1].series.force_n[100] += 50.0;
     let third = run_report(&changed, &a).unwrap();
-    assert!(
-        (1..=8).contains(&third.written),
-        "{} files rewritten",
-        third.written
-    );
+    assert!((1..=8).contains(&third.written), "{} files rewritten", third.written);
 }
 
 #[test]
@@ -571,11 +478,7 @@ fn takes_without_model_or_motion_still_get_their_figures() {
     let mut input = campaign();
     // A take in which the frame never moved (e.g. an aborted run): no cycles, no phase.
     let mut still = take("CF-sin10-1", 3.0, false);
-    still
-        .series
-        .displacement_m
-        .iter_mut()
-        .for_each(|x| *x = 0.0);
+    still.series.displacement_m.iter_mut().for_each(|x| *x = 0.0);
     still.model_force_n = None;
     input.takes.push(still);
     let (_k, dir) = out_dir("still");
@@ -589,18 +492,11 @@ fn takes_without_model_or_motion_still_get_their_figures() {
         assert!(sum.files.iter().any(|x| x == f), "no {f}");
         svg(&dir, f);
     }
-    for f in [
-        "takes/CF-sin10-1-model.svg",
-        "takes/CF-sin10-1-energy.svg",
-        "takes/CF-sin15-5-model.svg",
-    ] {
+    for f in ["takes/CF-sin10-1-model.svg", "takes/CF-sin10-1-energy.svg", "takes/CF-sin15-5-model.svg"] {
         assert!(!dir.join(f).exists(), "{f} drawn without data");
     }
     // Its loops cover the whole record, there being no cycle to pick.
-    assert!(
-        svg(&dir, "takes/CF-sin10-1-loops.svg")
-            .has_text("(a) force-displacement loop, whole record")
-    );
+    assert!(svg(&dir, "takes/CF-sin10-1-loops.svg").has_text("(a) force-displacement loop, whole record"));
     check_links(&dir, "takes/CF-sin10-1.html");
 }
 
@@ -612,10 +508,7 @@ fn inconsistent_take_is_named() {
     match run_report(&input, &dir) {
         Err(ReportError::Input { take_id, message }) => {
             assert_eq!(take_id, "CF-sin8-2");
-            assert!(
-                message.contains("model overlay has 5119 samples, the take 5120"),
-                "{message}"
-            );
+            assert!(message.contains("model overlay has 5119 samples, the take 5120"), "{message}");
         }
         other => panic!("{other:?}"),
     }
@@ -712,8 +605,7 @@ fn files_of_takes_gone_from_the_store_are_deleted_and_nothing_else() {
     // so the sin 10 mm / 0.5 Hz comparison goes too.
     let second_input = without(input, &["CF-sin15-5", "VFMin-sin10-0.5"]);
     let second = run_report(&second_input, &dir).unwrap();
-    let expected_gone: Vec<String> =
-        first.files.iter().filter(|f| !second.files.contains(f)).cloned().collect();
+    let expected_gone: Vec<String> = first.files.iter().filter(|f| !second.files.contains(f)).cloned().collect();
     assert_eq!(second.removed, expected_gone);
     for f in [
         "takes/CF-sin15-5-time.svg",
@@ -748,7 +640,10 @@ impl TakeSource for Counting<'_> {
     fn take(&self, i: usize) -> Result<std::borrow::Cow<'_, TakeInput>, ReportError> {
         self.loads[i].fetch_add(1, std::sync::atomic::Ordering::SeqCst);
         if self.fail == Some(i) {
-            return Err(ReportError::Input { take_id: self.input.takes[i].record.take_id.clone(), message: "unreadable".into() });
+            return Err(ReportError::Input {
+                take_id: self.input.takes[i].record.take_id.clone(),
+                message: "unreadable".into(),
+            });
         }
         Ok(std::borrow::Cow::Owned(self.input.takes[i].clone()))
     }
@@ -757,11 +652,8 @@ impl TakeSource for Counting<'_> {
 #[test]
 fn each_take_is_loaded_once_and_a_failed_load_keeps_the_manifest_whole() {
     let input = campaign();
-    let counting = |fail| Counting {
-        input: &input,
-        loads: (0..input.takes.len()).map(|_| Default::default()).collect(),
-        fail,
-    };
+    let counting =
+        |fail| Counting { input: &input, loads: (0..input.takes.len()).map(|_| Default::default()).collect(), fail };
     let (_k, a) = out_dir("lazy");
     let src = counting(None);
     let lazy = write_report(&input.campaign(), &src, &a).unwrap();
@@ -812,16 +704,8 @@ fn report_renders_in_a_real_browser() {
     let script = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/browser/check_report.sh");
     // Two pages (each costs two chromium starts): the index and the take page with most figures.
     for page in ["index.html", "takes/Enco-sin10-0.2.html"] {
-        let out = std::process::Command::new("bash")
-            .arg(&script)
-            .arg(dir.join(page))
-            .output()
-            .unwrap();
-        let text = format!(
-            "{}{}",
-            String::from_utf8_lossy(&out.stdout),
-            String::from_utf8_lossy(&out.stderr)
-        );
+        let out = std::process::Command::new("bash").arg(&script).arg(dir.join(page)).output().unwrap();
+        let text = format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
         assert!(out.status.success(), "{page}: {text}");
         assert!(text.contains("OK"), "{page}: {text}");
     }
@@ -840,9 +724,7 @@ fn thesis_sized_campaign_timing() {
             names.push(format!("Enco-sin{a}-{f}"));
         }
     }
-    for f in [
-        "0.1", "0.2", "0.3", "0.4", "0.5", "0.6", "0.7", "0.8", "0.9", "1", "2",
-    ] {
+    for f in ["0.1", "0.2", "0.3", "0.4", "0.5", "0.6", "0.7", "0.8", "0.9", "1", "2"] {
         for a in amps {
             for c in ["VF", "VFMax", "VFMin"] {
                 names.push(format!("{c}-sin{a}-{f}"));
@@ -853,38 +735,18 @@ fn thesis_sized_campaign_timing() {
         }
     }
     let t0 = std::time::Instant::now();
-    let takes: Vec<TakeInput> = names
-        .iter()
-        .map(|n| take(n, 3.0, n.starts_with("Enco")))
-        .collect();
-    let fits = takes
-        .iter()
-        .map(|t| fit(&t.record.run, 1, FitStatus::Ok, &[]))
-        .collect();
+    let takes: Vec<TakeInput> = names.iter().map(|n| take(n, 3.0, n.starts_with("Enco"))).collect();
+    let fits = takes.iter().map(|t| fit(&t.record.run, 1, FitStatus::Ok, &[])).collect();
     let samples: usize = takes.iter().map(|t| t.series.t_s.len()).sum();
-    let input = ReportInput {
-        title: "thesis-sized".into(),
-        takes,
-        fits,
-        ..Default::default()
-    };
+    let input = ReportInput { title: "thesis-sized".into(), takes, fits, ..Default::default() };
     let built = t0.elapsed();
     let (_k, dir) = out_dir("thesis");
     let t1 = std::time::Instant::now();
     let sum = run_report(&input, &dir).unwrap();
     let took = t1.elapsed();
-    let bytes: u64 = sum
-        .files
-        .iter()
-        .map(|f| std::fs::metadata(dir.join(f)).unwrap().len())
-        .sum();
+    let bytes: u64 = sum.files.iter().map(|f| std::fs::metadata(dir.join(f)).unwrap().len()).sum();
     assert!(sum.skipped.is_empty(), "{:?}", sum.skipped);
-    let largest = sum
-        .files
-        .iter()
-        .map(|f| (std::fs::metadata(dir.join(f)).unwrap().len(), f))
-        .max()
-        .unwrap();
+    let largest = sum.files.iter().map(|f| (std::fs::metadata(dir.join(f)).unwrap().len(), f)).max().unwrap();
     println!(
         "{} takes, {samples} samples (built in {built:?}); report: {} files, {} figures, {:.1} MB, largest {} ({} kB), in {took:?}",
         names.len(),
@@ -918,7 +780,13 @@ fn bench_take(p: &benchproc::model::DeviceParams, run: &RunName, cycles: u32, se
     use benchproc::model::{Excitation, ServoParams, simulate_bench};
     let rig = RigConstants::default();
     let dt = 1.0 / rig.mts_rate_hz;
-    let exc = Excitation { wave: run.wave, amplitude_m: run.amplitude_mm * 1e-3, frequency_hz: run.frequency_hz, cycles, start_s: 1.0 };
+    let exc = Excitation {
+        wave: run.wave,
+        amplitude_m: run.amplitude_mm * 1e-3,
+        frequency_hz: run.frequency_hz,
+        cycles,
+        start_s: 1.0,
+    };
     let n = ((exc.end_s() + 1.0) * rig.mts_rate_hz).round() as usize;
     let command = exc.sample(dt, n);
     let s = ServoParams::default().track(&command, dt);
@@ -954,7 +822,10 @@ fn the_overlay_scores_as_the_fit_on_takes_whose_stiffness_and_dead_band_go_unrep
     // (no encoder, so no backlash reported): at 5 mm / 1 Hz b w^2 / k_e = 0.005 leaves k_e
     // unreported too; at 8 mm / 2 Hz k_e is reported.
     let rig = RigConstants::default();
-    let truth = benchproc::model::DeviceParams { load_cell_offset_n: 4.0, ..benchproc::model::DeviceParams::thesis_default(Config::CF, &rig) };
+    let truth = benchproc::model::DeviceParams {
+        load_cell_offset_n: 4.0,
+        ..benchproc::model::DeviceParams::thesis_default(Config::CF, &rig)
+    };
     let f_total = truth.motor_friction_n + truth.flywheel_friction_n;
     let truth_model = FittedModel {
         b_kg: Some(truth.inertance_kg),
@@ -964,9 +835,10 @@ fn the_overlay_scores_as_the_fit_on_takes_whose_stiffness_and_dead_band_go_unrep
         k_e_n_per_m: Some(truth.series_stiffness_n_per_m),
         backlash_force_mm: Some(2e3 * truth.backlash_half_m),
     };
-    for (amplitude_mm, frequency_hz, unreported) in
-        [(5.0, 1.0, &["k_e_unidentifiable", "backlash_unidentifiable"][..]), (8.0, 2.0, &["backlash_unidentifiable"][..])]
-    {
+    for (amplitude_mm, frequency_hz, unreported) in [
+        (5.0, 1.0, &["k_e_unidentifiable", "backlash_unidentifiable"][..]),
+        (8.0, 2.0, &["backlash_unidentifiable"][..]),
+    ] {
         let run = RunName { config: Config::CF, wave: Wave::Sin, amplitude_mm, frequency_hz };
         let series = bench_take(&truth, &run, 8, 11);
         let fit = fit_take(&run, 1, &run.id(), &series, &rig, &FitOptions::default());
@@ -987,7 +859,10 @@ fn the_overlay_scores_as_the_fit_on_takes_whose_stiffness_and_dead_band_go_unrep
         // (floor^2 >= that cost, noise included): overlay^2 <= fit^2 + floor^2, a factor of at
         // most sqrt(1 + (floor / fit)^2) over the fit's NRMSE.
         let bound = (fit_nrmse.powi(2) + floor.powi(2)).sqrt();
-        let msg = format!("{}: overlay {overlay}, from the reported columns {reported}, fit {fit_nrmse}, truth {floor}", run.id());
+        let msg = format!(
+            "{}: overlay {overlay}, from the reported columns {reported}, fit {fit_nrmse}, truth {floor}",
+            run.id()
+        );
         assert!(overlay <= bound, "{msg}");
         // And it draws the take as well as the truth does, to within 25 %.
         assert!(overlay <= 1.25 * floor, "{msg}");

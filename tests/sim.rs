@@ -2,11 +2,11 @@
 //! the Lyapunov equation, step convergence, and the `simulate` command end to end.
 
 use crate::common::{bin, root};
+use benchproc::model::VmiParams;
 use benchproc::sim::lti::{Groups, cmi_state_space};
 use benchproc::sim::quarter_car::{
     Device, DeviceLosses, Flywheel, IA, ID, IE, N, QuarterCar, RoadInput, SimOptions, V1, V2, Vehicle, VmiForm, X1, X2,
 };
-use benchproc::model::VmiParams;
 use nalgebra::DMatrix;
 use std::process::Command;
 
@@ -174,8 +174,12 @@ fn metrics_converge_as_the_step_shrinks() {
     let impulse = RoadInput::Impulse { height_m: 0.05, duration_s: 0.05 };
     let zero = RoadInput::Zero { body_initial_m: 0.03 };
     let mut fitted = cmi(300.0, 365.0, 1000.0);
-    fitted.device.losses =
-        Some(DeviceLosses { damping_ns_per_m: 800.0, friction_n: 40.0, series_stiffness_n_per_m: Some(2e6), backlash_half_m: 1e-4 });
+    fitted.device.losses = Some(DeviceLosses {
+        damping_ns_per_m: 800.0,
+        friction_n: 40.0,
+        series_stiffness_n_per_m: Some(2e6),
+        backlash_half_m: 1e-4,
+    });
     let cases = [
         ("CMI", cmi(300.0, 679.5, 1000.0)),
         ("VMI physical", thesis_vmi(VmiForm::Physical)),
@@ -187,7 +191,10 @@ fn metrics_converge_as_the_step_shrinks() {
             let chosen = car.simulate(&input, &SimOptions { duration_s: 2.0, ..Default::default() }).unwrap();
             let h0 = chosen.step_s;
             let run = |h: f64| {
-                let m = car.simulate(&input, &SimOptions { duration_s: 2.0, fixed_step_s: Some(h), ..Default::default() }).unwrap().metrics;
+                let m = car
+                    .simulate(&input, &SimOptions { duration_s: 2.0, fixed_step_s: Some(h), ..Default::default() })
+                    .unwrap()
+                    .metrics;
                 [m.body_accel_rms_m_per_s2, m.road_handling_rms, m.deflection_rms_m]
             };
             // the chosen step and two halvings, against a reference at an eighth of it
@@ -201,15 +208,26 @@ fn metrics_converge_as_the_step_shrinks() {
                 // slider-impact location and of the r.m.s. of a tiny difference), and at the chosen
                 // step they are small
                 let floor = 1e-7 * reference[k];
-                assert!(e3 <= e2 * 1.01 + floor && e2 <= e1 * 1.01 + floor, "{name} {} metric {k}: {e1:e} {e2:e} {e3:e}", input.name());
-                assert!(e1 / reference[k] < 1e-5, "{name} {} metric {k}: relative error {:e} at the chosen step {h0:e}", input.name(), e1 / reference[k]);
+                assert!(
+                    e3 <= e2 * 1.01 + floor && e2 <= e1 * 1.01 + floor,
+                    "{name} {} metric {k}: {e1:e} {e2:e} {e3:e}",
+                    input.name()
+                );
+                assert!(
+                    e1 / reference[k] < 1e-5,
+                    "{name} {} metric {k}: relative error {:e} at the chosen step {h0:e}",
+                    input.name(),
+                    e1 / reference[k]
+                );
             }
         }
     }
 }
 
 fn write_bad_unit_file(dir: &std::path::Path) -> std::path::PathBuf {
-    let text = std::fs::read_to_string(root().join("fixtures/thesis-ch3/CF.toml")).unwrap().replace("unit = \"kg\"", "unit = \"g\"");
+    let text = std::fs::read_to_string(root().join("fixtures/thesis-ch3/CF.toml"))
+        .unwrap()
+        .replace("unit = \"kg\"", "unit = \"g\"");
     let p = dir.join("CF-grams.toml");
     std::fs::write(&p, text).unwrap();
     p
@@ -219,7 +237,18 @@ fn write_bad_unit_file(dir: &std::path::Path) -> std::path::PathBuf {
 fn simulate_quarter_car_writes_tables_figures_and_json() {
     let dir = tempfile::tempdir().unwrap();
     let out = Command::new(bin())
-        .args(["simulate", "quarter-car", "--json", "--m2", "250:350:50", "--input", "zero", "--input", "sine", "--params"])
+        .args([
+            "simulate",
+            "quarter-car",
+            "--json",
+            "--m2",
+            "250:350:50",
+            "--input",
+            "zero",
+            "--input",
+            "sine",
+            "--params",
+        ])
         .arg(root().join("fixtures/thesis-ch3/CF.toml"))
         .arg("--params")
         .arg(root().join("fixtures/thesis-ch3/VF.toml"))
@@ -237,8 +266,12 @@ fn simulate_quarter_car_writes_tables_figures_and_json() {
     assert!(csv.contains("\nCMI,300,zero,") && csv.contains("\nVMI,350,sine,"));
     // J over {zero, sine} from the two rows of the same table
     let row = |cfg: &str, input: &str| -> f64 {
-        v["rows"].as_array().unwrap().iter().find(|r| r["config"] == cfg && r["input"] == input && r["m2_kg"] == 300.0).unwrap()
-            ["body_accel_rms_m_per_s2"]
+        v["rows"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|r| r["config"] == cfg && r["input"] == input && r["m2_kg"] == 300.0)
+            .unwrap()["body_accel_rms_m_per_s2"]
             .as_f64()
             .unwrap()
     };
@@ -257,7 +290,18 @@ fn simulate_quarter_car_writes_tables_figures_and_json() {
     // deterministic output
     let again = tempfile::tempdir().unwrap();
     let st = Command::new(bin())
-        .args(["simulate", "quarter-car", "--quiet", "--m2", "250:350:50", "--input", "zero", "--input", "sine", "--params"])
+        .args([
+            "simulate",
+            "quarter-car",
+            "--quiet",
+            "--m2",
+            "250:350:50",
+            "--input",
+            "zero",
+            "--input",
+            "sine",
+            "--params",
+        ])
         .arg(root().join("fixtures/thesis-ch3/CF.toml"))
         .arg("--params")
         .arg(root().join("fixtures/thesis-ch3/VF.toml"))
@@ -307,7 +351,18 @@ fn fitted_device_changes_the_response_and_converges_to_the_ideal_one() {
         let p = dir.path().join(name);
         std::fs::write(&p, text).unwrap();
         let out = Command::new(bin())
-            .args(["simulate", "quarter-car", "--json", "--m2", "300", "--input", "sine", "--device", device, "--params"])
+            .args([
+                "simulate",
+                "quarter-car",
+                "--json",
+                "--m2",
+                "300",
+                "--input",
+                "sine",
+                "--device",
+                device,
+                "--params",
+            ])
             .arg(&p)
             .output()
             .unwrap();
@@ -336,7 +391,11 @@ fn simulate_bench_dissipates_the_closed_form_energy_per_cycle() {
     let (b, c, f) = (365.0, 2000.0, 30.0);
     let p = ExportedParams {
         config: Config::CF,
-        provenance: Provenance { benchproc_version: "test".into(), source: "closed-form test".into(), ..Default::default() },
+        provenance: Provenance {
+            benchproc_version: "test".into(),
+            source: "closed-form test".into(),
+            ..Default::default()
+        },
         transmission_rad_per_m: 721.5,
         inertance_kg: Some(Estimate::design(b)),
         damping_ns_per_m: Some(Estimate::design(c)),

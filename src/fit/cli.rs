@@ -59,7 +59,13 @@ pub struct PooledSummary {
 }
 
 /// Fit a list of takes in parallel (two passes: encoder takes use the pooled series stiffness).
-pub fn fit_campaign(store: &Store, takes: &[TakeRecord], rig: &RigConfig, opts: &FitOptions, quiet: bool) -> Vec<TakeFit> {
+pub fn fit_campaign(
+    store: &Store,
+    takes: &[TakeRecord],
+    rig: &RigConfig,
+    opts: &FitOptions,
+    quiet: bool,
+) -> Vec<TakeFit> {
     let pb = crate::progress::bar(takes.len() as u64, "fit", quiet);
     let fit_one = |rec: &TakeRecord, opts: &FitOptions| -> TakeFit {
         let fit = match store.read_take(rec) {
@@ -80,12 +86,19 @@ pub fn fit_campaign(store: &Store, takes: &[TakeRecord], rig: &RigConfig, opts: 
     // at 3-10 Hz the rigid start is far from the optimum) again, starting also from the device
     // their configuration's other takes agree on; the refit is kept where it fits better.
     let pooled_first = pooled::pooled_parameters(&fits);
-    let hints: Vec<Option<crate::model::DeviceParams>> = fits.iter().map(|f| configuration_hint(&fits, &pooled_first, f.run.config, opts)).collect();
+    let hints: Vec<Option<crate::model::DeviceParams>> =
+        fits.iter().map(|f| configuration_hint(&fits, &pooled_first, f.run.config, opts)).collect();
     let missed: Vec<usize> = (0..takes.len())
-        .filter(|&i| hints[i].is_some() && fits[i].status != Status::Failed && fits[i].diagnostics.reduced_chi2.is_some_and(|c| c > super::output_error::RESTART_CHI2))
+        .filter(|&i| {
+            hints[i].is_some()
+                && fits[i].status != Status::Failed
+                && fits[i].diagnostics.reduced_chi2.is_some_and(|c| c > super::output_error::RESTART_CHI2)
+        })
         .collect();
-    let refits: Vec<(usize, TakeFit)> =
-        missed.par_iter().map(|&i| (i, fit_one(&takes[i], &FitOptions { start_hint: hints[i].clone(), ..opts.clone() }))).collect();
+    let refits: Vec<(usize, TakeFit)> = missed
+        .par_iter()
+        .map(|&i| (i, fit_one(&takes[i], &FitOptions { start_hint: hints[i].clone(), ..opts.clone() })))
+        .collect();
     for (i, f) in refits {
         let better = match (f.diagnostics.reduced_chi2, fits[i].diagnostics.reduced_chi2) {
             (Some(new), Some(old)) => new < old,
@@ -100,11 +113,17 @@ pub fn fit_campaign(store: &Store, takes: &[TakeRecord], rig: &RigConfig, opts: 
     let pooled_now = pooled::pooled_parameters(&fits);
     if let Some(k) = pooled::find(&pooled_now, "all", "k_e_n_per_m") {
         let with_prior = FitOptions { series_stiffness_prior: Some(k.estimate), ..opts.clone() };
-        let redo: Vec<usize> = (0..takes.len()).filter(|&i| takes[i].encoder_path.is_some() && fits[i].k_e.is_none()).collect();
+        let redo: Vec<usize> =
+            (0..takes.len()).filter(|&i| takes[i].encoder_path.is_some() && fits[i].k_e.is_none()).collect();
         // Only the encoder stage runs again (the output-error fit does not depend on the prior).
         let refits: Vec<(usize, TakeFit)> = redo
             .par_iter()
-            .filter_map(|&i| store.read_take(&takes[i]).ok().map(|series| (i, super::refit_encoder(&fits[i], &series, &rig.constants, &with_prior))))
+            .filter_map(|&i| {
+                store
+                    .read_take(&takes[i])
+                    .ok()
+                    .map(|series| (i, super::refit_encoder(&fits[i], &series, &rig.constants, &with_prior)))
+            })
             .collect();
         for (i, f) in refits {
             fits[i] = f;
@@ -117,10 +136,16 @@ pub fn fit_campaign(store: &Store, takes: &[TakeRecord], rig: &RigConfig, opts: 
 /// inertance of the configuration, the device-wide series stiffness and backlash where pooled,
 /// and the median damping, friction and friction split of its good takes. `None` without a
 /// pooled inertance (VF, Enco: no shared b).
-fn configuration_hint(fits: &[TakeFit], pooled_now: &[pooled::PooledParameter], config: crate::runname::Config, opts: &FitOptions) -> Option<crate::model::DeviceParams> {
+fn configuration_hint(
+    fits: &[TakeFit],
+    pooled_now: &[pooled::PooledParameter],
+    config: crate::runname::Config,
+    opts: &FitOptions,
+) -> Option<crate::model::DeviceParams> {
     let name = config.to_string();
     let b = pooled::find(pooled_now, &name, "b_kg")?.estimate.value;
-    let good: Vec<&TakeFit> = fits.iter().filter(|f| f.run.config == config && f.is_good() && f.status == Status::Ok).collect();
+    let good: Vec<&TakeFit> =
+        fits.iter().filter(|f| f.run.config == config && f.is_good() && f.status == Status::Ok).collect();
     let median = |mut v: Vec<f64>| -> Option<f64> {
         v.retain(|x| x.is_finite());
         if v.is_empty() {
@@ -131,7 +156,8 @@ fn configuration_hint(fits: &[TakeFit], pooled_now: &[pooled::PooledParameter], 
     };
     let c = median(good.iter().filter_map(|f| f.c.map(|e| e.value)).collect())?;
     let f = median(good.iter().filter_map(|f| f.f.map(|e| e.value)).collect())?;
-    let share = median(good.iter().filter_map(|f| f.diagnostics.flywheel_friction_share).collect()).unwrap_or(opts.flywheel_friction_share);
+    let share = median(good.iter().filter_map(|f| f.diagnostics.flywheel_friction_share).collect())
+        .unwrap_or(opts.flywheel_friction_share);
     let k_e = pooled::find(pooled_now, "all", "k_e_n_per_m").map_or(f64::INFINITY, |p| p.estimate.value);
     let band_mm = pooled::find(pooled_now, "all", "backlash_mm").map_or(0.0, |p| p.estimate.value);
     Some(crate::model::DeviceParams {
@@ -148,7 +174,13 @@ fn configuration_hint(fits: &[TakeFit], pooled_now: &[pooled::PooledParameter], 
 
 /// Fit every take of a store, pool per configuration, and write `fits.parquet`,
 /// `b_omega.parquet`, `pooled.parquet` and the CSV at `csv_path`; failed takes are named on stderr.
-pub fn fit_store(store: &Store, rig: &RigConfig, opts: &FitOptions, csv_path: &std::path::Path, quiet: bool) -> anyhow::Result<FitSummary> {
+pub fn fit_store(
+    store: &Store,
+    rig: &RigConfig,
+    opts: &FitOptions,
+    csv_path: &std::path::Path,
+    quiet: bool,
+) -> anyhow::Result<FitSummary> {
     let t_start = std::time::Instant::now();
     let takes = store.takes()?;
     let mut fits = fit_campaign(store, &takes, rig, opts, quiet);
@@ -224,19 +256,22 @@ pub fn run_cli(args: FitArgs, g: GlobalOpts) -> anyhow::Result<Outcome> {
 
 /// The `pooled` data frame.
 pub fn pooled_frame(p: &[pooled::PooledParameter]) -> PolarsResult<DataFrame> {
-    DataFrame::new(p.len(), vec![
-        Column::new("config".into(), p.iter().map(|x| x.config.clone()).collect::<Vec<_>>()),
-        Column::new("parameter".into(), p.iter().map(|x| x.parameter.clone()).collect::<Vec<_>>()),
-        Column::new("value".into(), p.iter().map(|x| x.estimate.value).collect::<Vec<f64>>()),
-        Column::new("se".into(), p.iter().map(|x| x.estimate.se).collect::<Vec<f64>>()),
-        Column::new("lo95".into(), p.iter().map(|x| x.estimate.lo95()).collect::<Vec<f64>>()),
-        Column::new("hi95".into(), p.iter().map(|x| x.estimate.hi95()).collect::<Vec<f64>>()),
-        Column::new("n_takes".into(), p.iter().map(|x| x.n_takes as u64).collect::<Vec<u64>>()),
-        Column::new("chi2".into(), p.iter().map(|x| x.chi2).collect::<Vec<f64>>()),
-        Column::new("dof".into(), p.iter().map(|x| x.dof as u64).collect::<Vec<u64>>()),
-        Column::new("p_value".into(), p.iter().map(|x| x.p_value).collect::<Vec<f64>>()),
-        Column::new("consistent".into(), p.iter().map(|x| x.consistent).collect::<Vec<bool>>()),
-    ])
+    DataFrame::new(
+        p.len(),
+        vec![
+            Column::new("config".into(), p.iter().map(|x| x.config.clone()).collect::<Vec<_>>()),
+            Column::new("parameter".into(), p.iter().map(|x| x.parameter.clone()).collect::<Vec<_>>()),
+            Column::new("value".into(), p.iter().map(|x| x.estimate.value).collect::<Vec<f64>>()),
+            Column::new("se".into(), p.iter().map(|x| x.estimate.se).collect::<Vec<f64>>()),
+            Column::new("lo95".into(), p.iter().map(|x| x.estimate.lo95()).collect::<Vec<f64>>()),
+            Column::new("hi95".into(), p.iter().map(|x| x.estimate.hi95()).collect::<Vec<f64>>()),
+            Column::new("n_takes".into(), p.iter().map(|x| x.n_takes as u64).collect::<Vec<u64>>()),
+            Column::new("chi2".into(), p.iter().map(|x| x.chi2).collect::<Vec<f64>>()),
+            Column::new("dof".into(), p.iter().map(|x| x.dof as u64).collect::<Vec<u64>>()),
+            Column::new("p_value".into(), p.iter().map(|x| x.p_value).collect::<Vec<f64>>()),
+            Column::new("consistent".into(), p.iter().map(|x| x.consistent).collect::<Vec<bool>>()),
+        ],
+    )
 }
 
 /// Write to a temporary name next to `path`, then rename (never a half-written file).

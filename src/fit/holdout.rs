@@ -25,8 +25,16 @@ fn split(prep: &Prepared, n_fit: usize, cutoff_hz: f64) -> Option<(Prepared, Pre
     let w2 = CycleWindow { len: rest_len, n_cycles: w.n_cycles - n_fit, dt_s: w.dt_s };
     let m1 = cut as f64 - n_fit as f64 * per_exact(prep);
     let m2 = prep.mismatch - m1;
-    let a = Prepared::new(w1, prep.start, prep.displacement_m[..cut].to_vec(), prep.force_n[..cut].to_vec(), m1, cutoff_hz);
-    let b = Prepared::new(w2, prep.start + cut, prep.displacement_m[cut..].to_vec(), prep.force_n[cut..].to_vec(), m2, cutoff_hz);
+    let a =
+        Prepared::new(w1, prep.start, prep.displacement_m[..cut].to_vec(), prep.force_n[..cut].to_vec(), m1, cutoff_hz);
+    let b = Prepared::new(
+        w2,
+        prep.start + cut,
+        prep.displacement_m[cut..].to_vec(),
+        prep.force_n[cut..].to_vec(),
+        m2,
+        cutoff_hz,
+    );
     let (mut a, mut b) = (a, b);
     a.excluded = prep.excluded.clone();
     b.excluded = prep.excluded.clone();
@@ -58,7 +66,6 @@ pub fn holdout_nrmse(prep: &Prepared, run: &RunName, rig: &RigConstants, opts: &
     let (nrmse, _) = test_part.goodness(&predicted);
     Some(nrmse)
 }
-
 
 #[cfg(test)]
 mod tests {

@@ -65,11 +65,7 @@ pub fn series_stiffness(k_e: &Estimate, ratio: f64, opts: &FitOptions) -> Verdic
 
 /// Is the backlash (full band, m) determined? Standard error at most `opts.backlash_se_max_m`.
 pub fn backlash(band: &Estimate, opts: &FitOptions) -> Verdict {
-    if !(band.se.is_finite() && band.se <= opts.backlash_se_max_m) {
-        Verdict::Imprecise
-    } else {
-        Verdict::Identified
-    }
+    if !(band.se.is_finite() && band.se <= opts.backlash_se_max_m) { Verdict::Imprecise } else { Verdict::Identified }
 }
 
 #[cfg(test)]

@@ -37,7 +37,11 @@ pub struct HarmonicSolution {
 pub fn row_weight(noise: Option<&[f64]>, k: usize) -> f64 {
     match noise {
         Some(p) => {
-            if k == 0 { (1.0 / p[0]).sqrt() } else { (2.0 / p[k]).sqrt() }
+            if k == 0 {
+                (1.0 / p[0]).sqrt()
+            } else {
+                (2.0 / p[k]).sqrt()
+            }
         }
         None => 1.0,
     }
@@ -76,9 +80,7 @@ impl HarmonicProblem {
             an.column_mut(c).scale_mut(1.0 / n);
         }
         let svd = an.svd(true, true);
-        let sol = svd
-            .solve(&y, 1e-12 * svd.singular_values.max())
-            .map_err(|e| FitError::Singular(e.to_string()))?;
+        let sol = svd.solve(&y, 1e-12 * svd.singular_values.max()).map_err(|e| FitError::Singular(e.to_string()))?;
         let theta: Vec<f64> = (0..p).map(|c| sol[c] / norms[c]).collect();
         let r = &y - &a * DVector::from_vec(theta.clone());
         // Rows whitened by the measured noise (force plus displacement through the rigid
@@ -88,14 +90,13 @@ impl HarmonicProblem {
             Some(_) => {
                 let rows = row_harmonics(self.target.len());
                 let global = covariance(&a, &r, Whitening::MeasuredNoise, 1.0)?;
-                harmonic_covariance(&a, &r, &RowNoise { output_var: &vec![1.0; m], harmonic: &rows, draws: &[] })?.at_least(&global)
+                harmonic_covariance(&a, &r, &RowNoise { output_var: &vec![1.0; m], harmonic: &rows, draws: &[] })?
+                    .at_least(&global)
             }
             None => covariance(&a, &r, Whitening::Unknown, 1.0)?,
         };
         let predicted = (0..self.target.len())
-            .map(|k| {
-                self.columns.iter().zip(&theta).map(|(col, t)| col[k] * *t).sum::<Complex64>()
-            })
+            .map(|k| self.columns.iter().zip(&theta).map(|(col, t)| col[k] * *t).sum::<Complex64>())
             .collect();
         Ok(HarmonicSolution { theta, cov, predicted })
     }

@@ -339,7 +339,14 @@ impl Prepared {
     /// periodic extension's seam is closed with [`spectral::end_match`] using the value the
     /// periodic signal takes one window later, `x[0] - mismatch * x'(0)`: a measured next
     /// sample would bring its noise (and any non-periodic motion) into the ramp instead.
-    pub fn new(window: CycleWindow, start: usize, s: Vec<f64>, force: Vec<f64>, mismatch: f64, cutoff_hz: f64) -> Prepared {
+    pub fn new(
+        window: CycleWindow,
+        start: usize,
+        s: Vec<f64>,
+        force: Vec<f64>,
+        mismatch: f64,
+        cutoff_hz: f64,
+    ) -> Prepared {
         let len = window.len;
         assert!(s.len() == len && force.len() == len, "window samples");
         let next = |x: &[f64]| {
@@ -431,7 +438,14 @@ impl Prepared {
     /// those takes of the thesis campaign and their inertance "below the noise".
     pub fn force_noise_std(&self) -> Option<f64> {
         if let Some(p) = self.f_noise.as_ref() {
-            let mut v: Vec<f64> = p.iter().skip(1).enumerate().filter(|(k, _)| !self.excluded.contains(&(k + 1))).map(|(_, x)| *x).filter(|x| x.is_finite()).collect();
+            let mut v: Vec<f64> = p
+                .iter()
+                .skip(1)
+                .enumerate()
+                .filter(|(k, _)| !self.excluded.contains(&(k + 1)))
+                .map(|(_, x)| *x)
+                .filter(|x| x.is_finite())
+                .collect();
             if !v.is_empty() {
                 let mid = v.len() / 2;
                 let (_, m, _) = v.select_nth_unstable_by(mid, f64::total_cmp);
@@ -474,7 +488,14 @@ impl Prepared {
 }
 
 /// Fit one take. Never panics on bad data: problems give a `failed` row with a reason.
-pub fn fit_take(run: &RunName, take: u32, take_id: &str, series: &TakeSeries, rig: &RigConstants, opts: &FitOptions) -> TakeFit {
+pub fn fit_take(
+    run: &RunName,
+    take: u32,
+    take_id: &str,
+    series: &TakeSeries,
+    rig: &RigConstants,
+    opts: &FitOptions,
+) -> TakeFit {
     let mut out = TakeFit::empty(run, take, take_id);
     let result = fit_take_inner(run, series, rig, opts, &mut out);
     out.settle(result);
@@ -545,7 +566,12 @@ fn report_backlash(out: &mut TakeFit, backlash: Option<Estimate>, opts: &FitOpti
 }
 
 /// Cut the take to a window of whole cycles after the warm-up.
-pub fn prepare(run: &RunName, series: &TakeSeries, opts: &FitOptions, out: &mut TakeFit) -> Result<(Prepared, Option<Vec<f64>>), FitError> {
+pub fn prepare(
+    run: &RunName,
+    series: &TakeSeries,
+    opts: &FitOptions,
+    out: &mut TakeFit,
+) -> Result<(Prepared, Option<Vec<f64>>), FitError> {
     let n = series.t_s.len();
     if series.displacement_m.len() != n || series.force_n.len() != n {
         return Err(FitError::Sampling(format!(
@@ -626,11 +652,18 @@ pub fn window_period(starts: &[f64], nominal: f64) -> (f64, usize) {
     (if agree { nominal } else { slope }, cycles)
 }
 
-fn fit_take_inner(run: &RunName, series: &TakeSeries, rig: &RigConstants, opts: &FitOptions, out: &mut TakeFit) -> Result<(), FitError> {
+fn fit_take_inner(
+    run: &RunName,
+    series: &TakeSeries,
+    rig: &RigConstants,
+    opts: &FitOptions,
+    out: &mut TakeFit,
+) -> Result<(), FitError> {
     let (mut prep, cmd) = prepare(run, series, opts, out)?;
 
     // Did the frame follow?
-    let tr = preprocess::tracking(&prep.window, &prep.displacement_m, cmd.as_deref(), run.wave, run.amplitude_mm * 1e-3);
+    let tr =
+        preprocess::tracking(&prep.window, &prep.displacement_m, cmd.as_deref(), run.wave, run.amplitude_mm * 1e-3);
     out.diagnostics.tracking_amplitude_ratio = Some(tr.amplitude_ratio);
     out.diagnostics.tracking_distortion = Some(tr.distortion);
     if !tr.followed(opts.tracking_amplitude_tol, opts.tracking_distortion_tol) {
@@ -739,7 +772,8 @@ fn fit_take_inner(run: &RunName, series: &TakeSeries, rig: &RigConstants, opts: 
         out.diagnostics.model_b_kg = Some(oe.b.value);
         out.diagnostics.model_c_ns_per_m = Some(oe.c.value);
         out.diagnostics.model_f_n = Some(oe.f.value);
-        out.diagnostics.model_flywheel_friction_share = Some(out.diagnostics.flywheel_friction_share.unwrap_or(opts.flywheel_friction_share));
+        out.diagnostics.model_flywheel_friction_share =
+            Some(out.diagnostics.flywheel_friction_share.unwrap_or(opts.flywheel_friction_share));
         out.diagnostics.model_k_e_n_per_m = oe.k_e.map(|k| k.value);
         predicted = oe.predicted_force.clone();
     }
@@ -748,7 +782,11 @@ fn fit_take_inner(run: &RunName, series: &TakeSeries, rig: &RigConstants, opts: 
     out.r2 = Some(r2);
 
     // Encoder: backlash from the dead band of G (S - F/k_e) - theta (`encoder_stage`).
-    let stiffness = k_e.filter(|k| identifiability::series_stiffness(k, identifiability::stiffness_ratio(b.value, omega, k.value), opts).ok()).or(opts.series_stiffness_prior);
+    let stiffness = k_e
+        .filter(|k| {
+            identifiability::series_stiffness(k, identifiability::stiffness_ratio(b.value, omega, k.value), opts).ok()
+        })
+        .or(opts.series_stiffness_prior);
     if let Some(band) = encoder_stage(run, series, rig, &prep, f0.value, stiffness, opts, out)? {
         backlash = Some(band);
     }
@@ -834,7 +872,8 @@ mod tests {
         let window = CycleWindow { len, n_cycles: cycles, dt_s: 1.0 / fs };
         let mismatch = cycles as f64 * fs / hz - len as f64;
         let prep = Prepared::new(window, 0, s, force, mismatch, 200.0);
-        let all_bins = spectral::aperiodic_std(&prep.window, &forward(&spectral::end_match(&prep.force_n, prep.f_next))).unwrap();
+        let all_bins =
+            spectral::aperiodic_std(&prep.window, &forward(&spectral::end_match(&prep.force_n, prep.f_next))).unwrap();
         let est = prep.force_noise_std().unwrap();
         eprintln!("median-of-harmonics {est:.3} N, all non-harmonic bins {all_bins:.3} N");
         assert!((est / sigma - 1.0).abs() < 0.1, "noise {est} N, expected {sigma} N");

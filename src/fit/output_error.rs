@@ -268,7 +268,13 @@ fn steps(p: &[f64], typical: &[f64; NP]) -> [f64; NP] {
 }
 
 /// Forward-difference Jacobian of the residuals `r` at `q` in the parameters `free`.
-fn fd_jacobian(bench: &PeriodicBench, q: &[f64; NP], free: &[usize], typical: &[f64; NP], r: &DVector<f64>) -> DMatrix<f64> {
+fn fd_jacobian(
+    bench: &PeriodicBench,
+    q: &[f64; NP],
+    free: &[usize],
+    typical: &[f64; NP],
+    r: &DVector<f64>,
+) -> DMatrix<f64> {
     let h = steps(q, typical);
     let mut j = DMatrix::zeros(r.len(), free.len());
     for (col, &i) in free.iter().enumerate() {
@@ -299,7 +305,13 @@ pub(crate) struct Problem<'a, 'b> {
 }
 
 impl<'a, 'b> Problem<'a, 'b> {
-    fn new(bench: &'b PeriodicBench<'a>, start: [f64; NP], free: &[usize], typical: [f64; NP], max_jacobians: usize) -> Self {
+    fn new(
+        bench: &'b PeriodicBench<'a>,
+        start: [f64; NP],
+        free: &[usize],
+        typical: [f64; NP],
+        max_jacobians: usize,
+    ) -> Self {
         let mut problem = Problem {
             bench,
             fixed: start,
@@ -376,11 +388,18 @@ struct Solved {
 
 /// Minimise over `free` from `start` with at most `max_jacobians` LM iterations; the lowest
 /// point evaluated is returned (LM may end on a rejected trial point).
-fn solve(bench: &PeriodicBench, start: [f64; NP], free: &[usize], typical: [f64; NP], max_jacobians: usize) -> Option<Solved> {
+fn solve(
+    bench: &PeriodicBench,
+    start: [f64; NP],
+    free: &[usize],
+    typical: [f64; NP],
+    max_jacobians: usize,
+) -> Option<Solved> {
     let problem = Problem::new(bench, start, free, typical, max_jacobians);
     // Tolerances: a relative change of 1e-5 in the cost is a hundredth of a chi-square unit
     // at the costs met here (1e2..1e5), and 1e-5 in the parameters is far below their errors.
-    let (solved, _report) = LevenbergMarquardt::new().with_ftol(1e-5).with_xtol(1e-5).with_patience(max_jacobians + 2).minimize(problem);
+    let (solved, _report) =
+        LevenbergMarquardt::new().with_ftol(1e-5).with_xtol(1e-5).with_patience(max_jacobians + 2).minimize(problem);
     solved.best.map(|(cost, q, _)| Solved { q, cost })
 }
 
@@ -449,11 +468,21 @@ pub fn nelder_mead(f: &dyn Fn(&[f64]) -> f64, n: usize, step: f64, max_evals: us
 /// (the effective noise grows with frequency), and where the gap transitions dominate the
 /// residual it is not the resonance at all, which is why the grid keeps coarse stiffness
 /// ratios beside the points around it.
-fn resonance_from_rigid_residual(prep: &Prepared, start: &DeviceParams, k_max: usize, noise: Option<&[f64]>) -> Option<f64> {
+fn resonance_from_rigid_residual(
+    prep: &Prepared,
+    start: &DeviceParams,
+    k_max: usize,
+    noise: Option<&[f64]>,
+) -> Option<f64> {
     let w = &prep.window;
     let noise = noise?;
     let cols = super::linear::rigid_columns(w, &prep.s_harm[..=k_max], &prep.velocity_m_s);
-    let theta = [start.inertance_kg, start.damping_ns_per_m, start.motor_friction_n + start.flywheel_friction_n, start.load_cell_offset_n];
+    let theta = [
+        start.inertance_kg,
+        start.damping_ns_per_m,
+        start.motor_friction_n + start.flywheel_friction_n,
+        start.load_cell_offset_n,
+    ];
     let mut best: Option<(f64, usize)> = None;
     for k in (3..=k_max).step_by(2) {
         let model: Complex64 = cols.iter().zip(&theta).map(|(c, t)| c[k] * *t).sum();
@@ -478,14 +507,22 @@ pub fn series_stiffness2(b: f64, c: f64, k: f64, w: f64) -> f64 {
 /// harmonic (the force noise over the square root of the window's samples).
 pub fn preroll_cycles(b: f64, c: f64, frequency_hz: f64, e_folds: f64) -> usize {
     // Without inertia nothing rings (the massless motor side follows its spring at once).
-    let tau = if b <= 0.0 { 0.0 } else if c > 0.0 { 2.0 * b / c } else { f64::INFINITY };
+    let tau = if b <= 0.0 {
+        0.0
+    } else if c > 0.0 {
+        2.0 * b / c
+    } else {
+        f64::INFINITY
+    };
     let cycles = e_folds * tau * frequency_hz;
     if cycles.is_finite() { (cycles.ceil() as usize).clamp(1, 40) } else { 40 }
 }
 
 /// Half-gaps tried when the backlash search starts, m.
-const DELTA_GRID_M: [f64; 14] =
-    [0.005e-3, 0.01e-3, 0.02e-3, 0.03e-3, 0.04e-3, 0.05e-3, 0.06e-3, 0.08e-3, 0.1e-3, 0.12e-3, 0.15e-3, 0.2e-3, 0.25e-3, 0.3e-3];
+const DELTA_GRID_M: [f64; 14] = [
+    0.005e-3, 0.01e-3, 0.02e-3, 0.03e-3, 0.04e-3, 0.05e-3, 0.06e-3, 0.08e-3, 0.1e-3, 0.12e-3, 0.15e-3, 0.2e-3, 0.25e-3,
+    0.3e-3,
+];
 
 /// Compliances around the one of the series resonance found in the rigid residual (the
 /// basin of the optimum is a few per cent wide in `C`).
@@ -500,7 +537,13 @@ const RATIO_GRID: [f64; 8] = [0.003, 0.01, 0.02, 0.04, 0.07, 0.12, 0.2, 0.35];
 const RAMP_GRID_M: [f64; 3] = [0.0, 0.01e-3, 0.04e-3];
 
 /// Points of the grid search with their costs, best first.
-fn grid_search(bench: &PeriodicBench, bcf: [f64; 3], share: f64, compliances: &[f64], deltas: &[f64]) -> Vec<(f64, [f64; NP])> {
+fn grid_search(
+    bench: &PeriodicBench,
+    bcf: [f64; 3],
+    share: f64,
+    compliances: &[f64],
+    deltas: &[f64],
+) -> Vec<(f64, [f64; NP])> {
     let mut grid: Vec<(f64, [f64; NP])> = Vec::with_capacity(compliances.len() * deltas.len());
     for &delta in deltas {
         for &compliance in compliances {
@@ -571,7 +614,8 @@ pub fn fit_output_error(
     let b0 = if start.inertance_kg.is_finite() { start.inertance_kg.max(0.0) } else { 0.0 };
     let fit_b = fit_inertance && b0 > 0.0;
     // Gaps up to half the amplitude (a larger one would never close).
-    let deltas: Vec<f64> = std::iter::once(0.0).chain(DELTA_GRID_M.iter().copied()).filter(|&d| d <= 0.5 * prep.amplitude_m).collect();
+    let deltas: Vec<f64> =
+        std::iter::once(0.0).chain(DELTA_GRID_M.iter().copied()).filter(|&d| d <= 0.5 * prep.amplitude_m).collect();
     // Cycles compared: two where the flywheel has inertia (its impacts at the gap can make
     // the motion alternate from cycle to cycle); one without, where the massless device is
     // periodic from the first reversal on (the pre-roll cycle holds that reversal).
@@ -610,7 +654,8 @@ pub fn fit_output_error(
         compliances = kept;
     }
     let c_typical = if b0 > 0.0 { 0.01 / (b0 * omega * omega) } else { RAMP_GRID_M[1] / (2.0 * f_start) };
-    let typical = [b0.max(1.0), c_start.max(1.0), f_start.max(1.0), c_typical, noise_n, 0.01 * prep.amplitude_m.max(1e-4), 0.1];
+    let typical =
+        [b0.max(1.0), c_start.max(1.0), f_start.max(1.0), c_typical, noise_n, 0.01 * prep.amplitude_m.max(1e-4), 0.1];
     // The friction split acts where the flywheel moves on its own (coasting in the gap, decelerated
     // by its bearing friction alone): free wherever the flywheel has inertia. Held at the assumed
     // share, it was the largest model error on the thesis campaign's 0.2-0.5 Hz takes (the force
@@ -653,9 +698,12 @@ pub fn fit_output_error(
     let (starts, polish) = if b0 > 0.0 { (3, NELDER_MEAD_EVALUATIONS) } else { (2, NELDER_MEAD_EVALUATIONS / 2) };
     let mut best = if let Some(q) = hint_q {
         let (b, c, k) = (q[0], q[1], if q[3] > 0.0 { 1.0 / q[3] } else { f64::INFINITY });
-        bench.noise = prep.effective_noise(|w| if k.is_finite() { series_stiffness2(b, c, k, w) } else { super::linear::rigid_stiffness2(b, c, w) });
+        bench.noise = prep.effective_noise(|w| {
+            if k.is_finite() { series_stiffness2(b, c, k, w) } else { super::linear::rigid_stiffness2(b, c, w) }
+        });
         coarse.noise = bench.noise.clone();
-        solve(&bench, q, &free, typical, 2 * LM_ITERATIONS).ok_or_else(|| FitError::Singular("output-error fit: the hint is not a finite start".into()))?
+        solve(&bench, q, &free, typical, 2 * LM_ITERATIONS)
+            .ok_or_else(|| FitError::Singular("output-error fit: the hint is not a finite start".into()))?
     } else {
         // Stages 1 and 2.
         let bcf0 = [b0, c_start, f_start];
@@ -669,7 +717,8 @@ pub fn fit_output_error(
         }
         // Without inertia the landscape has fewer basins (no ringing whose phase the gap and the
         // compliance set): two LM starts and a shorter polish there (`starts`, `polish` above).
-        let mut best = lm_from(&bench, &grid, starts).ok_or_else(|| FitError::Singular("output-error fit: no finite start".into()))?;
+        let mut best = lm_from(&bench, &grid, starts)
+            .ok_or_else(|| FitError::Singular("output-error fit: no finite start".into()))?;
         // Stage 3.
         let moved = (0..3).any(|i| (best.q[i] - bcf0[i]).abs() > 0.1 * bcf0[i].abs().max(typical[i]));
         if moved {
@@ -710,13 +759,24 @@ pub fn fit_output_error(
     // inertance scaled (the rigid start's b is biased by the dead band at low speed).
     let dof = (bench.residuals(&best.q).len().saturating_sub(free.len())).max(1) as f64;
     if hint_q.is_none() && best.cost / dof > RESTART_CHI2 {
-        let mut starts: Vec<(f64, [f64; NP])> = grid_search(&coarse, [best.q[0], best.q[1], best.q[2]], best.q[6].abs().min(1.0), &compliances, &deltas)
-            .into_iter()
-            .take(RESTART_STARTS)
-            .collect();
+        let mut starts: Vec<(f64, [f64; NP])> =
+            grid_search(&coarse, [best.q[0], best.q[1], best.q[2]], best.q[6].abs().min(1.0), &compliances, &deltas)
+                .into_iter()
+                .take(RESTART_STARTS)
+                .collect();
         if fit_b {
             for scale in RESTART_INERTANCE_SCALES {
-                starts.extend(grid_search(&coarse, [scale * b0, c_start, f_start], opts.flywheel_friction_share, &compliances, &deltas).into_iter().take(1));
+                starts.extend(
+                    grid_search(
+                        &coarse,
+                        [scale * b0, c_start, f_start],
+                        opts.flywheel_friction_share,
+                        &compliances,
+                        &deltas,
+                    )
+                    .into_iter()
+                    .take(1),
+                );
             }
         }
         starts.sort_by(|a, b| a.0.total_cmp(&b.0));
@@ -753,7 +813,8 @@ fn finish(
     // pre-roll and, where it is held, another friction split).
     let rerun = |s_harm: Option<&[Complex64]>, pre: usize, share: f64| {
         let moved = s_harm.map(|s| Prepared { s_harm: s.to_vec(), ..prep.clone() });
-        let mut other = PeriodicBench::new(moved.as_ref().unwrap_or(prep), bench.rig, SimPlan { pre, ..bench.plan }, share);
+        let mut other =
+            PeriodicBench::new(moved.as_ref().unwrap_or(prep), bench.rig, SimPlan { pre, ..bench.plan }, share);
         other.noise = bench.noise.clone();
         let mut p = q;
         p[6] = share;
@@ -876,7 +937,14 @@ mod tests {
 
     /// The rigid-form start of the pipeline for a prepared take.
     fn rigid_start(prep: &Prepared) -> DeviceParams {
-        let rigid = crate::fit::linear::fit_rigid(&prep.window, &prep.s_harm, &prep.velocity_m_s, &prep.f_harm, prep.f_noise.clone()).unwrap();
+        let rigid = crate::fit::linear::fit_rigid(
+            &prep.window,
+            &prep.s_harm,
+            &prep.velocity_m_s,
+            &prep.f_harm,
+            prep.f_noise.clone(),
+        )
+        .unwrap();
         DeviceParams {
             inertance_kg: rigid.b().max(0.0),
             damping_ns_per_m: rigid.c(),
@@ -924,7 +992,8 @@ mod tests {
         let prep = take(&p, 0.008, 1.0, 3, 1.0, 5);
         let rig = RigConstants::default();
         let bench = PeriodicBench::new(&prep, &rig, SimPlan::new(&prep, compared_harmonics(&prep), 8, 3, 4), 0.0);
-        let x = [p.inertance_kg, p.damping_ns_per_m, p.motor_friction_n, 1.0 / p.series_stiffness_n_per_m, -6.0, 0.0, 0.0];
+        let x =
+            [p.inertance_kg, p.damping_ns_per_m, p.motor_friction_n, 1.0 / p.series_stiffness_n_per_m, -6.0, 0.0, 0.0];
         let typical = [400.0, 2000.0, 50.0, 1e-6, 1.0, 1e-5, 0.1];
         let free = vec![0usize, 1, 2];
         let xv = DVector::from_iterator(3, free.iter().map(|&i| x[i]));

@@ -36,7 +36,8 @@ pub const P_INCONSISTENT: f64 = 1e-3;
 
 /// Precision-weighted mean of estimates with the consistency check.
 pub fn pool(values: &[Estimate]) -> Option<(Estimate, f64, usize, f64)> {
-    let good: Vec<&Estimate> = values.iter().filter(|e| e.se.is_finite() && e.se > 0.0 && e.value.is_finite()).collect();
+    let good: Vec<&Estimate> =
+        values.iter().filter(|e| e.se.is_finite() && e.se > 0.0 && e.value.is_finite()).collect();
     if good.is_empty() {
         return None;
     }
@@ -80,7 +81,11 @@ pub fn pooled_parameters(fits: &[TakeFit]) -> Vec<PooledParameter> {
             push(cfg.to_string(), "b_kg", takes.iter().filter_map(|f| f.b).collect());
         }
         push(cfg.to_string(), "k_e_n_per_m", takes.iter().filter_map(|f| f.k_e).collect());
-        push(cfg.to_string(), "backlash_mm", takes.iter().filter_map(|f| f.backlash_m.map(|e| e.scaled(1e3))).collect());
+        push(
+            cfg.to_string(),
+            "backlash_mm",
+            takes.iter().filter_map(|f| f.backlash_m.map(|e| e.scaled(1e3))).collect(),
+        );
     }
     // Series stiffness belongs to the hydraulics and the rod, not to the flywheel; the backlash
     // to the motor-flywheel coupling, measured on the encoder takes (the bare shaft, `Enco`)

@@ -3,8 +3,8 @@
 
 use rustfft::num_complex::Complex64;
 
-use super::spectral::{CycleWindow, forward};
 use super::FitError;
+use super::spectral::{CycleWindow, forward};
 use crate::runname::Wave;
 
 /// Sampling interval of a time vector, checked to be uniform (within 1 % of the median).
@@ -155,11 +155,7 @@ pub fn warmup_cycles(s: &[f64], force: &[f64], c: &Cycles) -> (usize, usize) {
         v[v.len() / 2]
     };
     // Without later cycles to compare with, only a gross difference counts.
-    let (tf, ts) = if n >= 4 {
-        (typical(&df[1..]), typical(&ds[1..]))
-    } else {
-        (0.0, 0.0)
-    };
+    let (tf, ts) = if n >= 4 { (typical(&df[1..]), typical(&ds[1..])) } else { (0.0, 0.0) };
     let thr_f = (4.0 * tf).max(4.0 * nf).max(0.01 * force_scale);
     let thr_s = (4.0 * ts).max(4.0 * ns).max(0.003 * disp_scale);
     // A cycle whose length differs from the median by more than two samples (and 0.2 %) is
@@ -194,9 +190,7 @@ fn rms(x: &[f64]) -> f64 {
 }
 
 pub fn min_max(x: &[f64]) -> (f64, f64) {
-    x.iter()
-        .filter(|v| v.is_finite())
-        .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), &v| (lo.min(v), hi.max(v)))
+    x.iter().filter(|v| v.is_finite()).fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), &v| (lo.min(v), hi.max(v)))
 }
 
 /// How well the frame followed its command (or the ideal wave of the run's name).
@@ -230,13 +224,7 @@ pub fn ideal_wave(wave: Wave, phase: f64) -> f64 {
 /// Compare the measured displacement of a window with its reference: the logged command
 /// when there is one, otherwise the ideal wave of the run name with amplitude `amplitude_m`,
 /// aligned on the measured fundamental's phase.
-pub fn tracking(
-    w: &CycleWindow,
-    s: &[f64],
-    command: Option<&[f64]>,
-    wave: Wave,
-    amplitude_m: f64,
-) -> Tracking {
+pub fn tracking(w: &CycleWindow, s: &[f64], command: Option<&[f64]>, wave: Wave, amplitude_m: f64) -> Tracking {
     let spec_s = forward(s);
     let hs = w.harmonics(&spec_s, 15.min(w.harmonic_limit(f64::INFINITY)));
     let reference: Vec<Complex64> = match command {
@@ -246,10 +234,7 @@ pub fn tracking(
             let phase0 = hs[1].arg() + std::f64::consts::FRAC_PI_2;
             let per = w.len as f64 / w.n_cycles as f64;
             let ideal: Vec<f64> = (0..w.len)
-                .map(|n| {
-                    amplitude_m
-                        * ideal_wave(wave, phase0 + 2.0 * std::f64::consts::PI * n as f64 / per)
-                })
+                .map(|n| amplitude_m * ideal_wave(wave, phase0 + 2.0 * std::f64::consts::PI * n as f64 / per))
                 .collect();
             w.harmonics(&forward(&ideal), hs.len() - 1)
         }
@@ -385,9 +370,8 @@ mod tests {
     fn cycles_and_frequency_of_a_sine() {
         let fs = 2048.0;
         let f = 0.7;
-        let s: Vec<f64> = (0..(6.3 * fs / f) as usize)
-            .map(|n| 0.005 * (2.0 * PI * f * n as f64 / fs - 1.0).sin())
-            .collect();
+        let s: Vec<f64> =
+            (0..(6.3 * fs / f) as usize).map(|n| 0.005 * (2.0 * PI * f * n as f64 / fs - 1.0).sin()).collect();
         let c = find_cycles(&s, 1.0 / fs, 0.7).unwrap();
         // Crossings at f t = 1/(2 pi) + 0..=6: seven crossings, six whole cycles.
         assert_eq!(c.starts.len() - 1, 6, "{:?}", c.starts);
@@ -452,9 +436,8 @@ mod tests {
             state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
             (state >> 11) as f64 / (1u64 << 53) as f64 - 0.5
         };
-        let r: Vec<f64> = (0..len)
-            .map(|n| 2.0 * noise() + 1.5 * (2.0 * PI * 50.02 * n as f64 / fs + 0.7).cos())
-            .collect();
+        let r: Vec<f64> =
+            (0..len).map(|n| 2.0 * noise() + 1.5 * (2.0 * PI * 50.02 * n as f64 / fs + 0.7).cos()).collect();
         let h = find_hum(&r, 1.0 / fs, 45.0, 55.0, 30.0).unwrap();
         assert!((h.frequency_hz - 50.02).abs() < 0.01, "{h:?}");
         assert!((h.amplitude_n - 1.5).abs() < 0.05, "{h:?}");

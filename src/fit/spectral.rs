@@ -183,10 +183,7 @@ impl CycleWindow {
 
 /// Multiply harmonic `k` by `(i omega_k)^order`: the spectral derivative.
 pub fn differentiate(w: &CycleWindow, coef: &[Complex64], order: u32) -> Vec<Complex64> {
-    coef.iter()
-        .enumerate()
-        .map(|(k, &c)| c * Complex64::new(0.0, w.omega(k)).powu(order))
-        .collect()
+    coef.iter().enumerate().map(|(k, &c)| c * Complex64::new(0.0, w.omega(k)).powu(order)).collect()
 }
 
 /// Noise power `E|X_j|^2` of the non-harmonic bins around each harmonic `k = 0..=k_max`.
@@ -307,9 +304,7 @@ mod tests {
             let om = 2.0 * PI * f;
             let x: Vec<f64> = (0..len).map(|n| 0.008 * (om * n as f64 / fs + 0.4).sin()).collect();
             let a = w.derivative(&x, 100, 2);
-            (0..len)
-                .map(|n| (a[n] + 0.008 * om * om * (om * n as f64 / fs + 0.4).sin()).abs())
-                .fold(0.0, f64::max)
+            (0..len).map(|n| (a[n] + 0.008 * om * om * (om * n as f64 / fs + 0.4).sin()).abs()).fold(0.0, f64::max)
                 / (0.008 * om * om)
         };
         let e20 = second_derivative_error(0.37, 3, 20, 0.0);
@@ -329,9 +324,7 @@ mod tests {
             (state >> 11) as f64 / (1u64 << 53) as f64 - 0.5
         };
         let sigma = 0.5 / 3f64.sqrt() * 2.0; // uniform on [-1, 1] has variance 1/3
-        let x: Vec<f64> = (0..len)
-            .map(|n| 10.0 * (2.0 * PI * n as f64 / 1000.0).sin() + 2.0 * uniform())
-            .collect();
+        let x: Vec<f64> = (0..len).map(|n| 10.0 * (2.0 * PI * n as f64 / 1000.0).sin() + 2.0 * uniform()).collect();
         let spec = forward(&x);
         let p = noise_power(&w, &spec, 50).unwrap();
         let expect = len as f64 * sigma * sigma;

@@ -49,11 +49,7 @@ pub fn cell(v: Option<f64>) -> String {
 }
 
 fn csv_text(s: &str) -> String {
-    if s.contains([',', '"', '\n']) {
-        format!("\"{}\"", s.replace('"', "\"\""))
-    } else {
-        s.to_string()
-    }
+    if s.contains([',', '"', '\n']) { format!("\"{}\"", s.replace('"', "\"\"")) } else { s.to_string() }
 }
 
 /// The values of one take in design.md column order (strings, as written to the CSV).
@@ -180,16 +176,19 @@ pub fn fits_frame(fits: &[TakeFit], g: f64) -> PolarsResult<DataFrame> {
 pub fn b_omega_frame(fits: &[TakeFit]) -> PolarsResult<DataFrame> {
     let rows: Vec<(&TakeFit, &super::InertancePoint)> =
         fits.iter().flat_map(|f| f.b_omega.iter().map(move |p| (f, p))).collect();
-    DataFrame::new(rows.len(), vec![
-        Column::new("take_id".into(), rows.iter().map(|(f, _)| f.take_id.clone()).collect::<Vec<_>>()),
-        Column::new("run_id".into(), rows.iter().map(|(f, _)| f.run.id()).collect::<Vec<_>>()),
-        Column::new("take".into(), rows.iter().map(|(f, _)| f.take).collect::<Vec<u32>>()),
-        Column::new("omega_rad_s".into(), rows.iter().map(|(_, p)| p.omega_rad_s).collect::<Vec<f64>>()),
-        Column::new("b_kg".into(), rows.iter().map(|(_, p)| p.b.value).collect::<Vec<f64>>()),
-        Column::new("b_se".into(), rows.iter().map(|(_, p)| p.b.se).collect::<Vec<f64>>()),
-        Column::new("b_lo95".into(), rows.iter().map(|(_, p)| p.b.lo95()).collect::<Vec<f64>>()),
-        Column::new("b_hi95".into(), rows.iter().map(|(_, p)| p.b.hi95()).collect::<Vec<f64>>()),
-    ])
+    DataFrame::new(
+        rows.len(),
+        vec![
+            Column::new("take_id".into(), rows.iter().map(|(f, _)| f.take_id.clone()).collect::<Vec<_>>()),
+            Column::new("run_id".into(), rows.iter().map(|(f, _)| f.run.id()).collect::<Vec<_>>()),
+            Column::new("take".into(), rows.iter().map(|(f, _)| f.take).collect::<Vec<u32>>()),
+            Column::new("omega_rad_s".into(), rows.iter().map(|(_, p)| p.omega_rad_s).collect::<Vec<f64>>()),
+            Column::new("b_kg".into(), rows.iter().map(|(_, p)| p.b.value).collect::<Vec<f64>>()),
+            Column::new("b_se".into(), rows.iter().map(|(_, p)| p.b.se).collect::<Vec<f64>>()),
+            Column::new("b_lo95".into(), rows.iter().map(|(_, p)| p.b.lo95()).collect::<Vec<f64>>()),
+            Column::new("b_hi95".into(), rows.iter().map(|(_, p)| p.b.hi95()).collect::<Vec<f64>>()),
+        ],
+    )
 }
 
 #[cfg(test)]

@@ -147,7 +147,12 @@ pub fn normal_inverse(j: &DMatrix<f64>) -> Result<DMatrix<f64>, FitError> {
 }
 
 /// `(J^T J)^-1` and the scaled covariance (see [`Covariance::scale`]).
-pub fn covariance(j: &DMatrix<f64>, r: &DVector<f64>, whitening: Whitening, extra_scale: f64) -> Result<Covariance, FitError> {
+pub fn covariance(
+    j: &DMatrix<f64>,
+    r: &DVector<f64>,
+    whitening: Whitening,
+    extra_scale: f64,
+) -> Result<Covariance, FitError> {
     let (m, p) = j.shape();
     if m <= p {
         return Err(FitError::Singular(format!("{m} residuals for {p} parameters")));
@@ -218,7 +223,10 @@ pub fn harmonic_covariance(j: &DMatrix<f64>, r: &DVector<f64>, noise: &RowNoise)
         return Err(FitError::Singular(format!("{m} residuals for {p} parameters")));
     }
     let v = noise.output_var;
-    assert!(v.len() == m && noise.harmonic.len() == m && noise.draws.iter().all(|set| set.iter().all(|u| u.len() == m)), "rows");
+    assert!(
+        v.len() == m && noise.harmonic.len() == m && noise.draws.iter().all(|set| set.iter().all(|u| u.len() == m)),
+        "rows"
+    );
     let inv = normal_inverse(j)?;
     let a = &inv * j.transpose(); // p x m
     // Expected squared residual of each row: output part v_i (1 - 2 h_ii) + J_i C J_i^T with
@@ -282,7 +290,13 @@ pub fn harmonic_covariance(j: &DMatrix<f64>, r: &DVector<f64>, noise: &RowNoise)
 /// (stick-slip, impacts) the response jitters at a small scale: a secant wider than the jitter
 /// measures the response's trend, a narrow forward difference partly the jitter (see
 /// `output_error`).
-pub fn central_jacobian(residuals: &dyn Fn(&[f64]) -> Vec<f64>, q: &[f64], free: &[usize], typical: &[f64], rel_step: f64) -> DMatrix<f64> {
+pub fn central_jacobian(
+    residuals: &dyn Fn(&[f64]) -> Vec<f64>,
+    q: &[f64],
+    free: &[usize],
+    typical: &[f64],
+    rel_step: f64,
+) -> DMatrix<f64> {
     let mut cols = Vec::with_capacity(free.len());
     for &i in free {
         let h = rel_step * q[i].abs().max(typical[i]);
@@ -374,7 +388,8 @@ pub fn simulated_fit_covariance(prep: &super::Prepared, fit: &SimulatedFit) -> R
     let (Some(force_noise), Some(weights)) = (prep.f_noise.as_ref(), fit.weight_noise) else {
         return covariance(&j, &r, Whitening::Unknown, 1.0);
     };
-    let output_var: Vec<f64> = fit.rows.iter().map(|&k| if weights[k].is_finite() { force_noise[k] / weights[k] } else { 0.0 }).collect();
+    let output_var: Vec<f64> =
+        fit.rows.iter().map(|&k| if weights[k].is_finite() { force_noise[k] / weights[k] } else { 0.0 }).collect();
     let rerun = |s: Option<&[Complex64]>, pre: usize, share: f64| DVector::from_vec((fit.rerun)(s, pre, share));
     let draws: Vec<DVector<f64>> = prep
         .displacement_noise_draws(DISPLACEMENT_DRAWS, prep.window.len as u64)
@@ -398,12 +413,18 @@ pub fn simulated_fit_covariance(prep: &super::Prepared, fit: &SimulatedFit) -> R
         })
         .collect();
     let global = covariance(&j, &r, Whitening::MeasuredNoise, 1.0)?;
-    let mut cov = harmonic_covariance(&j, &r, &RowNoise { output_var: &output_var, harmonic: fit.rows, draws: &[&draws, &jitter] })?.at_least(&global);
+    let mut cov = harmonic_covariance(
+        &j,
+        &r,
+        &RowNoise { output_var: &output_var, harmonic: fit.rows, draws: &[&draws, &jitter] },
+    )?
+    .at_least(&global);
     // The friction split, where it is held at an assumed value, as a measured systematic shift.
     let split: Vec<DVector<f64>> = if fit.share_free {
         Vec::new()
     } else {
-        let (lo, hi) = ((fit.friction_share - FRICTION_SHARE_STEP).max(0.0), (fit.friction_share + FRICTION_SHARE_STEP).min(1.0));
+        let (lo, hi) =
+            ((fit.friction_share - FRICTION_SHARE_STEP).max(0.0), (fit.friction_share + FRICTION_SHARE_STEP).min(1.0));
         vec![(rerun(None, fit.pre_roll, hi) - rerun(None, fit.pre_roll, lo)) / (hi - lo)]
     };
     let longer = rerun(None, 2 * fit.pre_roll + 2, fit.friction_share) - &r;
@@ -560,7 +581,8 @@ mod tests {
         let x: Vec<f64> = x_true.iter().map(|x| x + sx * g()).collect();
         let sxx: f64 = x.iter().map(|v| v * v).sum();
         let b = x.iter().zip(&y).map(|(a, c)| a * c).sum::<f64>() / sxx;
-        let resid = |theta: f64, xs: &[f64]| DVector::from_iterator(n, xs.iter().zip(&y).map(|(a, c)| (c - theta * a) / sy));
+        let resid =
+            |theta: f64, xs: &[f64]| DVector::from_iterator(n, xs.iter().zip(&y).map(|(a, c)| (c - theta * a) / sy));
         let r = resid(b, &x);
         let j = DMatrix::from_fn(n, 1, |i, _| -x[i] / sy);
         let u: Vec<DVector<f64>> = (0..draws)
@@ -622,7 +644,9 @@ mod tests {
             let inv = normal_inverse(&j).unwrap();
             let theta = &inv * (j.transpose() * &y);
             let r = &y - &j * &theta;
-            let cov = harmonic_covariance(&j, &r, &RowNoise { output_var: &vec![1.0; n], harmonic: &harmonic, draws: &[] }).unwrap();
+            let cov =
+                harmonic_covariance(&j, &r, &RowNoise { output_var: &vec![1.0; n], harmonic: &harmonic, draws: &[] })
+                    .unwrap();
             hits += (theta[1].abs() <= Z95 * cov.se(1)) as usize;
             hits_offset += (theta[0].abs() <= Z95 * cov.se(0)) as usize;
             let global = covariance(&j, &r, Whitening::MeasuredNoise, 1.0).unwrap();

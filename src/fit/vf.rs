@@ -87,11 +87,8 @@ pub fn fit_vf(prep: &Prepared, rig: &RigConstants, opts: &FitOptions) -> Result<
         (0..=prep.k_max).map(|k| (0..nodes).map(|j| problem.columns[j][k] * sol.theta[j]).sum()).collect();
     let inertial_t = w.synthesize(&inertial);
     let (c_, f_, f0_) = (sol.theta[nodes], sol.theta[nodes + 1], sol.theta[nodes + 2]);
-    let predicted_force: Vec<f64> = inertial_t
-        .iter()
-        .zip(v.iter())
-        .map(|(i, x)| i + c_ * x + f_ * super::linear::sign(*x) + f0_)
-        .collect();
+    let predicted_force: Vec<f64> =
+        inertial_t.iter().zip(v.iter()).map(|(i, x)| i + c_ * x + f_ * super::linear::sign(*x) + f0_).collect();
     let mean: f64 = (0..nodes).map(|j| mean_phi[j] * sol.theta[j]).sum();
     let mut var = 0.0;
     for a in 0..nodes {

@@ -5,10 +5,13 @@ pub mod bench;
 pub mod excitation;
 pub mod measurement;
 pub mod params;
-pub mod smoothing;
 pub mod servo;
+pub mod smoothing;
 
-pub use bench::{BenchEnergy, BenchOptions, BenchResponse, simulate_bench, simulate_bench_force, simulate_bench_with, substeps_per_sample};
+pub use bench::{
+    BenchEnergy, BenchOptions, BenchResponse, simulate_bench, simulate_bench_force, simulate_bench_with,
+    substeps_per_sample,
+};
 pub use excitation::Excitation;
 pub use params::{DeviceParams, ParamError, VmiParams};
 pub use servo::ServoParams;

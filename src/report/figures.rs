@@ -5,8 +5,7 @@ use std::collections::BTreeMap;
 
 use super::input::{BOmegaBin, EncoderAlignment, FitRow, FitStatus};
 use super::plot::{
-    Axis, Kind, Marker, Panel, PlotFigure, PlotSpec, Region, Series, Shade, Style, palette,
-    plot_columns_px,
+    Axis, Kind, Marker, Panel, PlotFigure, PlotSpec, Region, Series, Shade, Style, palette, plot_columns_px,
 };
 use super::signal;
 use crate::runname::{Config, RunName, Wave, fmt_number};
@@ -31,40 +30,17 @@ pub fn config_label(c: Config) -> &'static str {
 /// solid: a dash pattern on a noisy curve turns into thousands of SVG segments.)
 pub fn config_style(c: Config) -> Style {
     match c {
-        Config::CF => Style {
-            marker: Marker::Circle,
-            ..Style::line(palette::GREEN)
-        },
-        Config::VF => Style {
-            marker: Marker::Square,
-            ..Style::line(palette::BLUE)
-        },
-        Config::VFMax => Style {
-            marker: Marker::Triangle,
-            ..Style::line(palette::VERMILLION)
-        },
-        Config::VFMin => Style {
-            marker: Marker::Diamond,
-            ..Style::line(palette::BLACK)
-        },
-        Config::Enco => Style {
-            marker: Marker::Cross,
-            ..Style::line(palette::PURPLE)
-        },
+        Config::CF => Style { marker: Marker::Circle, ..Style::line(palette::GREEN) },
+        Config::VF => Style { marker: Marker::Square, ..Style::line(palette::BLUE) },
+        Config::VFMax => Style { marker: Marker::Triangle, ..Style::line(palette::VERMILLION) },
+        Config::VFMin => Style { marker: Marker::Diamond, ..Style::line(palette::BLACK) },
+        Config::Enco => Style { marker: Marker::Cross, ..Style::line(palette::PURPLE) },
     }
 }
 
 /// A file-name-safe form of an id.
 pub fn file_safe(id: &str) -> String {
-    id.chars()
-        .map(|c| {
-            if c.is_ascii_alphanumeric() || matches!(c, '.' | '-' | '_') {
-                c
-            } else {
-                '_'
-            }
-        })
-        .collect()
+    id.chars().map(|c| if c.is_ascii_alphanumeric() || matches!(c, '.' | '-' | '_') { c } else { '_' }).collect()
 }
 
 /// The excitation as the thesis writes it, e.g. `0.003 sin(0.1 π t)`.
@@ -72,11 +48,7 @@ pub fn excitation_formula(run: &RunName) -> String {
     let a_m = run.amplitude_mm / 1000.0;
     let w = fmt_number((2.0 * run.frequency_hz * 1e6).round() / 1e6);
     // omega = 2 pi f, written as the thesis does: 0.1 pi t, pi t (not 1 pi t), 4 pi t.
-    let w = if w == "1" {
-        String::new()
-    } else {
-        format!("{w} ")
-    };
+    let w = if w == "1" { String::new() } else { format!("{w} ") };
     match run.wave {
         Wave::Sin => format!("x(t) = {} sin({w}π t)", fmt_number(a_m)),
         Wave::Tri => format!("x(t) = {} tri({w}π t)", fmt_number(a_m)),
@@ -98,13 +70,7 @@ fn mm(v: &[f64]) -> Vec<f64> {
 }
 
 fn one_column(title: String, panels: Vec<Panel>, panel_h: u32) -> PlotSpec {
-    PlotSpec {
-        title,
-        width_px: WIDTH_PX,
-        panel_height_px: panel_h,
-        columns: 1,
-        panels,
-    }
+    PlotSpec { title, width_px: WIDTH_PX, panel_height_px: panel_h, columns: 1, panels }
 }
 
 /// Excitation and force against time (thesis Figs 4.10/4.11).
@@ -128,27 +94,15 @@ pub fn time_history(d: &TakeData) -> PlotFigure {
             Style::dashed(palette::GREY),
         ));
     }
-    let force = Panel::new(
-        "(b) force F(t)",
-        Axis::new("time t (s)"),
-        Axis::new("force F (N)"),
-    )
-    .with(Series::line(
+    let force = Panel::new("(b) force F(t)", Axis::new("time t (s)"), Axis::new("force F (N)")).with(Series::line(
         "measured F",
         signal::decimate_minmax(&s.t_s, &s.force_n, px),
         Style::line(palette::BLACK).thin(),
     ));
     PlotFigure {
         file_name: format!("takes/{}-time.svg", file_safe(d.take_id)),
-        caption: format!(
-            "{}: excitation and force response against time (as thesis Figures 4.10/4.11).",
-            d.take_id
-        ),
-        spec: one_column(
-            format!("{}: excitation and force", d.take_id),
-            vec![exc, force],
-            330,
-        ),
+        caption: format!("{}: excitation and force response against time (as thesis Figures 4.10/4.11).", d.take_id),
+        spec: one_column(format!("{}: excitation and force", d.take_id), vec![exc, force], 330),
     }
 }
 
@@ -165,36 +119,26 @@ pub fn model_overlay(d: &TakeData) -> Option<PlotFigure> {
     let fit_note = d
         .fit
         .map(|f| {
-            let parts: Vec<String> = [
-                f.nrmse.map(|v| format!("NRMSE {}", sig(v, 3))),
-                f.r2.map(|v| format!("R² {}", sig(v, 4))),
-            ]
-            .into_iter()
-            .flatten()
-            .collect();
-            if parts.is_empty() {
-                String::new()
-            } else {
-                format!(" (fit: {})", parts.join(", "))
-            }
+            let parts: Vec<String> =
+                [f.nrmse.map(|v| format!("NRMSE {}", sig(v, 3))), f.r2.map(|v| format!("R² {}", sig(v, 4)))]
+                    .into_iter()
+                    .flatten()
+                    .collect();
+            if parts.is_empty() { String::new() } else { format!(" (fit: {})", parts.join(", ")) }
         })
         .unwrap_or_default();
     let window = signal::fit_window(&d.run, d.take_id, s).ok().filter(|w| w.start + w.len <= resid.len());
-    let a = Panel::new(
-        "(a) measured force and fitted bench model",
-        Axis::new("time t (s)"),
-        Axis::new("force F (N)"),
-    )
-    .with(Series::line(
-        "measured F",
-        signal::decimate_minmax(&s.t_s, &s.force_n, px),
-        Style::line(palette::BLACK).thin(),
-    ))
-    .with(Series::line(
-        "model F (fit)",
-        signal::decimate_minmax(&s.t_s, model, px),
-        Style::dashed(palette::VERMILLION),
-    ));
+    let a = Panel::new("(a) measured force and fitted bench model", Axis::new("time t (s)"), Axis::new("force F (N)"))
+        .with(Series::line(
+            "measured F",
+            signal::decimate_minmax(&s.t_s, &s.force_n, px),
+            Style::line(palette::BLACK).thin(),
+        ))
+        .with(Series::line(
+            "model F (fit)",
+            signal::decimate_minmax(&s.t_s, model, px),
+            Style::dashed(palette::VERMILLION),
+        ));
     let b_title = match window {
         Some(w) => {
             let (rms, nrmse) = signal::rms_and_nrmse(&s.force_n, &resid, w.range());
@@ -236,7 +180,8 @@ pub fn model_overlay(d: &TakeData) -> Option<PlotFigure> {
                 sig(rms_all, 3)
             )
         }
-        None => " The fitter found no analysis window in this take, so (b) states the RMS over the whole record.".to_string(),
+        None => " The fitter found no analysis window in this take, so (b) states the RMS over the whole record."
+            .to_string(),
     };
     Some(PlotFigure {
         file_name: format!("takes/{}-model.svg", file_safe(d.take_id)),
@@ -244,11 +189,7 @@ pub fn model_overlay(d: &TakeData) -> Option<PlotFigure> {
             "{}: measured force with the fitted model overlaid (a) and the residual (b).{window_note}",
             d.take_id
         ),
-        spec: one_column(
-            format!("{}: model against measurement", d.take_id),
-            vec![a, b],
-            330,
-        ),
+        spec: one_column(format!("{}: model against measurement", d.take_id), vec![a, b], 330),
     })
 }
 
@@ -268,10 +209,7 @@ pub fn loops(d: &TakeData) -> PlotFigure {
     let s = d.series;
     let (i0, i1, which) = loop_window(&s.displacement_m);
     let h = signal::velocity_half_span(&s.t_s, d.run.frequency_hz);
-    let v_mm_s: Vec<f64> = signal::velocity(&s.t_s, &s.displacement_m, h)
-        .iter()
-        .map(|v| v * 1000.0)
-        .collect();
+    let v_mm_s: Vec<f64> = signal::velocity(&s.t_s, &s.displacement_m, h).iter().map(|v| v * 1000.0).collect();
     let disp = mm(&s.displacement_m);
     let px = plot_columns_px(WIDTH_PX, 2);
     let r = i0..i1;
@@ -336,29 +274,13 @@ pub fn energy(d: &TakeData) -> Option<PlotFigure> {
         Axis::integer("cycle number"),
         Axis::new("energy per cycle E (J)"),
     )
-    .with(
-        Series::points(
-            "measured",
-            pts,
-            Style::points(palette::BLUE, Marker::Circle),
-        )
-        .with_kind(Kind::LinePoints),
-    );
+    .with(Series::points("measured", pts, Style::points(palette::BLUE, Marker::Circle)).with_kind(Kind::LinePoints));
     if let Some(m) = d.model_force_n {
-        let em: Vec<(f64, f64)> = signal::energy_per_cycle(&s.displacement_m, m)
-            .iter()
-            .map(|&(k, v)| (k as f64, v))
-            .collect();
+        let em: Vec<(f64, f64)> =
+            signal::energy_per_cycle(&s.displacement_m, m).iter().map(|&(k, v)| (k as f64, v)).collect();
         p = p.with(
-            Series::points(
-                "model (fit)",
-                em,
-                Style {
-                    marker: Marker::Triangle,
-                    ..Style::dashed(palette::VERMILLION)
-                },
-            )
-            .with_kind(Kind::LinePoints),
+            Series::points("model (fit)", em, Style { marker: Marker::Triangle, ..Style::dashed(palette::VERMILLION) })
+                .with_kind(Kind::LinePoints),
         );
     }
     let n = e.len() as f64;
@@ -389,12 +311,7 @@ pub fn encoder_history(d: &TakeData) -> Option<PlotFigure> {
         signal::decimate_minmax(&s.t_s, &mm(&s.displacement_m), px),
         Style::line(palette::BLUE),
     ));
-    let b = Panel::new(
-        "(b) force F(t)",
-        Axis::new("MTS time t (s)"),
-        Axis::new("force F (N)"),
-    )
-    .with(Series::line(
+    let b = Panel::new("(b) force F(t)", Axis::new("MTS time t (s)"), Axis::new("force F (N)")).with(Series::line(
         "measured F",
         signal::decimate_minmax(&s.t_s, &s.force_n, px),
         Style::line(palette::BLACK).thin(),
@@ -420,11 +337,7 @@ pub fn encoder_history(d: &TakeData) -> Option<PlotFigure> {
 }
 
 /// Theoretical angle `G S` against the measured angle with the backlash dead band (thesis Fig. 4.16).
-pub fn backlash(
-    d: &TakeData,
-    g_rad_per_m: f64,
-    alignment: Option<EncoderAlignment>,
-) -> Option<PlotFigure> {
+pub fn backlash(d: &TakeData, g_rad_per_m: f64, alignment: Option<EncoderAlignment>) -> Option<PlotFigure> {
     let s = d.series;
     let enc = s.encoder.as_ref()?;
     let gs_rad: Vec<f64> = s.displacement_m.iter().map(|x| g_rad_per_m * x).collect();
@@ -443,10 +356,9 @@ pub fn backlash(
     let mut gsk = Vec::new();
     for (&te, &th) in enc.t_s.iter().zip(&enc.theta_rad) {
         let tm = al.to_mts_s(te);
-        let (Some(x), Some(f)) = (
-            signal::interp(&s.t_s, &s.displacement_m, tm),
-            signal::interp(&s.t_s, &s.force_n, tm),
-        ) else {
+        let (Some(x), Some(f)) =
+            (signal::interp(&s.t_s, &s.displacement_m, tm), signal::interp(&s.t_s, &s.force_n, tm))
+        else {
             continue;
         };
         t.push(tm);
@@ -470,30 +382,18 @@ pub fn backlash(
         Axis::new("MTS time t (s)"),
         Axis::new("angle (deg)"),
     )
-    .with(Series::line(
-        "theoretical G S",
-        signal::decimate_minmax(&t, &gs, px),
-        Style::dashed(palette::BLACK),
-    ))
-    .with(Series::line(
-        "measured θ",
-        signal::decimate_minmax(&t, &theta, px),
-        Style::line(palette::BLUE),
-    ));
+    .with(Series::line("theoretical G S", signal::decimate_minmax(&t, &gs, px), Style::dashed(palette::BLACK)))
+    .with(Series::line("measured θ", signal::decimate_minmax(&t, &theta, px), Style::line(palette::BLUE)));
 
     let px2 = plot_columns_px(WIDTH_PX, 2);
     // (b) theta against G S, zoomed on the upper reversal, where the dead band shows as the
     // flat step between the rising line theta = G S - delta G and the falling one theta = G S + delta G.
     let gs_max = gs.iter().copied().fold(f64::NEG_INFINITY, f64::max);
     let gs_min = gs.iter().copied().fold(f64::INFINITY, f64::min);
-    let zoom = half_band
-        .map_or(0.05 * (gs_max - gs_min), |hb| 8.0 * hb)
-        .max(1e-9);
+    let zoom = half_band.map_or(0.05 * (gs_max - gs_min), |hb| 8.0 * hb).max(1e-9);
     let (x0, x1) = (gs_max - zoom, gs_max + 0.15 * zoom);
-    let (y0, y1) = (
-        gs_max - zoom - half_band.unwrap_or(0.0) * 1.5,
-        gs_max + 0.15 * zoom + half_band.unwrap_or(0.0) * 1.5,
-    );
+    let (y0, y1) =
+        (gs_max - zoom - half_band.unwrap_or(0.0) * 1.5, gs_max + 0.15 * zoom + half_band.unwrap_or(0.0) * 1.5);
     let mut b = Panel::new(
         "(b) measured θ against theoretical G S at the upper reversal",
         Axis::new("theoretical angle G S (deg)").range(x0, x1),
@@ -505,11 +405,7 @@ pub fn backlash(
         if seg.len() >= 2 {
             let name = if first { "θ against G S" } else { "" };
             first = false;
-            b.series.push(Series::line(
-                name,
-                std::mem::take(seg),
-                Style::line(palette::BLUE),
-            ));
+            b.series.push(Series::line(name, std::mem::take(seg), Style::line(palette::BLUE)));
         }
         seg.clear();
     };
@@ -527,16 +423,9 @@ pub fn backlash(
         Style::dashed(palette::GREY),
     ));
     let dev: Vec<f64> = theta.iter().zip(&gs).map(|(a, b)| a - b).collect();
-    let mut c = Panel::new(
-        "(c) θ − G S against time",
-        Axis::new("MTS time t (s)"),
-        Axis::new("angle difference (deg)"),
-    )
-    .with(Series::line(
-        "θ − G S",
-        signal::decimate_minmax(&t, &dev, px2),
-        Style::line(palette::BLUE).thin(),
-    ));
+    let mut c =
+        Panel::new("(c) θ − G S against time", Axis::new("MTS time t (s)"), Axis::new("angle difference (deg)"))
+            .with(Series::line("θ − G S", signal::decimate_minmax(&t, &dev, px2), Style::line(palette::BLUE).thin()));
     if !gsk.is_empty() {
         let devk: Vec<f64> = theta.iter().zip(&gsk).map(|(a, b)| a - b).collect();
         let offk = mean(devk.iter().copied());
@@ -551,22 +440,12 @@ pub fn backlash(
         let label = format!("dead band 2δG = {} deg (fit)", sig(2.0 * hb, 3));
         // The band |theta - G S| <= delta G; the zoom window was sized to contain it.
         b.regions.push(Region {
-            shade: Shade::Polygon(vec![
-                (x0, x0 - hb),
-                (x1, x1 - hb),
-                (x1, x1 + hb),
-                (x0, x0 + hb),
-            ]),
+            shade: Shade::Polygon(vec![(x0, x0 - hb), (x1, x1 - hb), (x1, x1 + hb), (x0, x0 + hb)]),
             colour: palette::ORANGE,
             opacity: 0.3,
             label: label.clone(),
         });
-        c.regions.push(Region {
-            shade: Shade::YSpan(-hb, hb),
-            colour: palette::ORANGE,
-            opacity: 0.3,
-            label,
-        });
+        c.regions.push(Region { shade: Shade::YSpan(-hb, hb), colour: palette::ORANGE, opacity: 0.3, label });
     }
     let spec = PlotSpec {
         title: format!("{}: theoretical and measured flywheel angle", d.take_id),
@@ -586,9 +465,7 @@ pub fn backlash(
 }
 
 fn mean(v: impl Iterator<Item = f64>) -> f64 {
-    let (s, n) = v
-        .filter(|x| x.is_finite())
-        .fold((0.0, 0usize), |(s, n), x| (s + x, n + 1));
+    let (s, n) = v.filter(|x| x.is_finite()).fold((0.0, 0usize), |(s, n), x| (s + x, n + 1));
     if n == 0 { 0.0 } else { s / n as f64 }
 }
 
@@ -605,11 +482,7 @@ pub fn sig(v: f64, n: usize) -> String {
     }
     let digits = digits as usize;
     let s = format!("{v:.digits$}");
-    if s.contains('.') {
-        s.trim_end_matches('0').trim_end_matches('.').to_string()
-    } else {
-        s
-    }
+    if s.contains('.') { s.trim_end_matches('0').trim_end_matches('.').to_string() } else { s }
 }
 
 /// One take's force and excitation against excitation phase (deg) over a window of cycles.
@@ -633,12 +506,7 @@ fn phase_trace(config: Config, d: &TakeData) -> Option<PhaseTrace> {
     let skip = if full >= 3 { 1.0 } else { 0.0 };
     let start = c0.ceil() + skip;
     let n_show = (full as f64 - skip).min(2.0);
-    let mut tr = PhaseTrace {
-        config,
-        phase_deg: Vec::new(),
-        s_mm: Vec::new(),
-        f_n: Vec::new(),
-    };
+    let mut tr = PhaseTrace { config, phase_deg: Vec::new(), s_mm: Vec::new(), f_n: Vec::new() };
     for i in 0..s.t_s.len() {
         let c = cycles(s.t_s[i]) - start;
         if (0.0..n_show).contains(&c) {
@@ -660,15 +528,9 @@ fn zones(tr: &PhaseTrace) -> Option<[(f64, f64); 3]> {
     let imin = *first.iter().min_by(|&&a, &&b| sm[a].total_cmp(&sm[b]))?;
     let pk = tr.phase_deg[imax];
     let vl = tr.phase_deg[imin];
-    let izero = (imax + 1..n)
-        .find(|&i| sm[i - 1] >= 0.0 && sm[i] < 0.0)
-        .unwrap_or(imax);
+    let izero = (imax + 1..n).find(|&i| sm[i - 1] >= 0.0 && sm[i] < 0.0).unwrap_or(imax);
     let zc = tr.phase_deg[izero];
-    Some([
-        (pk - 20.0, pk + 20.0),
-        (zc - 10.0, zc + 10.0),
-        (vl - 20.0, vl + 20.0),
-    ])
+    Some([(pk - 20.0, pk + 20.0), (zc - 10.0, zc + 10.0), (vl - 20.0, vl + 20.0)])
 }
 
 /// VF, VFMax and VFMin forces overlaid on the excitation phase (Fig. 4.13) and close-ups of the
@@ -685,72 +547,37 @@ pub fn vmi_comparison(
         Config::VFMin => 1,
         _ => 2,
     };
-    let mut traces: Vec<PhaseTrace> = takes
-        .iter()
-        .filter_map(|(c, d)| phase_trace(*c, d))
-        .collect();
+    let mut traces: Vec<PhaseTrace> = takes.iter().filter_map(|(c, d)| phase_trace(*c, d)).collect();
     traces.sort_by_key(|t| order(t.config));
     let nt = traces.len();
     // The configurations present, as the title names them.
-    let present = traces
-        .iter()
-        .map(|t| t.config.as_str())
-        .collect::<Vec<_>>()
-        .join(", ");
+    let present = traces.iter().map(|t| t.config.as_str()).collect::<Vec<_>>().join(", ");
     if traces.len() < 2 {
         return Vec::new();
     }
-    let key = format!(
-        "{}{}-{}",
-        wave,
-        fmt_number(amplitude_mm),
-        fmt_number(frequency_hz)
-    );
-    let run = RunName {
-        config: Config::VF,
-        wave,
-        amplitude_mm,
-        frequency_hz,
-    };
+    let key = format!("{}{}-{}", wave, fmt_number(amplitude_mm), fmt_number(frequency_hz));
+    let run = RunName { config: Config::VF, wave, amplitude_mm, frequency_hz };
     let names: Vec<String> = takes.iter().map(|(_, d)| d.take_id.to_string()).collect();
     let px = plot_columns_px(WIDTH_PX, 1);
     let xaxis = || Axis::new("excitation phase (deg, 0 = upward zero crossing of S)");
     let mut a = Panel::new(
-        format!(
-            "(a) excitation, {}",
-            excitation_formula(&run).replace("x(t)", "x")
-        ),
+        format!("(a) excitation, {}", excitation_formula(&run).replace("x(t)", "x")),
         xaxis(),
         Axis::new("displacement S (mm)"),
     );
-    let mut b = Panel::new(
-        "(b) force responses overlaid",
-        xaxis(),
-        Axis::new("force F (N)"),
-    );
+    let mut b = Panel::new("(b) force responses overlaid", xaxis(), Axis::new("force F (N)"));
     for (k, tr) in traces.iter().enumerate() {
         let st = config_style(tr.config);
         a = a.with(
-            Series::line(
-                config_label(tr.config),
-                signal::decimate_minmax(&tr.phase_deg, &tr.s_mm, px),
-                st,
-            )
-            .with_markers(16, k, nt),
+            Series::line(config_label(tr.config), signal::decimate_minmax(&tr.phase_deg, &tr.s_mm, px), st)
+                .with_markers(16, k, nt),
         );
         b = b.with(
-            Series::line(
-                config_label(tr.config),
-                signal::decimate_minmax(&tr.phase_deg, &tr.f_n, px),
-                st,
-            )
-            .with_markers(16, k, nt),
+            Series::line(config_label(tr.config), signal::decimate_minmax(&tr.phase_deg, &tr.f_n, px), st)
+                .with_markers(16, k, nt),
         );
     }
-    let reference = traces
-        .iter()
-        .find(|t| t.config == Config::VF)
-        .unwrap_or(&traces[0]);
+    let reference = traces.iter().find(|t| t.config == Config::VF).unwrap_or(&traces[0]);
     let zs = zones(reference);
     let zone_names = ["I: peak", "II: zero crossing", "III: valley"];
     if let Some(zs) = zs {
@@ -778,15 +605,11 @@ pub fn vmi_comparison(
             .iter()
             .zip(titles)
             .map(|(z, title)| {
-                let mut p = Panel::new(
-                    title,
-                    Axis::new("excitation phase (deg)").range(z.0, z.1),
-                    Axis::new("force F (N)"),
-                );
+                let mut p =
+                    Panel::new(title, Axis::new("excitation phase (deg)").range(z.0, z.1), Axis::new("force F (N)"));
                 for (k, tr) in traces.iter().enumerate() {
-                    let idx: Vec<usize> = (0..tr.phase_deg.len())
-                        .filter(|&i| tr.phase_deg[i] >= z.0 && tr.phase_deg[i] <= z.1)
-                        .collect();
+                    let idx: Vec<usize> =
+                        (0..tr.phase_deg.len()).filter(|&i| tr.phase_deg[i] >= z.0 && tr.phase_deg[i] <= z.1).collect();
                     let x: Vec<f64> = idx.iter().map(|&i| tr.phase_deg[i]).collect();
                     let y: Vec<f64> = idx.iter().map(|&i| tr.f_n[i]).collect();
                     let st = config_style(tr.config);
@@ -818,13 +641,7 @@ pub struct ParamSpec {
 }
 
 pub const PARAMS: [ParamSpec; 5] = [
-    ParamSpec {
-        key: "b_kg",
-        axis: "inertance b (kg)",
-        scale: 1.0,
-        value: |r| r.b_kg,
-        se: |r| r.b_se,
-    },
+    ParamSpec { key: "b_kg", axis: "inertance b (kg)", scale: 1.0, value: |r| r.b_kg, se: |r| r.b_se },
     ParamSpec {
         key: "c_ns_per_m",
         axis: "viscous damping c (N s/m)",
@@ -832,13 +649,7 @@ pub const PARAMS: [ParamSpec; 5] = [
         value: |r| r.c_ns_per_m,
         se: |r| r.c_se,
     },
-    ParamSpec {
-        key: "f_n",
-        axis: "Coulomb friction f (N)",
-        scale: 1.0,
-        value: |r| r.f_n,
-        se: |r| r.f_se,
-    },
+    ParamSpec { key: "f_n", axis: "Coulomb friction f (N)", scale: 1.0, value: |r| r.f_n, se: |r| r.f_se },
     ParamSpec {
         key: "k_e_n_per_m",
         axis: "series stiffness k_e (MN/m)",
@@ -861,66 +672,38 @@ pub const Z95: f64 = 1.959964;
 /// One identified parameter against frequency and against amplitude, per configuration, with
 /// 95 % error bars (value +- 1.96 se). Hollow markers: flagged fits.
 pub fn parameter_figure(p: &ParamSpec, fits: &[FitRow]) -> Option<PlotFigure> {
-    let rows: Vec<&FitRow> = fits
-        .iter()
-        .filter(|r| r.status != FitStatus::Failed && (p.value)(r).is_some_and(f64::is_finite))
-        .collect();
+    let rows: Vec<&FitRow> =
+        fits.iter().filter(|r| r.status != FitStatus::Failed && (p.value)(r).is_some_and(f64::is_finite)).collect();
     if rows.is_empty() {
         return None;
     }
-    let mut vs_f = Panel::new(
-        "(a) against excitation frequency",
-        Axis::log("excitation frequency f (Hz)"),
-        Axis::new(p.axis),
-    );
-    let mut vs_a = Panel::new(
-        "(b) against excitation amplitude",
-        Axis::new("excitation amplitude A (mm)"),
-        Axis::new(p.axis),
-    );
-    let configs: Vec<Config> = Config::ALL
-        .into_iter()
-        .filter(|c| rows.iter().any(|r| r.config == *c))
-        .collect();
+    let mut vs_f =
+        Panel::new("(a) against excitation frequency", Axis::log("excitation frequency f (Hz)"), Axis::new(p.axis));
+    let mut vs_a =
+        Panel::new("(b) against excitation amplitude", Axis::new("excitation amplitude A (mm)"), Axis::new(p.axis));
+    let configs: Vec<Config> = Config::ALL.into_iter().filter(|c| rows.iter().any(|r| r.config == *c)).collect();
     let nc = configs.len() as f64;
     let mut any_flagged = false;
     for (k, c) in configs.iter().enumerate() {
         // Small horizontal dodge per configuration so error bars do not cover each other.
         let dodge = k as f64 - (nc - 1.0) / 2.0;
         for flagged in [false, true] {
-            let sel: Vec<&&FitRow> = rows
-                .iter()
-                .filter(|r| r.config == *c && (r.status == FitStatus::Flagged) == flagged)
-                .collect();
+            let sel: Vec<&&FitRow> =
+                rows.iter().filter(|r| r.config == *c && (r.status == FitStatus::Flagged) == flagged).collect();
             if sel.is_empty() {
                 continue;
             }
             any_flagged |= flagged;
-            let st = Style {
-                dash: super::plot::Dash::Solid,
-                ..config_style(*c)
-            };
+            let st = Style { dash: super::plot::Dash::Solid, ..config_style(*c) };
             let st = if flagged { st.hollow() } else { st };
-            let name = if flagged {
-                String::new()
-            } else {
-                config_label(*c).to_string()
-            };
+            let name = if flagged { String::new() } else { config_label(*c).to_string() };
             let val = |r: &FitRow| (p.value)(r).unwrap() * p.scale;
             let err = |r: &FitRow| match (p.se)(r) {
-                Some(se) if se.is_finite() => {
-                    (val(r) - Z95 * se * p.scale, val(r) + Z95 * se * p.scale)
-                }
+                Some(se) if se.is_finite() => (val(r) - Z95 * se * p.scale, val(r) + Z95 * se * p.scale),
                 _ => (f64::NAN, f64::NAN),
             };
-            let pf: Vec<(f64, f64)> = sel
-                .iter()
-                .map(|r| (r.frequency_hz * 1.04f64.powf(dodge), val(r)))
-                .collect();
-            let pa: Vec<(f64, f64)> = sel
-                .iter()
-                .map(|r| (r.amplitude_mm + 0.15 * dodge, val(r)))
-                .collect();
+            let pf: Vec<(f64, f64)> = sel.iter().map(|r| (r.frequency_hz * 1.04f64.powf(dodge), val(r))).collect();
+            let pa: Vec<(f64, f64)> = sel.iter().map(|r| (r.amplitude_mm + 0.15 * dodge, val(r))).collect();
             let e: Vec<(f64, f64)> = sel.iter().map(|r| err(r)).collect();
             vs_f = vs_f.with(Series::points(name.clone(), pf, st).with_errors(e.clone()));
             vs_a = vs_a.with(Series::points(name, pa, st).with_errors(e));
@@ -982,10 +765,7 @@ pub fn b_omega_figure(bins: &[BOmegaBin], fits: &[FitRow]) -> Option<PlotFigure>
         return None;
     }
     // Group bins by wave and amplitude of their run.
-    let run_of: BTreeMap<(String, u32), &FitRow> = fits
-        .iter()
-        .map(|r| ((r.run_id.clone(), r.take), r))
-        .collect();
+    let run_of: BTreeMap<(String, u32), &FitRow> = fits.iter().map(|r| ((r.run_id.clone(), r.take), r)).collect();
     let mut groups: BTreeMap<(Wave, i64), Vec<&BOmegaBin>> = BTreeMap::new();
     for b in bins {
         let (wave, amp) = match run_of.get(&(b.run_id.clone(), b.take)) {
@@ -995,48 +775,28 @@ pub fn b_omega_figure(bins: &[BOmegaBin], fits: &[FitRow]) -> Option<PlotFigure>
                 Err(_) => (Wave::Sin, f64::NAN),
             },
         };
-        groups
-            .entry((wave, (amp * 1000.0).round() as i64))
-            .or_default()
-            .push(b);
+        groups.entry((wave, (amp * 1000.0).round() as i64)).or_default().push(b);
     }
     let mut p = Panel::new(
         "VF inertance against flywheel speed",
         Axis::new("flywheel speed ω (rad/s)"),
         Axis::new("inertance b (kg)"),
     );
-    for (cfg, colour) in [
-        (Config::VFMin, palette::BLACK),
-        (Config::VFMax, palette::VERMILLION),
-    ] {
+    for (cfg, colour) in [(Config::VFMin, palette::BLACK), (Config::VFMax, palette::VERMILLION)] {
         if let Some((m, h, n)) = config_b_band(fits, cfg) {
             p.regions.push(Region {
                 shade: Shade::YSpan(m - h, m + h),
                 colour,
                 opacity: 0.18,
                 label: if n >= 2 {
-                    format!(
-                        "{cfg}: b = {} ± {} kg (mean ± 1.96 sd, {n} takes)",
-                        sig(m, 4),
-                        sig(h, 2)
-                    )
+                    format!("{cfg}: b = {} ± {} kg (mean ± 1.96 sd, {n} takes)", sig(m, 4), sig(h, 2))
                 } else {
-                    format!(
-                        "{cfg}: b = {} ± {} kg (± 1.96 se, 1 take)",
-                        sig(m, 4),
-                        sig(h, 2)
-                    )
+                    format!("{cfg}: b = {} ± {} kg (± 1.96 se, 1 take)", sig(m, 4), sig(h, 2))
                 },
             });
         }
     }
-    let markers = [
-        Marker::Square,
-        Marker::Circle,
-        Marker::Triangle,
-        Marker::Diamond,
-        Marker::Cross,
-    ];
+    let markers = [Marker::Square, Marker::Circle, Marker::Triangle, Marker::Diamond, Marker::Cross];
     for (k, ((wave, amp_um), bs)) in groups.iter().enumerate() {
         let colour = palette::CYCLE[k % palette::CYCLE.len()];
         let st = Style::points(

@@ -66,9 +66,7 @@ fn figure_html(f: &FigureRef, prefix: &str) -> String {
 }
 
 fn opt(v: Option<f64>) -> String {
-    v.filter(|x| x.is_finite())
-        .map(|x| sig(x, 4))
-        .unwrap_or_else(|| "&#8212;".into())
+    v.filter(|x| x.is_finite()).map(|x| sig(x, 4)).unwrap_or_else(|| "&#8212;".into())
 }
 
 /// `value +- 1.96 se` (95 %), or the value alone, or an em dash for an empty cell.
@@ -108,20 +106,10 @@ const PARAM_HEAD: [&str; 15] = [
 
 fn param_cells(r: &FitRow, html: bool) -> Vec<String> {
     let ci = |v, se| {
-        if html {
-            with_ci(v, se)
-        } else {
-            plain_ci(v, se)
-        }
+        if html { with_ci(v, se) } else { plain_ci(v, se) }
     };
     let o = |v: Option<f64>| {
-        if html {
-            opt(v)
-        } else {
-            v.filter(|x| x.is_finite())
-                .map(|x| sig(x, 4))
-                .unwrap_or_else(|| "—".into())
-        }
+        if html { opt(v) } else { v.filter(|x| x.is_finite()).map(|x| sig(x, 4)).unwrap_or_else(|| "—".into()) }
     };
     vec![
         r.take_id(),
@@ -170,11 +158,7 @@ pub fn parameters_csv(fits: &[FitRow]) -> String {
 }
 
 fn csv_cell(c: &str) -> String {
-    if c.contains([',', '"', '\n']) {
-        format!("\"{}\"", c.replace('"', "\"\""))
-    } else {
-        c.to_string()
-    }
+    if c.contains([',', '"', '\n']) { format!("\"{}\"", c.replace('"', "\"\"")) } else { c.to_string() }
 }
 
 fn md_cell(c: &str) -> String {
@@ -187,10 +171,7 @@ pub fn parameters_md(title: &str, fits: &[FitRow]) -> String {
         "# Identified parameters: {title}\n\nValues are `estimate ± 1.96 se` (95 %); — marks a parameter the data could not determine.\n"
     );
     for c in Config::ALL {
-        let rows: Vec<&FitRow> = sorted_fits(fits)
-            .into_iter()
-            .filter(|r| r.config == c)
-            .collect();
+        let rows: Vec<&FitRow> = sorted_fits(fits).into_iter().filter(|r| r.config == c).collect();
         if rows.is_empty() {
             continue;
         }
@@ -212,11 +193,7 @@ pub fn parameters_md(title: &str, fits: &[FitRow]) -> String {
 fn param_table_html(rows: &[&FitRow], take_pages: &BTreeMap<String, String>) -> String {
     let mut s = String::from("<table>\n<tr>");
     for (k, h) in PARAM_HEAD.iter().enumerate() {
-        let cls = if k == 0 || k == 3 || k == 14 {
-            " class=\"l\""
-        } else {
-            ""
-        };
+        let cls = if k == 0 || k == 3 || k == 14 { " class=\"l\"" } else { "" };
         let _ = write!(s, "<th{cls}>{}</th>", esc(h));
     }
     s.push_str("</tr>\n");
@@ -227,12 +204,7 @@ fn param_table_html(rows: &[&FitRow], take_pages: &BTreeMap<String, String>) -> 
             match k {
                 0 => match take_pages.get(&r.take_id()) {
                     Some(p) => {
-                        let _ = write!(
-                            s,
-                            "<td class=\"l\"><a href=\"{}\">{}</a></td>",
-                            esc(p),
-                            esc(c)
-                        );
+                        let _ = write!(s, "<td class=\"l\"><a href=\"{}\">{}</a></td>", esc(p), esc(c));
                     }
                     None => {
                         let _ = write!(s, "<td class=\"l\">{}</td>", esc(c));
@@ -281,21 +253,14 @@ pub struct Problem {
 }
 
 /// Every flagged or failed fit and every rejected or warned-about file, with its reason.
-pub fn problems(
-    fits: &[FitRow],
-    catalog: &[CatalogRow],
-    take_pages: &BTreeMap<String, String>,
-) -> Vec<Problem> {
+pub fn problems(fits: &[FitRow], catalog: &[CatalogRow], take_pages: &BTreeMap<String, String>) -> Vec<Problem> {
     let mut v = Vec::new();
     for r in sorted_fits(fits) {
         if r.status == FitStatus::Ok {
             continue;
         }
-        let reason = if r.flags.is_empty() {
-            "(no reason given by the fitter)".to_string()
-        } else {
-            r.flags.join("; ")
-        };
+        let reason =
+            if r.flags.is_empty() { "(no reason given by the fitter)".to_string() } else { r.flags.join("; ") };
         v.push(Problem {
             item: r.take_id(),
             link: take_pages.get(&r.take_id()).cloned(),
@@ -303,10 +268,7 @@ pub fn problems(
             reason,
         });
     }
-    let mut cat: Vec<&CatalogRow> = catalog
-        .iter()
-        .filter(|c| c.status != FileStatus::Ok)
-        .collect();
+    let mut cat: Vec<&CatalogRow> = catalog.iter().filter(|c| c.status != FileStatus::Ok).collect();
     cat.sort_by(|a, b| b.status.cmp(&a.status).then(a.file.cmp(&b.file)));
     for c in cat {
         v.push(Problem {
@@ -322,11 +284,7 @@ pub fn problems(
 /// `index.html`.
 pub fn index_html(p: &IndexParts) -> String {
     let input = p.input;
-    let title = if input.title.is_empty() {
-        "campaign".to_string()
-    } else {
-        input.title.to_string()
-    };
+    let title = if input.title.is_empty() { "campaign".to_string() } else { input.title.to_string() };
     let mut s = page_start(&format!("benchproc report: {title}"));
     let _ = writeln!(s, "<h1>benchproc report: {}</h1>", esc(&title));
     if let Some(n) = input.generated_note {
@@ -342,30 +300,14 @@ pub fn index_html(p: &IndexParts) -> String {
     s.push_str("<h2 id=\"summary\">Campaign summary</h2>\n<table>\n<tr><th class=\"l\">configuration</th><th>takes</th><th>fit ok</th><th>flagged</th><th>failed</th><th>files rejected</th><th>inertance b (kg), ok fits</th></tr>\n");
     let mut totals = [0usize; 5];
     for c in Config::ALL {
-        let takes = input
-            .records
-            .iter()
-            .filter(|r| r.run.config == c)
-            .count();
-        let count = |st: FitStatus| {
-            input
-                .fits
-                .iter()
-                .filter(|r| r.config == c && r.status == st)
-                .count()
-        };
+        let takes = input.records.iter().filter(|r| r.run.config == c).count();
+        let count = |st: FitStatus| input.fits.iter().filter(|r| r.config == c && r.status == st).count();
         let rej = input
             .catalog
             .iter()
             .filter(|r| r.status == FileStatus::Rejected && r.run.is_some_and(|x| x.config == c))
             .count();
-        let row = [
-            takes,
-            count(FitStatus::Ok),
-            count(FitStatus::Flagged),
-            count(FitStatus::Failed),
-            rej,
-        ];
+        let row = [takes, count(FitStatus::Ok), count(FitStatus::Flagged), count(FitStatus::Failed), rej];
         if row.iter().all(|&n| n == 0) {
             continue;
         }
@@ -374,11 +316,8 @@ pub fn index_html(p: &IndexParts) -> String {
         }
         let band = super::figures::config_b_band(input.fits, c)
             .map(|(m, h, n)| {
-                let how = if n >= 2 {
-                    format!("mean &#177; 1.96 sd, {n} takes")
-                } else {
-                    "&#177; 1.96 se, 1 take".into()
-                };
+                let how =
+                    if n >= 2 { format!("mean &#177; 1.96 sd, {n} takes") } else { "&#177; 1.96 se, 1 take".into() };
                 format!("{} &#177; {} ({how})", sig(m, 4), sig(h, 2))
             })
             .unwrap_or_else(|| "&#8212;".into());
@@ -393,11 +332,7 @@ pub fn index_html(p: &IndexParts) -> String {
             row[4]
         );
     }
-    let unnamed = input
-        .catalog
-        .iter()
-        .filter(|r| r.status == FileStatus::Rejected && r.run.is_none())
-        .count();
+    let unnamed = input.catalog.iter().filter(|r| r.status == FileStatus::Rejected && r.run.is_none()).count();
     totals[4] += unnamed;
     if unnamed > 0 {
         let _ = writeln!(
@@ -451,10 +386,7 @@ pub fn index_html(p: &IndexParts) -> String {
 
     s.push_str("<h2 id=\"parameters\">Identified parameters</h2>\n<p>Values are estimate &#177; 1.96 se (95 %); &#8212; marks a parameter the data could not determine (see the flags). Also as <a href=\"parameters.csv\">CSV</a> (design.md's columns) and <a href=\"parameters.md\">Markdown</a>.</p>\n");
     for c in Config::ALL {
-        let rows: Vec<&FitRow> = sorted_fits(input.fits)
-            .into_iter()
-            .filter(|r| r.config == c)
-            .collect();
+        let rows: Vec<&FitRow> = sorted_fits(input.fits).into_iter().filter(|r| r.config == c).collect();
         if rows.is_empty() {
             continue;
         }
@@ -479,12 +411,9 @@ pub fn index_html(p: &IndexParts) -> String {
     }
 
     s.push_str("<h2 id=\"takes\">Takes</h2>\n<table>\n<tr><th class=\"l\">take</th><th class=\"l\">fit status</th><th>figures</th></tr>\n");
-    let status_of: BTreeMap<String, &FitRow> =
-        input.fits.iter().map(|r| (r.take_id(), r)).collect();
+    let status_of: BTreeMap<String, &FitRow> = input.fits.iter().map(|r| (r.take_id(), r)).collect();
     for (id, page) in &p.take_pages {
-        let st = status_of
-            .get(id)
-            .map_or("not fitted", |r| r.status.as_str());
+        let st = status_of.get(id).map_or("not fitted", |r| r.status.as_str());
         let cls = status_of.get(id).map_or("warning", |r| r.status.as_str());
         let n = p.take_figure_counts.get(id).copied().unwrap_or(0);
         let _ = writeln!(
@@ -522,11 +451,7 @@ pub fn take_html(take_id: &str, fit: Option<&FitRow>, figs: &[FigureRef]) -> Str
                 s,
                 "<p>Fit status: <b>{}</b>{}</p>",
                 r.status.as_str(),
-                if r.flags.is_empty() {
-                    String::new()
-                } else {
-                    format!(" ({})", esc(&r.flags.join("; ")))
-                }
+                if r.flags.is_empty() { String::new() } else { format!(" ({})", esc(&r.flags.join("; "))) }
             );
             // Take pages live one level down; their links go back up.
             s.push_str(&param_table_html(&[r], &BTreeMap::new()));

@@ -266,11 +266,7 @@ impl FitRow {
 
 /// The store's take id convention (`TakeRecord::take_id`).
 pub fn take_id(run_id: &str, take: u32) -> String {
-    if take <= 1 {
-        run_id.to_string()
-    } else {
-        format!("{run_id}_take{take}")
-    }
+    if take <= 1 { run_id.to_string() } else { format!("{run_id}_take{take}") }
 }
 
 /// What ingest made of one input file (the store's status).
@@ -313,42 +309,21 @@ pub struct FitCsvError {
 /// Read the `fit` CSV (design.md's header, any column order) into fit rows; `file` names the
 /// source in errors. Empty cells are `None`; `flags` is split on `;`.
 pub fn read_fit_csv(text: &str, file: &str) -> Result<Vec<FitRow>, FitCsvError> {
-    let err = |line: usize, message: String| FitCsvError {
-        file: file.to_string(),
-        line,
-        message,
-    };
-    let mut lines = text
-        .lines()
-        .enumerate()
-        .filter(|(_, l)| !l.trim().is_empty());
-    let (_, header) = lines.next().ok_or_else(|| {
-        err(
-            1,
-            "empty file, expected the header `run_id,take,...`".into(),
-        )
-    })?;
-    let names: Vec<&str> = header
-        .trim_start_matches('\u{feff}')
-        .split(',')
-        .map(str::trim)
-        .collect();
+    let err = |line: usize, message: String| FitCsvError { file: file.to_string(), line, message };
+    let mut lines = text.lines().enumerate().filter(|(_, l)| !l.trim().is_empty());
+    let (_, header) = lines.next().ok_or_else(|| err(1, "empty file, expected the header `run_id,take,...`".into()))?;
+    let names: Vec<&str> = header.trim_start_matches('\u{feff}').split(',').map(str::trim).collect();
     let mut col = [0usize; 25];
     for (k, want) in FIT_COLUMNS.iter().enumerate() {
-        col[k] = names
-            .iter()
-            .position(|n| n == want)
-            .ok_or_else(|| err(1, format!("no column `{want}` in the header")))?;
+        col[k] =
+            names.iter().position(|n| n == want).ok_or_else(|| err(1, format!("no column `{want}` in the header")))?;
     }
     let mut rows = Vec::new();
     for (i, line) in lines {
         let n = i + 1;
         let cells: Vec<&str> = line.split(',').map(str::trim).collect();
         if cells.len() != names.len() {
-            return Err(err(
-                n,
-                format!("{} cells, the header has {}", cells.len(), names.len()),
-            ));
+            return Err(err(n, format!("{} cells, the header has {}", cells.len(), names.len())));
         }
         let cell = |k: usize| cells[col[k]];
         let num = |k: usize| -> Result<Option<f64>, FitCsvError> {
@@ -356,50 +331,28 @@ pub fn read_fit_csv(text: &str, file: &str) -> Result<Vec<FitRow>, FitCsvError> 
             if c.is_empty() {
                 return Ok(None);
             }
-            c.parse::<f64>().map(Some).map_err(|_| {
-                err(
-                    n,
-                    format!("column `{}`: `{c}` is not a number", FIT_COLUMNS[k]),
-                )
-            })
+            c.parse::<f64>()
+                .map(Some)
+                .map_err(|_| err(n, format!("column `{}`: `{c}` is not a number", FIT_COLUMNS[k])))
         };
         let int = |k: usize| -> Result<Option<u64>, FitCsvError> {
             let c = cell(k);
             if c.is_empty() {
                 return Ok(None);
             }
-            c.parse::<u64>().map(Some).map_err(|_| {
-                err(
-                    n,
-                    format!("column `{}`: `{c}` is not a whole number", FIT_COLUMNS[k]),
-                )
-            })
+            c.parse::<u64>()
+                .map(Some)
+                .map_err(|_| err(n, format!("column `{}`: `{c}` is not a whole number", FIT_COLUMNS[k])))
         };
-        let config = Config::parse(cell(2)).ok_or_else(|| {
-            err(
-                n,
-                format!(
-                    "column `config`: `{}` is not CF, VF, VFMax, VFMin or Enco",
-                    cell(2)
-                ),
-            )
-        })?;
-        let wave = Wave::parse(cell(3))
-            .ok_or_else(|| err(n, format!("column `wave`: `{}` is not sin or tri", cell(3))))?;
-        let status = FitStatus::parse(cell(6)).ok_or_else(|| {
-            err(
-                n,
-                format!(
-                    "column `status`: `{}` is not ok, flagged or failed",
-                    cell(6)
-                ),
-            )
-        })?;
+        let config = Config::parse(cell(2))
+            .ok_or_else(|| err(n, format!("column `config`: `{}` is not CF, VF, VFMax, VFMin or Enco", cell(2))))?;
+        let wave =
+            Wave::parse(cell(3)).ok_or_else(|| err(n, format!("column `wave`: `{}` is not sin or tri", cell(3))))?;
+        let status = FitStatus::parse(cell(6))
+            .ok_or_else(|| err(n, format!("column `status`: `{}` is not ok, flagged or failed", cell(6))))?;
         let take = int(1)?.ok_or_else(|| err(n, "column `take` is empty".into()))? as u32;
-        let amplitude_mm =
-            num(4)?.ok_or_else(|| err(n, "column `amplitude_mm` is empty".into()))?;
-        let frequency_hz =
-            num(5)?.ok_or_else(|| err(n, "column `frequency_hz` is empty".into()))?;
+        let amplitude_mm = num(4)?.ok_or_else(|| err(n, "column `amplitude_mm` is empty".into()))?;
+        let frequency_hz = num(5)?.ok_or_else(|| err(n, "column `frequency_hz` is empty".into()))?;
         rows.push(FitRow {
             run_id: cell(0).to_string(),
             take,
@@ -425,12 +378,7 @@ pub fn read_fit_csv(text: &str, file: &str) -> Result<Vec<FitRow>, FitCsvError> 
             r2: num(21)?,
             n_samples: int(22)?,
             cycles_used: int(23)?.map(|v| v as u32),
-            flags: cell(24)
-                .split(';')
-                .map(str::trim)
-                .filter(|f| !f.is_empty())
-                .map(String::from)
-                .collect(),
+            flags: cell(24).split(';').map(str::trim).filter(|f| !f.is_empty()).map(String::from).collect(),
             model: FittedModel::default(),
         });
     }
@@ -450,11 +398,7 @@ mod tests {
         a.n_samples = Some(4096);
         a.cycles_used = Some(3);
         a.flags = vec!["tracking_error".into(), "warmup_excluded".into()];
-        let b = FitRow::empty(
-            &crate::runname::parse_stem("CF-sin3-0.05").unwrap().run,
-            2,
-            FitStatus::Failed,
-        );
+        let b = FitRow::empty(&crate::runname::parse_stem("CF-sin3-0.05").unwrap().run, 2, FitStatus::Failed);
         let csv = crate::report::html::parameters_csv(&[a.clone(), b.clone()]);
         let back = read_fit_csv(&csv, "fits.csv").unwrap();
         // parameters_csv sorts by configuration: CF first.
@@ -466,14 +410,8 @@ mod tests {
         let head = FIT_COLUMNS.join(",");
         let bad = format!("{head}\nCF-sin3-0.05,1,CF,sin,3,0.05,ok,abc,,,,,,,,,,,,,,,,,\n");
         let e = read_fit_csv(&bad, "fits.csv").unwrap_err();
-        assert_eq!(
-            e.to_string(),
-            "fits.csv, line 2: column `b_kg`: `abc` is not a number"
-        );
+        assert_eq!(e.to_string(), "fits.csv, line 2: column `b_kg`: `abc` is not a number");
         let e = read_fit_csv("run_id,take\n", "fits.csv").unwrap_err();
-        assert_eq!(
-            e.to_string(),
-            "fits.csv, line 1: no column `config` in the header"
-        );
+        assert_eq!(e.to_string(), "fits.csv, line 1: no column `config` in the header");
     }
 }

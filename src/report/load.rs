@@ -8,14 +8,15 @@ use std::borrow::Cow;
 use crate::store::parquet_io::{opt_f64_column, str_column};
 
 use super::ReportError;
-use super::input::{FIT_COLUMNS, BOmegaBin, FittedModel, Campaign, CatalogRow, FitRow, FitStatus, TakeInput, TakeSource};
+use super::input::{
+    BOmegaBin, Campaign, CatalogRow, FIT_COLUMNS, FitRow, FitStatus, FittedModel, TakeInput, TakeSource,
+};
 use crate::model::DeviceParams;
 use crate::model::bench::simulate_bench_force;
 use crate::model::smoothing::{drive_cutoff_hz, lowpass};
 use crate::rig::RigConstants;
 use crate::runname::{Config, RunName, Wave};
 use crate::store::{Store, StoreError, TakeRecord};
-
 
 /// The rows of `fits.parquet` (design.md columns).
 pub fn fit_rows(df: &DataFrame) -> Vec<FitRow> {
@@ -113,7 +114,12 @@ pub fn device_of(row: &FitRow) -> Option<DeviceParams> {
 /// The overlay's model force on a take's samples (uniform step `dt_s`): the bench of
 /// [`device_of`] simulated from rest on the measured displacement, low-passed at the drive
 /// cutoff of the take's frequency. `None` without a device or a step.
-pub fn overlay_force(fit: &FitRow, rig: &RigConstants, series: &crate::store::TakeSeries, dt_s: f64) -> Option<Vec<f64>> {
+pub fn overlay_force(
+    fit: &FitRow,
+    rig: &RigConstants,
+    series: &crate::store::TakeSeries,
+    dt_s: f64,
+) -> Option<Vec<f64>> {
     let d = device_of(fit).filter(|_| dt_s > 0.0)?;
     let drive = lowpass(&series.displacement_m, dt_s, drive_cutoff_hz(fit.frequency_hz));
     Some(simulate_bench_force(&d, rig, dt_s, &drive))
@@ -149,7 +155,8 @@ impl StoreCampaign {
         let b_omega = match store.read_parquet("b_omega.parquet") {
             Ok(df) => {
                 let (run_id, take) = (str_column(&df, "run_id"), opt_f64_column(&df, "take"));
-                let (w, b, se) = (opt_f64_column(&df, "omega_rad_s"), opt_f64_column(&df, "b_kg"), opt_f64_column(&df, "b_se"));
+                let (w, b, se) =
+                    (opt_f64_column(&df, "omega_rad_s"), opt_f64_column(&df, "b_kg"), opt_f64_column(&df, "b_se"));
                 (0..df.height())
                     .filter_map(|i| {
                         Some(BOmegaBin {
@@ -263,7 +270,10 @@ mod tests {
         assert_eq!(device_of(&r), None, "no b reported, no fitted model: no overlay");
         r.b_kg = Some(365.0);
         let d = device_of(&r).unwrap();
-        assert_eq!((d.inertance_kg, d.damping_ns_per_m, d.motor_friction_n, d.flywheel_friction_n), (365.0, 2000.0, 50.0, 0.0));
+        assert_eq!(
+            (d.inertance_kg, d.damping_ns_per_m, d.motor_friction_n, d.flywheel_friction_n),
+            (365.0, 2000.0, 50.0, 0.0)
+        );
         assert_eq!((d.series_stiffness_n_per_m, d.backlash_half_m), (1e12, 0.15e-3));
         r.status = FitStatus::Failed;
         assert_eq!(device_of(&r), None);
@@ -273,18 +283,34 @@ mod tests {
     fn the_fitted_model_round_trips_through_the_fits_frame() {
         // A blank (failed) TakeFit with its diagnostics filled by hand, written and read back.
         let run = cf_run();
-        let mut tf = fit_take(&run, 1, &run.id(), &crate::store::TakeSeries::default(), &RigConstants::default(), &FitOptions::default());
+        let mut tf = fit_take(
+            &run,
+            1,
+            &run.id(),
+            &crate::store::TakeSeries::default(),
+            &RigConstants::default(),
+            &FitOptions::default(),
+        );
         tf.status = crate::fit::Status::Ok;
         let dg = &mut tf.diagnostics;
         (dg.model_b_kg, dg.model_c_ns_per_m, dg.model_f_n) = (Some(400.0), Some(1800.0), Some(40.0));
-        (dg.model_flywheel_friction_share, dg.model_k_e_n_per_m, dg.backlash_force_mm) = (Some(0.25), Some(2.0e6), Some(0.1));
+        (dg.model_flywheel_friction_share, dg.model_k_e_n_per_m, dg.backlash_force_mm) =
+            (Some(0.25), Some(2.0e6), Some(0.1));
         let df = table::fits_frame(&[tf], RigConstants::default().transmission_rad_per_m()).unwrap();
         let rows = fit_rows(&df);
         assert_eq!(rows[0].model, row_with_model().model);
         // The CSV keeps design.md's columns only.
         assert!(!table::COLUMNS.iter().any(|c| c.starts_with("model_")));
         // A frame without those columns (an older store) loads with an empty model.
-        let old = df.drop_many(["model_b_kg", "model_c_ns_per_m", "model_f_n", "model_flywheel_friction_share", "model_k_e_n_per_m", "backlash_force_mm", "flywheel_friction_share"]);
+        let old = df.drop_many([
+            "model_b_kg",
+            "model_c_ns_per_m",
+            "model_f_n",
+            "model_flywheel_friction_share",
+            "model_k_e_n_per_m",
+            "backlash_force_mm",
+            "flywheel_friction_share",
+        ]);
         assert_eq!(fit_rows(&old)[0].model, FittedModel::default());
     }
 }

@@ -120,23 +120,14 @@ impl RunMatrix {
                 .entry((run.config, run.wave))
                 .or_default()
                 .entry((milli(run.amplitude_mm), milli(run.frequency_hz)))
-                .or_insert(Cell {
-                    status: CellStatus::NotFitted,
-                    takes: 0,
-                    flags: Vec::new(),
-                })
+                .or_insert(Cell { status: CellStatus::NotFitted, takes: 0, flags: Vec::new() })
         }
         let mut takes_per_run: BTreeMap<(Config, Wave, i64, i64), BTreeSet<u32>> = BTreeMap::new();
         for rec in &input.records {
             cell(&mut m, &rec.run);
             let r = rec.run;
             takes_per_run
-                .entry((
-                    r.config,
-                    r.wave,
-                    milli(r.amplitude_mm),
-                    milli(r.frequency_hz),
-                ))
+                .entry((r.config, r.wave, milli(r.amplitude_mm), milli(r.frequency_hz)))
                 .or_default()
                 .insert(rec.take);
         }
@@ -154,12 +145,7 @@ impl RunMatrix {
                 FitStatus::Flagged => CellStatus::Flagged,
                 FitStatus::Failed => CellStatus::Failed,
             };
-            let k = (
-                run.config,
-                run.wave,
-                milli(run.amplitude_mm),
-                milli(run.frequency_hz),
-            );
+            let k = (run.config, run.wave, milli(run.amplitude_mm), milli(run.frequency_hz));
             fitted.entry(k).or_default().push(st);
             takes_per_run.entry(k).or_default().insert(f.take);
         }
@@ -167,12 +153,7 @@ impl RunMatrix {
         for c in input.catalog {
             if let Some(run) = &c.run {
                 cell(&mut m, run);
-                let k = (
-                    run.config,
-                    run.wave,
-                    milli(run.amplitude_mm),
-                    milli(run.frequency_hz),
-                );
+                let k = (run.config, run.wave, milli(run.amplitude_mm), milli(run.frequency_hz));
                 if c.status == FileStatus::Rejected {
                     rejected.insert(k);
                 } else {
@@ -188,35 +169,20 @@ impl RunMatrix {
                 c.status = if rejected.contains(&k) {
                     CellStatus::Rejected
                 } else {
-                    fitted
-                        .get(&k)
-                        .and_then(|v| v.iter().min().copied())
-                        .unwrap_or(CellStatus::NotFitted)
+                    fitted.get(&k).and_then(|v| v.iter().min().copied()).unwrap_or(CellStatus::NotFitted)
                 };
             }
         }
-        let all: BTreeSet<String> = m
-            .grids
-            .values()
-            .flat_map(|g| g.values().flat_map(|c| c.flags.iter().cloned()))
-            .collect();
-        m.flag_letters = all
-            .into_iter()
-            .enumerate()
-            .map(|(k, f)| (letter(k), f))
-            .collect();
+        let all: BTreeSet<String> =
+            m.grids.values().flat_map(|g| g.values().flat_map(|c| c.flags.iter().cloned())).collect();
+        m.flag_letters = all.into_iter().enumerate().map(|(k, f)| (letter(k), f)).collect();
         m
     }
 
     fn letters_of(&self, flags: &[String]) -> String {
         let v: Vec<&str> = flags
             .iter()
-            .filter_map(|f| {
-                self.flag_letters
-                    .iter()
-                    .find(|(_, g)| g == f)
-                    .map(|(l, _)| l.as_str())
-            })
+            .filter_map(|f| self.flag_letters.iter().find(|(_, g)| g == f).map(|(l, _)| l.as_str()))
             .collect();
         v.join(",")
     }
@@ -245,18 +211,8 @@ impl MatrixFigure {
     }
 
     fn grid_size(grid: &BTreeMap<CellKey, Cell>) -> (Vec<i64>, Vec<i64>, i32, i32) {
-        let amps: Vec<i64> = grid
-            .keys()
-            .map(|k| k.0)
-            .collect::<BTreeSet<_>>()
-            .into_iter()
-            .collect();
-        let freqs: Vec<i64> = grid
-            .keys()
-            .map(|k| k.1)
-            .collect::<BTreeSet<_>>()
-            .into_iter()
-            .collect();
+        let amps: Vec<i64> = grid.keys().map(|k| k.0).collect::<BTreeSet<_>>().into_iter().collect();
+        let freqs: Vec<i64> = grid.keys().map(|k| k.1).collect::<BTreeSet<_>>().into_iter().collect();
         let w = HEAD_W + CELL_W * amps.len() as i32;
         let h = 28 + CELL_H * (freqs.len() as i32 + 1);
         (amps, freqs, w, h)
@@ -285,44 +241,27 @@ impl MatrixFigure {
         let height = key_top + 30 * key_lines + 20;
         let mut buf = String::new();
         {
-            let root = SVGBackend::with_string(&mut buf, (width as u32, height as u32))
-                .into_drawing_area();
+            let root = SVGBackend::with_string(&mut buf, (width as u32, height as u32)).into_drawing_area();
             root.fill(&WHITE).map_err(err)?;
             let text = |s: &str, at: (i32, i32), h: HPos, bold: bool| {
                 let mut f = (FONT, TEXT_PX).into_font();
                 if bold {
                     f = f.style(FontStyle::Bold);
                 }
-                Text::new(
-                    s.to_string(),
-                    at,
-                    f.color(&BLACK).pos(Pos::new(h, VPos::Center)),
-                )
+                Text::new(s.to_string(), at, f.color(&BLACK).pos(Pos::new(h, VPos::Center)))
             };
             for (key, grid, amps, freqs, gx, gy) in &placed {
                 let title = match thesis_table(**key) {
                     Some(t) => format!("{t}: {} {}", key.0, key.1),
                     None => format!("{} {}", key.0, key.1),
                 };
-                root.draw(&text(&title, (*gx, gy + 10), HPos::Left, true))
-                    .map_err(err)?;
+                root.draw(&text(&title, (*gx, gy + 10), HPos::Left, true)).map_err(err)?;
                 let top = gy + 28;
-                root.draw(&text(
-                    "f (Hz) \\ A (mm)",
-                    (*gx, top + CELL_H / 2),
-                    HPos::Left,
-                    false,
-                ))
-                .map_err(err)?;
+                root.draw(&text("f (Hz) \\ A (mm)", (*gx, top + CELL_H / 2), HPos::Left, false)).map_err(err)?;
                 for (j, a) in amps.iter().enumerate() {
                     let cx = gx + HEAD_W + CELL_W * j as i32 + CELL_W / 2;
-                    root.draw(&text(
-                        &fmt_number(*a as f64 / 1000.0),
-                        (cx, top + CELL_H / 2),
-                        HPos::Center,
-                        true,
-                    ))
-                    .map_err(err)?;
+                    root.draw(&text(&fmt_number(*a as f64 / 1000.0), (cx, top + CELL_H / 2), HPos::Center, true))
+                        .map_err(err)?;
                 }
                 for (i, f) in freqs.iter().enumerate() {
                     let ry = top + CELL_H * (i as i32 + 1);
@@ -338,11 +277,7 @@ impl MatrixFigure {
                         let rect = [(cx, ry), (cx + CELL_W, ry + CELL_H)];
                         if let Some(c) = grid.get(&(*a, *f)) {
                             let fill = c.status.fill();
-                            root.draw(&Rectangle::new(
-                                rect,
-                                RGBColor(fill.0, fill.1, fill.2).filled(),
-                            ))
-                            .map_err(err)?;
+                            root.draw(&Rectangle::new(rect, RGBColor(fill.0, fill.1, fill.2).filled())).map_err(err)?;
                             let mut label = c.status.short().to_string();
                             let letters = self.matrix.letters_of(&c.flags);
                             if !letters.is_empty() {
@@ -351,61 +286,33 @@ impl MatrixFigure {
                             if c.takes > 1 {
                                 label = format!("{label} x{}", c.takes);
                             }
-                            root.draw(&text(
-                                &label,
-                                (cx + CELL_W / 2, ry + CELL_H / 2),
-                                HPos::Center,
-                                false,
-                            ))
-                            .map_err(err)?;
+                            root.draw(&text(&label, (cx + CELL_W / 2, ry + CELL_H / 2), HPos::Center, false))
+                                .map_err(err)?;
                         }
-                        root.draw(&Rectangle::new(
-                            rect,
-                            RGBColor(120, 120, 120).stroke_width(1),
-                        ))
-                        .map_err(err)?;
+                        root.draw(&Rectangle::new(rect, RGBColor(120, 120, 120).stroke_width(1))).map_err(err)?;
                     }
                 }
             }
             // Key: statuses, then flag letters.
             let mut kx = 12;
-            for st in [
-                CellStatus::Ok,
-                CellStatus::Flagged,
-                CellStatus::Failed,
-                CellStatus::Rejected,
-                CellStatus::NotFitted,
-            ] {
+            for st in
+                [CellStatus::Ok, CellStatus::Flagged, CellStatus::Failed, CellStatus::Rejected, CellStatus::NotFitted]
+            {
                 let f = st.fill();
-                root.draw(&Rectangle::new(
-                    [(kx, key_top), (kx + 40, key_top + 20)],
-                    RGBColor(f.0, f.1, f.2).filled(),
-                ))
-                .map_err(err)?;
+                root.draw(&Rectangle::new([(kx, key_top), (kx + 40, key_top + 20)], RGBColor(f.0, f.1, f.2).filled()))
+                    .map_err(err)?;
                 root.draw(&Rectangle::new(
                     [(kx, key_top), (kx + 40, key_top + 20)],
                     RGBColor(120, 120, 120).stroke_width(1),
                 ))
                 .map_err(err)?;
-                root.draw(&text(
-                    st.short(),
-                    (kx + 20, key_top + 10),
-                    HPos::Center,
-                    false,
-                ))
-                .map_err(err)?;
+                root.draw(&text(st.short(), (kx + 20, key_top + 10), HPos::Center, false)).map_err(err)?;
                 let l = st.label();
-                root.draw(&text(l, (kx + 46, key_top + 10), HPos::Left, false))
-                    .map_err(err)?;
+                root.draw(&text(l, (kx + 46, key_top + 10), HPos::Left, false)).map_err(err)?;
                 kx += 46 + text_width_px(l, TEXT_PX) + 24;
             }
-            root.draw(&text(
-                "blank: no such run;  xN: N takes of the run",
-                (kx, key_top + 10),
-                HPos::Left,
-                false,
-            ))
-            .map_err(err)?;
+            root.draw(&text("blank: no such run;  xN: N takes of the run", (kx, key_top + 10), HPos::Left, false))
+                .map_err(err)?;
             for (k, (l, flag)) in self.matrix.flag_letters.iter().enumerate() {
                 let col = (k % 2) as i32;
                 let row = (k / 2) as i32 + 1;
@@ -432,15 +339,9 @@ impl SvgFigure for MatrixFigure {
     }
     fn render_svg(&self) -> Result<String, FigureError> {
         if self.matrix.grids.is_empty() {
-            return Err(FigureError {
-                figure: self.file_name.clone(),
-                message: "no runs".into(),
-            });
+            return Err(FigureError { figure: self.file_name.clone(), message: "no runs".into() });
         }
-        self.render().map_err(|message| FigureError {
-            figure: self.file_name.clone(),
-            message,
-        })
+        self.render().map_err(|message| FigureError { figure: self.file_name.clone(), message })
     }
 }
 
@@ -484,14 +385,8 @@ mod cell_tests {
         let m = RunMatrix::from_input(&input);
         let grid = &m.grids[&(Config::CF, Wave::Sin)];
         let c = &grid[&(3000, 50)];
-        assert_eq!(
-            (c.status, c.takes, c.flags.clone()),
-            (CellStatus::Flagged, 2, vec!["warmup_excluded".to_string()])
-        );
+        assert_eq!((c.status, c.takes, c.flags.clone()), (CellStatus::Flagged, 2, vec!["warmup_excluded".to_string()]));
         assert_eq!(grid[&(5000, 50)].status, CellStatus::Rejected);
-        assert_eq!(
-            m.flag_letters,
-            vec![("a".to_string(), "warmup_excluded".to_string())]
-        );
+        assert_eq!(m.flag_letters, vec![("a".to_string(), "warmup_excluded".to_string())]);
     }
 }

@@ -22,8 +22,8 @@ use crate::store::TakeRecord;
 use figures::TakeData;
 use html::FigureRef;
 pub use input::{
-    BOmegaBin, Campaign, CatalogRow, EncoderAlignment, FileStatus, FitCsvError, FitRow, FitStatus,
-    ReportInput, TakeInput, TakeSource, read_fit_csv,
+    BOmegaBin, Campaign, CatalogRow, EncoderAlignment, FileStatus, FitCsvError, FitRow, FitStatus, ReportInput,
+    TakeInput, TakeSource, read_fit_csv,
 };
 pub use manifest::MANIFEST;
 pub use plot::FigureError;
@@ -49,7 +49,11 @@ pub struct ReportArgs {
 }
 
 /// Write the report of a store, reading one take at a time; the title is the store's folder name.
-pub fn report_store(store: &crate::store::Store, rig: &crate::rig::RigConstants, out: &Path) -> anyhow::Result<ReportSummary> {
+pub fn report_store(
+    store: &crate::store::Store,
+    rig: &crate::rig::RigConstants,
+    out: &Path,
+) -> anyhow::Result<ReportSummary> {
     let title = store.root.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_else(|| "campaign".into());
     let source = load::StoreCampaign::open(store, rig, &title)?;
     Ok(write_report(&source.campaign(), &source, out)?)
@@ -116,21 +120,13 @@ pub enum ReportError {
     #[error(transparent)]
     Store(#[from] crate::store::StoreError),
     #[error("cannot write {path}: {source}")]
-    Io {
-        path: String,
-        source: std::io::Error,
-    },
+    Io { path: String, source: std::io::Error },
 }
 
 fn check_take(t: &TakeInput) -> Result<(), ReportError> {
     let s = &t.series;
     let n = s.t_s.len();
-    let bad = |message: String| {
-        Err(ReportError::Input {
-            take_id: t.record.take_id.clone(),
-            message,
-        })
-    };
+    let bad = |message: String| Err(ReportError::Input { take_id: t.record.take_id.clone(), message });
     if n < 2 {
         return bad(format!("{n} samples; a take needs at least 2"));
     }
@@ -149,19 +145,12 @@ fn check_take(t: &TakeInput) -> Result<(), ReportError> {
     if let Some(m) = &t.model_force_n
         && m.len() != n
     {
-        return bad(format!(
-            "model overlay has {} samples, the take {n}",
-            m.len()
-        ));
+        return bad(format!("model overlay has {} samples, the take {n}", m.len()));
     }
     if let Some(e) = &s.encoder
         && e.t_s.len() != e.theta_rad.len()
     {
-        return bad(format!(
-            "encoder series lengths differ: t {}, theta {}",
-            e.t_s.len(),
-            e.theta_rad.len()
-        ));
+        return bad(format!("encoder series lengths differ: t {}, theta {}", e.t_s.len(), e.theta_rad.len()));
     }
     Ok(())
 }
@@ -173,18 +162,12 @@ fn write_file(out_dir: &Path, rel: &str, bytes: &[u8]) -> Result<bool, ReportErr
     if std::fs::read(&path).is_ok_and(|old| old == bytes) {
         return Ok(false);
     }
-    let io = |source| ReportError::Io {
-        path: path.display().to_string(),
-        source,
-    };
+    let io = |source| ReportError::Io { path: path.display().to_string(), source };
     if let Some(parent) = path.parent() {
         std::fs::create_dir_all(parent).map_err(io)?;
     }
     // Write beside, then rename: a reader never sees half a file.
-    let tmp = path.with_extension(format!(
-        "{}.tmp",
-        path.extension().and_then(|e| e.to_str()).unwrap_or("")
-    ));
+    let tmp = path.with_extension(format!("{}.tmp", path.extension().and_then(|e| e.to_str()).unwrap_or("")));
     std::fs::write(&tmp, bytes).map_err(io)?;
     std::fs::rename(&tmp, &path).map_err(io)?;
     Ok(true)
@@ -239,10 +222,7 @@ fn put_figure(out_dir: &Path, fig: &dyn SvgFigure, out: &mut UnitOut) -> Result<
     out.written += usize::from(write_file(out_dir, fig.file_name(), svg.as_bytes())?);
     out.files.push(fig.file_name().to_string());
     out.figures += 1;
-    Ok(FigureRef {
-        file: fig.file_name().to_string(),
-        caption: fig.caption().to_string(),
-    })
+    Ok(FigureRef { file: fig.file_name().to_string(), caption: fig.caption().to_string() })
 }
 
 /// The figures of one take (and a note when one could not be drawn), in page order.
@@ -458,10 +438,8 @@ fn write_all(
         files.push(name.clone());
     }
     n_figures += rendered.len();
-    let mut refs = campaign_figs.iter().map(|f| FigureRef {
-        file: f.file_name().to_string(),
-        caption: f.caption().to_string(),
-    });
+    let mut refs =
+        campaign_figs.iter().map(|f| FigureRef { file: f.file_name().to_string(), caption: f.caption().to_string() });
     let matrix_ref = if has_matrix { refs.next() } else { None };
     let campaign: Vec<FigureRef> = refs.collect();
 
@@ -513,17 +491,14 @@ mod tests {
 
     #[test]
     fn cli_flags_and_help() {
-        let cli =
-            Cli::try_parse_from(["benchproc", "report", "--store", "s", "--out", "o"]).unwrap();
+        let cli = Cli::try_parse_from(["benchproc", "report", "--store", "s", "--out", "o"]).unwrap();
         match cli.command {
             Command::Report(a) => {
                 assert_eq!((a.store.to_str(), a.out.to_str()), (Some("s"), Some("o")))
             }
             other => panic!("{other:?}"),
         }
-        let help = Cli::try_parse_from(["benchproc", "report", "--help"])
-            .unwrap_err()
-            .to_string();
+        let help = Cli::try_parse_from(["benchproc", "report", "--help"]).unwrap_err().to_string();
         assert!(
             help.contains("--store")
                 && help.contains("--out")

@@ -91,49 +91,22 @@ pub struct Style {
 
 impl Style {
     pub const fn line(colour: Colour) -> Style {
-        Style {
-            colour,
-            dash: Dash::Solid,
-            marker: Marker::None,
-            width: 2,
-            filled: true,
-        }
+        Style { colour, dash: Dash::Solid, marker: Marker::None, width: 2, filled: true }
     }
     pub const fn dashed(colour: Colour) -> Style {
-        Style {
-            colour,
-            dash: Dash::Dashed,
-            marker: Marker::None,
-            width: 2,
-            filled: true,
-        }
+        Style { colour, dash: Dash::Dashed, marker: Marker::None, width: 2, filled: true }
     }
     pub const fn dotted(colour: Colour) -> Style {
-        Style {
-            colour,
-            dash: Dash::Dotted,
-            marker: Marker::None,
-            width: 2,
-            filled: true,
-        }
+        Style { colour, dash: Dash::Dotted, marker: Marker::None, width: 2, filled: true }
     }
     pub const fn points(colour: Colour, marker: Marker) -> Style {
-        Style {
-            colour,
-            dash: Dash::Solid,
-            marker,
-            width: 2,
-            filled: true,
-        }
+        Style { colour, dash: Dash::Solid, marker, width: 2, filled: true }
     }
     pub const fn thin(self) -> Style {
         Style { width: 1, ..self }
     }
     pub const fn hollow(self) -> Style {
-        Style {
-            filled: false,
-            ..self
-        }
+        Style { filled: false, ..self }
     }
 }
 
@@ -163,26 +136,10 @@ pub struct Series {
 
 impl Series {
     pub fn line(name: impl Into<String>, points: Vec<(f64, f64)>, style: Style) -> Series {
-        Series {
-            name: name.into(),
-            points,
-            style,
-            kind: Kind::Line,
-            y_err: None,
-            marker_stride: 0,
-            marker_offset: 0,
-        }
+        Series { name: name.into(), points, style, kind: Kind::Line, y_err: None, marker_stride: 0, marker_offset: 0 }
     }
     pub fn points(name: impl Into<String>, points: Vec<(f64, f64)>, style: Style) -> Series {
-        Series {
-            name: name.into(),
-            points,
-            style,
-            kind: Kind::Points,
-            y_err: None,
-            marker_stride: 0,
-            marker_offset: 0,
-        }
+        Series { name: name.into(), points, style, kind: Kind::Points, y_err: None, marker_stride: 0, marker_offset: 0 }
     }
     pub fn with_kind(mut self, kind: Kind) -> Series {
         self.kind = kind;
@@ -236,28 +193,13 @@ pub struct Axis {
 
 impl Axis {
     pub fn new(label: impl Into<String>) -> Axis {
-        Axis {
-            label: label.into(),
-            log: false,
-            integer: false,
-            range: None,
-        }
+        Axis { label: label.into(), log: false, integer: false, range: None }
     }
     pub fn log(label: impl Into<String>) -> Axis {
-        Axis {
-            label: label.into(),
-            log: true,
-            integer: false,
-            range: None,
-        }
+        Axis { label: label.into(), log: true, integer: false, range: None }
     }
     pub fn integer(label: impl Into<String>) -> Axis {
-        Axis {
-            label: label.into(),
-            log: false,
-            integer: true,
-            range: None,
-        }
+        Axis { label: label.into(), log: false, integer: true, range: None }
     }
     pub fn range(mut self, lo: f64, hi: f64) -> Axis {
         self.range = Some((lo, hi));
@@ -338,10 +280,7 @@ impl SvgFigure for PlotFigure {
         &self.caption
     }
     fn render_svg(&self) -> Result<String, FigureError> {
-        render_plot(&self.spec).map_err(|message| FigureError {
-            figure: self.file_name.clone(),
-            message,
-        })
+        render_plot(&self.spec).map_err(|message| FigureError { figure: self.file_name.clone(), message })
     }
 }
 
@@ -374,10 +313,7 @@ pub fn render_plot(spec: &PlotSpec) -> Result<String, String> {
             top.draw(&Text::new(
                 spec.title.clone(),
                 (12, 10),
-                (FONT, FIGURE_TITLE_PX)
-                    .into_font()
-                    .style(FontStyle::Bold)
-                    .color(&BLACK),
+                (FONT, FIGURE_TITLE_PX).into_font().style(FontStyle::Bold).color(&BLACK),
             ))
             .map_err(err)?;
             rest
@@ -420,11 +356,7 @@ fn axis_range(axis: &Axis, values: impl Iterator<Item = f64>) -> (f64, f64) {
 }
 
 fn panel_values_x(p: &Panel) -> Vec<f64> {
-    let mut v: Vec<f64> = p
-        .series
-        .iter()
-        .flat_map(|s| s.points.iter().map(|q| q.0))
-        .collect();
+    let mut v: Vec<f64> = p.series.iter().flat_map(|s| s.points.iter().map(|q| q.0)).collect();
     for r in &p.regions {
         match &r.shade {
             Shade::XSpan(a, b) => v.extend([*a, *b]),
@@ -456,22 +388,12 @@ fn draw_panel_any(area: &DrawingArea<SVGBackend, Shift>, p: &Panel) -> Result<()
     let yr = axis_range(&p.y, panel_values_y(p).into_iter());
     match (p.x.log, p.y.log) {
         (false, false) => draw_panel(area, p, xr.0..xr.1, yr.0..yr.1, xr, yr),
-        (true, false) => draw_panel(
-            area,
-            p,
-            (xr.0..xr.1).log_scale().with_key_points(log_ticks(xr)),
-            yr.0..yr.1,
-            xr,
-            yr,
-        ),
-        (false, true) => draw_panel(
-            area,
-            p,
-            xr.0..xr.1,
-            (yr.0..yr.1).log_scale().with_key_points(log_ticks(yr)),
-            xr,
-            yr,
-        ),
+        (true, false) => {
+            draw_panel(area, p, (xr.0..xr.1).log_scale().with_key_points(log_ticks(xr)), yr.0..yr.1, xr, yr)
+        }
+        (false, true) => {
+            draw_panel(area, p, xr.0..xr.1, (yr.0..yr.1).log_scale().with_key_points(log_ticks(yr)), xr, yr)
+        }
         (true, true) => draw_panel(
             area,
             p,
@@ -530,20 +452,12 @@ pub fn fmt_tick(v: f64) -> String {
 }
 
 fn trim_zeros(s: &str) -> &str {
-    if s.contains('.') {
-        s.trim_end_matches('0').trim_end_matches('.')
-    } else {
-        s
-    }
+    if s.contains('.') { s.trim_end_matches('0').trim_end_matches('.') } else { s }
 }
 
 fn shape(style: &Style) -> ShapeStyle {
     let c = style.colour.rgb();
-    ShapeStyle {
-        color: c.to_rgba(),
-        filled: false,
-        stroke_width: style.width,
-    }
+    ShapeStyle { color: c.to_rgba(), filled: false, stroke_width: style.width }
 }
 
 fn dash_pattern(d: Dash) -> Option<(u32, u32)> {
@@ -571,26 +485,15 @@ where
     let entries = legend_entries(p);
     let (aw, _) = area.dim_in_pixel();
     let strip_w = aw as i32 - (8 + 84 + 22);
-    let strip_rows = if p.legend == Legend::Above {
-        strip_layout(&entries, strip_w).len() as i32
-    } else {
-        0
-    };
+    let strip_rows = if p.legend == Legend::Above { strip_layout(&entries, strip_w).len() as i32 } else { 0 };
     // Title at the top, then the legend strip, then the plot (the title is drawn here rather
     // than as a plotters caption so the strip can sit between the two).
-    let title_h = if p.title.is_empty() {
-        0
-    } else {
-        PANEL_TITLE_PX as i32 + 8
-    };
+    let title_h = if p.title.is_empty() { 0 } else { PANEL_TITLE_PX as i32 + 8 };
     if !p.title.is_empty() {
         area.draw(&Text::new(
             p.title.clone(),
             (aw as i32 / 2, 6),
-            (FONT, PANEL_TITLE_PX)
-                .into_font()
-                .color(&BLACK)
-                .pos(Pos::new(HPos::Center, VPos::Top)),
+            (FONT, PANEL_TITLE_PX).into_font().color(&BLACK).pos(Pos::new(HPos::Center, VPos::Top)),
         ))
         .map_err(err)?;
     }
@@ -605,18 +508,10 @@ where
         .map_err(err)?;
     let integer_x = p.x.integer;
     let fx = move |v: &f64| {
-        if integer_x && v.fract().abs() > 1e-9 {
-            String::new()
-        } else {
-            fmt_tick(*v)
-        }
+        if integer_x && v.fract().abs() > 1e-9 { String::new() } else { fmt_tick(*v) }
     };
     // On a count axis ask for no more labels than whole numbers in range, so steps stay whole.
-    let x_labels = if integer_x {
-        (((xr.1 - xr.0).floor() as usize) + 1).clamp(2, 8)
-    } else {
-        7
-    };
+    let x_labels = if integer_x { (((xr.1 - xr.0).floor() as usize) + 1).clamp(2, 8) } else { 7 };
     let fy = |v: &f64| fmt_tick(*v);
     chart
         .configure_mesh()
@@ -643,17 +538,14 @@ where
             Shade::YSpan(a, b) => vec![(xr.0, *a), (xr.1, *a), (xr.1, *b), (xr.0, *b)],
             Shade::Polygon(pts) => pts.clone(),
         };
-        chart
-            .draw_series(std::iter::once(Polygon::new(poly, fill)))
-            .map_err(err)?;
+        chart.draw_series(std::iter::once(Polygon::new(poly, fill))).map_err(err)?;
         if let Shade::XSpan(a, _) = &r.shade
             && !r.label.is_empty()
         {
             let short = r.label.split(':').next().unwrap_or("").to_string();
             chart
                 .draw_series(std::iter::once(
-                    EmptyElement::at((*a, yr.1))
-                        + Text::new(short, (3, 4), (FONT, TICK_PX).into_font().color(&BLACK)),
+                    EmptyElement::at((*a, yr.1)) + Text::new(short, (3, 4), (FONT, TICK_PX).into_font().color(&BLACK)),
                 ))
                 .map_err(err)?;
         }
@@ -662,48 +554,28 @@ where
     for s in &p.series {
         let st = shape(&s.style);
         let colour = s.style.colour.rgb();
-        let pts = s
-            .points
-            .iter()
-            .copied()
-            .filter(|(x, y)| x.is_finite() && y.is_finite());
+        let pts = s.points.iter().copied().filter(|(x, y)| x.is_finite() && y.is_finite());
         let drew_line = matches!(s.kind, Kind::Line | Kind::LinePoints) && s.points.len() >= 2;
         if drew_line {
             match dash_pattern(s.style.dash) {
-                None => chart
-                    .draw_series(LineSeries::new(pts.clone(), st))
-                    .map_err(err)?,
-                Some((on, off)) => chart
-                    .draw_series(DashedLineSeries::new(pts.clone(), on, off, st))
-                    .map_err(err)?,
+                None => chart.draw_series(LineSeries::new(pts.clone(), st)).map_err(err)?,
+                Some((on, off)) => chart.draw_series(DashedLineSeries::new(pts.clone(), on, off, st)).map_err(err)?,
             };
         }
         if matches!(s.kind, Kind::Points | Kind::LinePoints) && s.style.marker != Marker::None {
             let (m, filled) = (s.style.marker, s.style.filled);
-            let mst = ShapeStyle {
-                color: colour.to_rgba(),
-                filled,
-                stroke_width: 2,
-            };
+            let mst = ShapeStyle { color: colour.to_rgba(), filled, stroke_width: 2 };
             let stride = s.marker_stride.max(1);
-            let pts: Vec<(f64, f64)> = pts
-                .skip(if stride > 1 { s.marker_offset } else { 0 })
-                .step_by(stride)
-                .collect();
+            let pts: Vec<(f64, f64)> = pts.skip(if stride > 1 { s.marker_offset } else { 0 }).step_by(stride).collect();
             let at = |p: &(f64, f64)| EmptyElement::at(*p);
             match m {
                 Marker::None => {}
                 Marker::Circle => {
-                    chart
-                        .draw_series(pts.iter().map(|p| at(p) + Circle::new((0, 0), 4, mst)))
-                        .map_err(err)?;
+                    chart.draw_series(pts.iter().map(|p| at(p) + Circle::new((0, 0), 4, mst))).map_err(err)?;
                 }
                 Marker::Square => {
                     chart
-                        .draw_series(
-                            pts.iter()
-                                .map(|p| at(p) + Rectangle::new([(-4, -4), (4, 4)], mst)),
-                        )
+                        .draw_series(pts.iter().map(|p| at(p) + Rectangle::new([(-4, -4), (4, 4)], mst)))
                         .map_err(err)?;
                 }
                 Marker::Triangle | Marker::Diamond => {
@@ -714,19 +586,13 @@ where
                     };
                     if filled {
                         chart
-                            .draw_series(
-                                pts.iter()
-                                    .map(|p| at(p) + Polygon::new(shape_pts.clone(), mst)),
-                            )
+                            .draw_series(pts.iter().map(|p| at(p) + Polygon::new(shape_pts.clone(), mst)))
                             .map_err(err)?;
                     } else {
                         let mut closed = shape_pts.clone();
                         closed.push(shape_pts[0]);
                         chart
-                            .draw_series(
-                                pts.iter()
-                                    .map(|p| at(p) + PathElement::new(closed.clone(), mst)),
-                            )
+                            .draw_series(pts.iter().map(|p| at(p) + PathElement::new(closed.clone(), mst)))
                             .map_err(err)?;
                     }
                 }
@@ -742,25 +608,16 @@ where
             }
         }
         if let Some(errs) = &s.y_err {
-            let est = ShapeStyle {
-                color: colour.to_rgba(),
-                filled: false,
-                stroke_width: 1,
-            };
+            let est = ShapeStyle { color: colour.to_rgba(), filled: false, stroke_width: 1 };
             for (&(x, _), &(lo, hi)) in s.points.iter().zip(errs) {
                 if !(x.is_finite() && lo.is_finite() && hi.is_finite()) {
                     continue;
                 }
+                chart.draw_series(std::iter::once(PathElement::new(vec![(x, lo), (x, hi)], est))).map_err(err)?;
                 chart
-                    .draw_series(std::iter::once(PathElement::new(
-                        vec![(x, lo), (x, hi)],
-                        est,
-                    )))
-                    .map_err(err)?;
-                chart
-                    .draw_series([lo, hi].map(|yv| {
-                        EmptyElement::at((x, yv)) + PathElement::new(vec![(-4, 0), (4, 0)], est)
-                    }))
+                    .draw_series(
+                        [lo, hi].map(|yv| EmptyElement::at((x, yv)) + PathElement::new(vec![(-4, 0), (4, 0)], est)),
+                    )
                     .map_err(err)?;
             }
         }
@@ -770,11 +627,7 @@ where
         chart
             .draw_series(std::iter::once(
                 EmptyElement::at((*x, *y))
-                    + Text::new(
-                        text.clone(),
-                        (4, -18),
-                        (FONT, TICK_PX).into_font().color(&BLACK),
-                    ),
+                    + Text::new(text.clone(), (4, -18), (FONT, TICK_PX).into_font().color(&BLACK)),
             ))
             .map_err(err)?;
     }
@@ -807,17 +660,10 @@ fn legend_entries(p: &Panel) -> Vec<(String, Glyph)> {
     for s in &p.series {
         if !s.name.is_empty() {
             let line = matches!(s.kind, Kind::Line | Kind::LinePoints) && s.points.len() >= 2;
-            let marker = if s.kind == Kind::Line {
-                Marker::None
-            } else {
-                s.style.marker
-            };
+            let marker = if s.kind == Kind::Line { Marker::None } else { s.style.marker };
             v.push((
                 s.name.clone(),
-                Glyph::Series(
-                    Style { marker, ..s.style },
-                    line || (s.points.is_empty() && s.kind != Kind::Points),
-                ),
+                Glyph::Series(Style { marker, ..s.style }, line || (s.points.is_empty() && s.kind != Kind::Points)),
             ));
         }
     }
@@ -857,10 +703,7 @@ fn draw_legend_strip(
             area.draw(&Text::new(
                 label.clone(),
                 (rx + x + GLYPH_W + 6, cy),
-                (FONT, TICK_PX)
-                    .into_font()
-                    .color(&BLACK)
-                    .pos(Pos::new(HPos::Left, VPos::Center)),
+                (FONT, TICK_PX).into_font().color(&BLACK).pos(Pos::new(HPos::Left, VPos::Center)),
             ))
             .map_err(err)?;
         }
@@ -868,44 +711,28 @@ fn draw_legend_strip(
     Ok(())
 }
 
-fn draw_glyph(
-    area: &DrawingArea<SVGBackend, Shift>,
-    (gx, cy): (i32, i32),
-    glyph: Glyph,
-) -> Result<(), String> {
+fn draw_glyph(area: &DrawingArea<SVGBackend, Shift>, (gx, cy): (i32, i32), glyph: Glyph) -> Result<(), String> {
     match glyph {
         Glyph::Swatch(c, op) => {
-            area.draw(&Rectangle::new(
-                [(gx, cy - 7), (gx + GLYPH_W, cy + 7)],
-                c.rgb().mix(op).filled(),
-            ))
-            .map_err(err)?;
+            area.draw(&Rectangle::new([(gx, cy - 7), (gx + GLYPH_W, cy + 7)], c.rgb().mix(op).filled()))
+                .map_err(err)?;
         }
         Glyph::Series(style, line) => {
             let st = shape(&style);
             if line {
                 match dash_pattern(style.dash) {
-                    None => area
-                        .draw(&PathElement::new(vec![(gx, cy), (gx + GLYPH_W, cy)], st))
-                        .map_err(err)?,
+                    None => area.draw(&PathElement::new(vec![(gx, cy), (gx + GLYPH_W, cy)], st)).map_err(err)?,
                     Some((on, off)) => {
                         let mut x = 0;
                         while x < GLYPH_W {
                             let e = (x + on as i32).min(GLYPH_W);
-                            area.draw(&PathElement::new(vec![(gx + x, cy), (gx + e, cy)], st))
-                                .map_err(err)?;
+                            area.draw(&PathElement::new(vec![(gx + x, cy), (gx + e, cy)], st)).map_err(err)?;
                             x += (on + off) as i32;
                         }
                     }
                 }
             }
-            draw_marker_px(
-                area,
-                (gx + GLYPH_W / 2, cy),
-                style.marker,
-                style.filled,
-                style.colour,
-            )?;
+            draw_marker_px(area, (gx + GLYPH_W / 2, cy), style.marker, style.filled, style.colour)?;
         }
     }
     Ok(())
@@ -935,11 +762,7 @@ fn draw_legend(
 ) -> Result<(), String> {
     let row_h = TICK_PX as i32 + 7;
     let pad = 7;
-    let text_w = entries
-        .iter()
-        .map(|(t, _)| text_width_px(t, TICK_PX))
-        .max()
-        .unwrap_or(0);
+    let text_w = entries.iter().map(|(t, _)| text_width_px(t, TICK_PX)).max().unwrap_or(0);
     let w = pad + GLYPH_W + 6 + text_w + pad;
     let h = pad + row_h * entries.len() as i32 + pad - 6;
     let (rx, ry, rw, rh) = rect;
@@ -951,16 +774,8 @@ fn draw_legend(
         Legend::LowerRight => (rx + rw - w - m, ry + rh - h - m),
         Legend::UpperMiddle => (rx + (rw - w) / 2, ry + m),
     };
-    area.draw(&Rectangle::new(
-        [(x0, y0), (x0 + w, y0 + h)],
-        WHITE.mix(0.9).filled(),
-    ))
-    .map_err(err)?;
-    area.draw(&Rectangle::new(
-        [(x0, y0), (x0 + w, y0 + h)],
-        RGBColor(150, 150, 150).stroke_width(1),
-    ))
-    .map_err(err)?;
+    area.draw(&Rectangle::new([(x0, y0), (x0 + w, y0 + h)], WHITE.mix(0.9).filled())).map_err(err)?;
+    area.draw(&Rectangle::new([(x0, y0), (x0 + w, y0 + h)], RGBColor(150, 150, 150).stroke_width(1))).map_err(err)?;
     for (k, (label, glyph)) in entries.iter().enumerate() {
         let cy = y0 + pad + row_h * k as i32 + row_h / 2 - 3;
         let gx = x0 + pad;
@@ -968,10 +783,7 @@ fn draw_legend(
         area.draw(&Text::new(
             label.clone(),
             (gx + GLYPH_W + 6, cy),
-            (FONT, TICK_PX)
-                .into_font()
-                .color(&BLACK)
-                .pos(Pos::new(HPos::Left, VPos::Center)),
+            (FONT, TICK_PX).into_font().color(&BLACK).pos(Pos::new(HPos::Left, VPos::Center)),
         ))
         .map_err(err)?;
     }
@@ -986,11 +798,7 @@ fn draw_marker_px(
     filled: bool,
     colour: Colour,
 ) -> Result<(), String> {
-    let st = ShapeStyle {
-        color: colour.rgb().to_rgba(),
-        filled,
-        stroke_width: 2,
-    };
+    let st = ShapeStyle { color: colour.rgb().to_rgba(), filled, stroke_width: 2 };
     let poly = |pts: Vec<(i32, i32)>| -> Result<(), String> {
         if filled {
             area.draw(&Polygon::new(pts, st)).map_err(err)
@@ -1003,16 +811,12 @@ fn draw_marker_px(
     match m {
         Marker::None => Ok(()),
         Marker::Circle => area.draw(&Circle::new((x, y), 4, st)).map_err(err),
-        Marker::Square => area
-            .draw(&Rectangle::new([(x - 4, y - 4), (x + 4, y + 4)], st))
-            .map_err(err),
+        Marker::Square => area.draw(&Rectangle::new([(x - 4, y - 4), (x + 4, y + 4)], st)).map_err(err),
         Marker::Triangle => poly(vec![(x, y - 6), (x + 5, y + 4), (x - 5, y + 4)]),
         Marker::Diamond => poly(vec![(x, y - 6), (x + 5, y), (x, y + 6), (x - 5, y)]),
         Marker::Cross => {
-            area.draw(&PathElement::new(vec![(x - 4, y - 4), (x + 4, y + 4)], st))
-                .map_err(err)?;
-            area.draw(&PathElement::new(vec![(x - 4, y + 4), (x + 4, y - 4)], st))
-                .map_err(err)
+            area.draw(&PathElement::new(vec![(x - 4, y - 4), (x + 4, y + 4)], st)).map_err(err)?;
+            area.draw(&PathElement::new(vec![(x - 4, y + 4), (x + 4, y - 4)], st)).map_err(err)
         }
     }
 }
@@ -1032,18 +836,13 @@ mod tests {
 
     #[test]
     fn log_ticks_are_1_2_5() {
-        assert_eq!(
-            log_ticks((0.04, 12.0)),
-            vec![0.05, 0.1, 0.2, 0.5, 1.0, 2.0, 5.0, 10.0]
-        );
+        assert_eq!(log_ticks((0.04, 12.0)), vec![0.05, 0.1, 0.2, 0.5, 1.0, 2.0, 5.0, 10.0]);
         assert_eq!(log_ticks((0.18, 5.5)), vec![0.2, 0.5, 1.0, 2.0, 5.0]);
     }
 
     #[test]
     fn renders_well_formed_svg_with_labels_and_legend() {
-        let line: Vec<(f64, f64)> = (0..50)
-            .map(|i| (i as f64, (i as f64 / 5.0).sin()))
-            .collect();
+        let line: Vec<(f64, f64)> = (0..50).map(|i| (i as f64, (i as f64 / 5.0).sin())).collect();
         let spec = PlotSpec {
             title: "T & <test>".into(),
             width_px: 800,
@@ -1051,22 +850,9 @@ mod tests {
             columns: 2,
             panels: vec![
                 Panel::new("(a) lin", Axis::new("time t (s)"), Axis::new("force F (N)"))
-                    .with(Series::line(
-                        "measured",
-                        line.clone(),
-                        Style::line(palette::BLUE),
-                    ))
-                    .with(Series::line(
-                        "model",
-                        line.clone(),
-                        Style::dashed(palette::VERMILLION),
-                    )),
-                Panel::new(
-                    "(b) log",
-                    Axis::log("frequency f (Hz)"),
-                    Axis::new("b (kg)"),
-                )
-                .with(
+                    .with(Series::line("measured", line.clone(), Style::line(palette::BLUE)))
+                    .with(Series::line("model", line.clone(), Style::dashed(palette::VERMILLION))),
+                Panel::new("(b) log", Axis::log("frequency f (Hz)"), Axis::new("b (kg)")).with(
                     Series::points(
                         "CF",
                         vec![(0.1, 360.0), (1.0, 365.0)],

@@ -13,10 +13,7 @@ pub fn decimate_minmax(x: &[f64], y: &[f64], buckets: usize) -> Vec<(f64, f64)> 
     let n = x.len().min(y.len());
     let finite = |i: usize| x[i].is_finite() && y[i].is_finite();
     if buckets == 0 || n <= 2 * buckets {
-        return (0..n)
-            .filter(|&i| finite(i))
-            .map(|i| (x[i], y[i]))
-            .collect();
+        return (0..n).filter(|&i| finite(i)).map(|i| (x[i], y[i])).collect();
     }
     let mut out = Vec::with_capacity(2 * buckets);
     for b in 0..buckets {
@@ -90,12 +87,8 @@ pub fn velocity_half_span(t_s: &[f64], frequency_hz: f64) -> usize {
 /// Indices where the excitation crosses its mid-range upwards, with hysteresis (it must first go
 /// below mid - 30 % of the half range), so noise near zero does not make extra cycles.
 pub fn cycle_starts(s: &[f64]) -> Vec<usize> {
-    let (lo, hi) = s
-        .iter()
-        .filter(|v| v.is_finite())
-        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &v| {
-            (a.min(v), b.max(v))
-        });
+    let (lo, hi) =
+        s.iter().filter(|v| v.is_finite()).fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &v| (a.min(v), b.max(v)));
     if hi.partial_cmp(&lo) != Some(std::cmp::Ordering::Greater) {
         return Vec::new();
     }
@@ -197,11 +190,8 @@ pub fn align_encoder_offset(
         let (mut n, mut sg, mut sgg) = (0.0, 0.0, 0.0);
         let (mut first, mut last) = (f64::NAN, f64::NAN);
         // Encoder times increase, so three walking cursors replace binary searches.
-        let (mut cur, mut ahead, mut behind) = (
-            Cursor::new(mts_t_s, gs_rad),
-            Cursor::new(mts_t_s, gs_rad),
-            Cursor::new(mts_t_s, gs_rad),
-        );
+        let (mut cur, mut ahead, mut behind) =
+            (Cursor::new(mts_t_s, gs_rad), Cursor::new(mts_t_s, gs_rad), Cursor::new(mts_t_s, gs_rad));
         for (&te, &th) in enc_t_s.iter().zip(theta_rad).step_by(stride) {
             let tm = te + offset;
             if tm - h < m0 || tm + h > m1 || !th.is_finite() {
@@ -226,19 +216,10 @@ pub fn align_encoder_offset(
             sg += g;
             sgg += g * g;
         }
-        if n < 10.0
-            || (last - first)
-                .partial_cmp(&min_overlap)
-                .is_none_or(|o| o.is_lt())
-        {
+        if n < 10.0 || (last - first).partial_cmp(&min_overlap).is_none_or(|o| o.is_lt()) {
             return None;
         }
-        let within: f64 = grp
-            .iter()
-            .filter(|e| e.0 > 0.0)
-            .map(|e| e.2 - e.1 * e.1 / e.0)
-            .sum::<f64>()
-            / n;
+        let within: f64 = grp.iter().filter(|e| e.0 > 0.0).map(|e| e.2 - e.1 * e.1 / e.0).sum::<f64>() / n;
         let var_g = sgg / n - (sg / n).powi(2);
         (var_g > 0.0).then(|| (-within / var_g, last - first))
     };
@@ -265,8 +246,7 @@ pub fn align_encoder_offset(
     // with the longest overlap.
     let mut peaks: Vec<(f64, f64, f64)> = (0..coarse.len())
         .filter(|&k| {
-            (k == 0 || coarse[k].1 >= coarse[k - 1].1)
-                && (k + 1 == coarse.len() || coarse[k].1 >= coarse[k + 1].1)
+            (k == 0 || coarse[k].1 >= coarse[k - 1].1) && (k + 1 == coarse.len() || coarse[k].1 >= coarse[k + 1].1)
         })
         .map(|k| coarse[k])
         .collect();
@@ -278,12 +258,7 @@ pub fn align_encoder_offset(
         .iter()
         .filter_map(|p| {
             let mid_step = coarse_step / 20.0;
-            let m = best(&search(
-                p.0 - 2.0 * coarse_step,
-                p.0 + 2.0 * coarse_step,
-                mid_step,
-                stride,
-            ))?;
+            let m = best(&search(p.0 - 2.0 * coarse_step, p.0 + 2.0 * coarse_step, mid_step, stride))?;
             // The fit is smooth near its optimum: golden-section search down to `fine_step`.
             let (mut a, mut b) = (m.0 - mid_step, m.0 + mid_step);
             let r = 0.5 * (5f64.sqrt() - 1.0);
@@ -311,10 +286,7 @@ pub fn align_encoder_offset(
         .copied()
         .filter(|r| r.1 >= top - 1e-4)
         .max_by(|a, b| a.2.total_cmp(&b.2).then(b.0.total_cmp(&a.0)))?;
-    Some(EncoderAlignment {
-        offset_s,
-        rate_ratio: 1.0,
-    })
+    Some(EncoderAlignment { offset_s, rate_ratio: 1.0 })
 }
 
 /// Linear interpolation at increasing abscissae: walks forward instead of searching.
@@ -436,10 +408,7 @@ mod tests {
     fn sine(fs: f64, f: f64, amp: f64, phi: f64, secs: f64) -> (Vec<f64>, Vec<f64>) {
         let n = (fs * secs) as usize;
         let t: Vec<f64> = (0..n).map(|i| i as f64 / fs).collect();
-        let s = t
-            .iter()
-            .map(|&t| amp * (2.0 * PI * f * t + phi).sin())
-            .collect();
+        let s = t.iter().map(|&t| amp * (2.0 * PI * f * t + phi).sin()).collect();
         (t, s)
     }
 
@@ -464,22 +433,13 @@ mod tests {
         let (fs, f, a, c, b) = (2048.0, 0.5, 0.008, 1500.0, 400.0);
         let w = 2.0 * PI * f;
         let (t, s) = sine(fs, f, a, 0.3, 10.0);
-        let force: Vec<f64> = t
-            .iter()
-            .map(|&t| c * a * w * (w * t + 0.3).cos() - b * a * w * w * (w * t + 0.3).sin())
-            .collect();
+        let force: Vec<f64> =
+            t.iter().map(|&t| c * a * w * (w * t + 0.3).cos() - b * a * w * w * (w * t + 0.3).sin()).collect();
         let e = energy_per_cycle(&s, &force);
-        assert_eq!(
-            e.len(),
-            4,
-            "10 s at 0.5 Hz hold 4 complete cycles between 5 crossings"
-        );
+        assert_eq!(e.len(), 4, "10 s at 0.5 Hz hold 4 complete cycles between 5 crossings");
         let expected = PI * c * w * a * a;
         for (_, ek) in e {
-            assert!(
-                (ek - expected).abs() / expected < 1e-3,
-                "{ek} vs {expected}"
-            );
+            assert!((ek - expected).abs() / expected < 1e-3, "{ek} vs {expected}");
         }
     }
 
@@ -525,10 +485,7 @@ mod tests {
         let (t, s) = sine(2048.0, 0.2, 0.01, 0.0, 20.0);
         let gs: Vec<f64> = s.iter().map(|v| g * v).collect();
         let te: Vec<f64> = (0..4000).map(|i| i as f64 / 300.0).collect();
-        let th: Vec<f64> = te
-            .iter()
-            .map(|&x| g * 0.01 * (2.0 * PI * 0.2 * (x + 3.25)).sin() + 5.0)
-            .collect();
+        let th: Vec<f64> = te.iter().map(|&x| g * 0.01 * (2.0 * PI * 0.2 * (x + 3.25)).sin() + 5.0).collect();
         let al = align_encoder_offset(&t, &gs, &te, &th).unwrap();
         assert!((al.offset_s - 3.25).abs() < 2.0 / 300.0, "{al:?}");
     }

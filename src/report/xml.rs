@@ -28,11 +28,7 @@ impl XmlSummary {
     }
     /// Values of `attr` on elements `element`.
     pub fn attr_values(&self, element: &str, attr: &str) -> Vec<&str> {
-        self.attributes
-            .iter()
-            .filter(|(e, a, _)| e == element && a == attr)
-            .map(|(_, _, v)| v.as_str())
-            .collect()
+        self.attributes.iter().filter(|(e, a, _)| e == element && a == attr).map(|(_, _, v)| v.as_str()).collect()
     }
 }
 
@@ -68,23 +64,14 @@ fn unescape(s: &str, line: usize) -> Result<String, XmlError> {
             _ if ent.starts_with("#x") => u32::from_str_radix(&ent[2..], 16)
                 .ok()
                 .and_then(char::from_u32)
-                .ok_or_else(|| XmlError {
-                    line,
-                    message: format!("bad character reference &{ent};"),
-                })?,
+                .ok_or_else(|| XmlError { line, message: format!("bad character reference &{ent};") })?,
             _ if ent.starts_with('#') => ent[1..]
                 .parse::<u32>()
                 .ok()
                 .and_then(char::from_u32)
-                .ok_or_else(|| XmlError {
-                    line,
-                    message: format!("bad character reference &{ent};"),
-                })?,
+                .ok_or_else(|| XmlError { line, message: format!("bad character reference &{ent};") })?,
             _ => {
-                return Err(XmlError {
-                    line,
-                    message: format!("unknown entity &{ent};"),
-                });
+                return Err(XmlError { line, message: format!("unknown entity &{ent};") });
             }
         };
         out.push(ch);
@@ -110,10 +97,7 @@ pub fn check(doc: &str) -> Result<XmlSummary, XmlError> {
             match stack.last_mut() {
                 Some((_, t)) => t.push_str(&un),
                 None if !text.trim().is_empty() => {
-                    return Err(XmlError {
-                        line: line_at(i),
-                        message: "text outside the root element".into(),
-                    });
+                    return Err(XmlError { line: line_at(i), message: "text outside the root element".into() });
                 }
                 None => {}
             }
@@ -122,85 +106,57 @@ pub fn check(doc: &str) -> Result<XmlSummary, XmlError> {
         }
         let rest = &doc[i..];
         if rest.starts_with("<?") {
-            let end = rest.find("?>").ok_or_else(|| XmlError {
-                line: line_at(i),
-                message: "unterminated `<?`".into(),
-            })?;
+            let end =
+                rest.find("?>").ok_or_else(|| XmlError { line: line_at(i), message: "unterminated `<?`".into() })?;
             i += end + 2;
         } else if rest.starts_with("<!--") {
-            let end = rest.find("-->").ok_or_else(|| XmlError {
-                line: line_at(i),
-                message: "unterminated comment".into(),
-            })?;
+            let end = rest
+                .find("-->")
+                .ok_or_else(|| XmlError { line: line_at(i), message: "unterminated comment".into() })?;
             i += end + 3;
         } else if rest.starts_with("<!DOCTYPE") || rest.starts_with("<!doctype") {
-            let end = rest.find('>').ok_or_else(|| XmlError {
-                line: line_at(i),
-                message: "unterminated DOCTYPE".into(),
-            })?;
+            let end =
+                rest.find('>').ok_or_else(|| XmlError { line: line_at(i), message: "unterminated DOCTYPE".into() })?;
             i += end + 1;
         } else if let Some(r) = rest.strip_prefix("</") {
-            let end = r.find('>').ok_or_else(|| XmlError {
-                line: line_at(i),
-                message: "unterminated end tag".into(),
-            })?;
+            let end =
+                r.find('>').ok_or_else(|| XmlError { line: line_at(i), message: "unterminated end tag".into() })?;
             let name = r[..end].trim();
             match stack.pop() {
                 Some((open, text)) if open == name => {
                     let t = text.trim();
                     if !t.is_empty() {
-                        sum.texts
-                            .push(t.split_whitespace().collect::<Vec<_>>().join(" "));
+                        sum.texts.push(t.split_whitespace().collect::<Vec<_>>().join(" "));
                     }
                 }
                 Some((open, _)) => {
-                    return Err(XmlError {
-                        line: line_at(i),
-                        message: format!("`</{name}>` closes `<{open}>`"),
-                    });
+                    return Err(XmlError { line: line_at(i), message: format!("`</{name}>` closes `<{open}>`") });
                 }
                 None => {
-                    return Err(XmlError {
-                        line: line_at(i),
-                        message: format!("`</{name}>` without an open element"),
-                    });
+                    return Err(XmlError { line: line_at(i), message: format!("`</{name}>` without an open element") });
                 }
             }
             i += 2 + end + 1;
         } else {
             // Start tag.
             let line = line_at(i);
-            let end = rest.find('>').ok_or_else(|| XmlError {
-                line,
-                message: "unterminated start tag".into(),
-            })?;
+            let end = rest.find('>').ok_or_else(|| XmlError { line, message: "unterminated start tag".into() })?;
             let inner = &rest[1..end];
             let (inner, self_closing) = match inner.strip_suffix('/') {
                 Some(s) => (s, true),
                 None => (inner, false),
             };
             if inner.contains('<') {
-                return Err(XmlError {
-                    line,
-                    message: "`<` inside a tag".into(),
-                });
+                return Err(XmlError { line, message: "`<` inside a tag".into() });
             }
-            let name_end = inner
-                .find(|c: char| !is_name_char(c))
-                .unwrap_or(inner.len());
+            let name_end = inner.find(|c: char| !is_name_char(c)).unwrap_or(inner.len());
             let name = &inner[..name_end];
             if name.is_empty() {
-                return Err(XmlError {
-                    line,
-                    message: "tag without a name".into(),
-                });
+                return Err(XmlError { line, message: "tag without a name".into() });
             }
             if stack.is_empty() {
                 if seen_root {
-                    return Err(XmlError {
-                        line,
-                        message: format!("second root element `<{name}>`"),
-                    });
+                    return Err(XmlError { line, message: format!("second root element `<{name}>`") });
                 }
                 seen_root = true;
                 sum.root = name.to_string();
@@ -215,34 +171,23 @@ pub fn check(doc: &str) -> Result<XmlSummary, XmlError> {
                 })?;
                 let an = a[..eq].trim();
                 if an.is_empty() || !an.chars().all(is_name_char) {
-                    return Err(XmlError {
-                        line,
-                        message: format!("bad attribute name `{an}` in `<{name}>`"),
-                    });
+                    return Err(XmlError { line, message: format!("bad attribute name `{an}` in `<{name}>`") });
                 }
                 let v = a[eq + 1..].trim_start();
                 let q = v
                     .chars()
                     .next()
                     .filter(|c| *c == '"' || *c == '\'')
-                    .ok_or_else(|| XmlError {
-                        line,
-                        message: format!("unquoted attribute `{an}` in `<{name}>`"),
-                    })?;
-                let close = v[1..].find(q).ok_or_else(|| XmlError {
-                    line,
-                    message: format!("unterminated attribute `{an}`"),
-                })?;
+                    .ok_or_else(|| XmlError { line, message: format!("unquoted attribute `{an}` in `<{name}>`") })?;
+                let close = v[1..]
+                    .find(q)
+                    .ok_or_else(|| XmlError { line, message: format!("unterminated attribute `{an}`") })?;
                 let raw = &v[1..1 + close];
                 if names.contains(&an) {
-                    return Err(XmlError {
-                        line,
-                        message: format!("attribute `{an}` twice in `<{name}>`"),
-                    });
+                    return Err(XmlError { line, message: format!("attribute `{an}` twice in `<{name}>`") });
                 }
                 names.push(an);
-                sum.attributes
-                    .push((name.to_string(), an.to_string(), unescape(raw, line)?));
+                sum.attributes.push((name.to_string(), an.to_string(), unescape(raw, line)?));
                 a = v[close + 2..].trim_start();
             }
             *sum.elements.entry(name.to_string()).or_insert(0) += 1;
@@ -253,16 +198,10 @@ pub fn check(doc: &str) -> Result<XmlSummary, XmlError> {
         }
     }
     if let Some((open, _)) = stack.last() {
-        return Err(XmlError {
-            line: line_at(doc.len()),
-            message: format!("`<{open}>` is never closed"),
-        });
+        return Err(XmlError { line: line_at(doc.len()), message: format!("`<{open}>` is never closed") });
     }
     if !seen_root {
-        return Err(XmlError {
-            line: 1,
-            message: "no root element".into(),
-        });
+        return Err(XmlError { line: 1, message: "no root element".into() });
     }
     Ok(sum)
 }
@@ -273,7 +212,8 @@ mod tests {
 
     #[test]
     fn accepts_and_summarises() {
-        let s = check("<?xml version=\"1.0\"?>\n<svg a=\"1\"><g><text x='2'>A &amp; B</text></g><line/></svg>").unwrap();
+        let s =
+            check("<?xml version=\"1.0\"?>\n<svg a=\"1\"><g><text x='2'>A &amp; B</text></g><line/></svg>").unwrap();
         assert_eq!(s.root, "svg");
         assert_eq!(s.count("text"), 1);
         assert_eq!(s.count("line"), 1);

@@ -5,8 +5,8 @@ use anyhow::Context;
 use serde::Serialize;
 use std::io::Write;
 
-use super::params_file::{ExportedParams, read_params_file};
 use super::BenchArgs;
+use super::params_file::{ExportedParams, read_params_file};
 use crate::cli::{GlobalOpts, Outcome};
 use crate::model::bench::simulate_bench;
 use crate::model::excitation::Excitation;
@@ -38,7 +38,11 @@ pub fn device_from_export(p: &ExportedParams) -> anyhow::Result<(DeviceParams, V
         (None, Some(v)) => v.inertia_kg_m2(v.gamma_min_m) * g2,
         (None, None) => anyhow::bail!("the parameter file gives neither an inertance nor a VMI flywheel description"),
     };
-    let why = |key: &str| p.not_identified.get(key).map_or_else(|| "the file gives no value".to_string(), |w| format!("not identified: {w}"));
+    let why = |key: &str| {
+        p.not_identified
+            .get(key)
+            .map_or_else(|| "the file gives no value".to_string(), |w| format!("not identified: {w}"))
+    };
     let friction_n = p.friction_n.as_ref().map_or(0.0, |e| e.value);
     let share = match p.assumptions.flywheel_friction_share {
         Some(s) => s,
@@ -124,12 +128,16 @@ pub fn run_bench(a: BenchArgs, g: GlobalOpts) -> anyhow::Result<Outcome> {
     let wave = Wave::parse(&a.wave).context("--wave must be sin or tri")?;
     // Only G = A/n enters the model: keep the default motor and scale the area to the file's G.
     let defaults = RigConstants::default();
-    let rig = RigConstants {
-        piston_area_m2: p.transmission_rad_per_m * defaults.motor_displacement_m3_per_rad,
-        ..defaults
-    };
+    let rig =
+        RigConstants { piston_area_m2: p.transmission_rad_per_m * defaults.motor_displacement_m3_per_rad, ..defaults };
     let dt = 1.0 / rig.mts_rate_hz;
-    let exc = Excitation { wave, amplitude_m: a.amplitude_mm * 1e-3, frequency_hz: a.frequency_hz, cycles: a.cycles, start_s: 0.0 };
+    let exc = Excitation {
+        wave,
+        amplitude_m: a.amplitude_mm * 1e-3,
+        frequency_hz: a.frequency_hz,
+        cycles: a.cycles,
+        start_s: 0.0,
+    };
     let n = (exc.end_s() / dt).round() as usize + 1;
     let s = exc.sample(dt, n);
     let resp = simulate_bench(&device, &rig, dt, &s);
@@ -198,7 +206,10 @@ mod tests {
         p.not_identified.insert("k_e".into(), "none of the 3 good takes determines it".into());
         let (d, notes) = device_from_export(&p).unwrap();
         assert_eq!((d.series_stiffness_n_per_m, d.backlash_half_m), (RIGID_N_PER_M, 0.0));
-        assert!(notes.iter().any(|n| n.contains("k_e: not identified: none of the 3") && n.contains("rigid")), "{notes:?}");
+        assert!(
+            notes.iter().any(|n| n.contains("k_e: not identified: none of the 3") && n.contains("rigid")),
+            "{notes:?}"
+        );
         assert!(notes.iter().any(|n| n.contains("backlash of 0.250 mm")), "{notes:?}");
         // A schema /1 file: no recorded split, all friction at the motor, and a note (the gap is used).
         let mut p = sample_cf();

@@ -57,7 +57,8 @@ pub fn cmi_state_space(v: &Vehicle, inertance_kg: f64) -> StateSpace {
         a2[0], a2[1], a2[2], a2[3],
     );
     let bvec = Vector4::new(-1.0, 0.0, a1[4], a2[4]);
-    let c = [Vector4::new(a2[0], a2[1], a2[2], a2[3]), Vector4::new(1.0, 0.0, 0.0, 0.0), Vector4::new(0.0, 1.0, 0.0, 0.0)];
+    let c =
+        [Vector4::new(a2[0], a2[1], a2[2], a2[3]), Vector4::new(1.0, 0.0, 0.0, 0.0), Vector4::new(0.0, 1.0, 0.0, 0.0)];
     StateSpace { a, b: bvec, c, d: [a2[4], 0.0, 0.0] }
 }
 
@@ -156,8 +157,9 @@ impl Groups {
         let Groups { omega1: w1, omega2: w2, alpha: al, .. } = *self;
         let b1 = (al * al * w2 + 2.0 * al * w2 + w2) / (al * w1 * w1);
         let b2 = (1.0 + al) / (4.0 * w2);
-        let b3 = (2.0 * al * al * w1 * w1 + al * w1 * w1 - 2.0 * al * al * w2 * w2 - 4.0 * al * w2 * w2 - 2.0 * w2 * w2)
-            / (4.0 * al * w1 * w1 * w2);
+        let b3 =
+            (2.0 * al * al * w1 * w1 + al * w1 * w1 - 2.0 * al * al * w2 * w2 - 4.0 * al * w2 * w2 - 2.0 * w2 * w2)
+                / (4.0 * al * w1 * w1 * w2);
         let b4 = (al.powi(3) * w1.powi(4) - 2.0 * al.powi(3) * w1 * w1 * w2 * w2 - 2.0 * al * al * w1 * w1 * w2 * w2
             + al.powi(3) * w2.powi(4)
             + 3.0 * al * al * w2.powi(4)
@@ -199,7 +201,11 @@ impl Groups {
         // 2 a2 a6 b^3 + (3 a2 a7 + a3 a6) b^2 + 2 a3 a7 b + a4 a7 - a5 a6 = 0
         let c = [2.0 * a2 * a6, 3.0 * a2 * a7 + a3 * a6, 2.0 * a3 * a7, a4 * a7 - a5 * a6];
         let p = nalgebra::Matrix3::new(-c[1] / c[0], -c[2] / c[0], -c[3] / c[0], 1.0, 0.0, 0.0, 0.0, 1.0, 0.0);
-        p.complex_eigenvalues().iter().filter(|r| r.im.abs() < 1e-9 * r.re.abs().max(1.0) && r.re > 0.0).map(|r| r.re).reduce(f64::max)
+        p.complex_eigenvalues()
+            .iter()
+            .filter(|r| r.im.abs() < 1e-9 * r.re.abs().max(1.0) && r.re > 0.0)
+            .map(|r| r.re)
+            .reduce(f64::max)
     }
 }
 
@@ -245,8 +251,18 @@ mod tests {
             let g = Groups::of(&v, b);
             let n = cmi_state_space(&v, b).h2_norms().unwrap();
             let rel = |x: f64, y: f64| (x - y).abs() / y;
-            assert!(rel(g.h1_norm_closed_form(true), n[0]) < 1e-9, "H1 m2={m2} b={b}: {} vs {}", g.h1_norm_closed_form(true), n[0]);
-            assert!(rel(g.h2_norm_closed_form(), n[1]) < 1e-9, "H2 m2={m2} b={b}: {} vs {}", g.h2_norm_closed_form(), n[1]);
+            assert!(
+                rel(g.h1_norm_closed_form(true), n[0]) < 1e-9,
+                "H1 m2={m2} b={b}: {} vs {}",
+                g.h1_norm_closed_form(true),
+                n[0]
+            );
+            assert!(
+                rel(g.h2_norm_closed_form(), n[1]) < 1e-9,
+                "H2 m2={m2} b={b}: {} vs {}",
+                g.h2_norm_closed_form(),
+                n[1]
+            );
             assert!(rel(g.h3_norm_corrected(), n[2]) < 1e-9, "H3 m2={m2} b={b}");
             // the printed forms are wrong: a_6 of eq. 3.70 and eq. 3.106
             // (with b = 0 the wrong a_6 is multiplied by beta = 0 and does not show)
@@ -277,7 +293,8 @@ mod tests {
         assert!((g.h1_norm_closed_form(false) - 64.84).abs() > 10.0);
         // ... and it is the true optimum: Lyapunov at (zeta_op1, beta_op1) and a grid search agree
         let c2 = 2.0 * g.zeta * (v.spring_stiffness_n_per_m * v.body_mass_kg).sqrt();
-        let at_opt = cmi_state_space(&Vehicle { damper_ns_per_m: c2, ..v }, beta * v.body_mass_kg).h2_norms().unwrap()[0];
+        let at_opt =
+            cmi_state_space(&Vehicle { damper_ns_per_m: c2, ..v }, beta * v.body_mass_kg).h2_norms().unwrap()[0];
         assert!((at_opt - g.h1_norm_closed_form(true)).abs() < 1e-9 * at_opt);
         let grid_min = (1..200)
             .flat_map(|i| (0..200).map(move |j| (i as f64 * 0.01, j as f64 * 0.01)))

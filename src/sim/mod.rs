@@ -12,7 +12,9 @@ use crate::cli::{GlobalOpts, Outcome};
 use crate::runname::Config;
 use anyhow::{Context, bail};
 use params_file::{ExportedParams, read_params_file};
-use quarter_car::{Device, DeviceLosses, Flywheel, Metrics, QuarterCar, RoadInput, SimOptions, Vehicle, VmiForm, combine};
+use quarter_car::{
+    Device, DeviceLosses, Flywheel, Metrics, QuarterCar, RoadInput, SimOptions, Vehicle, VmiForm, combine,
+};
 use rayon::prelude::*;
 use serde::Serialize;
 use std::fmt::Write as _;
@@ -184,7 +186,9 @@ pub struct Case {
 /// the quasi-static `b(omega)` table) for VF; with `Fitted`, the fitted losses.
 pub fn device_from_params(p: &ExportedParams, kind: DeviceKind, form: VmiForm) -> anyhow::Result<Device> {
     let flywheel = match (p.config, &p.vmi, &p.inertance_table) {
-        (Config::VF, Some(v), _) => Flywheel::Variable { vmi: v.to_model(), transmission_rad_per_m: p.transmission_rad_per_m, form },
+        (Config::VF, Some(v), _) => {
+            Flywheel::Variable { vmi: v.to_model(), transmission_rad_per_m: p.transmission_rad_per_m, form }
+        }
         (Config::VF, None, Some(t)) => Flywheel::Table {
             omega_rad_per_s: t.omega_rad_per_s.clone(),
             inertance_kg: t.inertance_kg.clone(),
@@ -245,9 +249,11 @@ pub fn run_study(
     opts: &SimOptions,
     trace_mass_kg: f64,
 ) -> anyhow::Result<Study> {
-    let trace_mass = masses.iter().copied().min_by(|a, b| (a - trace_mass_kg).abs().total_cmp(&(b - trace_mass_kg).abs()));
-    let jobs: Vec<(usize, f64, usize)> =
-        (0..cases.len()).flat_map(|c| masses.iter().flat_map(move |&m| (0..inputs.len()).map(move |i| (c, m, i)))).collect();
+    let trace_mass =
+        masses.iter().copied().min_by(|a, b| (a - trace_mass_kg).abs().total_cmp(&(b - trace_mass_kg).abs()));
+    let jobs: Vec<(usize, f64, usize)> = (0..cases.len())
+        .flat_map(|c| masses.iter().flat_map(move |&m| (0..inputs.len()).map(move |i| (c, m, i))))
+        .collect();
     let results: Vec<anyhow::Result<(usize, f64, usize, quarter_car::Response)>> = jobs
         .par_iter()
         .map(|&(c, m, i)| {
@@ -256,9 +262,9 @@ pub fn run_study(
             if Some(m) == trace_mass {
                 o.trace_interval_s = Some(opts.duration_s / 2000.0);
             }
-            let r = car
-                .simulate(&inputs[i], &o)
-                .with_context(|| format!("{} (m_2 = {m} kg, {} input)", cases[c].params_file.display(), inputs[i].name()))?;
+            let r = car.simulate(&inputs[i], &o).with_context(|| {
+                format!("{} (m_2 = {m} kg, {} input)", cases[c].params_file.display(), inputs[i].name())
+            })?;
             Ok((c, m, i, r))
         })
         .collect();
@@ -280,7 +286,8 @@ pub fn run_study(
     let mut combined = Vec::new();
     for case in cases {
         for &m in masses {
-            let sel: Vec<&Metrics> = rows.iter().filter(|r| r.config == case.label && r.m2_kg == m).map(|r| &r.metrics).collect();
+            let sel: Vec<&Metrics> =
+                rows.iter().filter(|r| r.config == case.label && r.m2_kg == m).map(|r| &r.metrics).collect();
             combined.push(CombinedRow {
                 config: case.label.clone(),
                 m2_kg: m,
@@ -355,13 +362,17 @@ fn run_quarter_car(a: QuarterCarArgs, g: GlobalOpts) -> anyhow::Result<Outcome> 
             && p.backlash_m.is_none()
             && !g.quiet
         {
-            eprintln!("benchproc: warning: {}: --device fitted, but the file has no c, f, k_e or backlash", path.display());
+            eprintln!(
+                "benchproc: warning: {}: --device fitted, but the file has no c, f, k_e or backlash",
+                path.display()
+            );
         }
         let device = device_from_params(&p, a.device, a.vmi_form).with_context(|| path.display().to_string())?;
         let label = label_for(&p, path, &cases);
         cases.push(Case { label, params_file: path.clone(), device });
     }
-    let kinds = if a.input.is_empty() { vec![InputKind::Zero, InputKind::Impulse, InputKind::Sine] } else { a.input.clone() };
+    let kinds =
+        if a.input.is_empty() { vec![InputKind::Zero, InputKind::Impulse, InputKind::Sine] } else { a.input.clone() };
     let inputs: Vec<RoadInput> = kinds
         .iter()
         .map(|k| match k {
@@ -373,12 +384,14 @@ fn run_quarter_car(a: QuarterCarArgs, g: GlobalOpts) -> anyhow::Result<Outcome> 
             },
         })
         .collect();
-    if let RoadInput::Impulse { duration_s, height_m } = inputs.iter().find(|i| i.name() == "impulse").copied().unwrap_or(RoadInput::Zero { body_initial_m: 0.0 })
+    if let RoadInput::Impulse { duration_s, height_m } =
+        inputs.iter().find(|i| i.name() == "impulse").copied().unwrap_or(RoadInput::Zero { body_initial_m: 0.0 })
         && !(duration_s > 0.0 && height_m.is_finite())
     {
         bail!("--impulse-duration-s must be positive and --impulse-height-m finite");
     }
-    let opts = SimOptions { duration_s: a.duration_s, max_step_s: a.max_step_s, fixed_step_s: None, trace_interval_s: None };
+    let opts =
+        SimOptions { duration_s: a.duration_s, max_step_s: a.max_step_s, fixed_step_s: None, trace_interval_s: None };
     let pb = crate::progress::bar((cases.len() * masses.len() * inputs.len()) as u64, "simulate", g.quiet);
     let study = run_study(&cases, &vehicle, &masses, &inputs, &opts, 300.0)?;
     pb.finish_and_clear();
@@ -451,7 +464,11 @@ pub fn text_table(study: &Study) -> String {
                 match study.rows.iter().find(|r| r.config == *c && r.input == input && r.m2_kg == m) {
                     Some(r) => {
                         let x = &r.metrics;
-                        let _ = write!(s, " | {:>10.4} {:>8.4} {:>8.4}", x.body_accel_rms_m_per_s2, x.road_handling_rms, x.deflection_rms_m);
+                        let _ = write!(
+                            s,
+                            " | {:>10.4} {:>8.4} {:>8.4}",
+                            x.body_accel_rms_m_per_s2, x.road_handling_rms, x.deflection_rms_m
+                        );
                     }
                     None => s.push_str(" |          -        -        -"),
                 }

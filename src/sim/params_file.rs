@@ -286,28 +286,47 @@ impl Reader<'_> {
         })
     }
 
-    fn estimate(&self, key: &str, q: &RawQuantity, known: &[(&'static str, f64)], non_negative: bool) -> Result<Estimate, ParamsFileError> {
+    fn estimate(
+        &self,
+        key: &str,
+        q: &RawQuantity,
+        known: &[(&'static str, f64)],
+        non_negative: bool,
+    ) -> Result<Estimate, ParamsFileError> {
         let k = self.factor(key, &q.unit, known)?;
-        let bad = !q.value.is_finite() || (non_negative && q.value < 0.0) || q.se.is_some_and(|s| !(s.is_finite() && s >= 0.0));
+        let bad = !q.value.is_finite()
+            || (non_negative && q.value < 0.0)
+            || q.se.is_some_and(|s| !(s.is_finite() && s >= 0.0));
         if bad {
             return Err(ParamsFileError::Invalid {
                 path: self.path.to_path_buf(),
                 line: line_of(self.text, q.unit.span().start),
                 key: key.to_string(),
-                message: format!("value {} / se {:?} must be finite{}", q.value, q.se, if non_negative { " and non-negative" } else { "" }),
+                message: format!(
+                    "value {} / se {:?} must be finite{}",
+                    q.value,
+                    q.se,
+                    if non_negative { " and non-negative" } else { "" }
+                ),
             });
         }
         Ok(Estimate { value: q.value * k, se: q.se.map(|s| s * k), takes: q.takes.clone() })
     }
 
-    fn opt(&self, key: &str, q: &Option<RawQuantity>, known: &[(&'static str, f64)]) -> Result<Option<Estimate>, ParamsFileError> {
+    fn opt(
+        &self,
+        key: &str,
+        q: &Option<RawQuantity>,
+        known: &[(&'static str, f64)],
+    ) -> Result<Option<Estimate>, ParamsFileError> {
         q.as_ref().map(|q| self.estimate(key, q, known, true)).transpose()
     }
 }
 
 /// Read and check a parameter file: known schema, known configuration, known units, required keys.
 pub fn read_params_file(path: &Path) -> Result<ExportedParams, ParamsFileError> {
-    let text = std::fs::read_to_string(path).map_err(|source| ParamsFileError::Read { path: path.to_path_buf(), source })?;
+    let text =
+        std::fs::read_to_string(path).map_err(|source| ParamsFileError::Read { path: path.to_path_buf(), source })?;
     parse_params(path, &text)
 }
 
@@ -326,7 +345,11 @@ pub fn parse_params(path: &Path, text: &str) -> Result<ExportedParams, ParamsFil
             return Err(ParamsFileError::Schema { path: path.to_path_buf(), line: 1, found: "(no schema key)".into() });
         }
         Some(s) if !READABLE_SCHEMAS.contains(&s.get_ref().as_str()) => {
-            return Err(ParamsFileError::Schema { path: path.to_path_buf(), line: line_of(text, s.span().start), found: s.get_ref().clone() });
+            return Err(ParamsFileError::Schema {
+                path: path.to_path_buf(),
+                line: line_of(text, s.span().start),
+                found: s.get_ref().clone(),
+            });
         }
         Some(s) => s.get_ref() == "benchproc-params/1",
     };
@@ -340,25 +363,38 @@ pub fn parse_params(path: &Path, text: &str) -> Result<ExportedParams, ParamsFil
     if version_1 {
         // The tables of /2 in a file that says /1: its writer and this reader disagree.
         if let Some(why) = raw.device.not_identified.values().next() {
-            return Err(invalid(why.span().start, "device.not_identified", "needs schema \"benchproc-params/2\" (the file says /1)".into()));
+            return Err(invalid(
+                why.span().start,
+                "device.not_identified",
+                "needs schema \"benchproc-params/2\" (the file says /1)".into(),
+            ));
         }
         if let Some(a) = raw.assumptions.as_ref().and_then(|a| a.flywheel_friction_share.as_ref()) {
-            return Err(invalid(a.unit.span().start, "assumptions", "needs schema \"benchproc-params/2\" (the file says /1)".into()));
+            return Err(invalid(
+                a.unit.span().start,
+                "assumptions",
+                "needs schema \"benchproc-params/2\" (the file says /1)".into(),
+            ));
         }
     }
     let r = Reader { path, text };
-    let config = Config::parse(raw.config.get_ref()).filter(|c| *c != Config::Enco).ok_or_else(|| ParamsFileError::Invalid {
-        path: path.to_path_buf(),
-        line: line_of(text, raw.config.span().start),
-        key: "config".into(),
-        message: format!("{:?} is not a flywheel configuration (CF, VF, VFMax, VFMin)", raw.config.get_ref()),
-    })?;
+    let config =
+        Config::parse(raw.config.get_ref()).filter(|c| *c != Config::Enco).ok_or_else(|| ParamsFileError::Invalid {
+            path: path.to_path_buf(),
+            line: line_of(text, raw.config.span().start),
+            key: "config".into(),
+            message: format!("{:?} is not a flywheel configuration (CF, VF, VFMax, VFMin)", raw.config.get_ref()),
+        })?;
     let transmission = r.estimate("rig.transmission", &raw.rig.transmission, UNITS_RAD_PER_M, true)?.value;
     let d = &raw.device;
     let mut not_identified = BTreeMap::new();
     for (k, why) in &d.not_identified {
         if !DEVICE_KEYS.contains(&k.as_str()) {
-            return Err(invalid(why.span().start, "device.not_identified", format!("{k:?} is not a device key; expected one of {DEVICE_KEYS:?}")));
+            return Err(invalid(
+                why.span().start,
+                "device.not_identified",
+                format!("{k:?} is not a device key; expected one of {DEVICE_KEYS:?}"),
+            ));
         }
         let given = match k.as_str() {
             "b" => d.b.is_some(),
@@ -368,7 +404,11 @@ pub fn parse_params(path: &Path, text: &str) -> Result<ExportedParams, ParamsFil
             _ => d.backlash.is_some(),
         };
         if given {
-            return Err(invalid(why.span().start, "device.not_identified", format!("{k} is given a value in [device.{k}] and listed as not identified")));
+            return Err(invalid(
+                why.span().start,
+                "device.not_identified",
+                format!("{k} is given a value in [device.{k}] and listed as not identified"),
+            ));
         }
         not_identified.insert(k.clone(), why.get_ref().clone());
     }
@@ -377,7 +417,11 @@ pub fn parse_params(path: &Path, text: &str) -> Result<ExportedParams, ParamsFil
         let k = r.factor("assumptions.flywheel_friction_share", &a.unit, UNITS_SHARE)?;
         let share = *a.value.get_ref() * k;
         if !(0.0..=1.0).contains(&share) {
-            return Err(invalid(a.value.span().start, "assumptions.flywheel_friction_share", format!("{share} must be a share between 0 and 1")));
+            return Err(invalid(
+                a.value.span().start,
+                "assumptions.flywheel_friction_share",
+                format!("{share} must be a share between 0 and 1"),
+            ));
         }
         assumptions.flywheel_friction_share = Some(share);
     }
@@ -443,7 +487,12 @@ pub fn parse_params(path: &Path, text: &str) -> Result<ExportedParams, ParamsFil
 
 fn quantity(e: &Estimate, units: &[(&'static str, f64)]) -> RawQuantity {
     let (unit, k) = units[0];
-    RawQuantity { value: e.value / k, unit: Spanned::new(0..0, unit.to_string()), se: e.se.map(|s| s / k), takes: e.takes.clone() }
+    RawQuantity {
+        value: e.value / k,
+        unit: Spanned::new(0..0, unit.to_string()),
+        se: e.se.map(|s| s / k),
+        takes: e.takes.clone(),
+    }
 }
 
 /// Render the file text (deterministic for the same parameters).
@@ -498,7 +547,8 @@ pub fn render_params(p: &ExportedParams) -> Result<String, toml::ser::Error> {
 
 /// Write the file atomically (temporary name, then rename).
 pub fn write_params_file(path: &Path, p: &ExportedParams) -> Result<(), ParamsFileError> {
-    let text = render_params(p).map_err(|e| ParamsFileError::Syntax { path: path.to_path_buf(), message: e.to_string() })?;
+    let text =
+        render_params(p).map_err(|e| ParamsFileError::Syntax { path: path.to_path_buf(), message: e.to_string() })?;
     let tmp = path.with_extension("toml.tmp");
     let write_err = |source| ParamsFileError::Write { path: path.to_path_buf(), source };
     std::fs::write(&tmp, text).map_err(write_err)?;
@@ -586,7 +636,10 @@ pub(crate) mod tests {
         let err = parse(&text).unwrap_err();
         let msg = err.to_string();
         assert!(matches!(err, ParamsFileError::Unit { .. }), "{msg}");
-        assert!(msg.contains("CF.toml:") && msg.contains("device.b") && msg.contains("\"g\"") && msg.contains("\"kg\""), "{msg}");
+        assert!(
+            msg.contains("CF.toml:") && msg.contains("device.b") && msg.contains("\"g\"") && msg.contains("\"kg\""),
+            "{msg}"
+        );
         let line: usize = msg.split(':').nth(1).unwrap().trim().parse().unwrap();
         assert!(text.lines().nth(line - 1).unwrap().contains("unit = \"g\""), "line {line} of\n{text}");
     }
@@ -598,7 +651,10 @@ pub(crate) mod tests {
         let err = parse(&newer).unwrap_err();
         let msg = err.to_string();
         assert!(matches!(err, ParamsFileError::Schema { .. }), "{msg}");
-        assert!(msg.contains("CF.toml:3:") && msg.contains("benchproc-params/3") && msg.contains("benchproc-params/2"), "{msg}");
+        assert!(
+            msg.contains("CF.toml:3:") && msg.contains("benchproc-params/3") && msg.contains("benchproc-params/2"),
+            "{msg}"
+        );
         assert!(msg.contains("benchproc-params/1") && msg.contains("newer benchproc"), "{msg}");
         let none = text.replace(&format!("schema = \"{SCHEMA}\""), "");
         assert!(parse(&none).unwrap_err().to_string().contains("no schema key"));

@@ -26,7 +26,8 @@ const PALETTE: [RGBColor; 6] = [
 ];
 
 fn range_of(values: impl Iterator<Item = f64>) -> (f64, f64) {
-    let (lo, hi) = values.filter(|v| v.is_finite()).fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), v| (a.min(v), b.max(v)));
+    let (lo, hi) =
+        values.filter(|v| v.is_finite()).fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), v| (a.min(v), b.max(v)));
     if !lo.is_finite() {
         return (0.0, 1.0);
     }
@@ -46,7 +47,12 @@ fn metric_figure(path: &Path, title: &str, y_desc: &str, series: &[(String, Vec<
         .x_label_area_size(40)
         .y_label_area_size(70)
         .build_cartesian_2d(x0..x1, y0..y1)?;
-    chart.configure_mesh().x_desc("vehicle body mass m2 (kg)").y_desc(y_desc).light_line_style(WHITE.mix(0.0)).draw()?;
+    chart
+        .configure_mesh()
+        .x_desc("vehicle body mass m2 (kg)")
+        .y_desc(y_desc)
+        .light_line_style(WHITE.mix(0.0))
+        .draw()?;
     for (i, (name, pts)) in series.iter().enumerate() {
         let color = PALETTE[i % PALETTE.len()];
         chart
@@ -90,7 +96,10 @@ fn response_figure(path: &Path, title: &str, traces: &[(&str, &Trace)]) -> DynRe
                 .y_label_area_size(60)
                 .build_cartesian_2d(0.0..t_max, lo..hi)?;
             chart.configure_mesh().x_desc("time (s)").y_desc(desc).light_line_style(WHITE.mix(0.0)).draw()?;
-            chart.draw_series(LineSeries::new(tr.time_s.iter().copied().zip(ys.iter().copied()), color.stroke_width(1)))?;
+            chart.draw_series(LineSeries::new(
+                tr.time_s.iter().copied().zip(ys.iter().copied()),
+                color.stroke_width(1),
+            ))?;
         }
     }
     root.present()?;
@@ -116,8 +125,12 @@ pub fn write_figures(dir: &Path, study: &Study, inputs: &[RoadInput]) -> anyhow:
             let series: Vec<(String, Vec<(f64, f64)>)> = configs
                 .iter()
                 .map(|c| {
-                    let mut pts: Vec<(f64, f64)> =
-                        study.rows.iter().filter(|r| &r.config == c && r.input == input.name()).map(|r| (r.m2_kg, get(r))).collect();
+                    let mut pts: Vec<(f64, f64)> = study
+                        .rows
+                        .iter()
+                        .filter(|r| &r.config == c && r.input == input.name())
+                        .map(|r| (r.m2_kg, get(r)))
+                        .collect();
                     pts.sort_by(|a, b| a.0.total_cmp(&b.0));
                     (c.clone(), pts)
                 })

@@ -201,7 +201,9 @@ pub enum SimError {
     Invalid { name: &'static str, value: f64, why: &'static str },
     #[error("backlash needs a finite series stiffness k_e (rigid contact with a dead band is not modelled)")]
     BacklashWithoutStiffness,
-    #[error("the response diverged at t = {t_s} s (check the slider spring: without stops a VMI slider runs away when M_s w^2 > 4 k_s)")]
+    #[error(
+        "the response diverged at t = {t_s} s (check the slider spring: without stops a VMI slider runs away when M_s w^2 > 4 k_s)"
+    )]
     Diverged { t_s: f64 },
 }
 
@@ -284,17 +286,19 @@ impl QuarterCar {
                 }
             }
             Flywheel::Variable { vmi, transmission_rad_per_m, .. } => {
-                for (name, value) in [
-                    ("G", *transmission_rad_per_m),
-                    ("M_s", vmi.slider_mass_total_kg),
-                    ("k_s", vmi.spring_n_per_m),
-                ] {
+                for (name, value) in
+                    [("G", *transmission_rad_per_m), ("M_s", vmi.slider_mass_total_kg), ("k_s", vmi.spring_n_per_m)]
+                {
                     if !(value.is_finite() && value > 0.0) {
                         return Err(SimError::Invalid { name, value, why: "must be a positive number" });
                     }
                 }
                 if !(vmi.j0_kg_m2 >= 0.0 && vmi.slider_damping_ns_per_m >= 0.0) {
-                    return Err(SimError::Invalid { name: "J_0 / c_s", value: vmi.j0_kg_m2, why: "must be non-negative" });
+                    return Err(SimError::Invalid {
+                        name: "J_0 / c_s",
+                        value: vmi.j0_kg_m2,
+                        why: "must be non-negative",
+                    });
                 }
                 if !(vmi.gamma_min_m < vmi.gamma_max_m)
                     || !(vmi.gamma_min_m..=vmi.gamma_max_m).contains(&vmi.spring_rest_m)
@@ -330,7 +334,11 @@ impl QuarterCar {
                 return Err(SimError::Invalid { name: "k_e", value: k, why: "must be a positive number" });
             }
             if !(l.damping_ns_per_m >= 0.0 && l.friction_n >= 0.0 && l.backlash_half_m >= 0.0) {
-                return Err(SimError::Invalid { name: "c / f / backlash", value: l.friction_n, why: "must be non-negative" });
+                return Err(SimError::Invalid {
+                    name: "c / f / backlash",
+                    value: l.friction_n,
+                    why: "must be non-negative",
+                });
             }
         }
         Ok(())
@@ -652,7 +660,10 @@ mod tests {
     use super::*;
 
     pub(crate) fn cmi(b: f64) -> QuarterCar {
-        QuarterCar { vehicle: Vehicle::default(), device: Device { flywheel: Flywheel::Constant { inertance_kg: b }, losses: None } }
+        QuarterCar {
+            vehicle: Vehicle::default(),
+            device: Device { flywheel: Flywheel::Constant { inertance_kg: b }, losses: None },
+        }
     }
 
     #[test]
@@ -733,13 +744,20 @@ mod tests {
     fn compliant_device_with_stiff_spring_approaches_the_rigid_inerter() {
         let rigid = cmi(365.0);
         let mut soft = cmi(365.0);
-        soft.device.losses =
-            Some(DeviceLosses { damping_ns_per_m: 0.0, friction_n: 0.0, series_stiffness_n_per_m: Some(1e8), backlash_half_m: 0.0 });
+        soft.device.losses = Some(DeviceLosses {
+            damping_ns_per_m: 0.0,
+            friction_n: 0.0,
+            series_stiffness_n_per_m: Some(1e8),
+            backlash_half_m: 0.0,
+        });
         let input = RoadInput::Sine { amplitude_m: 0.02, angular_frequency_rad_per_s: 5.0 * std::f64::consts::PI };
         let opts = SimOptions { duration_s: 2.0, ..Default::default() };
         let a = rigid.simulate(&input, &opts).unwrap().metrics;
         let b = soft.simulate(&input, &opts).unwrap().metrics;
-        assert!((a.body_accel_rms_m_per_s2 - b.body_accel_rms_m_per_s2).abs() / a.body_accel_rms_m_per_s2 < 2e-3, "{a:?} {b:?}");
+        assert!(
+            (a.body_accel_rms_m_per_s2 - b.body_accel_rms_m_per_s2).abs() / a.body_accel_rms_m_per_s2 < 2e-3,
+            "{a:?} {b:?}"
+        );
         assert!((a.deflection_rms_m - b.deflection_rms_m).abs() / a.deflection_rms_m < 2e-3);
     }
 
@@ -763,7 +781,8 @@ mod tests {
         let input = RoadInput::Sine { amplitude_m: 0.02, angular_frequency_rad_per_s: w };
         let r10 = car.simulate(&input, &SimOptions { duration_s: 10.0, ..Default::default() }).unwrap().metrics;
         let r20 = car.simulate(&input, &SimOptions { duration_s: 20.0, ..Default::default() }).unwrap().metrics;
-        let tail = ((r20.body_accel_rms_m_per_s2.powi(2) * 20.0 - r10.body_accel_rms_m_per_s2.powi(2) * 10.0) / 10.0).sqrt();
+        let tail =
+            ((r20.body_accel_rms_m_per_s2.powi(2) * 20.0 - r10.body_accel_rms_m_per_s2.powi(2) * 10.0) / 10.0).sqrt();
         assert!((tail - expected_rms).abs() / expected_rms < 1e-4, "{tail} vs {expected_rms}");
     }
 }
