@@ -203,6 +203,32 @@ fn slow_small_take_leaves_inertance_and_stiffness_empty_and_flagged() {
 }
 
 #[test]
+fn a_force_the_model_cannot_produce_leaves_inertance_and_stiffness_empty() {
+    // A hardening spring `k3 S^3` the bench model has no term for (5 % of the force amplitude
+    // at the stroke ends): its third harmonic, in phase with the displacement, is neither
+    // friction (in phase with the velocity) nor inertia, so no parameter set reproduces the
+    // force, and a b from that fit would be a confident wrong number. (From ~15 % on the rigid
+    // form's b is already too imprecise to report: `b_unidentifiable`.)
+    let rig = RigConstants::default();
+    let r = run(Config::CF, Wave::Sin, 8.0, 1.0);
+    let p = device_a();
+    let mut series = synth_take(&p, &r, 12, 21, false);
+    let clean = fit_take(&r, 1, &r.id(), &series, &rig, &FitOptions::default());
+    assert!(!clean.flags.iter().any(|f| f == "model_misfit") && clean.b.is_some(), "{:?}", clean.flags);
+    let amplitude = series.force_n.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+    let k3 = 0.05 * amplitude / (8e-3f64).powi(3);
+    for (f, s) in series.force_n.iter_mut().zip(&series.displacement_m) {
+        *f += k3 * s.powi(3);
+    }
+    let fit = fit_take(&r, 1, &r.id(), &series, &rig, &FitOptions::default());
+    assert_eq!(fit.status, Status::Flagged, "{fit:?}");
+    assert!(fit.flags.iter().any(|f| f == "model_misfit"), "{:?} chi2 {:?}", fit.flags, fit.diagnostics.reduced_chi2);
+    assert!(fit.b.is_none() && fit.k_e.is_none(), "{:?} {:?}", fit.b, fit.k_e);
+    // The fitted model is still there for the report's overlay.
+    assert!(fit.diagnostics.model_b_kg.is_some());
+}
+
+#[test]
 fn a_take_the_frame_cannot_follow_is_flagged() {
     // 15 mm at 5 Hz needs 0.47 m/s; the servo delivers 0.30 m/s.
     let rig = RigConstants::default();

@@ -95,7 +95,8 @@ pub struct FitOptions {
     /// Reduced chi-square of the output-error fit above which a take with an identified `b`
     /// is flagged `model_misfit`: the search ended outside the optimum's basin, or the take
     /// is not what the model describes. Converged fits of the thesis campaign (<= 2 Hz) give
-    /// 0.2-25; all seven `ok` takes above 100 had b, c or f 5-76 % off.
+    /// 0.2-25; all seven `ok` takes above 100 had b, c or f 5-76 % off. Its `b` and `k_e` are
+    /// then left empty (see `fit_take_inner`).
     pub misfit_chi2_max: f64,
     /// Backlash needs a standard error of the full band at most this, m.
     pub backlash_se_max_m: f64,
@@ -739,6 +740,9 @@ fn fit_take_inner(
     // Full model by output error, where the inertial dynamics are visible.
     let mut k_e: Option<Estimate> = None;
     let mut backlash: Option<Estimate> = None;
+    // The output-error fit did not reproduce the force (`unreproduced`), on a take with an
+    // identified inertance (`misfit`, flagged `model_misfit`).
+    let (mut unreproduced, mut misfit) = (false, false);
     if opts.output_error && run.config != Config::VF {
         let start = DeviceParams {
             inertance_kg: b.value.max(0.0),
@@ -753,8 +757,10 @@ fn fit_take_inner(
         let oe = output_error::fit_output_error(&prep, rig, &start, b_verdict.ok(), opts)?;
         out.diagnostics.output_error_iterations = Some(oe.evaluations);
         out.diagnostics.reduced_chi2 = Some(oe.reduced_chi2);
-        if b_verdict.ok() && oe.reduced_chi2 > opts.misfit_chi2_max {
+        unreproduced = oe.reduced_chi2 > opts.misfit_chi2_max;
+        if b_verdict.ok() && unreproduced {
             out.flag("model_misfit");
+            misfit = true;
         }
         if b_verdict.ok() {
             b = oe.b;
@@ -783,6 +789,7 @@ fn fit_take_inner(
 
     // Encoder: backlash from the dead band of G (S - F/k_e) - theta (`encoder_stage`).
     let stiffness = k_e
+        .filter(|_| !unreproduced)
         .filter(|k| {
             identifiability::series_stiffness(k, identifiability::stiffness_ratio(b.value, omega, k.value), opts).ok()
         })
@@ -791,11 +798,17 @@ fn fit_take_inner(
         backlash = Some(band);
     }
 
-    // Identifiability of what the data could not tell.
-    if b_verdict.ok() {
-        out.b = Some(b);
-    } else {
+    // Identifiability of what the data could not tell. Where the model did not reproduce the
+    // force (`model_misfit`), the inertance and the stiffness of that fit are not measurements
+    // (thesis campaign: their 95 % intervals covered the truth on 5 of 10 such estimates, b up
+    // to 71 % off); they stay in the `model_*` diagnostics, and the flag says why they are
+    // empty. The same holds for the stiffness where b was held (k_e 79 % off on the 15 mm / 5 Hz
+    // take the frame could not follow). c and f, in phase with the velocity, depend less on the basin: their intervals
+    // covered the truth on 95 % of those takes' 104 estimates, and they are kept.
+    if !b_verdict.ok() {
         out.flag("b_unidentifiable");
+    } else if !misfit {
+        out.b = Some(b);
     }
     // c and f: reported when determined to a useful precision (at the slowest, smallest takes
     // the viscous force is itself near the noise), and physical. Both are in phase with the
@@ -815,7 +828,8 @@ fn fit_take_inner(
     }
     out.f0 = Some(f0);
     match k_e {
-        Some(k) => {
+        Some(_) if misfit => {}
+        Some(k) if !unreproduced => {
             let ratio = identifiability::stiffness_ratio(b.value, omega, k.value);
             out.stiffness_ratio = Some(ratio);
             if identifiability::series_stiffness(&k, ratio, opts).ok() {
@@ -824,7 +838,7 @@ fn fit_take_inner(
                 out.flag("k_e_unidentifiable");
             }
         }
-        None => out.flag("k_e_unidentifiable"),
+        _ => out.flag("k_e_unidentifiable"),
     }
     report_backlash(out, backlash, opts);
 
