@@ -84,7 +84,10 @@ pub fn fit_campaign(
     pb.finish_and_clear();
     // Takes whose output-error search missed (reduced chi-square above the restart threshold;
     // at 3-10 Hz the rigid start is far from the optimum) again, starting also from the device
-    // their configuration's other takes agree on; the refit is kept where it fits better.
+    // their configuration's other takes agree on; the refit is kept where it fits better. The
+    // hint only enters where the fit gives the flywheel inertia (a positive rigid-form b, see
+    // `fit_output_error`); elsewhere the refit would repeat the same search (thesis campaign: 20
+    // of the 69 refits, the 0.05-0.2 Hz takes, for an identical result).
     let pooled_first = pooled::pooled_parameters(&fits);
     let hints: Vec<Option<crate::model::DeviceParams>> =
         fits.iter().map(|f| configuration_hint(&fits, &pooled_first, f.run.config, opts)).collect();
@@ -92,6 +95,7 @@ pub fn fit_campaign(
         .filter(|&i| {
             hints[i].is_some()
                 && fits[i].status != Status::Failed
+                && fits[i].diagnostics.rigid_b_kg.is_some_and(|b| b > 0.0)
                 && fits[i].diagnostics.reduced_chi2.is_some_and(|c| c > super::output_error::RESTART_CHI2)
         })
         .collect();
