@@ -26,7 +26,7 @@ use rustfft::num_complex::Complex64;
 use super::spectral::forward;
 use super::uncertainty::{Estimate, SimulatedFit};
 use super::{FitError, FitOptions, Prepared};
-use crate::model::{DeviceParams, simulate_bench_force};
+use crate::model::{BenchOptions, DeviceParams, integration_step_s, simulate_bench_force_with};
 use crate::rig::RigConstants;
 
 /// Result of the output-error fit.
@@ -108,6 +108,8 @@ pub struct PeriodicBench<'a> {
     measured: Vec<Complex64>,
     pub noise: Option<Vec<f64>>,
     friction_share: f64,
+    /// Longest integration step, s (zero: the simulator's choice for the plan's points).
+    max_step_s: f64,
     pub evaluations: std::cell::Cell<usize>,
 }
 
@@ -148,8 +150,18 @@ impl<'a> PeriodicBench<'a> {
             measured: prep.f_harm.clone(),
             noise: prep.f_noise.clone(),
             friction_share,
+            max_step_s: 0.0,
             evaluations: std::cell::Cell::new(0),
         }
+    }
+
+    fn options(&self) -> BenchOptions {
+        BenchOptions { max_step_s: self.max_step_s, ..BenchOptions::default() }
+    }
+
+    /// The integration step the simulation of `p` takes, s.
+    pub fn integration_step_s(&self, p: &[f64]) -> f64 {
+        integration_step_s(&self.device(p), self.rig, self.dt_sim, &self.options())
     }
 
     /// Device parameters of a parameter vector `[b, c, f, C, F0, delta, f_w / f]` (without the
@@ -189,7 +201,7 @@ impl<'a> PeriodicBench<'a> {
     /// The simulated steady state averaged over the last `avg` cycles, one cycle long
     /// (sample 0 = start of a window cycle).
     pub fn cycle_force(&self, p: &[f64]) -> Vec<f64> {
-        let force = simulate_bench_force(&self.device(p), self.rig, self.dt_sim, &self.input);
+        let force = simulate_bench_force_with(&self.device(p), self.rig, self.dt_sim, &self.input, &self.options());
         let (points, avg) = (self.plan.points, self.plan.avg);
         let last = &force[force.len() - avg * points..];
         let mut cycle = last[..points].to_vec();
@@ -824,6 +836,18 @@ fn finish(
     };
     let rows: Vec<usize> = (1..=bench.k_max).step_by(2).flat_map(|k| [k, k]).collect();
     let residuals = |p: &[f64]| bench.residuals(p);
+    // The integrator's error at the optimum: the residual change from halving the integration
+    // step, times 4/3 (second order: `r(h) - r(0) = 4/3 (r(h) - r(h/2))`). It repeats every
+    // cycle, so the estimate carries it as a bias; on a campaign simulated with a converged
+    // step, the thesis device's k_e came out 0.1-1 % low with intervals 10x narrower than that.
+    let halved_step = {
+        let mut halved = PeriodicBench::new(prep, bench.rig, bench.plan, bench.friction_share);
+        halved.noise = bench.noise.clone();
+        halved.max_step_s = 0.5 * bench.integration_step_s(&q);
+        bench.evaluations.set(bench.evaluations.get() + 2);
+        let r = bench.residuals(&q);
+        halved.residuals(&q).iter().zip(&r).map(|(a, b)| 4.0 / 3.0 * (a - b)).collect::<Vec<f64>>()
+    };
     let sim = SimulatedFit {
         q: &q,
         free,
@@ -832,6 +856,7 @@ fn finish(
         weight_noise: bench.noise.as_deref(),
         residuals: &residuals,
         rerun: &rerun,
+        integration_error: &halved_step,
         pre_roll: bench.plan.pre,
         friction_share: q[6].abs().min(1.0),
         share_free: free.contains(&6),

@@ -316,7 +316,8 @@ pub fn central_jacobian(
 ///   from the optimum. With a right assumption `E d d^T` is the variance the release would add
 ///   (so the sum is the variance with the nuisance free); with a wrong one it is the bias.
 /// - `refinements`: the residual change at the optimum under a more accurate numerical setting
-///   (a longer pre-roll of the simulation): `d = -A u`, the estimate's numerical error.
+///   (a longer pre-roll of the simulation, a converged integration step): `d = -A u`, the
+///   estimate's numerical error.
 pub fn add_systematic_shifts(
     cov: &mut Covariance,
     j: &DMatrix<f64>,
@@ -360,6 +361,9 @@ pub struct SimulatedFit<'a> {
     /// Whitened residuals at a parameter vector.
     pub residuals: &'a dyn Fn(&[f64]) -> Vec<f64>,
     pub rerun: &'a Rerun<'a>,
+    /// The change of the residuals at `q` with a converged integration step (see
+    /// [`add_systematic_shifts`], `refinements`).
+    pub integration_error: &'a [f64],
     /// Pre-roll cycles and friction split (`f_w / f`) the fit used, and whether the split is
     /// one of the fitted parameters (else it is released as a systematic shift).
     pub pre_roll: usize,
@@ -428,7 +432,8 @@ pub fn simulated_fit_covariance(prep: &super::Prepared, fit: &SimulatedFit) -> R
         vec![(rerun(None, fit.pre_roll, hi) - rerun(None, fit.pre_roll, lo)) / (hi - lo)]
     };
     let longer = rerun(None, 2 * fit.pre_roll + 2, fit.friction_share) - &r;
-    add_systematic_shifts(&mut cov, &j, &r, &split, &[longer])?;
+    let converged = DVector::from_column_slice(fit.integration_error);
+    add_systematic_shifts(&mut cov, &j, &r, &split, &[longer, converged])?;
     Ok(cov)
 }
 

@@ -78,6 +78,12 @@ pub struct BenchOptions {
     pub warm_up_excess: f64,
     /// Decay time of the warm-up excess, s.
     pub warm_up_time_s: f64,
+    /// Longest integration step, s (zero: as [`substeps_per_sample`] picks). The integrator is
+    /// second order, and its error repeats identically every cycle (at the backlash contacts
+    /// above all), so averaging cycles does not remove it: at the data rate it is an r.m.s.
+    /// 2.0 N on the thesis device at 5 mm / 5 Hz, 0.48 N at 10 mm / 2 Hz, each halving of the
+    /// step dividing it by ~4.
+    pub max_step_s: f64,
 }
 
 /// Simulate the one-DOF bench (model.md) for displacement samples at a uniform step dt_s,
@@ -101,6 +107,28 @@ pub fn simulate_bench(params: &DeviceParams, rig: &RigConstants, dt_s: f64, disp
 /// records: what a fitter needs, at three quarters of the cost per step on a fast drive.
 pub fn simulate_bench_force(params: &DeviceParams, rig: &RigConstants, dt_s: f64, displacement_m: &[f64]) -> Vec<f64> {
     run::<false>(params, rig, dt_s, displacement_m, &BenchOptions::default(), None).force_n
+}
+
+/// [`simulate_bench_force`] with non-model options (a longest step, a warm-up excess).
+pub fn simulate_bench_force_with(
+    params: &DeviceParams,
+    rig: &RigConstants,
+    dt_s: f64,
+    displacement_m: &[f64],
+    options: &BenchOptions,
+) -> Vec<f64> {
+    run::<false>(params, rig, dt_s, displacement_m, options, None).force_n
+}
+
+/// The integration step the simulation of samples `dt_s` apart takes: `dt_s` over the substeps
+/// (see the module doc), at most `options.max_step_s`.
+pub fn integration_step_s(params: &DeviceParams, rig: &RigConstants, dt_s: f64, options: &BenchOptions) -> f64 {
+    dt_s / substeps(params, rig, dt_s, options) as f64
+}
+
+fn substeps(params: &DeviceParams, rig: &RigConstants, dt_s: f64, options: &BenchOptions) -> usize {
+    let by_step = if options.max_step_s > 0.0 { (dt_s / options.max_step_s).ceil().max(1.0) as usize } else { 1 };
+    substeps_per_sample(params, rig, dt_s).max(by_step)
 }
 
 /// [`simulate_bench`] with non-model options and, if asked, the energy book-keeping.
@@ -495,7 +523,7 @@ fn run<const ALL: bool>(
         g_ratio,
         b: params.inertance_kg.max(0.0),
         sliders,
-        warm: BenchOptions { warm_up_excess: options.warm_up_excess.max(0.0), warm_up_time_s: options.warm_up_time_s },
+        warm: BenchOptions { warm_up_excess: options.warm_up_excess.max(0.0), ..*options },
         t: 0.0,
         x: s.first().copied().unwrap_or(0.0),
         y: s.first().copied().unwrap_or(0.0),
@@ -531,7 +559,7 @@ fn run<const ALL: bool>(
     if n == 0 {
         return out;
     }
-    let m = substeps_per_sample(params, rig, dt_s);
+    let m = substeps(params, rig, dt_s, options);
     let h = dt_s / m as f64;
     for i in 0..n {
         if i > 0 {
@@ -805,6 +833,37 @@ mod tests {
         let a = simulate_bench(&p, &rig, 1.0 / 2048.0, &s);
         let b = simulate_bench(&p, &rig, 1.0 / 2048.0, &s);
         assert_eq!(a, b);
+    }
+
+    #[test]
+    fn integration_error_is_second_order_in_the_step() {
+        // The premise of the fit's step-halving correction (`r(h) - r(0) = 4/3 (r(h) - r(h/2))`):
+        // with backlash impacts and stick-slip, halving the step divides the force error by ~4
+        // (against a reference at 1/64 of the sample interval; last cycle of four from rest, 5 Hz).
+        let p = DeviceParams { backlash_half_m: 0.1e-3, ..cf() };
+        let rig = RigConstants::default();
+        let dt = 1.0 / 2048.0;
+        let n = (4.0 / 5.0 / dt) as usize;
+        let s = sine(0.005, 5.0, dt, n);
+        let force = |max_step_s: f64| {
+            simulate_bench_force_with(&p, &rig, dt, &s, &BenchOptions { max_step_s, ..BenchOptions::default() })
+        };
+        let reference = force(dt / 64.0);
+        let rms_error = |f: &[f64]| {
+            let last = (0.2 / dt) as usize;
+            (f[n - last..].iter().zip(&reference[n - last..]).map(|(a, b)| (a - b).powi(2)).sum::<f64>() / last as f64)
+                .sqrt()
+        };
+        let h = integration_step_s(&p, &rig, dt, &BenchOptions::default());
+        assert_eq!(force(0.0), force(h), "the longest step is the one the simulator takes anyway");
+        let (e1, e2) = (rms_error(&force(h)), rms_error(&force(h / 2.0)));
+        println!("r.m.s. force error {e1} N at the step {h} s, {e2} N at half of it");
+        assert!(e1 > 0.05, "the error at the data rate is visible: {e1} N");
+        assert!((3.0..5.5).contains(&(e1 / e2)), "error ratio {} ({e1} N, {e2} N)", e1 / e2);
+        assert_eq!(
+            integration_step_s(&p, &rig, dt, &BenchOptions { max_step_s: dt / 3.0, ..Default::default() }),
+            dt / 3.0
+        );
     }
 
     #[test]

@@ -189,6 +189,7 @@ pub fn generate(spec: &TakeSpec, p: &SynthParams, campaign_seed: u64, place: &Ta
     let options = BenchOptions {
         warm_up_excess: warm.as_ref().map_or(0.0, |w| w.excess),
         warm_up_time_s: warm.as_ref().map_or(1.0, |w| w.time_s),
+        ..BenchOptions::default()
     };
     let response = simulate_bench_with(&device, &p.rig, dt, &actual, &options, None);
     let displacement = p.measurement.measure_displacement(&actual, &mut rng);
