@@ -5,10 +5,11 @@
 
 use benchproc::fit::{FitOptions, Status, TakeFit, fit_take, refit_encoder, table};
 use benchproc::model::measurement::{EncoderClock, MeasurementParams, NoiseRng, encoder_counts};
-use benchproc::model::{DeviceParams, Excitation, ServoParams, simulate_bench};
+use benchproc::model::{BenchOptions, DeviceParams, Excitation, ServoParams, simulate_bench_with};
 use benchproc::rig::RigConstants;
 use benchproc::runname::{Config, RunName, Wave};
 use benchproc::store::{EncoderSeries, TakeSeries};
+use benchproc::synth::take::SYNTH_MAX_STEP_S;
 
 /// A synthetic take: truth `p`, `cycles` of the wave starting 1 s into the record.
 fn synth_take(p: &DeviceParams, run: &RunName, cycles: u32, seed: u64, encoder: bool) -> TakeSeries {
@@ -25,7 +26,9 @@ fn synth_take(p: &DeviceParams, run: &RunName, cycles: u32, seed: u64, encoder: 
     let n = ((exc.end_s() + 1.0) * fs).round() as usize;
     let command = exc.sample(dt, n);
     let s = ServoParams::default().track(&command, dt);
-    let resp = simulate_bench(p, &rig, dt, &s);
+    // A converged integration step: the take stands for the continuous device.
+    let options = BenchOptions { max_step_s: SYNTH_MAX_STEP_S, ..BenchOptions::default() };
+    let resp = simulate_bench_with(p, &rig, dt, &s, &options, None);
     let meas = MeasurementParams::default();
     let mut rng = NoiseRng::new(seed);
     // Known fragility, kept visible: with the upper bound TAU instead of 6.28 (a slightly different
@@ -173,11 +176,10 @@ fn cf_takes_recover_the_truth_within_the_done_tolerances() {
         eprintln!("{l}");
     }
     assert!(cov.total >= 9, "{} estimates checked", cov.total);
-    if std::env::var_os("BENCHPROC_COVERAGE").is_some() {
-        // Known gap (see the report): the output-error standard errors are too small where the
-        // optimiser stops short of the optimum; measured 3/9 on these takes.
-        assert!(cov.hits as f64 >= 0.9 * cov.total as f64, "coverage {}/{}", cov.hits, cov.total);
-    }
+    // The 95 % intervals cover the truth (9 of 9, the largest |z| 1.5: the 10 mm / 0.5 Hz take's b
+    // was 0.75 % low at 7 standard errors until the integrator's error entered them, and the
+    // take was synthesised at the data rate).
+    assert!(cov.hits as f64 >= 0.9 * cov.total as f64, "coverage {}/{}", cov.hits, cov.total);
 }
 
 #[test]

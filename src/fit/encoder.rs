@@ -894,7 +894,9 @@ mod tests_support {
                 amp_m * ramp * (w * t).sin()
             })
             .collect();
-        let resp = simulate_bench(&device, &rig, dt, &s);
+        let options =
+            crate::model::BenchOptions { max_step_s: crate::synth::take::SYNTH_MAX_STEP_S, ..Default::default() };
+        let resp = crate::model::simulate_bench_with(&device, &rig, dt, &s, &options, None);
         let meas = MeasurementParams::default();
         let mut rng = NoiseRng::new(seed);
         let hum = rng.range(0.0, 2.0 * PI);

@@ -928,9 +928,11 @@ mod tests {
         let pre = 6.0f64.max((3.0 * freq).ceil());
         let n = ((cycles as f64 + pre) * per).round() as usize + 1;
         let s: Vec<f64> = (0..n).map(|i| amp * (2.0 * std::f64::consts::PI * freq * i as f64 / fs).sin()).collect();
-        let r = simulate_bench(p, &rig, 1.0 / fs, &s);
+        let options =
+            crate::model::BenchOptions { max_step_s: crate::synth::take::SYNTH_MAX_STEP_S, ..Default::default() };
+        let force = simulate_bench_force_with(p, &rig, 1.0 / fs, &s, &options);
         let mut g = crate::fit::testutil::gauss(seed);
-        let force: Vec<f64> = r.force_n.iter().map(|f| f + noise * g()).collect();
+        let force: Vec<f64> = force.iter().map(|f| f + noise * g()).collect();
         let start = (pre * per).round() as usize;
         let len = (cycles as f64 * per).round() as usize;
         let w = CycleWindow { len, n_cycles: cycles, dt_s: 1.0 / fs };
@@ -955,9 +957,10 @@ mod tests {
         assert!((fit.f0.value - p.load_cell_offset_n).abs() < 1.0, "{:?}", fit.f0);
         // Budget: two rounds of the (gap, compliance) grid (15 x 17 here), four LM runs of at
         // most 8 iterations, a Nelder-Mead polish of 200 and the standard errors (was 2000;
-        // 950 before the friction split was freed: one more simulation per Jacobian).
+        // 950 before the friction split was freed: one more simulation per Jacobian; 1100 before
+        // the step-halving of the standard errors and this take's converged synthesis, 1104 after).
         eprintln!("{} simulations", fit.evaluations);
-        assert!(fit.evaluations < 1100, "{} simulations", fit.evaluations);
+        assert!(fit.evaluations < 1150, "{} simulations", fit.evaluations);
     }
 
     /// The rigid-form start of the pipeline for a prepared take.

@@ -156,6 +156,14 @@ pub struct TakePlacement {
     pub warm_up: bool,
 }
 
+/// Longest integration step of the synthetic bench, s (8 steps per sample at 2048 Hz): the
+/// synthetic takes stand for the continuous device, so their integrator error must stay below
+/// the force noise of a harmonic averaged over the take. At the data rate it is an r.m.s. 2.0 N
+/// at 5 mm / 5 Hz on the thesis device (0.48 N at 10 mm / 2 Hz, 0.43 N at 8 mm / 0.5 Hz, against
+/// a reference at 1/131072 s); it repeats every cycle, so over the 195 cycles of a 5 Hz take it
+/// is ~20 standard errors of each harmonic. At 1/16384 s: 0.066 / 0.024 / 0.005 N.
+pub const SYNTH_MAX_STEP_S: f64 = 1.0 / 16384.0;
+
 /// Generate one take.
 pub fn generate(spec: &TakeSpec, p: &SynthParams, campaign_seed: u64, place: &TakePlacement) -> SynthTake {
     let take_id = spec.take_id();
@@ -189,7 +197,7 @@ pub fn generate(spec: &TakeSpec, p: &SynthParams, campaign_seed: u64, place: &Ta
     let options = BenchOptions {
         warm_up_excess: warm.as_ref().map_or(0.0, |w| w.excess),
         warm_up_time_s: warm.as_ref().map_or(1.0, |w| w.time_s),
-        ..BenchOptions::default()
+        max_step_s: SYNTH_MAX_STEP_S,
     };
     let response = simulate_bench_with(&device, &p.rig, dt, &actual, &options, None);
     let displacement = p.measurement.measure_displacement(&actual, &mut rng);
