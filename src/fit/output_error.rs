@@ -903,7 +903,6 @@ fn finish(
 mod tests {
     use super::*;
     use crate::fit::spectral::CycleWindow;
-    use crate::model::simulate_bench;
 
     fn truth() -> DeviceParams {
         // Friction split as the fit assumes (15 % at the bearing); with all friction at the
