@@ -21,8 +21,9 @@ pub use crate::sim::params_file::{
 };
 
 /// Write simulator parameter files (`<OUT>/CF.toml`, `VF.toml`, `VFMax.toml`, `VFMin.toml`) from
-/// the pooled fits of a store: inertance (or for VF the measured `b(omega)`), damping, friction,
-/// series stiffness and backlash, each with unit, standard error and the takes it came from.
+/// the pooled fits of a store: inertance (or for VF the measured `b(omega)`), damping, friction
+/// and its split between motor and flywheel, series stiffness and backlash, each with unit,
+/// standard error and the takes it came from.
 ///
 /// Run `benchproc fit` first. Example: `benchproc export --store store/ --out params/`
 #[derive(Debug, clap::Args)]
@@ -80,7 +81,19 @@ impl FitRows {
             .iter()
             .map(|f| f.split(';').filter(|x| !x.is_empty()).map(String::from).collect())
             .collect();
-        let cols = ["b_kg", "c_ns_per_m", "c_se", "f_n", "f_se", "k_e_n_per_m", "k_e_se", "backlash_mm", "backlash_se"];
+        let cols = [
+            "b_kg",
+            "c_ns_per_m",
+            "c_se",
+            "f_n",
+            "f_se",
+            "flywheel_friction_share",
+            "flywheel_friction_share_se",
+            "k_e_n_per_m",
+            "k_e_se",
+            "backlash_mm",
+            "backlash_se",
+        ];
         FitRows {
             config: str_column(fits, "config"),
             good: (0..fits.height())
@@ -115,14 +128,18 @@ impl FitRows {
 
 /// Build the parameter sets of every configuration from the store's fit tables.
 ///
-/// `flywheel_friction_share` is the share `f_w / f` of the Coulomb friction the fit's
-/// simulations put at the flywheel bearing (`FitOptions::flywheel_friction_share`): the takes
-/// cannot tell it (engaged, the two frictions add), so it is written as an assumption.
+/// The share `f_w / f` of the Coulomb friction at the flywheel bearing is measured: the
+/// output-error fit frees it on every take whose flywheel has inertia (it decides how the
+/// coasting flywheel slows down in the backlash gap), and the configuration's good takes are
+/// pooled like `c` and `f`. Where none determines it (VF, whose takes have no output-error
+/// stage, or an older store without the column) the file says why under
+/// `[device.not_identified]` and carries `default_friction_share` (the share the fit assumes,
+/// `FitOptions::flywheel_friction_share`) as an assumption, so that the simulator has a value.
 pub fn exported_params(
     store: &Store,
     rig: &RigConfig,
     created: &str,
-    flywheel_friction_share: f64,
+    default_friction_share: f64,
 ) -> anyhow::Result<Vec<ExportedParams>> {
     let fits = store.read_parquet("fits.parquet").context("no fits in the store: run `benchproc fit` first")?;
     let pooled =
@@ -158,6 +175,7 @@ pub fn exported_params(
         let rows: Vec<usize> = all_good.iter().copied().filter(|&i| t.config[i] == cfg.as_str()).collect();
         let damping = t.pooled(&rows, "c_ns_per_m", "c_se", 1.0);
         let friction = t.pooled(&rows, "f_n", "f_se", 1.0);
+        let friction_share = t.pooled(&rows, "flywheel_friction_share", "flywheel_friction_share_se", 1.0);
         let takes_b: Vec<String> =
             rows.iter().filter(|&&i| t.columns["b_kg"][i].is_some()).map(|&i| t.label[i].clone()).collect();
         let inertance = pooled_map.get(&(cfg.as_str().to_string(), "b_kg".to_string())).map(|&(value, se)| Estimate {
@@ -181,6 +199,18 @@ pub fn exported_params(
         }
         if friction.is_none() {
             not_identified.insert("f".to_string(), t.why_not(&rows, "f_unidentifiable", &scope, imprecise));
+        }
+        if friction_share.is_none() {
+            not_identified.insert(
+                "friction_share".to_string(),
+                format!(
+                    "none of the {} good takes of {scope} determines it (the output-error fit measures the split \
+                     only where the flywheel has inertia, not on VF takes); the fit's default share \
+                     {default_friction_share} is written as [assumptions] flywheel_friction_share so that the \
+                     simulator has a value",
+                    rows.len()
+                ),
+            );
         }
         if series_stiffness.is_none() {
             let meaning = "b w^2 / k_e below the fit's limit at the take's frequency, or k_e too imprecise";
@@ -210,7 +240,8 @@ pub fn exported_params(
                 takes: all_takes,
                 note: Some(
                     "b pooled over the configuration's good takes (precision-weighted, consistency-checked); \
-                     c and f pooled the same way over the configuration's good takes; k_e and backlash device-wide, \
+                     c, f and the friction split f_w / f (measured by the output-error fit) pooled the same way over \
+                     the configuration's good takes; k_e and backlash device-wide, \
                      pooled over every good take that determines them; good = fitted and tracked by the frame"
                         .to_string(),
                 ),
@@ -219,12 +250,16 @@ pub fn exported_params(
             inertance_kg: inertance,
             damping_ns_per_m: damping,
             friction_n: friction,
+            flywheel_friction_share: friction_share.clone(),
             series_stiffness_n_per_m: series_stiffness.clone(),
             backlash_m: backlash.clone(),
             vmi: None,
             inertance_table,
             not_identified,
-            assumptions: Assumptions { flywheel_friction_share: Some(flywheel_friction_share) },
+            // Assumed only where not measured.
+            assumptions: Assumptions {
+                flywheel_friction_share: friction_share.is_none().then_some(default_friction_share),
+            },
         });
     }
     Ok(out)
@@ -270,7 +305,8 @@ pub fn rfc3339(secs: u64) -> String {
 
 /// Write one parameter file per configuration into `dir`.
 pub fn export(store: &Store, rig: &RigConfig, dir: &Path, created: &str) -> anyhow::Result<ExportSummary> {
-    // The fit runs with the default options (`benchproc fit` has no flag for the friction split).
+    // The share the fit starts from and holds where it cannot free it (`benchproc fit` has no
+    // flag for it): what a file without a measured split carries as an assumption.
     let share = crate::fit::FitOptions::default().flywheel_friction_share;
     let params = exported_params(store, rig, created, share)?;
     std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
@@ -329,6 +365,70 @@ mod tests {
         assert!((e.se.unwrap() - 1.25f64.sqrt().recip()).abs() < 1e-12);
         assert_eq!(e.takes, ["a", "b"]);
         assert!(weighted(&[(1.0, f64::NAN, "x".into())]).is_none());
+    }
+
+    /// A store whose fit tables are written by hand: the split of each take known, pooled by hand.
+    #[test]
+    fn friction_split_is_pooled_over_the_good_takes_or_stated_missing() {
+        let dir = tempfile::tempdir().unwrap();
+        let store = Store::create(dir.path()).unwrap();
+        let none = None::<f64>;
+        // CF: three good takes with a fitted split, one the frame did not follow (share 0.9, not
+        // pooled), one failed. VFMax: one good take without a split (held, not fitted).
+        let mut fits = df!(
+            "run_id" => ["CF-sin3-0.5", "CF-sin8-1", "CF-sin10-2", "CF-sin15-5", "CF-sin3-0.05", "VFMax-sin8-1"],
+            "take" => [1u32, 1, 1, 1, 1, 1],
+            "config" => ["CF", "CF", "CF", "CF", "CF", "VFMax"],
+            "status" => ["ok", "ok", "ok", "flagged", "failed", "ok"],
+            "flags" => ["", "warmup_excluded", "", "tracking_error", "too_short", ""],
+            "b_kg" => [Some(365.0), Some(366.0), Some(364.0), None, None, Some(530.0)],
+            "c_ns_per_m" => [Some(6000.0), Some(6010.0), Some(5990.0), Some(7000.0), none, Some(6000.0)],
+            "c_se" => [Some(10.0), Some(10.0), Some(10.0), Some(10.0), none, Some(10.0)],
+            "f_n" => [Some(30.0), Some(30.2), Some(29.8), Some(35.0), none, Some(30.0)],
+            "f_se" => [Some(0.2), Some(0.2), Some(0.2), Some(0.2), none, Some(0.2)],
+            "flywheel_friction_share" => [Some(0.16), Some(0.18), Some(0.10), Some(0.9), none, none],
+            "flywheel_friction_share_se" => [Some(0.01), Some(0.02), Some(0.05), Some(0.01), none, none],
+        )
+        .unwrap();
+        store.write_parquet("fits.parquet", &mut fits).unwrap();
+        let mut pooled = df!(
+            "config" => ["CF", "VFMax"],
+            "parameter" => ["b_kg", "b_kg"],
+            "value" => [365.0, 530.0],
+            "se" => [0.5, 1.0],
+        )
+        .unwrap();
+        store.write_parquet("pooled.parquet", &mut pooled).unwrap();
+        let params = exported_params(&store, &RigConfig::default(), "2026-12-13T00:00:00Z", 0.15).unwrap();
+        assert_eq!(params.iter().map(|p| p.config).collect::<Vec<_>>(), [Config::CF, Config::VFMax]);
+
+        // Weights 1/0.01^2, 1/0.02^2, 1/0.05^2 = 10000, 2500, 400 (sum 12900):
+        // mean (1600 + 450 + 40) / 12900 = 0.16202; chi2 = 0.041 + 0.809 + 1.538 = 2.39 on
+        // 2 dof (p = 0.30, consistent): se = 1/sqrt(12900) = 0.0088045.
+        let cf = &params[0];
+        let split = cf.flywheel_friction_share.as_ref().expect("CF split measured");
+        assert!((split.value - 2090.0 / 12900.0).abs() < 1e-12, "{split:?}");
+        assert!((split.se.unwrap() - 12900f64.sqrt().recip()).abs() < 1e-12, "{split:?}");
+        assert_eq!(split.takes, ["CF-sin3-0.5#1", "CF-sin8-1#1", "CF-sin10-2#1"]);
+        assert_eq!(cf.assumptions.flywheel_friction_share, None, "measured, so not assumed");
+        assert!(!cf.not_identified.contains_key("friction_share"), "{:?}", cf.not_identified);
+
+        // VFMax: no take determines it; said why, and the default written as an assumption.
+        let vfmax = &params[1];
+        assert_eq!(vfmax.flywheel_friction_share, None);
+        assert_eq!(vfmax.assumptions.flywheel_friction_share, Some(0.15));
+        let why = &vfmax.not_identified["friction_share"];
+        assert!(why.starts_with("none of the 1 good takes of configuration VFMax determines it"), "{why}");
+        assert!(why.contains("[assumptions] flywheel_friction_share"), "{why}");
+
+        // Both files survive the round trip through the text.
+        for p in &params {
+            let path = dir.path().join(format!("{}.toml", p.config));
+            write_params_file(&path, p).unwrap();
+            let back = read_params_file(&path).unwrap();
+            assert_eq!(back.flywheel_friction_share, p.flywheel_friction_share);
+            assert_eq!((back.assumptions, &back.not_identified), (p.assumptions.clone(), &p.not_identified));
+        }
     }
 
     #[test]

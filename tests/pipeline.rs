@@ -89,8 +89,19 @@ fn nightly_then_rerun_redoes_nothing_then_export_round_trips() {
     let cf = read_params_file(&params.join("CF.toml")).unwrap();
     assert!(cf.series_stiffness_n_per_m.is_none());
     assert!(cf.not_identified["k_e"].contains("flagged k_e_unidentifiable"), "{:?}", cf.not_identified);
-    assert_eq!(cf.assumptions.flywheel_friction_share, Some(0.15));
+    // The friction split is measured: the sample's truth (data/truth.json) is f_w / f = 5 / 30 on
+    // every device, and the pooled split lies within three of its standard errors.
+    let split = cf.flywheel_friction_share.as_ref().expect("the CF split is measured");
+    let se = split.se.unwrap();
+    eprintln!("exported CF split {} +- {se} ({} takes), truth 5/30", split.value, split.takes.len());
+    assert!((split.value - 5.0 / 30.0).abs() < 3.0 * se, "split {} +- {se} vs 5/30", split.value);
+    assert_eq!(cf.assumptions.flywheel_friction_share, None, "measured, so not assumed");
+    assert!(!cf.not_identified.contains_key("friction_share"), "{:?}", cf.not_identified);
     let (device, notes) = device_from_export(&cf).unwrap();
+    assert!(
+        (device.flywheel_friction_n / (device.flywheel_friction_n + device.motor_friction_n) - split.value).abs()
+            < 1e-12
+    );
     assert_eq!(device.series_stiffness_n_per_m, benchproc::sim::bench::RIGID_N_PER_M);
     assert!(notes.iter().any(|n| n.contains("k_e: not identified") && n.contains("rigid")), "{notes:?}");
 }
@@ -108,9 +119,8 @@ fn nightly_then_rerun_redoes_nothing_then_export_round_trips() {
 ///   at which the friction reversals and the impacts ring). At 5 Hz and above, where the ratio
 ///   exceeds 0.05, the fit loses b and k_e today (also on the thesis campaign), so those takes
 ///   would show nothing more;
-/// * the friction split `f_w / f` = 0.15, the fit's assumption, which the file records: no
-///   take can observe it (engaged, the two frictions add), so a campaign "whose parameters
-///   are observable" has the split the fit assumes.
+/// * the friction split `f_w / f` = 0.15: the fit measures it (where the backlash gap opens, it
+///   decides how the coasting flywheel slows down) and the file records it with its error.
 ///
 /// The error model behind the bound, per take (everything normalised by the standard deviation
 /// of the measured force over the compared span: all cycles but the first and the last quarter
@@ -181,17 +191,21 @@ fn exported_parameters_reproduce_the_campaign_forces() {
     assert_eq!(k_e_takes, &["CF-sin10-2#1", "CF-sin8-2#1"]);
     assert_eq!(cf.backlash_m.as_ref().unwrap().takes, ["Enco-sin10-1#1"]);
     assert!(cf.not_identified.is_empty(), "{:?}", cf.not_identified);
-    assert_eq!(cf.assumptions.flywheel_friction_share, Some(0.15));
+    let split = cf.flywheel_friction_share.as_ref().expect("split exported");
+    let split_se = split.se.unwrap();
+    assert!((split.value - 0.15).abs() < 3.0 * split_se, "split {} +- {split_se} vs 3.6 / 24 = 0.15", split.value);
+    assert_eq!(cf.assumptions.flywheel_friction_share, None, "measured, so not assumed");
     let (device, notes) = device_from_export(&cf).unwrap();
     assert!(notes.is_empty(), "{notes:?}");
     let show = |e: &Option<benchproc::sim::params_file::Estimate>| {
         e.as_ref().map_or("-".into(), |e| format!("{:.6e} +- {:.1e}", e.value, e.se.unwrap_or(f64::NAN)))
     };
     eprintln!(
-        "exported CF: b {}, c {}, f {}, k_e {}, backlash {} (truth 300, 4000, 24, 3e6, 2e-4)",
+        "exported CF: b {}, c {}, f {}, split {}, k_e {}, backlash {} (truth 300, 4000, 24, 0.15, 3e6, 2e-4)",
         show(&cf.inertance_kg),
         show(&cf.damping_ns_per_m),
         show(&cf.friction_n),
+        show(&cf.flywheel_friction_share),
         show(&cf.series_stiffness_n_per_m),
         show(&cf.backlash_m)
     );
@@ -199,9 +213,11 @@ fn exported_parameters_reproduce_the_campaign_forces() {
     // exported one but for the friction split (all at the motor).
     let mut old = cf.clone();
     old.series_stiffness_n_per_m = None;
+    old.flywheel_friction_share = None;
     old.assumptions.flywheel_friction_share = None;
     let (rigid, _) = device_from_export(&old).unwrap();
     let mut unsplit = cf.clone();
+    unsplit.flywheel_friction_share = None;
     unsplit.assumptions.flywheel_friction_share = None;
     let (unsplit, _) = device_from_export(&unsplit).unwrap();
     let mut fails_unsplit = Vec::new();
@@ -244,10 +260,11 @@ fn exported_parameters_reproduce_the_campaign_forces() {
         // The parameters' own uncertainty carried into the force: each exported value moved by
         // its standard error, one at a time.
         let se = |e: &Option<benchproc::sim::params_file::Estimate>| e.as_ref().and_then(|e| e.se).unwrap_or(0.0);
-        let moves: [(&str, f64); 5] = [
+        let moves: [(&str, f64); 6] = [
             ("b", se(&cf.inertance_kg)),
             ("c", se(&cf.damping_ns_per_m)),
             ("f", se(&cf.friction_n)),
+            ("split", split_se),
             ("k_e", se(&cf.series_stiffness_n_per_m)),
             ("backlash", se(&cf.backlash_m)),
         ];
@@ -258,8 +275,13 @@ fn exported_parameters_reproduce_the_campaign_forces() {
                 "b" => d.inertance_kg += step,
                 "c" => d.damping_ns_per_m += step,
                 "f" => {
-                    d.motor_friction_n += 0.85 * step;
-                    d.flywheel_friction_n += 0.15 * step;
+                    d.motor_friction_n += (1.0 - split.value) * step;
+                    d.flywheel_friction_n += split.value * step;
+                }
+                "split" => {
+                    let f = d.motor_friction_n + d.flywheel_friction_n;
+                    d.motor_friction_n -= step * f;
+                    d.flywheel_friction_n += step * f;
                 }
                 "k_e" => d.series_stiffness_n_per_m += step,
                 _ => d.backlash_half_m += step / 2.0,

@@ -400,6 +400,7 @@ fn simulate_bench_dissipates_the_closed_form_energy_per_cycle() {
         inertance_kg: Some(Estimate::design(b)),
         damping_ns_per_m: Some(Estimate::design(c)),
         friction_n: Some(Estimate::design(f)),
+        flywheel_friction_share: None,
         series_stiffness_n_per_m: Some(Estimate::design(1e11)),
         backlash_m: Some(Estimate::design(0.0)),
         vmi: None,

@@ -231,6 +231,8 @@ pub struct Diagnostics {
     /// Share `f_w / f` of the friction at the flywheel bearing, where the output-error fit
     /// identified it (the flywheel has inertia).
     pub flywheel_friction_share: Option<f64>,
+    /// Standard error of `flywheel_friction_share` (the output-error fit's), same unit.
+    pub flywheel_friction_share_se: Option<f64>,
     /// The parameters of the model the output-error prediction (`nrmse`) used, where that
     /// stage ran, reported or not: b (held at the rigid value or fitted), c, f, its split
     /// (fitted or held at the assumed share), and `k_e` (`None`: rigid, zero compliance).
@@ -775,6 +777,7 @@ fn fit_take_inner(
         // take's backlash; the encoder's dead band is.
         out.diagnostics.backlash_force_mm = Some(oe.backlash_band.value * 1e3);
         out.diagnostics.flywheel_friction_share = oe.flywheel_friction_share.map(|e| e.value);
+        out.diagnostics.flywheel_friction_share_se = oe.flywheel_friction_share.map(|e| e.se);
         out.diagnostics.model_b_kg = Some(oe.b.value);
         out.diagnostics.model_c_ns_per_m = Some(oe.c.value);
         out.diagnostics.model_f_n = Some(oe.f.value);

@@ -162,6 +162,7 @@ pub fn fits_frame(fits: &[TakeFit], g: f64) -> PolarsResult<DataFrame> {
         f64col("reduced_chi2", &|f| f.diagnostics.reduced_chi2),
         f64col("backlash_force_mm", &|f| f.diagnostics.backlash_force_mm),
         f64col("flywheel_friction_share", &|f| f.diagnostics.flywheel_friction_share),
+        f64col("flywheel_friction_share_se", &|f| f.diagnostics.flywheel_friction_share_se),
         f64col("model_b_kg", &|f| f.diagnostics.model_b_kg),
         f64col("model_c_ns_per_m", &|f| f.diagnostics.model_c_ns_per_m),
         f64col("model_f_n", &|f| f.diagnostics.model_f_n),
@@ -204,5 +205,22 @@ mod tests {
         assert_eq!(cell(Some(f64::NAN)), "");
         let x = 1.234_567_890_123e-7;
         assert_eq!(cell(Some(x)).parse::<f64>().unwrap(), x);
+    }
+
+    #[test]
+    fn friction_split_and_its_error_are_parquet_diagnostics_not_csv_columns() {
+        use crate::runname::{Config, RunName, Wave};
+        let run = RunName { config: Config::CF, wave: Wave::Sin, amplitude_mm: 8.0, frequency_hz: 1.0 };
+        let mut with = TakeFit::empty(&run, 1, "CF-sin8-1");
+        (with.diagnostics.flywheel_friction_share, with.diagnostics.flywheel_friction_share_se) =
+            (Some(0.1667), Some(0.0042));
+        let without = TakeFit::empty(&run, 2, "CF-sin8-1_take2");
+        let df = fits_frame(&[with, without], 721.55).unwrap();
+        let names: Vec<&str> = df.get_column_names().iter().map(|n| n.as_str()).collect();
+        let at = names.iter().position(|n| *n == "flywheel_friction_share").unwrap();
+        assert_eq!(names[at + 1], "flywheel_friction_share_se");
+        let se = crate::store::parquet_io::opt_f64_column(&df, "flywheel_friction_share_se");
+        assert_eq!(se, [Some(0.0042), None]);
+        assert!(!COLUMNS.iter().any(|c| c.contains("friction_share")), "design.md's CSV keeps its columns");
     }
 }

@@ -20,11 +20,12 @@ pub const RIGID_N_PER_M: f64 = 1e12;
 
 /// The bench device an exported file describes, with notes on what had to be assumed.
 ///
-/// * Friction: the file carries the total `f` and (schema `/2`) the flywheel's share that the
-///   fit assumed; `f_w = share f`, `f_m = (1 - share) f`. Without a recorded share (schema `/1`)
-///   all of it goes to the motor side. Engaged, the split does not change the force; inside the
-///   backlash gap it decides how fast the coasting flywheel slows down, and so when and how
-///   hard the faces meet again.
+/// * Friction: the file carries the total `f` and the flywheel's share of it, `f_w = share f`,
+///   `f_m = (1 - share) f`: the measured share (`[device.friction_share]`, schema `/3`) where the
+///   fit determined it, else the share the fit assumed (`[assumptions]`, schema `/2` and `/3`).
+///   Without either (schema `/1`) all of it goes to the motor side. Engaged, the split does not
+///   change the force; inside the backlash gap it decides how fast the coasting flywheel slows
+///   down, and so when and how hard the faces meet again.
 /// * Series stiffness: without one (the file states it as not identified, or says nothing) the
 ///   coupling is rigid, and a note says so.
 /// * Backlash: with a rigid coupling a closing gap is an impulse the data never showed, so the
@@ -44,7 +45,8 @@ pub fn device_from_export(p: &ExportedParams) -> anyhow::Result<(DeviceParams, V
             .map_or_else(|| "the file gives no value".to_string(), |w| format!("not identified: {w}"))
     };
     let friction_n = p.friction_n.as_ref().map_or(0.0, |e| e.value);
-    let share = match p.assumptions.flywheel_friction_share {
+    let measured = p.flywheel_friction_share.as_ref().map(|e| e.value);
+    let share = match measured.or(p.assumptions.flywheel_friction_share) {
         Some(s) => s,
         None => {
             if friction_n > 0.0 && p.backlash_m.as_ref().is_some_and(|b| b.value > 0.0) {
@@ -217,6 +219,16 @@ mod tests {
         let (d, notes) = device_from_export(&p).unwrap();
         assert_eq!((d.motor_friction_n, d.flywheel_friction_n), (42.0, 0.0));
         assert!(notes.iter().any(|n| n.contains("motor side")), "{notes:?}");
+        // Measured (schema /3): the measured share, also over an assumption given beside it.
+        let mut p = crate::sim::params_file::tests::sample_cf_measured();
+        for assumed in [None, Some(0.15)] {
+            p.assumptions.flywheel_friction_share = assumed;
+            let (d, notes) = device_from_export(&p).unwrap();
+            // f = 42 N, share 0.1667: f_w = 7.0014 N, f_m = 34.9986 N.
+            assert!((d.flywheel_friction_n - 7.0014).abs() < 1e-12, "{d:?}");
+            assert!((d.motor_friction_n - 34.9986).abs() < 1e-12, "{d:?}");
+            assert!(notes.is_empty(), "{notes:?}");
+        }
         // Backlash not identified: without the gap, and said so.
         let mut p = sample_cf();
         p.backlash_m = None;

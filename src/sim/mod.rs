@@ -58,7 +58,7 @@ pub enum DeviceKind {
 /// Example: `benchproc simulate quarter-car --params CF.toml --params VF.toml --m2 250:350:10 --out sim/`
 #[derive(Debug, clap::Args)]
 pub struct QuarterCarArgs {
-    /// Parameter file(s) (`schema = "benchproc-params/2"`, `/1` still read); give a CF and a VF file to compare CMI and VMI.
+    /// Parameter file(s) (`schema = "benchproc-params/3"`, `/2` and `/1` still read); give a CF and a VF file to compare CMI and VMI.
     #[arg(long, required = true, value_name = "FILE")]
     pub params: Vec<PathBuf>,
     /// Road input(s); default all three (zero input, impulse, sine).
@@ -120,7 +120,7 @@ pub struct QuarterCarArgs {
 /// Example: `benchproc simulate bench --params CF.toml --wave sin --amplitude-mm 8 --frequency-hz 2`
 #[derive(Debug, clap::Args)]
 pub struct BenchArgs {
-    /// Parameter file (`schema = "benchproc-params/2"`, `/1` still read).
+    /// Parameter file (`schema = "benchproc-params/3"`, `/2` and `/1` still read).
     #[arg(long, value_name = "FILE")]
     pub params: PathBuf,
     /// Excitation wave form.

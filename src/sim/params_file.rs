@@ -1,4 +1,4 @@
-//! The simulator's parameter file (`schema = "benchproc-params/2"`, TOML, one per configuration):
+//! The simulator's parameter file (`schema = "benchproc-params/3"`, TOML, one per configuration):
 //! what `benchproc export` writes and `benchproc simulate` reads, each value with unit, SE and provenance.
 //!
 //! Schema history. `/1`: the device values (`b`, `c`, `f`, `k_e`, backlash) with units, the rig's
@@ -6,8 +6,10 @@
 //! fit did *not* measure: `[device.not_identified]` (a parameter the data could not determine,
 //! with the reason, so a missing `k_e` is a stated gap rather than a silent rigid device) and
 //! `[assumptions]` (values the fit assumed, e.g. the flywheel's share of the Coulomb friction).
-//! This build writes `/2` and still reads `/1` (which has neither); any other schema is refused
-//! with a message naming both.
+//! `/3` adds `[device.friction_share]`: that share measured (the output-error fit's, pooled), so
+//! `[assumptions]` only carries it where no take determined it. This build writes `/3` and still
+//! reads `/2` and `/1` (a key of a newer schema in an older file is refused with its line); any
+//! other schema is refused with a message naming the readable ones.
 
 use crate::model::VmiParams;
 use crate::runname::Config;
@@ -17,11 +19,11 @@ use std::path::{Path, PathBuf};
 use toml::Spanned;
 
 /// The schema this build writes.
-pub const SCHEMA: &str = "benchproc-params/2";
+pub const SCHEMA: &str = "benchproc-params/3";
 /// Every schema this build reads (older ones lack the optional tables of the newer).
-pub const READABLE_SCHEMAS: [&str; 2] = [SCHEMA, "benchproc-params/1"];
+pub const READABLE_SCHEMAS: [&str; 3] = [SCHEMA, "benchproc-params/2", "benchproc-params/1"];
 /// Device keys of the file (`[device.<key>]`), which `[device.not_identified]` may name.
-pub const DEVICE_KEYS: [&str; 5] = ["b", "c", "f", "k_e", "backlash"];
+pub const DEVICE_KEYS: [&str; 6] = ["b", "c", "f", "k_e", "backlash", "friction_share"];
 
 /// One estimated value in SI (the unit is the one in the field's name), with its standard error
 /// and the takes it was pooled from.
@@ -112,6 +114,9 @@ pub struct ExportedParams {
     pub damping_ns_per_m: Option<Estimate>,
     /// Coulomb friction `f = f_m + f_w`, N.
     pub friction_n: Option<Estimate>,
+    /// Measured share `f_w / f` of that friction at the flywheel bearing (the rest at the motor
+    /// seals), dimensionless, pooled over the configuration's takes (schema `/3`).
+    pub flywheel_friction_share: Option<Estimate>,
     /// Series stiffness `k_e`, N/m.
     pub series_stiffness_n_per_m: Option<Estimate>,
     /// Full backlash dead band `2 delta`, m of terminal displacement.
@@ -123,7 +128,8 @@ pub struct ExportedParams {
     /// Device parameters the fit could not determine (a key of [`DEVICE_KEYS`] -> why), e.g.
     /// `k_e` when no take of the campaign reached a measurable `b w^2 / k_e`.
     pub not_identified: BTreeMap<String, String>,
-    /// Values the fit assumed rather than measured.
+    /// Values the fit assumed rather than measured (the friction split only where
+    /// `flywheel_friction_share` is not measured).
     pub assumptions: Assumptions,
 }
 
@@ -131,8 +137,8 @@ pub struct ExportedParams {
 #[derive(Debug, Clone, PartialEq, Default)]
 pub struct Assumptions {
     /// Share `f_w / f` of the Coulomb friction acting at the flywheel bearing (the rest at the
-    /// motor seals), as the fit's simulations assumed it. Only matters while the backlash gap
-    /// is open: engaged, the two frictions add.
+    /// motor seals), as the fit's simulations assumed it where no take determined it (a `/2`
+    /// file: always). Only matters while the backlash gap is open: engaged, the two frictions add.
     pub flywheel_friction_share: Option<f64>,
 }
 
@@ -185,6 +191,9 @@ struct RawDevice {
     k_e: Option<RawQuantity>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     backlash: Option<RawQuantity>,
+    /// Schema /3: the measured share `f_w / f`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    friction_share: Option<RawQuantity>,
     /// Schema /2: device key -> why the fit could not determine it.
     #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
     not_identified: BTreeMap<String, Spanned<String>>,
@@ -340,7 +349,7 @@ pub fn parse_params(path: &Path, text: &str) -> Result<ExportedParams, ParamsFil
     }
     let syntax = |e: toml::de::Error| ParamsFileError::Syntax { path: path.to_path_buf(), message: e.to_string() };
     let head: SchemaOnly = toml::from_str(text).map_err(syntax)?;
-    let version_1 = match head.schema {
+    let (version_1, version_2) = match head.schema {
         None => {
             return Err(ParamsFileError::Schema { path: path.to_path_buf(), line: 1, found: "(no schema key)".into() });
         }
@@ -351,7 +360,7 @@ pub fn parse_params(path: &Path, text: &str) -> Result<ExportedParams, ParamsFil
                 found: s.get_ref().clone(),
             });
         }
-        Some(s) => s.get_ref() == "benchproc-params/1",
+        Some(s) => (s.get_ref() == "benchproc-params/1", s.get_ref() == "benchproc-params/2"),
     };
     let raw: RawFile = toml::from_str(text).map_err(syntax)?;
     let invalid = |offset: usize, key: &str, message: String| ParamsFileError::Invalid {
@@ -374,6 +383,16 @@ pub fn parse_params(path: &Path, text: &str) -> Result<ExportedParams, ParamsFil
                 a.unit.span().start,
                 "assumptions",
                 "needs schema \"benchproc-params/2\" (the file says /1)".into(),
+            ));
+        }
+    }
+    if version_1 || version_2 {
+        // The measured split of /3 in an older file.
+        if let Some(q) = &raw.device.friction_share {
+            return Err(invalid(
+                q.unit.span().start,
+                "device.friction_share",
+                format!("needs schema \"benchproc-params/3\" (the file says /{})", if version_1 { 1 } else { 2 }),
             ));
         }
     }
@@ -401,6 +420,7 @@ pub fn parse_params(path: &Path, text: &str) -> Result<ExportedParams, ParamsFil
             "c" => d.c.is_some(),
             "f" => d.f.is_some(),
             "k_e" => d.k_e.is_some(),
+            "friction_share" => d.friction_share.is_some(),
             _ => d.backlash.is_some(),
         };
         if given {
@@ -462,6 +482,16 @@ pub fn parse_params(path: &Path, text: &str) -> Result<ExportedParams, ParamsFil
             })
         }
     };
+    let flywheel_friction_share = r.opt("device.friction_share", &d.friction_share, UNITS_SHARE)?;
+    if let (Some(e), Some(q)) = (&flywheel_friction_share, &d.friction_share)
+        && e.value > 1.0
+    {
+        return Err(invalid(
+            q.unit.span().start,
+            "device.friction_share",
+            format!("{} must be a share between 0 and 1", e.value),
+        ));
+    }
     let out = ExportedParams {
         config,
         provenance: raw.provenance.clone(),
@@ -469,6 +499,7 @@ pub fn parse_params(path: &Path, text: &str) -> Result<ExportedParams, ParamsFil
         inertance_kg: r.opt("device.b", &d.b, UNITS_KG)?,
         damping_ns_per_m: r.opt("device.c", &d.c, UNITS_NS_PER_M)?,
         friction_n: r.opt("device.f", &d.f, UNITS_N)?,
+        flywheel_friction_share,
         series_stiffness_n_per_m: r.opt("device.k_e", &d.k_e, UNITS_N_PER_M)?,
         backlash_m: r.opt("device.backlash", &d.backlash, UNITS_BACKLASH)?,
         vmi,
@@ -508,6 +539,7 @@ pub fn render_params(p: &ExportedParams) -> Result<String, toml::ser::Error> {
             f: p.friction_n.as_ref().map(|e| quantity(e, UNITS_N)),
             k_e: p.series_stiffness_n_per_m.as_ref().map(|e| quantity(e, UNITS_N_PER_M)),
             backlash: p.backlash_m.as_ref().map(|e| quantity(e, UNITS_BACKLASH)),
+            friction_share: p.flywheel_friction_share.as_ref().map(|e| quantity(e, UNITS_SHARE)),
             not_identified: p.not_identified.iter().map(|(k, v)| (k.clone(), Spanned::new(0..0, v.clone()))).collect(),
         },
         vmi: p.vmi.as_ref().map(|v| RawVmi {
@@ -531,8 +563,9 @@ pub fn render_params(p: &ExportedParams) -> Result<String, toml::ser::Error> {
                 value: Spanned::new(0..0, share),
                 unit: Spanned::new(0..0, UNITS_SHARE[0].0.to_string()),
                 note: Some(
-                    "share f_w / f of the Coulomb friction at the flywheel bearing (the rest at the motor seals) \
-                     that the fit assumed; not measured (it only matters while the backlash gap is open)"
+                    "share f_w / f of the Coulomb friction at the flywheel bearing (the rest at the motor seals), \
+                     the fit's default, not measured: no good take determined it ([device.not_identified] says why), \
+                     written so that the simulator has a value (it only matters while the backlash gap is open)"
                         .to_string(),
                 ),
             }),
@@ -573,12 +606,26 @@ pub(crate) mod tests {
             inertance_kg: Some(Estimate { value: 364.7, se: Some(1.3), takes: vec!["CF-sin8-2#1".into()] }),
             damping_ns_per_m: Some(Estimate { value: 820.0, se: Some(15.0), takes: vec![] }),
             friction_n: Some(Estimate { value: 42.0, se: Some(2.0), takes: vec![] }),
+            flywheel_friction_share: None,
             series_stiffness_n_per_m: Some(Estimate { value: 2.4e6, se: Some(1e5), takes: vec![] }),
             backlash_m: Some(Estimate { value: 0.25e-3, se: Some(0.01e-3), takes: vec![] }),
             vmi: None,
             inertance_table: None,
             not_identified: BTreeMap::new(),
             assumptions: Assumptions { flywheel_friction_share: Some(0.15) },
+        }
+    }
+
+    /// `sample_cf` with the friction split measured (schema /3) instead of assumed.
+    pub(crate) fn sample_cf_measured() -> ExportedParams {
+        ExportedParams {
+            flywheel_friction_share: Some(Estimate {
+                value: 0.1667,
+                se: Some(0.0042),
+                takes: vec!["CF-sin3-1#1".into(), "CF-sin8-2#1".into()],
+            }),
+            assumptions: Assumptions::default(),
+            ..sample_cf()
         }
     }
 
@@ -609,7 +656,7 @@ pub(crate) mod tests {
     #[test]
     fn round_trip_preserves_every_value() {
         let dir = tempfile::tempdir().unwrap();
-        for p in [sample_cf(), sample_vf()] {
+        for p in [sample_cf(), sample_vf(), sample_cf_measured()] {
             let path = dir.path().join(format!("{}.toml", p.config));
             write_params_file(&path, &p).unwrap();
             let back = read_params_file(&path).unwrap();
@@ -647,14 +694,15 @@ pub(crate) mod tests {
     #[test]
     fn unknown_schema_and_missing_keys_are_refused() {
         let text = render_params(&sample_cf()).unwrap();
-        let newer = text.replace(SCHEMA, "benchproc-params/3");
+        let newer = text.replace(SCHEMA, "benchproc-params/4");
         let err = parse(&newer).unwrap_err();
         let msg = err.to_string();
         assert!(matches!(err, ParamsFileError::Schema { .. }), "{msg}");
         assert!(
-            msg.contains("CF.toml:3:") && msg.contains("benchproc-params/3") && msg.contains("benchproc-params/2"),
+            msg.contains("CF.toml:3:") && msg.contains("benchproc-params/4") && msg.contains("benchproc-params/3"),
             "{msg}"
         );
+        assert!(msg.contains("benchproc-params/2"), "{msg}");
         assert!(msg.contains("benchproc-params/1") && msg.contains("newer benchproc"), "{msg}");
         let none = text.replace(&format!("schema = \"{SCHEMA}\""), "");
         assert!(parse(&none).unwrap_err().to_string().contains("no schema key"));
@@ -693,6 +741,44 @@ pub(crate) mod tests {
         let v2 = render_params(&sample_vf()).unwrap().replace(SCHEMA, "benchproc-params/1");
         let msg = parse_params(Path::new("VF.toml"), &v2).unwrap_err().to_string();
         assert!(msg.contains("not_identified") && msg.contains("benchproc-params/2"), "{msg}");
+    }
+
+    #[test]
+    fn measured_split_is_written_and_needs_schema_3() {
+        let text = render_params(&sample_cf_measured()).unwrap();
+        assert!(text.contains("[device.friction_share]\nvalue = 0.1667\nunit = \"1\"\nse = 0.0042\n"), "{text}");
+        assert!(!text.contains("[assumptions"), "measured, so not assumed:\n{text}");
+        // Percent means the same share.
+        let pct = text.replace("value = 0.1667\nunit = \"1\"\nse = 0.0042", "value = 16.67\nunit = \"%\"\nse = 0.42");
+        assert_ne!(pct, text);
+        let e = parse(&pct).unwrap().flywheel_friction_share.unwrap();
+        assert!((e.value - 0.1667).abs() < 1e-15 && (e.se.unwrap() - 0.0042).abs() < 1e-15, "{e:?}");
+        // Above one, named with its line.
+        let bad = text.replace("value = 0.1667\nunit = \"1\"", "value = 1.667\nunit = \"1\"");
+        let msg = parse(&bad).unwrap_err().to_string();
+        let line: usize = msg.split(':').nth(1).unwrap().trim().parse().unwrap();
+        assert!(msg.contains("device.friction_share") && msg.contains("between 0 and 1"), "{msg}");
+        assert!(bad.lines().nth(line - 1).unwrap().starts_with("unit = "), "line {line}: {msg}\n{bad}");
+        // A /2 (or /1) file cannot carry it: the error names the file, the line of the table and the key.
+        let unit_line = 1 + text.lines().position(|l| l == "[device.friction_share]").unwrap() + 2;
+        for old in ["benchproc-params/2", "benchproc-params/1"] {
+            let older = text.replace(SCHEMA, old);
+            let err = parse(&older).unwrap_err();
+            let msg = err.to_string();
+            assert!(matches!(err, ParamsFileError::Invalid { .. }), "{msg}");
+            assert!(
+                msg.starts_with(&format!(
+                    "parameter file CF.toml:{unit_line}: key device.friction_share: needs schema \"benchproc-params/3\""
+                )),
+                "{msg}"
+            );
+            assert!(msg.contains(&format!("the file says /{}", &old[old.len() - 1..])), "{msg}");
+            assert_eq!(older.lines().nth(unit_line - 1).unwrap(), "unit = \"1\"", "{older}");
+        }
+        // Measured and listed as not identified at once.
+        let both = format!("{text}\n[device.not_identified]\nfriction_share = \"why\"\n");
+        let msg = parse(&both).unwrap_err().to_string();
+        assert!(msg.contains("friction_share is given a value"), "{msg}");
     }
 
     #[test]
