@@ -876,8 +876,8 @@ mod tests_support {
     }
 
     pub fn simulate_take(amp_m: f64, freq_hz: f64, dur_s: f64, delta: f64, seed: u64) -> SimTake {
-        use crate::model::measurement::{EncoderClock, MeasurementParams, NoiseRng, encoder_counts};
         use crate::model::DeviceParams;
+        use crate::model::measurement::{EncoderClock, MeasurementParams, NoiseRng, encoder_counts};
         let rig = RigConstants::default();
         let mut device = DeviceParams::thesis_default(crate::runname::Config::Enco, &rig);
         device.backlash_half_m = delta;
