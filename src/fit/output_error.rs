@@ -836,17 +836,17 @@ fn finish(
     };
     let rows: Vec<usize> = (1..=bench.k_max).step_by(2).flat_map(|k| [k, k]).collect();
     let residuals = |p: &[f64]| bench.residuals(p);
-    // The integrator's error at the optimum: the residual change from halving the integration
-    // step, times 4/3 (second order: `r(h) - r(0) = 4/3 (r(h) - r(h/2))`). It repeats every
-    // cycle, so the estimate carries it as a bias; on a campaign simulated with a converged
-    // step, the thesis device's k_e came out 0.1-1 % low with intervals 10x narrower than that.
+    // The integrator's error at the optimum, from the residual change when the integration step
+    // is halved (`uncertainty::converged_step_change`). It repeats every cycle, so the estimate
+    // carries it as a bias; on a campaign simulated with a converged step, the thesis device's
+    // k_e came out 0.1-1 % off with intervals 10x narrower than that.
     let halved_step = {
         let mut halved = PeriodicBench::new(prep, bench.rig, bench.plan, bench.friction_share);
         halved.noise = bench.noise.clone();
         halved.max_step_s = 0.5 * bench.integration_step_s(&q);
         bench.evaluations.set(bench.evaluations.get() + 2);
         let r = bench.residuals(&q);
-        halved.residuals(&q).iter().zip(&r).map(|(a, b)| 4.0 / 3.0 * (a - b)).collect::<Vec<f64>>()
+        halved.residuals(&q).iter().zip(&r).map(|(a, b)| a - b).collect::<Vec<f64>>()
     };
     let sim = SimulatedFit {
         q: &q,
@@ -856,12 +856,12 @@ fn finish(
         weight_noise: bench.noise.as_deref(),
         residuals: &residuals,
         rerun: &rerun,
-        integration_error: &halved_step,
+        halved_step_change: &halved_step,
         pre_roll: bench.plan.pre,
         friction_share: q[6].abs().min(1.0),
         share_free: free.contains(&6),
     };
-    let cov = super::uncertainty::simulated_fit_covariance(prep, &sim)?;
+    let (cov, to_converged) = super::uncertainty::simulated_fit_covariance(prep, &sim)?;
     // F0 from the mean force: the model's mean with F0 = 0 against the measured mean. The
     // offset adds to the simulated force, so one simulation gives the prediction as well.
     let mut q0 = q;
@@ -877,6 +877,14 @@ fn finish(
     let predicted_force = bench.window_force_of_cycle(&cycle, prep.window.len, prep.window.dt_s);
     let col_of = |i: usize| free.iter().position(|&x| x == i);
     let se = |i: usize| col_of(i).map(|c| cov.se(c)).unwrap_or(f64::INFINITY);
+    // The estimates extrapolated to a converged integration step: the optimum found with the
+    // plan's step moved by the measured shift (its size stays in the covariance). On a campaign
+    // simulated with a converged step, every k_e of the thesis device came out 0.05-1 % high
+    // without it (pooled: z 4). The prediction and F0 stay those of the simulated model.
+    let mut q = q;
+    for (c, &i) in free.iter().enumerate() {
+        q[i] += to_converged[c];
+    }
     let compliance = Estimate::new(q[3].abs(), se(3));
     let k_e = if compliance.value > 0.0 {
         let k = 1.0 / compliance.value;

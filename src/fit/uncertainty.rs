@@ -361,9 +361,9 @@ pub struct SimulatedFit<'a> {
     /// Whitened residuals at a parameter vector.
     pub residuals: &'a dyn Fn(&[f64]) -> Vec<f64>,
     pub rerun: &'a Rerun<'a>,
-    /// The change of the residuals at `q` with a converged integration step (see
-    /// [`add_systematic_shifts`], `refinements`).
-    pub integration_error: &'a [f64],
+    /// The change of the residuals at `q` when the integration step is halved (see
+    /// [`converged_step_change`]).
+    pub halved_step_change: &'a [f64],
     /// Pre-roll cycles and friction split (`f_w / f`) the fit used, and whether the split is
     /// one of the fitted parameters (else it is released as a systematic shift).
     pub pre_roll: usize,
@@ -386,11 +386,20 @@ pub const FRICTION_SHARE_STEP: f64 = 0.02;
 /// ([`harmonic_covariance`]), and as measured systematic errors ([`add_systematic_shifts`]) the
 /// shift from releasing the assumed friction split and from a longer pre-roll (twice the cycles
 /// plus two: a start-up transient not yet decayed shows as a change).
-pub fn simulated_fit_covariance(prep: &super::Prepared, fit: &SimulatedFit) -> Result<Covariance, FitError> {
+///
+/// Also returns the shift of the free parameters to the optimum of the model simulated with a
+/// converged integration step (`-A u` for the residual change `u` of `fit.integration_error`, a
+/// Gauss-Newton step from the optimum: `J^T r = 0` there); the covariance carries it as well.
+pub fn simulated_fit_covariance(
+    prep: &super::Prepared,
+    fit: &SimulatedFit,
+) -> Result<(Covariance, DVector<f64>), FitError> {
     let r = DVector::from_vec((fit.residuals)(fit.q));
     let j = central_jacobian(fit.residuals, fit.q, fit.free, fit.typical, SIMULATED_JACOBIAN_STEP);
+    let converged = converged_step_change(&DVector::from_column_slice(fit.halved_step_change));
+    let to_converged = shift_of_optimum(&j, &converged)?;
     let (Some(force_noise), Some(weights)) = (prep.f_noise.as_ref(), fit.weight_noise) else {
-        return covariance(&j, &r, Whitening::Unknown, 1.0);
+        return Ok((covariance(&j, &r, Whitening::Unknown, 1.0)?, to_converged));
     };
     let output_var: Vec<f64> =
         fit.rows.iter().map(|&k| if weights[k].is_finite() { force_noise[k] / weights[k] } else { 0.0 }).collect();
@@ -432,9 +441,22 @@ pub fn simulated_fit_covariance(prep: &super::Prepared, fit: &SimulatedFit) -> R
         vec![(rerun(None, fit.pre_roll, hi) - rerun(None, fit.pre_roll, lo)) / (hi - lo)]
     };
     let longer = rerun(None, 2 * fit.pre_roll + 2, fit.friction_share) - &r;
-    let converged = DVector::from_column_slice(fit.integration_error);
     add_systematic_shifts(&mut cov, &j, &r, &split, &[longer, converged])?;
-    Ok(cov)
+    Ok((cov, to_converged))
+}
+
+/// The residual change from the integration step `h` to a converged one, from the change when
+/// it is halved: the integrator is second order, `r(h) = r(0) + C h^2`, so
+/// `r(0) - r(h) = 4/3 (r(h/2) - r(h))`.
+pub fn converged_step_change(halved_step_change: &DVector<f64>) -> DVector<f64> {
+    halved_step_change * (4.0 / 3.0)
+}
+
+/// The shift of the least-squares optimum (`J^T r = 0`, residual Jacobian `J`) when the residuals
+/// change by `u` at fixed parameters: one Gauss-Newton step, `-(J^T J)^-1 J^T u` (exact for a
+/// model linear in the parameters).
+pub fn shift_of_optimum(j: &DMatrix<f64>, u: &DVector<f64>) -> Result<DVector<f64>, FitError> {
+    Ok(-(normal_inverse(j)? * (j.transpose() * u)))
 }
 
 /// Integrated autocorrelation time of a residual series, `tau = 1 + 2 sum_{k<=L} (1 - k/(L+1)) rho_k`
@@ -625,6 +647,30 @@ mod tests {
         assert!(hits >= 180, "coverage {hits}/{trials}");
         // The output noise alone (sqrt(5) too small here) would not cover.
         assert!(hits_output_only < 150, "output-only coverage {hits_output_only}/{trials}");
+    }
+
+    #[test]
+    fn halved_step_change_gives_the_optimum_of_the_converged_model() {
+        // Data from the converged model `X theta`; the model the fit simulates carries a
+        // second-order integrator error `e h^2` (a fixed pattern, as the contact events give).
+        // Fitted with step h, the optimum is biased; the shift from the residual change when the
+        // step is halved is the optimum of the converged model, in closed form.
+        let n = 120;
+        let x = DMatrix::from_fn(n, 2, |i, c| if c == 0 { 1.0 } else { (i as f64 * 0.21).sin() });
+        let mut g = crate::fit::testutil::gauss(3);
+        let y = &x * DVector::from_vec(vec![2.0, -0.7]) + DVector::from_fn(n, |_, _| 0.05 * g());
+        let e = DVector::from_fn(n, |i, _| 0.2 + 0.3 * (i as f64 * 0.05).cos());
+        let inv = normal_inverse(&x).unwrap();
+        let fit_with = |err: &DVector<f64>| &inv * (x.transpose() * (&y - err));
+        let theta_h = fit_with(&e);
+        let theta_converged = fit_with(&DVector::zeros(n));
+        let residual = |err_scale: f64| &y - &x * &theta_h - &e * err_scale;
+        let change = residual(0.25) - residual(1.0);
+        let j = -&x; // residuals y - X theta - e: Jacobian -X
+        let shift = shift_of_optimum(&j, &converged_step_change(&change)).unwrap();
+        let moved = &theta_h + &shift;
+        assert!((&theta_h - &theta_converged).norm() > 0.05, "the step's error biases the fit");
+        assert!((&moved - &theta_converged).norm() < 1e-12, "{moved} vs {theta_converged}");
     }
 
     #[test]
