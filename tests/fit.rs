@@ -205,7 +205,7 @@ fn slow_small_take_leaves_inertance_and_stiffness_empty_and_flagged() {
 }
 
 #[test]
-fn a_force_the_model_cannot_produce_leaves_inertance_and_stiffness_empty() {
+fn a_force_the_model_cannot_produce_leaves_its_parameters_empty() {
     // A hardening spring `k3 S^3` the bench model has no term for (5 % of the force amplitude
     // at the stroke ends): its third harmonic, in phase with the displacement, is neither
     // friction (in phase with the velocity) nor inertia, so no parameter set reproduces the
@@ -226,6 +226,7 @@ fn a_force_the_model_cannot_produce_leaves_inertance_and_stiffness_empty() {
     assert_eq!(fit.status, Status::Flagged, "{fit:?}");
     assert!(fit.flags.iter().any(|f| f == "model_misfit"), "{:?} chi2 {:?}", fit.flags, fit.diagnostics.reduced_chi2);
     assert!(fit.b.is_none() && fit.k_e.is_none(), "{:?} {:?}", fit.b, fit.k_e);
+    assert!(fit.c.is_none() && fit.f.is_none(), "{:?} {:?}", fit.c, fit.f);
     // The fitted model is still there for the report's overlay.
     assert!(fit.diagnostics.model_b_kg.is_some());
 }

@@ -806,8 +806,9 @@ fn fit_take_inner(
     // (thesis campaign: their 95 % intervals covered the truth on 5 of 10 such estimates, b up
     // to 71 % off); they stay in the `model_*` diagnostics, and the flag says why they are
     // empty. The same holds for the stiffness where b was held (k_e 79 % off on the 15 mm / 5 Hz
-    // take the frame could not follow). c and f, in phase with the velocity, depend less on the basin: their intervals
-    // covered the truth on 95 % of those takes' 104 estimates, and they are kept.
+    // take the frame could not follow). c and f of such a fit are left empty as well: on a second
+    // device (b 410 kg, c 4500 N s/m, f 44 N) they came out up to 11x the truth (CF-sin3-10 c,
+    // CF-sin8-5 c +53 %, VFMax-sin5-2 c +20 %).
     if !b_verdict.ok() {
         out.flag("b_unidentifiable");
     } else if !misfit {
@@ -818,16 +819,19 @@ fn fit_take_inner(
     // velocity: a negative Coulomb friction means the damping took up more than the whole
     // loop, so neither is trusted (VF triangle and 2 Hz takes of the thesis campaign: f -120 to
     // -1300 N with c 1.3-28x the truth, one of them status `ok`).
+    // On `model_misfit` takes they are left empty too (the flag says why).
     let unphysical = f.value <= 0.0 || c.value <= 0.0;
-    if c.rel_se() <= opts.cf_rel_se_max && !unphysical {
-        out.c = Some(c);
-    } else {
-        out.flag("c_unidentifiable");
-    }
-    if f.rel_se() <= opts.cf_rel_se_max && !unphysical {
-        out.f = Some(f);
-    } else {
-        out.flag("f_unidentifiable");
+    if !misfit {
+        if c.rel_se() <= opts.cf_rel_se_max && !unphysical {
+            out.c = Some(c);
+        } else {
+            out.flag("c_unidentifiable");
+        }
+        if f.rel_se() <= opts.cf_rel_se_max && !unphysical {
+            out.f = Some(f);
+        } else {
+            out.flag("f_unidentifiable");
+        }
     }
     out.f0 = Some(f0);
     match k_e {
