@@ -95,8 +95,10 @@ pub struct FitOptions {
     /// Reduced chi-square of the output-error fit above which a take with an identified `b`
     /// is flagged `model_misfit`: the search ended outside the optimum's basin, or the take
     /// is not what the model describes. Converged fits of the thesis campaign (<= 2 Hz) give
-    /// 0.2-25; all seven `ok` takes above 100 had b, c or f 5-76 % off. Its `b` and `k_e` are
-    /// then left empty (see `fit_take_inner`).
+    /// 0.2-25. Between 50 and 100 the 95 % intervals of b covered the truth on 1 of 3 takes on
+    /// each of two synthetic devices (thesis, and b 410 kg / c 4500 N s/m / f 44 N), between 20
+    /// and 50 on 21 of 25; above 100, 5 of 10 (b up to 71 % off). Its `b`, `c`, `f` and `k_e`
+    /// are then left empty (see `fit_take_inner`).
     pub misfit_chi2_max: f64,
     /// Backlash needs a standard error of the full band at most this, m.
     pub backlash_se_max_m: f64,
@@ -131,7 +133,7 @@ impl Default for FitOptions {
             stiffness_ratio_min: 0.01,
             k_e_rel_se_max: 0.1,
             cf_rel_se_max: 0.25,
-            misfit_chi2_max: 100.0,
+            misfit_chi2_max: 50.0,
             backlash_se_max_m: 0.01e-3,
             output_error: true,
             flywheel_friction_share: 0.15,
