@@ -5,11 +5,11 @@
 
 use benchproc::fit::{FitOptions, Status, TakeFit, fit_take, refit_encoder, table};
 use benchproc::model::measurement::{EncoderClock, MeasurementParams, NoiseRng, encoder_counts};
-use benchproc::model::{BenchOptions, DeviceParams, Excitation, ServoParams, simulate_bench_with};
+use benchproc::model::{DeviceParams, Excitation, ServoParams, simulate_bench_with};
 use benchproc::rig::RigConstants;
 use benchproc::runname::{Config, RunName, Wave};
 use benchproc::store::{EncoderSeries, TakeSeries};
-use benchproc::synth::take::SYNTH_MAX_STEP_S;
+use benchproc::synth::take::synthetic_bench_options;
 
 /// A synthetic take: truth `p`, `cycles` of the wave starting 1 s into the record.
 fn synth_take(p: &DeviceParams, run: &RunName, cycles: u32, seed: u64, encoder: bool) -> TakeSeries {
@@ -27,8 +27,7 @@ fn synth_take(p: &DeviceParams, run: &RunName, cycles: u32, seed: u64, encoder: 
     let command = exc.sample(dt, n);
     let s = ServoParams::default().track(&command, dt);
     // A converged integration step: the take stands for the continuous device.
-    let options = BenchOptions { max_step_s: SYNTH_MAX_STEP_S, ..BenchOptions::default() };
-    let resp = simulate_bench_with(p, &rig, dt, &s, &options, None);
+    let resp = simulate_bench_with(p, &rig, dt, &s, &synthetic_bench_options(), None);
     let meas = MeasurementParams::default();
     let mut rng = NoiseRng::new(seed);
     // Known fragility, kept visible: with the upper bound TAU instead of 6.28 (a slightly different

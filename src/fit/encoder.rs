@@ -894,8 +894,7 @@ mod tests_support {
                 amp_m * ramp * (w * t).sin()
             })
             .collect();
-        let options =
-            crate::model::BenchOptions { max_step_s: crate::synth::take::SYNTH_MAX_STEP_S, ..Default::default() };
+        let options = crate::synth::take::synthetic_bench_options();
         let resp = crate::model::simulate_bench_with(&device, &rig, dt, &s, &options, None);
         let meas = MeasurementParams::default();
         let mut rng = NoiseRng::new(seed);

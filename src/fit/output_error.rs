@@ -840,13 +840,12 @@ fn finish(
     // is halved (`uncertainty::converged_step_change`). It repeats every cycle, so the estimate
     // carries it as a bias; on a campaign simulated with a converged step, the thesis device's
     // k_e came out 0.1-1 % off with intervals 10x narrower than that.
-    let halved_step = {
-        let mut halved = PeriodicBench::new(prep, bench.rig, bench.plan, bench.friction_share);
-        halved.noise = bench.noise.clone();
-        halved.max_step_s = 0.5 * bench.integration_step_s(&q);
-        bench.evaluations.set(bench.evaluations.get() + 2);
-        let r = bench.residuals(&q);
-        halved.residuals(&q).iter().zip(&r).map(|(a, b)| a - b).collect::<Vec<f64>>()
+    let mut halved = PeriodicBench::new(prep, bench.rig, bench.plan, bench.friction_share);
+    halved.noise = bench.noise.clone();
+    halved.max_step_s = 0.5 * bench.integration_step_s(&q);
+    let halved_step_residuals = |p: &[f64]| {
+        bench.evaluations.set(bench.evaluations.get() + 1);
+        halved.residuals(p)
     };
     let sim = SimulatedFit {
         q: &q,
@@ -856,7 +855,7 @@ fn finish(
         weight_noise: bench.noise.as_deref(),
         residuals: &residuals,
         rerun: &rerun,
-        halved_step_change: &halved_step,
+        halved_step_residuals: &halved_step_residuals,
         pre_roll: bench.plan.pre,
         friction_share: q[6].abs().min(1.0),
         share_free: free.contains(&6),
@@ -935,9 +934,7 @@ mod tests {
         let pre = 6.0f64.max((3.0 * freq).ceil());
         let n = ((cycles as f64 + pre) * per).round() as usize + 1;
         let s: Vec<f64> = (0..n).map(|i| amp * (2.0 * std::f64::consts::PI * freq * i as f64 / fs).sin()).collect();
-        let options =
-            crate::model::BenchOptions { max_step_s: crate::synth::take::SYNTH_MAX_STEP_S, ..Default::default() };
-        let force = simulate_bench_force_with(p, &rig, 1.0 / fs, &s, &options);
+        let force = simulate_bench_force_with(p, &rig, 1.0 / fs, &s, &crate::synth::take::synthetic_bench_options());
         let mut g = crate::fit::testutil::gauss(seed);
         let force: Vec<f64> = force.iter().map(|f| f + noise * g()).collect();
         let start = (pre * per).round() as usize;

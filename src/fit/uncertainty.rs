@@ -361,9 +361,9 @@ pub struct SimulatedFit<'a> {
     /// Whitened residuals at a parameter vector.
     pub residuals: &'a dyn Fn(&[f64]) -> Vec<f64>,
     pub rerun: &'a Rerun<'a>,
-    /// The change of the residuals at `q` when the integration step is halved (see
+    /// Whitened residuals at a parameter vector with the integration step halved (see
     /// [`converged_step_change`]).
-    pub halved_step_change: &'a [f64],
+    pub halved_step_residuals: &'a dyn Fn(&[f64]) -> Vec<f64>,
     /// Pre-roll cycles and friction split (`f_w / f`) the fit used, and whether the split is
     /// one of the fitted parameters (else it is released as a systematic shift).
     pub pre_roll: usize,
@@ -388,7 +388,7 @@ pub const FRICTION_SHARE_STEP: f64 = 0.02;
 /// plus two: a start-up transient not yet decayed shows as a change).
 ///
 /// Also returns the shift of the free parameters to the optimum of the model simulated with a
-/// converged integration step (`-A u` for the residual change `u` of `fit.integration_error`, a
+/// converged integration step (`-A u` for the residual change `u` from halving the step, a
 /// Gauss-Newton step from the optimum: `J^T r = 0` there); the covariance carries it as well.
 pub fn simulated_fit_covariance(
     prep: &super::Prepared,
@@ -396,7 +396,7 @@ pub fn simulated_fit_covariance(
 ) -> Result<(Covariance, DVector<f64>), FitError> {
     let r = DVector::from_vec((fit.residuals)(fit.q));
     let j = central_jacobian(fit.residuals, fit.q, fit.free, fit.typical, SIMULATED_JACOBIAN_STEP);
-    let converged = converged_step_change(&DVector::from_column_slice(fit.halved_step_change));
+    let converged = converged_step_change(&(DVector::from_vec((fit.halved_step_residuals)(fit.q)) - &r));
     let to_converged = shift_of_optimum(&j, &converged)?;
     let (Some(force_noise), Some(weights)) = (prep.f_noise.as_ref(), fit.weight_noise) else {
         return Ok((covariance(&j, &r, Whitening::Unknown, 1.0)?, to_converged));

@@ -164,6 +164,12 @@ pub struct TakePlacement {
 /// is ~20 standard errors of each harmonic. At 1/16384 s: 0.066 / 0.024 / 0.005 N.
 pub const SYNTH_MAX_STEP_S: f64 = 1.0 / 16384.0;
 
+/// Bench options of a synthetic take (the converged step, no warm-up excess): for tests that
+/// simulate their own takes.
+pub fn synthetic_bench_options() -> BenchOptions {
+    BenchOptions { max_step_s: SYNTH_MAX_STEP_S, ..BenchOptions::default() }
+}
+
 /// Generate one take.
 pub fn generate(spec: &TakeSpec, p: &SynthParams, campaign_seed: u64, place: &TakePlacement) -> SynthTake {
     let take_id = spec.take_id();
@@ -197,7 +203,7 @@ pub fn generate(spec: &TakeSpec, p: &SynthParams, campaign_seed: u64, place: &Ta
     let options = BenchOptions {
         warm_up_excess: warm.as_ref().map_or(0.0, |w| w.excess),
         warm_up_time_s: warm.as_ref().map_or(1.0, |w| w.time_s),
-        max_step_s: SYNTH_MAX_STEP_S,
+        ..synthetic_bench_options()
     };
     let response = simulate_bench_with(&device, &p.rig, dt, &actual, &options, None);
     let displacement = p.measurement.measure_displacement(&actual, &mut rng);
