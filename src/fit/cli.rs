@@ -90,13 +90,13 @@ pub fn fit_campaign(
     // of the 69 refits, the 0.05-0.2 Hz takes, for an identical result).
     let pooled_first = pooled::pooled_parameters(&fits);
     let hints: Vec<Option<crate::model::DeviceParams>> =
-        fits.iter().map(|f| configuration_hint(&fits, &pooled_first, f.run.config, opts)).collect();
+        fits.iter().map(|f| configuration_hint(&fits, &pooled_first, f.run.config, &rig.constants, opts)).collect();
     let missed: Vec<usize> = (0..takes.len())
         .filter(|&i| {
             hints[i].is_some()
                 && fits[i].status != Status::Failed
                 && fits[i].diagnostics.rigid_b_kg.is_some_and(|b| b > 0.0)
-                && fits[i].diagnostics.reduced_chi2.is_some_and(|c| c > super::output_error::RESTART_CHI2)
+                && fits[i].diagnostics.reduced_chi2.is_some_and(|c| c > refit_chi2(fits[i].run.config))
         })
         .collect();
     let refits: Vec<(usize, TakeFit)> = missed
@@ -136,20 +136,54 @@ pub fn fit_campaign(
     fits
 }
 
+/// Reduced chi-square above which the campaign refits a take from its configuration's hint:
+/// the output-error search's restart threshold, and for VF takes a lower one. There the hint
+/// (the VFMin device with the VFMax increment) is a far better start than the take's own rigid
+/// form, and a take whose sliders were found reproduces its force to ~1-2 (synthetic VF takes
+/// at 3-15 mm, 1-2 Hz); on the thesis campaign, VF takes the first pass left at 3-18 had c
+/// 0.1-1 % and f 1-6 % off, outside their intervals.
+fn refit_chi2(config: crate::runname::Config) -> f64 {
+    if config == crate::runname::Config::VF { VF_REFIT_CHI2 } else { super::output_error::RESTART_CHI2 }
+}
+
+/// See [`refit_chi2`].
+const VF_REFIT_CHI2: f64 = 2.0;
+
 /// The device a configuration's good takes agree on, as a start for its other takes: the pooled
 /// inertance of the configuration, the device-wide series stiffness and backlash where pooled,
 /// and the median damping, friction and friction split of its good takes. `None` without a
-/// pooled inertance (VF, Enco: no shared b).
+/// pooled inertance (Enco: no shared b). A free VMI flywheel (VF) has none of its own: its hint is
+/// the same flywheel with the sliders locked, VFMin (the inertance at the inner stop, damping,
+/// friction and split of the VFMin takes), with the sliders' increment `b(VFMax) - b(VFMin)`
+/// (the speeds of its law are searched, see `output_error::fit_output_error`).
 fn configuration_hint(
     fits: &[TakeFit],
     pooled_now: &[pooled::PooledParameter],
     config: crate::runname::Config,
+    rig: &crate::rig::RigConstants,
     opts: &FitOptions,
 ) -> Option<crate::model::DeviceParams> {
-    let name = config.to_string();
+    use crate::runname::Config;
+    let locked = if config == Config::VF { Config::VFMin } else { config };
+    let name = locked.to_string();
     let b = pooled::find(pooled_now, &name, "b_kg")?.estimate.value;
+    let vmi = if config == Config::VF {
+        let b_max = pooled::find(pooled_now, &Config::VFMax.to_string(), "b_kg")?.estimate.value;
+        let stops = crate::model::VmiParams::thesis_default();
+        // The speeds only make the parameter set valid; the fit reads the increment.
+        let shape = super::vmi::VmiShape {
+            b_min_kg: b,
+            increment_kg: b_max - b,
+            omega_on_rad_s: 1.0,
+            omega_full_rad_s: 2.0,
+            lag_s: 0.0,
+        };
+        Some(shape.to_params(rig.transmission_rad_per_m(), &super::vmi::SliderStops::of(&stops))?)
+    } else {
+        None
+    };
     let good: Vec<&TakeFit> =
-        fits.iter().filter(|f| f.run.config == config && f.is_good() && f.status == Status::Ok).collect();
+        fits.iter().filter(|f| f.run.config == locked && f.is_good() && f.status == Status::Ok).collect();
     let median = |mut v: Vec<f64>| -> Option<f64> {
         v.retain(|x| x.is_finite());
         if v.is_empty() {
@@ -162,8 +196,19 @@ fn configuration_hint(
     let f = median(good.iter().filter_map(|f| f.f.map(|e| e.value)).collect())?;
     let share = median(good.iter().filter_map(|f| f.diagnostics.flywheel_friction_share).collect())
         .unwrap_or(opts.flywheel_friction_share);
-    let k_e = pooled::find(pooled_now, "all", "k_e_n_per_m").map_or(f64::INFINITY, |p| p.estimate.value);
-    let band_mm = pooled::find(pooled_now, "all", "backlash_mm").map_or(0.0, |p| p.estimate.value);
+    // The series stiffness and the backlash where pooled; before the encoder pass the backlash
+    // never is (it comes from the encoder takes), and at low frequency nor is k_e: then the
+    // medians of what the good takes' own output-error fits found (their `model_k_e` and the
+    // force's dead band). From a rigid spring and no gap the refit's LM did not find them (a VF
+    // take of the sample campaign ended at k_e 3e9 N/m and a 1 um gap, c 6 % off).
+    let k_e = pooled::find(pooled_now, "all", "k_e_n_per_m")
+        .map(|p| p.estimate.value)
+        .or_else(|| median(good.iter().filter_map(|f| f.diagnostics.model_k_e_n_per_m).collect()))
+        .unwrap_or(f64::INFINITY);
+    let band_mm = pooled::find(pooled_now, "all", "backlash_mm")
+        .map(|p| p.estimate.value)
+        .or_else(|| median(good.iter().filter_map(|f| f.diagnostics.backlash_force_mm).collect()))
+        .unwrap_or(0.0);
     Some(crate::model::DeviceParams {
         inertance_kg: b,
         damping_ns_per_m: c,
@@ -172,7 +217,7 @@ fn configuration_hint(
         series_stiffness_n_per_m: k_e,
         backlash_half_m: 0.5e-3 * band_mm,
         load_cell_offset_n: 0.0,
-        vmi: None,
+        vmi,
     })
 }
 

@@ -4,11 +4,12 @@
 //! Per take ([`fit_take`], pure, no I/O):
 //! 1. `preprocess`: uniform sampling, cycles, warm-up cut, tracking check;
 //! 2. `spectral`: a window of whole cycles, its harmonics and the force noise around them;
-//! 3. `linear`: rigid form R by weighted linear least squares on the harmonics (or `vf`:
-//!    speed-dependent inertance for free VMI sliders); 50 Hz hum found in its residual and
-//!    removed, then refitted;
-//! 4. `output_error`: the full model (k_e, friction, offset, backlash) simulated against the
-//!    measured displacement, Levenberg-Marquardt from the rigid solution;
+//! 3. `linear`: rigid form R by weighted linear least squares on the harmonics (with
+//!    `--rigid-only`, `vf`: a speed-dependent inertance for free VMI sliders); 50 Hz hum found
+//!    in its residual and removed, then refitted;
+//! 4. `output_error`: the full model (k_e, friction, offset, backlash, and for VF the sliders
+//!    of `vmi`, whose quasi-static law gives b(omega)) simulated against the measured
+//!    displacement, Levenberg-Marquardt from the rigid solution;
 //! 5. `encoder`: for takes with an encoder log, alignment and backlash from the dead band;
 //! 6. `identifiability` and `uncertainty`: empty + flag what the data cannot tell;
 //! 7. `holdout`: fit on the first cycles, predict the rest.
@@ -28,6 +29,7 @@ pub mod spectral;
 pub mod table;
 pub mod uncertainty;
 pub mod vf;
+pub mod vmi;
 
 pub use cli::{FitArgs, FitSummary, fit_store, run_cli};
 
@@ -727,7 +729,12 @@ fn fit_take_inner(
     let mut f0 = Estimate::new(rigid.f0(), cov.se(3));
     let mut predicted = prep.rigid_force(&rigid.solution.theta);
 
-    let vf_fit = if run.config == Config::VF { vf::fit_vf(&prep, rig, opts)? } else { None };
+    // VF takes: the harmonic b(omega) regression where the output-error fit does not run; where
+    // it does, the full model with the sliders (`output_error`, stage 6) starts from the rigid form
+    // (the regression has no dead band and no series spring: on the thesis campaign its b came out
+    // 290-2150 kg for a flywheel of 464-529 kg, and its reduced chi-square was 200-1e7).
+    let is_vf = run.config == Config::VF;
+    let vf_fit = if is_vf && !opts.output_error { vf::fit_vf(&prep, rig, opts)? } else { None };
     if let Some(v) = vf_fit {
         b = v.b_effective;
         c = v.c;
@@ -747,7 +754,7 @@ fn fit_take_inner(
     // The output-error fit did not reproduce the force (`unreproduced`), on a take with an
     // identified inertance (`misfit`, flagged `model_misfit`).
     let (mut unreproduced, mut misfit) = (false, false);
-    if opts.output_error && run.config != Config::VF {
+    if opts.output_error {
         let start = DeviceParams {
             inertance_kg: b.value.max(0.0),
             damping_ns_per_m: c.value,
@@ -756,7 +763,8 @@ fn fit_take_inner(
             series_stiffness_n_per_m: f64::INFINITY,
             backlash_half_m: 0.0,
             load_cell_offset_n: f0.value,
-            vmi: None,
+            // The sliders' stops (geometry); their shape is fitted.
+            vmi: is_vf.then(crate::model::VmiParams::thesis_default),
         };
         let oe = output_error::fit_output_error(&prep, rig, &start, b_verdict.ok(), opts)?;
         out.diagnostics.output_error_iterations = Some(oe.evaluations);
@@ -768,6 +776,11 @@ fn fit_take_inner(
         }
         if b_verdict.ok() {
             b = oe.b;
+        }
+        if let Some((points, effective)) = oe.b_omega.as_ref().filter(|_| b_verdict.ok()) {
+            // The take's b of a VF take is the time average of b(omega) (`oe.b` is the one at the inner stop).
+            out.b_omega = points.clone();
+            b = *effective;
         }
         c = oe.c;
         f = oe.f;

@@ -13,7 +13,9 @@
 //! cycles, its residuals are independent (see `uncertainty`), and the measurement noise of
 //! `S` does not enter the simulated force (a raw `S` would put `k_e` times its noise into it).
 //!
-//! Parameters: `b, c, f, C = 1/k_e, F0, delta` and the friction split `f_w / f`; `C` and `delta` enter as absolute values (the
+//! Parameters: `b, c, f, C = 1/k_e, F0, delta` and the friction split `f_w / f`, and for a
+//! free VMI flywheel (VF) the sliders' shape of `vmi::VmiShape` (stages 0 and 6 of
+//! [`fit_output_error`]); `C` and `delta` enter as absolute values (the
 //! physical range is `>= 0` and LM may step across zero). The compliance `C` is used instead
 //! of `k_e` because the rigid limit is `C = 0`, a regular point. The Jacobian is by forward
 //! differences of the simulation (the simulator is not differentiable in closed form at the
@@ -25,7 +27,8 @@ use rustfft::num_complex::Complex64;
 
 use super::spectral::forward;
 use super::uncertainty::{Estimate, SimulatedFit};
-use super::{FitError, FitOptions, Prepared};
+use super::vmi::{SliderStops, VmiShape};
+use super::{FitError, FitOptions, InertancePoint, Prepared};
 use crate::model::{BenchOptions, DeviceParams, integration_step_s, simulate_bench_force_with};
 use crate::rig::RigConstants;
 
@@ -47,6 +50,11 @@ pub struct OutputErrorFit {
     pub predicted: Vec<Complex64>,
     /// The model force on the window's samples (simulated cycle, periodically extended).
     pub predicted_force: Vec<f64>,
+    /// Free VMI flywheels: the quasi-static `b(omega)` at the speed nodes, and its time average
+    /// over the window (the take's effective inertance; `b` is then the one at the inner stop).
+    pub b_omega: Option<(Vec<InertancePoint>, Estimate)>,
+    /// The fitted slider shape, where the force needed the sliders (`None`: held at the inner stop).
+    pub sliders: Option<VmiShape>,
     /// Simulations run.
     pub evaluations: usize,
     pub reduced_chi2: f64,
@@ -60,9 +68,14 @@ const POINTS_PER_HARMONIC: usize = 6;
 /// Most harmonics the output-error fit compares.
 pub const OE_HARMONICS: usize = 256;
 
-/// Number of parameters: b, c, f, C, F0, delta, and the share `f_w / f` of the friction at
-/// the flywheel bearing.
-const NP: usize = 7;
+/// Number of parameters: b, c, f, C, F0, delta, the share `f_w / f` of the friction at the
+/// flywheel bearing, and the shape of a free VMI flywheel (`vmi::VmiShape`: `b_max - b_min`,
+/// `w_on`, `w_full - w_on`, `c_s / k_s`; `b` is then the inertance at the inner stop). The shape
+/// enters only on a bench with sliders (`PeriodicBench::with_sliders`) and stays zero elsewhere.
+const NP: usize = 7 + super::vmi::SHAPE_LEN;
+
+/// Index of the first VMI shape entry in the parameter vector.
+const SHAPE: usize = 7;
 
 /// How one evaluation simulates the steady state: `points` samples per cycle (a power of
 /// two, so that the cycle's transform is a radix-2 FFT), `pre` cycles of pre-roll from rest,
@@ -110,6 +123,9 @@ pub struct PeriodicBench<'a> {
     friction_share: f64,
     /// Longest integration step, s (zero: the simulator's choice for the plan's points).
     max_step_s: f64,
+    /// Slider stops of a free VMI flywheel (configuration `VF`): the shape entries of the
+    /// parameter vector then describe its sliders.
+    stops: Option<SliderStops>,
     pub evaluations: std::cell::Cell<usize>,
 }
 
@@ -151,8 +167,15 @@ impl<'a> PeriodicBench<'a> {
             noise: prep.f_noise.clone(),
             friction_share,
             max_step_s: 0.0,
+            stops: None,
             evaluations: std::cell::Cell::new(0),
         }
+    }
+
+    /// The same bench with free VMI sliders between `stops`.
+    pub fn with_sliders(mut self, stops: Option<SliderStops>) -> PeriodicBench<'a> {
+        self.stops = stops;
+        self
     }
 
     fn options(&self) -> BenchOptions {
@@ -164,13 +187,13 @@ impl<'a> PeriodicBench<'a> {
         integration_step_s(&self.device(p), self.rig, self.dt_sim, &self.options())
     }
 
-    /// Device parameters of a parameter vector `[b, c, f, C, F0, delta, f_w / f]` (without the
-    /// last entry, the share this bench was set up with).
+    /// Device parameters of a parameter vector `[b, c, f, C, F0, delta, f_w / f, shape..]`
+    /// (without the share, the one this bench was set up with; without the shape, no sliders).
     pub fn device(&self, p: &[f64]) -> DeviceParams {
         let f = p[2].abs();
         // Like `C` and `delta`, the share enters as its absolute value, so that LM stepping
         // across zero comes back (clamped at zero it stalled there, with the gradient gone).
-        let share = p.get(6).copied().unwrap_or(self.friction_share).abs().min(1.0);
+        let share = friction_share_of(p.get(6).copied().unwrap_or(self.friction_share));
         let compliance = p[3].abs();
         DeviceParams {
             inertance_kg: p[0].max(0.0),
@@ -180,7 +203,10 @@ impl<'a> PeriodicBench<'a> {
             series_stiffness_n_per_m: if compliance > 0.0 { 1.0 / compliance } else { 1e15 },
             backlash_half_m: p[5].abs(),
             load_cell_offset_n: p[4],
-            vmi: None,
+            vmi: self.stops.and_then(|stops| {
+                let shape = p.get(SHAPE..SHAPE + super::vmi::SHAPE_LEN)?;
+                VmiShape::from_vector(p[0], shape).to_params(self.rig.transmission_rad_per_m(), &stops)
+            }),
         }
     }
 
@@ -259,6 +285,14 @@ impl<'a> PeriodicBench<'a> {
         let c: f64 = self.residuals(p).iter().map(|v| v * v).sum();
         if c.is_finite() { c } else { f64::INFINITY }
     }
+}
+
+/// The friction split `f_w / f` of parameter entry `p`: its absolute value reflected at 1 (a
+/// triangle wave in `p`), so that LM stepping beyond either end of `[0, 1]` comes back (clamped,
+/// the gradient was gone there: a VF take's LM ended with the entry at 1.6e7).
+pub fn friction_share_of(p: f64) -> f64 {
+    let s = p.abs() % 2.0;
+    if s > 1.0 { 2.0 - s } else { s }
 }
 
 /// Harmonics the output-error fit compares: those of the window, at most [`OE_HARMONICS`]
@@ -553,13 +587,16 @@ fn grid_search(
     bench: &PeriodicBench,
     bcf: [f64; 3],
     share: f64,
+    shape: &[f64],
     compliances: &[f64],
     deltas: &[f64],
 ) -> Vec<(f64, [f64; NP])> {
     let mut grid: Vec<(f64, [f64; NP])> = Vec::with_capacity(compliances.len() * deltas.len());
     for &delta in deltas {
         for &compliance in compliances {
-            let q = [bcf[0], bcf[1], bcf[2], compliance, 0.0, delta, share];
+            let mut q = [0.0; NP];
+            q[..7].copy_from_slice(&[bcf[0], bcf[1], bcf[2], compliance, 0.0, delta, share]);
+            q[SHAPE..].copy_from_slice(shape);
             let cost = bench.cost(&q);
             if cost.is_finite() {
                 grid.push((cost, q));
@@ -576,12 +613,16 @@ fn grid_search(
 /// compliance far from the optimum (the impact velocity depends on the ringing left by the
 /// previous impact; the optimum's basin is a few per cent wide in both), and LM's finite
 /// differences jitter with the events on the time grid, so the fit is staged:
+/// 0. a free VMI flywheel (`start.vmi` set: its stops; VF takes) only: the slider shape to
+///    start from, a grid on the take's speed scale (`slider_start`), zero where none gains;
 /// 1. a grid in (half-gap, compliance) with `b, c, f` of the start;
 /// 2. Levenberg-Marquardt in all free parameters from the best three grid points;
 /// 3. where LM moved `b`, `c` or `f` by more than 10 % (the rigid form's `c` and `f` are
 ///    biased by the dead band, and the grid's ranking depends on them), the grid once more
 ///    with the improved values, and LM from its best point outside the current basin;
-/// 4. a Nelder-Mead polish, which the jitter cannot stall, and LM from its end point.
+/// 4. a Nelder-Mead polish, which the jitter cannot stall, and LM from its end point;
+/// 5. where the reduced chi-square is still high, LM from further grid points (the restart);
+/// 6. where stage 0 found a shape, LM with the shape free.
 ///
 /// The grid and Nelder-Mead only rank points, and do so on a cheaper simulation (half the
 /// pre-roll e-folds, one compared cycle instead of two; checked on the thesis campaign:
@@ -639,8 +680,9 @@ pub fn fit_output_error(
     };
     let fine = SimPlan::new(prep, k_max, POINTS_PER_HARMONIC, preroll_cycles(b_decay, c_decay, f_hz, 12.0), compared);
     let ranking = SimPlan::new(prep, k_max, POINTS_PER_HARMONIC, preroll_cycles(b_decay, c_decay, f_hz, 6.0), 1);
-    let mut bench = PeriodicBench::new(prep, rig, fine, opts.flywheel_friction_share);
-    let mut coarse = PeriodicBench::new(prep, rig, ranking, opts.flywheel_friction_share);
+    let stops = start.vmi.as_ref().map(SliderStops::of);
+    let mut bench = PeriodicBench::new(prep, rig, fine, opts.flywheel_friction_share).with_sliders(stops);
+    let mut coarse = PeriodicBench::new(prep, rig, ranking, opts.flywheel_friction_share).with_sliders(stops);
     // Effective noise (displacement noise through the dynamic stiffness), first with the
     // rigid-form stiffness, after the grid with the series spring of the best grid point.
     bench.noise = prep.effective_noise(|w| super::linear::rigid_stiffness2(b0, c_start, w));
@@ -666,8 +708,22 @@ pub fn fit_output_error(
         compliances = kept;
     }
     let c_typical = if b0 > 0.0 { 0.01 / (b0 * omega * omega) } else { RAMP_GRID_M[1] / (2.0 * f_start) };
-    let typical =
-        [b0.max(1.0), c_start.max(1.0), f_start.max(1.0), c_typical, noise_n, 0.01 * prep.amplitude_m.max(1e-4), 0.1];
+    // Peak flywheel speed of the take while engaged (the VMI shape's speeds are on its scale).
+    let omega_peak =
+        rig.transmission_rad_per_m() * prep.velocity_m_s.iter().fold(0.0f64, |m, v| m.max(v.abs())).max(1e-9);
+    let typical = [
+        b0.max(1.0),
+        c_start.max(1.0),
+        f_start.max(1.0),
+        c_typical,
+        noise_n,
+        0.01 * prep.amplitude_m.max(1e-4),
+        0.1,
+        0.1 * b0.max(1.0),
+        omega_peak,
+        omega_peak,
+        0.05,
+    ];
     // The friction split acts where the flywheel moves on its own (coasting in the gap, decelerated
     // by its bearing friction alone): free wherever the flywheel has inertia. Held at the assumed
     // share, it was the largest model error on the thesis campaign's 0.2-0.5 Hz takes (the force
@@ -692,12 +748,51 @@ pub fn fit_output_error(
         }
         best
     };
+    // Stage 0, free VMI flywheels only: the slider shape the search starts from (see
+    // `slider_start`); zero, the sliders locked at the inner stop, where none gains.
+    // With a campaign hint that knows the sliders' increment (VFMax - VFMin), from the hint.
+    let hint_increment = opts.start_hint.as_ref().and_then(|h| h.vmi.as_ref()).map(|v| {
+        let g = rig.transmission_rad_per_m();
+        (v.inertia_kg_m2(v.gamma_max_m) - v.inertia_kg_m2(v.gamma_min_m)) * g * g
+    });
+    let shape0 = match (stops, opts.start_hint.as_ref()) {
+        (Some(_), Some(h)) if fit_b && b0 > 0.0 => {
+            let k = h.series_stiffness_n_per_m;
+            let f = h.friction_n();
+            let mut q = [0.0; NP];
+            q[..7].copy_from_slice(&[
+                h.inertance_kg,
+                h.damping_ns_per_m.max(1.0),
+                f,
+                if k.is_finite() && k > 0.0 { 1.0 / k } else { 0.0 },
+                0.0,
+                h.backlash_half_m,
+                if f > 0.0 { h.flywheel_friction_n / f } else { opts.flywheel_friction_share },
+            ]);
+            let incs: Vec<f64> = match hint_increment {
+                Some(i) => vec![i],
+                None => SLIDER_INCREMENT.iter().map(|r| r * b0).collect(),
+            };
+            // Without a pooled backlash in the hint, two gaps as without a hint.
+            let deltas: &[f64] = if q[5] > 0.0 { &[q[5]] } else { &SLIDER_DELTAS_M };
+            slider_start(&coarse, &q, deltas, &incs, 0.0, omega_peak, hint_increment.is_some())
+        }
+        (Some(_), None) if fit_b => {
+            let mut q = [0.0; NP];
+            let compliance = 0.02 / (b0.max(1.0) * omega * omega);
+            q[..7].copy_from_slice(&[b0, c_start, f_start, compliance, 0.0, 0.0, opts.flywheel_friction_share]);
+            let incs: Vec<f64> = SLIDER_INCREMENT.iter().map(|r| r * b0).collect();
+            slider_start(&coarse, &q, &SLIDER_DELTAS_M, &incs, 0.3, omega_peak, false)
+        }
+        _ => [0.0; super::vmi::SHAPE_LEN],
+    };
     // The campaign's refit of a take the search missed (`FitOptions::start_hint`): LM from the
     // pooled device of its configuration instead of the grid, then the polish.
     let hint_q = opts.start_hint.as_ref().filter(|_| b0 > 0.0).map(|h| {
         let f = h.friction_n();
         let k = h.series_stiffness_n_per_m;
-        [
+        let mut q = [0.0; NP];
+        q[..7].copy_from_slice(&[
             if fit_b { h.inertance_kg } else { b0 },
             h.damping_ns_per_m.max(1.0),
             f,
@@ -705,7 +800,9 @@ pub fn fit_output_error(
             0.0,
             h.backlash_half_m.max(1e-3 * DELTA_GRID_M[0]),
             if f > 0.0 { h.flywheel_friction_n / f } else { opts.flywheel_friction_share },
-        ]
+        ]);
+        q[SHAPE..].copy_from_slice(&shape0);
+        q
     });
     let (starts, polish) = if b0 > 0.0 { (3, NELDER_MEAD_EVALUATIONS) } else { (2, NELDER_MEAD_EVALUATIONS / 2) };
     let mut best = if let Some(q) = hint_q {
@@ -719,7 +816,7 @@ pub fn fit_output_error(
     } else {
         // Stages 1 and 2.
         let bcf0 = [b0, c_start, f_start];
-        let grid = grid_search(&coarse, bcf0, opts.flywheel_friction_share, &compliances, &deltas);
+        let grid = grid_search(&coarse, bcf0, opts.flywheel_friction_share, &shape0, &compliances, &deltas);
         if let Some((_, q)) = grid.first()
             && q[3] > 0.0
         {
@@ -735,7 +832,7 @@ pub fn fit_output_error(
         let moved = (0..3).any(|i| (best.q[i] - bcf0[i]).abs() > 0.1 * bcf0[i].abs().max(typical[i]));
         if moved {
             let bcf = [best.q[0], best.q[1], best.q[2]];
-            let mut grid = grid_search(&coarse, bcf, best.q[6], &compliances, &deltas);
+            let mut grid = grid_search(&coarse, bcf, best.q[6], &best.q[SHAPE..], &compliances, &deltas);
             // A grid point in the current optimum's basin (within 10 % in gap and compliance)
             // would lead LM back there: only new basins are worth the simulations.
             let (d, c) = (best.q[5].abs(), best.q[3].abs());
@@ -771,11 +868,17 @@ pub fn fit_output_error(
     // inertance scaled (the rigid start's b is biased by the dead band at low speed).
     let dof = (bench.residuals(&best.q).len().saturating_sub(free.len())).max(1) as f64;
     if hint_q.is_none() && best.cost / dof > RESTART_CHI2 {
-        let mut starts: Vec<(f64, [f64; NP])> =
-            grid_search(&coarse, [best.q[0], best.q[1], best.q[2]], best.q[6].abs().min(1.0), &compliances, &deltas)
-                .into_iter()
-                .take(RESTART_STARTS)
-                .collect();
+        let mut starts: Vec<(f64, [f64; NP])> = grid_search(
+            &coarse,
+            [best.q[0], best.q[1], best.q[2]],
+            friction_share_of(best.q[6]),
+            &best.q[SHAPE..],
+            &compliances,
+            &deltas,
+        )
+        .into_iter()
+        .take(RESTART_STARTS)
+        .collect();
         if fit_b {
             for scale in RESTART_INERTANCE_SCALES {
                 starts.extend(
@@ -783,6 +886,7 @@ pub fn fit_output_error(
                         &coarse,
                         [scale * b0, c_start, f_start],
                         opts.flywheel_friction_share,
+                        &shape0,
                         &compliances,
                         &deltas,
                     )
@@ -798,7 +902,33 @@ pub fn fit_output_error(
             best = s;
         }
     }
-    finish(prep, &bench, best, &free, typical, noise_n, coarse.evaluations.get())
+    // Stage 6, free VMI flywheels whose force needed the sliders: LM in all parameters, the
+    // shape included. Where the best start does not reach the outer stop, the increment
+    // `b_max - b_min` and `w_full` are one curvature of `b(omega)`: the increment is held.
+    if shape0[1] > 0.0 {
+        let mut vfree = free.clone();
+        if best.q[SHAPE + 1].abs() + best.q[SHAPE + 2].abs() < 0.9 * omega_peak {
+            vfree.push(SHAPE);
+        }
+        vfree.extend([SHAPE + 1, SHAPE + 2, SHAPE + 3]);
+        // First the shape's speeds and lag with damping and friction (the inertia's own
+        // parameters), then everything: in one go LM wandered off to sliders that never move
+        // (w_on 12x the truth on a 15 mm / 2 Hz take, with the constant inertia of the mean).
+        let shape_first: Vec<usize> = [1, 2, SHAPE + 1, SHAPE + 2, SHAPE + 3].into_iter().collect();
+        let first = solve(&bench, best.q, &shape_first, typical, LM_ITERATIONS)
+            .filter(|s| s.cost <= best.cost)
+            .unwrap_or_else(|| best.clone());
+        let s = solve(&bench, first.q, &vfree, typical, 2 * LM_ITERATIONS).filter(|s| s.cost <= first.cost);
+        let s = s.or(Some(first));
+        let s = s.unwrap_or_else(|| best.clone());
+        // A shape the covariance cannot resolve (the Jacobian singular) is held as found.
+        let other = coarse.evaluations.get();
+        match finish(prep, &bench, s.clone(), &vfree, typical, other, opts.vf_nodes) {
+            Err(FitError::Singular(_)) => best = s,
+            done => return done,
+        }
+    }
+    finish(prep, &bench, best, &free, typical, coarse.evaluations.get(), opts.vf_nodes)
 }
 
 /// Reduced chi-square above which the search is taken to have missed the optimum's basin.
@@ -808,16 +938,92 @@ pub(crate) const RESTART_CHI2: f64 = 20.0;
 const RESTART_STARTS: usize = 4;
 const RESTART_INERTANCE_SCALES: [f64; 3] = [0.7, 0.85, 1.2];
 
+/// Slider starts of stage 0, as fractions of the take's peak flywheel speed (`w_on`, `w_full -
+/// w_on`), of the inertance (`b_max - b_min`), and lags `c_s / k_s` (s).
+const SLIDER_ON: [f64; 4] = [0.15, 0.35, 0.6, 0.85];
+const SLIDER_SPAN: [f64; 2] = [0.5, 1.5];
+const SLIDER_INCREMENT: [f64; 2] = [0.05, 0.15];
+const SLIDER_LAG_S: [f64; 2] = [0.02, 0.1];
+/// Half-gaps of the slider grid where none is known, m.
+const SLIDER_DELTAS_M: [f64; 2] = [0.02e-3, 0.1e-3];
+/// The finer grid where the increment is known (campaign hint): one increment instead of two and
+/// one gap, so four times the points in the speeds and the lag for the same simulations.
+const SLIDER_ON_FINE: [f64; 8] = [0.1, 0.17, 0.25, 0.33, 0.42, 0.52, 0.65, 0.8];
+const SLIDER_SPAN_FINE: [f64; 4] = [0.3, 0.6, 1.0, 1.6];
+const SLIDER_LAG_FINE_S: [f64; 3] = [0.02, 0.06, 0.15];
+
+/// Reduced chi-squares (of the locked sliders) a slider shape must gain to be the start.
+const SLIDER_GAIN_CHI2: f64 = 25.0;
+
+/// Stage 0 of [`fit_output_error`] on a free VMI flywheel: the slider shape to start the search
+/// from. A grid of shapes on the take's speed scale, at the rigid form's `b, c, f` and two
+/// (half-gap, compliance) points, against the sliders locked at the inner stop at the same points;
+/// the best shape where it gains [`SLIDER_GAIN_CHI2`] reduced chi-squares or more, else zero (the
+/// sliders locked). Where they never leave the inner stop within the take's speeds (most slow
+/// takes), no shape gains and the take is fitted with a constant inertia, which is its `b(omega)`
+/// over the speeds it reached. (Fitted first with locked sliders and freed at the end instead, a
+/// 10 mm / 2 Hz take lost its friction in the constant-inertia search: f 1e-6 N for 30.)
+fn slider_start(
+    coarse: &PeriodicBench,
+    base: &[f64; NP],
+    deltas: &[f64],
+    increments_kg: &[f64],
+    b_lift: f64,
+    omega_peak: f64,
+    fine: bool,
+) -> [f64; 4] {
+    let b = base[0].max(1.0);
+    let (ons, spans, lags): (&[f64], &[f64], &[f64]) = if fine {
+        (&SLIDER_ON_FINE, &SLIDER_SPAN_FINE, &SLIDER_LAG_FINE_S)
+    } else {
+        (&SLIDER_ON, &SLIDER_SPAN, &SLIDER_LAG_S)
+    };
+    let mut locked = f64::INFINITY;
+    let mut best = (f64::INFINITY, [0.0; super::vmi::SHAPE_LEN]);
+    let mut dof = 1.0;
+    for &delta in deltas {
+        let mut q = *base;
+        q[5] = delta;
+        q[SHAPE..].fill(0.0);
+        let r = coarse.residuals(&q);
+        dof = r.len().max(1) as f64;
+        let c: f64 = r.iter().map(|v| v * v).sum();
+        if c.is_finite() {
+            locked = locked.min(c);
+        }
+        for &on in ons {
+            for &span in spans {
+                for &inc in increments_kg {
+                    for &lag in lags {
+                        let shape = [inc, on * omega_peak, span * omega_peak, lag];
+                        let mut qs = q;
+                        qs[SHAPE..].copy_from_slice(&shape);
+                        // The sliders that move lift the cycle's mean inertance above b_min.
+                        qs[0] = b - b_lift * inc;
+                        let cost = coarse.cost(&qs);
+                        if cost < best.0 {
+                            best = (cost, shape);
+                        }
+                    }
+                }
+            }
+        }
+    }
+    let gate = SLIDER_GAIN_CHI2 * (locked / dof).max(1.0);
+    if best.0 < locked - gate { best.1 } else { [0.0; super::vmi::SHAPE_LEN] }
+}
+
 /// Standard errors at the optimum, the offset from the mean force, and the prediction.
-/// `other_evaluations`: simulations run on other benches (the grid's), for the count.
+/// `other_evaluations`: simulations run on other benches (the grid's), for the count;
+/// `vf_nodes`: speeds of the `b(omega)` of a bench with sliders.
 fn finish(
     prep: &Prepared,
     bench: &PeriodicBench,
     best: Solved,
     free: &[usize],
     typical: [f64; NP],
-    noise_n: f64,
     other_evaluations: usize,
+    vf_nodes: usize,
 ) -> Result<OutputErrorFit, FitError> {
     let q = best.q;
     // Covariance: see `uncertainty::simulated_fit_covariance` (the bench rerun with drawn
@@ -826,7 +1032,8 @@ fn finish(
     let rerun = |s_harm: Option<&[Complex64]>, pre: usize, share: f64| {
         let moved = s_harm.map(|s| Prepared { s_harm: s.to_vec(), ..prep.clone() });
         let mut other =
-            PeriodicBench::new(moved.as_ref().unwrap_or(prep), bench.rig, SimPlan { pre, ..bench.plan }, share);
+            PeriodicBench::new(moved.as_ref().unwrap_or(prep), bench.rig, SimPlan { pre, ..bench.plan }, share)
+                .with_sliders(bench.stops);
         other.noise = bench.noise.clone();
         let mut p = q;
         p[6] = share;
@@ -840,7 +1047,7 @@ fn finish(
     // is halved (`uncertainty::converged_step_change`). It repeats every cycle, so the estimate
     // carries it as a bias; on a campaign simulated with a converged step, the thesis device's
     // k_e came out 0.1-1 % off with intervals 10x narrower than that.
-    let mut halved = PeriodicBench::new(prep, bench.rig, bench.plan, bench.friction_share);
+    let mut halved = PeriodicBench::new(prep, bench.rig, bench.plan, bench.friction_share).with_sliders(bench.stops);
     halved.noise = bench.noise.clone();
     halved.max_step_s = 0.5 * bench.integration_step_s(&q);
     let halved_step_residuals = |p: &[f64]| {
@@ -857,10 +1064,15 @@ fn finish(
         rerun: &rerun,
         halved_step_residuals: &halved_step_residuals,
         pre_roll: bench.plan.pre,
-        friction_share: q[6].abs().min(1.0),
+        friction_share: friction_share_of(q[6]),
         share_free: free.contains(&6),
     };
-    let (cov, to_converged) = super::uncertainty::simulated_fit_covariance(prep, &sim)?;
+    let (cov, mut to_converged) = super::uncertainty::simulated_fit_covariance(prep, &sim)?;
+    // A shift that is not finite (a direction the Jacobian barely sees, such as the speeds of
+    // sliders that hardly move) leaves the estimates at the plan step's optimum.
+    if !to_converged.iter().all(|v| v.is_finite()) {
+        to_converged.fill(0.0);
+    }
     // F0 from the mean force: the model's mean with F0 = 0 against the measured mean. The
     // offset adds to the simulated force, so one simulation gives the prediction as well.
     let mut q0 = q;
@@ -870,6 +1082,7 @@ fn finish(
     let m = prep.window.len as f64;
     let mean0 = cycle0.iter().sum::<f64>() / cycle0.len() as f64;
     let f0 = prep.f_harm[0].re / m - mean0;
+    let noise_n = prep.force_noise_std().unwrap_or(1.0).max(1e-6);
     let f0_se = prep.f_noise.as_ref().map(|p| p[0].sqrt() / m).unwrap_or(noise_n / m.sqrt());
     let cycle: Vec<f64> = cycle0.iter().map(|v| v + f0).collect();
     let predicted = bench.harmonics_of_cycle(&cycle);
@@ -891,6 +1104,8 @@ fn finish(
     } else {
         None
     };
+    let b_omega = bench.stops.map(|stops| vmi_inertance(prep, bench.rig, &q, free, &cov.matrix, &stops, vf_nodes));
+    let sliders = free.contains(&(SHAPE + 1)).then(|| VmiShape::from_vector(q[0], &q[SHAPE..]));
     Ok(OutputErrorFit {
         b: Estimate::new(q[0], se(0)),
         c: Estimate::new(q[1], se(1)),
@@ -898,12 +1113,69 @@ fn finish(
         k_e,
         f0: Estimate::new(f0, f0_se),
         backlash_band: Estimate::new(2.0 * q[5].abs(), 2.0 * se(5)),
-        flywheel_friction_share: col_of(6).map(|c| Estimate::new(q[6].abs().min(1.0), cov.se(c))),
+        flywheel_friction_share: col_of(6).map(|c| Estimate::new(friction_share_of(q[6]), cov.se(c))),
         predicted,
         predicted_force,
+        b_omega,
+        sliders,
         evaluations: bench.evaluations.get() + other_evaluations,
         reduced_chi2: cov.chi2 / cov.dof as f64,
     })
+}
+
+/// `b(omega)` of a free VMI flywheel at `nodes` speeds equally spaced up to the take's peak
+/// flywheel speed (the quasi-static law of the fitted shape, `vmi::VmiShape::inertance_at`), and
+/// its time average over the window's speeds, each with its standard error from the covariance
+/// `cov` of the `free` parameters (delta method, central differences of the closed-form law).
+/// Shape entries not free (the sliders not needed, or the increment held) count as exact.
+fn vmi_inertance(
+    prep: &Prepared,
+    rig: &RigConstants,
+    q: &[f64; NP],
+    free: &[usize],
+    cov: &DMatrix<f64>,
+    stops: &SliderStops,
+    nodes: usize,
+) -> (Vec<InertancePoint>, Estimate) {
+    let g = rig.transmission_rad_per_m();
+    let nodes = nodes.max(2);
+    let speeds: Vec<f64> = prep.velocity_m_s.iter().map(|v| g * v.abs()).collect();
+    let top = speeds.iter().fold(0.0f64, |m, w| m.max(*w));
+    let law = |p: &[f64; NP], w: f64| VmiShape::from_vector(p[0], &p[SHAPE..]).inertance_at(w, stops);
+    let mean = |p: &[f64; NP]| speeds.iter().map(|&w| law(p, w)).sum::<f64>() / speeds.len().max(1) as f64;
+    let relevant: Vec<(usize, usize)> =
+        free.iter().enumerate().filter(|(_, i)| **i == 0 || **i >= SHAPE).map(|(c, &i)| (c, i)).collect();
+    let estimate = |value: &dyn Fn(&[f64; NP]) -> f64| {
+        let grad: Vec<f64> = relevant
+            .iter()
+            .map(|&(_, i)| {
+                let h = 1e-6 * q[i].abs().max(1e-3);
+                let (mut up, mut down) = (*q, *q);
+                up[i] += h;
+                down[i] -= h;
+                (value(&up) - value(&down)) / (2.0 * h)
+            })
+            .collect();
+        let mut var = 0.0;
+        for (a, &(ca, _)) in relevant.iter().enumerate() {
+            for (b, &(cb, _)) in relevant.iter().enumerate() {
+                var += grad[a] * grad[b] * cov[(ca, cb)];
+            }
+        }
+        Estimate::new(value(q), var.max(0.0).sqrt())
+    };
+    let points = (0..nodes)
+        .map(|j| {
+            let w = top * j as f64 / (nodes - 1) as f64;
+            InertancePoint { omega_rad_s: w, b: estimate(&|p| law(p, w)) }
+        })
+        .collect();
+    (points, estimate(&mean))
+}
+
+#[cfg(test)]
+mod tests_support {
+    pub(super) use super::tests::{rigid_start, take};
 }
 
 #[cfg(test)]
@@ -927,7 +1199,7 @@ mod tests {
     }
 
     /// A take simulated by the model itself (noise added to the force), cut to whole cycles.
-    fn take(p: &DeviceParams, amp: f64, freq: f64, cycles: usize, noise: f64, seed: u64) -> Prepared {
+    pub(super) fn take(p: &DeviceParams, amp: f64, freq: f64, cycles: usize, noise: f64, seed: u64) -> Prepared {
         let fs = 2048.0;
         let rig = RigConstants::default();
         let per = fs / freq;
@@ -968,7 +1240,7 @@ mod tests {
     }
 
     /// The rigid-form start of the pipeline for a prepared take.
-    fn rigid_start(prep: &Prepared) -> DeviceParams {
+    pub(super) fn rigid_start(prep: &Prepared) -> DeviceParams {
         let rigid = crate::fit::linear::fit_rigid(
             &prep.window,
             &prep.s_harm,
@@ -1024,9 +1296,17 @@ mod tests {
         let prep = take(&p, 0.008, 1.0, 3, 1.0, 5);
         let rig = RigConstants::default();
         let bench = PeriodicBench::new(&prep, &rig, SimPlan::new(&prep, compared_harmonics(&prep), 8, 3, 4), 0.0);
-        let x =
-            [p.inertance_kg, p.damping_ns_per_m, p.motor_friction_n, 1.0 / p.series_stiffness_n_per_m, -6.0, 0.0, 0.0];
-        let typical = [400.0, 2000.0, 50.0, 1e-6, 1.0, 1e-5, 0.1];
+        let mut x = [0.0; NP];
+        x[..7].copy_from_slice(&[
+            p.inertance_kg,
+            p.damping_ns_per_m,
+            p.motor_friction_n,
+            1.0 / p.series_stiffness_n_per_m,
+            -6.0,
+            0.0,
+            0.0,
+        ]);
+        let typical = [400.0, 2000.0, 50.0, 1e-6, 1.0, 1e-5, 0.1, 40.0, 50.0, 50.0, 0.05];
         let free = vec![0usize, 1, 2];
         let xv = DVector::from_iterator(3, free.iter().map(|&i| x[i]));
         let problem = Problem::new(&bench, x, &free, typical, 1);
@@ -1043,5 +1323,112 @@ mod tests {
             let den: f64 = central.iter().map(|c| c * c).sum::<f64>().sqrt();
             assert!(num <= 0.02 * den, "parameter {i}: |J_fd - J_cd| = {num} of {den}");
         }
+    }
+}
+
+#[cfg(test)]
+mod slider_tests {
+    use super::tests_support::*;
+    use super::*;
+
+    /// The thesis VF device: sliders leaving the inner stop at 20 rad/s, at the outer one from
+    /// 60 rad/s (b 464 -> 529 kg), lag c_s / k_s = 0.08 s.
+    fn vf_truth() -> DeviceParams {
+        DeviceParams::thesis_default(crate::runname::Config::VF, &RigConstants::default())
+    }
+
+    fn truth_shape(p: &DeviceParams) -> VmiShape {
+        let v = p.vmi.as_ref().unwrap();
+        let g = RigConstants::default().transmission_rad_per_m();
+        let b = |gamma: f64| v.inertia_kg_m2(gamma) * g * g;
+        let m = v.slider_mass_total_kg / 4.0;
+        // The speeds of the stop equilibria (k - m w^2) gamma = k gamma_0, by hand.
+        let on = (v.spring_n_per_m * (1.0 - v.spring_rest_m / v.gamma_min_m) / m).sqrt();
+        let full = (v.spring_n_per_m * (1.0 - v.spring_rest_m / v.gamma_max_m) / m).sqrt();
+        VmiShape {
+            b_min_kg: b(v.gamma_min_m),
+            increment_kg: b(v.gamma_max_m) - b(v.gamma_min_m),
+            omega_on_rad_s: on,
+            omega_full_rad_s: full,
+            lag_s: v.slider_damping_ns_per_m / v.spring_n_per_m,
+        }
+    }
+
+    /// The campaign's start for a VF take: the locked flywheel (VFMin) with small errors, the
+    /// sliders' increment `b(VFMax) - b(VFMin)`, nothing about their speeds or lag.
+    fn campaign_hint(shape: &VmiShape, stops: &SliderStops) -> DeviceParams {
+        let rig = RigConstants::default();
+        DeviceParams {
+            inertance_kg: shape.b_min_kg * 1.003,
+            damping_ns_per_m: 6100.0,
+            motor_friction_n: 24.0,
+            flywheel_friction_n: 5.2,
+            series_stiffness_n_per_m: 3.01e6,
+            backlash_half_m: 1.01e-4,
+            load_cell_offset_n: 0.0,
+            vmi: VmiShape { omega_on_rad_s: 1.0, omega_full_rad_s: 2.0, ..*shape }
+                .to_params(rig.transmission_rad_per_m(), stops),
+        }
+    }
+
+    /// VF takes simulated by the model with free sliders: from the campaign hint the fit finds the
+    /// sliders, reproduces the force to the noise, and recovers c, f (intervals covering the
+    /// truth) and b(omega) against the quasi-static law of the true sliders. Where the sliders
+    /// move over the whole range (15 mm / 2 Hz: 464 -> 529 kg) and where they reach part of it
+    /// (10 mm / 1 Hz).
+    #[test]
+    fn vf_takes_recover_the_sliders_damping_and_friction_from_the_campaign_hint() {
+        let p = vf_truth();
+        let rig = RigConstants::default();
+        let shape = truth_shape(&p);
+        let stops = SliderStops::of(p.vmi.as_ref().unwrap());
+        for (amp, hz) in [(0.015, 2.0), (0.010, 1.0)] {
+            let prep = take(&p, amp, hz, 6, 1.5, 3);
+            let mut start = rigid_start(&prep);
+            start.vmi = p.vmi.clone();
+            let opts = FitOptions { start_hint: Some(campaign_hint(&shape, &stops)), ..FitOptions::default() };
+            let fit = fit_output_error(&prep, &rig, &start, true, &opts).unwrap();
+            let at = format!("{amp} m / {hz} Hz: {fit:?}");
+            assert!(fit.sliders.is_some(), "{at}");
+            assert!(fit.reduced_chi2 < 3.0, "{at}");
+            let covers = |e: &Estimate, truth: f64| (e.value - truth).abs() <= 1.96 * e.se;
+            assert!((fit.c.value / 6000.0 - 1.0).abs() < 0.01 && covers(&fit.c, 6000.0), "c {at}");
+            assert!((fit.f.value / 30.0 - 1.0).abs() < 0.05 && covers(&fit.f, 30.0), "f {at}");
+            let (points, effective) = fit.b_omega.clone().unwrap();
+            for pt in &points {
+                let truth = shape.inertance_at(pt.omega_rad_s, &stops);
+                assert!(
+                    (pt.b.value / truth - 1.0).abs() < 0.02,
+                    "b({}) = {:?}, law {truth}: {at}",
+                    pt.omega_rad_s,
+                    pt.b
+                );
+            }
+            let (lo, hi) = (shape.b_min_kg, shape.b_min_kg + shape.increment_kg);
+            assert!(effective.value > lo && effective.value < hi, "{effective:?}");
+        }
+    }
+
+    /// A VF take too slow for the sliders to leave the inner stop (3 mm / 1 Hz: 14 rad/s peak
+    /// against w_on = 20 rad/s), fitted on its own: no slider shape gains, b(omega) is flat at the
+    /// inner stop's inertance, and c and f are those of the device.
+    #[test]
+    fn slow_vf_take_keeps_the_sliders_at_the_inner_stop() {
+        let p = vf_truth();
+        let rig = RigConstants::default();
+        let shape = truth_shape(&p);
+        let prep = take(&p, 0.003, 1.0, 6, 1.5, 5);
+        let mut start = rigid_start(&prep);
+        start.vmi = p.vmi.clone();
+        let fit = fit_output_error(&prep, &rig, &start, true, &FitOptions::default()).unwrap();
+        let at = format!("{fit:?}");
+        assert!(fit.sliders.is_none(), "{at}");
+        let (points, effective) = fit.b_omega.clone().unwrap();
+        for pt in &points {
+            assert!((pt.b.value / shape.b_min_kg - 1.0).abs() < 0.02, "{:?}: {at}", pt.b);
+        }
+        assert!((effective.value / shape.b_min_kg - 1.0).abs() < 0.02, "{at}");
+        assert!((fit.c.value / 6000.0 - 1.0).abs() < 0.02, "c {at}");
+        assert!((fit.f.value / 30.0 - 1.0).abs() < 0.1, "f {at}");
     }
 }

@@ -1,6 +1,10 @@
 //! VF takes (VMI flywheel, sliders free): the inertance as a function of flywheel speed,
 //! `b(omega)`, by linear least squares on the harmonics, and its effective mean `b_kg`.
 //!
+//! Used where the output-error fit does not run (`--rigid-only`) and by the held-out check; the
+//! output-error fit identifies the sliders themselves (`vmi`), with the dead band and the series
+//! spring this regression lacks (on the thesis campaign its reduced chi-square was 200-1e7).
+//!
 //! Choice: a piecewise-linear `b(|omega|)` on equally spaced speed nodes ("binned" with
 //! linear interpolation between bins) rather than a parametric law. The physics (springs,
 //! centrifugal force, two hard stops) gives `b_min` below a threshold speed, `b_max` above

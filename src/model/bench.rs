@@ -189,6 +189,13 @@ struct Sliders {
     gmax: f64,
     gamma: f64,
     rate: f64,
+    // BDF2 history: position, rate and flywheel speed one step back, that step's length, and
+    // whether it is usable (not across a stop or a change of step).
+    gamma_prev: f64,
+    rate_prev: f64,
+    omega_prev: f64,
+    h_prev: f64,
+    hist: bool,
 }
 
 impl Sliders {
@@ -206,6 +213,11 @@ impl Sliders {
             gmax,
             gamma: v.spring_rest_m.clamp(gmin, gmax),
             rate: 0.0,
+            gamma_prev: 0.0,
+            rate_prev: 0.0,
+            omega_prev: 0.0,
+            h_prev: 0.0,
+            hist: false,
         }
     }
 
@@ -214,23 +226,47 @@ impl Sliders {
         self.j0 + self.mass_total * self.gamma * self.gamma
     }
 
-    /// One backward-Euler step of `m gamma'' = m gamma w^2 - k_s (gamma - gamma_0) - c_s gamma'`
-    /// with hard stops; returns the slider kinetic energy lost at a stop (all four sliders).
+    /// One step of `m gamma'' = m gamma w^2 - k_s (gamma - gamma_0) - c_s gamma'` with hard stops,
+    /// given the flywheel speed `omega` at the start of the step; returns the slider kinetic energy
+    /// lost at a stop (all four sliders). BDF2 like the rest of the bench, with the speed
+    /// extrapolated linearly to the end of the step; backward Euler with the start's speed on the
+    /// first step, after a stop and where the step length changes (a contact located inside a
+    /// step). (Backward Euler throughout made the sliders the bench's largest integration error,
+    /// of first order: on a 15 mm / 2 Hz VF take the force at the fit's step was 10x further from
+    /// the converged one than with the sliders locked.)
     fn step(&mut self, h: f64, omega: f64) -> f64 {
         let m = self.m;
-        let stiff = m * omega * omega - self.ks;
-        let den = (m + h * self.cs - h * h * stiff).max(1e-12);
-        let mut u = (m * self.rate + h * (stiff * self.gamma + self.ks * self.rest)) / den;
-        let mut g = self.gamma + h * u;
+        let uniform = self.hist && (h - self.h_prev).abs() <= 1e-9 * h;
+        let (beta, hist_gamma, hist_rate, w) = if uniform {
+            (
+                2.0 * h * ONE_THIRD,
+                (4.0 * self.gamma - self.gamma_prev) * ONE_THIRD,
+                (4.0 * self.rate - self.rate_prev) * ONE_THIRD,
+                2.0 * omega - self.omega_prev,
+            )
+        } else {
+            (h, self.gamma, self.rate, omega)
+        };
+        self.gamma_prev = self.gamma;
+        self.rate_prev = self.rate;
+        self.omega_prev = omega;
+        self.h_prev = h;
+        self.hist = true;
+        let stiff = m * w * w - self.ks;
+        let den = (m + beta * self.cs - beta * beta * stiff).max(1e-12);
+        let mut u = (m * hist_rate + beta * (stiff * hist_gamma + self.ks * self.rest)) / den;
+        let mut g = hist_gamma + beta * u;
         let mut lost = 0.0;
         if g <= self.gmin {
             g = self.gmin;
+            self.hist = false;
             if u < 0.0 {
                 lost = 0.5 * self.mass_total * u * u;
                 u = 0.0;
             }
         } else if g >= self.gmax {
             g = self.gmax;
+            self.hist = false;
             if u > 0.0 {
                 lost = 0.5 * self.mass_total * u * u;
                 u = 0.0;
