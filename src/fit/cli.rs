@@ -77,11 +77,25 @@ pub fn fit_campaign(
                 f
             }
         };
-        pb.inc(1);
         fit
     };
-    let mut fits: Vec<TakeFit> = takes.par_iter().map(|r| fit_one(r, opts)).collect();
-    pb.finish_and_clear();
+    // Free VMI flywheels (VF) wait for the locked ones: their start is the VFMin device with the
+    // VFMax increment (`configuration_hint`), far better than their own rigid form (thesis
+    // campaign: a first pass of their own left 3 in 4 above the refit threshold). They are fitted
+    // from their own rigid form as well only where that hint is missing or did not reproduce the
+    // force.
+    let later = |r: &TakeRecord| r.run.config == crate::runname::Config::VF && opts.output_error;
+    let mut fits: Vec<TakeFit> = takes
+        .par_iter()
+        .map(|r| {
+            if later(r) {
+                return super::TakeFit::empty(&r.run, r.take, &r.take_id);
+            }
+            let f = fit_one(r, opts);
+            pb.inc(1);
+            f
+        })
+        .collect();
     // Takes whose output-error search missed (reduced chi-square above the restart threshold;
     // at 3-10 Hz the rigid start is far from the optimum) again, starting also from the device
     // their configuration's other takes agree on; the refit is kept where it fits better. The
@@ -91,12 +105,37 @@ pub fn fit_campaign(
     let pooled_first = pooled::pooled_parameters(&fits);
     let hints: Vec<Option<crate::model::DeviceParams>> =
         fits.iter().map(|f| configuration_hint(&fits, &pooled_first, f.run.config, &rig.constants, opts)).collect();
+    let vf: Vec<usize> = (0..takes.len()).filter(|&i| later(&takes[i])).collect();
+    let vf_fits: Vec<(usize, TakeFit)> = vf
+        .par_iter()
+        .map(|&i| {
+            let hinted = hints[i]
+                .as_ref()
+                .map(|h| fit_one(&takes[i], &FitOptions { start_hint: Some(h.clone()), ..opts.clone() }));
+            let reproduced = hinted.as_ref().is_some_and(|f| {
+                f.status != Status::Failed
+                    && f.diagnostics.reduced_chi2.is_some_and(|c| c <= super::output_error::RESTART_CHI2)
+            });
+            let fit = match hinted {
+                Some(h) if reproduced => h,
+                Some(h) => better_of(h, fit_one(&takes[i], opts)),
+                None => fit_one(&takes[i], opts),
+            };
+            pb.inc(1);
+            (i, fit)
+        })
+        .collect();
+    pb.finish_and_clear();
+    for (i, f) in vf_fits {
+        fits[i] = f;
+    }
     let missed: Vec<usize> = (0..takes.len())
         .filter(|&i| {
-            hints[i].is_some()
+            !later(&takes[i])
+                && hints[i].is_some()
                 && fits[i].status != Status::Failed
                 && fits[i].diagnostics.rigid_b_kg.is_some_and(|b| b > 0.0)
-                && fits[i].diagnostics.reduced_chi2.is_some_and(|c| c > refit_chi2(fits[i].run.config))
+                && fits[i].diagnostics.reduced_chi2.is_some_and(|c| c > super::output_error::RESTART_CHI2)
         })
         .collect();
     let refits: Vec<(usize, TakeFit)> = missed
@@ -104,13 +143,9 @@ pub fn fit_campaign(
         .map(|&i| (i, fit_one(&takes[i], &FitOptions { start_hint: hints[i].clone(), ..opts.clone() })))
         .collect();
     for (i, f) in refits {
-        let better = match (f.diagnostics.reduced_chi2, fits[i].diagnostics.reduced_chi2) {
-            (Some(new), Some(old)) => new < old,
-            _ => false,
-        };
-        if better && f.status != Status::Failed {
-            fits[i] = f;
-        }
+        let old =
+            std::mem::replace(&mut fits[i], super::TakeFit::empty(&takes[i].run, takes[i].take, &takes[i].take_id));
+        fits[i] = better_of(old, f);
     }
     // Second pass for takes with an encoder log: the series stiffness of the device (pooled
     // over the takes that measure it) turns the measured force into elastic deflection.
@@ -136,18 +171,16 @@ pub fn fit_campaign(
     fits
 }
 
-/// Reduced chi-square above which the campaign refits a take from its configuration's hint:
-/// the output-error search's restart threshold, and for VF takes a lower one. There the hint
-/// (the VFMin device with the VFMax increment) is a far better start than the take's own rigid
-/// form, and a take whose sliders were found reproduces its force to ~1-2 (synthetic VF takes
-/// at 3-15 mm, 1-2 Hz); on the thesis campaign, VF takes the first pass left at 3-18 had c
-/// 0.1-1 % and f 1-6 % off, outside their intervals.
-fn refit_chi2(config: crate::runname::Config) -> f64 {
-    if config == crate::runname::Config::VF { VF_REFIT_CHI2 } else { super::output_error::RESTART_CHI2 }
+/// Of a take's fit and its refit, the refit where it did not fail and reproduces the force better
+/// (a lower reduced chi-square).
+fn better_of(fit: TakeFit, refit: TakeFit) -> TakeFit {
+    let better = match (refit.diagnostics.reduced_chi2, fit.diagnostics.reduced_chi2) {
+        (Some(new), Some(old)) => new < old,
+        (Some(_), None) => fit.status == Status::Failed,
+        _ => false,
+    };
+    if better && refit.status != Status::Failed { refit } else { fit }
 }
-
-/// See [`refit_chi2`].
-const VF_REFIT_CHI2: f64 = 2.0;
 
 /// The device a configuration's good takes agree on, as a start for its other takes: the pooled
 /// inertance of the configuration, the device-wide series stiffness and backlash where pooled,
