@@ -135,7 +135,7 @@ pub fn fit_campaign(
                 && hints[i].is_some()
                 && fits[i].status != Status::Failed
                 && fits[i].diagnostics.rigid_b_kg.is_some_and(|b| b > 0.0)
-                && fits[i].diagnostics.reduced_chi2.is_some_and(|c| c > super::output_error::RESTART_CHI2)
+                && fits[i].diagnostics.reduced_chi2.is_some_and(|c| c > HINT_REFIT_CHI2)
         })
         .collect();
     let refits: Vec<(usize, TakeFit)> = missed
@@ -170,6 +170,10 @@ pub fn fit_campaign(
     }
     fits
 }
+
+/// Reduced chi-square above which the campaign refits a take from its configuration's hint
+/// (kept where it reproduces the force better). A converged fit reproduces the force to ~1-2.
+const HINT_REFIT_CHI2: f64 = 3.0;
 
 /// Of a take's fit and its refit, the refit where it did not fail and reproduces the force better
 /// (a lower reduced chi-square).
