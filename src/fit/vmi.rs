@@ -114,8 +114,7 @@ mod tests {
     /// The thesis default sliders are built from `w_on = 20`, `w_full = 60 rad/s` (see
     /// `VmiParams::thesis_default`): the shape with those speeds, the default's `b` at both stops
     /// and its `c_s / k_s` must give back the same physical parameters.
-    #[test]
-    fn shape_maps_back_onto_the_thesis_default_sliders() {
+    fn thesis_sliders() -> (VmiParams, f64, SliderStops, VmiShape) {
         let v = VmiParams::thesis_default();
         let g = RigConstants::default().transmission_rad_per_m();
         let stops = SliderStops::of(&v);
@@ -127,6 +126,12 @@ mod tests {
             omega_full_rad_s: 60.0,
             lag_s: v.slider_damping_ns_per_m / v.spring_n_per_m,
         };
+        (v, g, stops, shape)
+    }
+
+    #[test]
+    fn shape_maps_back_onto_the_thesis_default_sliders() {
+        let (v, g, stops, shape) = thesis_sliders();
         let p = shape.to_params(g, &stops).unwrap();
         let close = |a: f64, b: f64| (a - b).abs() <= 1e-9 * b.abs().max(1e-12);
         assert!(close(p.j0_kg_m2, v.j0_kg_m2), "{p:?}");
@@ -140,17 +145,8 @@ mod tests {
     /// inertance of the slider radius that balances spring and centrifugal force.
     #[test]
     fn quasi_static_inertance_follows_the_slider_equilibrium() {
-        let v = VmiParams::thesis_default();
-        let g = RigConstants::default().transmission_rad_per_m();
-        let stops = SliderStops::of(&v);
+        let (v, g, stops, shape) = thesis_sliders();
         let b = |gamma: f64| v.inertia_kg_m2(gamma) * g * g;
-        let shape = VmiShape {
-            b_min_kg: b(v.gamma_min_m),
-            increment_kg: b(v.gamma_max_m) - b(v.gamma_min_m),
-            omega_on_rad_s: 20.0,
-            omega_full_rad_s: 60.0,
-            lag_s: 0.08,
-        };
         assert_eq!(shape.inertance_at(10.0, &stops), shape.b_min_kg);
         assert!((shape.inertance_at(70.0, &stops) - b(v.gamma_max_m)).abs() < 1e-9);
         let m = v.slider_mass_total_kg / 4.0;
