@@ -58,7 +58,9 @@ pub struct PooledSummary {
     pub consistent: bool,
 }
 
-/// Fit a list of takes in parallel (two passes: encoder takes use the pooled series stiffness).
+/// Fit a list of takes in parallel: the anchor takes by their own search, the others from the
+/// device their configuration's anchors agree on, the missed anchors again from it, and the
+/// encoder takes once more with the pooled series stiffness.
 pub fn fit_campaign(
     store: &Store,
     takes: &[TakeRecord],
@@ -79,12 +81,14 @@ pub fn fit_campaign(
         };
         fit
     };
-    // Free VMI flywheels (VF) wait for the locked ones: their start is the VFMin device with the
-    // VFMax increment (`configuration_hint`), far better than their own rigid form (thesis
-    // campaign: a first pass of their own left 3 in 4 above the refit threshold). They are fitted
-    // from their own rigid form as well only where that hint is missing or did not reproduce the
-    // force.
-    let later = |r: &TakeRecord| r.run.config == crate::runname::Config::VF && opts.output_error;
+    // Two passes. First the anchor takes (`is_anchor`: 1-2 Hz, where b, c, f and k_e are best
+    // determined), each by its own search from its rigid form. Then the others, from the device
+    // their configuration's anchors agree on (`configuration_hint`), which takes a third of the
+    // simulations of an own search; a take is searched from its own rigid form as well only where
+    // that hint is missing or left a reduced chi-square above 20. Free VMI flywheels (VF) are all
+    // in the second pass: their start is the VFMin device with the VFMax increment, far better than
+    // their own rigid form (thesis campaign: an own first pass left 3 in 4 above 2).
+    let later = |r: &TakeRecord| opts.output_error && !is_anchor(r);
     let mut fits: Vec<TakeFit> = takes
         .par_iter()
         .map(|r| {
@@ -96,25 +100,22 @@ pub fn fit_campaign(
             f
         })
         .collect();
-    // Takes whose output-error search missed (reduced chi-square above the restart threshold;
-    // at 3-10 Hz the rigid start is far from the optimum) again, starting also from the device
-    // their configuration's other takes agree on; the refit is kept where it fits better. The
-    // hint only enters where the fit gives the flywheel inertia (a positive rigid-form b, see
-    // `fit_output_error`); elsewhere the refit would repeat the same search (thesis campaign: 20
-    // of the 69 refits, the 0.05-0.2 Hz takes, for an identical result).
     let pooled_first = pooled::pooled_parameters(&fits);
     let hints: Vec<Option<crate::model::DeviceParams>> =
         fits.iter().map(|f| configuration_hint(&fits, &pooled_first, f.run.config, &rig.constants, opts)).collect();
-    let vf: Vec<usize> = (0..takes.len()).filter(|&i| later(&takes[i])).collect();
-    let vf_fits: Vec<(usize, TakeFit)> = vf
+    let second: Vec<usize> = (0..takes.len()).filter(|&i| later(&takes[i])).collect();
+    let second_fits: Vec<(usize, TakeFit)> = second
         .par_iter()
         .map(|&i| {
             let hinted = hints[i]
                 .as_ref()
                 .map(|h| fit_one(&takes[i], &FitOptions { start_hint: Some(h.clone()), ..opts.clone() }));
+            // Where the rigid form gives no inertia the hint does not enter (`fit_output_error`): the
+            // hinted fit was the take's own search.
             let reproduced = hinted.as_ref().is_some_and(|f| {
                 f.status != Status::Failed
-                    && f.diagnostics.reduced_chi2.is_some_and(|c| c <= super::output_error::RESTART_CHI2)
+                    && (f.diagnostics.rigid_b_kg.is_none_or(|b| b <= 0.0)
+                        || f.diagnostics.reduced_chi2.is_some_and(|c| c <= super::output_error::RESTART_CHI2))
             });
             let fit = match hinted {
                 Some(h) if reproduced => h,
@@ -126,9 +127,13 @@ pub fn fit_campaign(
         })
         .collect();
     pb.finish_and_clear();
-    for (i, f) in vf_fits {
+    for (i, f) in second_fits {
         fits[i] = f;
     }
+    // Anchor takes whose own search missed (reduced chi-square above `HINT_REFIT_CHI2`) again,
+    // from the device the anchors of their configuration agree on; the refit is kept where it fits
+    // better. The hint only enters where the fit gives the flywheel inertia (a positive rigid-form
+    // b, see `fit_output_error`); elsewhere the refit would repeat the same search.
     let missed: Vec<usize> = (0..takes.len())
         .filter(|&i| {
             !later(&takes[i])
@@ -169,6 +174,14 @@ pub fn fit_campaign(
         }
     }
     fits
+}
+
+/// Takes of the first pass of [`fit_campaign`]: 1-2 Hz, not VF (their hint is the locked
+/// flywheel's). At 1-2 Hz the inertial force is well above the noise at every amplitude and the
+/// frame follows; slower takes hold b at the noise bound, faster ones meet the series resonance,
+/// where the own search misses most often.
+fn is_anchor(r: &TakeRecord) -> bool {
+    r.run.config != crate::runname::Config::VF && (1.0..=2.0).contains(&r.run.frequency_hz)
 }
 
 /// Reduced chi-square above which the campaign refits a take from its configuration's hint
