@@ -679,9 +679,14 @@ fn fit_take_inner(
 
     // Rigid form, hum check on its residual, refit.
     let mut rigid = linear::fit_rigid_prepared(&prep)?;
+    // The force less its periodic part (every drive harmonic below the cut-off): what is left is
+    // noise and hum, whatever the waveform. (The rigid form's residual held a triangle's reversal
+    // transients, whose spectrum near 50 Hz was taken for hum and subtracted: the thesis
+    // campaign's VF triangles at 0.3 and 0.6-0.9 Hz, off the mains harmonics, ended at reduced
+    // chi-squares of 700-1e5, those on them at 11-45.)
     let residual: Vec<f64> = {
-        let pred = prep.rigid_force(&rigid.solution.theta);
-        prep.force_n.iter().zip(&pred).map(|(a, b)| a - b).collect()
+        let periodic = prep.window.synthesize(&prep.f_harm);
+        prep.force_n.iter().zip(&periodic).map(|(a, b)| a - b).collect()
     };
     // Mains hum exactly on a drive harmonic (50 Hz is a multiple of most grid frequencies)
     // cannot be told from the device's own harmonic: that harmonic (and the one at twice the
