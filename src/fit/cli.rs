@@ -70,7 +70,7 @@ pub fn fit_campaign(
 ) -> Vec<TakeFit> {
     let pb = crate::progress::bar(takes.len() as u64, "fit", quiet);
     let fit_one = |rec: &TakeRecord, opts: &FitOptions| -> TakeFit {
-        let fit = match store.read_take(rec) {
+        match store.read_take(rec) {
             Ok(series) => fit_take(&rec.run, rec.take, &rec.take_id, &series, &rig.constants, opts),
             Err(e) => {
                 let mut f = super::TakeFit::empty(&rec.run, rec.take, &rec.take_id);
@@ -78,8 +78,7 @@ pub fn fit_campaign(
                 f.message = e.to_string();
                 f
             }
-        };
-        fit
+        }
     };
     // Two passes. First the anchor takes (`is_anchor`: 1-2 Hz, where b, c, f and k_e are best
     // determined), each by its own search from its rigid form. Then the others, from the device

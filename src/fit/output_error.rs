@@ -755,20 +755,24 @@ pub fn fit_output_error(
         let g = rig.transmission_rad_per_m();
         (v.inertia_kg_m2(v.gamma_max_m) - v.inertia_kg_m2(v.gamma_min_m)) * g * g
     });
-    let shape0 = match (stops, opts.start_hint.as_ref()) {
-        (Some(_), Some(h)) if fit_b && b0 > 0.0 => {
-            let k = h.series_stiffness_n_per_m;
-            let f = h.friction_n();
-            let mut q = [0.0; NP];
-            q[..7].copy_from_slice(&[
-                h.inertance_kg,
-                h.damping_ns_per_m.max(1.0),
-                f,
-                if k.is_finite() && k > 0.0 { 1.0 / k } else { 0.0 },
-                0.0,
-                h.backlash_half_m,
-                if f > 0.0 { h.flywheel_friction_n / f } else { opts.flywheel_friction_share },
-            ]);
+    // The hint's device as a parameter vector (no sliders).
+    let hint_base = opts.start_hint.as_ref().map(|h| {
+        let f = h.friction_n();
+        let k = h.series_stiffness_n_per_m;
+        let mut q = [0.0; NP];
+        q[..7].copy_from_slice(&[
+            h.inertance_kg,
+            h.damping_ns_per_m.max(1.0),
+            f,
+            if k.is_finite() && k > 0.0 { 1.0 / k } else { 0.0 },
+            0.0,
+            h.backlash_half_m,
+            if f > 0.0 { h.flywheel_friction_n / f } else { opts.flywheel_friction_share },
+        ]);
+        q
+    });
+    let shape0 = match (stops, hint_base) {
+        (Some(_), Some(q)) if fit_b && b0 > 0.0 => {
             let incs: Vec<f64> = match hint_increment {
                 Some(i) => vec![i],
                 None => SLIDER_INCREMENT.iter().map(|r| r * b0).collect(),
@@ -788,19 +792,11 @@ pub fn fit_output_error(
     };
     // The campaign's refit of a take the search missed (`FitOptions::start_hint`): LM from the
     // pooled device of its configuration instead of the grid, then the polish.
-    let hint_q = opts.start_hint.as_ref().filter(|_| b0 > 0.0).map(|h| {
-        let f = h.friction_n();
-        let k = h.series_stiffness_n_per_m;
-        let mut q = [0.0; NP];
-        q[..7].copy_from_slice(&[
-            if fit_b { h.inertance_kg } else { b0 },
-            h.damping_ns_per_m.max(1.0),
-            f,
-            if k.is_finite() && k > 0.0 { 1.0 / k } else { 0.0 },
-            0.0,
-            h.backlash_half_m.max(1e-3 * DELTA_GRID_M[0]),
-            if f > 0.0 { h.flywheel_friction_n / f } else { opts.flywheel_friction_share },
-        ]);
+    let hint_q = hint_base.filter(|_| b0 > 0.0).map(|mut q| {
+        if !fit_b {
+            q[0] = b0;
+        }
+        q[5] = q[5].max(1e-3 * DELTA_GRID_M[0]);
         q[SHAPE..].copy_from_slice(&shape0);
         q
     });
@@ -914,13 +910,13 @@ pub fn fit_output_error(
         // First the shape's speeds and lag with damping and friction (the inertia's own
         // parameters), then everything: in one go LM wandered off to sliders that never move
         // (w_on 12x the truth on a 15 mm / 2 Hz take, with the constant inertia of the mean).
-        let shape_first: Vec<usize> = [1, 2, SHAPE + 1, SHAPE + 2, SHAPE + 3].into_iter().collect();
+        let shape_first = [1, 2, SHAPE + 1, SHAPE + 2, SHAPE + 3];
         let first = solve(&bench, best.q, &shape_first, typical, LM_ITERATIONS)
             .filter(|s| s.cost <= best.cost)
             .unwrap_or_else(|| best.clone());
-        let s = solve(&bench, first.q, &vfree, typical, 2 * LM_ITERATIONS).filter(|s| s.cost <= first.cost);
-        let s = s.or(Some(first));
-        let s = s.unwrap_or_else(|| best.clone());
+        let s = solve(&bench, first.q, &vfree, typical, 2 * LM_ITERATIONS)
+            .filter(|s| s.cost <= first.cost)
+            .unwrap_or(first);
         // A shape the covariance cannot resolve (the Jacobian singular) is held as found.
         let other = coarse.evaluations.get();
         match finish(prep, &bench, s.clone(), &vfree, typical, other, opts.vf_nodes) {
@@ -956,8 +952,8 @@ const SLIDER_LAG_FINE_S: [f64; 3] = [0.02, 0.06, 0.15];
 const SLIDER_GAIN_CHI2: f64 = 25.0;
 
 /// Stage 0 of [`fit_output_error`] on a free VMI flywheel: the slider shape to start the search
-/// from. A grid of shapes on the take's speed scale, at the rigid form's `b, c, f` and two
-/// (half-gap, compliance) points, against the sliders locked at the inner stop at the same points;
+/// from. A grid of shapes on the take's speed scale, at the start's `b, c, f` (the rigid form's,
+/// or the campaign hint's) and its half-gaps `deltas`, against the sliders locked at the inner stop at the same points;
 /// the best shape where it gains [`SLIDER_GAIN_CHI2`] reduced chi-squares or more, else zero (the
 /// sliders locked). Where they never leave the inner stop within the take's speeds (most slow
 /// takes), no shape gains and the take is fitted with a constant inertia, which is its `b(omega)`
@@ -1174,11 +1170,6 @@ fn vmi_inertance(
 }
 
 #[cfg(test)]
-mod tests_support {
-    pub(super) use super::tests::{rigid_start, take};
-}
-
-#[cfg(test)]
 mod tests {
     use super::*;
     use crate::fit::spectral::CycleWindow;
@@ -1199,7 +1190,7 @@ mod tests {
     }
 
     /// A take simulated by the model itself (noise added to the force), cut to whole cycles.
-    pub(super) fn take(p: &DeviceParams, amp: f64, freq: f64, cycles: usize, noise: f64, seed: u64) -> Prepared {
+    fn take(p: &DeviceParams, amp: f64, freq: f64, cycles: usize, noise: f64, seed: u64) -> Prepared {
         let fs = 2048.0;
         let rig = RigConstants::default();
         let per = fs / freq;
@@ -1240,7 +1231,7 @@ mod tests {
     }
 
     /// The rigid-form start of the pipeline for a prepared take.
-    pub(super) fn rigid_start(prep: &Prepared) -> DeviceParams {
+    fn rigid_start(prep: &Prepared) -> DeviceParams {
         let rigid = crate::fit::linear::fit_rigid(
             &prep.window,
             &prep.s_harm,
@@ -1324,111 +1315,110 @@ mod tests {
             assert!(num <= 0.02 * den, "parameter {i}: |J_fd - J_cd| = {num} of {den}");
         }
     }
-}
 
-#[cfg(test)]
-mod slider_tests {
-    use super::tests_support::*;
-    use super::*;
+    /// Free VMI flywheels (VF takes).
+    mod sliders {
+        use super::*;
 
-    /// The thesis VF device: sliders leaving the inner stop at 20 rad/s, at the outer one from
-    /// 60 rad/s (b 464 -> 529 kg), lag c_s / k_s = 0.08 s.
-    fn vf_truth() -> DeviceParams {
-        DeviceParams::thesis_default(crate::runname::Config::VF, &RigConstants::default())
-    }
-
-    fn truth_shape(p: &DeviceParams) -> VmiShape {
-        let v = p.vmi.as_ref().unwrap();
-        let g = RigConstants::default().transmission_rad_per_m();
-        let b = |gamma: f64| v.inertia_kg_m2(gamma) * g * g;
-        let m = v.slider_mass_total_kg / 4.0;
-        // The speeds of the stop equilibria (k - m w^2) gamma = k gamma_0, by hand.
-        let on = (v.spring_n_per_m * (1.0 - v.spring_rest_m / v.gamma_min_m) / m).sqrt();
-        let full = (v.spring_n_per_m * (1.0 - v.spring_rest_m / v.gamma_max_m) / m).sqrt();
-        VmiShape {
-            b_min_kg: b(v.gamma_min_m),
-            increment_kg: b(v.gamma_max_m) - b(v.gamma_min_m),
-            omega_on_rad_s: on,
-            omega_full_rad_s: full,
-            lag_s: v.slider_damping_ns_per_m / v.spring_n_per_m,
+        /// The thesis VF device: sliders leaving the inner stop at 20 rad/s, at the outer one from
+        /// 60 rad/s (b 464 -> 529 kg), lag c_s / k_s = 0.08 s.
+        fn vf_truth() -> DeviceParams {
+            DeviceParams::thesis_default(crate::runname::Config::VF, &RigConstants::default())
         }
-    }
 
-    /// The campaign's start for a VF take: the locked flywheel (VFMin) with small errors, the
-    /// sliders' increment `b(VFMax) - b(VFMin)`, nothing about their speeds or lag.
-    fn campaign_hint(shape: &VmiShape, stops: &SliderStops) -> DeviceParams {
-        let rig = RigConstants::default();
-        DeviceParams {
-            inertance_kg: shape.b_min_kg * 1.003,
-            damping_ns_per_m: 6100.0,
-            motor_friction_n: 24.0,
-            flywheel_friction_n: 5.2,
-            series_stiffness_n_per_m: 3.01e6,
-            backlash_half_m: 1.01e-4,
-            load_cell_offset_n: 0.0,
-            vmi: VmiShape { omega_on_rad_s: 1.0, omega_full_rad_s: 2.0, ..*shape }
-                .to_params(rig.transmission_rad_per_m(), stops),
+        fn truth_shape(p: &DeviceParams) -> VmiShape {
+            let v = p.vmi.as_ref().unwrap();
+            let g = RigConstants::default().transmission_rad_per_m();
+            let b = |gamma: f64| v.inertia_kg_m2(gamma) * g * g;
+            let m = v.slider_mass_total_kg / 4.0;
+            // The speeds of the stop equilibria (k - m w^2) gamma = k gamma_0, by hand.
+            let on = (v.spring_n_per_m * (1.0 - v.spring_rest_m / v.gamma_min_m) / m).sqrt();
+            let full = (v.spring_n_per_m * (1.0 - v.spring_rest_m / v.gamma_max_m) / m).sqrt();
+            VmiShape {
+                b_min_kg: b(v.gamma_min_m),
+                increment_kg: b(v.gamma_max_m) - b(v.gamma_min_m),
+                omega_on_rad_s: on,
+                omega_full_rad_s: full,
+                lag_s: v.slider_damping_ns_per_m / v.spring_n_per_m,
+            }
         }
-    }
 
-    /// VF takes simulated by the model with free sliders: from the campaign hint the fit finds the
-    /// sliders, reproduces the force to the noise, and recovers c, f (intervals covering the
-    /// truth) and b(omega) against the quasi-static law of the true sliders. Where the sliders
-    /// move over the whole range (15 mm / 2 Hz: 464 -> 529 kg) and where they reach part of it
-    /// (10 mm / 1 Hz).
-    #[test]
-    fn vf_takes_recover_the_sliders_damping_and_friction_from_the_campaign_hint() {
-        let p = vf_truth();
-        let rig = RigConstants::default();
-        let shape = truth_shape(&p);
-        let stops = SliderStops::of(p.vmi.as_ref().unwrap());
-        for (amp, hz) in [(0.015, 2.0), (0.010, 1.0)] {
-            let prep = take(&p, amp, hz, 6, 1.5, 3);
+        /// The campaign's start for a VF take: the locked flywheel (VFMin) with small errors, the
+        /// sliders' increment `b(VFMax) - b(VFMin)`, nothing about their speeds or lag.
+        fn campaign_hint(shape: &VmiShape, stops: &SliderStops) -> DeviceParams {
+            let rig = RigConstants::default();
+            DeviceParams {
+                inertance_kg: shape.b_min_kg * 1.003,
+                damping_ns_per_m: 6100.0,
+                motor_friction_n: 24.0,
+                flywheel_friction_n: 5.2,
+                series_stiffness_n_per_m: 3.01e6,
+                backlash_half_m: 1.01e-4,
+                load_cell_offset_n: 0.0,
+                vmi: VmiShape { omega_on_rad_s: 1.0, omega_full_rad_s: 2.0, ..*shape }
+                    .to_params(rig.transmission_rad_per_m(), stops),
+            }
+        }
+
+        /// VF takes simulated by the model with free sliders: from the campaign hint the fit finds the
+        /// sliders, reproduces the force to the noise, and recovers c, f (intervals covering the
+        /// truth) and b(omega) against the quasi-static law of the true sliders. Where the sliders
+        /// move over the whole range (15 mm / 2 Hz: 464 -> 529 kg) and where they reach part of it
+        /// (10 mm / 1 Hz).
+        #[test]
+        fn vf_takes_recover_the_sliders_damping_and_friction_from_the_campaign_hint() {
+            let p = vf_truth();
+            let rig = RigConstants::default();
+            let shape = truth_shape(&p);
+            let stops = SliderStops::of(p.vmi.as_ref().unwrap());
+            for (amp, hz) in [(0.015, 2.0), (0.010, 1.0)] {
+                let prep = take(&p, amp, hz, 6, 1.5, 3);
+                let mut start = rigid_start(&prep);
+                start.vmi = p.vmi.clone();
+                let opts = FitOptions { start_hint: Some(campaign_hint(&shape, &stops)), ..FitOptions::default() };
+                let fit = fit_output_error(&prep, &rig, &start, true, &opts).unwrap();
+                let at = format!("{amp} m / {hz} Hz: {fit:?}");
+                assert!(fit.sliders.is_some(), "{at}");
+                assert!(fit.reduced_chi2 < 3.0, "{at}");
+                let covers = |e: &Estimate, truth: f64| (e.value - truth).abs() <= 1.96 * e.se;
+                assert!((fit.c.value / 6000.0 - 1.0).abs() < 0.01 && covers(&fit.c, 6000.0), "c {at}");
+                assert!((fit.f.value / 30.0 - 1.0).abs() < 0.05 && covers(&fit.f, 30.0), "f {at}");
+                let (points, effective) = fit.b_omega.clone().unwrap();
+                for pt in &points {
+                    let truth = shape.inertance_at(pt.omega_rad_s, &stops);
+                    assert!(
+                        (pt.b.value / truth - 1.0).abs() < 0.02,
+                        "b({}) = {:?}, law {truth}: {at}",
+                        pt.omega_rad_s,
+                        pt.b
+                    );
+                }
+                let (lo, hi) = (shape.b_min_kg, shape.b_min_kg + shape.increment_kg);
+                assert!(effective.value > lo && effective.value < hi, "{effective:?}");
+            }
+        }
+
+        /// A VF take too slow for the sliders to leave the inner stop (3 mm / 1 Hz: 14 rad/s peak
+        /// against w_on = 20 rad/s), fitted on its own: no slider shape gains, b(omega) is flat at the
+        /// inner stop's inertance, and c and f are those of the device.
+        #[test]
+        fn slow_vf_take_keeps_the_sliders_at_the_inner_stop() {
+            let p = vf_truth();
+            let rig = RigConstants::default();
+            let shape = truth_shape(&p);
+            let prep = take(&p, 0.003, 1.0, 6, 1.5, 5);
             let mut start = rigid_start(&prep);
             start.vmi = p.vmi.clone();
-            let opts = FitOptions { start_hint: Some(campaign_hint(&shape, &stops)), ..FitOptions::default() };
-            let fit = fit_output_error(&prep, &rig, &start, true, &opts).unwrap();
-            let at = format!("{amp} m / {hz} Hz: {fit:?}");
-            assert!(fit.sliders.is_some(), "{at}");
-            assert!(fit.reduced_chi2 < 3.0, "{at}");
-            let covers = |e: &Estimate, truth: f64| (e.value - truth).abs() <= 1.96 * e.se;
-            assert!((fit.c.value / 6000.0 - 1.0).abs() < 0.01 && covers(&fit.c, 6000.0), "c {at}");
-            assert!((fit.f.value / 30.0 - 1.0).abs() < 0.05 && covers(&fit.f, 30.0), "f {at}");
+            let fit = fit_output_error(&prep, &rig, &start, true, &FitOptions::default()).unwrap();
+            let at = format!("{fit:?}");
+            assert!(fit.sliders.is_none(), "{at}");
             let (points, effective) = fit.b_omega.clone().unwrap();
             for pt in &points {
-                let truth = shape.inertance_at(pt.omega_rad_s, &stops);
-                assert!(
-                    (pt.b.value / truth - 1.0).abs() < 0.02,
-                    "b({}) = {:?}, law {truth}: {at}",
-                    pt.omega_rad_s,
-                    pt.b
-                );
+                assert!((pt.b.value / shape.b_min_kg - 1.0).abs() < 0.02, "{:?}: {at}", pt.b);
             }
-            let (lo, hi) = (shape.b_min_kg, shape.b_min_kg + shape.increment_kg);
-            assert!(effective.value > lo && effective.value < hi, "{effective:?}");
+            assert!((effective.value / shape.b_min_kg - 1.0).abs() < 0.02, "{at}");
+            assert!((fit.c.value / 6000.0 - 1.0).abs() < 0.02, "c {at}");
+            assert!((fit.f.value / 30.0 - 1.0).abs() < 0.1, "f {at}");
         }
-    }
-
-    /// A VF take too slow for the sliders to leave the inner stop (3 mm / 1 Hz: 14 rad/s peak
-    /// against w_on = 20 rad/s), fitted on its own: no slider shape gains, b(omega) is flat at the
-    /// inner stop's inertance, and c and f are those of the device.
-    #[test]
-    fn slow_vf_take_keeps_the_sliders_at_the_inner_stop() {
-        let p = vf_truth();
-        let rig = RigConstants::default();
-        let shape = truth_shape(&p);
-        let prep = take(&p, 0.003, 1.0, 6, 1.5, 5);
-        let mut start = rigid_start(&prep);
-        start.vmi = p.vmi.clone();
-        let fit = fit_output_error(&prep, &rig, &start, true, &FitOptions::default()).unwrap();
-        let at = format!("{fit:?}");
-        assert!(fit.sliders.is_none(), "{at}");
-        let (points, effective) = fit.b_omega.clone().unwrap();
-        for pt in &points {
-            assert!((pt.b.value / shape.b_min_kg - 1.0).abs() < 0.02, "{:?}: {at}", pt.b);
-        }
-        assert!((effective.value / shape.b_min_kg - 1.0).abs() < 0.02, "{at}");
-        assert!((fit.c.value / 6000.0 - 1.0).abs() < 0.02, "c {at}");
-        assert!((fit.f.value / 30.0 - 1.0).abs() < 0.1, "f {at}");
     }
 }
