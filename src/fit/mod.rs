@@ -238,8 +238,9 @@ pub struct Diagnostics {
     /// Standard error of `flywheel_friction_share` (the output-error fit's), same unit.
     pub flywheel_friction_share_se: Option<f64>,
     /// The parameters of the model the output-error prediction (`nrmse`) used, where that
-    /// stage ran, reported or not: b (held at the rigid value or fitted), c, f, its split
-    /// (fitted or held at the assumed share), and `k_e` (`None`: rigid, zero compliance).
+    /// stage ran, reported or not: b (fitted; from the campaign hint, as a nuisance, where the
+    /// take cannot measure it; else held at the rigid value), c, f, its split (fitted or held
+    /// at the assumed share), and `k_e` (`None`: rigid, zero compliance).
     pub model_b_kg: Option<f64>,
     pub model_c_ns_per_m: Option<f64>,
     pub model_f_n: Option<f64>,

@@ -65,6 +65,16 @@ pub struct OutputErrorFit {
 /// events fall between the points and are located by interpolation.
 const POINTS_PER_HARMONIC: usize = 6;
 
+/// Fewest integration steps per cycle of the simulation LM and the standard errors use (the
+/// grid's ranking keeps the plan's points). At 5-10 Hz the plan has 128-256 points per cycle,
+/// and a backlash contact at 0.2-0.3 m/s closes the 0.2 mm gap within one step: on the thesis
+/// campaign the reduced chi-square at the plan step's optimum was 900-8000 with the step cut
+/// eightfold, and the takes that the frame followed ended `model_misfit` (CF-sin3-10,
+/// CF-sin8-5, CF-sin5-10, CF-sin10-5: 58-227) although the search had found the truth's basin.
+/// With 1024 steps (the 2 Hz takes' resolution) they reach 1-18 and are `ok`; the fit's time
+/// stays the same (fewer takes need a second search).
+const FINE_STEPS_PER_CYCLE: usize = 1024;
+
 /// Most harmonics the output-error fit compares.
 pub const OE_HARMONICS: usize = 256;
 
@@ -85,6 +95,9 @@ pub struct SimPlan {
     pub points: usize,
     pub pre: usize,
     pub avg: usize,
+    /// Fewest integration steps per cycle (substeps between the points where `points` is
+    /// fewer; the simulator may take more, see `model::bench::substeps_per_sample`).
+    pub min_steps: usize,
 }
 
 impl SimPlan {
@@ -96,7 +109,12 @@ impl SimPlan {
         let w = &prep.window;
         let per = (w.len as f64 / w.n_cycles as f64).round() as usize;
         let points = (oversampling * (k_max + 1)).min(per).max(2 * k_max + 2).next_power_of_two();
-        SimPlan { points, pre, avg: avg.clamp(1, w.n_cycles.max(1)) }
+        SimPlan { points, pre, avg: avg.clamp(1, w.n_cycles.max(1)), min_steps: points }
+    }
+
+    /// The same plan with at least `steps` integration steps per cycle.
+    pub fn with_min_steps(self, steps: usize) -> SimPlan {
+        SimPlan { min_steps: steps, ..self }
     }
 
     /// Simulated steps per evaluation.
@@ -156,6 +174,7 @@ impl<'a> PeriodicBench<'a> {
         for _ in 0..plan.pre + plan.avg {
             input.extend_from_slice(&one);
         }
+        let period_s = 1.0 / w.fundamental_hz();
         PeriodicBench {
             rig,
             input,
@@ -166,7 +185,7 @@ impl<'a> PeriodicBench<'a> {
             measured: prep.f_harm.clone(),
             noise: prep.f_noise.clone(),
             friction_share,
-            max_step_s: 0.0,
+            max_step_s: if plan.min_steps > plan.points { period_s / plan.min_steps as f64 } else { 0.0 },
             stops: None,
             evaluations: std::cell::Cell::new(0),
         }
@@ -630,15 +649,17 @@ fn grid_search(
 /// `F0` (which does not enter the odd harmonics) is the mean force minus the model's mean.
 ///
 /// `fit_inertance = false`: the take's inertial force is below the noise, or `b` is
-/// imprecise. `b` is then held at the rigid form's value made physical (`>= 0`): every `b`
-/// between zero and the noise bound `inertial_snr_min sigma / (A w^2)` predicts the same
-/// force within the noise, the rigid value among them, and a negative inertance is no
-/// device (the rigid `b` at 0.05 Hz is noise, -1e3 kg and worse; it was used as the
-/// simulated inertance, `b = 0`, with a compliance grid scaled by `1 / (b w^2)` and so
-/// absurd, `k_e ~ 0.01 N/m`: the fit then lost the force entirely). `b` cannot matter
-/// beyond that: it enters through the inertial force, below the noise, and through the
-/// flywheel's coasting in the gap, which lasts `b v / f_w` at the reversal speed `v`
-/// (~0.1 s of a 10-20 s cycle on the thesis device).
+/// imprecise. The inertia still shapes the force through the flywheel's coasting in the gap
+/// (it lasts `b v / f_w` at the reversal speed `v`) and the ringing after each contact, far
+/// above the noise: held at a wrong value it was the whole model error of the slow takes
+/// (thesis campaign, 0.05-0.3 Hz: the rigid form's `b` of 0-340 kg for 365-530 kg, reduced
+/// chi-squares of 100-7000, `c` up to 44 % and `f` up to 130 % off). With a campaign hint
+/// (`FitOptions::start_hint`, the device of the take's configuration) `b` therefore starts
+/// from the hint's and is free, a nuisance parameter whose uncertainty enters that of `c` and
+/// `f` (the take's `b` is not reported: see `fit_take_inner`); the same takes then reached
+/// reduced chi-squares of 1-4 and `c`, `f` within 0.2 % (median). Without a hint `b` is held
+/// at the rigid form's value made physical (`>= 0`; a negative inertance is no device: the
+/// rigid `b` at 0.05 Hz is noise, -1e3 kg and worse).
 ///
 /// The compliance is fitted in every case, not only for `k_e` (which needs `b w^2 / k_e`
 /// to be reported) but for the friction: at each reversal the motor sticks while the spring
@@ -665,7 +686,12 @@ pub fn fit_output_error(
     let c_start = start.damping_ns_per_m.max(0.0);
     let noise_n = prep.force_noise_std().unwrap_or(1.0).max(1e-6);
     let b0 = if start.inertance_kg.is_finite() { start.inertance_kg.max(0.0) } else { 0.0 };
-    let fit_b = fit_inertance && b0 > 0.0;
+    // Where the take cannot measure b, the campaign's device inertance as a free nuisance start.
+    let hint_b = opts.start_hint.as_ref().map(|h| h.inertance_kg).filter(|b| b.is_finite() && *b > 0.0);
+    let (b0, fit_b) = match hint_b {
+        Some(hint) if !fit_inertance => (hint, true),
+        _ => (b0, fit_inertance && b0 > 0.0),
+    };
     // Gaps up to half the amplitude (a larger one would never close).
     let deltas: Vec<f64> =
         std::iter::once(0.0).chain(DELTA_GRID_M.iter().copied()).filter(|&d| d <= 0.5 * prep.amplitude_m).collect();
@@ -678,7 +704,8 @@ pub fn fit_output_error(
         Some(h) if b0 > 0.0 => (b0.max(h.inertance_kg), c_start.min(h.damping_ns_per_m.max(1.0))),
         _ => (b0, c_start),
     };
-    let fine = SimPlan::new(prep, k_max, POINTS_PER_HARMONIC, preroll_cycles(b_decay, c_decay, f_hz, 12.0), compared);
+    let fine = SimPlan::new(prep, k_max, POINTS_PER_HARMONIC, preroll_cycles(b_decay, c_decay, f_hz, 12.0), compared)
+        .with_min_steps(FINE_STEPS_PER_CYCLE);
     let ranking = SimPlan::new(prep, k_max, POINTS_PER_HARMONIC, preroll_cycles(b_decay, c_decay, f_hz, 6.0), 1);
     let stops = start.vmi.as_ref().map(SliderStops::of);
     let mut bench = PeriodicBench::new(prep, rig, fine, opts.flywheel_friction_share).with_sliders(stops);
@@ -1274,6 +1301,82 @@ mod tests {
         let (nrmse, _) = prep.goodness(&fit.predicted_force);
         assert!(nrmse < 0.1, "nrmse {nrmse}");
         assert!(fit.evaluations < 600, "{} simulations", fit.evaluations);
+    }
+
+    /// A second device (the second synthetic campaign's: friction split 0.2, gap 0.14 mm).
+    fn second_device() -> DeviceParams {
+        DeviceParams {
+            inertance_kg: 410.0,
+            damping_ns_per_m: 4500.0,
+            motor_friction_n: 35.2,
+            flywheel_friction_n: 8.8,
+            series_stiffness_n_per_m: 2.2e6,
+            backlash_half_m: 0.07e-3,
+            load_cell_offset_n: 3.0,
+            vmi: None,
+        }
+    }
+
+    #[test]
+    fn a_slow_take_fits_the_inertance_it_cannot_measure_from_the_campaign_hint() {
+        // 5 mm / 0.2 Hz: the peak inertial force b A w^2 = 3.2 N is near the noise (1.5 N), yet
+        // the inertia sets how long the flywheel coasts in the gap after each reversal. Held at
+        // the rigid form's value (noise, -300..340 kg on such takes) it biased c and f and left a
+        // reduced chi-square of 1e2-1e4 on the thesis campaign; free from the hint, the fit
+        // reaches the noise. The hint is off the truth as an anchors' device would be.
+        let p = second_device();
+        let prep = take(&p, 0.005, 0.2, 3, 1.5, 41);
+        let rig = RigConstants::default();
+        let start = rigid_start(&prep);
+        let hint = DeviceParams {
+            inertance_kg: 1.01 * p.inertance_kg,
+            damping_ns_per_m: 1.03 * p.damping_ns_per_m,
+            motor_friction_n: 0.95 * p.motor_friction_n,
+            flywheel_friction_n: 0.95 * p.flywheel_friction_n,
+            series_stiffness_n_per_m: 1.1 * p.series_stiffness_n_per_m,
+            ..p.clone()
+        };
+        let opts = FitOptions { start_hint: Some(hint), ..FitOptions::default() };
+        let fit = fit_output_error(&prep, &rig, &start, false, &opts).unwrap();
+        eprintln!(
+            "{} simulations; chi2 {} b {:?} c {:?} f {:?}",
+            fit.evaluations, fit.reduced_chi2, fit.b, fit.c, fit.f
+        );
+        assert!(fit.reduced_chi2 < 3.0, "reduced chi-square {}", fit.reduced_chi2);
+        for (name, e, truth) in [("c", fit.c, p.damping_ns_per_m), ("f", fit.f, p.friction_n())] {
+            assert!((e.value / truth - 1.0).abs() < 0.01, "{name} {e:?} for {truth}");
+            assert!((e.value - truth).abs() <= 1.96 * e.se, "{name} {e:?}: interval misses {truth}");
+        }
+    }
+
+    #[test]
+    fn a_5_hz_take_with_backlash_contacts_is_reproduced_to_the_noise() {
+        // 8 mm / 5 Hz: a contact at 0.25 m/s closes the 0.14 mm gap in about one step of the
+        // plan's 256 points per cycle; with 1024 integration steps per cycle the fit from the
+        // campaign hint (as the second pass fits a 5 Hz take) reproduces the force (at the
+        // plan's step: reduced chi-square 118 on CF-sin8-5 of the thesis campaign).
+        let p = second_device();
+        let prep = take(&p, 0.008, 5.0, 10, 1.5, 43);
+        let rig = RigConstants::default();
+        let hint = DeviceParams {
+            inertance_kg: 1.003 * p.inertance_kg,
+            damping_ns_per_m: 1.03 * p.damping_ns_per_m,
+            motor_friction_n: 0.95 * p.motor_friction_n,
+            flywheel_friction_n: 0.95 * p.flywheel_friction_n,
+            series_stiffness_n_per_m: 1.02 * p.series_stiffness_n_per_m,
+            ..p.clone()
+        };
+        let opts = FitOptions { start_hint: Some(hint), ..FitOptions::default() };
+        let fit = fit_output_error(&prep, &rig, &rigid_start(&prep), true, &opts).unwrap();
+        eprintln!(
+            "{} simulations; chi2 {} b {:?} c {:?} f {:?} k {:?}",
+            fit.evaluations, fit.reduced_chi2, fit.b, fit.c, fit.f, fit.k_e
+        );
+        assert!(fit.reduced_chi2 < 5.0, "reduced chi-square {}", fit.reduced_chi2);
+        let k = fit.k_e.unwrap();
+        assert!((fit.b.value / p.inertance_kg - 1.0).abs() < 0.002, "b {:?}", fit.b);
+        assert!((fit.c.value / p.damping_ns_per_m - 1.0).abs() < 0.01, "c {:?}", fit.c);
+        assert!((k.value / p.series_stiffness_n_per_m - 1.0).abs() < 0.01, "k_e {k:?}");
     }
 
     #[test]
