@@ -151,16 +151,25 @@ pub struct PeriodicBench<'a> {
 /// the inverse transform of its harmonics below the simulation's Nyquist frequency (exact
 /// resampling of a band-limited periodic signal; harmonics above `points / 2` cannot be
 /// represented on the simulation grid and are left out rather than aliased).
-fn one_period(prep: &Prepared, points: usize) -> Vec<f64> {
+fn one_period(prep: &Prepared, s_harm: &[Complex64], points: usize) -> Vec<f64> {
     let ratio = points as f64 / prep.window.len as f64;
     let k_top = prep.k_max.min(points / 2 - 1);
     let mut spec = vec![Complex64::new(0.0, 0.0); points];
-    spec[0] = Complex64::new(prep.s_harm[0].re * ratio, 0.0);
+    spec[0] = Complex64::new(s_harm[0].re * ratio, 0.0);
     for k in 1..=k_top {
-        spec[k] = prep.s_harm[k] * ratio;
+        spec[k] = s_harm[k] * ratio;
         spec[points - k] = spec[k].conj();
     }
     super::spectral::inverse_real(&spec)
+}
+
+/// `pre + avg` periods of `one`, the simulation's input.
+fn repeated(one: &[f64], plan: &SimPlan) -> Vec<f64> {
+    let mut input = Vec::with_capacity(plan.steps() + 1);
+    for _ in 0..plan.pre + plan.avg {
+        input.extend_from_slice(one);
+    }
+    input
 }
 
 impl<'a> PeriodicBench<'a> {
@@ -169,11 +178,7 @@ impl<'a> PeriodicBench<'a> {
         let w = &prep.window;
         let k_max = compared_harmonics(prep);
         assert!(plan.points > 2 * k_max, "simulation grid too coarse for the compared harmonics");
-        let one = one_period(prep, plan.points);
-        let mut input = Vec::with_capacity(plan.steps() + 1);
-        for _ in 0..plan.pre + plan.avg {
-            input.extend_from_slice(&one);
-        }
+        let input = repeated(&one_period(prep, &prep.s_harm, plan.points), &plan);
         let period_s = 1.0 / w.fundamental_hz();
         PeriodicBench {
             rig,
@@ -188,6 +193,21 @@ impl<'a> PeriodicBench<'a> {
             max_step_s: if plan.min_steps > plan.points { period_s / plan.min_steps as f64 } else { 0.0 },
             stops: None,
             evaluations: std::cell::Cell::new(0),
+        }
+    }
+
+    /// The same bench with `pre` cycles of pre-roll, driven by the displacement harmonics
+    /// `s_harm` of the window (`None`: the measured ones).
+    fn rerun_with(&self, prep: &Prepared, s_harm: Option<&[Complex64]>, pre: usize) -> PeriodicBench<'a> {
+        let plan = SimPlan { pre, ..self.plan };
+        let input = repeated(&one_period(prep, s_harm.unwrap_or(&prep.s_harm), plan.points), &plan);
+        PeriodicBench {
+            input,
+            plan,
+            measured: self.measured.clone(),
+            noise: self.noise.clone(),
+            evaluations: std::cell::Cell::new(0),
+            ..*self
         }
     }
 
@@ -1052,13 +1072,9 @@ fn finish(
     // Covariance: see `uncertainty::simulated_fit_covariance` (the bench rerun with drawn
     // displacement noise, small parameter moves for the simulation's jitter, a longer
     // pre-roll and, where it is held, another friction split).
-    let rerun = |s_harm: Option<&[Complex64]>, pre: usize, share: f64| {
-        let moved = s_harm.map(|s| Prepared { s_harm: s.to_vec(), ..prep.clone() });
-        let mut other =
-            PeriodicBench::new(moved.as_ref().unwrap_or(prep), bench.rig, SimPlan { pre, ..bench.plan }, share)
-                .with_sliders(bench.stops);
-        other.noise = bench.noise.clone();
-        let mut p = q;
+    let rerun = |s_harm: Option<&[Complex64]>, pre: usize, share: f64, at: &[f64]| {
+        let other = bench.rerun_with(prep, s_harm, pre);
+        let mut p: [f64; NP] = at.try_into().expect("a full parameter vector");
         p[6] = share;
         let r = other.residuals(&p);
         bench.evaluations.set(bench.evaluations.get() + 1);

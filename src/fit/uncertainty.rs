@@ -13,7 +13,8 @@
 //! - Displacement noise, through the model. For the rigid form it is `|Z|^2` times the
 //!   displacement noise, part of the whitening. Through the simulation of the output-error fit
 //!   (stick-slip, impacts) it is up to 20x that at 0.2-0.5 Hz: measured by rerunning the
-//!   simulation with drawn displacement noise ([`harmonic_covariance`]).
+//!   simulation with drawn displacement noise ([`harmonic_covariance`]), in the same draws as the
+//!   simulation's jitter under small parameter moves ([`simulated_fit_covariance`]).
 //! - Model error: the residual beyond what the noise leaves, measured band by band (the misfit
 //!   sits at the impacts and reversals, where the inertance gets its information; one global
 //!   chi-square factor dilutes it), and, for the output-error fit, the shifts from releasing the
@@ -188,8 +189,9 @@ pub struct RowNoise<'a> {
     pub harmonic: &'a [usize],
     /// Independent variance components measured by draws, each a set of changes of the
     /// residual vector (averaged within its set): the model driven by the measured input plus a
-    /// draw of the input's own noise; the simulation's jitter. Empty when the input noise is
-    /// already in `output_var` and the model is smooth.
+    /// draw of the input's own noise, and the simulation's jitter (independent components may
+    /// share one set, each draw the sum of one of each). Empty when the input noise is already
+    /// in `output_var` and the model is smooth.
     pub draws: &'a [&'a [DVector<f64>]],
 }
 
@@ -344,9 +346,9 @@ pub fn add_systematic_shifts(
     Ok(())
 }
 
-/// Whitened residuals at the optimum of a simulated fit, rerun with other displacement harmonics
-/// (`None`: the measured ones), pre-roll cycles and friction split.
-pub type Rerun<'a> = dyn Fn(Option<&[Complex64]>, usize, f64) -> Vec<f64> + 'a;
+/// Whitened residuals of a simulated fit rerun with other displacement harmonics (`None`: the
+/// measured ones), pre-roll cycles, friction split and parameter vector.
+pub type Rerun<'a> = dyn Fn(Option<&[Complex64]>, usize, f64, &[f64]) -> Vec<f64> + 'a;
 
 /// A fit by simulation (`output_error`) at its optimum, as [`simulated_fit_covariance`] needs it.
 pub struct SimulatedFit<'a> {
@@ -403,44 +405,42 @@ pub fn simulated_fit_covariance(
     };
     let output_var: Vec<f64> =
         fit.rows.iter().map(|&k| if weights[k].is_finite() { force_noise[k] / weights[k] } else { 0.0 }).collect();
-    let rerun = |s: Option<&[Complex64]>, pre: usize, share: f64| DVector::from_vec((fit.rerun)(s, pre, share));
+    let rerun =
+        |s: Option<&[Complex64]>, pre: usize, share: f64, q: &[f64]| DVector::from_vec((fit.rerun)(s, pre, share, q));
+    // Each draw carries both random parts at once, the residual change for a draw of the
+    // displacement noise and for small random parameter moves less what the Jacobian explains:
+    // the simulation's jitter, zero for a smooth model; with impacts and stick-slip on the time
+    // grid the cost is rugged at that scale and the optimum lands anywhere in its ripples, as if
+    // the jitter were noise in the data. The two are independent and of zero mean, so the draws'
+    // mean outer product is the sum of theirs (drawn apart, they cost twice the simulations: 64
+    // of a hinted fit's ~100).
+    let mut rng = crate::model::measurement::NoiseRng::new(prep.window.len as u64 ^ 0x6a17);
     let draws: Vec<DVector<f64>> = prep
         .displacement_noise_draws(DISPLACEMENT_DRAWS, prep.window.len as u64)
         .iter()
-        .map(|s| rerun(Some(s), fit.pre_roll, fit.friction_share) - &r)
-        .collect();
-    // The simulation's jitter: the part of the residual change under small random parameter
-    // moves (one secant step) that the Jacobian does not explain. Zero for a smooth model; with
-    // impacts and stick-slip on the time grid, the cost is rugged at that scale and the optimum
-    // lands anywhere in its ripples, as if the jitter were noise in the data.
-    let mut rng = crate::model::measurement::NoiseRng::new(prep.window.len as u64 ^ 0x6a17);
-    let jitter: Vec<DVector<f64>> = (0..DISPLACEMENT_DRAWS)
-        .map(|_| {
+        .map(|s| {
             let mut q = fit.q.to_vec();
             let mut d = DVector::<f64>::zeros(fit.free.len());
             for (c, &i) in fit.free.iter().enumerate() {
                 d[c] = SIMULATED_JACOBIAN_STEP * fit.q[i].abs().max(fit.typical[i]) * rng.normal();
                 q[i] += d[c];
             }
-            DVector::from_vec((fit.residuals)(&q)) - &r - &j * d
+            rerun(Some(s), fit.pre_roll, fit.friction_share, &q) - &r - &j * d
         })
         .collect();
     let global = covariance(&j, &r, Whitening::MeasuredNoise, 1.0)?;
-    let mut cov = harmonic_covariance(
-        &j,
-        &r,
-        &RowNoise { output_var: &output_var, harmonic: fit.rows, draws: &[&draws, &jitter] },
-    )?
-    .at_least(&global);
+    let mut cov =
+        harmonic_covariance(&j, &r, &RowNoise { output_var: &output_var, harmonic: fit.rows, draws: &[&draws] })?
+            .at_least(&global);
     // The friction split, where it is held at an assumed value, as a measured systematic shift.
     let split: Vec<DVector<f64>> = if fit.share_free {
         Vec::new()
     } else {
         let (lo, hi) =
             ((fit.friction_share - FRICTION_SHARE_STEP).max(0.0), (fit.friction_share + FRICTION_SHARE_STEP).min(1.0));
-        vec![(rerun(None, fit.pre_roll, hi) - rerun(None, fit.pre_roll, lo)) / (hi - lo)]
+        vec![(rerun(None, fit.pre_roll, hi, fit.q) - rerun(None, fit.pre_roll, lo, fit.q)) / (hi - lo)]
     };
-    let longer = rerun(None, 2 * fit.pre_roll + 2, fit.friction_share) - &r;
+    let longer = rerun(None, 2 * fit.pre_roll + 2, fit.friction_share, fit.q) - &r;
     add_systematic_shifts(&mut cov, &j, &r, &split, &[longer, converged])?;
     Ok((cov, to_converged))
 }
