@@ -26,10 +26,13 @@ use nalgebra::{DMatrix, DVector, Dyn, Owned};
 use rustfft::num_complex::Complex64;
 
 use super::spectral::forward;
-use super::uncertainty::{Estimate, SimulatedFit};
+use super::uncertainty::{Estimate, RerunCase, SimulatedFit};
 use super::vmi::{SliderStops, VmiShape};
 use super::{FitError, FitOptions, InertancePoint, Prepared};
-use crate::model::{BenchOptions, DeviceParams, integration_step_s, simulate_bench_force_with};
+use crate::model::{
+    BenchOptions, DeviceParams, integration_step_s, simulate_bench_force_with, simulate_bench_forces,
+    simulate_bench_forces_on,
+};
 use crate::rig::RigConstants;
 
 /// Result of the output-error fit.
@@ -196,21 +199,6 @@ impl<'a> PeriodicBench<'a> {
         }
     }
 
-    /// The same bench with `pre` cycles of pre-roll, driven by the displacement harmonics
-    /// `s_harm` of the window (`None`: the measured ones).
-    fn rerun_with(&self, prep: &Prepared, s_harm: Option<&[Complex64]>, pre: usize) -> PeriodicBench<'a> {
-        let plan = SimPlan { pre, ..self.plan };
-        let input = repeated(&one_period(prep, s_harm.unwrap_or(&prep.s_harm), plan.points), &plan);
-        PeriodicBench {
-            input,
-            plan,
-            measured: self.measured.clone(),
-            noise: self.noise.clone(),
-            evaluations: std::cell::Cell::new(0),
-            ..*self
-        }
-    }
-
     /// The same bench with free VMI sliders between `stops`.
     pub fn with_sliders(mut self, stops: Option<SliderStops>) -> PeriodicBench<'a> {
         self.stops = stops;
@@ -266,7 +254,11 @@ impl<'a> PeriodicBench<'a> {
     /// The simulated steady state averaged over the last `avg` cycles, one cycle long
     /// (sample 0 = start of a window cycle).
     pub fn cycle_force(&self, p: &[f64]) -> Vec<f64> {
-        let force = simulate_bench_force_with(&self.device(p), self.rig, self.dt_sim, &self.input, &self.options());
+        self.cycle_of(&simulate_bench_force_with(&self.device(p), self.rig, self.dt_sim, &self.input, &self.options()))
+    }
+
+    /// The average of the last `avg` cycles of a simulated force.
+    fn cycle_of(&self, force: &[f64]) -> Vec<f64> {
         let (points, avg) = (self.plan.points, self.plan.avg);
         let last = &force[force.len() - avg * points..];
         let mut cycle = last[..points].to_vec();
@@ -307,7 +299,44 @@ impl<'a> PeriodicBench<'a> {
     /// between the two and defeat any gradient method, so only the odd harmonics enter; the
     /// offset `F0` is then fixed by the mean force (see [`fit_output_error`]).
     pub fn residuals(&self, p: &[f64]) -> Vec<f64> {
-        let h = self.harmonics(p);
+        self.residuals_of(&self.harmonics(p))
+    }
+
+    /// [`PeriodicBench::residuals`] of several parameter vectors, simulated together (see
+    /// `model::bench::simulate_bench_forces`; the same numbers).
+    pub fn residuals_many(&self, ps: &[[f64; NP]]) -> Vec<Vec<f64>> {
+        self.evaluations.set(self.evaluations.get() + ps.len());
+        let devices: Vec<DeviceParams> = ps.iter().map(|p| self.device(p)).collect();
+        simulate_bench_forces(&devices, self.rig, self.dt_sim, &self.input, &self.options())
+            .iter()
+            .map(|force| self.residuals_of(&self.harmonics_of_cycle(&self.cycle_of(force))))
+            .collect()
+    }
+
+    /// Residuals of runs on inputs of their own (one plan's points per cycle; runs with inputs
+    /// of one length are simulated together, in batches of [`BATCH`]), in order.
+    fn residuals_on(&self, runs: &[(Vec<f64>, [f64; NP])]) -> Vec<Vec<f64>> {
+        self.evaluations.set(self.evaluations.get() + runs.len());
+        let mut out: Vec<Vec<f64>> = vec![Vec::new(); runs.len()];
+        let mut lengths: Vec<usize> = runs.iter().map(|(input, _)| input.len()).collect();
+        lengths.sort_unstable();
+        lengths.dedup();
+        for len in lengths {
+            let members: Vec<usize> = (0..runs.len()).filter(|&i| runs[i].0.len() == len).collect();
+            for chunk in members.chunks(BATCH) {
+                let devices: Vec<DeviceParams> = chunk.iter().map(|&i| self.device(&runs[i].1)).collect();
+                let inputs: Vec<&[f64]> = chunk.iter().map(|&i| runs[i].0.as_slice()).collect();
+                let forces = simulate_bench_forces_on(&devices, &inputs, self.rig, self.dt_sim, &self.options());
+                for (&i, force) in chunk.iter().zip(&forces) {
+                    out[i] = self.residuals_of(&self.harmonics_of_cycle(&self.cycle_of(force)));
+                }
+            }
+        }
+        out
+    }
+
+    /// Whitened residual rows of simulated force harmonics `h`.
+    fn residuals_of(&self, h: &[Complex64]) -> Vec<f64> {
         let noise = self.noise.as_deref();
         let mut out = Vec::with_capacity(self.k_max + 1);
         for k in (1..=self.k_max).step_by(2) {
@@ -321,9 +350,19 @@ impl<'a> PeriodicBench<'a> {
 
     /// Sum of squared whitened residuals (infinite when the simulation is not finite).
     pub fn cost(&self, p: &[f64]) -> f64 {
-        let c: f64 = self.residuals(p).iter().map(|v| v * v).sum();
-        if c.is_finite() { c } else { f64::INFINITY }
+        cost_of(&self.residuals(p))
     }
+
+    /// [`PeriodicBench::cost`] of several parameter vectors, simulated together.
+    pub fn costs(&self, ps: &[[f64; NP]]) -> Vec<f64> {
+        self.residuals_many(ps).iter().map(|r| cost_of(r)).collect()
+    }
+}
+
+/// Sum of squares of whitened residuals, infinite when not finite.
+fn cost_of(r: &[f64]) -> f64 {
+    let c: f64 = r.iter().map(|v| v * v).sum();
+    if c.is_finite() { c } else { f64::INFINITY }
 }
 
 /// The friction split `f_w / f` of parameter entry `p`: its absolute value reflected at 1 (a
@@ -361,12 +400,17 @@ fn fd_jacobian(
     r: &DVector<f64>,
 ) -> DMatrix<f64> {
     let h = steps(q, typical);
+    let moved: Vec<[f64; NP]> = free
+        .iter()
+        .map(|&i| {
+            let mut qq = *q;
+            qq[i] += h[i];
+            qq
+        })
+        .collect();
     let mut j = DMatrix::zeros(r.len(), free.len());
-    for (col, &i) in free.iter().enumerate() {
-        let mut qq = *q;
-        qq[i] += h[i];
-        let rq = DVector::from_vec(bench.residuals(&qq));
-        j.set_column(col, &((rq - r) / h[i]));
+    for ((col, &i), rq) in free.iter().enumerate().zip(bench.residuals_many(&moved)) {
+        j.set_column(col, &((DVector::from_vec(rq) - r) / h[i]));
     }
     j
 }
@@ -621,6 +665,15 @@ const RATIO_GRID: [f64; 8] = [0.003, 0.01, 0.02, 0.04, 0.07, 0.12, 0.2, 0.35];
 /// which holds the friction's upper harmonics (see [`fit_output_error`]).
 const RAMP_GRID_M: [f64; 3] = [0.0, 0.01e-3, 0.04e-3];
 
+/// Simulations advanced together by [`PeriodicBench::costs`]: past a handful the gain is flat
+/// (measured 1.4x from two to twelve) and the batch's memory grows.
+const BATCH: usize = 8;
+
+/// Costs of `points` in batches of [`BATCH`].
+fn batched_costs(bench: &PeriodicBench, points: &[[f64; NP]]) -> Vec<f64> {
+    points.chunks(BATCH).flat_map(|chunk| bench.costs(chunk)).collect()
+}
+
 /// Points of the grid search with their costs, best first.
 fn grid_search(
     bench: &PeriodicBench,
@@ -630,18 +683,17 @@ fn grid_search(
     compliances: &[f64],
     deltas: &[f64],
 ) -> Vec<(f64, [f64; NP])> {
-    let mut grid: Vec<(f64, [f64; NP])> = Vec::with_capacity(compliances.len() * deltas.len());
+    let mut points: Vec<[f64; NP]> = Vec::with_capacity(compliances.len() * deltas.len());
     for &delta in deltas {
         for &compliance in compliances {
             let mut q = [0.0; NP];
             q[..7].copy_from_slice(&[bcf[0], bcf[1], bcf[2], compliance, 0.0, delta, share]);
             q[SHAPE..].copy_from_slice(shape);
-            let cost = bench.cost(&q);
-            if cost.is_finite() {
-                grid.push((cost, q));
-            }
+            points.push(q);
         }
     }
+    let mut grid: Vec<(f64, [f64; NP])> =
+        batched_costs(bench, &points).into_iter().zip(points).filter(|(cost, _)| cost.is_finite()).collect();
     grid.sort_by(|a, b| a.0.total_cmp(&b.0));
     grid
 }
@@ -1034,21 +1086,23 @@ fn slider_start(
         if c.is_finite() {
             locked = locked.min(c);
         }
+        let mut points: Vec<[f64; NP]> = Vec::new();
         for &on in ons {
             for &span in spans {
                 for &inc in increments_kg {
                     for &lag in lags {
-                        let shape = [inc, on * omega_peak, span * omega_peak, lag];
                         let mut qs = q;
-                        qs[SHAPE..].copy_from_slice(&shape);
+                        qs[SHAPE..].copy_from_slice(&[inc, on * omega_peak, span * omega_peak, lag]);
                         // The sliders that move lift the cycle's mean inertance above b_min.
                         qs[0] = b - b_lift * inc;
-                        let cost = coarse.cost(&qs);
-                        if cost < best.0 {
-                            best = (cost, shape);
-                        }
+                        points.push(qs);
                     }
                 }
+            }
+        }
+        for (cost, qs) in batched_costs(coarse, &points).into_iter().zip(&points) {
+            if cost < best.0 {
+                best = (cost, qs[SHAPE..].try_into().expect("the shape's entries"));
             }
         }
     }
@@ -1072,16 +1126,25 @@ fn finish(
     // Covariance: see `uncertainty::simulated_fit_covariance` (the bench rerun with drawn
     // displacement noise, small parameter moves for the simulation's jitter, a longer
     // pre-roll and, where it is held, another friction split).
-    let rerun = |s_harm: Option<&[Complex64]>, pre: usize, share: f64, at: &[f64]| {
-        let other = bench.rerun_with(prep, s_harm, pre);
-        let mut p: [f64; NP] = at.try_into().expect("a full parameter vector");
-        p[6] = share;
-        let r = other.residuals(&p);
-        bench.evaluations.set(bench.evaluations.get() + 1);
-        r
+    let rerun = |cases: &[RerunCase]| -> Vec<Vec<f64>> {
+        let runs: Vec<(Vec<f64>, [f64; NP])> = cases
+            .iter()
+            .map(|case| {
+                let plan = SimPlan { pre: case.pre_roll, ..bench.plan };
+                let input = repeated(&one_period(prep, case.s_harm.unwrap_or(&prep.s_harm), plan.points), &plan);
+                let mut p: [f64; NP] = case.q.try_into().expect("a full parameter vector");
+                p[6] = case.share;
+                (input, p)
+            })
+            .collect();
+        bench.residuals_on(&runs)
     };
     let rows: Vec<usize> = (1..=bench.k_max).step_by(2).flat_map(|k| [k, k]).collect();
     let residuals = |p: &[f64]| bench.residuals(p);
+    let residuals_many = |ps: &[Vec<f64>]| -> Vec<Vec<f64>> {
+        let qs: Vec<[f64; NP]> = ps.iter().map(|p| p.as_slice().try_into().expect("a full parameter vector")).collect();
+        qs.chunks(BATCH).flat_map(|chunk| bench.residuals_many(chunk)).collect()
+    };
     // The integrator's error at the optimum, from the residual change when the integration step
     // is halved (`uncertainty::converged_step_change`). It repeats every cycle, so the estimate
     // carries it as a bias; on a campaign simulated with a converged step, the thesis device's
@@ -1100,9 +1163,11 @@ fn finish(
         rows: &rows,
         weight_noise: bench.noise.as_deref(),
         residuals: &residuals,
+        residuals_many: &residuals_many,
         rerun: &rerun,
         halved_step_residuals: &halved_step_residuals,
         pre_roll: bench.plan.pre,
+        longer_pre_roll: 2 * bench.plan.pre + 2,
         friction_share: friction_share_of(q[6]),
         share_free: free.contains(&6),
     };

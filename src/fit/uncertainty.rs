@@ -292,24 +292,37 @@ pub fn harmonic_covariance(j: &DMatrix<f64>, r: &DVector<f64>, noise: &RowNoise)
 /// (stick-slip, impacts) the response jitters at a small scale: a secant wider than the jitter
 /// measures the response's trend, a narrow forward difference partly the jitter (see
 /// `output_error`).
+/// `residuals_many` evaluates a batch of parameter vectors (all `2 free.len()` at once).
 pub fn central_jacobian(
-    residuals: &dyn Fn(&[f64]) -> Vec<f64>,
+    residuals_many: &ResidualsMany,
     q: &[f64],
     free: &[usize],
     typical: &[f64],
     rel_step: f64,
 ) -> DMatrix<f64> {
-    let mut cols = Vec::with_capacity(free.len());
-    for &i in free {
-        let h = rel_step * q[i].abs().max(typical[i]);
+    let steps: Vec<f64> = free.iter().map(|&i| rel_step * q[i].abs().max(typical[i])).collect();
+    let mut moved = Vec::with_capacity(2 * free.len());
+    for (&i, &h) in free.iter().zip(&steps) {
         let (mut up, mut down) = (q.to_vec(), q.to_vec());
         up[i] += h;
         down[i] -= h;
-        let (ru, rd) = (residuals(&up), residuals(&down));
-        cols.push(DVector::from_iterator(ru.len(), ru.iter().zip(&rd).map(|(a, b)| (a - b) / (2.0 * h))));
+        moved.push(up);
+        moved.push(down);
     }
+    let r = residuals_many(&moved);
+    let cols: Vec<DVector<f64>> = steps
+        .iter()
+        .enumerate()
+        .map(|(c, &h)| {
+            let (ru, rd) = (&r[2 * c], &r[2 * c + 1]);
+            DVector::from_iterator(ru.len(), ru.iter().zip(rd).map(|(a, b)| (a - b) / (2.0 * h)))
+        })
+        .collect();
     DMatrix::from_columns(&cols)
 }
+
+/// Residuals of a batch of parameter vectors, in order.
+pub type ResidualsMany<'a> = dyn Fn(&[Vec<f64>]) -> Vec<Vec<f64>> + 'a;
 
 /// Add to `cov` the shifts of the estimate that releasing a fixed modelling choice would cause,
 /// as measured systematic errors (`cov += d d^T` for each shift `d`):
@@ -346,9 +359,17 @@ pub fn add_systematic_shifts(
     Ok(())
 }
 
-/// Whitened residuals of a simulated fit rerun with other displacement harmonics (`None`: the
-/// measured ones), pre-roll cycles, friction split and parameter vector.
-pub type Rerun<'a> = dyn Fn(Option<&[Complex64]>, usize, f64, &[f64]) -> Vec<f64> + 'a;
+/// One rerun of a simulated fit: other displacement harmonics (`None`: the measured ones), a
+/// pre-roll (in the units of [`SimulatedFit::pre_roll`]), a friction split and a parameter vector.
+pub struct RerunCase<'a> {
+    pub s_harm: Option<&'a [Complex64]>,
+    pub pre_roll: usize,
+    pub share: f64,
+    pub q: &'a [f64],
+}
+
+/// Whitened residuals of a batch of reruns, in order.
+pub type Rerun<'a> = dyn Fn(&[RerunCase]) -> Vec<Vec<f64>> + 'a;
 
 /// A fit by simulation (`output_error`) at its optimum, as [`simulated_fit_covariance`] needs it.
 pub struct SimulatedFit<'a> {
@@ -360,15 +381,18 @@ pub struct SimulatedFit<'a> {
     pub rows: &'a [usize],
     /// Noise power the rows are whitened by (per harmonic), `None` when unknown.
     pub weight_noise: Option<&'a [f64]>,
-    /// Whitened residuals at a parameter vector.
+    /// Whitened residuals at a parameter vector, and at a batch of them.
     pub residuals: &'a dyn Fn(&[f64]) -> Vec<f64>,
+    pub residuals_many: &'a ResidualsMany<'a>,
     pub rerun: &'a Rerun<'a>,
     /// Whitened residuals at a parameter vector with the integration step halved (see
     /// [`converged_step_change`]).
     pub halved_step_residuals: &'a dyn Fn(&[f64]) -> Vec<f64>,
-    /// Pre-roll cycles and friction split (`f_w / f`) the fit used, and whether the split is
-    /// one of the fitted parameters (else it is released as a systematic shift).
+    /// Pre-roll cycles the fit used and a longer one (a start-up transient not yet decayed
+    /// shows as a change), the friction split (`f_w / f`), and whether the split is one of the
+    /// fitted parameters (else it is released as a systematic shift).
     pub pre_roll: usize,
+    pub longer_pre_roll: usize,
     pub friction_share: f64,
     pub share_free: bool,
 }
@@ -397,7 +421,7 @@ pub fn simulated_fit_covariance(
     fit: &SimulatedFit,
 ) -> Result<(Covariance, DVector<f64>), FitError> {
     let r = DVector::from_vec((fit.residuals)(fit.q));
-    let j = central_jacobian(fit.residuals, fit.q, fit.free, fit.typical, SIMULATED_JACOBIAN_STEP);
+    let j = central_jacobian(fit.residuals_many, fit.q, fit.free, fit.typical, SIMULATED_JACOBIAN_STEP);
     let converged = converged_step_change(&(DVector::from_vec((fit.halved_step_residuals)(fit.q)) - &r));
     let to_converged = shift_of_optimum(&j, &converged)?;
     let (Some(force_noise), Some(weights)) = (prep.f_noise.as_ref(), fit.weight_noise) else {
@@ -406,7 +430,7 @@ pub fn simulated_fit_covariance(
     let output_var: Vec<f64> =
         fit.rows.iter().map(|&k| if weights[k].is_finite() { force_noise[k] / weights[k] } else { 0.0 }).collect();
     let rerun =
-        |s: Option<&[Complex64]>, pre: usize, share: f64, q: &[f64]| DVector::from_vec((fit.rerun)(s, pre, share, q));
+        |cases: &[RerunCase]| -> Vec<DVector<f64>> { (fit.rerun)(cases).into_iter().map(DVector::from_vec).collect() };
     // Each draw carries both random parts at once, the residual change for a draw of the
     // displacement noise and for small random parameter moves less what the Jacobian explains:
     // the simulation's jitter, zero for a smooth model; with impacts and stick-slip on the time
@@ -415,32 +439,40 @@ pub fn simulated_fit_covariance(
     // mean outer product is the sum of theirs (drawn apart, they cost twice the simulations: 64
     // of a hinted fit's ~100).
     let mut rng = crate::model::measurement::NoiseRng::new(prep.window.len as u64 ^ 0x6a17);
-    let draws: Vec<DVector<f64>> = prep
-        .displacement_noise_draws(DISPLACEMENT_DRAWS, prep.window.len as u64)
+    let inputs = prep.displacement_noise_draws(DISPLACEMENT_DRAWS, prep.window.len as u64);
+    let mut moves: Vec<(Vec<f64>, DVector<f64>)> = Vec::with_capacity(inputs.len());
+    for _ in &inputs {
+        let mut q = fit.q.to_vec();
+        let mut d = DVector::<f64>::zeros(fit.free.len());
+        for (c, &i) in fit.free.iter().enumerate() {
+            d[c] = SIMULATED_JACOBIAN_STEP * fit.q[i].abs().max(fit.typical[i]) * rng.normal();
+            q[i] += d[c];
+        }
+        moves.push((q, d));
+    }
+    let cases: Vec<RerunCase> = inputs
         .iter()
-        .map(|s| {
-            let mut q = fit.q.to_vec();
-            let mut d = DVector::<f64>::zeros(fit.free.len());
-            for (c, &i) in fit.free.iter().enumerate() {
-                d[c] = SIMULATED_JACOBIAN_STEP * fit.q[i].abs().max(fit.typical[i]) * rng.normal();
-                q[i] += d[c];
-            }
-            rerun(Some(s), fit.pre_roll, fit.friction_share, &q) - &r - &j * d
-        })
+        .zip(&moves)
+        .map(|(s, (q, _))| RerunCase { s_harm: Some(s), pre_roll: fit.pre_roll, share: fit.friction_share, q })
         .collect();
+    let draws: Vec<DVector<f64>> = rerun(&cases).into_iter().zip(&moves).map(|(rq, (_, d))| rq - &r - &j * d).collect();
     let global = covariance(&j, &r, Whitening::MeasuredNoise, 1.0)?;
     let mut cov =
         harmonic_covariance(&j, &r, &RowNoise { output_var: &output_var, harmonic: fit.rows, draws: &[&draws] })?
             .at_least(&global);
-    // The friction split, where it is held at an assumed value, as a measured systematic shift.
-    let split: Vec<DVector<f64>> = if fit.share_free {
-        Vec::new()
-    } else {
-        let (lo, hi) =
-            ((fit.friction_share - FRICTION_SHARE_STEP).max(0.0), (fit.friction_share + FRICTION_SHARE_STEP).min(1.0));
-        vec![(rerun(None, fit.pre_roll, hi, fit.q) - rerun(None, fit.pre_roll, lo, fit.q)) / (hi - lo)]
-    };
-    let longer = rerun(None, 2 * fit.pre_roll + 2, fit.friction_share, fit.q) - &r;
+    // The friction split, where it is held at an assumed value, as a measured systematic shift,
+    // and a longer pre-roll.
+    let at = |pre_roll: usize, share: f64| RerunCase { s_harm: None, pre_roll, share, q: fit.q };
+    let mut cases = vec![at(fit.longer_pre_roll, fit.friction_share)];
+    let (lo, hi) =
+        ((fit.friction_share - FRICTION_SHARE_STEP).max(0.0), (fit.friction_share + FRICTION_SHARE_STEP).min(1.0));
+    if !fit.share_free {
+        cases.extend([at(fit.pre_roll, hi), at(fit.pre_roll, lo)]);
+    }
+    let reruns = rerun(&cases);
+    let longer = &reruns[0] - &r;
+    let split: Vec<DVector<f64>> =
+        if fit.share_free { Vec::new() } else { vec![(&reruns[1] - &reruns[2]) / (hi - lo)] };
     add_systematic_shifts(&mut cov, &j, &r, &split, &[longer, converged])?;
     Ok((cov, to_converged))
 }
@@ -734,7 +766,7 @@ mod tests {
 
     #[test]
     fn central_jacobian_of_a_quadratic_is_exact() {
-        let f = |q: &[f64]| vec![q[0] * q[0] + 3.0 * q[1], q[0] * q[1]];
+        let f = |qs: &[Vec<f64>]| qs.iter().map(|q| vec![q[0] * q[0] + 3.0 * q[1], q[0] * q[1]]).collect();
         let jac = central_jacobian(&f, &[2.0, -1.0], &[0, 1], &[1.0, 1.0], 1e-3);
         let exact = [[4.0, 3.0], [-1.0, 2.0]];
         for r in 0..2 {

@@ -405,7 +405,17 @@ impl Core {
         self.hist = keep_hist;
     }
 
+    /// [`Core::step`] as a call of its own: a single simulation is latency-bound, and the inlined
+    /// step in its loop measured 10 % slower.
+    #[inline(never)]
+    fn step_alone(&mut self, h: f64, s1: f64) -> f64 {
+        self.step(h, s1)
+    }
+
     /// Advance by `h` to the displacement `s1`; returns the dissipated power at the end of the step.
+    /// Inlined into the batch loop of [`simulate_bench_forces`], where it overlaps the steps of the
+    /// other simulations (1.45x the throughput of one at a time, measured with 2-12 together).
+    #[inline(always)]
     fn step(&mut self, h: f64, s1: f64) -> f64 {
         let t1 = self.t + h;
         let (c, fm) = self.motor_losses(t1);
@@ -538,6 +548,98 @@ pub(crate) fn catmull_rom(s: &[f64], i: usize, u: f64) -> f64 {
 }
 
 /// The simulation; `ALL`: record the motor, flywheel and inertance as well as the force.
+/// The forces of [`simulate_bench_force_with`] for several devices on one input, the same
+/// numbers: the simulations advance together, step by step, so that the processor overlaps
+/// their independent dependency chains (one BDF2 step is latency-bound; see `Core::step`).
+/// A fitter's finite-difference Jacobian, grid and noise draws are such batches.
+pub fn simulate_bench_forces(
+    params: &[DeviceParams],
+    rig: &RigConstants,
+    dt_s: f64,
+    s: &[f64],
+    options: &BenchOptions,
+) -> Vec<Vec<f64>> {
+    let inputs = vec![s; params.len()];
+    simulate_bench_forces_on(params, &inputs, rig, dt_s, options)
+}
+
+/// [`simulate_bench_forces`] with an input of its own for each device (all of one length).
+pub fn simulate_bench_forces_on(
+    params: &[DeviceParams],
+    inputs: &[&[f64]],
+    rig: &RigConstants,
+    dt_s: f64,
+    options: &BenchOptions,
+) -> Vec<Vec<f64>> {
+    assert_eq!(params.len(), inputs.len(), "one input per device");
+    let n = inputs.first().map_or(0, |s| s.len());
+    assert!(inputs.iter().all(|s| s.len() == n), "inputs of one length");
+    assert!(dt_s > 0.0 && dt_s.is_finite(), "simulate_bench: sample interval dt_s = {dt_s} must be positive");
+    let mut out: Vec<Vec<f64>> = params.iter().map(|_| Vec::with_capacity(n)).collect();
+    if n == 0 {
+        return out;
+    }
+    // Devices with the same substeps advance together.
+    let substeps_of: Vec<usize> = params.iter().map(|p| substeps(p, rig, dt_s, options)).collect();
+    let mut groups = substeps_of.clone();
+    groups.sort_unstable();
+    groups.dedup();
+    for m in groups {
+        let members: Vec<usize> = (0..params.len()).filter(|&i| substeps_of[i] == m).collect();
+        let mut cores: Vec<Core> =
+            members.iter().map(|&i| Core::at_rest(&params[i], rig, inputs[i][0], options)).collect();
+        let h = dt_s / m as f64;
+        for i in 0..n {
+            if i > 0 {
+                for j in 1..=m {
+                    for (core, &k) in cores.iter_mut().zip(&members) {
+                        let s = inputs[k];
+                        let s1 = if j == m { s[i] } else { catmull_rom(s, i - 1, j as f64 / m as f64) };
+                        core.step(h, s1);
+                    }
+                }
+            }
+            for (core, &k) in cores.iter().zip(&members) {
+                out[k].push(core.force + params[k].load_cell_offset_n);
+            }
+        }
+    }
+    out
+}
+
+impl Core {
+    /// The bench at rest at displacement `s0` (model.md's start: `x_n = y = S[0]`, the flywheel
+    /// centred in the gap).
+    fn at_rest(params: &DeviceParams, rig: &RigConstants, s0: f64, options: &BenchOptions) -> Core {
+        let delta = params.backlash_half_m.max(0.0);
+        Core {
+            k: params.series_stiffness_n_per_m.max(1.0),
+            c: params.damping_ns_per_m.max(0.0),
+            fm: params.motor_friction_n.max(0.0),
+            fw: params.flywheel_friction_n.max(0.0),
+            delta,
+            g_ratio: rig.transmission_rad_per_m(),
+            b: params.inertance_kg.max(0.0),
+            sliders: params.vmi.as_ref().map(Sliders::new),
+            warm: BenchOptions { warm_up_excess: options.warm_up_excess.max(0.0), ..*options },
+            t: 0.0,
+            x: s0,
+            y: s0,
+            p: 0.0,
+            v: 0.0,
+            force: 0.0,
+            mode: if delta > 0.0 { Mode::Gap } else { Mode::Locked },
+            x_prev: 0.0,
+            y_prev: 0.0,
+            p_prev: 0.0,
+            hist: false,
+            n_last: None,
+            power_last: 0.0,
+            dissipated: 0.0,
+        }
+    }
+}
+
 fn run<const ALL: bool>(
     params: &DeviceParams,
     rig: &RigConstants,
@@ -601,7 +703,7 @@ fn run<const ALL: bool>(
         if i > 0 {
             for j in 1..=m {
                 let s1 = if j == m { s[i] } else { catmull_rom(s, i - 1, j as f64 / m as f64) };
-                let power = core.step(h, s1);
+                let power = core.step_alone(h, s1);
                 if ALL {
                     core.dissipated += 0.5 * h * (core.power_last + power);
                     core.power_last = power;
@@ -634,6 +736,32 @@ fn run<const ALL: bool>(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn simulations_advanced_together_give_the_same_numbers_as_one_at_a_time() {
+        // A batch as a fitter makes it: one device and small moves of it (different substeps
+        // for the stiffer ones), a free VMI flywheel, and inputs of their own.
+        let rig = RigConstants::default();
+        let dt = 1.0 / 1024.0;
+        let s = sine(0.008, 2.0, dt, 3 * 512);
+        let other = sine(0.006, 2.0, dt, 3 * 512);
+        let mut devices: Vec<DeviceParams> =
+            (0..5).map(|j| DeviceParams { series_stiffness_n_per_m: 3e6 * 4f64.powi(j), ..cf() }).collect();
+        devices.push(DeviceParams { vmi: Some(VmiParams::thesis_default()), ..cf() });
+        let options = BenchOptions::default();
+        let one_at_a_time: Vec<Vec<f64>> =
+            devices.iter().map(|p| simulate_bench_force_with(p, &rig, dt, &s, &options)).collect();
+        assert_eq!(simulate_bench_forces(&devices, &rig, dt, &s, &options), one_at_a_time);
+        let inputs: Vec<&[f64]> = (0..devices.len()).map(|j| if j % 2 == 0 { &s[..] } else { &other[..] }).collect();
+        let own: Vec<Vec<f64>> =
+            devices.iter().zip(&inputs).map(|(p, x)| simulate_bench_force_with(p, &rig, dt, x, &options)).collect();
+        assert_eq!(simulate_bench_forces_on(&devices, &inputs, &rig, dt, &options), own);
+        let substeps: Vec<usize> = devices.iter().map(|p| substeps_per_sample(p, &rig, dt)).collect();
+        assert!(
+            substeps.iter().any(|&m| m != substeps[0]),
+            "premise: the batch holds several substep counts {substeps:?}"
+        );
+    }
 
     fn cf() -> DeviceParams {
         DeviceParams {
