@@ -277,7 +277,9 @@ fn bench_fit(take: &SynthTake, series: &TakeSeries, text_bytes: usize, reps: usi
 /// of 2048 points from rest) for the thesis CF device with its dead band, at slow and fast
 /// drives (the substeps per point differ: 10 at 0.1 Hz, 1 at 2 Hz).
 fn bench_simulate(reps: usize) {
-    use benchproc::model::{DeviceParams, simulate_bench, simulate_bench_force, substeps_per_sample};
+    use benchproc::model::{
+        BenchOptions, DeviceParams, simulate_bench, simulate_bench_force, simulate_bench_forces, substeps_per_sample,
+    };
     use benchproc::runname::Config;
     println!("-- bench simulation (thesis CF device, 3 cycles of 2048 points from rest)");
     let rig = RigConfig::default().constants;
@@ -292,7 +294,19 @@ fn bench_simulate(reps: usize) {
             time_it(reps.max(20), || black_box(simulate_bench(&device, &rig, dt, black_box(&s))).force_n[s.len() - 1]);
         let force =
             time_it(reps.max(20), || black_box(simulate_bench_force(&device, &rig, dt, black_box(&s)))[s.len() - 1]);
-        for (what, t) in [("all records", all), ("force only", force)] {
+        // Eight devices advanced together, as the fit's Jacobians and grids run (per step of one).
+        let batch: Vec<DeviceParams> = (0..8)
+            .map(|j| DeviceParams {
+                damping_ns_per_m: device.damping_ns_per_m * (1.0 + 1e-4 * j as f64),
+                ..device.clone()
+            })
+            .collect();
+        let options = BenchOptions::default();
+        let together = time_it(reps.max(20), || {
+            black_box(simulate_bench_forces(&batch, &rig, dt, black_box(&s), &options))[7][s.len() - 1]
+        });
+        let together = Timing { wall_s: together.wall_s / 8.0, cpu_s: together.cpu_s.map(|c| c / 8.0) };
+        for (what, t) in [("all records", all), ("force only", force), ("force, 8 together", together)] {
             println!(
                 "{:38} {:>8.1} ns/step wall {:>8.1} ns/step CPU ({} steps)",
                 format!("{} mm / {} Hz, {what}", amplitude_m * 1e3, frequency_hz),
