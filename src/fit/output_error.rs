@@ -532,8 +532,10 @@ fn solve(
     solved.best.map(|(cost, q, _)| Solved { q, cost })
 }
 
-/// Nelder-Mead evaluations per free parameter in the polish.
-const NELDER_MEAD_EVALUATIONS: usize = 40;
+/// Nelder-Mead evaluations per free parameter in the polish. Halved from 40 (three synthetic
+/// campaigns: the fit 8-12 % faster; coverage and the done-criterion counts within a take of
+/// each other; skipping the polish where LM had reached a reduced chi-square of 3 lost fits).
+const NELDER_MEAD_EVALUATIONS: usize = 20;
 
 /// LM iterations (Jacobians) per start.
 const LM_ITERATIONS: usize = 8;
