@@ -1400,26 +1400,32 @@ mod tests {
         }
     }
 
+    /// Fit options with a campaign hint off the truth `p` as an anchors' device would be: `b`
+    /// and `k_e` scaled as given, `c` 3 % high, `f` 5 % low.
+    fn hinted_near(p: &DeviceParams, b_scale: f64, k_scale: f64) -> FitOptions {
+        let hint = DeviceParams {
+            inertance_kg: b_scale * p.inertance_kg,
+            damping_ns_per_m: 1.03 * p.damping_ns_per_m,
+            motor_friction_n: 0.95 * p.motor_friction_n,
+            flywheel_friction_n: 0.95 * p.flywheel_friction_n,
+            series_stiffness_n_per_m: k_scale * p.series_stiffness_n_per_m,
+            ..p.clone()
+        };
+        FitOptions { start_hint: Some(hint), ..FitOptions::default() }
+    }
+
     #[test]
     fn a_slow_take_fits_the_inertance_it_cannot_measure_from_the_campaign_hint() {
         // 5 mm / 0.2 Hz: the peak inertial force b A w^2 = 3.2 N is near the noise (1.5 N), yet
         // the inertia sets how long the flywheel coasts in the gap after each reversal. Held at
         // the rigid form's value (noise, -300..340 kg on such takes) it biased c and f and left a
         // reduced chi-square of 1e2-1e4 on the thesis campaign; free from the hint, the fit
-        // reaches the noise. The hint is off the truth as an anchors' device would be.
+        // reaches the noise.
         let p = second_device();
         let prep = take(&p, 0.005, 0.2, 3, 1.5, 41);
         let rig = RigConstants::default();
         let start = rigid_start(&prep);
-        let hint = DeviceParams {
-            inertance_kg: 1.01 * p.inertance_kg,
-            damping_ns_per_m: 1.03 * p.damping_ns_per_m,
-            motor_friction_n: 0.95 * p.motor_friction_n,
-            flywheel_friction_n: 0.95 * p.flywheel_friction_n,
-            series_stiffness_n_per_m: 1.1 * p.series_stiffness_n_per_m,
-            ..p.clone()
-        };
-        let opts = FitOptions { start_hint: Some(hint), ..FitOptions::default() };
+        let opts = hinted_near(&p, 1.01, 1.1);
         let fit = fit_output_error(&prep, &rig, &start, false, &opts).unwrap();
         eprintln!(
             "{} simulations; chi2 {} b {:?} c {:?} f {:?}",
@@ -1441,15 +1447,7 @@ mod tests {
         let p = second_device();
         let prep = take(&p, 0.008, 5.0, 10, 1.5, 43);
         let rig = RigConstants::default();
-        let hint = DeviceParams {
-            inertance_kg: 1.003 * p.inertance_kg,
-            damping_ns_per_m: 1.03 * p.damping_ns_per_m,
-            motor_friction_n: 0.95 * p.motor_friction_n,
-            flywheel_friction_n: 0.95 * p.flywheel_friction_n,
-            series_stiffness_n_per_m: 1.02 * p.series_stiffness_n_per_m,
-            ..p.clone()
-        };
-        let opts = FitOptions { start_hint: Some(hint), ..FitOptions::default() };
+        let opts = hinted_near(&p, 1.003, 1.02);
         let fit = fit_output_error(&prep, &rig, &rigid_start(&prep), true, &opts).unwrap();
         eprintln!(
             "{} simulations; chi2 {} b {:?} c {:?} f {:?} k {:?}",

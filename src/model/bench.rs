@@ -649,34 +649,7 @@ fn run<const ALL: bool>(
     mut energy: Option<&mut BenchEnergy>,
 ) -> BenchResponse {
     let n = s.len();
-    let g_ratio = rig.transmission_rad_per_m();
-    let sliders = params.vmi.as_ref().map(Sliders::new);
-    let delta = params.backlash_half_m.max(0.0);
-    let mut core = Core {
-        k: params.series_stiffness_n_per_m.max(1.0),
-        c: params.damping_ns_per_m.max(0.0),
-        fm: params.motor_friction_n.max(0.0),
-        fw: params.flywheel_friction_n.max(0.0),
-        delta,
-        g_ratio,
-        b: params.inertance_kg.max(0.0),
-        sliders,
-        warm: BenchOptions { warm_up_excess: options.warm_up_excess.max(0.0), ..*options },
-        t: 0.0,
-        x: s.first().copied().unwrap_or(0.0),
-        y: s.first().copied().unwrap_or(0.0),
-        p: 0.0,
-        v: 0.0,
-        force: 0.0,
-        mode: if delta > 0.0 { Mode::Gap } else { Mode::Locked },
-        x_prev: 0.0,
-        y_prev: 0.0,
-        p_prev: 0.0,
-        hist: false,
-        n_last: None,
-        power_last: 0.0,
-        dissipated: 0.0,
-    };
+    let mut core = Core::at_rest(params, rig, s.first().copied().unwrap_or(0.0), options);
     let f0 = params.load_cell_offset_n;
     let mut out = BenchResponse {
         force_n: Vec::with_capacity(n),
