@@ -109,8 +109,8 @@ pub fn fit_campaign(
             let hinted = hints[i]
                 .as_ref()
                 .map(|h| fit_one(&takes[i], &FitOptions { start_hint: Some(h.clone()), ..opts.clone() }));
-            // Where the rigid form gives no inertia the hint does not enter (`fit_output_error`): the
-            // hinted fit was the take's own search.
+            // Where the rigid form gives no inertia, the take's own search would hold b at zero, the
+            // model error the hint's nuisance b removes (`fit_output_error`): the hinted fit stays.
             let reproduced = hinted.as_ref().is_some_and(|f| {
                 f.status != Status::Failed
                     && (f.diagnostics.rigid_b_kg.is_none_or(|b| b <= 0.0)
@@ -131,8 +131,8 @@ pub fn fit_campaign(
     }
     // Anchor takes whose own search missed (reduced chi-square above `HINT_REFIT_CHI2`) again,
     // from the device the anchors of their configuration agree on; the refit is kept where it fits
-    // better. The hint only enters where the fit gives the flywheel inertia (a positive rigid-form
-    // b, see `fit_output_error`); elsewhere the refit would repeat the same search.
+    // better. Only where the rigid form gives the flywheel inertia: the anchors without it are the
+    // encoder takes (the bare shaft), whose configuration has no hint.
     let missed: Vec<usize> = (0..takes.len())
         .filter(|&i| {
             !later(&takes[i])
