@@ -176,11 +176,13 @@ pub fn fit_campaign(
 }
 
 /// Takes of the first pass of [`fit_campaign`]: 1-2 Hz, not VF (their hint is the locked
-/// flywheel's). At 1-2 Hz the inertial force is well above the noise at every amplitude and the
+/// flywheel's) nor Enco (the bare shaft's inertia is below the noise; their hint is the CF
+/// device's spring, damping and friction). At 1-2 Hz the inertial force is well above the noise at every amplitude and the
 /// frame follows; slower takes hold b at the noise bound, faster ones meet the series resonance,
 /// where the own search misses most often.
 fn is_anchor(r: &TakeRecord) -> bool {
-    r.run.config != crate::runname::Config::VF && (1.0..=2.0).contains(&r.run.frequency_hz)
+    use crate::runname::Config;
+    !matches!(r.run.config, Config::VF | Config::Enco) && (1.0..=2.0).contains(&r.run.frequency_hz)
 }
 
 /// Reduced chi-square above which the campaign refits a take from its configuration's hint
@@ -201,10 +203,13 @@ fn better_of(fit: TakeFit, refit: TakeFit) -> TakeFit {
 /// The device a configuration's good takes agree on, as a start for its other takes: the pooled
 /// inertance of the configuration, the device-wide series stiffness and backlash where pooled,
 /// and the median damping, friction and friction split of its good takes. `None` without a
-/// pooled inertance (Enco: no shared b). A free VMI flywheel (VF) has none of its own: its hint is
+/// pooled inertance. A free VMI flywheel (VF) has none of its own: its hint is
 /// the same flywheel with the sliders locked, VFMin (the inertance at the inner stop, damping,
 /// friction and split of the VFMin takes), with the sliders' increment `b(VFMax) - b(VFMin)`
-/// (the speeds of its law are searched, see `output_error::fit_output_error`).
+/// (the speeds of its law are searched, see `output_error::fit_output_error`). The encoder takes
+/// (Enco, the bare shaft) have no good takes of their own (b is below the noise): theirs is the CF
+/// device without its inertance (NaN), the take's own rigid form starting b
+/// (`output_error::nuisance_inertance_start`).
 fn configuration_hint(
     fits: &[TakeFit],
     pooled_now: &[pooled::PooledParameter],
@@ -213,9 +218,14 @@ fn configuration_hint(
     opts: &FitOptions,
 ) -> Option<crate::model::DeviceParams> {
     use crate::runname::Config;
-    let locked = if config == Config::VF { Config::VFMin } else { config };
+    // The encoder takes' device is the hydraulic one of CF with the bare shaft: no inertance.
+    let locked = match config {
+        Config::VF => Config::VFMin,
+        Config::Enco => Config::CF,
+        other => other,
+    };
     let name = locked.to_string();
-    let b = pooled::find(pooled_now, &name, "b_kg")?.estimate.value;
+    let b = if config == Config::Enco { f64::NAN } else { pooled::find(pooled_now, &name, "b_kg")?.estimate.value };
     let vmi = if config == Config::VF {
         let b_max = pooled::find(pooled_now, &Config::VFMax.to_string(), "b_kg")?.estimate.value;
         let stops = crate::model::VmiParams::thesis_default();

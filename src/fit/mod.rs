@@ -762,7 +762,8 @@ fn fit_take_inner(
     let (mut unreproduced, mut misfit) = (false, false);
     if opts.output_error {
         let start = DeviceParams {
-            inertance_kg: b.value.max(0.0),
+            // The rigid form's own value, negative as well (the output-error fit makes it physical).
+            inertance_kg: b.value,
             damping_ns_per_m: c.value,
             motor_friction_n: f.value * (1.0 - opts.flywheel_friction_share),
             flywheel_friction_n: f.value * opts.flywheel_friction_share,

@@ -760,10 +760,17 @@ pub fn fit_output_error(
     let c_start = start.damping_ns_per_m.max(0.0);
     let noise_n = prep.force_noise_std().unwrap_or(1.0).max(1e-6);
     let b0 = if start.inertance_kg.is_finite() { start.inertance_kg.max(0.0) } else { 0.0 };
-    // Where the take cannot measure b, the campaign's device inertance as a free nuisance start.
+    // Where the take cannot measure b, the campaign's device inertance as a free nuisance start,
+    // or, where the hint knows no inertance (the encoder takes' bare shaft), a start from the rigid
+    // form's (see `nuisance_inertance_start`).
     let hint_b = opts.start_hint.as_ref().map(|h| h.inertance_kg).filter(|b| b.is_finite() && *b > 0.0);
-    let (b0, fit_b) = match hint_b {
-        Some(hint) if !fit_inertance => (hint, true),
+    let corrected_b = opts.start_hint.as_ref().and_then(|h| {
+        let hidden = noise_n / (prep.amplitude_m * omega * omega).max(1e-12);
+        nuisance_inertance_start(start.inertance_kg, c_start, h.series_stiffness_n_per_m, hidden)
+    });
+    let (b0, fit_b) = match (hint_b, corrected_b) {
+        (Some(hint), _) if !fit_inertance => (hint, true),
+        (None, Some(corrected)) if !fit_inertance => (corrected, true),
         _ => (b0, fit_inertance && b0 > 0.0),
     };
     // Gaps up to half the amplitude (a larger one would never close).
@@ -894,7 +901,7 @@ pub fn fit_output_error(
     // The campaign's refit of a take the search missed (`FitOptions::start_hint`): LM from the
     // pooled device of its configuration instead of the grid, then the polish.
     let hint_q = hint_base.filter(|_| b0 > 0.0).map(|mut q| {
-        if !fit_b {
+        if !fit_b || hint_b.is_none() {
             q[0] = b0;
         }
         q[5] = q[5].max(1e-3 * DELTA_GRID_M[0]);
@@ -1026,6 +1033,23 @@ pub fn fit_output_error(
         }
     }
     finish(prep, &bench, best, &free, typical, coarse.evaluations.get(), opts.vf_nodes)
+}
+
+/// The start of a nuisance inertance where the campaign knows the series stiffness `k_e` but no
+/// inertance (the encoder takes' bare shaft), or `None` to hold `b` at zero. Through the spring the
+/// rigid form sees `b - c^2 / k_e` (thesis device: -7 kg for the bare shaft's 5 kg, with a bias of
+/// 12 kg), so the start is the rigid `b` plus that bias, at least the smaller of the bias and the
+/// inertance `hidden_kg` whose inertial force is one noise deviation (the rigid `b` is noisy
+/// there: -13 to -43 kg at 1 Hz). Only where a `b` of the bias's size moves the force by a tenth
+/// of the noise or more: below that (0.05-0.1 Hz) the free `b` wandered (-54 to 15 kg) and took
+/// the precision of `c` with it. On three synthetic campaigns the encoder takes' median reduced
+/// chi-square went from 47-96 to 1.2-1.3 (max 4e5 -> 860-8000), their b came out 5.1-5.3 kg.
+pub fn nuisance_inertance_start(rigid_b_kg: f64, c_ns_per_m: f64, k_e_n_per_m: f64, hidden_kg: f64) -> Option<f64> {
+    if !(k_e_n_per_m.is_finite() && k_e_n_per_m > 0.0 && rigid_b_kg.is_finite()) {
+        return None;
+    }
+    let bias = c_ns_per_m * c_ns_per_m / k_e_n_per_m;
+    (hidden_kg <= 10.0 * bias).then(|| (rigid_b_kg + bias).max(hidden_kg.min(bias))).filter(|b| *b > 0.0)
 }
 
 /// Reduced chi-square above which the search is taken to have missed the optimum's basin.
@@ -1458,6 +1482,45 @@ mod tests {
         assert!((fit.b.value / p.inertance_kg - 1.0).abs() < 0.002, "b {:?}", fit.b);
         assert!((fit.c.value / p.damping_ns_per_m - 1.0).abs() < 0.01, "c {:?}", fit.c);
         assert!((k.value / p.series_stiffness_n_per_m - 1.0).abs() < 0.01, "k_e {k:?}");
+    }
+
+    #[test]
+    fn the_nuisance_inertance_starts_from_the_rigid_form_corrected_for_the_spring() {
+        // Thesis device, bias c^2 / k_e = 6000^2 / 3e6 = 12 kg.
+        let start = |rigid, hidden| nuisance_inertance_start(rigid, 6000.0, 3.0e6, hidden);
+        assert!((start(-7.0, 1.0).unwrap() - 5.0).abs() < 1e-12);
+        // A rigid b too noisy to correct: the smaller of the bias and the hidden inertance.
+        assert!((start(-40.0, 3.8).unwrap() - 3.8).abs() < 1e-12);
+        assert!((start(-40.0, 100.0).unwrap() - 12.0).abs() < 1e-12);
+        // A b of the bias's size below a tenth of the noise, or no spring known: held at zero.
+        assert_eq!(start(-7.0, 121.0), None);
+        assert_eq!(nuisance_inertance_start(-7.0, 6000.0, f64::INFINITY, 1.0), None);
+    }
+
+    #[test]
+    fn an_encoder_take_fits_the_bare_shaft_as_a_nuisance() {
+        // 8 mm / 5 Hz on the bare shaft (5.2 kg): the rigid form sees b - c^2 / k_e < 0, so the
+        // take cannot report b, and held at zero the model left reduced chi-squares of 1e4-4e5
+        // on the thesis campaign's encoder takes, with f 6-7 % low. The hint is the CF device's
+        // spring, damping and friction without an inertance, as the campaign gives it.
+        let p = DeviceParams { inertance_kg: 5.2, ..second_device() };
+        let prep = take(&p, 0.008, 5.0, 10, 1.5, 47);
+        let rig = RigConstants::default();
+        let mut start = rigid_start(&prep);
+        let rigid =
+            crate::fit::linear::fit_rigid(&prep.window, &prep.s_harm, &prep.velocity_m_s, &prep.f_harm, None).unwrap();
+        start.inertance_kg = rigid.b();
+        assert!(start.inertance_kg < 0.0, "premise: the rigid form's b {} is negative", start.inertance_kg);
+        let mut opts = hinted_near(&p, 1.0, 1.05);
+        opts.start_hint.as_mut().unwrap().inertance_kg = f64::NAN;
+        let fit = fit_output_error(&prep, &rig, &start, false, &opts).unwrap();
+        eprintln!(
+            "{} simulations; chi2 {} b {:?} c {:?} f {:?}",
+            fit.evaluations, fit.reduced_chi2, fit.b, fit.c, fit.f
+        );
+        assert!(fit.reduced_chi2 < 5.0, "reduced chi-square {}", fit.reduced_chi2);
+        assert!((fit.c.value / p.damping_ns_per_m - 1.0).abs() < 0.005, "c {:?}", fit.c);
+        assert!((fit.f.value / p.friction_n() - 1.0).abs() < 0.02, "f {:?}", fit.f);
     }
 
     #[test]
