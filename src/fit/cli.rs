@@ -131,8 +131,8 @@ pub fn fit_campaign(
     }
     // Anchor takes whose own search missed (reduced chi-square above `HINT_REFIT_CHI2`) again,
     // from the device the anchors of their configuration agree on; the refit is kept where it fits
-    // better. Only where the rigid form gives the flywheel inertia: the anchors without it are the
-    // encoder takes (the bare shaft), whose configuration has no hint.
+    // better. Only where the rigid form gives the flywheel inertia, as it does at 1-2 Hz on every
+    // configuration but the encoder takes' bare shaft (which is not an anchor).
     let missed: Vec<usize> = (0..takes.len())
         .filter(|&i| {
             !later(&takes[i])
@@ -177,9 +177,9 @@ pub fn fit_campaign(
 
 /// Takes of the first pass of [`fit_campaign`]: 1-2 Hz, not VF (their hint is the locked
 /// flywheel's) nor Enco (the bare shaft's inertia is below the noise; their hint is the CF
-/// device's spring, damping and friction). At 1-2 Hz the inertial force is well above the noise at every amplitude and the
-/// frame follows; slower takes hold b at the noise bound, faster ones meet the series resonance,
-/// where the own search misses most often.
+/// device's spring, damping and friction). At 1-2 Hz the inertial force is well above the noise
+/// at every amplitude and the frame follows; slower takes hold b at the noise bound, faster ones
+/// meet the series resonance, where the own search misses most often.
 fn is_anchor(r: &TakeRecord) -> bool {
     use crate::runname::Config;
     !matches!(r.run.config, Config::VF | Config::Enco) && (1.0..=2.0).contains(&r.run.frequency_hz)

@@ -302,14 +302,16 @@ impl<'a> PeriodicBench<'a> {
         self.residuals_of(&self.harmonics(p))
     }
 
-    /// [`PeriodicBench::residuals`] of several parameter vectors, simulated together (see
-    /// `model::bench::simulate_bench_forces`; the same numbers).
+    /// [`PeriodicBench::residuals`] of several parameter vectors, simulated together in batches
+    /// of [`BATCH`] (see `model::bench::simulate_bench_forces`; the same numbers).
     pub fn residuals_many(&self, ps: &[[f64; NP]]) -> Vec<Vec<f64>> {
         self.evaluations.set(self.evaluations.get() + ps.len());
-        let devices: Vec<DeviceParams> = ps.iter().map(|p| self.device(p)).collect();
-        simulate_bench_forces(&devices, self.rig, self.dt_sim, &self.input, &self.options())
-            .iter()
-            .map(|force| self.residuals_of(&self.harmonics_of_cycle(&self.cycle_of(force))))
+        ps.chunks(BATCH)
+            .flat_map(|chunk| {
+                let devices: Vec<DeviceParams> = chunk.iter().map(|p| self.device(p)).collect();
+                simulate_bench_forces(&devices, self.rig, self.dt_sim, &self.input, &self.options())
+            })
+            .map(|force| self.residuals_of_force(&force))
             .collect()
     }
 
@@ -328,11 +330,16 @@ impl<'a> PeriodicBench<'a> {
                 let inputs: Vec<&[f64]> = chunk.iter().map(|&i| runs[i].0.as_slice()).collect();
                 let forces = simulate_bench_forces_on(&devices, &inputs, self.rig, self.dt_sim, &self.options());
                 for (&i, force) in chunk.iter().zip(&forces) {
-                    out[i] = self.residuals_of(&self.harmonics_of_cycle(&self.cycle_of(force)));
+                    out[i] = self.residuals_of_force(force);
                 }
             }
         }
         out
+    }
+
+    /// Whitened residual rows of a simulated force (the whole run, pre-roll included).
+    fn residuals_of_force(&self, force: &[f64]) -> Vec<f64> {
+        self.residuals_of(&self.harmonics_of_cycle(&self.cycle_of(force)))
     }
 
     /// Whitened residual rows of simulated force harmonics `h`.
@@ -353,7 +360,7 @@ impl<'a> PeriodicBench<'a> {
         cost_of(&self.residuals(p))
     }
 
-    /// [`PeriodicBench::cost`] of several parameter vectors, simulated together.
+    /// [`PeriodicBench::cost`] of several parameter vectors, simulated together in batches.
     pub fn costs(&self, ps: &[[f64; NP]]) -> Vec<f64> {
         self.residuals_many(ps).iter().map(|r| cost_of(r)).collect()
     }
@@ -667,14 +674,9 @@ const RATIO_GRID: [f64; 8] = [0.003, 0.01, 0.02, 0.04, 0.07, 0.12, 0.2, 0.35];
 /// which holds the friction's upper harmonics (see [`fit_output_error`]).
 const RAMP_GRID_M: [f64; 3] = [0.0, 0.01e-3, 0.04e-3];
 
-/// Simulations advanced together by [`PeriodicBench::costs`]: past a handful the gain is flat
-/// (measured 1.4x from two to twelve) and the batch's memory grows.
+/// Simulations advanced together by [`PeriodicBench::residuals_many`]: past a handful the gain
+/// is flat (measured 1.4x from two to twelve) and the batch's memory grows.
 const BATCH: usize = 8;
-
-/// Costs of `points` in batches of [`BATCH`].
-fn batched_costs(bench: &PeriodicBench, points: &[[f64; NP]]) -> Vec<f64> {
-    points.chunks(BATCH).flat_map(|chunk| bench.costs(chunk)).collect()
-}
 
 /// Points of the grid search with their costs, best first.
 fn grid_search(
@@ -695,7 +697,7 @@ fn grid_search(
         }
     }
     let mut grid: Vec<(f64, [f64; NP])> =
-        batched_costs(bench, &points).into_iter().zip(points).filter(|(cost, _)| cost.is_finite()).collect();
+        bench.costs(&points).into_iter().zip(points).filter(|(cost, _)| cost.is_finite()).collect();
     grid.sort_by(|a, b| a.0.total_cmp(&b.0));
     grid
 }
@@ -731,7 +733,9 @@ fn grid_search(
 /// (`FitOptions::start_hint`, the device of the take's configuration) `b` therefore starts
 /// from the hint's and is free, a nuisance parameter whose uncertainty enters that of `c` and
 /// `f` (the take's `b` is not reported: see `fit_take_inner`); the same takes then reached
-/// reduced chi-squares of 1-4 and `c`, `f` within 0.2 % (median). Without a hint `b` is held
+/// reduced chi-squares of 1-4 and `c`, `f` within 0.2 % (median). A hint without an inertance
+/// (the encoder takes') starts `b` from the rigid form's, see [`nuisance_inertance_start`].
+/// Without a hint `b` is held
 /// at the rigid form's value made physical (`>= 0`; a negative inertance is no device: the
 /// rigid `b` at 0.05 Hz is noise, -1e3 kg and worse).
 ///
@@ -1126,7 +1130,7 @@ fn slider_start(
                 }
             }
         }
-        for (cost, qs) in batched_costs(coarse, &points).into_iter().zip(&points) {
+        for (cost, qs) in coarse.costs(&points).into_iter().zip(&points) {
             if cost < best.0 {
                 best = (cost, qs[SHAPE..].try_into().expect("the shape's entries"));
             }
@@ -1169,7 +1173,7 @@ fn finish(
     let residuals = |p: &[f64]| bench.residuals(p);
     let residuals_many = |ps: &[Vec<f64>]| -> Vec<Vec<f64>> {
         let qs: Vec<[f64; NP]> = ps.iter().map(|p| p.as_slice().try_into().expect("a full parameter vector")).collect();
-        qs.chunks(BATCH).flat_map(|chunk| bench.residuals_many(chunk)).collect()
+        bench.residuals_many(&qs)
     };
     // The integrator's error at the optimum, from the residual change when the integration step
     // is halved (`uncertainty::converged_step_change`). It repeats every cycle, so the estimate
@@ -1193,7 +1197,6 @@ fn finish(
         rerun: &rerun,
         halved_step_residuals: &halved_step_residuals,
         pre_roll: bench.plan.pre,
-        longer_pre_roll: 2 * bench.plan.pre + 2,
         friction_share: friction_share_of(q[6]),
         share_free: free.contains(&6),
     };

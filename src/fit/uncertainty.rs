@@ -360,7 +360,7 @@ pub fn add_systematic_shifts(
 }
 
 /// One rerun of a simulated fit: other displacement harmonics (`None`: the measured ones), a
-/// pre-roll (in the units of [`SimulatedFit::pre_roll`]), a friction split and a parameter vector.
+/// pre-roll in cycles, a friction split and a parameter vector.
 pub struct RerunCase<'a> {
     pub s_harm: Option<&'a [Complex64]>,
     pub pre_roll: usize,
@@ -388,11 +388,9 @@ pub struct SimulatedFit<'a> {
     /// Whitened residuals at a parameter vector with the integration step halved (see
     /// [`converged_step_change`]).
     pub halved_step_residuals: &'a dyn Fn(&[f64]) -> Vec<f64>,
-    /// Pre-roll cycles the fit used and a longer one (a start-up transient not yet decayed
-    /// shows as a change), the friction split (`f_w / f`), and whether the split is one of the
-    /// fitted parameters (else it is released as a systematic shift).
+    /// Pre-roll cycles and friction split (`f_w / f`) the fit used, and whether the split is
+    /// one of the fitted parameters (else it is released as a systematic shift).
     pub pre_roll: usize,
-    pub longer_pre_roll: usize,
     pub friction_share: f64,
     pub share_free: bool,
 }
@@ -463,7 +461,7 @@ pub fn simulated_fit_covariance(
     // The friction split, where it is held at an assumed value, as a measured systematic shift,
     // and a longer pre-roll.
     let at = |pre_roll: usize, share: f64| RerunCase { s_harm: None, pre_roll, share, q: fit.q };
-    let mut cases = vec![at(fit.longer_pre_roll, fit.friction_share)];
+    let mut cases = vec![at(2 * fit.pre_roll + 2, fit.friction_share)];
     let (lo, hi) =
         ((fit.friction_share - FRICTION_SHARE_STEP).max(0.0), (fit.friction_share + FRICTION_SHARE_STEP).min(1.0));
     if !fit.share_free {

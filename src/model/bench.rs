@@ -348,6 +348,37 @@ struct Core {
 }
 
 impl Core {
+    /// The bench at rest at displacement `s0` (model.md's start: `x_n = y = S[0]`, the flywheel
+    /// centred in the gap).
+    fn at_rest(params: &DeviceParams, rig: &RigConstants, s0: f64, options: &BenchOptions) -> Core {
+        let delta = params.backlash_half_m.max(0.0);
+        Core {
+            k: params.series_stiffness_n_per_m.max(1.0),
+            c: params.damping_ns_per_m.max(0.0),
+            fm: params.motor_friction_n.max(0.0),
+            fw: params.flywheel_friction_n.max(0.0),
+            delta,
+            g_ratio: rig.transmission_rad_per_m(),
+            b: params.inertance_kg.max(0.0),
+            sliders: params.vmi.as_ref().map(Sliders::new),
+            warm: BenchOptions { warm_up_excess: options.warm_up_excess.max(0.0), ..*options },
+            t: 0.0,
+            x: s0,
+            y: s0,
+            p: 0.0,
+            v: 0.0,
+            force: 0.0,
+            mode: if delta > 0.0 { Mode::Gap } else { Mode::Locked },
+            x_prev: 0.0,
+            y_prev: 0.0,
+            p_prev: 0.0,
+            hist: false,
+            n_last: None,
+            power_last: 0.0,
+            dissipated: 0.0,
+        }
+    }
+
     /// Motor-side damping and friction, scaled by the warm-up excess at time `t`.
     #[inline(always)]
     fn motor_losses(&self, t: f64) -> (f64, f64) {
@@ -547,7 +578,6 @@ pub(crate) fn catmull_rom(s: &[f64], i: usize, u: f64) -> f64 {
     0.5 * (2.0 * p1 + (p2 - p0) * u + (2.0 * p0 - 5.0 * p1 + 4.0 * p2 - p3) * u2 + (3.0 * p1 - p0 - 3.0 * p2 + p3) * u3)
 }
 
-/// The simulation; `ALL`: record the motor, flywheel and inertance as well as the force.
 /// The forces of [`simulate_bench_force_with`] for several devices on one input, the same
 /// numbers: the simulations advance together, step by step, so that the processor overlaps
 /// their independent dependency chains (one BDF2 step is latency-bound; see `Core::step`).
@@ -607,39 +637,7 @@ pub fn simulate_bench_forces_on(
     out
 }
 
-impl Core {
-    /// The bench at rest at displacement `s0` (model.md's start: `x_n = y = S[0]`, the flywheel
-    /// centred in the gap).
-    fn at_rest(params: &DeviceParams, rig: &RigConstants, s0: f64, options: &BenchOptions) -> Core {
-        let delta = params.backlash_half_m.max(0.0);
-        Core {
-            k: params.series_stiffness_n_per_m.max(1.0),
-            c: params.damping_ns_per_m.max(0.0),
-            fm: params.motor_friction_n.max(0.0),
-            fw: params.flywheel_friction_n.max(0.0),
-            delta,
-            g_ratio: rig.transmission_rad_per_m(),
-            b: params.inertance_kg.max(0.0),
-            sliders: params.vmi.as_ref().map(Sliders::new),
-            warm: BenchOptions { warm_up_excess: options.warm_up_excess.max(0.0), ..*options },
-            t: 0.0,
-            x: s0,
-            y: s0,
-            p: 0.0,
-            v: 0.0,
-            force: 0.0,
-            mode: if delta > 0.0 { Mode::Gap } else { Mode::Locked },
-            x_prev: 0.0,
-            y_prev: 0.0,
-            p_prev: 0.0,
-            hist: false,
-            n_last: None,
-            power_last: 0.0,
-            dissipated: 0.0,
-        }
-    }
-}
-
+/// The simulation; `ALL`: record the motor, flywheel and inertance as well as the force.
 fn run<const ALL: bool>(
     params: &DeviceParams,
     rig: &RigConstants,
