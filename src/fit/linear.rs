@@ -171,17 +171,16 @@ pub fn fit_rigid_prepared(prep: &super::Prepared) -> Result<RigidFit, FitError> 
     // then leans on the low harmonics, where the displacement noise is negligible, and is
     // nearly unbiased; starting from the force noise alone can lock onto b ~ 0 (the diluted
     // fit and its own weights agree with each other).
-    let mut fit = fit_rigid(
-        &prep.window,
-        &prep.s_harm,
-        &prep.velocity_m_s,
-        &prep.f_harm,
-        prep.effective_noise(|w| rigid_stiffness2(1e4, 1e5, w)),
-    )?;
+    // The regressors do not depend on the weights: one set for every reweighting.
+    let columns = rigid_columns(&prep.window, &prep.s_harm, &prep.velocity_m_s);
+    let solve = |noise: Option<Vec<f64>>| -> Result<RigidFit, FitError> {
+        let problem = HarmonicProblem { target: prep.f_harm.clone(), columns: columns.clone(), noise };
+        Ok(RigidFit { solution: problem.solve()? })
+    };
+    let mut fit = solve(prep.effective_noise(|w| rigid_stiffness2(1e4, 1e5, w)))?;
     for _ in 0..6 {
         let (b, c) = (fit.b(), fit.c());
-        let noise = prep.effective_noise(|w| rigid_stiffness2(b, c, w));
-        let next = fit_rigid(&prep.window, &prep.s_harm, &prep.velocity_m_s, &prep.f_harm, noise)?;
+        let next = solve(prep.effective_noise(|w| rigid_stiffness2(b, c, w)))?;
         let settled = (next.b() - b).abs() <= 1e-4 * b.abs().max(1e-9);
         fit = next;
         if settled {

@@ -784,9 +784,15 @@ pub fn fit_output_error(
     // the motion alternate from cycle to cycle); one without, where the massless device is
     // periodic from the first reversal on (the pre-roll cycle holds that reversal).
     let compared = if b0 > 0.0 { 2 } else { 1 };
-    // Pre-roll for the slowest decay among the starts (a rigid c is too high at 5-10 Hz).
+    // Pre-roll for the slowest decay among the starts (a rigid c is too high at 5-10 Hz). A rigid
+    // c that is not positive is no start (LM starts from the hint's): counted, it made the decay
+    // endless and the pre-roll its cap of 40 cycles (CF-sin3-0.05_take2 of the thesis campaign,
+    // rigid b -1.2e4 kg: 2.1 s of simulation for one take, against 0.17 s for its first take).
     let (b_decay, c_decay) = match opts.start_hint.as_ref() {
-        Some(h) if b0 > 0.0 => (b0.max(h.inertance_kg), c_start.min(h.damping_ns_per_m.max(1.0))),
+        Some(h) if b0 > 0.0 => {
+            let c_hint = h.damping_ns_per_m.max(1.0);
+            (b0.max(h.inertance_kg), if c_start > 0.0 { c_start.min(c_hint) } else { c_hint })
+        }
         _ => (b0, c_start),
     };
     let fine = SimPlan::new(prep, k_max, POINTS_PER_HARMONIC, preroll_cycles(b_decay, c_decay, f_hz, 12.0), compared)
