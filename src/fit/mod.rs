@@ -871,7 +871,7 @@ fn fit_take_inner(
     }
     report_backlash(out, backlash, opts);
 
-    out.holdout_nrmse = holdout::holdout_nrmse(&prep, run, rig, opts);
+    out.holdout_nrmse = holdout::holdout_nrmse(&prep);
     Ok(())
 }
 
