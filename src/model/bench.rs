@@ -619,9 +619,19 @@ pub fn simulate_bench_forces_on(
         let mut cores: Vec<Core> =
             members.iter().map(|&i| Core::at_rest(&params[i], rig, inputs[i][0], options)).collect();
         let h = dt_s / m as f64;
+        // One input for the whole group (a Jacobian's or a grid's): its substep values once.
+        let shared = members.iter().all(|&k| std::ptr::eq(inputs[k], inputs[members[0]]));
         for i in 0..n {
             if i > 0 {
                 for j in 1..=m {
+                    if shared {
+                        let s = inputs[members[0]];
+                        let s1 = if j == m { s[i] } else { catmull_rom(s, i - 1, j as f64 / m as f64) };
+                        for core in cores.iter_mut() {
+                            core.step(h, s1);
+                        }
+                        continue;
+                    }
                     for (core, &k) in cores.iter_mut().zip(&members) {
                         let s = inputs[k];
                         let s1 = if j == m { s[i] } else { catmull_rom(s, i - 1, j as f64 / m as f64) };
