@@ -67,21 +67,9 @@ pub fn row_harmonics(n: usize) -> Vec<usize> {
 
 impl HarmonicProblem {
     pub fn solve(&self) -> Result<HarmonicSolution, FitError> {
-        let p = self.columns.len();
+        let (theta, a, y) = self.estimate()?;
         let noise = self.noise.as_deref();
-        let y = DVector::from_vec(stack_rows(&self.target, noise));
-        let cols: Vec<Vec<f64>> = self.columns.iter().map(|c| stack_rows(c, noise)).collect();
         let m = y.len();
-        let a = DMatrix::from_fn(m, p, |r, c| cols[c][r]);
-        // Column-equilibrated SVD solve: the regressors differ by many orders of magnitude.
-        let norms: Vec<f64> = (0..p).map(|c| a.column(c).norm().max(f64::MIN_POSITIVE)).collect();
-        let mut an = a.clone();
-        for (c, n) in norms.iter().enumerate() {
-            an.column_mut(c).scale_mut(1.0 / n);
-        }
-        let svd = an.svd(true, true);
-        let sol = svd.solve(&y, 1e-12 * svd.singular_values.max()).map_err(|e| FitError::Singular(e.to_string()))?;
-        let theta: Vec<f64> = (0..p).map(|c| sol[c] / norms[c]).collect();
         let r = &y - &a * DVector::from_vec(theta.clone());
         // Rows whitened by the measured noise (force plus displacement through the rigid
         // form's stiffness, exact for a model linear in S): unit variance each, and the model
@@ -99,6 +87,27 @@ impl HarmonicProblem {
             .map(|k| self.columns.iter().zip(&theta).map(|(col, t)| col[k] * *t).sum::<Complex64>())
             .collect();
         Ok(HarmonicSolution { theta, cov, predicted })
+    }
+
+    /// The least-squares coefficients alone (no covariance), with the weighted design matrix and
+    /// target they solve.
+    pub fn estimate(&self) -> Result<(Vec<f64>, DMatrix<f64>, DVector<f64>), FitError> {
+        let p = self.columns.len();
+        let noise = self.noise.as_deref();
+        let y = DVector::from_vec(stack_rows(&self.target, noise));
+        let cols: Vec<Vec<f64>> = self.columns.iter().map(|c| stack_rows(c, noise)).collect();
+        let m = y.len();
+        let a = DMatrix::from_fn(m, p, |r, c| cols[c][r]);
+        // Column-equilibrated SVD solve: the regressors differ by many orders of magnitude.
+        let norms: Vec<f64> = (0..p).map(|c| a.column(c).norm().max(f64::MIN_POSITIVE)).collect();
+        let mut an = a.clone();
+        for (c, n) in norms.iter().enumerate() {
+            an.column_mut(c).scale_mut(1.0 / n);
+        }
+        let svd = an.svd(true, true);
+        let sol = svd.solve(&y, 1e-12 * svd.singular_values.max()).map_err(|e| FitError::Singular(e.to_string()))?;
+        let theta: Vec<f64> = (0..p).map(|c| sol[c] / norms[c]).collect();
+        Ok((theta, a, y))
     }
 }
 
@@ -173,21 +182,22 @@ pub fn fit_rigid_prepared(prep: &super::Prepared) -> Result<RigidFit, FitError> 
     // fit and its own weights agree with each other).
     // The regressors do not depend on the weights: one set for every reweighting.
     let columns = rigid_columns(&prep.window, &prep.s_harm, &prep.velocity_m_s);
-    let solve = |noise: Option<Vec<f64>>| -> Result<RigidFit, FitError> {
-        let problem = HarmonicProblem { target: prep.f_harm.clone(), columns: columns.clone(), noise };
-        Ok(RigidFit { solution: problem.solve()? })
-    };
-    let mut fit = solve(prep.effective_noise(|w| rigid_stiffness2(1e4, 1e5, w)))?;
+    let problem =
+        |noise: Option<Vec<f64>>| HarmonicProblem { target: prep.f_harm.clone(), columns: columns.clone(), noise };
+    // The reweighting needs the coefficients only; the covariance is that of the last weights.
+    let mut noise = prep.effective_noise(|w| rigid_stiffness2(1e4, 1e5, w));
+    let mut theta = problem(noise.clone()).estimate()?.0;
     for _ in 0..6 {
-        let (b, c) = (fit.b(), fit.c());
-        let next = solve(prep.effective_noise(|w| rigid_stiffness2(b, c, w)))?;
-        let settled = (next.b() - b).abs() <= 1e-4 * b.abs().max(1e-9);
-        fit = next;
+        let (b, c) = (theta[0], theta[1]);
+        noise = prep.effective_noise(|w| rigid_stiffness2(b, c, w));
+        let next = problem(noise.clone()).estimate()?.0;
+        let settled = (next[0] - b).abs() <= 1e-4 * b.abs().max(1e-9);
+        theta = next;
         if settled {
             break;
         }
     }
-    Ok(fit)
+    Ok(RigidFit { solution: problem(noise).solve()? })
 }
 
 #[cfg(test)]
