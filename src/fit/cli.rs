@@ -111,9 +111,14 @@ pub fn fit_campaign(
                 .map(|h| fit_one(&takes[i], &FitOptions { start_hint: Some(h.clone()), ..opts.clone() }));
             // Where the rigid form gives no inertia, the take's own search would hold b at zero, the
             // model error the hint's nuisance b removes (`fit_output_error`): the hinted fit stays.
+            // So it does for a triangle: its rigid form is dominated by the reversal transients, and
+            // the own search from it never did better (three synthetic campaigns: 39 of 39 triangles
+            // with the hinted fit above the restart chi-square ended at 1e5-3e8 against the hint's
+            // 20-320; 5 of 13 sines did better, e.g. VF-sin5-0.6 32 -> 2.2).
             let reproduced = hinted.as_ref().is_some_and(|f| {
                 f.status != Status::Failed
                     && (f.diagnostics.rigid_b_kg.is_none_or(|b| b <= 0.0)
+                        || takes[i].run.wave == crate::runname::Wave::Tri
                         || f.diagnostics.reduced_chi2.is_some_and(|c| c <= super::output_error::RESTART_CHI2))
             });
             let fit = match hinted {
