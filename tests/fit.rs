@@ -242,6 +242,46 @@ fn a_take_the_frame_cannot_follow_is_flagged() {
 }
 
 #[test]
+fn an_encoder_take_reports_the_bare_shaft_inertance_its_rigid_form_gets_negative() {
+    // 8 mm / 5 Hz on a bare shaft of 6.2 kg behind a spring of 2.4e6 N/m with c 5000 N s/m: the
+    // rigid form sees about b - c^2 / k_e = 6.2 - 10.4 kg < 0, while the inertial force
+    // b A w^2 = 49 N is 30 noise deviations. With the device's spring, damping and friction as
+    // the campaign's hint (no inertance, as `fit_campaign` gives encoder takes), the
+    // output-error fit measures b, and the take reports it.
+    let rig = RigConstants::default();
+    let g2 = rig.transmission_rad_per_m().powi(2);
+    let p = DeviceParams {
+        inertance_kg: 1.2e-5 * g2,
+        damping_ns_per_m: 5000.0,
+        motor_friction_n: 28.0,
+        flywheel_friction_n: 3.0,
+        series_stiffness_n_per_m: 2.4e6,
+        backlash_half_m: 0.08e-3,
+        load_cell_offset_n: -7.0,
+        vmi: None,
+    };
+    let r = run(Config::Enco, Wave::Sin, 8.0, 5.0);
+    let series = synth_take(&p, &r, 40, 33, true);
+    let hint = DeviceParams {
+        inertance_kg: f64::NAN,
+        damping_ns_per_m: 1.03 * p.damping_ns_per_m,
+        series_stiffness_n_per_m: 1.05 * p.series_stiffness_n_per_m,
+        ..p.clone()
+    };
+    let fit = fit_take(&r, 1, &r.id(), &series, &rig, &FitOptions { start_hint: Some(hint), ..FitOptions::default() });
+    eprintln!(
+        "b {:?} rigid b {:?} flags {:?} chi2 {:?}",
+        fit.b, fit.diagnostics.rigid_b_kg, fit.flags, fit.diagnostics.reduced_chi2
+    );
+    let rigid_b = fit.diagnostics.rigid_b_kg.unwrap();
+    assert!(rigid_b < 0.0, "premise: the rigid form's b {rigid_b} is negative");
+    let b = fit.b.unwrap_or_else(|| panic!("b empty: {:?} {}", fit.flags, fit.message));
+    assert!(rel(b.value, p.inertance_kg) < 0.02, "b {b:?} for {}", p.inertance_kg);
+    assert!((b.value - p.inertance_kg).abs() < 3.0 * b.se, "b {b:?} for {}", p.inertance_kg);
+    assert!(!fit.flags.iter().any(|f| f == "b_unidentifiable"), "{:?}", fit.flags);
+}
+
+#[test]
 fn encoder_take_gives_the_backlash_within_two_hundredths_of_a_millimetre() {
     let rig = RigConstants::default();
     let g2 = rig.transmission_rad_per_m().powi(2);

@@ -760,6 +760,8 @@ fn fit_take_inner(
     // The output-error fit did not reproduce the force (`unreproduced`), on a take with an
     // identified inertance (`misfit`, flagged `model_misfit`).
     let (mut unreproduced, mut misfit) = (false, false);
+    // An encoder take's inertance measured by the output-error fit (below).
+    let mut encoder_inertance = false;
     if opts.output_error {
         let start = DeviceParams {
             // The rigid form's own value, negative as well (the output-error fit makes it physical).
@@ -783,6 +785,20 @@ fn fit_take_inner(
         }
         if b_verdict.ok() {
             b = oe.b;
+        }
+        // Encoder takes (the bare shaft): through the series spring the rigid form sees
+        // `b - c^2 / k_e` (-7 kg for a shaft of 5.2 kg at 5-10 Hz on the thesis device), so its
+        // verdict fails where the inertial force stands far above the noise. There the
+        // output-error b (started as a nuisance, `fit_output_error`) is judged by the same test,
+        // and reported where it passes and the model reproduced the force; no misfit rule then
+        // (the take's c and f stand on their own, as they did with b empty).
+        if run.config == Config::Enco && !b_verdict.ok() && !unreproduced {
+            let pi = identifiability::peak_inertial_force_n(oe.b.value, prep.amplitude_m, omega);
+            if identifiability::inertance(&oe.b, pi, noise, opts).ok() {
+                b = oe.b;
+                out.peak_inertial_n = Some(pi);
+                encoder_inertance = true;
+            }
         }
         if let Some((points, effective)) = oe.b_omega.as_ref().filter(|_| b_verdict.ok() && !misfit) {
             // The take's b of a VF take is the time average of b(omega) (`oe.b` is the one at the inner stop).
@@ -831,7 +847,9 @@ fn fit_take_inner(
     // take the frame could not follow). c and f of such a fit are left empty as well: on a second
     // device (b 410 kg, c 4500 N s/m, f 44 N) they came out up to 11x the truth (CF-sin3-10 c,
     // CF-sin8-5 c +53 %, VFMax-sin5-2 c +20 %).
-    if !b_verdict.ok() {
+    if encoder_inertance {
+        out.b = Some(b);
+    } else if !b_verdict.ok() {
         out.flag("b_unidentifiable");
     } else if !misfit {
         out.b = Some(b);
