@@ -241,6 +241,21 @@ fn a_take_the_frame_cannot_follow_is_flagged() {
     assert!(fit.flags.iter().any(|f| f == "tracking_error"), "{:?}", fit.flags);
 }
 
+/// The encoder configuration's bare shaft (J 1.2e-5 kg m^2, a gap of 0.16 mm) with damping `c`
+/// and series stiffness `k_e`.
+fn bare_shaft(rig: &RigConstants, c: f64, k_e: f64) -> DeviceParams {
+    DeviceParams {
+        inertance_kg: 1.2e-5 * rig.transmission_rad_per_m().powi(2),
+        damping_ns_per_m: c,
+        motor_friction_n: 28.0,
+        flywheel_friction_n: 3.0,
+        series_stiffness_n_per_m: k_e,
+        backlash_half_m: 0.08e-3,
+        load_cell_offset_n: -7.0,
+        vmi: None,
+    }
+}
+
 #[test]
 fn an_encoder_take_reports_the_bare_shaft_inertance_its_rigid_form_gets_negative() {
     // 8 mm / 5 Hz on a bare shaft of 6.2 kg behind a spring of 2.4e6 N/m with c 5000 N s/m: the
@@ -249,17 +264,7 @@ fn an_encoder_take_reports_the_bare_shaft_inertance_its_rigid_form_gets_negative
     // the campaign's hint (no inertance, as `fit_campaign` gives encoder takes), the
     // output-error fit measures b, and the take reports it.
     let rig = RigConstants::default();
-    let g2 = rig.transmission_rad_per_m().powi(2);
-    let p = DeviceParams {
-        inertance_kg: 1.2e-5 * g2,
-        damping_ns_per_m: 5000.0,
-        motor_friction_n: 28.0,
-        flywheel_friction_n: 3.0,
-        series_stiffness_n_per_m: 2.4e6,
-        backlash_half_m: 0.08e-3,
-        load_cell_offset_n: -7.0,
-        vmi: None,
-    };
+    let p = bare_shaft(&rig, 5000.0, 2.4e6);
     let r = run(Config::Enco, Wave::Sin, 8.0, 5.0);
     let series = synth_take(&p, &r, 40, 33, true);
     let hint = DeviceParams {
@@ -284,17 +289,7 @@ fn an_encoder_take_reports_the_bare_shaft_inertance_its_rigid_form_gets_negative
 #[test]
 fn encoder_take_gives_the_backlash_within_two_hundredths_of_a_millimetre() {
     let rig = RigConstants::default();
-    let g2 = rig.transmission_rad_per_m().powi(2);
-    let p = DeviceParams {
-        inertance_kg: 1.2e-5 * g2,
-        damping_ns_per_m: 2300.0,
-        motor_friction_n: 28.0,
-        flywheel_friction_n: 3.0,
-        series_stiffness_n_per_m: 2.6e6,
-        backlash_half_m: 0.08e-3,
-        load_cell_offset_n: -7.0,
-        vmi: None,
-    };
+    let p = bare_shaft(&rig, 2300.0, 2.6e6);
     for (r, seed) in [(run(Config::Enco, Wave::Sin, 8.0, 0.5), 31u64), (run(Config::Enco, Wave::Sin, 5.0, 1.0), 32)] {
         let series = synth_take(&p, &r, 6, seed, true);
         // The device's series stiffness, as the campaign's pooled CF fit would give it.
