@@ -363,13 +363,22 @@ impl Prepared {
         };
         let (s_next, f_next) = (next(&s), next(&force));
         let k_max = window.harmonic_limit(cutoff_hz).max(1);
+        // A window of one cycle has no bin between its harmonics: its noise is taken as white, at
+        // the level of the samples' second differences (every bin then holds `M s^2`). The
+        // non-harmonic bins of such a window hold the leakage of its period mismatch: on the
+        // thesis campaign's CF-sin3-0.05 (40 969 samples for a period of 40 960) they gave a
+        // force noise of 5100 N, an unweighted fit and f at z 4.5.
+        let white = |x: &[f64]| {
+            let sd = preprocess::diff_noise_std(x);
+            (sd > 0.0).then(|| vec![len as f64 * sd * sd; k_max + 1])
+        };
         let s_spec = forward(&spectral::end_match(&s, s_next));
         let s_harm = window.harmonics(&s_spec, k_max);
-        let s_noise = spectral::noise_power(&window, &s_spec, k_max);
+        let s_noise = spectral::noise_power(&window, &s_spec, k_max).or_else(|| white(&s));
         let velocity = window.synthesize(&spectral::differentiate(&window, &s_harm, 1));
         let f_spec = forward(&spectral::end_match(&force, f_next));
         let f_harm = window.harmonics(&f_spec, k_max);
-        let f_noise = spectral::noise_power(&window, &f_spec, k_max);
+        let f_noise = spectral::noise_power(&window, &f_spec, k_max).or_else(|| white(&force));
         let periodic = window.synthesize(&s_harm);
         let (lo, hi) = preprocess::min_max(&periodic);
         Prepared {
@@ -913,6 +922,30 @@ pub(crate) mod testutil {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// One slow cycle (0.05 Hz, 9 samples longer than the window's 40 960) with white noise of
+    /// 1.5 N: no bin lies between its harmonics, and the noise comes from the second
+    /// differences, not from the leakage of the period mismatch into the other bins.
+    #[test]
+    fn the_force_noise_of_a_one_cycle_window_is_the_sensor_noise() {
+        let (fs, hz, sigma) = (2048.0, 0.05, 1.5);
+        let len = (fs / hz) as usize;
+        let mut g = testutil::gauss(11);
+        let w = 2.0 * std::f64::consts::PI * hz * len as f64 / (len as f64 + 9.0);
+        let s: Vec<f64> = (0..len).map(|i| 0.003 * (w * i as f64 / fs).sin()).collect();
+        let force: Vec<f64> = (0..len)
+            .map(|i| {
+                let v = 0.003 * w * (w * i as f64 / fs).cos();
+                6000.0 * v + 30.0 * v.signum() + sigma * g()
+            })
+            .collect();
+        let window = CycleWindow { len, n_cycles: 1, dt_s: 1.0 / fs };
+        let prep = Prepared::new(window, 0, s, force, -9.0, 200.0);
+        let est = prep.force_noise_std().unwrap();
+        assert!((est / sigma - 1.0).abs() < 0.1, "noise {est} N, expected {sigma} N");
+        let p = prep.f_noise.as_ref().unwrap();
+        assert!(p.iter().all(|x| (x / (len as f64 * est * est) - 1.0).abs() < 1e-12));
+    }
 
     /// A take whose period is not a whole number of samples (0.6 Hz at 2048 Hz: 3413.33
     /// samples) with a friction-like force (sharp reversals, many harmonics) and white noise
