@@ -923,6 +923,20 @@ pub(crate) mod testutil {
 mod tests {
     use super::*;
 
+    /// `len` samples at `fs` of a sine of `amp` m at `w` rad/s and its force through 6000 N s/m
+    /// and 30 N of friction (sharp reversals, many harmonics), with white noise of `sigma` N.
+    fn sine_take(len: usize, fs: f64, w: f64, amp: f64, sigma: f64, seed: u64) -> (Vec<f64>, Vec<f64>) {
+        let mut g = testutil::gauss(seed);
+        let s: Vec<f64> = (0..len).map(|i| amp * (w * i as f64 / fs).sin()).collect();
+        let force: Vec<f64> = (0..len)
+            .map(|i| {
+                let v = amp * w * (w * i as f64 / fs).cos();
+                6000.0 * v + 30.0 * v.signum() + sigma * g()
+            })
+            .collect();
+        (s, force)
+    }
+
     /// One slow cycle (0.05 Hz, 9 samples longer than the window's 40 960) with white noise of
     /// 1.5 N: no bin lies between its harmonics, and the noise comes from the second
     /// differences, not from the leakage of the period mismatch into the other bins.
@@ -930,15 +944,8 @@ mod tests {
     fn the_force_noise_of_a_one_cycle_window_is_the_sensor_noise() {
         let (fs, hz, sigma) = (2048.0, 0.05, 1.5);
         let len = (fs / hz) as usize;
-        let mut g = testutil::gauss(11);
         let w = 2.0 * std::f64::consts::PI * hz * len as f64 / (len as f64 + 9.0);
-        let s: Vec<f64> = (0..len).map(|i| 0.003 * (w * i as f64 / fs).sin()).collect();
-        let force: Vec<f64> = (0..len)
-            .map(|i| {
-                let v = 0.003 * w * (w * i as f64 / fs).cos();
-                6000.0 * v + 30.0 * v.signum() + sigma * g()
-            })
-            .collect();
+        let (s, force) = sine_take(len, fs, w, 0.003, sigma, 11);
         let window = CycleWindow { len, n_cycles: 1, dt_s: 1.0 / fs };
         let prep = Prepared::new(window, 0, s, force, -9.0, 200.0);
         let est = prep.force_noise_std().unwrap();
@@ -954,15 +961,8 @@ mod tests {
     fn force_noise_is_the_sensor_noise_when_the_period_is_not_whole_samples() {
         let (fs, hz, cycles, sigma) = (2048.0, 0.6, 6usize, 1.5);
         let len = (cycles as f64 * fs / hz).round() as usize;
-        let mut g = testutil::gauss(7);
         let w = 2.0 * std::f64::consts::PI * hz;
-        let s: Vec<f64> = (0..len).map(|i| 0.01 * (w * i as f64 / fs).sin()).collect();
-        let force: Vec<f64> = (0..len)
-            .map(|i| {
-                let v = 0.01 * w * (w * i as f64 / fs).cos();
-                6000.0 * v + 30.0 * v.signum() + sigma * g()
-            })
-            .collect();
+        let (s, force) = sine_take(len, fs, w, 0.01, sigma, 7);
         let window = CycleWindow { len, n_cycles: cycles, dt_s: 1.0 / fs };
         let mismatch = cycles as f64 * fs / hz - len as f64;
         let prep = Prepared::new(window, 0, s, force, mismatch, 200.0);
