@@ -664,8 +664,14 @@ pub fn window_period(starts: &[f64], nominal: f64) -> (f64, usize) {
     let slope = sxy / sxx;
     let resid: f64 = starts.iter().enumerate().map(|(i, s)| (s - ms - slope * (i as f64 - mi)).powi(2)).sum();
     let se = if n > 2 { (resid / (n - 2) as f64 / sxx).sqrt() } else { 0.5 / cycles as f64 };
-    // Agreement within 3 standard errors, or within half a sample over all the cycles.
-    let agree = (slope - nominal).abs() <= (3.0 * se).max(0.5 / cycles as f64);
+    // Agreement within 3 standard errors, or within half a sample over all the cycles. Two
+    // crossings (one cycle) give no error to judge by, and one of them may still carry the
+    // start's transient: there the nominal period stands unless the crossings differ from it by
+    // more than 1 %. (Data's Enco-tri10-0.5 measured 4106 samples for 4096, the thesis
+    // campaign's CF-sin3-0.05 40 969 for 40 960: a window that is not one cycle, whose seam the
+    // fit took for force; with its noise measured, c and f came out 10 % and 40 % off at z 50.)
+    let tolerance = if n == 2 { 0.01 * nominal } else { (3.0 * se).max(0.5 / cycles as f64) };
+    let agree = (slope - nominal).abs() <= tolerance;
     (if agree { nominal } else { slope }, cycles)
 }
 
@@ -922,6 +928,16 @@ pub(crate) mod testutil {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn one_cycle_keeps_the_nominal_period_unless_its_crossings_are_a_percent_off() {
+        // Two crossings 10 samples long of 4096: the nominal period; 2 % long: the crossings'.
+        assert_eq!(window_period(&[100.0, 4206.0], 4096.0), (4096.0, 1));
+        assert_eq!(window_period(&[100.0, 4277.92], 4096.0), (4177.92, 1));
+        // Three crossings judge by their scatter: 0.5 sample over two cycles agrees.
+        assert_eq!(window_period(&[0.0, 4096.2, 8192.4], 4096.0), (4096.0, 2));
+        assert_eq!(window_period(&[0.0, 4106.0, 8212.0], 4096.0), (4106.0, 2));
+    }
 
     /// `len` samples at `fs` of a sine of `amp` m at `w` rad/s and its force through 6000 N s/m
     /// and 30 N of friction (sharp reversals, many harmonics), with white noise of `sigma` N.
