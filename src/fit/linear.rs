@@ -65,6 +65,9 @@ pub fn row_harmonics(n: usize) -> Vec<usize> {
     (0..n).flat_map(|k| std::iter::repeat_n(k, if k == 0 { 1 } else { 2 })).collect()
 }
 
+/// Coefficients of a weighted least-squares solve, with its design matrix and target.
+pub type Weighted = (Vec<f64>, DMatrix<f64>, DVector<f64>);
+
 impl HarmonicProblem {
     pub fn solve(&self) -> Result<HarmonicSolution, FitError> {
         let (theta, a, y) = self.estimate()?;
@@ -91,7 +94,7 @@ impl HarmonicProblem {
 
     /// The least-squares coefficients alone (no covariance), with the weighted design matrix and
     /// target they solve.
-    pub fn estimate(&self) -> Result<(Vec<f64>, DMatrix<f64>, DVector<f64>), FitError> {
+    pub fn estimate(&self) -> Result<Weighted, FitError> {
         let p = self.columns.len();
         let noise = self.noise.as_deref();
         let y = DVector::from_vec(stack_rows(&self.target, noise));

@@ -767,7 +767,7 @@ fn fit_take_inner(
 
     let peak_inertial = identifiability::peak_inertial_force_n(b.value, prep.amplitude_m, omega);
     out.peak_inertial_n = Some(peak_inertial);
-    let b_verdict = identifiability::inertance(&b, peak_inertial, noise, opts);
+    let mut b_verdict = identifiability::inertance(&b, peak_inertial, noise, opts);
 
     // Full model by output error, where the inertial dynamics are visible.
     let mut k_e: Option<Estimate> = None;
@@ -775,8 +775,6 @@ fn fit_take_inner(
     // The output-error fit did not reproduce the force (`unreproduced`), on a take with an
     // identified inertance (`misfit`, flagged `model_misfit`).
     let (mut unreproduced, mut misfit) = (false, false);
-    // An encoder take's inertance measured by the output-error fit (below).
-    let mut encoder_inertance = false;
     if opts.output_error {
         let start = DeviceParams {
             // The rigid form's own value, negative as well (the output-error fit makes it physical).
@@ -809,10 +807,10 @@ fn fit_take_inner(
         // (the take's c and f stand on their own, as they did with b empty).
         if run.config == Config::Enco && !b_verdict.ok() && !unreproduced {
             let pi = identifiability::peak_inertial_force_n(oe.b.value, prep.amplitude_m, omega);
-            if identifiability::inertance(&oe.b, pi, noise, opts).ok() {
+            b_verdict = identifiability::inertance(&oe.b, pi, noise, opts);
+            if b_verdict.ok() {
                 b = oe.b;
                 out.peak_inertial_n = Some(pi);
-                encoder_inertance = true;
             }
         }
         if let Some((points, effective)) = oe.b_omega.as_ref().filter(|_| b_verdict.ok() && !misfit) {
@@ -862,9 +860,7 @@ fn fit_take_inner(
     // take the frame could not follow). c and f of such a fit are left empty as well: on a second
     // device (b 410 kg, c 4500 N s/m, f 44 N) they came out up to 11x the truth (CF-sin3-10 c,
     // CF-sin8-5 c +53 %, VFMax-sin5-2 c +20 %).
-    if encoder_inertance {
-        out.b = Some(b);
-    } else if !b_verdict.ok() {
+    if !b_verdict.ok() {
         out.flag("b_unidentifiable");
     } else if !misfit {
         out.b = Some(b);

@@ -624,18 +624,16 @@ pub fn simulate_bench_forces_on(
         for i in 0..n {
             if i > 0 {
                 for j in 1..=m {
+                    let at = |s: &[f64]| if j == m { s[i] } else { catmull_rom(s, i - 1, j as f64 / m as f64) };
                     if shared {
-                        let s = inputs[members[0]];
-                        let s1 = if j == m { s[i] } else { catmull_rom(s, i - 1, j as f64 / m as f64) };
+                        let s1 = at(inputs[members[0]]);
                         for core in cores.iter_mut() {
                             core.step(h, s1);
                         }
-                        continue;
-                    }
-                    for (core, &k) in cores.iter_mut().zip(&members) {
-                        let s = inputs[k];
-                        let s1 = if j == m { s[i] } else { catmull_rom(s, i - 1, j as f64 / m as f64) };
-                        core.step(h, s1);
+                    } else {
+                        for (core, &k) in cores.iter_mut().zip(&members) {
+                            core.step(h, at(inputs[k]));
+                        }
                     }
                 }
             }
