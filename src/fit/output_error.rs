@@ -78,6 +78,14 @@ const POINTS_PER_HARMONIC: usize = 6;
 /// stays the same (fewer takes need a second search).
 const FINE_STEPS_PER_CYCLE: usize = 1024;
 
+/// Most sampled phases a cycle of the fine simulation takes (`SimPlan::on_window_phases`).
+const WINDOW_PHASES_CAP: usize = 2048;
+
+/// Greatest common divisor.
+fn gcd(a: usize, b: usize) -> usize {
+    if b == 0 { a } else { gcd(b, a % b) }
+}
+
 /// Most harmonics the output-error fit compares.
 pub const OE_HARMONICS: usize = 256;
 
@@ -118,6 +126,31 @@ impl SimPlan {
     /// The same plan with at least `steps` integration steps per cycle.
     pub fn with_min_steps(self, steps: usize) -> SimPlan {
         SimPlan { min_steps: steps, ..self }
+    }
+
+    /// The same plan simulated at the phases of the cycle on which the window's samples fall,
+    /// where there are at most `cap` of them (else unchanged).
+    ///
+    /// The force is point-sampled, without an anti-alias filter, so a harmonic `h` of the bench's
+    /// periodic force shows in the window's harmonic bin `k` wherever `h = k (mod P)`, with
+    /// `P = len / gcd(len, n_cycles)` the number of distinct phases sampled (P = 1024 at 10 Hz,
+    /// 204.8 samples a cycle; 2048 at 5 Hz): the others fall between the harmonic bins. A
+    /// simulated cycle of `points` samples folds `h = k (mod points)` instead. The backlash
+    /// contacts of a fast take have harmonics up to the kHz, so a plan of fewer points than `P`
+    /// compared the data with another model: CF-sin3-10 of the thesis campaign, started from
+    /// the truth with 128 points, ended at a reduced chi-square of 17.6 and f -16 %; at its
+    /// 1024 phases 0.53 and f -2.4 %. With the window's phases the model's harmonics alias as
+    /// the measurement's do, exactly; past `cap` (a measured, non-commensurate period; the
+    /// slow takes, whose force has no such harmonics) the plan keeps its points.
+    pub fn on_window_phases(self, prep: &Prepared, cap: usize) -> SimPlan {
+        let w = &prep.window;
+        let phases = w.len / gcd(w.len, w.n_cycles.max(1));
+        let commensurate = prep.mismatch == 0.0;
+        if commensurate && phases <= cap && phases > 2 * compared_harmonics(prep) {
+            SimPlan { points: phases, ..self }
+        } else {
+            self
+        }
     }
 
     /// Simulated steps per evaluation.
@@ -796,7 +829,8 @@ pub fn fit_output_error(
         _ => (b0, c_start),
     };
     let fine = SimPlan::new(prep, k_max, POINTS_PER_HARMONIC, preroll_cycles(b_decay, c_decay, f_hz, 12.0), compared)
-        .with_min_steps(FINE_STEPS_PER_CYCLE);
+        .with_min_steps(FINE_STEPS_PER_CYCLE)
+        .on_window_phases(prep, WINDOW_PHASES_CAP);
     let ranking = SimPlan::new(prep, k_max, POINTS_PER_HARMONIC, preroll_cycles(b_decay, c_decay, f_hz, 6.0), 1);
     let stops = start.vmi.as_ref().map(SliderStops::of);
     let mut bench = PeriodicBench::new(prep, rig, fine, opts.flywheel_friction_share).with_sliders(stops);
@@ -1491,6 +1525,43 @@ mod tests {
         assert!((fit.b.value / p.inertance_kg - 1.0).abs() < 0.002, "b {:?}", fit.b);
         assert!((fit.c.value / p.damping_ns_per_m - 1.0).abs() < 0.01, "c {:?}", fit.c);
         assert!((k.value / p.series_stiffness_n_per_m - 1.0).abs() < 0.01, "k_e {k:?}");
+    }
+
+    #[test]
+    fn the_fine_plan_samples_the_cycle_at_the_phases_of_the_windows_samples() {
+        // 20 cycles of 204.8 samples (10 Hz at 2048 Hz) fall on 4096 / gcd(4096, 20) = 1024
+        // phases of the cycle; 10 cycles of 409.6 (5 Hz) on 2048; 6 of 1024 (2 Hz) on 1024.
+        let p = DeviceParams::thesis_default(crate::runname::Config::CF, &RigConstants::default());
+        for (freq, cycles, phases) in [(10.0, 20, 1024), (5.0, 10, 2048), (2.0, 6, 1024)] {
+            let prep = take(&p, 0.003, freq, cycles, 1.5, 3);
+            let plan = SimPlan::new(&prep, compared_harmonics(&prep), POINTS_PER_HARMONIC, 3, 4);
+            assert_eq!(plan.on_window_phases(&prep, WINDOW_PHASES_CAP).points, phases, "{freq} Hz");
+            // Past the cap, or on a window whose length is not a whole number of periods (a
+            // measured period), the plan keeps its points.
+            assert_eq!(plan.on_window_phases(&prep, phases - 1), plan, "{freq} Hz");
+            let off = Prepared { mismatch: 0.3, ..prep.clone() };
+            assert_eq!(plan.on_window_phases(&off, WINDOW_PHASES_CAP), plan, "{freq} Hz");
+        }
+    }
+
+    #[test]
+    fn a_3_mm_10_hz_take_near_the_series_resonance_gives_its_friction() {
+        // The thesis device at 3 mm / 10 Hz (series resonance 14 Hz): its backlash contacts put
+        // harmonics up to the kHz into the force, which the 2048 Hz samples fold onto the
+        // window's harmonic bins as a cycle of 1024 points does. Simulated on the plan's 128
+        // points a cycle, the fit from the campaign hint ended at a reduced chi-square of 17
+        // and f -16 % (CF-sin3-10 of the thesis campaign; this take: 11 and f -5 %, against 1.5
+        // and -4 % now).
+        let p = DeviceParams::thesis_default(crate::runname::Config::CF, &RigConstants::default());
+        let prep = take(&p, 0.003, 10.0, 20, 1.5, 17);
+        let rig = RigConstants::default();
+        let opts = hinted_near(&p, 1.003, 1.02);
+        let fit = fit_output_error(&prep, &rig, &rigid_start(&prep), true, &opts).unwrap();
+        eprintln!("chi2 {} b {:?} c {:?} f {:?} k {:?}", fit.reduced_chi2, fit.b, fit.c, fit.f, fit.k_e);
+        assert!(fit.reduced_chi2 < 3.0, "reduced chi-square {}", fit.reduced_chi2);
+        assert!((fit.f.value / p.friction_n() - 1.0).abs() < 0.10, "f {:?}", fit.f);
+        let k = fit.k_e.unwrap();
+        assert!((k.value / p.series_stiffness_n_per_m - 1.0).abs() < 0.02, "k_e {k:?}");
     }
 
     #[test]
