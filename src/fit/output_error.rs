@@ -81,11 +81,6 @@ const FINE_STEPS_PER_CYCLE: usize = 1024;
 /// Most sampled phases a cycle of the fine simulation takes (`SimPlan::on_window_phases`).
 const WINDOW_PHASES_CAP: usize = 2048;
 
-/// Greatest common divisor.
-fn gcd(a: usize, b: usize) -> usize {
-    if b == 0 { a } else { gcd(b, a % b) }
-}
-
 /// Most harmonics the output-error fit compares.
 pub const OE_HARMONICS: usize = 256;
 
@@ -143,8 +138,7 @@ impl SimPlan {
     /// the measurement's do, exactly; past `cap` (a measured, non-commensurate period; the
     /// slow takes, whose force has no such harmonics) the plan keeps its points.
     pub fn on_window_phases(self, prep: &Prepared, cap: usize) -> SimPlan {
-        let w = &prep.window;
-        let phases = w.len / gcd(w.len, w.n_cycles.max(1));
+        let phases = prep.window.sampled_phases();
         let commensurate = prep.mismatch == 0.0;
         if commensurate && phases <= cap && phases > 2 * compared_harmonics(prep) {
             SimPlan { points: phases, ..self }

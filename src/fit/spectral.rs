@@ -110,6 +110,11 @@ pub fn end_match(x: &[f64], next: f64) -> Vec<f64> {
     x.iter().enumerate().map(|(n, v)| v - jump * n as f64 / m).collect()
 }
 
+/// Greatest common divisor.
+pub fn gcd(a: usize, b: usize) -> usize {
+    if b == 0 { a } else { gcd(b, a % b) }
+}
+
 /// A window of `n_cycles` whole cycles, `len` samples long, sampled every `dt_s`.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct CycleWindow {
@@ -127,6 +132,22 @@ impl CycleWindow {
     /// Angular frequency of harmonic `k`, rad/s.
     pub fn omega(&self, k: usize) -> f64 {
         2.0 * std::f64::consts::PI * k as f64 * self.fundamental_hz()
+    }
+
+    /// Distinct phases of the cycle on which the window's samples fall, `len / gcd(len, N)`:
+    /// the samples of a periodic signal repeat after that many (1024 for 20 cycles of 204.8
+    /// samples; `len / N` for a whole number of samples a cycle).
+    pub fn sampled_phases(&self) -> usize {
+        self.len / gcd(self.len, self.n_cycles.max(1))
+    }
+
+    /// Stride of the bins that can hold the periodic signal, `gcd(len, N)` (the samples repeat
+    /// after `len / stride`): every `N`-th bin is a harmonic; where the stride is finer, the
+    /// bins between hold the harmonics above the sampled band, folded (a 10 Hz take's backlash
+    /// contacts, up to the kHz, fall in every 4th bin of a 20-cycle window). The others hold
+    /// only what is not periodic: noise, hum, drift.
+    pub fn periodic_bin_stride(&self) -> usize {
+        gcd(self.len, self.n_cycles.max(1))
     }
 
     /// Highest harmonic at or below `cutoff_hz` that stays clear of the Nyquist bin.
@@ -191,13 +212,16 @@ pub fn differentiate(w: &CycleWindow, coef: &[Complex64], order: u32) -> Vec<Com
 /// For white noise of variance `s^2` every bin has `E|X_j|^2 = M s^2`; for coloured noise
 /// the local average around harmonic `k` is the noise power at that frequency. The bins
 /// right next to a harmonic (`k N +- 1`) are left out when `N >= 4` so that leakage of a
-/// strong harmonic or slow drift cannot pass for noise. Returns `None` when the window has
-/// fewer than two cycles (no bin lies between the harmonics).
+/// strong harmonic or slow drift cannot pass for noise, and so are the bins of folded harmonics
+/// where the period is not a whole number of samples (`folded_bins`: at 10 Hz they had doubled
+/// the noise power, for reduced chi-squares of 0.4-0.5 at the truth).
+/// Returns `None` when the window has fewer than two cycles (no bin lies between the harmonics).
 pub fn noise_power(w: &CycleWindow, spec: &[Complex64], k_max: usize) -> Option<Vec<f64>> {
     let n = w.n_cycles;
     if n < 2 {
         return None;
     }
+    let folded = folded_bins(w, spec);
     let guard = if n >= 4 { 1 } else { 0 };
     let half = w.len / 2;
     // Sum and count of noise bins in the gap above harmonic g: bins gN+1+guard .. (g+1)N-1-guard.
@@ -207,12 +231,14 @@ pub fn noise_power(w: &CycleWindow, spec: &[Complex64], k_max: usize) -> Option<
     for (g, (s, c)) in gap_sum.iter_mut().zip(gap_cnt.iter_mut()).enumerate() {
         let lo = g * n + 1 + guard;
         let hi = ((g + 1) * n).saturating_sub(1 + guard).min(half);
-        for bin in spec.iter().take(hi + 1).skip(lo) {
-            *s += bin.norm_sqr();
-            *c += 1;
+        for (j, bin) in spec.iter().enumerate().take(hi + 1).skip(lo) {
+            if !folded(j) {
+                *s += bin.norm_sqr();
+                *c += 1;
+            }
         }
     }
-    let per_gap = (n - 1 - 2 * guard).max(1);
+    let per_gap = gap_cnt.iter().copied().max().unwrap_or(0).max(1);
     // Pool gaps symmetrically around harmonic k until at least 24 bins are in the average.
     let reach = 24usize.div_ceil(per_gap).div_ceil(2).max(1);
     let out = (0..=k_max)
@@ -233,16 +259,39 @@ pub fn noise_power(w: &CycleWindow, spec: &[Complex64], k_max: usize) -> Option<
     Some(out)
 }
 
+/// Whether bin `j` is to be left out of a noise estimate as a folded harmonic: the bins of
+/// [`CycleWindow::periodic_bin_stride`] between the harmonics, where their mean power is more than
+/// 1.5 times that of the other non-harmonic bins (the fast takes' contacts; a slow take's force
+/// has nothing above the sampled band, and its noise estimate keeps all its bins).
+fn folded_bins(w: &CycleWindow, spec: &[Complex64]) -> impl Fn(usize) -> bool {
+    let (n, stride) = (w.n_cycles.max(1), w.periodic_bin_stride());
+    let mut power = [(0.0, 0usize); 2];
+    if stride > 1 && stride < n {
+        for (j, bin) in spec.iter().enumerate().take(w.len / 2 + 1).skip(1) {
+            if j % n != 0 {
+                let p = &mut power[usize::from(j.is_multiple_of(stride))];
+                p.0 += bin.norm_sqr();
+                p.1 += 1;
+            }
+        }
+    }
+    let [(clean, n_clean), (fold, n_fold)] = power;
+    let exclude = n_clean >= 24 && n_fold >= 24 && fold / n_fold as f64 > 1.5 * clean / n_clean as f64;
+    move |j: usize| exclude && j.is_multiple_of(stride)
+}
+
 /// Standard deviation of the non-periodic part of `x` (noise, hum, drift) over the window,
-/// from all bins that are not harmonics: a model-free estimate of the sensor noise.
+/// from all bins that hold no harmonic, folded ones included (see [`noise_power`]): a
+/// model-free estimate of the sensor noise.
 pub fn aperiodic_std(w: &CycleWindow, spec: &[Complex64]) -> Option<f64> {
     let n = w.n_cycles;
     if n < 2 {
         return None;
     }
+    let folded = folded_bins(w, spec);
     let (mut s, mut c) = (0.0, 0usize);
     for (j, bin) in spec.iter().enumerate().skip(1) {
-        if j % n != 0 {
+        if j % n != 0 && !folded(j) {
             s += bin.norm_sqr();
             c += 1;
         }
@@ -335,6 +384,30 @@ mod tests {
         assert!((mean / expect - 1.0).abs() < 0.15, "{mean} vs {expect}");
         let s = aperiodic_std(&w, &spec).unwrap();
         assert!((s / sigma - 1.0).abs() < 0.03, "{s} vs {sigma}");
+    }
+
+    #[test]
+    fn noise_power_leaves_out_the_folded_harmonics_of_a_fast_take() {
+        // 20 cycles of 204.8 samples (10 Hz at 2048 Hz) of a periodic contact pulse 0.2 ms wide,
+        // whose harmonics go far above the 1024 Hz Nyquist frequency, plus white noise of
+        // 1.5 N: the folded harmonics fall in every 4th bin (gcd(4096, 20)); the noise is the
+        // 1.5 N (with those bins: 4.8 N).
+        let (len, cycles, sigma) = (4096, 20, 1.5);
+        let w = CycleWindow { len, n_cycles: cycles, dt_s: 1.0 / 2048.0 };
+        assert_eq!((w.periodic_bin_stride(), w.sampled_phases()), (4, 1024));
+        let mut g = crate::fit::testutil::gauss(5);
+        let x: Vec<f64> = (0..len)
+            .map(|n| {
+                let phase = (n as f64 / 204.8).fract();
+                200.0 * (-((phase - 0.3) / 0.002).powi(2)).exp() + sigma * g()
+            })
+            .collect();
+        let spec = forward(&x);
+        let p = noise_power(&w, &spec, 50).unwrap();
+        let est = (p.iter().sum::<f64>() / p.len() as f64 / len as f64).sqrt();
+        assert!((est / sigma - 1.0).abs() < 0.1, "noise {est} N, expected {sigma} N");
+        let s = aperiodic_std(&w, &spec).unwrap();
+        assert!((s / sigma - 1.0).abs() < 0.05, "aperiodic {s} N, expected {sigma} N");
     }
 
     #[test]
