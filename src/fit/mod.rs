@@ -342,11 +342,12 @@ pub struct Prepared {
 }
 
 impl Prepared {
-    /// Build from the `len` samples of a window whose true length is `len + mismatch`
-    /// samples (the cycles' exact duration; zero when it is a whole number of samples). The
-    /// periodic extension's seam is closed with [`spectral::end_match`] using the value the
-    /// periodic signal takes one window later, `x[0] - mismatch * x'(0)`: a measured next
-    /// sample would bring its noise (and any non-periodic motion) into the ramp instead.
+    /// Build from the `len` samples of a window whose cycles last `len - mismatch` samples
+    /// exactly (`mismatch`: window length minus that duration, as `prepare` and the held-out
+    /// check take it; zero when it is a whole number of samples). The periodic extension's seam
+    /// is closed with [`spectral::end_match`] using the value the periodic signal takes at
+    /// sample `len`, `x(len) = x(mismatch) ~ x[0] + mismatch x'(0)`: a measured next sample
+    /// would bring its noise (and any non-periodic motion) into the ramp instead.
     pub fn new(
         window: CycleWindow,
         start: usize,
@@ -359,7 +360,7 @@ impl Prepared {
         assert!(s.len() == len && force.len() == len, "window samples");
         let next = |x: &[f64]| {
             let h = 8.min(len - 1).max(1);
-            x[0] - mismatch * (x[h] - x[0]) / h as f64
+            x[0] + mismatch * (x[h] - x[0]) / h as f64
         };
         let (s_next, f_next) = (next(&s), next(&force));
         let k_max = window.harmonic_limit(cutoff_hz).max(1);
@@ -966,6 +967,24 @@ mod tests {
         assert!(p.iter().all(|x| (x / (len as f64 * est * est) - 1.0).abs() < 1e-12));
     }
 
+    /// The seam value of a window whose cycles are not whole samples is the periodic signal's
+    /// value at sample `len`: 10 cycles of 100.43 samples in 1004 samples (mismatch -0.3).
+    #[test]
+    fn the_seam_continues_the_periodic_signal_past_the_window() {
+        let (per, cycles) = (100.43, 10usize);
+        let len = (cycles as f64 * per).round() as usize;
+        let w = 2.0 * std::f64::consts::PI / per;
+        let x = |n: f64| 0.01 * (w * n + 0.4).sin();
+        let s: Vec<f64> = (0..len).map(|n| x(n as f64)).collect();
+        let window = CycleWindow { len, n_cycles: cycles, dt_s: 1.0 / 2048.0 };
+        let mismatch = len as f64 - cycles as f64 * per;
+        let prep = Prepared::new(window, 0, s.clone(), s, mismatch, 200.0);
+        // The slope is a forward difference over 8 samples (its error ~ 4 x'' per sample of
+        // mismatch: 0.14 of the step |mismatch x'| here); the other sign is off by twice the step.
+        let step = (mismatch * 0.01 * w).abs();
+        assert!((prep.s_next - x(len as f64)).abs() < 0.25 * step, "{} vs {}", prep.s_next, x(len as f64));
+    }
+
     /// A take whose period is not a whole number of samples (0.6 Hz at 2048 Hz: 3413.33
     /// samples) with a friction-like force (sharp reversals, many harmonics) and white noise
     /// of 1.5 N: the noise estimate must be the 1.5 N, not the periodic force's leakage.
@@ -976,7 +995,7 @@ mod tests {
         let w = 2.0 * std::f64::consts::PI * hz;
         let (s, force) = sine_take(len, fs, w, 0.01, sigma, 7);
         let window = CycleWindow { len, n_cycles: cycles, dt_s: 1.0 / fs };
-        let mismatch = cycles as f64 * fs / hz - len as f64;
+        let mismatch = len as f64 - cycles as f64 * fs / hz;
         let prep = Prepared::new(window, 0, s, force, mismatch, 200.0);
         let all_bins =
             spectral::aperiodic_std(&prep.window, &forward(&spectral::end_match(&prep.force_n, prep.f_next))).unwrap();
