@@ -226,6 +226,12 @@ impl<'a> PeriodicBench<'a> {
         }
     }
 
+    /// The same bench with `pre` cycles of pre-roll.
+    fn set_preroll(&mut self, prep: &Prepared, pre: usize) {
+        self.plan.pre = pre;
+        self.input = repeated(&one_period(prep, &prep.s_harm, self.plan.points), &self.plan);
+    }
+
     /// The same bench with free VMI sliders between `stops`.
     pub fn with_sliders(mut self, stops: Option<SliderStops>) -> PeriodicBench<'a> {
         self.stops = stops;
@@ -680,7 +686,62 @@ pub fn preroll_cycles(b: f64, c: f64, frequency_hz: f64, e_folds: f64) -> usize 
         f64::INFINITY
     };
     let cycles = e_folds * tau * frequency_hz;
-    if cycles.is_finite() { (cycles.ceil() as usize).clamp(1, 40) } else { 40 }
+    if cycles.is_finite() { (cycles.ceil() as usize).clamp(1, MAX_PREROLL) } else { MAX_PREROLL }
+}
+
+/// Most pre-roll cycles (the cap of [`preroll_cycles`] as well).
+const MAX_PREROLL: usize = 40;
+
+/// Change of the whitened residuals, per row, below which a longer pre-roll leaves the
+/// compared cycles as they are (a twentieth of a chi-square unit per row).
+const SETTLED_CHI2_PER_ROW: f64 = 0.05;
+
+/// Least decrease of the residual change per doubling of the pre-roll for a motion that settles.
+const SETTLING_RATIO: f64 = 0.25;
+
+/// Pre-roll cycles after which the bench at `q` has settled: the plan's, doubled (plus two)
+/// until twice as many change the whitened residuals by less than [`SETTLED_CHI2_PER_ROW`] a
+/// row, at most [`MAX_PREROLL`]. The ringing decays at `c / 2b` ([`preroll_cycles`]), but the
+/// flywheel's place in the gap can settle far more slowly: on the thesis campaign's CF-sin5-2
+/// (5 mm / 2 Hz) the measured cycles approach their final form by a factor of ~0.83 a cycle,
+/// and with the plan's 3 cycles the fit ended at a reduced chi-square of 19.5 with k_e 1.2 % low
+/// (z -6.7); with 25 cycles at 1.06, k_e 0.08 % off.
+fn settled_preroll(bench: &PeriodicBench, prep: &Prepared, q: &[f64; NP]) -> usize {
+    let one = one_period(prep, &prep.s_harm, bench.plan.points);
+    let start = bench.plan.pre;
+    let mut pre = start;
+    let mut last_change = f64::INFINITY;
+    while pre < MAX_PREROLL {
+        let longer = (2 * pre + 2).min(MAX_PREROLL);
+        let runs: Vec<(Vec<f64>, [f64; NP])> =
+            [pre, longer].iter().map(|&p| (repeated(&one, &SimPlan { pre: p, ..bench.plan }), *q)).collect();
+        let r = bench.residuals_on(&runs);
+        let change: f64 = r[0].iter().zip(&r[1]).map(|(a, b)| (a - b).powi(2)).sum();
+        if change.is_nan() || change <= SETTLED_CHI2_PER_ROW * r[0].len() as f64 {
+            return pre;
+        }
+        // A motion that does not settle (irregular impacts: the change stays as large with
+        // twice the pre-roll) gains nothing from a longer one.
+        if change > SETTLING_RATIO * last_change {
+            return start;
+        }
+        last_change = change;
+        pre = longer;
+    }
+    start
+}
+
+/// Both benches with the pre-roll the fine one needs to settle at `q` (see
+/// [`settled_preroll`]); nothing where the flywheel has no inertia (nothing rings or drifts).
+fn settle(bench: &mut PeriodicBench, coarse: &mut PeriodicBench, prep: &Prepared, q: &[f64; NP]) {
+    if q[0] <= 0.0 {
+        return;
+    }
+    let pre = settled_preroll(bench, prep, q);
+    if pre > bench.plan.pre {
+        bench.set_preroll(prep, pre);
+        coarse.set_preroll(prep, pre.max(coarse.plan.pre));
+    }
 }
 
 /// Half-gaps tried when the backlash search starts, m.
@@ -953,6 +1014,7 @@ pub fn fit_output_error(
             if k.is_finite() { series_stiffness2(b, c, k, w) } else { super::linear::rigid_stiffness2(b, c, w) }
         });
         coarse.noise = bench.noise.clone();
+        settle(&mut bench, &mut coarse, prep, &q);
         solve(&bench, q, &free, typical, 2 * LM_ITERATIONS)
             .ok_or_else(|| FitError::Singular("output-error fit: the hint is not a finite start".into()))?
     } else {
@@ -965,6 +1027,9 @@ pub fn fit_output_error(
             let (b, c, k) = (q[0], q[1], 1.0 / q[3]);
             bench.noise = prep.effective_noise(|w| series_stiffness2(b, c, k, w));
             coarse.noise = bench.noise.clone();
+        }
+        if let Some((_, q)) = grid.first() {
+            settle(&mut bench, &mut coarse, prep, q);
         }
         // Without inertia the landscape has fewer basins (no ringing whose phase the gap and the
         // compliance set): two LM starts and a shorter polish there (`starts`, `polish` above).
@@ -1362,10 +1427,14 @@ mod tests {
 
     /// A take simulated by the model itself (noise added to the force), cut to whole cycles.
     fn take(p: &DeviceParams, amp: f64, freq: f64, cycles: usize, noise: f64, seed: u64) -> Prepared {
+        take_after(p, amp, freq, cycles, noise, seed, 6.0f64.max((3.0 * freq).ceil()))
+    }
+
+    /// [`take`] with the window starting `pre` cycles after the drive.
+    fn take_after(p: &DeviceParams, amp: f64, freq: f64, cycles: usize, noise: f64, seed: u64, pre: f64) -> Prepared {
         let fs = 2048.0;
         let rig = RigConstants::default();
         let per = fs / freq;
-        let pre = 6.0f64.max((3.0 * freq).ceil());
         let n = ((cycles as f64 + pre) * per).round() as usize + 1;
         let s: Vec<f64> = (0..n).map(|i| amp * (2.0 * std::f64::consts::PI * freq * i as f64 / fs).sin()).collect();
         let force = simulate_bench_force_with(p, &rig, 1.0 / fs, &s, &crate::synth::take::synthetic_bench_options());
@@ -1559,6 +1628,26 @@ mod tests {
     }
 
     #[test]
+    fn a_take_whose_gap_motion_settles_slowly_is_fitted_at_its_settled_cycle() {
+        // The thesis device at 5 mm / 2 Hz, measured 40 cycles after the drive started: its
+        // flywheel's place in the gap settles by a factor of ~0.83 a cycle, far slower than the
+        // ringing the plan's pre-roll allows for (3 cycles). The fit's pre-roll is lengthened
+        // until the compared cycles no longer change; with the plan's it ended at a reduced
+        // chi-square of 134, b -0.23 %, k_e -0.57 % (here 3.6: the plan's integration step, see
+        // `FINE_STEPS_PER_CYCLE`; b and k_e to 0.01 %).
+        let p = DeviceParams::thesis_default(crate::runname::Config::CF, &RigConstants::default());
+        let prep = take_after(&p, 0.005, 2.0, 20, 1.5, 23, 40.0);
+        let rig = RigConstants::default();
+        let opts = hinted_near(&p, 1.003, 1.02);
+        let fit = fit_output_error(&prep, &rig, &rigid_start(&prep), true, &opts).unwrap();
+        eprintln!("chi2 {} b {:?} c {:?} f {:?} k {:?}", fit.reduced_chi2, fit.b, fit.c, fit.f, fit.k_e);
+        assert!(fit.reduced_chi2 < 10.0, "reduced chi-square {}", fit.reduced_chi2);
+        assert!((fit.b.value / p.inertance_kg - 1.0).abs() < 1e-3, "b {:?}", fit.b);
+        let k = fit.k_e.unwrap();
+        assert!((k.value / p.series_stiffness_n_per_m - 1.0).abs() < 1e-3, "k_e {k:?}");
+    }
+
+    #[test]
     fn the_nuisance_inertance_starts_from_the_rigid_form_corrected_for_the_spring() {
         // Thesis device, bias c^2 / k_e = 6000^2 / 3e6 = 12 kg.
         let start = |rigid, hidden| nuisance_inertance_start(rigid, 6000.0, 3.0e6, hidden);
@@ -1685,7 +1774,9 @@ mod tests {
         /// sliders, reproduces the force to the noise, and recovers c, f (intervals covering the
         /// truth) and b(omega) against the quasi-static law of the true sliders. Where the sliders
         /// move over the whole range (15 mm / 2 Hz: 464 -> 529 kg) and where they reach part of it
-        /// (10 mm / 1 Hz).
+        /// (10 mm / 1 Hz). Measured 30 cycles after the drive started: 6 cycles after it, the
+        /// 1 Hz take had not settled, and a fit with the settled pre-roll put the sliders' speeds
+        /// out of reach (b(36 rad/s) 460 kg for a law of 474).
         #[test]
         fn vf_takes_recover_the_sliders_damping_and_friction_from_the_campaign_hint() {
             let p = vf_truth();
@@ -1693,7 +1784,7 @@ mod tests {
             let shape = truth_shape(&p);
             let stops = SliderStops::of(p.vmi.as_ref().unwrap());
             for (amp, hz) in [(0.015, 2.0), (0.010, 1.0)] {
-                let prep = take(&p, amp, hz, 6, 1.5, 3);
+                let prep = take_after(&p, amp, hz, 6, 1.5, 3, 30.0);
                 let mut start = rigid_start(&prep);
                 start.vmi = p.vmi.clone();
                 let opts = FitOptions { start_hint: Some(campaign_hint(&shape, &stops)), ..FitOptions::default() };

@@ -127,6 +127,13 @@ pub fn diff_noise_std(x: &[f64]) -> f64 {
 /// spike): a cycle is abnormal when its force or displacement profile differs from the
 /// next cycle's by much more than consecutive cycles usually differ. Comparing neighbours
 /// (not a global mean) keeps a slow temperature drift from being mistaken for warm-up.
+/// Then a slow settling: a leading cycle is unsettled when it differs from the cycle `m` later
+/// ([`settling_lag`]) by much more than cycles `m` apart differ in the take's second half. The
+/// flywheel's place in the backlash gap can settle over tens of cycles, each cycle's difference
+/// from its neighbour a sixth of its distance from the final form, below the neighbour test's
+/// threshold: on the thesis campaign's CF-sin5-2 the window had kept 9 such cycles, and k_e
+/// came out 1.2 % low (z -6.7); cut, +0.03 %. A linear drift differs as much at the start as in
+/// the second half and is not cut; a motion that never settles has no quiet second half.
 /// Returns the number of abnormal leading and trailing cycles (the drive's stop).
 pub fn warmup_cycles(s: &[f64], force: &[f64], c: &Cycles) -> (usize, usize) {
     let n = c.starts.len() - 1;
@@ -173,6 +180,15 @@ pub fn warmup_cycles(s: &[f64], force: &[f64], c: &Cycles) -> (usize, usize) {
     while cut < max_cut && (df[cut] > thr_f || ds[cut] > thr_s || odd_length(cut)) {
         cut += 1;
     }
+    // At most half the cycles go as unsettled.
+    if let Some(m) = settling_lag(median_len, n) {
+        let dm: Vec<f64> = (0..n - m).map(|i| rms_diff(&pf[i], &pf[i + m])).collect();
+        let settled = typical(&dm[dm.len() / 2..]);
+        let thr_m = (4.0 * settled).max(4.0 * nf).max(0.002 * force_scale);
+        while cut < max_cut.min(n / 2) && dm[cut] > thr_m {
+            cut += 1;
+        }
+    }
     // Trailing cycles: the stop of the drive, compared with the cycle before.
     let mut tail = 0;
     while cut + tail < max_cut && {
@@ -182,6 +198,16 @@ pub fn warmup_cycles(s: &[f64], force: &[f64], c: &Cycles) -> (usize, usize) {
         tail += 1;
     }
     (cut, tail)
+}
+
+/// Cycles apart at which two cycles' profiles are compared for a slow settling: the fewest, from
+/// 3 to 8, whose duration is a whole number of samples (to 0.01), so that the profile bins hold
+/// the same phases; `None` when there is none or the take has too few cycles for it.
+fn settling_lag(cycle_len: f64, n: usize) -> Option<usize> {
+    (3..=8).filter(|&m| 3 * m <= n).find(|&m| {
+        let d = m as f64 * cycle_len;
+        (d - d.round()).abs() < 0.01
+    })
 }
 
 fn rms(x: &[f64]) -> f64 {
@@ -397,6 +423,44 @@ mod tests {
             *v += 150.0; // static friction break-away in the first cycle
         }
         assert_eq!(warmup_cycles(&s, &spiky, &c), (1, 0));
+    }
+
+    /// 40 cycles of a force whose second harmonic approaches its final value by a factor of
+    /// 0.83 a cycle (40 N off at the start; the gap motion of a take with backlash), with 1.5 N
+    /// of noise: the first cycles are cut, though the neighbour test cuts none. A linear drift of
+    /// the same size over the take is not cut.
+    #[test]
+    fn warmup_cycles_cuts_a_slow_settling_and_not_a_drift() {
+        let (fs, f, cycles) = (1024.0, 2.0, 40usize);
+        let per = fs / f;
+        let n = (cycles as f64 * per) as usize + 1;
+        // (Crossings off the sample grid: on it, rounding moves a cycle's first sample.)
+        let phase = |i: usize| 2.0 * PI * f * i as f64 / fs + 0.3;
+        let s: Vec<f64> = (0..n).map(|i| 0.005 * phase(i).sin()).collect();
+        let c = find_cycles(&s, 1.0 / fs, f).unwrap();
+        let mut g = crate::fit::testutil::gauss(9);
+        let settling: Vec<f64> = (0..n)
+            .map(|i| {
+                let away = 40.0 * 0.83f64.powf(i as f64 / per);
+                300.0 * phase(i).cos() + away * (2.0 * phase(i)).sin() + 1.5 * g()
+            })
+            .collect();
+        let (cut, tail) = warmup_cycles(&s, &settling, &c);
+        // Cycle k differs from cycle k + 3 by an r.m.s. of 40 x 0.83^k x (1 - 0.83^3) / sqrt 2
+        // = 12.2 x 0.83^k N; the threshold is 4 x 0.75 N (the noise of a difference of two
+        // profiles of 8-sample bins, 1.5 x sqrt(2 / 8)): cut while 0.83^k > 0.25, k < 7.5.
+        assert!((6..=9).contains(&cut), "cut {cut} cycles");
+        let neighbours_only = {
+            let mut c2 = c.clone();
+            c2.starts.truncate(6); // 5 cycles: too few for the settling test (3 m > n)
+            warmup_cycles(&s, &settling, &c2).0
+        };
+        assert_eq!(neighbours_only, 0, "the neighbour test alone");
+        assert_eq!(tail, 0);
+        let drift: Vec<f64> = (0..n)
+            .map(|i| 300.0 * phase(i).cos() + 40.0 * (1.0 - i as f64 / n as f64) * (2.0 * phase(i)).sin() + 1.5 * g())
+            .collect();
+        assert_eq!(warmup_cycles(&s, &drift, &c), (0, 0));
     }
 
     #[test]
