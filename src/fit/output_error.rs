@@ -251,12 +251,13 @@ impl<'a> PeriodicBench<'a> {
     /// (without the share, the one this bench was set up with; without the shape, no sliders).
     pub fn device(&self, p: &[f64]) -> DeviceParams {
         let f = p[2].abs();
-        // Like `C` and `delta`, the share enters as its absolute value, so that LM stepping
-        // across zero comes back (clamped at zero it stalled there, with the gradient gone).
+        // Like `C` and `delta`, the share and the inertance enter as their absolute values, so
+        // that LM stepping across zero comes back (clamped at zero it stalled there, with the
+        // gradient gone).
         let share = friction_share_of(p.get(6).copied().unwrap_or(self.friction_share));
         let compliance = p[3].abs();
         DeviceParams {
-            inertance_kg: p[0].max(0.0),
+            inertance_kg: p[0].abs(),
             damping_ns_per_m: p[1].max(0.0),
             motor_friction_n: f * (1.0 - share),
             flywheel_friction_n: f * share,
@@ -1339,7 +1340,7 @@ fn finish(
     let b_omega = bench.stops.map(|stops| vmi_inertance(prep, bench.rig, &q, free, &cov.matrix, &stops, vf_nodes));
     let sliders = free.contains(&(SHAPE + 1)).then(|| VmiShape::from_vector(q[0], &q[SHAPE..]));
     Ok(OutputErrorFit {
-        b: Estimate::new(q[0], se(0)),
+        b: Estimate::new(q[0].abs(), se(0)),
         c: Estimate::new(q[1], se(1)),
         f: Estimate::new(q[2].abs(), se(2)),
         k_e,
@@ -1658,6 +1659,25 @@ mod tests {
         // A b of the bias's size below a tenth of the noise, or no spring known: held at zero.
         assert_eq!(start(-7.0, 121.0), None);
         assert_eq!(nuisance_inertance_start(-7.0, 6000.0, f64::INFINITY, 1.0), None);
+    }
+
+    #[test]
+    fn a_negative_inertance_step_is_reflected_not_clamped() {
+        // The inertance enters as its absolute value, as C, delta and the share do: clamped at
+        // zero, an LM step below it had no gradient to come back by, and the standard errors
+        // conditioned on b = 0 (data/'s Enco-tri10-0.5 ended at b -2.1 kg with c and f at z 12).
+        let p = DeviceParams { inertance_kg: 5.2, ..second_device() };
+        let prep = take(&p, 0.008, 2.0, 4, 1.5, 5);
+        let rig = RigConstants::default();
+        let bench = PeriodicBench::new(&prep, &rig, SimPlan::new(&prep, compared_harmonics(&prep), 6, 3, 2), 0.0);
+        let mut x = [0.0; NP];
+        x[..7].copy_from_slice(&[5.2, 4500.0, 44.0, 1.0 / 2.2e6, 3.0, 0.07e-3, 0.2]);
+        let mut neg = x;
+        neg[0] = -5.2;
+        assert_eq!(bench.residuals(&x), bench.residuals(&neg));
+        let mut zero = x;
+        zero[0] = 0.0;
+        assert_ne!(bench.residuals(&zero), bench.residuals(&neg));
     }
 
     #[test]
