@@ -226,10 +226,15 @@ impl<'a> PeriodicBench<'a> {
         }
     }
 
+    /// One period of the input (the first of its `pre + avg`).
+    fn one_input_period(&self) -> &[f64] {
+        &self.input[..self.plan.points]
+    }
+
     /// The same bench with `pre` cycles of pre-roll.
-    fn set_preroll(&mut self, prep: &Prepared, pre: usize) {
+    fn set_preroll(&mut self, pre: usize) {
         self.plan.pre = pre;
-        self.input = repeated(&one_period(prep, &prep.s_harm, self.plan.points), &self.plan);
+        self.input = repeated(self.one_input_period(), &self.plan);
     }
 
     /// The same bench with free VMI sliders between `stops`.
@@ -707,15 +712,15 @@ const SETTLING_RATIO: f64 = 0.25;
 /// (5 mm / 2 Hz) the measured cycles approach their final form by a factor of ~0.83 a cycle,
 /// and with the plan's 3 cycles the fit ended at a reduced chi-square of 19.5 with k_e 1.2 % low
 /// (z -6.7); with 25 cycles at 1.06, k_e 0.08 % off.
-fn settled_preroll(bench: &PeriodicBench, prep: &Prepared, q: &[f64; NP]) -> usize {
-    let one = one_period(prep, &prep.s_harm, bench.plan.points);
+fn settled_preroll(bench: &PeriodicBench, q: &[f64; NP]) -> usize {
+    let one = bench.one_input_period();
     let start = bench.plan.pre;
     let mut pre = start;
     let mut last_change = f64::INFINITY;
     while pre < MAX_PREROLL {
         let longer = (2 * pre + 2).min(MAX_PREROLL);
         let runs: Vec<(Vec<f64>, [f64; NP])> =
-            [pre, longer].iter().map(|&p| (repeated(&one, &SimPlan { pre: p, ..bench.plan }), *q)).collect();
+            [pre, longer].iter().map(|&p| (repeated(one, &SimPlan { pre: p, ..bench.plan }), *q)).collect();
         let r = bench.residuals_on(&runs);
         let change: f64 = r[0].iter().zip(&r[1]).map(|(a, b)| (a - b).powi(2)).sum();
         if change.is_nan() || change <= SETTLED_CHI2_PER_ROW * r[0].len() as f64 {
@@ -734,14 +739,14 @@ fn settled_preroll(bench: &PeriodicBench, prep: &Prepared, q: &[f64; NP]) -> usi
 
 /// Both benches with the pre-roll the fine one needs to settle at `q` (see
 /// [`settled_preroll`]); nothing where the flywheel has no inertia (nothing rings or drifts).
-fn settle(bench: &mut PeriodicBench, coarse: &mut PeriodicBench, prep: &Prepared, q: &[f64; NP]) {
+fn settle(bench: &mut PeriodicBench, coarse: &mut PeriodicBench, q: &[f64; NP]) {
     if q[0] <= 0.0 {
         return;
     }
-    let pre = settled_preroll(bench, prep, q);
+    let pre = settled_preroll(bench, q);
     if pre > bench.plan.pre {
-        bench.set_preroll(prep, pre);
-        coarse.set_preroll(prep, pre.max(coarse.plan.pre));
+        bench.set_preroll(pre);
+        coarse.set_preroll(pre.max(coarse.plan.pre));
     }
 }
 
@@ -1015,7 +1020,7 @@ pub fn fit_output_error(
             if k.is_finite() { series_stiffness2(b, c, k, w) } else { super::linear::rigid_stiffness2(b, c, w) }
         });
         coarse.noise = bench.noise.clone();
-        settle(&mut bench, &mut coarse, prep, &q);
+        settle(&mut bench, &mut coarse, &q);
         solve(&bench, q, &free, typical, 2 * LM_ITERATIONS)
             .ok_or_else(|| FitError::Singular("output-error fit: the hint is not a finite start".into()))?
     } else {
@@ -1030,7 +1035,7 @@ pub fn fit_output_error(
             coarse.noise = bench.noise.clone();
         }
         if let Some((_, q)) = grid.first() {
-            settle(&mut bench, &mut coarse, prep, q);
+            settle(&mut bench, &mut coarse, q);
         }
         // Without inertia the landscape has fewer basins (no ringing whose phase the gap and the
         // compliance set): two LM starts and a shorter polish there (`starts`, `polish` above).
