@@ -394,6 +394,11 @@ impl<'a> PeriodicBench<'a> {
         out
     }
 
+    /// Number of whitened residual rows: real and imaginary parts of the odd harmonics.
+    pub fn rows(&self) -> usize {
+        2 * (1..=self.k_max).step_by(2).count()
+    }
+
     /// Sum of squared whitened residuals (infinite when the simulation is not finite).
     pub fn cost(&self, p: &[f64]) -> f64 {
         cost_of(&self.residuals(p))
@@ -587,8 +592,17 @@ const NELDER_MEAD_EVALUATIONS: usize = 20;
 const LM_ITERATIONS: usize = 8;
 
 /// Nelder-Mead minimisation of `f` over `n` coordinates from the origin, initial simplex
-/// edge `step`, at most `max_evals` evaluations. Returns the best point and value.
-pub fn nelder_mead(f: &dyn Fn(&[f64]) -> f64, n: usize, step: f64, max_evals: usize) -> (Vec<f64>, f64) {
+/// edge `step`, at most `max_evals` evaluations. Returns the best point and value, and the
+/// value at the origin. `f_many` evaluates several points at once (the initial simplex and a shrink, whose points
+/// are independent: simulated together, see [`PeriodicBench::costs`]); it must give the values
+/// `f` gives.
+pub fn nelder_mead(
+    f: &dyn Fn(&[f64]) -> f64,
+    f_many: &dyn Fn(&[Vec<f64>]) -> Vec<f64>,
+    n: usize,
+    step: f64,
+    max_evals: usize,
+) -> (Vec<f64>, f64, f64) {
     let mut pts: Vec<Vec<f64>> = (0..=n)
         .map(|i| {
             let mut x = vec![0.0; n];
@@ -598,7 +612,8 @@ pub fn nelder_mead(f: &dyn Fn(&[f64]) -> f64, n: usize, step: f64, max_evals: us
             x
         })
         .collect();
-    let mut vals: Vec<f64> = pts.iter().map(|x| f(x)).collect();
+    let mut vals: Vec<f64> = f_many(&pts);
+    let at_origin = vals[0];
     let mut evals = n + 1;
     while evals < max_evals {
         let mut order: Vec<usize> = (0..=n).collect();
@@ -629,14 +644,14 @@ pub fn nelder_mead(f: &dyn Fn(&[f64]) -> f64, n: usize, step: f64, max_evals: us
             } else {
                 for i in 1..=n {
                     pts[i] = (0..n).map(|j| pts[0][j] + 0.5 * (pts[i][j] - pts[0][j])).collect();
-                    vals[i] = f(&pts[i]);
-                    evals += 1;
                 }
+                vals.splice(1..=n, f_many(&pts[1..=n]));
+                evals += n;
             }
         }
     }
     let i = (0..=n).min_by(|&a, &b| vals[a].total_cmp(&vals[b])).unwrap_or(0);
-    (pts[i].clone(), vals[i])
+    (pts[i].clone(), vals[i], at_origin)
 }
 
 /// Series resonance `w_e` (rad/s) from the rigid form's residual: the odd harmonic (from
@@ -1067,8 +1082,13 @@ pub fn fit_output_error(
         }
         q
     };
-    let start_cost = coarse.cost(&base);
-    let (x, c) = nelder_mead(&|x: &[f64]| coarse.cost(&at(x)), free.len(), 0.02, polish * free.len());
+    let (x, c, start_cost) = nelder_mead(
+        &|x: &[f64]| coarse.cost(&at(x)),
+        &|xs: &[Vec<f64>]| coarse.costs(&xs.iter().map(|x| at(x)).collect::<Vec<_>>()),
+        free.len(),
+        0.02,
+        polish * free.len(),
+    );
     if c < start_cost
         && let Some(s) = solve(&bench, at(&x), &free, typical, 4)
         && s.cost < best.cost
@@ -1079,7 +1099,7 @@ pub fn fit_output_error(
     // force to a reduced chi-square of ~1-5 (thesis campaign, <= 2 Hz), a missed basin leaves
     // 1e2-1e6. Then LM once more from the grid's next best points, and from grids with the
     // inertance scaled (the rigid start's b is biased by the dead band at low speed).
-    let dof = (bench.residuals(&best.q).len().saturating_sub(free.len())).max(1) as f64;
+    let dof = (bench.rows().saturating_sub(free.len())).max(1) as f64;
     if hint_q.is_none() && best.cost / dof > RESTART_CHI2 {
         let mut starts: Vec<(f64, [f64; NP])> = grid_search(
             &coarse,
@@ -1683,6 +1703,36 @@ mod tests {
         let mut zero = x;
         zero[0] = 0.0;
         assert_ne!(bench.residuals(&zero), bench.residuals(&neg));
+    }
+
+    #[test]
+    fn the_residual_rows_are_counted_without_a_simulation() {
+        let p = second_device();
+        let prep = take(&p, 0.008, 2.0, 4, 1.5, 5);
+        let rig = RigConstants::default();
+        let bench = PeriodicBench::new(&prep, &rig, SimPlan::new(&prep, compared_harmonics(&prep), 6, 1, 1), 0.0);
+        let mut x = [0.0; NP];
+        x[..7].copy_from_slice(&[p.inertance_kg, 4500.0, 44.0, 1.0 / 2.2e6, 0.0, 0.07e-3, 0.2]);
+        assert_eq!(bench.rows(), bench.residuals(&x).len());
+    }
+
+    #[test]
+    fn nelder_mead_finds_a_quadratics_minimum_evaluating_batches_as_single_points() {
+        // A bowl with its minimum at (0.3, -0.2, 0.1), from the closed form.
+        let f = |x: &[f64]| (x[0] - 0.3).powi(2) + 4.0 * (x[1] + 0.2).powi(2) + 9.0 * (x[2] - 0.1).powi(2);
+        let batches = std::cell::Cell::new(0);
+        let many = |xs: &[Vec<f64>]| {
+            batches.set(batches.get() + 1);
+            xs.iter().map(|x| f(x)).collect::<Vec<f64>>()
+        };
+        let (x, v, at_origin) = nelder_mead(&f, &many, 3, 0.1, 600);
+        assert_eq!(at_origin, f(&[0.0; 3]));
+        assert!(v < 1e-8, "minimum value {v}");
+        for (got, want) in x.iter().zip([0.3, -0.2, 0.1]) {
+            assert!((got - want).abs() < 1e-3, "{x:?}");
+        }
+        // The initial simplex is one batch.
+        assert!(batches.get() >= 1);
     }
 
     #[test]
