@@ -7,6 +7,7 @@ pub mod fit;
 pub mod ingest;
 pub mod model;
 pub mod nightly;
+pub mod profile;
 pub mod progress;
 pub mod report;
 pub mod rig;

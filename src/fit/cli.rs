@@ -343,6 +343,9 @@ pub fn run_cli(args: FitArgs, g: GlobalOpts) -> anyhow::Result<Outcome> {
     let opts = FitOptions { output_error: !args.rigid_only, ..FitOptions::default() };
     let csv_path = args.out.clone().unwrap_or_else(|| store.path("fits.csv"));
     let summary = fit_store(&store, &rig, &opts, &csv_path, g.quiet || g.json)?;
+    if let Some(table) = crate::profile::table() {
+        eprint!("{table}");
+    }
     if g.json {
         println!("{}", serde_json::to_string_pretty(&summary)?);
     } else if !g.quiet {

@@ -33,6 +33,7 @@ use crate::model::{
     BenchOptions, DeviceParams, integration_step_s, simulate_bench_force_with, simulate_bench_forces,
     simulate_bench_forces_on,
 };
+use crate::profile::{self, Stage};
 use crate::rig::RigConstants;
 
 /// Result of the output-error fit.
@@ -450,6 +451,7 @@ fn fd_jacobian(
     typical: &[f64; NP],
     r: &DVector<f64>,
 ) -> DMatrix<f64> {
+    let _stage = profile::enter(Stage::LmJacobian);
     let h = steps(q, typical);
     let moved: Vec<[f64; NP]> = free
         .iter()
@@ -531,7 +533,10 @@ impl LeastSquaresProblem<f64, Dyn, Dyn> for Problem<'_, '_> {
         // LM re-sets the accepted point after a rejected final trial: no new simulation.
         let r = match &self.best {
             Some((_, qb, rb)) if *qb == q => rb.clone(),
-            _ => DVector::from_vec(self.bench.residuals(&q)),
+            _ => {
+                let _stage = profile::enter(Stage::LmTrial);
+                DVector::from_vec(self.bench.residuals(&q))
+            }
         };
         let cost = r.norm_squared();
         if cost.is_finite() && self.best.as_ref().is_none_or(|b| cost < b.0) {
@@ -758,6 +763,7 @@ fn settle(bench: &mut PeriodicBench, coarse: &mut PeriodicBench, q: &[f64; NP]) 
     if q[0] <= 0.0 {
         return;
     }
+    let _stage = profile::enter(Stage::Settle);
     let pre = settled_preroll(bench, q);
     if pre > bench.plan.pre {
         bench.set_preroll(pre);
@@ -796,6 +802,7 @@ fn grid_search(
     compliances: &[f64],
     deltas: &[f64],
 ) -> Vec<(f64, [f64; NP])> {
+    let _stage = profile::enter(Stage::Grid);
     let mut points: Vec<[f64; NP]> = Vec::with_capacity(compliances.len() * deltas.len());
     for &delta in deltas {
         for &compliance in compliances {
@@ -1082,6 +1089,7 @@ pub fn fit_output_error(
         }
         q
     };
+    let polishing = profile::enter(Stage::Polish);
     let (x, c, start_cost) = nelder_mead(
         &|x: &[f64]| coarse.cost(&at(x)),
         &|xs: &[Vec<f64>]| coarse.costs(&xs.iter().map(|x| at(x)).collect::<Vec<_>>()),
@@ -1089,6 +1097,7 @@ pub fn fit_output_error(
         0.02,
         polish * free.len(),
     );
+    drop(polishing);
     if c < start_cost
         && let Some(s) = solve(&bench, at(&x), &free, typical, 4)
         && s.cost < best.cost
@@ -1222,6 +1231,7 @@ fn slider_start(
     omega_peak: f64,
     fine: bool,
 ) -> [f64; 4] {
+    let _stage = profile::enter(Stage::SliderStart);
     let b = base[0].max(1.0);
     let (ons, spans, lags): (&[f64], &[f64], &[f64]) = if fine {
         (&SLIDER_ON_FINE, &SLIDER_SPAN_FINE, &SLIDER_LAG_FINE_S)
@@ -1277,6 +1287,7 @@ fn finish(
     other_evaluations: usize,
     vf_nodes: usize,
 ) -> Result<OutputErrorFit, FitError> {
+    let _stage = profile::enter(Stage::Covariance);
     let q = best.q;
     // Covariance: see `uncertainty::simulated_fit_covariance` (the bench rerun with drawn
     // displacement noise, small parameter moves for the simulation's jitter, a longer

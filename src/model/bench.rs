@@ -619,6 +619,7 @@ pub fn simulate_bench_forces_on(
         let mut cores: Vec<Core> =
             members.iter().map(|&i| Core::at_rest(&params[i], rig, inputs[i][0], options)).collect();
         let h = dt_s / m as f64;
+        crate::profile::count_steps(((n - 1) * m * members.len()) as u64, members.len() == 1);
         // One input for the whole group (a Jacobian's or a grid's): its substep values once.
         let shared = members.iter().all(|&k| std::ptr::eq(inputs[k], inputs[members[0]]));
         for i in 0..n {
@@ -678,6 +679,7 @@ fn run<const ALL: bool>(
     }
     let m = substeps(params, rig, dt_s, options);
     let h = dt_s / m as f64;
+    crate::profile::count_steps(((n - 1) * m) as u64, true);
     for i in 0..n {
         if i > 0 {
             for j in 1..=m {
