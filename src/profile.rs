@@ -122,8 +122,14 @@ fn format_table(rows: &[(Stage, u64, u64)]) -> String {
     let mut out = String::from("simulated integration steps by fit stage (BENCHPROC_PROFILE):\n");
     out.push_str(&format!("{:<24} {:>10} {:>7} {:>14}\n", "stage", "steps", "share", "of which alone"));
     for &(stage, steps, alone) in rows.iter().filter(|r| r.1 > 0) {
-        let alone_pct = if steps > 0 { 100.0 * alone as f64 / steps as f64 } else { 0.0 };
-        out.push_str(&format!("{:<24} {:>10.3e} {:>6.1}% {:>13.0}%\n", stage.label(), steps as f64, share(steps), alone_pct));
+        let alone_pct = 100.0 * alone as f64 / steps as f64;
+        out.push_str(&format!(
+            "{:<24} {:>10.3e} {:>6.1}% {:>13.0}%\n",
+            stage.label(),
+            steps as f64,
+            share(steps),
+            alone_pct
+        ));
     }
     out.push_str(&format!("{:<24} {:>10.3e}\n", "total", total as f64));
     out

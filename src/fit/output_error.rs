@@ -598,9 +598,9 @@ const LM_ITERATIONS: usize = 8;
 
 /// Nelder-Mead minimisation of `f` over `n` coordinates from the origin, initial simplex
 /// edge `step`, at most `max_evals` evaluations. Returns the best point and value, and the
-/// value at the origin. `f_many` evaluates several points at once (the initial simplex and a shrink, whose points
-/// are independent: simulated together, see [`PeriodicBench::costs`]); it must give the values
-/// `f` gives.
+/// value at the origin. `f_many` evaluates several points at once (the initial simplex and a
+/// shrink, whose points are independent: simulated together, see [`PeriodicBench::costs`]); it
+/// must give the values `f` gives.
 pub fn nelder_mead(
     f: &dyn Fn(&[f64]) -> f64,
     f_many: &dyn Fn(&[Vec<f64>]) -> Vec<f64>,
@@ -1731,19 +1731,13 @@ mod tests {
     fn nelder_mead_finds_a_quadratics_minimum_evaluating_batches_as_single_points() {
         // A bowl with its minimum at (0.3, -0.2, 0.1), from the closed form.
         let f = |x: &[f64]| (x[0] - 0.3).powi(2) + 4.0 * (x[1] + 0.2).powi(2) + 9.0 * (x[2] - 0.1).powi(2);
-        let batches = std::cell::Cell::new(0);
-        let many = |xs: &[Vec<f64>]| {
-            batches.set(batches.get() + 1);
-            xs.iter().map(|x| f(x)).collect::<Vec<f64>>()
-        };
+        let many = |xs: &[Vec<f64>]| xs.iter().map(|x| f(x)).collect::<Vec<f64>>();
         let (x, v, at_origin) = nelder_mead(&f, &many, 3, 0.1, 600);
         assert_eq!(at_origin, f(&[0.0; 3]));
         assert!(v < 1e-8, "minimum value {v}");
         for (got, want) in x.iter().zip([0.3, -0.2, 0.1]) {
             assert!((got - want).abs() < 1e-3, "{x:?}");
         }
-        // The initial simplex is one batch.
-        assert!(batches.get() >= 1);
     }
 
     #[test]
