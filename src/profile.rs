@@ -3,7 +3,7 @@
 //!
 //! A stage is entered with [`enter`] (the guard restores the stage before it, so stages nest: LM
 //! inside a restart counts as LM); the simulator reports its steps with [`count_steps`], saying
-//! whether it advanced one simulation alone (latency-bound, ~1.45x the cost per step of a batch).
+//! whether it advanced one simulation alone (1.1-1.5x the cost per step of a batch, `cargo bench`).
 
 use std::cell::Cell;
 use std::sync::OnceLock;

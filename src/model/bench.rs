@@ -317,7 +317,56 @@ struct Coast {
     force: f64,
 }
 
+/// The reciprocals of one step of length `h` and scheme `beta` (BDF2 `2/3`, backward Euler 1)
+/// for inertance `b1` and damping `c`, with the key they were computed for: they do not depend on
+/// the state, and four divisions a step cost more than the rest of its arithmetic.
+#[derive(Debug, Clone, Copy)]
+struct StepMatrix {
+    h: f64,
+    b1: f64,
+    c: f64,
+    bh: f64,
+    inv_bh: f64,
+    /// `1 / (b1 / (beta h) + c + beta h k)`: the engaged step's Coulomb solve.
+    inv_a_engaged: f64,
+    /// `1 / (c + beta h k)`: the motor side's Coulomb solve in the gap.
+    inv_a_coast: f64,
+    inv_b: f64,
+}
+
+impl StepMatrix {
+    #[inline(always)]
+    fn new(h: f64, beta: f64, b1: f64, c: f64, k: f64) -> StepMatrix {
+        let bh = beta * h;
+        let inv_bh = 1.0 / bh;
+        StepMatrix {
+            h,
+            b1,
+            c,
+            bh,
+            inv_bh,
+            inv_a_engaged: 1.0 / (b1 * inv_bh + c + bh * k),
+            inv_a_coast: 1.0 / (c + bh * k),
+            inv_b: 1.0 / b1,
+        }
+    }
+
+    /// No step yet (NaN keys match nothing).
+    const EMPTY: StepMatrix = StepMatrix {
+        h: f64::NAN,
+        b1: f64::NAN,
+        c: f64::NAN,
+        bh: f64::NAN,
+        inv_bh: f64::NAN,
+        inv_a_engaged: f64::NAN,
+        inv_a_coast: f64::NAN,
+        inv_b: f64::NAN,
+    };
+}
+
 struct Core {
+    /// Reciprocals of the regular step, backward Euler (0) and BDF2 (1).
+    matrices: [StepMatrix; 2],
     k: f64,
     c: f64,
     fm: f64,
@@ -353,6 +402,7 @@ impl Core {
     fn at_rest(params: &DeviceParams, rig: &RigConstants, s0: f64, options: &BenchOptions) -> Core {
         let delta = params.backlash_half_m.max(0.0);
         Core {
+            matrices: [StepMatrix::EMPTY; 2],
             k: params.series_stiffness_n_per_m.max(1.0),
             c: params.damping_ns_per_m.max(0.0),
             fm: params.motor_friction_n.max(0.0),
@@ -394,30 +444,43 @@ impl Core {
         if self.hist { ((4.0 * q - q_prev) * ONE_THIRD, 2.0 / 3.0) } else { (q, 1.0) }
     }
 
-    /// Engaged step from history values `hx`, `hp` (BDF2 or BE by `beta`) to `s1`, inertance `b1`:
-    /// `x' = v`, `(b v)' = k (S - x) - c v - f sgn v`.
+    /// Engaged step from history values `hx`, `hp` (BDF2 or BE, as `m` was made for) to `s1`,
+    /// inertance `b1`: `x' = v`, `(b v)' = k (S - x) - c v - f sgn v`.
     #[inline(always)]
-    #[allow(clippy::too_many_arguments)]
-    fn engaged(&self, h: f64, beta: f64, hx: f64, hp: f64, s1: f64, b1: f64, c: f64, fm: f64) -> Engaged {
-        let bh = beta * h;
-        let inv_bh = 1.0 / bh;
-        let inv_a = 1.0 / (b1 * inv_bh + c + bh * self.k);
+    fn engaged(&self, m: &StepMatrix, hx: f64, hp: f64, s1: f64, b1: f64, fm: f64) -> Engaged {
+        let bh = m.bh;
         let drive = self.k * (s1 - hx);
-        let (v, stuck) = coulomb(inv_a, hp * inv_bh + drive, fm + self.fw);
+        let (v, stuck) = coulomb(m.inv_a_engaged, hp * m.inv_bh + drive, fm + self.fw);
         Engaged { x: hx + bh * v, p: b1 * v, v, force: drive - bh * self.k * v, stuck }
     }
 
     /// Gap step: motor `c w + f_m sgn w = k (S - x)`, flywheel `p' = -f_w sgn v`.
     #[inline(always)]
     #[allow(clippy::too_many_arguments)]
-    fn coast(&self, h: f64, beta: f64, hx: f64, hy: f64, hp: f64, s1: f64, b1: f64, c: f64, fm: f64) -> Coast {
-        let bh = beta * h;
+    fn coast(&self, m: &StepMatrix, hx: f64, hy: f64, hp: f64, s1: f64, b1: f64, fm: f64) -> Coast {
+        let bh = m.bh;
         let drive = self.k * (s1 - hx);
-        let (w, _) = coulomb(1.0 / (c + bh * self.k), drive, fm);
+        let (w, _) = coulomb(m.inv_a_coast, drive, fm);
         let lim = bh * self.fw;
         let p = if hp.abs() <= lim { 0.0 } else { hp - lim.copysign(hp) };
-        let v = if b1 > 0.0 { p * (1.0 / b1) } else { 0.0 };
+        let v = if b1 > 0.0 { p * m.inv_b } else { 0.0 };
         Coast { x: hx + bh * w, w, y: hy + bh * v, p, v, force: drive - bh * self.k * w }
+    }
+
+    /// The reciprocals of the regular step `h` (BDF2 where the history is usable, else backward
+    /// Euler), computed again only where the step, the inertance or the damping changed: on a
+    /// constant flywheel without warm-up, once per simulation and scheme.
+    #[inline(always)]
+    fn regular_matrix(&mut self, h: f64, b1: f64, c: f64) -> StepMatrix {
+        let slot = usize::from(self.hist);
+        let cached = &self.matrices[slot];
+        if cached.h == h && cached.b1 == b1 && cached.c == c {
+            return *cached;
+        }
+        let beta = if self.hist { 2.0 / 3.0 } else { 1.0 };
+        let m = StepMatrix::new(h, beta, b1, c, self.k);
+        self.matrices[slot] = m;
+        m
     }
 
     /// Contact force on the flywheel in an engaged (slipping) state.
@@ -444,8 +507,8 @@ impl Core {
     }
 
     /// Advance by `h` to the displacement `s1`; returns the dissipated power at the end of the step.
-    /// Inlined into the batch loop of [`simulate_bench_forces`], where it overlaps the steps of the
-    /// other simulations (1.45x the throughput of one at a time, measured with 2-12 together).
+    /// Inlined into [`run_lanes`], which takes the steps with events (and the others where its
+    /// lanes are in different modes) here.
     #[inline(always)]
     fn step(&mut self, h: f64, s1: f64) -> f64 {
         let t1 = self.t + h;
@@ -458,21 +521,22 @@ impl Core {
             }
             None => self.b,
         };
+        let mat = self.regular_matrix(h, b1, c);
         let power;
         match self.mode {
             Mode::Locked => {
-                let (hx, beta) = self.history(self.x, self.x_prev);
+                let (hx, _) = self.history(self.x, self.x_prev);
                 let (hp, _) = self.history(self.p, self.p_prev);
-                let e = self.engaged(h, beta, hx, hp, s1, b1, c, fm);
+                let e = self.engaged(&mat, hx, hp, s1, b1, fm);
                 self.commit_hist(e.x, e.x, e.p, true);
                 self.v = e.v;
                 self.force = e.force;
                 power = c * e.v * e.v + (fm + self.fw) * e.v.abs();
             }
             Mode::Engaged(side) => {
-                let (hx, beta) = self.history(self.x, self.x_prev);
+                let (hx, _) = self.history(self.x, self.x_prev);
                 let (hp, _) = self.history(self.p, self.p_prev);
-                let e = self.engaged(h, beta, hx, hp, s1, b1, c, fm);
+                let e = self.engaged(&mat, hx, hp, s1, b1, fm);
                 let n1 = Self::contact_force(e.force, e.v, c, fm);
                 let separates = if e.stuck { side * e.force < -fm } else { side * n1 < 0.0 };
                 if !separates {
@@ -492,7 +556,7 @@ impl Core {
                     let y0 = x0 - side * self.delta;
                     let hr = (1.0 - theta) * h;
                     let g = if hr > 0.0 {
-                        self.coast(hr, 1.0, x0, y0, p0, s1, b1, c, fm)
+                        self.coast(&StepMatrix::new(hr, 1.0, b1, c, self.k), x0, y0, p0, s1, b1, fm)
                     } else {
                         Coast { x: x0, w: e.v, y: y0, p: p0, v: e.v, force: e.force }
                     };
@@ -507,10 +571,10 @@ impl Core {
                 }
             }
             Mode::Gap => {
-                let (hx, beta) = self.history(self.x, self.x_prev);
+                let (hx, _) = self.history(self.x, self.x_prev);
                 let (hy, _) = self.history(self.y, self.y_prev);
                 let (hp, _) = self.history(self.p, self.p_prev);
-                let g = self.coast(h, beta, hx, hy, hp, s1, b1, c, fm);
+                let g = self.coast(&mat, hx, hy, hp, s1, b1, fm);
                 let gap1 = g.x - g.y;
                 if gap1.abs() <= self.delta {
                     self.commit_hist(g.x, g.y, g.p, true);
@@ -526,7 +590,7 @@ impl Core {
                     let p0 = self.p + theta * (g.p - self.p);
                     let hr = (1.0 - theta) * h;
                     let e = if hr > 0.0 {
-                        self.engaged(hr, 1.0, x0, p0, s1, b1, c, fm)
+                        self.engaged(&StepMatrix::new(hr, 1.0, b1, c, self.k), x0, p0, s1, b1, fm)
                     } else {
                         Engaged { x: x0, p: p0, v: if b1 > 0.0 { p0 / b1 } else { 0.0 }, force: g.force, stuck: false }
                     };
@@ -565,6 +629,255 @@ impl Core {
     }
 }
 
+/// Where the next step of a simulation goes: sample `i` (of `n`), substep `j` of `m`.
+#[derive(Debug, Clone, Copy)]
+struct Clock {
+    i: usize,
+    j: usize,
+    m: usize,
+}
+
+impl Clock {
+    /// The displacement at the end of the next step, on input `s`: the sample, or the
+    /// Catmull-Rom cubic between samples.
+    #[inline(always)]
+    fn input(&self, s: &[f64]) -> f64 {
+        if self.j == self.m { s[self.i] } else { catmull_rom(s, self.i - 1, self.j as f64 / self.m as f64) }
+    }
+
+    /// Count the step just taken; true where it ended on a sample.
+    #[inline(always)]
+    fn tick(&mut self) -> bool {
+        if self.j == self.m {
+            self.i += 1;
+            self.j = 1;
+            true
+        } else {
+            self.j += 1;
+            false
+        }
+    }
+}
+
+/// What kind of regular step a core takes next, where [`run_lanes`] can take it: a constant
+/// flywheel without warm-up, on the BDF2 scheme, its step's reciprocals made for `h`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum LaneKind {
+    Coupled,
+    Gap,
+}
+
+impl Core {
+    #[inline(always)]
+    fn lane_kind(&self, h: f64) -> Option<LaneKind> {
+        let m = &self.matrices[1];
+        if !self.hist || self.sliders.is_some() || self.warm.warm_up_excess != 0.0 {
+            return None;
+        }
+        if m.h != h || m.b1 != self.b || m.c != self.c {
+            return None;
+        }
+        Some(match self.mode {
+            Mode::Gap => LaneKind::Gap,
+            Mode::Locked | Mode::Engaged(_) => LaneKind::Coupled,
+        })
+    }
+}
+
+/// Simulate `N` cores on their inputs (all of one length) with `m` substeps of `h` per sample;
+/// the forces at the samples, without the load-cell offset. The same numbers as [`Core::step`]
+/// on each core in turn: where all `N` are in the same mode, on the BDF2 scheme, their steps are
+/// taken side by side with the states held in locals ([`coupled_lanes`], [`gap_lanes`]) until
+/// one of them meets an event (a separation, a contact), which `Core::step` then takes. (Stepped
+/// one core after another through `Core::step`, eight together ran no faster than one alone.)
+fn run_lanes<const N: usize>(cores: &mut [Core; N], inputs: [&[f64]; N], h: f64, m: usize) -> [Vec<f64>; N] {
+    let n = inputs[0].len();
+    let mut forces: [Vec<f64>; N] = std::array::from_fn(|l| {
+        let mut f = Vec::with_capacity(n);
+        f.push(cores[l].force);
+        f
+    });
+    let shared = inputs.iter().all(|s| std::ptr::eq(*s, inputs[0]));
+    let mut clock = Clock { i: 1, j: 1, m };
+    while clock.i < n {
+        let kind = cores[0].lane_kind(h);
+        if kind.is_some() && cores.iter().all(|c| c.lane_kind(h) == kind) {
+            match kind {
+                Some(LaneKind::Coupled) => coupled_lanes(cores, &inputs, shared, h, &mut clock, &mut forces),
+                _ => gap_lanes(cores, &inputs, shared, h, &mut clock, &mut forces),
+            }
+            if clock.i >= n {
+                break;
+            }
+        }
+        for (core, s) in cores.iter_mut().zip(&inputs) {
+            core.step(h, clock.input(s));
+        }
+        if clock.tick() {
+            for (f, core) in forces.iter_mut().zip(cores.iter()) {
+                f.push(core.force);
+            }
+        }
+    }
+    forces
+}
+
+/// The inputs of the next step for each lane.
+#[inline(always)]
+fn lane_inputs<const N: usize>(inputs: &[&[f64]; N], shared: bool, clock: &Clock) -> [f64; N] {
+    if shared { [clock.input(inputs[0]); N] } else { std::array::from_fn(|l| clock.input(inputs[l])) }
+}
+
+/// Coupled BDF2 steps of `N` cores (each engaged on a face or without backlash) while none
+/// separates; the state in locals, written back at the end. `Core::step`'s arithmetic, lane by
+/// lane with the constants hoisted and without branches, so that the lanes' steps overlap.
+#[inline(always)]
+fn coupled_lanes<const N: usize>(
+    cores: &mut [Core; N],
+    inputs: &[&[f64]; N],
+    shared: bool,
+    h: f64,
+    clock: &mut Clock,
+    forces: &mut [Vec<f64>; N],
+) {
+    use std::array::from_fn;
+    let n = inputs[0].len();
+    let k: [f64; N] = from_fn(|l| cores[l].k);
+    let c: [f64; N] = from_fn(|l| cores[l].c);
+    let b: [f64; N] = from_fn(|l| cores[l].b);
+    let fm: [f64; N] = from_fn(|l| cores[l].fm);
+    let friction: [f64; N] = from_fn(|l| cores[l].fm + cores[l].fw);
+    let bh: [f64; N] = from_fn(|l| cores[l].matrices[1].bh);
+    let bhk: [f64; N] = from_fn(|l| bh[l] * k[l]);
+    let inv_bh: [f64; N] = from_fn(|l| cores[l].matrices[1].inv_bh);
+    let inv_a: [f64; N] = from_fn(|l| cores[l].matrices[1].inv_a_engaged);
+    // Face of contact (0: no backlash, never separates), and the flywheel's offset from it.
+    let side: [f64; N] = from_fn(|l| match cores[l].mode {
+        Mode::Engaged(side) => side,
+        _ => 0.0,
+    });
+    let engaged: [bool; N] = from_fn(|l| side[l] != 0.0);
+    let offset: [f64; N] = from_fn(|l| side[l] * cores[l].delta);
+    let mut x: [f64; N] = from_fn(|l| cores[l].x);
+    let mut x_prev: [f64; N] = from_fn(|l| cores[l].x_prev);
+    let mut p: [f64; N] = from_fn(|l| cores[l].p);
+    let mut p_prev: [f64; N] = from_fn(|l| cores[l].p_prev);
+    let mut t: [f64; N] = from_fn(|l| cores[l].t);
+    let (mut v, mut force, mut contact) = ([0.0; N], [0.0; N], [0.0; N]);
+    let mut taken = 0usize;
+    while clock.i < n {
+        let s1 = lane_inputs(inputs, shared, clock);
+        let (mut x1, mut p1, mut v1, mut f1, mut n1) = ([0.0; N], [0.0; N], [0.0; N], [0.0; N], [0.0; N]);
+        let mut separates = [false; N];
+        for l in 0..N {
+            let hx = (4.0 * x[l] - x_prev[l]) * ONE_THIRD;
+            let hp = (4.0 * p[l] - p_prev[l]) * ONE_THIRD;
+            let drive = k[l] * (s1[l] - hx);
+            let r = hp * inv_bh[l] + drive;
+            let stuck = r.abs() <= friction[l];
+            let vl = if stuck { 0.0 } else { (r - friction[l].copysign(r)) * inv_a[l] };
+            let fl = drive - bhk[l] * vl;
+            let nl = fl - c[l] * vl - if vl == 0.0 { 0.0 } else { fm[l].copysign(vl) };
+            (x1[l], p1[l], v1[l], f1[l], n1[l]) = (hx + bh[l] * vl, b[l] * vl, vl, fl, nl);
+            separates[l] = engaged[l] & if stuck { side[l] * fl < -fm[l] } else { side[l] * nl < 0.0 };
+        }
+        if separates.iter().any(|&s| s) {
+            break;
+        }
+        (x_prev, x, p_prev, p) = (x, x1, p, p1);
+        (v, force, contact) = (v1, f1, n1);
+        for tl in t.iter_mut() {
+            *tl += h;
+        }
+        taken += 1;
+        if clock.tick() {
+            for (fo, &fl) in forces.iter_mut().zip(&force) {
+                fo.push(fl);
+            }
+        }
+    }
+    if taken > 0 {
+        for (l, core) in cores.iter_mut().enumerate() {
+            // The flywheel sits on the face: `y = x_n - side delta`, as each step set it.
+            let y_prev = if taken >= 2 { x_prev[l] - offset[l] } else { core.y };
+            (core.x, core.x_prev, core.y, core.y_prev) = (x[l], x_prev[l], x[l] - offset[l], y_prev);
+            (core.p, core.p_prev, core.v, core.force, core.t) = (p[l], p_prev[l], v[l], force[l], t[l]);
+            if engaged[l] {
+                core.n_last = Some(contact[l]);
+            }
+        }
+    }
+}
+
+/// Gap BDF2 steps of `N` cores while none reaches a face; the state in locals, written back at
+/// the end. `Core::step`'s arithmetic, lane by lane as in [`coupled_lanes`].
+#[inline(always)]
+fn gap_lanes<const N: usize>(
+    cores: &mut [Core; N],
+    inputs: &[&[f64]; N],
+    shared: bool,
+    h: f64,
+    clock: &mut Clock,
+    forces: &mut [Vec<f64>; N],
+) {
+    use std::array::from_fn;
+    let n = inputs[0].len();
+    let k: [f64; N] = from_fn(|l| cores[l].k);
+    let fm: [f64; N] = from_fn(|l| cores[l].fm);
+    let delta: [f64; N] = from_fn(|l| cores[l].delta);
+    let inertia: [bool; N] = from_fn(|l| cores[l].b > 0.0);
+    let bh: [f64; N] = from_fn(|l| cores[l].matrices[1].bh);
+    let bhk: [f64; N] = from_fn(|l| bh[l] * k[l]);
+    let lim: [f64; N] = from_fn(|l| bh[l] * cores[l].fw);
+    let inv_a: [f64; N] = from_fn(|l| cores[l].matrices[1].inv_a_coast);
+    let inv_b: [f64; N] = from_fn(|l| cores[l].matrices[1].inv_b);
+    let mut x: [f64; N] = from_fn(|l| cores[l].x);
+    let mut x_prev: [f64; N] = from_fn(|l| cores[l].x_prev);
+    let mut y: [f64; N] = from_fn(|l| cores[l].y);
+    let mut y_prev: [f64; N] = from_fn(|l| cores[l].y_prev);
+    let mut p: [f64; N] = from_fn(|l| cores[l].p);
+    let mut p_prev: [f64; N] = from_fn(|l| cores[l].p_prev);
+    let mut t: [f64; N] = from_fn(|l| cores[l].t);
+    let (mut v, mut force) = ([0.0; N], [0.0; N]);
+    let mut taken = 0usize;
+    while clock.i < n {
+        let s1 = lane_inputs(inputs, shared, clock);
+        let (mut x1, mut y1, mut p1, mut v1, mut f1) = ([0.0; N], [0.0; N], [0.0; N], [0.0; N], [0.0; N]);
+        let mut contact = [false; N];
+        for l in 0..N {
+            let hx = (4.0 * x[l] - x_prev[l]) * ONE_THIRD;
+            let hy = (4.0 * y[l] - y_prev[l]) * ONE_THIRD;
+            let hp = (4.0 * p[l] - p_prev[l]) * ONE_THIRD;
+            let drive = k[l] * (s1[l] - hx);
+            let w = if drive.abs() <= fm[l] { 0.0 } else { (drive - fm[l].copysign(drive)) * inv_a[l] };
+            let pl = if hp.abs() <= lim[l] { 0.0 } else { hp - lim[l].copysign(hp) };
+            let vl = if inertia[l] { pl * inv_b[l] } else { 0.0 };
+            (x1[l], y1[l], p1[l], v1[l], f1[l]) = (hx + bh[l] * w, hy + bh[l] * vl, pl, vl, drive - bhk[l] * w);
+            contact[l] = (x1[l] - y1[l]).abs() > delta[l];
+        }
+        if contact.iter().any(|&c| c) {
+            break;
+        }
+        (x_prev, x, y_prev, y, p_prev, p) = (x, x1, y, y1, p, p1);
+        (v, force) = (v1, f1);
+        for tl in t.iter_mut() {
+            *tl += h;
+        }
+        taken += 1;
+        if clock.tick() {
+            for (fo, &fl) in forces.iter_mut().zip(&force) {
+                fo.push(fl);
+            }
+        }
+    }
+    if taken > 0 {
+        for (l, core) in cores.iter_mut().enumerate() {
+            (core.x, core.x_prev, core.y, core.y_prev) = (x[l], x_prev[l], y[l], y_prev[l]);
+            (core.p, core.p_prev, core.v, core.force, core.t) = (p[l], p_prev[l], v[l], force[l], t[l]);
+        }
+    }
+}
+
 /// Catmull-Rom cubic through `s[i-1..=i+2]` at fraction `u` of the interval `[i, i+1]`.
 #[inline(always)]
 pub(crate) fn catmull_rom(s: &[f64], i: usize, u: f64) -> f64 {
@@ -579,9 +892,9 @@ pub(crate) fn catmull_rom(s: &[f64], i: usize, u: f64) -> f64 {
 }
 
 /// The forces of [`simulate_bench_force_with`] for several devices on one input, the same
-/// numbers: the simulations advance together, step by step, so that the processor overlaps
-/// their independent dependency chains (one BDF2 step is latency-bound; see `Core::step`).
-/// A fitter's finite-difference Jacobian, grid and noise draws are such batches.
+/// numbers: four (or two) at a time side by side ([`run_lanes`]), so that the processor overlaps
+/// their independent dependency chains. A fitter's finite-difference Jacobian, grid and noise
+/// draws are such batches.
 pub fn simulate_bench_forces(
     params: &[DeviceParams],
     rig: &RigConstants,
@@ -620,27 +933,31 @@ pub fn simulate_bench_forces_on(
             members.iter().map(|&i| Core::at_rest(&params[i], rig, inputs[i][0], options)).collect();
         let h = dt_s / m as f64;
         crate::profile::count_steps(((n - 1) * m * members.len()) as u64, members.len() == 1);
-        // One input for the whole group (a Jacobian's or a grid's): its substep values once.
-        let shared = members.iter().all(|&k| std::ptr::eq(inputs[k], inputs[members[0]]));
-        for i in 0..n {
-            if i > 0 {
-                for j in 1..=m {
-                    let at = |s: &[f64]| if j == m { s[i] } else { catmull_rom(s, i - 1, j as f64 / m as f64) };
-                    if shared {
-                        let s1 = at(inputs[members[0]]);
-                        for core in cores.iter_mut() {
-                            core.step(h, s1);
-                        }
-                    } else {
-                        for (core, &k) in cores.iter_mut().zip(&members) {
-                            core.step(h, at(inputs[k]));
-                        }
-                    }
-                }
+        // Four at a time side by side (`run_lanes`), then two, then one.
+        let mut at = 0;
+        while at < members.len() {
+            let left = members.len() - at;
+            let width = if left >= 4 {
+                4
+            } else if left >= 2 {
+                2
+            } else {
+                1
+            };
+            let chunk = &members[at..at + width];
+            let lanes = &mut cores[at..at + width];
+            let forces: Vec<Vec<f64>> = match width {
+                4 => run_lanes::<4>(lanes.try_into().expect("four"), std::array::from_fn(|l| inputs[chunk[l]]), h, m)
+                    .into(),
+                2 => run_lanes::<2>(lanes.try_into().expect("two"), std::array::from_fn(|l| inputs[chunk[l]]), h, m)
+                    .into(),
+                _ => run_lanes::<1>(lanes.try_into().expect("one"), [inputs[chunk[0]]], h, m).into(),
+            };
+            for (f, &k) in forces.into_iter().zip(chunk) {
+                let offset = params[k].load_cell_offset_n;
+                out[k] = f.into_iter().map(|v| v + offset).collect();
             }
-            for (core, &k) in cores.iter().zip(&members) {
-                out[k].push(core.force + params[k].load_cell_offset_n);
-            }
+            at += width;
         }
     }
     out
@@ -742,6 +1059,45 @@ mod tests {
             substeps.iter().any(|&m| m != substeps[0]),
             "premise: the batch holds several substep counts {substeps:?}"
         );
+    }
+
+    #[test]
+    fn lanes_side_by_side_meet_their_events_as_one_core_alone_does() {
+        // Seven devices of one substep count: a chunk of four, one of two and one alone. Their
+        // gaps, friction and damping differ, so within a chunk the lanes make and break contact
+        // and stick at different steps (a lane's event ends the side-by-side run of its chunk);
+        // one has no backlash (always coupled) beside ones that coast in the gap.
+        let rig = RigConstants::default();
+        let dt = 1.0 / 2048.0;
+        let s = sine(0.005, 2.0, dt, 3 * 1024);
+        let other = sine(0.004, 2.0, dt, 3 * 1024);
+        let devices: Vec<DeviceParams> = (0..7)
+            .map(|j| DeviceParams {
+                backlash_half_m: if j == 2 { 0.0 } else { 1e-4 * (1.0 + 0.3 * j as f64) },
+                motor_friction_n: 25.0 + 4.0 * j as f64,
+                damping_ns_per_m: 1500.0 * (1.0 + 0.01 * j as f64),
+                ..cf()
+            })
+            .collect();
+        let options = BenchOptions::default();
+        let substeps: Vec<usize> = devices.iter().map(|p| substeps_per_sample(p, &rig, dt)).collect();
+        assert!(substeps.iter().all(|&m| m == substeps[0]), "premise: one group {substeps:?}");
+        let one_at_a_time: Vec<Vec<f64>> =
+            devices.iter().map(|p| simulate_bench_force_with(p, &rig, dt, &s, &options)).collect();
+        assert_eq!(simulate_bench_forces(&devices, &rig, dt, &s, &options), one_at_a_time);
+        let inputs: Vec<&[f64]> = (0..devices.len()).map(|j| if j % 3 == 0 { &other[..] } else { &s[..] }).collect();
+        let own: Vec<Vec<f64>> =
+            devices.iter().zip(&inputs).map(|(p, x)| simulate_bench_force_with(p, &rig, dt, x, &options)).collect();
+        assert_eq!(simulate_bench_forces_on(&devices, &inputs, &rig, dt, &options), own);
+        // Premise: the lanes separate and make contact (the gap is crossed) and do so apart.
+        let contacts = |p: &DeviceParams| {
+            let mut e = BenchEnergy::default();
+            simulate_bench_with(p, &rig, dt, &s, &options, Some(&mut e));
+            e.contact.windows(2).enumerate().filter(|(_, w)| w[0] != w[1]).map(|(i, _)| i).collect::<Vec<_>>()
+        };
+        let (first, second) = (contacts(&devices[0]), contacts(&devices[1]));
+        assert!(first.len() >= 8, "premise: contacts and separations, {first:?}");
+        assert_ne!(first, second, "premise: the lanes' events fall on different steps");
     }
 
     fn cf() -> DeviceParams {
