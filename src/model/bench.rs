@@ -722,6 +722,22 @@ fn run_lanes<const N: usize>(cores: &mut [Core; N], inputs: [&[f64]; N], h: f64,
     forces
 }
 
+/// [`run_lanes`] for one core: step by step through `Core::step_alone`, which is faster alone
+/// than the lanes' loop (one step's dependency chain is all there is to overlap).
+fn run_alone(core: &mut Core, input: &[f64], h: f64, m: usize) -> Vec<f64> {
+    let n = input.len();
+    let mut forces = Vec::with_capacity(n);
+    forces.push(core.force);
+    let mut clock = Clock { i: 1, j: 1, m };
+    while clock.i < n {
+        core.step_alone(h, clock.input(input));
+        if clock.tick() {
+            forces.push(core.force);
+        }
+    }
+    forces
+}
+
 /// The inputs of the next step for each lane.
 #[inline(always)]
 fn lane_inputs<const N: usize>(inputs: &[&[f64]; N], shared: bool, clock: &Clock) -> [f64; N] {
@@ -951,7 +967,7 @@ pub fn simulate_bench_forces_on(
                     .into(),
                 2 => run_lanes::<2>(lanes.try_into().expect("two"), std::array::from_fn(|l| inputs[chunk[l]]), h, m)
                     .into(),
-                _ => run_lanes::<1>(lanes.try_into().expect("one"), [inputs[chunk[0]]], h, m).into(),
+                _ => vec![run_alone(&mut lanes[0], inputs[chunk[0]], h, m)],
             };
             for (f, &k) in forces.into_iter().zip(chunk) {
                 let offset = params[k].load_cell_offset_n;
