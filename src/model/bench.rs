@@ -738,15 +738,83 @@ fn run_alone(core: &mut Core, input: &[f64], h: f64, m: usize) -> Vec<f64> {
     forces
 }
 
-/// The inputs of the next step for each lane.
+/// The BDF2 states of `N` cores, held in locals while they step side by side.
+#[derive(Debug, Clone, Copy)]
+struct LaneState<const N: usize> {
+    x: [f64; N],
+    x_prev: [f64; N],
+    y: [f64; N],
+    y_prev: [f64; N],
+    p: [f64; N],
+    p_prev: [f64; N],
+    v: [f64; N],
+    force: [f64; N],
+    t: [f64; N],
+}
+
+/// The end of one side-by-side step: motor side, flywheel, momentum, speed and force per lane.
+#[derive(Debug, Clone, Copy)]
+struct LaneStep<const N: usize> {
+    x: [f64; N],
+    y: [f64; N],
+    p: [f64; N],
+    v: [f64; N],
+    force: [f64; N],
+}
+
+/// Step `N` cores side by side with their states in locals while `step` (the new values from
+/// the state and the inputs) finds no event, then write the states back: `Core::commit_hist`'s
+/// book-keeping, with `Core::step`'s time.
 #[inline(always)]
-fn lane_inputs<const N: usize>(inputs: &[&[f64]; N], shared: bool, clock: &Clock) -> [f64; N] {
-    if shared { [clock.input(inputs[0]); N] } else { std::array::from_fn(|l| clock.input(inputs[l])) }
+fn drive_lanes<const N: usize>(
+    cores: &mut [Core; N],
+    inputs: &[&[f64]; N],
+    shared: bool,
+    h: f64,
+    clock: &mut Clock,
+    forces: &mut [Vec<f64>; N],
+    mut step: impl FnMut(&LaneState<N>, &[f64; N]) -> Option<LaneStep<N>>,
+) {
+    use std::array::from_fn;
+    let n = inputs[0].len();
+    let mut st = LaneState {
+        x: from_fn(|l| cores[l].x),
+        x_prev: from_fn(|l| cores[l].x_prev),
+        y: from_fn(|l| cores[l].y),
+        y_prev: from_fn(|l| cores[l].y_prev),
+        p: from_fn(|l| cores[l].p),
+        p_prev: from_fn(|l| cores[l].p_prev),
+        v: from_fn(|l| cores[l].v),
+        force: from_fn(|l| cores[l].force),
+        t: from_fn(|l| cores[l].t),
+    };
+    let mut taken = 0usize;
+    while clock.i < n {
+        let s1 = if shared { [clock.input(inputs[0]); N] } else { from_fn(|l| clock.input(inputs[l])) };
+        let Some(next) = step(&st, &s1) else { break };
+        (st.x_prev, st.y_prev, st.p_prev) = (st.x, st.y, st.p);
+        (st.x, st.y, st.p, st.v, st.force) = (next.x, next.y, next.p, next.v, next.force);
+        for t in st.t.iter_mut() {
+            *t += h;
+        }
+        taken += 1;
+        if clock.tick() {
+            for (f, &force) in forces.iter_mut().zip(&st.force) {
+                f.push(force);
+            }
+        }
+    }
+    if taken > 0 {
+        for (l, c) in cores.iter_mut().enumerate() {
+            (c.x, c.x_prev, c.y, c.y_prev) = (st.x[l], st.x_prev[l], st.y[l], st.y_prev[l]);
+            (c.p, c.p_prev, c.v, c.force, c.t) = (st.p[l], st.p_prev[l], st.v[l], st.force[l], st.t[l]);
+        }
+    }
 }
 
 /// Coupled BDF2 steps of `N` cores (each engaged on a face or without backlash) while none
-/// separates; the state in locals, written back at the end. `Core::step`'s arithmetic, lane by
-/// lane with the constants hoisted and without branches, so that the lanes' steps overlap.
+/// separates. `Core::step`'s arithmetic, lane by lane with the constants hoisted and without
+/// branches, so that the lanes' steps overlap.
 #[inline(always)]
 fn coupled_lanes<const N: usize>(
     cores: &mut [Core; N],
@@ -757,7 +825,6 @@ fn coupled_lanes<const N: usize>(
     forces: &mut [Vec<f64>; N],
 ) {
     use std::array::from_fn;
-    let n = inputs[0].len();
     let k: [f64; N] = from_fn(|l| cores[l].k);
     let c: [f64; N] = from_fn(|l| cores[l].c);
     let b: [f64; N] = from_fn(|l| cores[l].b);
@@ -774,59 +841,42 @@ fn coupled_lanes<const N: usize>(
     });
     let engaged: [bool; N] = from_fn(|l| side[l] != 0.0);
     let offset: [f64; N] = from_fn(|l| side[l] * cores[l].delta);
-    let mut x: [f64; N] = from_fn(|l| cores[l].x);
-    let mut x_prev: [f64; N] = from_fn(|l| cores[l].x_prev);
-    let mut p: [f64; N] = from_fn(|l| cores[l].p);
-    let mut p_prev: [f64; N] = from_fn(|l| cores[l].p_prev);
-    let mut t: [f64; N] = from_fn(|l| cores[l].t);
-    let (mut v, mut force, mut contact) = ([0.0; N], [0.0; N], [0.0; N]);
-    let mut taken = 0usize;
-    while clock.i < n {
-        let s1 = lane_inputs(inputs, shared, clock);
-        let (mut x1, mut p1, mut v1, mut f1, mut n1) = ([0.0; N], [0.0; N], [0.0; N], [0.0; N], [0.0; N]);
+    // The contact forces of the last step taken, for locating a separation later.
+    let mut contact: Option<[f64; N]> = None;
+    drive_lanes(cores, inputs, shared, h, clock, forces, |st, s1| {
+        let mut next = LaneStep { x: [0.0; N], y: [0.0; N], p: [0.0; N], v: [0.0; N], force: [0.0; N] };
+        let mut n1 = [0.0; N];
         let mut separates = [false; N];
         for l in 0..N {
-            let hx = (4.0 * x[l] - x_prev[l]) * ONE_THIRD;
-            let hp = (4.0 * p[l] - p_prev[l]) * ONE_THIRD;
+            let hx = (4.0 * st.x[l] - st.x_prev[l]) * ONE_THIRD;
+            let hp = (4.0 * st.p[l] - st.p_prev[l]) * ONE_THIRD;
             let drive = k[l] * (s1[l] - hx);
             let r = hp * inv_bh[l] + drive;
             let stuck = r.abs() <= friction[l];
-            let vl = if stuck { 0.0 } else { (r - friction[l].copysign(r)) * inv_a[l] };
-            let fl = drive - bhk[l] * vl;
-            let nl = fl - c[l] * vl - if vl == 0.0 { 0.0 } else { fm[l].copysign(vl) };
-            (x1[l], p1[l], v1[l], f1[l], n1[l]) = (hx + bh[l] * vl, b[l] * vl, vl, fl, nl);
-            separates[l] = engaged[l] & if stuck { side[l] * fl < -fm[l] } else { side[l] * nl < 0.0 };
+            let v = if stuck { 0.0 } else { (r - friction[l].copysign(r)) * inv_a[l] };
+            let force = drive - bhk[l] * v;
+            n1[l] = force - c[l] * v - if v == 0.0 { 0.0 } else { fm[l].copysign(v) };
+            let x = hx + bh[l] * v;
+            (next.x[l], next.y[l], next.p[l], next.v[l], next.force[l]) = (x, x - offset[l], b[l] * v, v, force);
+            separates[l] = engaged[l] & if stuck { side[l] * force < -fm[l] } else { side[l] * n1[l] < 0.0 };
         }
         if separates.iter().any(|&s| s) {
-            break;
+            return None;
         }
-        (x_prev, x, p_prev, p) = (x, x1, p, p1);
-        (v, force, contact) = (v1, f1, n1);
-        for tl in t.iter_mut() {
-            *tl += h;
-        }
-        taken += 1;
-        if clock.tick() {
-            for (fo, &fl) in forces.iter_mut().zip(&force) {
-                fo.push(fl);
-            }
-        }
-    }
-    if taken > 0 {
-        for (l, core) in cores.iter_mut().enumerate() {
-            // The flywheel sits on the face: `y = x_n - side delta`, as each step set it.
-            let y_prev = if taken >= 2 { x_prev[l] - offset[l] } else { core.y };
-            (core.x, core.x_prev, core.y, core.y_prev) = (x[l], x_prev[l], x[l] - offset[l], y_prev);
-            (core.p, core.p_prev, core.v, core.force, core.t) = (p[l], p_prev[l], v[l], force[l], t[l]);
-            if engaged[l] {
-                core.n_last = Some(contact[l]);
+        contact = Some(n1);
+        Some(next)
+    });
+    if let Some(contact) = contact {
+        for (core, (&n, &engaged)) in cores.iter_mut().zip(contact.iter().zip(&engaged)) {
+            if engaged {
+                core.n_last = Some(n);
             }
         }
     }
 }
 
-/// Gap BDF2 steps of `N` cores while none reaches a face; the state in locals, written back at
-/// the end. `Core::step`'s arithmetic, lane by lane as in [`coupled_lanes`].
+/// Gap BDF2 steps of `N` cores while none reaches a face. `Core::step`'s arithmetic, lane by
+/// lane as in [`coupled_lanes`].
 #[inline(always)]
 fn gap_lanes<const N: usize>(
     cores: &mut [Core; N],
@@ -837,7 +887,6 @@ fn gap_lanes<const N: usize>(
     forces: &mut [Vec<f64>; N],
 ) {
     use std::array::from_fn;
-    let n = inputs[0].len();
     let k: [f64; N] = from_fn(|l| cores[l].k);
     let fm: [f64; N] = from_fn(|l| cores[l].fm);
     let delta: [f64; N] = from_fn(|l| cores[l].delta);
@@ -847,51 +896,23 @@ fn gap_lanes<const N: usize>(
     let lim: [f64; N] = from_fn(|l| bh[l] * cores[l].fw);
     let inv_a: [f64; N] = from_fn(|l| cores[l].matrices[1].inv_a_coast);
     let inv_b: [f64; N] = from_fn(|l| cores[l].matrices[1].inv_b);
-    let mut x: [f64; N] = from_fn(|l| cores[l].x);
-    let mut x_prev: [f64; N] = from_fn(|l| cores[l].x_prev);
-    let mut y: [f64; N] = from_fn(|l| cores[l].y);
-    let mut y_prev: [f64; N] = from_fn(|l| cores[l].y_prev);
-    let mut p: [f64; N] = from_fn(|l| cores[l].p);
-    let mut p_prev: [f64; N] = from_fn(|l| cores[l].p_prev);
-    let mut t: [f64; N] = from_fn(|l| cores[l].t);
-    let (mut v, mut force) = ([0.0; N], [0.0; N]);
-    let mut taken = 0usize;
-    while clock.i < n {
-        let s1 = lane_inputs(inputs, shared, clock);
-        let (mut x1, mut y1, mut p1, mut v1, mut f1) = ([0.0; N], [0.0; N], [0.0; N], [0.0; N], [0.0; N]);
+    drive_lanes(cores, inputs, shared, h, clock, forces, |st, s1| {
+        let mut next = LaneStep { x: [0.0; N], y: [0.0; N], p: [0.0; N], v: [0.0; N], force: [0.0; N] };
         let mut contact = [false; N];
         for l in 0..N {
-            let hx = (4.0 * x[l] - x_prev[l]) * ONE_THIRD;
-            let hy = (4.0 * y[l] - y_prev[l]) * ONE_THIRD;
-            let hp = (4.0 * p[l] - p_prev[l]) * ONE_THIRD;
+            let hx = (4.0 * st.x[l] - st.x_prev[l]) * ONE_THIRD;
+            let hy = (4.0 * st.y[l] - st.y_prev[l]) * ONE_THIRD;
+            let hp = (4.0 * st.p[l] - st.p_prev[l]) * ONE_THIRD;
             let drive = k[l] * (s1[l] - hx);
             let w = if drive.abs() <= fm[l] { 0.0 } else { (drive - fm[l].copysign(drive)) * inv_a[l] };
-            let pl = if hp.abs() <= lim[l] { 0.0 } else { hp - lim[l].copysign(hp) };
-            let vl = if inertia[l] { pl * inv_b[l] } else { 0.0 };
-            (x1[l], y1[l], p1[l], v1[l], f1[l]) = (hx + bh[l] * w, hy + bh[l] * vl, pl, vl, drive - bhk[l] * w);
-            contact[l] = (x1[l] - y1[l]).abs() > delta[l];
+            let p = if hp.abs() <= lim[l] { 0.0 } else { hp - lim[l].copysign(hp) };
+            let v = if inertia[l] { p * inv_b[l] } else { 0.0 };
+            let (x, y) = (hx + bh[l] * w, hy + bh[l] * v);
+            (next.x[l], next.y[l], next.p[l], next.v[l], next.force[l]) = (x, y, p, v, drive - bhk[l] * w);
+            contact[l] = (x - y).abs() > delta[l];
         }
-        if contact.iter().any(|&c| c) {
-            break;
-        }
-        (x_prev, x, y_prev, y, p_prev, p) = (x, x1, y, y1, p, p1);
-        (v, force) = (v1, f1);
-        for tl in t.iter_mut() {
-            *tl += h;
-        }
-        taken += 1;
-        if clock.tick() {
-            for (fo, &fl) in forces.iter_mut().zip(&force) {
-                fo.push(fl);
-            }
-        }
-    }
-    if taken > 0 {
-        for (l, core) in cores.iter_mut().enumerate() {
-            (core.x, core.x_prev, core.y, core.y_prev) = (x[l], x_prev[l], y[l], y_prev[l]);
-            (core.p, core.p_prev, core.v, core.force, core.t) = (p[l], p_prev[l], v[l], force[l], t[l]);
-        }
-    }
+        if contact.iter().any(|&c| c) { None } else { Some(next) }
+    });
 }
 
 /// Catmull-Rom cubic through `s[i-1..=i+2]` at fraction `u` of the interval `[i, i+1]`.
