@@ -296,6 +296,12 @@ fn coulomb(inv_a: f64, r: f64, f: f64) -> (f64, bool) {
 /// One third, for the BDF2 history `(4 q_n - q_n-1) / 3` as a product.
 const ONE_THIRD: f64 = 1.0 / 3.0;
 
+/// The BDF2 history `(4 q_n - q_n-1) / 3` of a state `q`.
+#[inline(always)]
+fn bdf2_history(q: f64, q_prev: f64) -> f64 {
+    (4.0 * q - q_prev) * ONE_THIRD
+}
+
 /// Result of one engaged step.
 #[derive(Debug, Clone, Copy)]
 struct Engaged {
@@ -440,8 +446,8 @@ impl Core {
     }
 
     #[inline(always)]
-    fn history(&self, q: f64, q_prev: f64) -> (f64, f64) {
-        if self.hist { ((4.0 * q - q_prev) * ONE_THIRD, 2.0 / 3.0) } else { (q, 1.0) }
+    fn history(&self, q: f64, q_prev: f64) -> f64 {
+        if self.hist { bdf2_history(q, q_prev) } else { q }
     }
 
     /// Engaged step from history values `hx`, `hp` (BDF2 or BE, as `m` was made for) to `s1`,
@@ -525,8 +531,8 @@ impl Core {
         let power;
         match self.mode {
             Mode::Locked => {
-                let (hx, _) = self.history(self.x, self.x_prev);
-                let (hp, _) = self.history(self.p, self.p_prev);
+                let hx = self.history(self.x, self.x_prev);
+                let hp = self.history(self.p, self.p_prev);
                 let e = self.engaged(&mat, hx, hp, s1, b1, fm);
                 self.commit_hist(e.x, e.x, e.p, true);
                 self.v = e.v;
@@ -534,8 +540,8 @@ impl Core {
                 power = c * e.v * e.v + (fm + self.fw) * e.v.abs();
             }
             Mode::Engaged(side) => {
-                let (hx, _) = self.history(self.x, self.x_prev);
-                let (hp, _) = self.history(self.p, self.p_prev);
+                let hx = self.history(self.x, self.x_prev);
+                let hp = self.history(self.p, self.p_prev);
                 let e = self.engaged(&mat, hx, hp, s1, b1, fm);
                 let n1 = Self::contact_force(e.force, e.v, c, fm);
                 let separates = if e.stuck { side * e.force < -fm } else { side * n1 < 0.0 };
@@ -571,9 +577,9 @@ impl Core {
                 }
             }
             Mode::Gap => {
-                let (hx, _) = self.history(self.x, self.x_prev);
-                let (hy, _) = self.history(self.y, self.y_prev);
-                let (hp, _) = self.history(self.p, self.p_prev);
+                let hx = self.history(self.x, self.x_prev);
+                let hy = self.history(self.y, self.y_prev);
+                let hp = self.history(self.p, self.p_prev);
                 let g = self.coast(&mat, hx, hy, hp, s1, b1, fm);
                 let gap1 = g.x - g.y;
                 if gap1.abs() <= self.delta {
@@ -692,34 +698,66 @@ impl Core {
 /// one core after another through `Core::step`, eight together ran no faster than one alone.)
 fn run_lanes<const N: usize>(cores: &mut [Core; N], inputs: [&[f64]; N], h: f64, m: usize) -> [Vec<f64>; N] {
     let n = inputs[0].len();
-    let mut forces: [Vec<f64>; N] = std::array::from_fn(|l| {
-        let mut f = Vec::with_capacity(n);
-        f.push(cores[l].force);
-        f
-    });
-    let shared = inputs.iter().all(|s| std::ptr::eq(*s, inputs[0]));
-    let mut clock = Clock { i: 1, j: 1, m };
-    while clock.i < n {
+    let mut run = LaneRun {
+        forces: std::array::from_fn(|l| {
+            let mut f = Vec::with_capacity(n);
+            f.push(cores[l].force);
+            f
+        }),
+        shared: inputs.iter().all(|s| std::ptr::eq(*s, inputs[0])),
+        inputs,
+        h,
+        clock: Clock { i: 1, j: 1, m },
+    };
+    while run.clock.i < n {
         let kind = cores[0].lane_kind(h);
         if kind.is_some() && cores.iter().all(|c| c.lane_kind(h) == kind) {
             match kind {
-                Some(LaneKind::Coupled) => coupled_lanes(cores, &inputs, shared, h, &mut clock, &mut forces),
-                _ => gap_lanes(cores, &inputs, shared, h, &mut clock, &mut forces),
+                Some(LaneKind::Coupled) => coupled_lanes(cores, &mut run),
+                _ => gap_lanes(cores, &mut run),
             }
-            if clock.i >= n {
+            if run.clock.i >= n {
                 break;
             }
         }
-        for (core, s) in cores.iter_mut().zip(&inputs) {
-            core.step(h, clock.input(s));
+        for (core, s) in cores.iter_mut().zip(&run.inputs) {
+            core.step(h, run.clock.input(s));
         }
-        if clock.tick() {
-            for (f, core) in forces.iter_mut().zip(cores.iter()) {
-                f.push(core.force);
+        run.sample_end(cores.iter().map(|c| c.force));
+    }
+    run.forces
+}
+
+/// The inputs, step, clock and forces of [`run_lanes`].
+struct LaneRun<'a, const N: usize> {
+    inputs: [&'a [f64]; N],
+    /// All lanes on one input (a Jacobian's or a grid's): its values once per step.
+    shared: bool,
+    h: f64,
+    clock: Clock,
+    forces: [Vec<f64>; N],
+}
+
+impl<const N: usize> LaneRun<'_, N> {
+    /// The lanes' inputs at the end of the next step.
+    #[inline(always)]
+    fn next_inputs(&self) -> [f64; N] {
+        if self.shared {
+            [self.clock.input(self.inputs[0]); N]
+        } else {
+            std::array::from_fn(|l| self.clock.input(self.inputs[l]))
+        }
+    }
+
+    /// Count the step just taken, and where it ended on a sample record the lanes' forces.
+    #[inline(always)]
+    fn sample_end(&mut self, forces: impl Iterator<Item = f64>) {
+        if self.clock.tick() {
+            for (f, force) in self.forces.iter_mut().zip(forces) {
+                f.push(force);
             }
         }
     }
-    forces
 }
 
 /// [`run_lanes`] for one core: step by step through `Core::step_alone`, which is faster alone
@@ -768,15 +806,11 @@ struct LaneStep<const N: usize> {
 #[inline(always)]
 fn drive_lanes<const N: usize>(
     cores: &mut [Core; N],
-    inputs: &[&[f64]; N],
-    shared: bool,
-    h: f64,
-    clock: &mut Clock,
-    forces: &mut [Vec<f64>; N],
+    run: &mut LaneRun<N>,
     mut step: impl FnMut(&LaneState<N>, &[f64; N]) -> Option<LaneStep<N>>,
 ) {
     use std::array::from_fn;
-    let n = inputs[0].len();
+    let n = run.inputs[0].len();
     let mut st = LaneState {
         x: from_fn(|l| cores[l].x),
         x_prev: from_fn(|l| cores[l].x_prev),
@@ -789,20 +823,15 @@ fn drive_lanes<const N: usize>(
         t: from_fn(|l| cores[l].t),
     };
     let mut taken = 0usize;
-    while clock.i < n {
-        let s1 = if shared { [clock.input(inputs[0]); N] } else { from_fn(|l| clock.input(inputs[l])) };
-        let Some(next) = step(&st, &s1) else { break };
+    while run.clock.i < n {
+        let Some(next) = step(&st, &run.next_inputs()) else { break };
         (st.x_prev, st.y_prev, st.p_prev) = (st.x, st.y, st.p);
         (st.x, st.y, st.p, st.v, st.force) = (next.x, next.y, next.p, next.v, next.force);
         for t in st.t.iter_mut() {
-            *t += h;
+            *t += run.h;
         }
         taken += 1;
-        if clock.tick() {
-            for (f, &force) in forces.iter_mut().zip(&st.force) {
-                f.push(force);
-            }
-        }
+        run.sample_end(st.force.into_iter());
     }
     if taken > 0 {
         for (l, c) in cores.iter_mut().enumerate() {
@@ -816,14 +845,7 @@ fn drive_lanes<const N: usize>(
 /// separates. `Core::step`'s arithmetic, lane by lane with the constants hoisted and without
 /// branches, so that the lanes' steps overlap.
 #[inline(always)]
-fn coupled_lanes<const N: usize>(
-    cores: &mut [Core; N],
-    inputs: &[&[f64]; N],
-    shared: bool,
-    h: f64,
-    clock: &mut Clock,
-    forces: &mut [Vec<f64>; N],
-) {
+fn coupled_lanes<const N: usize>(cores: &mut [Core; N], run: &mut LaneRun<N>) {
     use std::array::from_fn;
     let k: [f64; N] = from_fn(|l| cores[l].k);
     let c: [f64; N] = from_fn(|l| cores[l].c);
@@ -843,13 +865,13 @@ fn coupled_lanes<const N: usize>(
     let offset: [f64; N] = from_fn(|l| side[l] * cores[l].delta);
     // The contact forces of the last step taken, for locating a separation later.
     let mut contact: Option<[f64; N]> = None;
-    drive_lanes(cores, inputs, shared, h, clock, forces, |st, s1| {
+    drive_lanes(cores, run, |st, s1| {
         let mut next = LaneStep { x: [0.0; N], y: [0.0; N], p: [0.0; N], v: [0.0; N], force: [0.0; N] };
         let mut n1 = [0.0; N];
         let mut separates = [false; N];
         for l in 0..N {
-            let hx = (4.0 * st.x[l] - st.x_prev[l]) * ONE_THIRD;
-            let hp = (4.0 * st.p[l] - st.p_prev[l]) * ONE_THIRD;
+            let hx = bdf2_history(st.x[l], st.x_prev[l]);
+            let hp = bdf2_history(st.p[l], st.p_prev[l]);
             let drive = k[l] * (s1[l] - hx);
             let r = hp * inv_bh[l] + drive;
             let stuck = r.abs() <= friction[l];
@@ -878,14 +900,7 @@ fn coupled_lanes<const N: usize>(
 /// Gap BDF2 steps of `N` cores while none reaches a face. `Core::step`'s arithmetic, lane by
 /// lane as in [`coupled_lanes`].
 #[inline(always)]
-fn gap_lanes<const N: usize>(
-    cores: &mut [Core; N],
-    inputs: &[&[f64]; N],
-    shared: bool,
-    h: f64,
-    clock: &mut Clock,
-    forces: &mut [Vec<f64>; N],
-) {
+fn gap_lanes<const N: usize>(cores: &mut [Core; N], run: &mut LaneRun<N>) {
     use std::array::from_fn;
     let k: [f64; N] = from_fn(|l| cores[l].k);
     let fm: [f64; N] = from_fn(|l| cores[l].fm);
@@ -896,13 +911,13 @@ fn gap_lanes<const N: usize>(
     let lim: [f64; N] = from_fn(|l| bh[l] * cores[l].fw);
     let inv_a: [f64; N] = from_fn(|l| cores[l].matrices[1].inv_a_coast);
     let inv_b: [f64; N] = from_fn(|l| cores[l].matrices[1].inv_b);
-    drive_lanes(cores, inputs, shared, h, clock, forces, |st, s1| {
+    drive_lanes(cores, run, |st, s1| {
         let mut next = LaneStep { x: [0.0; N], y: [0.0; N], p: [0.0; N], v: [0.0; N], force: [0.0; N] };
         let mut contact = [false; N];
         for l in 0..N {
-            let hx = (4.0 * st.x[l] - st.x_prev[l]) * ONE_THIRD;
-            let hy = (4.0 * st.y[l] - st.y_prev[l]) * ONE_THIRD;
-            let hp = (4.0 * st.p[l] - st.p_prev[l]) * ONE_THIRD;
+            let hx = bdf2_history(st.x[l], st.x_prev[l]);
+            let hy = bdf2_history(st.y[l], st.y_prev[l]);
+            let hp = bdf2_history(st.p[l], st.p_prev[l]);
             let drive = k[l] * (s1[l] - hx);
             let w = if drive.abs() <= fm[l] { 0.0 } else { (drive - fm[l].copysign(drive)) * inv_a[l] };
             let p = if hp.abs() <= lim[l] { 0.0 } else { hp - lim[l].copysign(hp) };
