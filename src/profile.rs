@@ -3,7 +3,8 @@
 //!
 //! A stage is entered with [`enter`] (the guard restores the stage before it, so stages nest: LM
 //! inside a restart counts as LM); the simulator reports its steps with [`count_steps`], saying
-//! whether it advanced one simulation alone (1.1-1.5x the cost per step of a batch, `cargo bench`).
+//! whether it advanced one simulation alone (1.1-1.5x the cost per step of a batch, `cargo bench`),
+//! and the output-error fit says how many of them were pre-roll ([`count_preroll`]).
 
 use std::cell::Cell;
 use std::sync::OnceLock;
@@ -58,6 +59,7 @@ impl Stage {
 
 static STEPS: [AtomicU64; 8] = [const { AtomicU64::new(0) }; 8];
 static ALONE: [AtomicU64; 8] = [const { AtomicU64::new(0) }; 8];
+static PREROLL: [AtomicU64; 8] = [const { AtomicU64::new(0) }; 8];
 
 thread_local! {
     static CURRENT: Cell<Stage> = const { Cell::new(Stage::Other) };
@@ -104,34 +106,62 @@ pub fn count_steps(steps: u64, alone: bool) {
     }
 }
 
+/// Count `steps` of the current stage's steps as pre-roll: simulated before the cycles the
+/// evaluation compares (the start-up transient's decay), whose force is thrown away.
+#[inline]
+pub fn count_preroll(steps: u64) {
+    if enabled() {
+        PREROLL[current() as usize].fetch_add(steps, Ordering::Relaxed);
+    }
+}
+
+/// One stage's counts: all its steps, those of simulations alone, those of pre-roll.
+#[derive(Debug, Clone, Copy)]
+struct Row {
+    stage: Stage,
+    steps: u64,
+    alone: u64,
+    preroll: u64,
+}
+
 /// The counts so far as a table, or `None` when not counting.
 pub fn table() -> Option<String> {
     if !enabled() {
         return None;
     }
-    let rows: Vec<(Stage, u64, u64)> = Stage::ALL
+    let load = |counts: &[AtomicU64; 8], s: Stage| counts[s as usize].load(Ordering::Relaxed);
+    let rows: Vec<Row> = Stage::ALL
         .iter()
-        .map(|&s| (s, STEPS[s as usize].load(Ordering::Relaxed), ALONE[s as usize].load(Ordering::Relaxed)))
+        .map(|&stage| Row {
+            stage,
+            steps: load(&STEPS, stage),
+            alone: load(&ALONE, stage),
+            preroll: load(&PREROLL, stage),
+        })
         .collect();
     Some(format_table(&rows))
 }
 
-fn format_table(rows: &[(Stage, u64, u64)]) -> String {
-    let total: u64 = rows.iter().map(|r| r.1).sum();
-    let share = |v: u64| if total > 0 { 100.0 * v as f64 / total as f64 } else { 0.0 };
+fn format_table(rows: &[Row]) -> String {
+    let total: u64 = rows.iter().map(|r| r.steps).sum();
+    let preroll: u64 = rows.iter().map(|r| r.preroll).sum();
+    let pct = |part: u64, of: u64| if of > 0 { 100.0 * part as f64 / of as f64 } else { 0.0 };
     let mut out = String::from("simulated integration steps by fit stage (BENCHPROC_PROFILE):\n");
-    out.push_str(&format!("{:<24} {:>10} {:>7} {:>14}\n", "stage", "steps", "share", "of which alone"));
-    for &(stage, steps, alone) in rows.iter().filter(|r| r.1 > 0) {
-        let alone_pct = 100.0 * alone as f64 / steps as f64;
+    out.push_str(&format!(
+        "{:<24} {:>10} {:>7} {:>14} {:>9}\n",
+        "stage", "steps", "share", "of which alone", "pre-roll"
+    ));
+    for r in rows.iter().filter(|r| r.steps > 0) {
         out.push_str(&format!(
-            "{:<24} {:>10.3e} {:>6.1}% {:>13.0}%\n",
-            stage.label(),
-            steps as f64,
-            share(steps),
-            alone_pct
+            "{:<24} {:>10.3e} {:>6.1}% {:>13.0}% {:>8.0}%\n",
+            r.stage.label(),
+            r.steps as f64,
+            pct(r.steps, total),
+            pct(r.alone, r.steps),
+            pct(r.preroll, r.steps)
         ));
     }
-    out.push_str(&format!("{:<24} {:>10.3e}\n", "total", total as f64));
+    out.push_str(&format!("{:<24} {:>10.3e} {:>38.0}%\n", "total", total as f64, pct(preroll, total)));
     out
 }
 
@@ -156,13 +186,19 @@ mod tests {
 
     #[test]
     fn the_table_gives_each_stages_share_of_the_steps() {
-        let rows = [(Stage::Grid, 300, 0), (Stage::Polish, 100, 100), (Stage::Settle, 0, 0)];
+        let row = |stage, steps, alone, preroll| Row { stage, steps, alone, preroll };
+        let rows = [row(Stage::Grid, 300, 0, 150), row(Stage::Polish, 100, 100, 75), row(Stage::Settle, 0, 0, 0)];
         let t = format_table(&rows);
+        fn cells(l: &str) -> Vec<&str> {
+            l.split_whitespace().rev().take(3).collect()
+        }
         let grid = t.lines().find(|l| l.starts_with("gap/compliance grid")).expect("grid row");
-        assert!(grid.contains("75.0%") && grid.ends_with(" 0%"), "{grid}");
+        assert_eq!(cells(grid), ["50%", "0%", "75.0%"], "{grid}");
         let polish = t.lines().find(|l| l.starts_with("Nelder-Mead polish")).expect("polish row");
-        assert!(polish.contains("25.0%") && polish.ends_with("100%"), "{polish}");
+        assert_eq!(cells(polish), ["75%", "100%", "25.0%"], "{polish}");
         assert!(!t.contains("settled pre-roll"), "stages without steps are left out:\n{t}");
-        assert!(t.lines().last().expect("total").contains("4.000e2"), "{t}");
+        let total = t.lines().last().expect("total");
+        // (150 + 75) of 400 steps were pre-roll.
+        assert!(total.contains("4.000e2") && total.ends_with(" 56%"), "{total}");
     }
 }

@@ -294,7 +294,18 @@ impl<'a> PeriodicBench<'a> {
     /// The simulated steady state averaged over the last `avg` cycles, one cycle long
     /// (sample 0 = start of a window cycle).
     pub fn cycle_force(&self, p: &[f64]) -> Vec<f64> {
+        self.count_preroll(self.input.len(), p);
         self.cycle_of(&simulate_bench_force_with(&self.device(p), self.rig, self.dt_sim, &self.input, &self.options()))
+    }
+
+    /// Count the pre-roll steps of a simulation of `p` on `len` input samples, all but the
+    /// compared cycles' (`BENCHPROC_PROFILE`, see `profile::count_preroll`).
+    fn count_preroll(&self, len: usize, p: &[f64]) {
+        if profile::enabled() {
+            let substeps = (self.dt_sim / self.integration_step_s(p)).round() as usize;
+            let compared = self.plan.avg * self.plan.points;
+            profile::count_preroll((len.saturating_sub(compared + 1) * substeps) as u64);
+        }
     }
 
     /// The average of the last `avg` cycles of a simulated force.
@@ -348,6 +359,7 @@ impl<'a> PeriodicBench<'a> {
         self.evaluations.set(self.evaluations.get() + ps.len());
         ps.chunks(BATCH)
             .flat_map(|chunk| {
+                chunk.iter().for_each(|p| self.count_preroll(self.input.len(), p));
                 let devices: Vec<DeviceParams> = chunk.iter().map(|p| self.device(p)).collect();
                 simulate_bench_forces(&devices, self.rig, self.dt_sim, &self.input, &self.options())
             })
@@ -366,6 +378,7 @@ impl<'a> PeriodicBench<'a> {
         for len in lengths {
             let members: Vec<usize> = (0..runs.len()).filter(|&i| runs[i].0.len() == len).collect();
             for chunk in members.chunks(BATCH) {
+                chunk.iter().for_each(|&i| self.count_preroll(len, &runs[i].1));
                 let devices: Vec<DeviceParams> = chunk.iter().map(|&i| self.device(&runs[i].1)).collect();
                 let inputs: Vec<&[f64]> = chunk.iter().map(|&i| runs[i].0.as_slice()).collect();
                 let forces = simulate_bench_forces_on(&devices, &inputs, self.rig, self.dt_sim, &self.options());
