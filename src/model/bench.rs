@@ -1375,6 +1375,13 @@ mod tests {
         );
     }
 
+    /// The coupling state at each sample of a simulation (0 in the gap, +1 / -1 engaged).
+    fn contact_record(p: &DeviceParams, rig: &RigConstants, dt: f64, s: &[f64]) -> Vec<i8> {
+        let mut e = BenchEnergy::default();
+        simulate_bench_with(p, rig, dt, s, &BenchOptions::default(), Some(&mut e));
+        e.contact
+    }
+
     #[test]
     fn four_lanes_coasting_in_the_gap_together_give_one_at_a_times_numbers() {
         // Four devices with a wide gap (1 mm each way at 5 mm / 1 Hz) and different friction and
@@ -1397,12 +1404,7 @@ mod tests {
             devices.iter().map(|p| simulate_bench_force_with(p, &rig, dt, &s, &options)).collect();
         assert_eq!(simulate_bench_forces(&devices, &rig, dt, &s, &options), one_at_a_time);
         // Premise: samples where all four are in the gap at once, and contacts on different samples.
-        let contact = |p: &DeviceParams| {
-            let mut e = BenchEnergy::default();
-            simulate_bench_with(p, &rig, dt, &s, &options, Some(&mut e));
-            e.contact
-        };
-        let contacts: Vec<Vec<i8>> = devices.iter().map(contact).collect();
+        let contacts: Vec<Vec<i8>> = devices.iter().map(|p| contact_record(p, &rig, dt, &s)).collect();
         let together = (0..s.len()).filter(|&i| contacts.iter().all(|c| c[i] == 0)).count();
         assert!(together > 200, "premise: all four in the gap together, {together} samples");
         let apart = (0..s.len()).filter(|&i| contacts[0][i] != contacts[3][i]).count();
@@ -1439,9 +1441,8 @@ mod tests {
         assert_eq!(simulate_bench_forces_on(&devices, &inputs, &rig, dt, &options), own);
         // Premise: the lanes separate and make contact (the gap is crossed) and do so apart.
         let contacts = |p: &DeviceParams| {
-            let mut e = BenchEnergy::default();
-            simulate_bench_with(p, &rig, dt, &s, &options, Some(&mut e));
-            e.contact.windows(2).enumerate().filter(|(_, w)| w[0] != w[1]).map(|(i, _)| i).collect::<Vec<_>>()
+            let c = contact_record(p, &rig, dt, &s);
+            c.windows(2).enumerate().filter(|(_, w)| w[0] != w[1]).map(|(i, _)| i).collect::<Vec<_>>()
         };
         let (first, second) = (contacts(&devices[0]), contacts(&devices[1]));
         assert!(first.len() >= 8, "premise: contacts and separations, {first:?}");
