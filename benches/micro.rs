@@ -275,41 +275,59 @@ fn bench_fit(take: &SynthTake, series: &TakeSeries, text_bytes: usize, reps: usi
 
 /// The bench simulator as the output-error fit runs it: one evaluation's input (three cycles
 /// of 2048 points from rest) for the thesis CF device with its dead band, at slow and fast
-/// drives (the substeps per point differ: 10 at 0.1 Hz, 1 at 2 Hz).
+/// drives (the substeps per point differ: 10 at 0.1 Hz, 1 at 2 Hz), and for the free VMI
+/// flywheel (VF), whose sliders move the inertia each step.
 fn bench_simulate(reps: usize) {
     use benchproc::model::{
         BenchOptions, DeviceParams, simulate_bench, simulate_bench_force, simulate_bench_forces, substeps_per_sample,
     };
     use benchproc::runname::Config;
-    println!("-- bench simulation (thesis CF device, 3 cycles of 2048 points from rest)");
+    println!("-- bench simulation (thesis CF and VF devices, 3 cycles of 2048 points from rest)");
     let rig = RigConfig::default().constants;
-    let device = DeviceParams::thesis_default(Config::CF, &rig);
-    for (amplitude_m, frequency_hz) in [(10e-3, 0.1), (10e-3, 2.0), (5e-3, 10.0)] {
+    let cf = DeviceParams::thesis_default(Config::CF, &rig);
+    let vf = DeviceParams::thesis_default(Config::VF, &rig);
+    for (name, device, amplitude_m, frequency_hz) in [
+        ("CF", &cf, 10e-3, 0.1),
+        ("CF", &cf, 10e-3, 2.0),
+        ("CF", &cf, 5e-3, 10.0),
+        ("VF", &vf, 10e-3, 0.5),
+        ("VF", &vf, 10e-3, 2.0),
+    ] {
         let points = 2048;
         let dt = 1.0 / (frequency_hz * points as f64);
         let s: Vec<f64> =
             (0..3 * points).map(|i| amplitude_m * (std::f64::consts::TAU * i as f64 / points as f64).sin()).collect();
-        let steps = s.len() * substeps_per_sample(&device, &rig, dt);
+        let steps = s.len() * substeps_per_sample(device, &rig, dt);
         let all =
-            time_it(reps.max(20), || black_box(simulate_bench(&device, &rig, dt, black_box(&s))).force_n[s.len() - 1]);
+            time_it(reps.max(20), || black_box(simulate_bench(device, &rig, dt, black_box(&s))).force_n[s.len() - 1]);
         let force =
-            time_it(reps.max(20), || black_box(simulate_bench_force(&device, &rig, dt, black_box(&s)))[s.len() - 1]);
-        // Eight devices advanced together, as the fit's Jacobians and grids run (per step of one).
-        let batch: Vec<DeviceParams> = (0..8)
-            .map(|j| DeviceParams {
-                damping_ns_per_m: device.damping_ns_per_m * (1.0 + 1e-4 * j as f64),
-                ..device.clone()
-            })
-            .collect();
+            time_it(reps.max(20), || black_box(simulate_bench_force(device, &rig, dt, black_box(&s)))[s.len() - 1]);
+        // Two, four and eight devices advanced together, as the fit's Jacobians, grids and
+        // Nelder-Mead candidates run (per step of one device).
         let options = BenchOptions::default();
-        let together = time_it(reps.max(20), || {
-            black_box(simulate_bench_forces(&batch, &rig, dt, black_box(&s), &options))[7][s.len() - 1]
-        });
-        let together = Timing { wall_s: together.wall_s / 8.0, cpu_s: together.cpu_s.map(|c| c / 8.0) };
-        for (what, t) in [("all records", all), ("force only", force), ("force, 8 together", together)] {
+        let together = |width: usize| {
+            let batch: Vec<DeviceParams> = (0..width)
+                .map(|j| DeviceParams {
+                    damping_ns_per_m: device.damping_ns_per_m * (1.0 + 1e-4 * j as f64),
+                    ..device.clone()
+                })
+                .collect();
+            let t = time_it(reps.max(20), || {
+                black_box(simulate_bench_forces(&batch, &rig, dt, black_box(&s), &options))[width - 1][s.len() - 1]
+            });
+            Timing { wall_s: t.wall_s / width as f64, cpu_s: t.cpu_s.map(|c| c / width as f64) }
+        };
+        let (two, four, eight) = (together(2), together(4), together(8));
+        for (what, t) in [
+            ("all records", all),
+            ("force only", force),
+            ("force, 2 together", two),
+            ("force, 4 together", four),
+            ("force, 8 together", eight),
+        ] {
             println!(
                 "{:38} {:>8.1} ns/step wall {:>8.1} ns/step CPU ({} steps)",
-                format!("{} mm / {} Hz, {what}", amplitude_m * 1e3, frequency_hz),
+                format!("{} {} mm / {} Hz, {what}", name, amplitude_m * 1e3, frequency_hz),
                 1e9 * t.wall_s / steps as f64,
                 1e9 * t.cpu_s.unwrap_or(f64::NAN) / steps as f64,
                 steps

@@ -102,10 +102,31 @@ pub fn fit_campaign(
     let pooled_first = pooled::pooled_parameters(&fits);
     let hints: Vec<Option<crate::model::DeviceParams>> =
         fits.iter().map(|f| configuration_hint(&fits, &pooled_first, f.run.config, &rig.constants, opts)).collect();
-    let second: Vec<usize> = (0..takes.len()).filter(|&i| later(&takes[i])).collect();
-    let second_fits: Vec<(usize, TakeFit)> = second
+    // Anchor takes whose own search missed (reduced chi-square above `HINT_REFIT_CHI2`) again,
+    // from the device the anchors of their configuration agree on; the refit is kept where it fits
+    // better. Only where the rigid form gives the flywheel inertia, as it does at 1-2 Hz on every
+    // configuration but the encoder takes' bare shaft (which is not an anchor). They need only the
+    // first pass's hints, so they run beside the second pass's takes (one pool, no idle tail).
+    let missed: Vec<usize> = (0..takes.len())
+        .filter(|&i| {
+            !later(&takes[i])
+                && hints[i].is_some()
+                && fits[i].status != Status::Failed
+                && fits[i].diagnostics.rigid_b_kg.is_some_and(|b| b > 0.0)
+                && fits[i].diagnostics.reduced_chi2.is_some_and(|c| c > HINT_REFIT_CHI2)
+        })
+        .collect();
+    let jobs: Vec<(usize, bool)> = missed
+        .iter()
+        .map(|&i| (i, true))
+        .chain((0..takes.len()).filter(|&i| later(&takes[i])).map(|i| (i, false)))
+        .collect();
+    let second_fits: Vec<(usize, bool, TakeFit)> = jobs
         .par_iter()
-        .map(|&i| {
+        .map(|&(i, refit)| {
+            if refit {
+                return (i, true, fit_one(&takes[i], &FitOptions { start_hint: hints[i].clone(), ..opts.clone() }));
+            }
             let hinted = hints[i]
                 .as_ref()
                 .map(|h| fit_one(&takes[i], &FitOptions { start_hint: Some(h.clone()), ..opts.clone() }));
@@ -127,34 +148,18 @@ pub fn fit_campaign(
                 None => fit_one(&takes[i], opts),
             };
             pb.inc(1);
-            (i, fit)
+            (i, false, fit)
         })
         .collect();
     pb.finish_and_clear();
-    for (i, f) in second_fits {
-        fits[i] = f;
-    }
-    // Anchor takes whose own search missed (reduced chi-square above `HINT_REFIT_CHI2`) again,
-    // from the device the anchors of their configuration agree on; the refit is kept where it fits
-    // better. Only where the rigid form gives the flywheel inertia, as it does at 1-2 Hz on every
-    // configuration but the encoder takes' bare shaft (which is not an anchor).
-    let missed: Vec<usize> = (0..takes.len())
-        .filter(|&i| {
-            !later(&takes[i])
-                && hints[i].is_some()
-                && fits[i].status != Status::Failed
-                && fits[i].diagnostics.rigid_b_kg.is_some_and(|b| b > 0.0)
-                && fits[i].diagnostics.reduced_chi2.is_some_and(|c| c > HINT_REFIT_CHI2)
-        })
-        .collect();
-    let refits: Vec<(usize, TakeFit)> = missed
-        .par_iter()
-        .map(|&i| (i, fit_one(&takes[i], &FitOptions { start_hint: hints[i].clone(), ..opts.clone() })))
-        .collect();
-    for (i, f) in refits {
-        let old =
-            std::mem::replace(&mut fits[i], super::TakeFit::empty(&takes[i].run, takes[i].take, &takes[i].take_id));
-        fits[i] = better_of(old, f);
+    for (i, refit, f) in second_fits {
+        if refit {
+            let old =
+                std::mem::replace(&mut fits[i], super::TakeFit::empty(&takes[i].run, takes[i].take, &takes[i].take_id));
+            fits[i] = better_of(old, f);
+        } else {
+            fits[i] = f;
+        }
     }
     // Second pass for takes with an encoder log: the series stiffness of the device (pooled
     // over the takes that measure it) turns the measured force into elastic deflection.

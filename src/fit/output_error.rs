@@ -609,13 +609,12 @@ const NELDER_MEAD_EVALUATIONS: usize = 20;
 /// LM iterations (Jacobians) per start.
 const LM_ITERATIONS: usize = 8;
 
-/// Nelder-Mead minimisation of `f` over `n` coordinates from the origin, initial simplex
+/// Nelder-Mead minimisation of a function over `n` coordinates from the origin, initial simplex
 /// edge `step`, at most `max_evals` evaluations. Returns the best point and value, and the
-/// value at the origin. `f_many` evaluates several points at once (the initial simplex and a
-/// shrink, whose points are independent: simulated together, see [`PeriodicBench::costs`]); it
-/// must give the values `f` gives.
+/// value at the origin. `f_many` evaluates the function at several points at once (the initial
+/// simplex, each step's candidates, a shrink: their points are independent, simulated together,
+/// see [`PeriodicBench::costs`]).
 pub fn nelder_mead(
-    f: &dyn Fn(&[f64]) -> f64,
     f_many: &dyn Fn(&[Vec<f64>]) -> Vec<f64>,
     n: usize,
     step: f64,
@@ -643,19 +642,23 @@ pub fn nelder_mead(
         }
         let centroid: Vec<f64> = (0..n).map(|j| pts[..n].iter().map(|p| p[j]).sum::<f64>() / n as f64).collect();
         let along = |t: f64| -> Vec<f64> { (0..n).map(|j| centroid[j] + t * (pts[n][j] - centroid[j])).collect() };
-        let xr = along(-1.0);
-        let fr = f(&xr);
+        // The reflection and the three points that can follow it (expansion, outside and inside
+        // contraction) simulated as one batch, side by side: four cost 0.8-2 times what one alone
+        // does (micro bench, AVX2), against 1.5 on average for the one or two the method uses. The decisions, and the
+        // count of evaluations against `max_evals`, are the sequential method's.
+        let candidates = [along(-1.0), along(-2.0), along(-0.5), along(0.5)];
+        let values = f_many(&candidates);
+        let [xr, xe, xoc, xic] = candidates;
+        let fr = values[0];
         evals += 1;
         if fr < vals[0] {
-            let xe = along(-2.0);
-            let fe = f(&xe);
+            let fe = values[1];
             evals += 1;
             if fe < fr { (pts[n], vals[n]) = (xe, fe) } else { (pts[n], vals[n]) = (xr, fr) }
         } else if fr < vals[n - 1] {
             (pts[n], vals[n]) = (xr, fr);
         } else {
-            let xc = if fr < vals[n] { along(-0.5) } else { along(0.5) };
-            let fc = f(&xc);
+            let (xc, fc) = if fr < vals[n] { (xoc, values[2]) } else { (xic, values[3]) };
             evals += 1;
             if fc < vals[n].min(fr) {
                 (pts[n], vals[n]) = (xc, fc);
@@ -1104,7 +1107,6 @@ pub fn fit_output_error(
     };
     let polishing = profile::enter(Stage::Polish);
     let (x, c, start_cost) = nelder_mead(
-        &|x: &[f64]| coarse.cost(&at(x)),
         &|xs: &[Vec<f64>]| coarse.costs(&xs.iter().map(|x| at(x)).collect::<Vec<_>>()),
         free.len(),
         0.02,
@@ -1745,7 +1747,7 @@ mod tests {
         // A bowl with its minimum at (0.3, -0.2, 0.1), from the closed form.
         let f = |x: &[f64]| (x[0] - 0.3).powi(2) + 4.0 * (x[1] + 0.2).powi(2) + 9.0 * (x[2] - 0.1).powi(2);
         let many = |xs: &[Vec<f64>]| xs.iter().map(|x| f(x)).collect::<Vec<f64>>();
-        let (x, v, at_origin) = nelder_mead(&f, &many, 3, 0.1, 600);
+        let (x, v, at_origin) = nelder_mead(&many, 3, 0.1, 600);
         assert_eq!(at_origin, f(&[0.0; 3]));
         assert!(v < 1e-8, "minimum value {v}");
         for (got, want) in x.iter().zip([0.3, -0.2, 0.1]) {

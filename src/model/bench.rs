@@ -671,14 +671,23 @@ impl Clock {
 enum LaneKind {
     Coupled,
     Gap,
+    /// A free VMI flywheel's, whose inertia moves with its sliders each step ([`slider_lanes`]).
+    SlidersCoupled,
+    SlidersGap,
 }
 
 impl Core {
     #[inline(always)]
     fn lane_kind(&self, h: f64) -> Option<LaneKind> {
         let m = &self.matrices[1];
-        if !self.hist || self.sliders.is_some() || self.warm.warm_up_excess != 0.0 {
+        if !self.hist || self.warm.warm_up_excess != 0.0 {
             return None;
+        }
+        if self.sliders.is_some() {
+            return Some(match self.mode {
+                Mode::Gap => LaneKind::SlidersGap,
+                Mode::Locked | Mode::Engaged(_) => LaneKind::SlidersCoupled,
+            });
         }
         if m.h != h || m.b1 != self.b || m.c != self.c {
             return None;
@@ -693,11 +702,12 @@ impl Core {
 /// Simulate `N` cores on their inputs (all of one length) with `m` substeps of `h` per sample;
 /// the forces at the samples, without the load-cell offset. The same numbers as [`Core::step`]
 /// on each core in turn: where all `N` are in the same mode, on the BDF2 scheme, their steps are
-/// taken side by side with the states held in locals ([`coupled_lanes`], [`gap_lanes`]) until
-/// one of them meets an event (a separation, a contact), which `Core::step` then takes; four of
-/// them in AVX2 registers where the processor has it (`avx2`: 1.8-2.4x faster than four in
-/// locals). (Stepped one core after another through `Core::step`, eight together ran no faster
-/// than one alone.)
+/// taken side by side with the states held in locals ([`coupled_lanes`], [`gap_lanes`], and
+/// [`slider_lanes`] for free VMI flywheels) until one of them meets an event (a separation, a
+/// contact), which `Core::step` then takes; four of them in AVX2 registers where the processor
+/// has it (`avx2`: 1.8-2.4x faster than four in locals; four VF devices 2.0-2.4x faster per
+/// device than one alone, where two in locals are not faster). (Stepped one core after another
+/// through `Core::step`, eight together ran no faster than one alone.)
 fn run_lanes<const N: usize>(cores: &mut [Core; N], inputs: [&[f64]; N], h: f64, m: usize) -> [Vec<f64>; N] {
     let n = inputs[0].len();
     let mut run = LaneRun {
@@ -716,7 +726,9 @@ fn run_lanes<const N: usize>(cores: &mut [Core; N], inputs: [&[f64]; N], h: f64,
         if kind.is_some() && cores.iter().all(|c| c.lane_kind(h) == kind) {
             match kind {
                 Some(LaneKind::Coupled) => coupled_lanes(cores, &mut run),
-                _ => gap_lanes(cores, &mut run),
+                Some(LaneKind::Gap) => gap_lanes(cores, &mut run),
+                Some(LaneKind::SlidersCoupled) => slider_lanes::<N, true>(cores, &mut run),
+                _ => slider_lanes::<N, false>(cores, &mut run),
             }
             if run.clock.i >= n {
                 break;
@@ -961,13 +973,96 @@ fn gap_lanes<const N: usize>(cores: &mut [Core; N], run: &mut LaneRun<N>) {
     });
 }
 
+/// BDF2 steps of `N` free VMI flywheels side by side, all coupled (`COUPLED`) or all in the
+/// gap, while none meets an event. `Core::step`'s arithmetic, lane by lane: the sliders first
+/// (`Sliders::step` on a copy, kept where the step is taken), then the step's reciprocals for
+/// the new inertia (`StepMatrix::new`, as `Core::regular_matrix` computes them), then the
+/// coupled or gap step of [`coupled_lanes`] or [`gap_lanes`] with them. The slider step and the
+/// reciprocals are divisions on each lane's dependency chain: side by side they overlap.
+#[inline(always)]
+fn slider_lanes<const N: usize, const COUPLED: bool>(cores: &mut [Core; N], run: &mut LaneRun<N>) {
+    use std::array::from_fn;
+    if cores.iter().any(|core| core.sliders.is_none()) {
+        return;
+    }
+    #[cfg(target_arch = "x86_64")]
+    if let Some((four, run)) = run.avx2(cores) {
+        // SAFETY: `LaneRun::avx2` found the processor has AVX2.
+        return unsafe { avx2::slider_lanes::<COUPLED>(four, run) };
+    }
+    let mut sliders: [Sliders; N] = from_fn(|l| cores[l].sliders.expect("every lane has sliders"));
+    let k: [f64; N] = from_fn(|l| cores[l].k);
+    let c: [f64; N] = from_fn(|l| cores[l].c);
+    let fm: [f64; N] = from_fn(|l| cores[l].fm);
+    let fw: [f64; N] = from_fn(|l| cores[l].fw);
+    let delta: [f64; N] = from_fn(|l| cores[l].delta);
+    let g_ratio: [f64; N] = from_fn(|l| cores[l].g_ratio);
+    let side: [f64; N] = from_fn(|l| match cores[l].mode {
+        Mode::Engaged(side) => side,
+        _ => 0.0,
+    });
+    let engaged: [bool; N] = from_fn(|l| side[l] != 0.0);
+    let offset: [f64; N] = from_fn(|l| side[l] * cores[l].delta);
+    let h = run.h;
+    let mut contact: Option<[f64; N]> = None;
+    drive_lanes(cores, run, |st, s1| {
+        let mut next = LaneStep { x: [0.0; N], y: [0.0; N], p: [0.0; N], v: [0.0; N], force: [0.0; N] };
+        let mut moved = sliders;
+        let mut n1 = [0.0; N];
+        let mut event = [false; N];
+        for l in 0..N {
+            moved[l].step(h, g_ratio[l] * st.v[l]);
+            let b1 = moved[l].inertia() * g_ratio[l] * g_ratio[l];
+            let m = StepMatrix::new(h, 2.0 / 3.0, b1, c[l], k[l]);
+            let hx = bdf2_history(st.x[l], st.x_prev[l]);
+            let hp = bdf2_history(st.p[l], st.p_prev[l]);
+            let drive = k[l] * (s1[l] - hx);
+            if COUPLED {
+                let (v, stuck) = coulomb(m.inv_a_engaged, hp * m.inv_bh + drive, fm[l] + fw[l]);
+                let force = drive - m.bh * k[l] * v;
+                n1[l] = Core::contact_force(force, v, c[l], fm[l]);
+                let x = hx + m.bh * v;
+                (next.x[l], next.y[l], next.p[l], next.v[l], next.force[l]) = (x, x - offset[l], b1 * v, v, force);
+                event[l] = engaged[l] & if stuck { side[l] * force < -fm[l] } else { side[l] * n1[l] < 0.0 };
+            } else {
+                let hy = bdf2_history(st.y[l], st.y_prev[l]);
+                let (w, _) = coulomb(m.inv_a_coast, drive, fm[l]);
+                let lim = m.bh * fw[l];
+                let p = if hp.abs() <= lim { 0.0 } else { hp - lim.copysign(hp) };
+                let v = if b1 > 0.0 { p * m.inv_b } else { 0.0 };
+                let (x, y) = (hx + m.bh * w, hy + m.bh * v);
+                (next.x[l], next.y[l], next.p[l], next.v[l], next.force[l]) = (x, y, p, v, drive - m.bh * k[l] * w);
+                event[l] = (x - y).abs() > delta[l];
+            }
+        }
+        if event.iter().any(|&e| e) {
+            return None;
+        }
+        sliders = moved;
+        if COUPLED {
+            contact = Some(n1);
+        }
+        Some(next)
+    });
+    for (core, sl) in cores.iter_mut().zip(sliders) {
+        core.sliders = Some(sl);
+    }
+    if let Some(contact) = contact {
+        for (core, (&n, &engaged)) in cores.iter_mut().zip(contact.iter().zip(&engaged)) {
+            if engaged {
+                core.n_last = Some(n);
+            }
+        }
+    }
+}
+
 /// [`coupled_lanes`] and [`gap_lanes`] for four lanes in AVX2 registers: the same operations in
 /// the same order on each lane, so the same numbers, with the event tests as lane masks. Every
 /// function here runs AVX2 instructions: the helpers are `unsafe` (the processor must have AVX2),
 /// the two lanes functions are compiled for it.
 #[cfg(target_arch = "x86_64")]
 mod avx2 {
-    use super::{Clock, Core, Mode, ONE_THIRD};
+    use super::{Clock, Core, Mode, ONE_THIRD, StepMatrix};
     use std::arch::x86_64::*;
 
     /// The lanes' inputs, step and clock, and where their forces at the samples go.
@@ -1190,6 +1285,193 @@ mod avx2 {
             }
         }
     }
+
+    /// The sliders' state of the four lanes (`super::Sliders`), `hist` as a lane mask.
+    #[derive(Clone, Copy)]
+    struct SliderState {
+        gamma: __m256d,
+        rate: __m256d,
+        gamma_prev: __m256d,
+        rate_prev: __m256d,
+        omega_prev: __m256d,
+        h_prev: __m256d,
+        hist: __m256d,
+    }
+
+    /// [`super::slider_lanes`] for four cores: `Sliders::step`'s arithmetic with its branches as
+    /// lane masks (the BDF2 or backward-Euler start, the stops), then the reciprocals of the new
+    /// inertia's step and the coupled or gap step of [`coupled_lanes`] or [`gap_lanes`].
+    #[target_feature(enable = "avx2")]
+    pub(super) fn slider_lanes<const COUPLED: bool>(cores: &mut [Core; 4], mut run: Run) {
+        // SAFETY: the helpers need AVX2, which this function is compiled for (its callers
+        // checked that the processor has it).
+        unsafe {
+            let Some(sl) = cores.iter().map(|c| c.sliders).collect::<Option<Vec<_>>>() else { return };
+            let of = |f: &dyn Fn(&super::Sliders) -> f64| load(std::array::from_fn(|l| f(&sl[l])));
+            let (m, ks, cs) = (of(&|s| s.m), of(&|s| s.ks), of(&|s| s.cs));
+            let ks_rest = of(&|s| s.ks * s.rest);
+            let (gmin, gmax, j0, mass_total) = (of(&|s| s.gmin), of(&|s| s.gmax), of(&|s| s.j0), of(&|s| s.mass_total));
+            let mut slider = SliderState {
+                gamma: of(&|s| s.gamma),
+                rate: of(&|s| s.rate),
+                gamma_prev: of(&|s| s.gamma_prev),
+                rate_prev: of(&|s| s.rate_prev),
+                omega_prev: of(&|s| s.omega_prev),
+                h_prev: of(&|s| s.h_prev),
+                hist: _mm256_castsi256_pd(_mm256_set_epi64x(
+                    -i64::from(sl[3].hist),
+                    -i64::from(sl[2].hist),
+                    -i64::from(sl[1].hist),
+                    -i64::from(sl[0].hist),
+                )),
+            };
+            let (k, c, fm) = (lanes(cores, |c| c.k), lanes(cores, |c| c.c), lanes(cores, |c| c.fm));
+            let neg_fm = lanes(cores, |c| -c.fm);
+            let friction = lanes(cores, |c| c.fm + c.fw);
+            let delta = lanes(cores, |c| c.delta);
+            let g_ratio = lanes(cores, |c| c.g_ratio);
+            // `StepMatrix::new` of the BDF2 step: `bh`, `1 / bh` and the gap's motor reciprocal do
+            // not depend on the inertia.
+            let regular = |c: &Core| StepMatrix::new(run.h, 2.0 / 3.0, 1.0, c.c, c.k);
+            let bh = lanes(cores, |c| regular(c).bh);
+            let inv_bh = lanes(cores, |c| regular(c).inv_bh);
+            let bhk = lanes(cores, |c| regular(c).bh * c.k);
+            let lim = lanes(cores, |c| regular(c).bh * c.fw);
+            let inv_a_coast = lanes(cores, |c| regular(c).inv_a_coast);
+            let h = _mm256_set1_pd(run.h);
+            let h_tolerance = _mm256_set1_pd(1e-9 * run.h);
+            let beta_bdf2 = _mm256_set1_pd(2.0 * run.h * ONE_THIRD);
+            let side_of = |c: &Core| match c.mode {
+                Mode::Engaged(side) => side,
+                _ => 0.0,
+            };
+            let side = lanes(cores, side_of);
+            let offset = lanes(cores, |c| side_of(c) * c.delta);
+            let zero = _mm256_setzero_pd();
+            let one = _mm256_set1_pd(1.0);
+            let sign = _mm256_set1_pd(-0.0);
+            let engaged = _mm256_cmp_pd::<_CMP_NEQ_OQ>(side, zero);
+            let mut st = State::of(cores);
+            let mut contact = None;
+            let mut taken = false;
+            let n = run.inputs[0].len();
+            while run.clock.i < n {
+                // `Sliders::step` with the flywheel speed at the start of the step.
+                let omega = _mm256_mul_pd(g_ratio, st.v);
+                let uniform = _mm256_and_pd(
+                    slider.hist,
+                    _mm256_cmp_pd::<_CMP_LE_OQ>(_mm256_andnot_pd(sign, _mm256_sub_pd(h, slider.h_prev)), h_tolerance),
+                );
+                let beta = _mm256_blendv_pd(h, beta_bdf2, uniform);
+                let hist_gamma = _mm256_blendv_pd(slider.gamma, bdf2_history(slider.gamma, slider.gamma_prev), uniform);
+                let hist_rate = _mm256_blendv_pd(slider.rate, bdf2_history(slider.rate, slider.rate_prev), uniform);
+                let extrapolated = _mm256_sub_pd(_mm256_mul_pd(_mm256_set1_pd(2.0), omega), slider.omega_prev);
+                let w = _mm256_blendv_pd(omega, extrapolated, uniform);
+                let stiff = _mm256_sub_pd(_mm256_mul_pd(_mm256_mul_pd(m, w), w), ks);
+                let den = _mm256_max_pd(
+                    _mm256_sub_pd(
+                        _mm256_add_pd(m, _mm256_mul_pd(beta, cs)),
+                        _mm256_mul_pd(_mm256_mul_pd(beta, beta), stiff),
+                    ),
+                    _mm256_set1_pd(1e-12),
+                );
+                let u = _mm256_div_pd(
+                    _mm256_add_pd(
+                        _mm256_mul_pd(m, hist_rate),
+                        _mm256_mul_pd(beta, _mm256_add_pd(_mm256_mul_pd(stiff, hist_gamma), ks_rest)),
+                    ),
+                    den,
+                );
+                let g = _mm256_add_pd(hist_gamma, _mm256_mul_pd(beta, u));
+                let at_inner = _mm256_cmp_pd::<_CMP_LE_OQ>(g, gmin);
+                let at_outer = _mm256_andnot_pd(at_inner, _mm256_cmp_pd::<_CMP_GE_OQ>(g, gmax));
+                let g = _mm256_blendv_pd(_mm256_blendv_pd(g, gmin, at_inner), gmax, at_outer);
+                let inward = _mm256_and_pd(at_inner, _mm256_cmp_pd::<_CMP_LT_OQ>(u, zero));
+                let outward = _mm256_and_pd(at_outer, _mm256_cmp_pd::<_CMP_GT_OQ>(u, zero));
+                let u = _mm256_blendv_pd(u, zero, _mm256_or_pd(inward, outward));
+                let stopped = _mm256_or_pd(at_inner, at_outer);
+                // The step's reciprocals for the new inertia (`StepMatrix::new`).
+                let b1 = _mm256_mul_pd(
+                    _mm256_mul_pd(_mm256_add_pd(j0, _mm256_mul_pd(_mm256_mul_pd(mass_total, g), g)), g_ratio),
+                    g_ratio,
+                );
+                let hx = bdf2_history(st.x, st.x_prev);
+                let hp = bdf2_history(st.p, st.p_prev);
+                let drive = _mm256_mul_pd(k, _mm256_sub_pd(next_inputs(&run), hx));
+                let (x, y, p, v, force) = if COUPLED {
+                    let inv_a = _mm256_div_pd(
+                        one,
+                        _mm256_add_pd(_mm256_add_pd(_mm256_mul_pd(b1, inv_bh), c), _mm256_mul_pd(bh, k)),
+                    );
+                    let r = _mm256_add_pd(_mm256_mul_pd(hp, inv_bh), drive);
+                    let stuck = _mm256_cmp_pd::<_CMP_LE_OQ>(_mm256_andnot_pd(sign, r), friction);
+                    let slip = _mm256_mul_pd(_mm256_sub_pd(r, copysign(friction, r, sign)), inv_a);
+                    let v = _mm256_blendv_pd(slip, zero, stuck);
+                    let force = _mm256_sub_pd(drive, _mm256_mul_pd(bhk, v));
+                    let moving_friction =
+                        _mm256_blendv_pd(copysign(fm, v, sign), zero, _mm256_cmp_pd::<_CMP_EQ_OQ>(v, zero));
+                    let n1 = _mm256_sub_pd(_mm256_sub_pd(force, _mm256_mul_pd(c, v)), moving_friction);
+                    let x = _mm256_add_pd(hx, _mm256_mul_pd(bh, v));
+                    let sticks_apart = _mm256_cmp_pd::<_CMP_LT_OQ>(_mm256_mul_pd(side, force), neg_fm);
+                    let pulls_apart = _mm256_cmp_pd::<_CMP_LT_OQ>(_mm256_mul_pd(side, n1), zero);
+                    let separates = _mm256_and_pd(engaged, _mm256_blendv_pd(pulls_apart, sticks_apart, stuck));
+                    if _mm256_movemask_pd(separates) != 0 {
+                        break;
+                    }
+                    contact = Some(n1);
+                    (x, _mm256_sub_pd(x, offset), _mm256_mul_pd(b1, v), v, force)
+                } else {
+                    let inv_b = _mm256_div_pd(one, b1);
+                    let hy = bdf2_history(st.y, st.y_prev);
+                    let motor_stuck = _mm256_cmp_pd::<_CMP_LE_OQ>(_mm256_andnot_pd(sign, drive), fm);
+                    let slip = _mm256_mul_pd(_mm256_sub_pd(drive, copysign(fm, drive, sign)), inv_a_coast);
+                    let w = _mm256_blendv_pd(slip, zero, motor_stuck);
+                    let flywheel_stuck = _mm256_cmp_pd::<_CMP_LE_OQ>(_mm256_andnot_pd(sign, hp), lim);
+                    let p = _mm256_blendv_pd(_mm256_sub_pd(hp, copysign(lim, hp, sign)), zero, flywheel_stuck);
+                    let inertia = _mm256_cmp_pd::<_CMP_GT_OQ>(b1, zero);
+                    let v = _mm256_blendv_pd(zero, _mm256_mul_pd(p, inv_b), inertia);
+                    let x = _mm256_add_pd(hx, _mm256_mul_pd(bh, w));
+                    let y = _mm256_add_pd(hy, _mm256_mul_pd(bh, v));
+                    let gap = _mm256_andnot_pd(sign, _mm256_sub_pd(x, y));
+                    if _mm256_movemask_pd(_mm256_cmp_pd::<_CMP_GT_OQ>(gap, delta)) != 0 {
+                        break;
+                    }
+                    (x, y, p, v, _mm256_sub_pd(drive, _mm256_mul_pd(bhk, w)))
+                };
+                slider = SliderState {
+                    gamma: g,
+                    rate: u,
+                    gamma_prev: slider.gamma,
+                    rate_prev: slider.rate,
+                    omega_prev: omega,
+                    h_prev: h,
+                    hist: _mm256_andnot_pd(stopped, _mm256_castsi256_pd(_mm256_set1_epi64x(-1))),
+                };
+                st.commit(&mut run, x, y, p, v, force);
+                taken = true;
+            }
+            if taken {
+                st.write_back(cores);
+                let [gamma, rate, gamma_prev, rate_prev, omega_prev, h_prev] =
+                    [slider.gamma, slider.rate, slider.gamma_prev, slider.rate_prev, slider.omega_prev, slider.h_prev]
+                        .map(|r| store(r));
+                let hist = _mm256_movemask_pd(slider.hist);
+                for (l, core) in cores.iter_mut().enumerate() {
+                    if let Some(s) = core.sliders.as_mut() {
+                        (s.gamma, s.rate, s.gamma_prev, s.rate_prev) = (gamma[l], rate[l], gamma_prev[l], rate_prev[l]);
+                        (s.omega_prev, s.h_prev, s.hist) = (omega_prev[l], h_prev[l], hist & (1 << l) != 0);
+                    }
+                }
+            }
+            if let Some(n1) = contact {
+                for (core, n) in cores.iter_mut().zip(store(n1)) {
+                    if matches!(core.mode, Mode::Engaged(_)) {
+                        core.n_last = Some(n);
+                    }
+                }
+            }
+        }
+    }
 }
 
 /// Catmull-Rom cubic through `s[i-1..=i+2]` at fraction `u` of the interval `[i, i+1]`.
@@ -1407,6 +1689,54 @@ mod tests {
         let contacts: Vec<Vec<i8>> = devices.iter().map(|p| contact_record(p, &rig, dt, &s)).collect();
         let together = (0..s.len()).filter(|&i| contacts.iter().all(|c| c[i] == 0)).count();
         assert!(together > 200, "premise: all four in the gap together, {together} samples");
+        let apart = (0..s.len()).filter(|&i| contacts[0][i] != contacts[3][i]).count();
+        assert!(apart > 0, "premise: the lanes meet the faces on different samples");
+    }
+
+    #[test]
+    fn free_vmi_flywheels_side_by_side_give_one_at_a_times_numbers() {
+        // Six VF devices of one substep count (a chunk of four and one of two) at 8 mm / 2 Hz:
+        // the flywheel speed (up to ~90 rad/s) carries the sliders from the inner stop to the
+        // outer one and back each half cycle, so the inertia moves within the slider lanes, and
+        // they coast in the (wide) gap and engage the faces. Their slider damping, friction and gaps
+        // differ, so the lanes meet their events on different steps.
+        let rig = RigConstants::default();
+        let dt = 1.0 / 2048.0;
+        let s = sine(0.008, 2.0, dt, 3 * 1024);
+        let other = sine(0.006, 2.0, dt, 3 * 1024);
+        let devices: Vec<DeviceParams> = (0..6)
+            .map(|j| DeviceParams {
+                backlash_half_m: 5e-4 * (1.0 + 0.2 * j as f64),
+                motor_friction_n: 20.0 + 4.0 * j as f64,
+                vmi: Some(VmiParams {
+                    slider_damping_ns_per_m: 24.0 * (1.0 + 0.2 * j as f64),
+                    ..VmiParams::thesis_default()
+                }),
+                ..cf()
+            })
+            .collect();
+        let options = BenchOptions::default();
+        let substeps: Vec<usize> = devices.iter().map(|p| substeps_per_sample(p, &rig, dt)).collect();
+        assert!(substeps.iter().all(|&m| m == substeps[0]), "premise: one group {substeps:?}");
+        let one_at_a_time: Vec<Vec<f64>> =
+            devices.iter().map(|p| simulate_bench_force_with(p, &rig, dt, &s, &options)).collect();
+        assert_eq!(simulate_bench_forces(&devices, &rig, dt, &s, &options), one_at_a_time);
+        let inputs: Vec<&[f64]> = (0..devices.len()).map(|j| if j % 3 == 0 { &other[..] } else { &s[..] }).collect();
+        let own: Vec<Vec<f64>> =
+            devices.iter().zip(&inputs).map(|(p, x)| simulate_bench_force_with(p, &rig, dt, x, &options)).collect();
+        assert_eq!(simulate_bench_forces_on(&devices, &inputs, &rig, dt, &options), own);
+        // Premises: the sliders sit at each stop and move between them; the flywheels coast in the
+        // gap together and engage, on different samples.
+        let gamma = simulate_bench(&devices[0], &rig, dt, &s).gamma_m.expect("a VF device has sliders");
+        let vmi = VmiParams::thesis_default();
+        let at_inner = gamma.iter().filter(|&&g| g <= vmi.gamma_min_m).count();
+        let at_outer = gamma.iter().filter(|&&g| g >= vmi.gamma_max_m).count();
+        let between = gamma.len() - at_inner - at_outer;
+        assert!(at_inner >= 10 && at_outer > 100 && between > 500, "premise: {at_inner} / {between} / {at_outer}");
+        let contacts: Vec<Vec<i8>> = devices.iter().map(|p| contact_record(p, &rig, dt, &s)).collect();
+        let in_gap = (0..s.len()).filter(|&i| contacts[..4].iter().all(|c| c[i] == 0)).count();
+        let engaged = (0..s.len()).filter(|&i| contacts[..4].iter().all(|c| c[i] != 0)).count();
+        assert!(in_gap > 100 && engaged > 500, "premise: in the gap together {in_gap}, engaged {engaged}");
         let apart = (0..s.len()).filter(|&i| contacts[0][i] != contacts[3][i]).count();
         assert!(apart > 0, "premise: the lanes meet the faces on different samples");
     }
