@@ -128,13 +128,13 @@ impl Store {
     /// The SI series of a take.
     pub fn read_take(&self, rec: &TakeRecord) -> Result<TakeSeries, StoreError> {
         let p = self.path(&rec.series_path);
-        let df = parquet_io::read_parquet(&p)?;
+        let df = parquet_io::read_parquet_columns(&p, &["t_s", "displacement_m", "force_n", "command_m"])?;
         let command_m =
             if df.column("command_m").is_ok() { Some(parquet_io::f64_column(&df, "command_m", &p)?) } else { None };
         let encoder = match &rec.encoder_path {
             Some(ep) => {
                 let p = self.path(ep);
-                let df = parquet_io::read_parquet(&p)?;
+                let df = parquet_io::read_parquet_columns(&p, &["t_s", "theta_rad"])?;
                 Some(EncoderSeries {
                     t_s: parquet_io::f64_column(&df, "t_s", &p)?,
                     theta_rad: parquet_io::f64_column(&df, "theta_rad", &p)?,

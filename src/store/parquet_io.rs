@@ -59,6 +59,20 @@ pub fn read_parquet(path: &Path) -> Result<DataFrame, StoreError> {
         .map_err(|e| StoreError::format(path, e.to_string()))
 }
 
+/// [`read_parquet`] of the columns among `wanted` that the file has (a take's series without
+/// its `take_id` column, which every row repeats: decoding it was 1 % of a campaign fit).
+pub fn read_parquet_columns(path: &Path, wanted: &[&str]) -> Result<DataFrame, StoreError> {
+    let file = File::open(path).map_err(|e| StoreError::io(path, e))?;
+    let mut reader = ParquetReader::new(file);
+    let schema = reader.schema().map_err(|e| StoreError::format(path, e.to_string()))?;
+    let columns = wanted.iter().filter(|name| schema.contains(name)).map(|name| name.to_string()).collect();
+    reader
+        .with_columns(Some(columns))
+        .read_parallel(ParallelStrategy::None)
+        .finish()
+        .map_err(|e| StoreError::format(path, e.to_string()))
+}
+
 /// A float64 column of `df` as a vector (nulls become NaN).
 pub fn f64_column(df: &DataFrame, name: &str, path: &Path) -> Result<Vec<f64>, StoreError> {
     let col = df.column(name).map_err(|_| StoreError::format(path, format!("missing column `{name}`")))?;
