@@ -1657,6 +1657,28 @@ mod tests {
         );
     }
 
+    /// Premise: `devices` have one substep count (so they run in chunks of four, two and one).
+    /// Then: simulated together on `s`, and on inputs of their own (`other` for every third),
+    /// they give one at a time's forces.
+    fn one_group_together_as_one_at_a_time(
+        devices: &[DeviceParams],
+        rig: &RigConstants,
+        dt: f64,
+        s: &[f64],
+        other: &[f64],
+    ) {
+        let options = BenchOptions::default();
+        let substeps: Vec<usize> = devices.iter().map(|p| substeps_per_sample(p, rig, dt)).collect();
+        assert!(substeps.iter().all(|&m| m == substeps[0]), "premise: one group {substeps:?}");
+        let one_at_a_time: Vec<Vec<f64>> =
+            devices.iter().map(|p| simulate_bench_force_with(p, rig, dt, s, &options)).collect();
+        assert_eq!(simulate_bench_forces(devices, rig, dt, s, &options), one_at_a_time);
+        let inputs: Vec<&[f64]> = (0..devices.len()).map(|j| if j % 3 == 0 { other } else { s }).collect();
+        let own: Vec<Vec<f64>> =
+            devices.iter().zip(&inputs).map(|(p, x)| simulate_bench_force_with(p, rig, dt, x, &options)).collect();
+        assert_eq!(simulate_bench_forces_on(devices, &inputs, rig, dt, &options), own);
+    }
+
     /// The coupling state at each sample of a simulation (0 in the gap, +1 / -1 engaged).
     fn contact_record(p: &DeviceParams, rig: &RigConstants, dt: f64, s: &[f64]) -> Vec<i8> {
         let mut e = BenchEnergy::default();
@@ -1715,16 +1737,7 @@ mod tests {
                 ..cf()
             })
             .collect();
-        let options = BenchOptions::default();
-        let substeps: Vec<usize> = devices.iter().map(|p| substeps_per_sample(p, &rig, dt)).collect();
-        assert!(substeps.iter().all(|&m| m == substeps[0]), "premise: one group {substeps:?}");
-        let one_at_a_time: Vec<Vec<f64>> =
-            devices.iter().map(|p| simulate_bench_force_with(p, &rig, dt, &s, &options)).collect();
-        assert_eq!(simulate_bench_forces(&devices, &rig, dt, &s, &options), one_at_a_time);
-        let inputs: Vec<&[f64]> = (0..devices.len()).map(|j| if j % 3 == 0 { &other[..] } else { &s[..] }).collect();
-        let own: Vec<Vec<f64>> =
-            devices.iter().zip(&inputs).map(|(p, x)| simulate_bench_force_with(p, &rig, dt, x, &options)).collect();
-        assert_eq!(simulate_bench_forces_on(&devices, &inputs, &rig, dt, &options), own);
+        one_group_together_as_one_at_a_time(&devices, &rig, dt, &s, &other);
         // Premises: the sliders sit at each stop and move between them; the flywheels coast in the
         // gap together and engage, on different samples.
         let gamma = simulate_bench(&devices[0], &rig, dt, &s).gamma_m.expect("a VF device has sliders");
@@ -1759,16 +1772,7 @@ mod tests {
                 ..cf()
             })
             .collect();
-        let options = BenchOptions::default();
-        let substeps: Vec<usize> = devices.iter().map(|p| substeps_per_sample(p, &rig, dt)).collect();
-        assert!(substeps.iter().all(|&m| m == substeps[0]), "premise: one group {substeps:?}");
-        let one_at_a_time: Vec<Vec<f64>> =
-            devices.iter().map(|p| simulate_bench_force_with(p, &rig, dt, &s, &options)).collect();
-        assert_eq!(simulate_bench_forces(&devices, &rig, dt, &s, &options), one_at_a_time);
-        let inputs: Vec<&[f64]> = (0..devices.len()).map(|j| if j % 3 == 0 { &other[..] } else { &s[..] }).collect();
-        let own: Vec<Vec<f64>> =
-            devices.iter().zip(&inputs).map(|(p, x)| simulate_bench_force_with(p, &rig, dt, x, &options)).collect();
-        assert_eq!(simulate_bench_forces_on(&devices, &inputs, &rig, dt, &options), own);
+        one_group_together_as_one_at_a_time(&devices, &rig, dt, &s, &other);
         // Premise: the lanes separate and make contact (the gap is crossed) and do so apart.
         let contacts = |p: &DeviceParams| {
             let c = contact_record(p, &rig, dt, &s);
