@@ -413,12 +413,8 @@ impl<'a> PeriodicBench<'a> {
         2 * (1..=self.k_max).step_by(2).count()
     }
 
-    /// Sum of squared whitened residuals (infinite when the simulation is not finite).
-    pub fn cost(&self, p: &[f64]) -> f64 {
-        cost_of(&self.residuals(p))
-    }
-
-    /// [`PeriodicBench::cost`] of several parameter vectors, simulated together in batches.
+    /// Sums of squared whitened residuals (infinite where the simulation is not finite) of
+    /// several parameter vectors, simulated together in batches.
     pub fn costs(&self, ps: &[[f64; NP]]) -> Vec<f64> {
         self.residuals_many(ps).iter().map(|r| cost_of(r)).collect()
     }
@@ -643,9 +639,10 @@ pub fn nelder_mead(
         let centroid: Vec<f64> = (0..n).map(|j| pts[..n].iter().map(|p| p[j]).sum::<f64>() / n as f64).collect();
         let along = |t: f64| -> Vec<f64> { (0..n).map(|j| centroid[j] + t * (pts[n][j] - centroid[j])).collect() };
         // The reflection and the three points that can follow it (expansion, outside and inside
-        // contraction) simulated as one batch, side by side: four cost 0.8-2 times what one alone
-        // does (micro bench, AVX2), against 1.5 on average for the one or two the method uses. The decisions, and the
-        // count of evaluations against `max_evals`, are the sequential method's.
+        // contraction) simulated as one batch, side by side: four cost 0.8-2 times what one
+        // alone does (micro bench, AVX2), against 1.5 on average for the one or two the method
+        // uses. The decisions, and the count of evaluations against `max_evals`, are the
+        // sequential method's.
         let candidates = [along(-1.0), along(-2.0), along(-0.5), along(0.5)];
         let values = f_many(&candidates);
         let [xr, xe, xoc, xic] = candidates;

@@ -1059,7 +1059,7 @@ fn slider_lanes<const N: usize, const COUPLED: bool>(cores: &mut [Core; N], run:
 /// [`coupled_lanes`] and [`gap_lanes`] for four lanes in AVX2 registers: the same operations in
 /// the same order on each lane, so the same numbers, with the event tests as lane masks. Every
 /// function here runs AVX2 instructions: the helpers are `unsafe` (the processor must have AVX2),
-/// the two lanes functions are compiled for it.
+/// the lanes functions are compiled for it.
 #[cfg(target_arch = "x86_64")]
 mod avx2 {
     use super::{Clock, Core, Mode, ONE_THIRD, StepMatrix};
@@ -1306,7 +1306,8 @@ mod avx2 {
         // SAFETY: the helpers need AVX2, which this function is compiled for (its callers
         // checked that the processor has it).
         unsafe {
-            let Some(sl) = cores.iter().map(|c| c.sliders).collect::<Option<Vec<_>>>() else { return };
+            let sl: [super::Sliders; 4] =
+                std::array::from_fn(|l| cores[l].sliders.expect("`super::slider_lanes` checked the sliders"));
             let of = |f: &dyn Fn(&super::Sliders) -> f64| load(std::array::from_fn(|l| f(&sl[l])));
             let (m, ks, cs) = (of(&|s| s.m), of(&|s| s.ks), of(&|s| s.cs));
             let ks_rest = of(&|s| s.ks * s.rest);
