@@ -293,6 +293,40 @@ fn coulomb(inv_a: f64, r: f64, f: f64) -> (f64, bool) {
     if r.abs() <= f { (0.0, true) } else { ((r - f.copysign(r)) * inv_a, false) }
 }
 
+/// Engaged step of stiffness `k` and total friction `friction` from history values `hx`, `hp`
+/// (BDF2 or BE, as `m` was made for) to `s1`, inertance `b1`: `x' = v`,
+/// `(b v)' = k (S - x) - c v - f sgn v`. `Core::step` and the scalar lanes take it; the AVX2
+/// lanes do the same operations (`avx2::engaged_step`).
+#[inline(always)]
+fn engaged_step(m: &StepMatrix, k: f64, friction: f64, hx: f64, hp: f64, s1: f64, b1: f64) -> Engaged {
+    let bh = m.bh;
+    let drive = k * (s1 - hx);
+    let (v, stuck) = coulomb(m.inv_a_engaged, hp * m.inv_bh + drive, friction);
+    Engaged { x: hx + bh * v, p: b1 * v, v, force: drive - bh * k * v, stuck }
+}
+
+/// Gap step: motor `c w + f_m sgn w = k (S - x)`, flywheel `p' = -f_w sgn v` (motor friction
+/// `fm`, flywheel friction `fw`). `Core::step` and the scalar lanes take it; the AVX2 lanes do
+/// the same operations (`avx2::coast_step`).
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn coast_step(m: &StepMatrix, k: f64, fm: f64, fw: f64, hx: f64, hy: f64, hp: f64, s1: f64, b1: f64) -> Coast {
+    let bh = m.bh;
+    let drive = k * (s1 - hx);
+    let (w, _) = coulomb(m.inv_a_coast, drive, fm);
+    let lim = bh * fw;
+    let p = if hp.abs() <= lim { 0.0 } else { hp - lim.copysign(hp) };
+    let v = if b1 > 0.0 { p * m.inv_b } else { 0.0 };
+    Coast { x: hx + bh * w, w, y: hy + bh * v, p, v, force: drive - bh * k * w }
+}
+
+/// Whether an engaged step on face `side` separates: a stuck motor's spring force pulling away
+/// by more than its friction `fm`, or a slipping one's contact force `n1` changing sign.
+#[inline(always)]
+fn separates(side: f64, stuck: bool, force: f64, n1: f64, fm: f64) -> bool {
+    if stuck { side * force < -fm } else { side * n1 < 0.0 }
+}
+
 /// One third, for the BDF2 history `(4 q_n - q_n-1) / 3` as a product.
 const ONE_THIRD: f64 = 1.0 / 3.0;
 
@@ -451,26 +485,17 @@ impl Core {
     }
 
     /// Engaged step from history values `hx`, `hp` (BDF2 or BE, as `m` was made for) to `s1`,
-    /// inertance `b1`: `x' = v`, `(b v)' = k (S - x) - c v - f sgn v`.
+    /// inertance `b1` ([`engaged_step`]).
     #[inline(always)]
     fn engaged(&self, m: &StepMatrix, hx: f64, hp: f64, s1: f64, b1: f64, fm: f64) -> Engaged {
-        let bh = m.bh;
-        let drive = self.k * (s1 - hx);
-        let (v, stuck) = coulomb(m.inv_a_engaged, hp * m.inv_bh + drive, fm + self.fw);
-        Engaged { x: hx + bh * v, p: b1 * v, v, force: drive - bh * self.k * v, stuck }
+        engaged_step(m, self.k, fm + self.fw, hx, hp, s1, b1)
     }
 
-    /// Gap step: motor `c w + f_m sgn w = k (S - x)`, flywheel `p' = -f_w sgn v`.
+    /// Gap step ([`coast_step`]).
     #[inline(always)]
     #[allow(clippy::too_many_arguments)]
     fn coast(&self, m: &StepMatrix, hx: f64, hy: f64, hp: f64, s1: f64, b1: f64, fm: f64) -> Coast {
-        let bh = m.bh;
-        let drive = self.k * (s1 - hx);
-        let (w, _) = coulomb(m.inv_a_coast, drive, fm);
-        let lim = bh * self.fw;
-        let p = if hp.abs() <= lim { 0.0 } else { hp - lim.copysign(hp) };
-        let v = if b1 > 0.0 { p * m.inv_b } else { 0.0 };
-        Coast { x: hx + bh * w, w, y: hy + bh * v, p, v, force: drive - bh * self.k * w }
+        coast_step(m, self.k, fm, self.fw, hx, hy, hp, s1, b1)
     }
 
     /// The reciprocals of the regular step `h` (BDF2 where the history is usable, else backward
@@ -544,8 +569,7 @@ impl Core {
                 let hp = self.history(self.p, self.p_prev);
                 let e = self.engaged(&mat, hx, hp, s1, b1, fm);
                 let n1 = Self::contact_force(e.force, e.v, c, fm);
-                let separates = if e.stuck { side * e.force < -fm } else { side * n1 < 0.0 };
-                if !separates {
+                if !separates(side, e.stuck, e.force, n1, fm) {
                     self.commit_hist(e.x, e.x - side * self.delta, e.p, true);
                     self.v = e.v;
                     self.force = e.force;
@@ -890,10 +914,7 @@ fn coupled_lanes<const N: usize>(cores: &mut [Core; N], run: &mut LaneRun<N>) {
     let b: [f64; N] = from_fn(|l| cores[l].b);
     let fm: [f64; N] = from_fn(|l| cores[l].fm);
     let friction: [f64; N] = from_fn(|l| cores[l].fm + cores[l].fw);
-    let bh: [f64; N] = from_fn(|l| cores[l].matrices[1].bh);
-    let bhk: [f64; N] = from_fn(|l| bh[l] * k[l]);
-    let inv_bh: [f64; N] = from_fn(|l| cores[l].matrices[1].inv_bh);
-    let inv_a: [f64; N] = from_fn(|l| cores[l].matrices[1].inv_a_engaged);
+    let m: [StepMatrix; N] = from_fn(|l| cores[l].matrices[1]);
     // Face of contact (0: no backlash, never separates), and the flywheel's offset from it.
     let side: [f64; N] = from_fn(|l| match cores[l].mode {
         Mode::Engaged(side) => side,
@@ -906,21 +927,16 @@ fn coupled_lanes<const N: usize>(cores: &mut [Core; N], run: &mut LaneRun<N>) {
     drive_lanes(cores, run, |st, s1| {
         let mut next = LaneStep { x: [0.0; N], y: [0.0; N], p: [0.0; N], v: [0.0; N], force: [0.0; N] };
         let mut n1 = [0.0; N];
-        let mut separates = [false; N];
+        let mut apart = [false; N];
         for l in 0..N {
             let hx = bdf2_history(st.x[l], st.x_prev[l]);
             let hp = bdf2_history(st.p[l], st.p_prev[l]);
-            let drive = k[l] * (s1[l] - hx);
-            let r = hp * inv_bh[l] + drive;
-            let stuck = r.abs() <= friction[l];
-            let v = if stuck { 0.0 } else { (r - friction[l].copysign(r)) * inv_a[l] };
-            let force = drive - bhk[l] * v;
-            n1[l] = force - c[l] * v - if v == 0.0 { 0.0 } else { fm[l].copysign(v) };
-            let x = hx + bh[l] * v;
-            (next.x[l], next.y[l], next.p[l], next.v[l], next.force[l]) = (x, x - offset[l], b[l] * v, v, force);
-            separates[l] = engaged[l] & if stuck { side[l] * force < -fm[l] } else { side[l] * n1[l] < 0.0 };
+            let e = engaged_step(&m[l], k[l], friction[l], hx, hp, s1[l], b[l]);
+            n1[l] = Core::contact_force(e.force, e.v, c[l], fm[l]);
+            (next.x[l], next.y[l], next.p[l], next.v[l], next.force[l]) = (e.x, e.x - offset[l], e.p, e.v, e.force);
+            apart[l] = engaged[l] & separates(side[l], e.stuck, e.force, n1[l], fm[l]);
         }
-        if separates.iter().any(|&s| s) {
+        if apart.iter().any(|&s| s) {
             return None;
         }
         contact = Some(n1);
@@ -947,13 +963,10 @@ fn gap_lanes<const N: usize>(cores: &mut [Core; N], run: &mut LaneRun<N>) {
     }
     let k: [f64; N] = from_fn(|l| cores[l].k);
     let fm: [f64; N] = from_fn(|l| cores[l].fm);
+    let fw: [f64; N] = from_fn(|l| cores[l].fw);
+    let b: [f64; N] = from_fn(|l| cores[l].b);
     let delta: [f64; N] = from_fn(|l| cores[l].delta);
-    let inertia: [bool; N] = from_fn(|l| cores[l].b > 0.0);
-    let bh: [f64; N] = from_fn(|l| cores[l].matrices[1].bh);
-    let bhk: [f64; N] = from_fn(|l| bh[l] * k[l]);
-    let lim: [f64; N] = from_fn(|l| bh[l] * cores[l].fw);
-    let inv_a: [f64; N] = from_fn(|l| cores[l].matrices[1].inv_a_coast);
-    let inv_b: [f64; N] = from_fn(|l| cores[l].matrices[1].inv_b);
+    let m: [StepMatrix; N] = from_fn(|l| cores[l].matrices[1]);
     drive_lanes(cores, run, |st, s1| {
         let mut next = LaneStep { x: [0.0; N], y: [0.0; N], p: [0.0; N], v: [0.0; N], force: [0.0; N] };
         let mut contact = [false; N];
@@ -961,13 +974,9 @@ fn gap_lanes<const N: usize>(cores: &mut [Core; N], run: &mut LaneRun<N>) {
             let hx = bdf2_history(st.x[l], st.x_prev[l]);
             let hy = bdf2_history(st.y[l], st.y_prev[l]);
             let hp = bdf2_history(st.p[l], st.p_prev[l]);
-            let drive = k[l] * (s1[l] - hx);
-            let w = if drive.abs() <= fm[l] { 0.0 } else { (drive - fm[l].copysign(drive)) * inv_a[l] };
-            let p = if hp.abs() <= lim[l] { 0.0 } else { hp - lim[l].copysign(hp) };
-            let v = if inertia[l] { p * inv_b[l] } else { 0.0 };
-            let (x, y) = (hx + bh[l] * w, hy + bh[l] * v);
-            (next.x[l], next.y[l], next.p[l], next.v[l], next.force[l]) = (x, y, p, v, drive - bhk[l] * w);
-            contact[l] = (x - y).abs() > delta[l];
+            let g = coast_step(&m[l], k[l], fm[l], fw[l], hx, hy, hp, s1[l], b[l]);
+            (next.x[l], next.y[l], next.p[l], next.v[l], next.force[l]) = (g.x, g.y, g.p, g.v, g.force);
+            contact[l] = (g.x - g.y).abs() > delta[l];
         }
         if contact.iter().any(|&c| c) { None } else { Some(next) }
     });
@@ -1016,23 +1025,16 @@ fn slider_lanes<const N: usize, const COUPLED: bool>(cores: &mut [Core; N], run:
             let m = StepMatrix::new(h, 2.0 / 3.0, b1, c[l], k[l]);
             let hx = bdf2_history(st.x[l], st.x_prev[l]);
             let hp = bdf2_history(st.p[l], st.p_prev[l]);
-            let drive = k[l] * (s1[l] - hx);
             if COUPLED {
-                let (v, stuck) = coulomb(m.inv_a_engaged, hp * m.inv_bh + drive, fm[l] + fw[l]);
-                let force = drive - m.bh * k[l] * v;
-                n1[l] = Core::contact_force(force, v, c[l], fm[l]);
-                let x = hx + m.bh * v;
-                (next.x[l], next.y[l], next.p[l], next.v[l], next.force[l]) = (x, x - offset[l], b1 * v, v, force);
-                event[l] = engaged[l] & if stuck { side[l] * force < -fm[l] } else { side[l] * n1[l] < 0.0 };
+                let e = engaged_step(&m, k[l], fm[l] + fw[l], hx, hp, s1[l], b1);
+                n1[l] = Core::contact_force(e.force, e.v, c[l], fm[l]);
+                (next.x[l], next.y[l], next.p[l], next.v[l], next.force[l]) = (e.x, e.x - offset[l], e.p, e.v, e.force);
+                event[l] = engaged[l] & separates(side[l], e.stuck, e.force, n1[l], fm[l]);
             } else {
                 let hy = bdf2_history(st.y[l], st.y_prev[l]);
-                let (w, _) = coulomb(m.inv_a_coast, drive, fm[l]);
-                let lim = m.bh * fw[l];
-                let p = if hp.abs() <= lim { 0.0 } else { hp - lim.copysign(hp) };
-                let v = if b1 > 0.0 { p * m.inv_b } else { 0.0 };
-                let (x, y) = (hx + m.bh * w, hy + m.bh * v);
-                (next.x[l], next.y[l], next.p[l], next.v[l], next.force[l]) = (x, y, p, v, drive - m.bh * k[l] * w);
-                event[l] = (x - y).abs() > delta[l];
+                let g = coast_step(&m, k[l], fm[l], fw[l], hx, hy, hp, s1[l], b1);
+                (next.x[l], next.y[l], next.p[l], next.v[l], next.force[l]) = (g.x, g.y, g.p, g.v, g.force);
+                event[l] = (g.x - g.y).abs() > delta[l];
             }
         }
         if event.iter().any(|&e| e) {
@@ -1171,6 +1173,141 @@ mod avx2 {
         }
     }
 
+    /// The engaged step's constants of four lanes: `super::engaged_step`'s and those of the
+    /// separation test on face `side` (`engaged`: the lanes in contact, a mask).
+    #[derive(Clone, Copy)]
+    struct Engaging {
+        k: __m256d,
+        c: __m256d,
+        fm: __m256d,
+        neg_fm: __m256d,
+        friction: __m256d,
+        bh: __m256d,
+        bhk: __m256d,
+        inv_bh: __m256d,
+        side: __m256d,
+        engaged: __m256d,
+    }
+
+    impl Engaging {
+        /// The constants of `cores`, the regular step's `bh` and `1 / bh` given.
+        #[inline(always)]
+        unsafe fn of(cores: &[Core; 4], bh: __m256d, inv_bh: __m256d) -> Engaging {
+            unsafe {
+                let k = lanes(cores, |c| c.k);
+                let side = lanes(cores, side_of);
+                Engaging {
+                    k,
+                    c: lanes(cores, |c| c.c),
+                    fm: lanes(cores, |c| c.fm),
+                    neg_fm: lanes(cores, |c| -c.fm),
+                    friction: lanes(cores, |c| c.fm + c.fw),
+                    bh,
+                    bhk: _mm256_mul_pd(bh, k),
+                    inv_bh,
+                    side,
+                    engaged: _mm256_cmp_pd::<_CMP_NEQ_OQ>(side, _mm256_setzero_pd()),
+                }
+            }
+        }
+    }
+
+    /// Face of contact of a core (0: none, or no backlash).
+    fn side_of(c: &Core) -> f64 {
+        match c.mode {
+            Mode::Engaged(side) => side,
+            _ => 0.0,
+        }
+    }
+
+    /// `super::engaged_step` of four lanes from their histories `hx`, `hp` and spring forces
+    /// `drive = k (S - hx)`, with the engaged reciprocal `inv_a`; then `Core::contact_force` and
+    /// `super::separates` on the engaged lanes: `(x, v, force, n1, separates)`.
+    #[inline(always)]
+    unsafe fn engaged_step(
+        e: &Engaging,
+        hx: __m256d,
+        hp: __m256d,
+        drive: __m256d,
+        inv_a: __m256d,
+    ) -> (__m256d, __m256d, __m256d, __m256d, __m256d) {
+        unsafe {
+            let zero = _mm256_setzero_pd();
+            let sign = _mm256_set1_pd(-0.0);
+            let r = _mm256_add_pd(_mm256_mul_pd(hp, e.inv_bh), drive);
+            let stuck = _mm256_cmp_pd::<_CMP_LE_OQ>(_mm256_andnot_pd(sign, r), e.friction);
+            let slip = _mm256_mul_pd(_mm256_sub_pd(r, copysign(e.friction, r, sign)), inv_a);
+            let v = _mm256_blendv_pd(slip, zero, stuck);
+            let force = _mm256_sub_pd(drive, _mm256_mul_pd(e.bhk, v));
+            let moving_friction = _mm256_blendv_pd(copysign(e.fm, v, sign), zero, _mm256_cmp_pd::<_CMP_EQ_OQ>(v, zero));
+            let n1 = _mm256_sub_pd(_mm256_sub_pd(force, _mm256_mul_pd(e.c, v)), moving_friction);
+            let x = _mm256_add_pd(hx, _mm256_mul_pd(e.bh, v));
+            let sticks_apart = _mm256_cmp_pd::<_CMP_LT_OQ>(_mm256_mul_pd(e.side, force), e.neg_fm);
+            let pulls_apart = _mm256_cmp_pd::<_CMP_LT_OQ>(_mm256_mul_pd(e.side, n1), zero);
+            let separates = _mm256_and_pd(e.engaged, _mm256_blendv_pd(pulls_apart, sticks_apart, stuck));
+            (x, v, force, n1, separates)
+        }
+    }
+
+    /// The gap step's constants of four lanes (`super::coast_step`): the motor's friction and
+    /// reciprocal `inv_a`, the half-gap, `bh`, `bh k` and the flywheel's friction impulse `bh f_w`.
+    #[derive(Clone, Copy)]
+    struct Coasting {
+        fm: __m256d,
+        delta: __m256d,
+        bh: __m256d,
+        bhk: __m256d,
+        lim: __m256d,
+        inv_a: __m256d,
+    }
+
+    impl Coasting {
+        /// The constants of `cores`, the regular step's `bh` and motor reciprocal given.
+        #[inline(always)]
+        unsafe fn of(cores: &[Core; 4], bh: __m256d, inv_a: __m256d) -> Coasting {
+            unsafe {
+                Coasting {
+                    fm: lanes(cores, |c| c.fm),
+                    delta: lanes(cores, |c| c.delta),
+                    bh,
+                    bhk: _mm256_mul_pd(bh, lanes(cores, |c| c.k)),
+                    lim: _mm256_mul_pd(bh, lanes(cores, |c| c.fw)),
+                    inv_a,
+                }
+            }
+        }
+    }
+
+    /// `super::coast_step` of four lanes from their histories and spring forces `drive`, with the
+    /// flywheel's `1 / b` and the lanes with inertia (a mask): `(x, y, p, v, force, contact)`,
+    /// `contact` the lanes that reach a face.
+    #[inline(always)]
+    #[allow(clippy::too_many_arguments)]
+    unsafe fn coast_step(
+        g: &Coasting,
+        hx: __m256d,
+        hy: __m256d,
+        hp: __m256d,
+        drive: __m256d,
+        inv_b: __m256d,
+        inertia: __m256d,
+    ) -> (__m256d, __m256d, __m256d, __m256d, __m256d, __m256d) {
+        unsafe {
+            let zero = _mm256_setzero_pd();
+            let sign = _mm256_set1_pd(-0.0);
+            let motor_stuck = _mm256_cmp_pd::<_CMP_LE_OQ>(_mm256_andnot_pd(sign, drive), g.fm);
+            let slip = _mm256_mul_pd(_mm256_sub_pd(drive, copysign(g.fm, drive, sign)), g.inv_a);
+            let w = _mm256_blendv_pd(slip, zero, motor_stuck);
+            let flywheel_stuck = _mm256_cmp_pd::<_CMP_LE_OQ>(_mm256_andnot_pd(sign, hp), g.lim);
+            let p = _mm256_blendv_pd(_mm256_sub_pd(hp, copysign(g.lim, hp, sign)), zero, flywheel_stuck);
+            let v = _mm256_blendv_pd(zero, _mm256_mul_pd(p, inv_b), inertia);
+            let x = _mm256_add_pd(hx, _mm256_mul_pd(g.bh, w));
+            let y = _mm256_add_pd(hy, _mm256_mul_pd(g.bh, v));
+            let contact = _mm256_cmp_pd::<_CMP_GT_OQ>(_mm256_andnot_pd(sign, _mm256_sub_pd(x, y)), g.delta);
+            (x, y, p, v, _mm256_sub_pd(drive, _mm256_mul_pd(g.bhk, w)), contact)
+        }
+    }
+
     /// The lanes' inputs at the end of the next step.
     #[inline(always)]
     unsafe fn next_inputs(run: &Run) -> __m256d {
@@ -1189,23 +1326,10 @@ mod avx2 {
         // SAFETY: the helpers need AVX2, which this function is compiled for (its callers
         // checked that the processor has it).
         unsafe {
-            let (k, c, b) = (lanes(cores, |c| c.k), lanes(cores, |c| c.c), lanes(cores, |c| c.b));
-            let fm = lanes(cores, |c| c.fm);
-            let neg_fm = lanes(cores, |c| -c.fm);
-            let friction = lanes(cores, |c| c.fm + c.fw);
-            let bh = lanes(cores, |c| c.matrices[1].bh);
-            let bhk = lanes(cores, |c| c.matrices[1].bh * c.k);
-            let inv_bh = lanes(cores, |c| c.matrices[1].inv_bh);
+            let e = Engaging::of(cores, lanes(cores, |c| c.matrices[1].bh), lanes(cores, |c| c.matrices[1].inv_bh));
+            let b = lanes(cores, |c| c.b);
             let inv_a = lanes(cores, |c| c.matrices[1].inv_a_engaged);
-            let side_of = |c: &Core| match c.mode {
-                Mode::Engaged(side) => side,
-                _ => 0.0,
-            };
-            let side = lanes(cores, side_of);
             let offset = lanes(cores, |c| side_of(c) * c.delta);
-            let zero = _mm256_setzero_pd();
-            let sign = _mm256_set1_pd(-0.0);
-            let engaged = _mm256_cmp_pd::<_CMP_NEQ_OQ>(side, zero);
             let mut st = State::of(cores);
             // The contact forces of the last step taken, for locating a separation later.
             let mut contact = None;
@@ -1213,19 +1337,9 @@ mod avx2 {
             while run.clock.i < n {
                 let hx = bdf2_history(st.x, st.x_prev);
                 let hp = bdf2_history(st.p, st.p_prev);
-                let drive = _mm256_mul_pd(k, _mm256_sub_pd(next_inputs(&run), hx));
-                let r = _mm256_add_pd(_mm256_mul_pd(hp, inv_bh), drive);
-                let stuck = _mm256_cmp_pd::<_CMP_LE_OQ>(_mm256_andnot_pd(sign, r), friction);
-                let slip = _mm256_mul_pd(_mm256_sub_pd(r, copysign(friction, r, sign)), inv_a);
-                let v = _mm256_blendv_pd(slip, zero, stuck);
-                let force = _mm256_sub_pd(drive, _mm256_mul_pd(bhk, v));
-                let moving_friction =
-                    _mm256_blendv_pd(copysign(fm, v, sign), zero, _mm256_cmp_pd::<_CMP_EQ_OQ>(v, zero));
-                let n1 = _mm256_sub_pd(_mm256_sub_pd(force, _mm256_mul_pd(c, v)), moving_friction);
-                let x = _mm256_add_pd(hx, _mm256_mul_pd(bh, v));
-                let sticks_apart = _mm256_cmp_pd::<_CMP_LT_OQ>(_mm256_mul_pd(side, force), neg_fm);
-                let pulls_apart = _mm256_cmp_pd::<_CMP_LT_OQ>(_mm256_mul_pd(side, n1), zero);
-                if _mm256_movemask_pd(_mm256_and_pd(engaged, _mm256_blendv_pd(pulls_apart, sticks_apart, stuck))) != 0 {
+                let drive = _mm256_mul_pd(e.k, _mm256_sub_pd(next_inputs(&run), hx));
+                let (x, v, force, n1, separates) = engaged_step(&e, hx, hp, drive, inv_a);
+                if _mm256_movemask_pd(separates) != 0 {
                     break;
                 }
                 st.commit(&mut run, x, _mm256_sub_pd(x, offset), _mm256_mul_pd(b, v), v, force);
@@ -1248,15 +1362,11 @@ mod avx2 {
         // SAFETY: the helpers need AVX2, which this function is compiled for (its callers
         // checked that the processor has it).
         unsafe {
-            let (k, fm, delta) = (lanes(cores, |c| c.k), lanes(cores, |c| c.fm), lanes(cores, |c| c.delta));
+            let k = lanes(cores, |c| c.k);
+            let g =
+                Coasting::of(cores, lanes(cores, |c| c.matrices[1].bh), lanes(cores, |c| c.matrices[1].inv_a_coast));
             let inertia = _mm256_cmp_pd::<_CMP_GT_OQ>(lanes(cores, |c| c.b), _mm256_setzero_pd());
-            let bh = lanes(cores, |c| c.matrices[1].bh);
-            let bhk = lanes(cores, |c| c.matrices[1].bh * c.k);
-            let lim = lanes(cores, |c| c.matrices[1].bh * c.fw);
-            let inv_a = lanes(cores, |c| c.matrices[1].inv_a_coast);
             let inv_b = lanes(cores, |c| c.matrices[1].inv_b);
-            let zero = _mm256_setzero_pd();
-            let sign = _mm256_set1_pd(-0.0);
             let mut st = State::of(cores);
             let mut taken = false;
             let n = run.inputs[0].len();
@@ -1265,19 +1375,11 @@ mod avx2 {
                 let hy = bdf2_history(st.y, st.y_prev);
                 let hp = bdf2_history(st.p, st.p_prev);
                 let drive = _mm256_mul_pd(k, _mm256_sub_pd(next_inputs(&run), hx));
-                let motor_stuck = _mm256_cmp_pd::<_CMP_LE_OQ>(_mm256_andnot_pd(sign, drive), fm);
-                let slip = _mm256_mul_pd(_mm256_sub_pd(drive, copysign(fm, drive, sign)), inv_a);
-                let w = _mm256_blendv_pd(slip, zero, motor_stuck);
-                let flywheel_stuck = _mm256_cmp_pd::<_CMP_LE_OQ>(_mm256_andnot_pd(sign, hp), lim);
-                let p = _mm256_blendv_pd(_mm256_sub_pd(hp, copysign(lim, hp, sign)), zero, flywheel_stuck);
-                let v = _mm256_blendv_pd(zero, _mm256_mul_pd(p, inv_b), inertia);
-                let x = _mm256_add_pd(hx, _mm256_mul_pd(bh, w));
-                let y = _mm256_add_pd(hy, _mm256_mul_pd(bh, v));
-                let gap = _mm256_andnot_pd(sign, _mm256_sub_pd(x, y));
-                if _mm256_movemask_pd(_mm256_cmp_pd::<_CMP_GT_OQ>(gap, delta)) != 0 {
+                let (x, y, p, v, force, contact) = coast_step(&g, hx, hy, hp, drive, inv_b, inertia);
+                if _mm256_movemask_pd(contact) != 0 {
                     break;
                 }
-                st.commit(&mut run, x, y, p, v, _mm256_sub_pd(drive, _mm256_mul_pd(bhk, w)));
+                st.commit(&mut run, x, y, p, v, force);
                 taken = true;
             }
             if taken {
@@ -1326,32 +1428,20 @@ mod avx2 {
                     -i64::from(sl[0].hist),
                 )),
             };
-            let (k, c, fm) = (lanes(cores, |c| c.k), lanes(cores, |c| c.c), lanes(cores, |c| c.fm));
-            let neg_fm = lanes(cores, |c| -c.fm);
-            let friction = lanes(cores, |c| c.fm + c.fw);
-            let delta = lanes(cores, |c| c.delta);
             let g_ratio = lanes(cores, |c| c.g_ratio);
             // `StepMatrix::new` of the BDF2 step: `bh`, `1 / bh` and the gap's motor reciprocal do
             // not depend on the inertia.
             let regular = |c: &Core| StepMatrix::new(run.h, 2.0 / 3.0, 1.0, c.c, c.k);
             let bh = lanes(cores, |c| regular(c).bh);
-            let inv_bh = lanes(cores, |c| regular(c).inv_bh);
-            let bhk = lanes(cores, |c| regular(c).bh * c.k);
-            let lim = lanes(cores, |c| regular(c).bh * c.fw);
-            let inv_a_coast = lanes(cores, |c| regular(c).inv_a_coast);
+            let e = Engaging::of(cores, bh, lanes(cores, |c| regular(c).inv_bh));
+            let gap = Coasting::of(cores, bh, lanes(cores, |c| regular(c).inv_a_coast));
             let h = _mm256_set1_pd(run.h);
             let h_tolerance = _mm256_set1_pd(1e-9 * run.h);
             let beta_bdf2 = _mm256_set1_pd(2.0 * run.h * ONE_THIRD);
-            let side_of = |c: &Core| match c.mode {
-                Mode::Engaged(side) => side,
-                _ => 0.0,
-            };
-            let side = lanes(cores, side_of);
             let offset = lanes(cores, |c| side_of(c) * c.delta);
             let zero = _mm256_setzero_pd();
             let one = _mm256_set1_pd(1.0);
             let sign = _mm256_set1_pd(-0.0);
-            let engaged = _mm256_cmp_pd::<_CMP_NEQ_OQ>(side, zero);
             let mut st = State::of(cores);
             let mut contact = None;
             let mut taken = false;
@@ -1398,46 +1488,28 @@ mod avx2 {
                 );
                 let hx = bdf2_history(st.x, st.x_prev);
                 let hp = bdf2_history(st.p, st.p_prev);
-                let drive = _mm256_mul_pd(k, _mm256_sub_pd(next_inputs(&run), hx));
+                let drive = _mm256_mul_pd(e.k, _mm256_sub_pd(next_inputs(&run), hx));
                 let (x, y, p, v, force) = if COUPLED {
+                    // `StepMatrix::new`'s engaged reciprocal for the new inertia.
                     let inv_a = _mm256_div_pd(
                         one,
-                        _mm256_add_pd(_mm256_add_pd(_mm256_mul_pd(b1, inv_bh), c), _mm256_mul_pd(bh, k)),
+                        _mm256_add_pd(_mm256_add_pd(_mm256_mul_pd(b1, e.inv_bh), e.c), _mm256_mul_pd(bh, e.k)),
                     );
-                    let r = _mm256_add_pd(_mm256_mul_pd(hp, inv_bh), drive);
-                    let stuck = _mm256_cmp_pd::<_CMP_LE_OQ>(_mm256_andnot_pd(sign, r), friction);
-                    let slip = _mm256_mul_pd(_mm256_sub_pd(r, copysign(friction, r, sign)), inv_a);
-                    let v = _mm256_blendv_pd(slip, zero, stuck);
-                    let force = _mm256_sub_pd(drive, _mm256_mul_pd(bhk, v));
-                    let moving_friction =
-                        _mm256_blendv_pd(copysign(fm, v, sign), zero, _mm256_cmp_pd::<_CMP_EQ_OQ>(v, zero));
-                    let n1 = _mm256_sub_pd(_mm256_sub_pd(force, _mm256_mul_pd(c, v)), moving_friction);
-                    let x = _mm256_add_pd(hx, _mm256_mul_pd(bh, v));
-                    let sticks_apart = _mm256_cmp_pd::<_CMP_LT_OQ>(_mm256_mul_pd(side, force), neg_fm);
-                    let pulls_apart = _mm256_cmp_pd::<_CMP_LT_OQ>(_mm256_mul_pd(side, n1), zero);
-                    let separates = _mm256_and_pd(engaged, _mm256_blendv_pd(pulls_apart, sticks_apart, stuck));
+                    let (x, v, force, n1, separates) = engaged_step(&e, hx, hp, drive, inv_a);
                     if _mm256_movemask_pd(separates) != 0 {
                         break;
                     }
                     contact = Some(n1);
                     (x, _mm256_sub_pd(x, offset), _mm256_mul_pd(b1, v), v, force)
                 } else {
-                    let inv_b = _mm256_div_pd(one, b1);
                     let hy = bdf2_history(st.y, st.y_prev);
-                    let motor_stuck = _mm256_cmp_pd::<_CMP_LE_OQ>(_mm256_andnot_pd(sign, drive), fm);
-                    let slip = _mm256_mul_pd(_mm256_sub_pd(drive, copysign(fm, drive, sign)), inv_a_coast);
-                    let w = _mm256_blendv_pd(slip, zero, motor_stuck);
-                    let flywheel_stuck = _mm256_cmp_pd::<_CMP_LE_OQ>(_mm256_andnot_pd(sign, hp), lim);
-                    let p = _mm256_blendv_pd(_mm256_sub_pd(hp, copysign(lim, hp, sign)), zero, flywheel_stuck);
                     let inertia = _mm256_cmp_pd::<_CMP_GT_OQ>(b1, zero);
-                    let v = _mm256_blendv_pd(zero, _mm256_mul_pd(p, inv_b), inertia);
-                    let x = _mm256_add_pd(hx, _mm256_mul_pd(bh, w));
-                    let y = _mm256_add_pd(hy, _mm256_mul_pd(bh, v));
-                    let gap = _mm256_andnot_pd(sign, _mm256_sub_pd(x, y));
-                    if _mm256_movemask_pd(_mm256_cmp_pd::<_CMP_GT_OQ>(gap, delta)) != 0 {
+                    let (x, y, p, v, force, contact) =
+                        coast_step(&gap, hx, hy, hp, drive, _mm256_div_pd(one, b1), inertia);
+                    if _mm256_movemask_pd(contact) != 0 {
                         break;
                     }
-                    (x, y, p, v, _mm256_sub_pd(drive, _mm256_mul_pd(bhk, w)))
+                    (x, y, p, v, force)
                 };
                 slider = SliderState {
                     gamma: g,
