@@ -80,6 +80,11 @@ pub fn fit_campaign(
             }
         }
     };
+    // Each pass's takes are jobs of one take (`with_max_len(1)`): rayon otherwise splits a list
+    // only as far as its threads need at the start, and a worker that ran out could not take over
+    // the other's last takes (seed-1 thesis campaign, two cores: one idle for the last 1.05-1.45 s
+    // of the second pass's 13-14 s; now the two end within 0.05 s of each other).
+    //
     // Two passes. First the anchor takes (`is_anchor`: 1-2 Hz, where b, c, f and k_e are best
     // determined), each by its own search from its rigid form. Then the others, from the device
     // their configuration's anchors agree on (`configuration_hint`), which takes a third of the
@@ -90,6 +95,7 @@ pub fn fit_campaign(
     let later = |r: &TakeRecord| opts.output_error && !is_anchor(r);
     let mut fits: Vec<TakeFit> = takes
         .par_iter()
+        .with_max_len(1)
         .map(|r| {
             if later(r) {
                 return super::TakeFit::empty(&r.run, r.take, &r.take_id);
@@ -123,6 +129,7 @@ pub fn fit_campaign(
         .collect();
     let second_fits: Vec<(usize, bool, TakeFit)> = jobs
         .par_iter()
+        .with_max_len(1)
         .map(|&(i, refit)| {
             if refit {
                 return (i, true, fit_one(&takes[i], &FitOptions { start_hint: hints[i].clone(), ..opts.clone() }));
@@ -171,6 +178,7 @@ pub fn fit_campaign(
         // Only the encoder stage runs again (the output-error fit does not depend on the prior).
         let refits: Vec<(usize, TakeFit)> = redo
             .par_iter()
+            .with_max_len(1)
             .filter_map(|&i| {
                 store
                     .read_take(&takes[i])

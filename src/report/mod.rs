@@ -374,9 +374,11 @@ fn write_all(
     units.extend(order.iter().filter(|&&i| !in_group[i]).map(|&i| Unit::Take(i)));
 
     // Each worker holds one unit's takes at a time; nothing inside a unit runs on the pool, so a
-    // worker never steals another unit while holding takes.
+    // worker never steals another unit while holding takes. One unit per job, so that the last
+    // units are shared out too (see `fit::cli::fit_campaign`).
     let outs: Vec<(UnitOut, Option<ReportError>)> = units
         .par_iter()
+        .with_max_len(1)
         .map(|u| {
             let mut out = UnitOut::default();
             let err = run_unit(u, c, src, &fit_of, out_dir, &mut out).err();
