@@ -644,6 +644,15 @@ impl Core {
         }
     }
 
+    /// Face of contact (`+1` / `-1` where engaged; 0 in the gap or without backlash).
+    #[inline(always)]
+    fn face(&self) -> f64 {
+        match self.mode {
+            Mode::Engaged(side) => side,
+            _ => 0.0,
+        }
+    }
+
     fn inertance(&self) -> f64 {
         match &self.sliders {
             Some(sl) => sl.inertia() * self.g_ratio * self.g_ratio,
@@ -916,10 +925,7 @@ fn coupled_lanes<const N: usize>(cores: &mut [Core; N], run: &mut LaneRun<N>) {
     let friction: [f64; N] = from_fn(|l| cores[l].fm + cores[l].fw);
     let m: [StepMatrix; N] = from_fn(|l| cores[l].matrices[1]);
     // Face of contact (0: no backlash, never separates), and the flywheel's offset from it.
-    let side: [f64; N] = from_fn(|l| match cores[l].mode {
-        Mode::Engaged(side) => side,
-        _ => 0.0,
-    });
+    let side: [f64; N] = from_fn(|l| cores[l].face());
     let engaged: [bool; N] = from_fn(|l| side[l] != 0.0);
     let offset: [f64; N] = from_fn(|l| side[l] * cores[l].delta);
     // The contact forces of the last step taken, for locating a separation later.
@@ -1006,10 +1012,7 @@ fn slider_lanes<const N: usize, const COUPLED: bool>(cores: &mut [Core; N], run:
     let fw: [f64; N] = from_fn(|l| cores[l].fw);
     let delta: [f64; N] = from_fn(|l| cores[l].delta);
     let g_ratio: [f64; N] = from_fn(|l| cores[l].g_ratio);
-    let side: [f64; N] = from_fn(|l| match cores[l].mode {
-        Mode::Engaged(side) => side,
-        _ => 0.0,
-    });
+    let side: [f64; N] = from_fn(|l| cores[l].face());
     let engaged: [bool; N] = from_fn(|l| side[l] != 0.0);
     let offset: [f64; N] = from_fn(|l| side[l] * cores[l].delta);
     let h = run.h;
@@ -1195,7 +1198,7 @@ mod avx2 {
         unsafe fn of(cores: &[Core; 4], bh: __m256d, inv_bh: __m256d) -> Engaging {
             unsafe {
                 let k = lanes(cores, |c| c.k);
-                let side = lanes(cores, side_of);
+                let side = lanes(cores, Core::face);
                 Engaging {
                     k,
                     c: lanes(cores, |c| c.c),
@@ -1209,14 +1212,6 @@ mod avx2 {
                     engaged: _mm256_cmp_pd::<_CMP_NEQ_OQ>(side, _mm256_setzero_pd()),
                 }
             }
-        }
-    }
-
-    /// Face of contact of a core (0: none, or no backlash).
-    fn side_of(c: &Core) -> f64 {
-        match c.mode {
-            Mode::Engaged(side) => side,
-            _ => 0.0,
         }
     }
 
@@ -1329,7 +1324,7 @@ mod avx2 {
             let e = Engaging::of(cores, lanes(cores, |c| c.matrices[1].bh), lanes(cores, |c| c.matrices[1].inv_bh));
             let b = lanes(cores, |c| c.b);
             let inv_a = lanes(cores, |c| c.matrices[1].inv_a_engaged);
-            let offset = lanes(cores, |c| side_of(c) * c.delta);
+            let offset = lanes(cores, |c| c.face() * c.delta);
             let mut st = State::of(cores);
             // The contact forces of the last step taken, for locating a separation later.
             let mut contact = None;
@@ -1438,7 +1433,7 @@ mod avx2 {
             let h = _mm256_set1_pd(run.h);
             let h_tolerance = _mm256_set1_pd(1e-9 * run.h);
             let beta_bdf2 = _mm256_set1_pd(2.0 * run.h * ONE_THIRD);
-            let offset = lanes(cores, |c| side_of(c) * c.delta);
+            let offset = lanes(cores, |c| c.face() * c.delta);
             let zero = _mm256_setzero_pd();
             let one = _mm256_set1_pd(1.0);
             let sign = _mm256_set1_pd(-0.0);

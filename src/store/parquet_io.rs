@@ -52,25 +52,25 @@ fn tmp_name(path: &Path) -> std::path::PathBuf {
 /// take per rayon task, and a parallel read blocking inside a task lets the worker steal other
 /// takes onto its stack (`fit` then held most of the campaign in memory at once).
 pub fn read_parquet(path: &Path) -> Result<DataFrame, StoreError> {
-    let file = File::open(path).map_err(|e| StoreError::io(path, e))?;
-    ParquetReader::new(file)
-        .read_parallel(ParallelStrategy::None)
-        .finish()
-        .map_err(|e| StoreError::format(path, e.to_string()))
+    read(path, None)
 }
 
 /// [`read_parquet`] of the columns among `wanted` that the file has (a take's series without
 /// its `take_id` column, which every row repeats: decoding it was 1 % of a campaign fit).
 pub fn read_parquet_columns(path: &Path, wanted: &[&str]) -> Result<DataFrame, StoreError> {
+    read(path, Some(wanted))
+}
+
+/// Read `path` on the calling thread, all its columns or those among `wanted` that it has.
+fn read(path: &Path, wanted: Option<&[&str]>) -> Result<DataFrame, StoreError> {
     let file = File::open(path).map_err(|e| StoreError::io(path, e))?;
     let mut reader = ParquetReader::new(file);
-    let schema = reader.schema().map_err(|e| StoreError::format(path, e.to_string()))?;
-    let columns = wanted.iter().filter(|name| schema.contains(name)).map(|name| name.to_string()).collect();
-    reader
-        .with_columns(Some(columns))
-        .read_parallel(ParallelStrategy::None)
-        .finish()
-        .map_err(|e| StoreError::format(path, e.to_string()))
+    if let Some(wanted) = wanted {
+        let schema = reader.schema().map_err(|e| StoreError::format(path, e.to_string()))?;
+        let columns = wanted.iter().filter(|name| schema.contains(name)).map(|name| name.to_string()).collect();
+        reader = reader.with_columns(Some(columns));
+    }
+    reader.read_parallel(ParallelStrategy::None).finish().map_err(|e| StoreError::format(path, e.to_string()))
 }
 
 /// A float64 column of `df` as a vector (nulls become NaN).
