@@ -66,7 +66,7 @@
 use nalgebra::{DMatrix, DVector};
 
 use super::preprocess::{find_cycles, uniform_dt};
-use super::spectral::{forward, inverse_real};
+use super::spectral::{forward_half, inverse_half};
 use super::uncertainty::{Estimate, Z95};
 use super::{FitError, FitOptions};
 use crate::model::bench::catmull_rom;
@@ -639,10 +639,10 @@ fn coarse_offset(a: &[f64], a0: f64, b: &[f64], b0: f64, h: f64, min_overlap: us
         v.resize(l, 0.0);
         v
     };
-    let fa = forward(&pad(a, ma));
-    let fb = forward(&pad(b, mb));
+    let fa = forward_half(&pad(a, ma));
+    let fb = forward_half(&pad(b, mb));
     let prod: Vec<Complex64> = fa.iter().zip(&fb).map(|(x, y)| x * y.conj()).collect();
-    let xc = inverse_real(&prod);
+    let xc = inverse_half(prod, l);
     // xc[k] = sum_i a[i + k] b[i] (circular): a shifted by k samples matches b.
     let mut best: Option<(f64, f64, f64)> = None;
     for (k, &v) in xc.iter().enumerate() {

@@ -10,7 +10,7 @@ use nalgebra::{DMatrix, DVector};
 use rustfft::num_complex::Complex64;
 
 use super::FitError;
-use super::spectral::{CycleWindow, differentiate, forward};
+use super::spectral::{CycleWindow, differentiate, forward_half};
 use super::uncertainty::{Covariance, RowNoise, Whitening, covariance, harmonic_covariance};
 
 /// A linear least-squares problem on harmonics `0..=K`: target, regressor columns, noise.
@@ -120,7 +120,7 @@ pub fn rigid_columns(w: &CycleWindow, s_harm: &[Complex64], velocity: &[f64]) ->
     let accel = differentiate(w, s_harm, 2);
     let vel = differentiate(w, s_harm, 1);
     let sgn: Vec<f64> = velocity.iter().map(|v| sign(*v)).collect();
-    let sgn_h = w.harmonics(&forward(&sgn), k_max);
+    let sgn_h = w.harmonics(&forward_half(&sgn), k_max);
     let mut dc = vec![Complex64::new(0.0, 0.0); k_max + 1];
     dc[0] = Complex64::new(w.len as f64, 0.0);
     vec![accel, vel, sgn_h, dc]
@@ -247,9 +247,9 @@ mod tests {
                 })
                 .collect();
             let k_max = w.harmonic_limit(300.0);
-            let sh = w.harmonics(&forward(&s), k_max);
+            let sh = w.harmonics(&forward_half(&s), k_max);
             let vel = w.derivative(&s, k_max, 1);
-            let fspec = forward(&force);
+            let fspec = forward_half(&force);
             let fh = w.harmonics(&fspec, k_max);
             let noise = noise_power(&w, &fspec, k_max);
             let fit = fit_rigid(&w, &sh, &vel, &fh, noise).unwrap();

@@ -39,7 +39,7 @@ use crate::model::DeviceParams;
 use crate::rig::RigConstants;
 use crate::runname::{Config, RunName};
 use crate::store::TakeSeries;
-use spectral::{CycleWindow, forward};
+use spectral::{CycleWindow, forward, forward_half};
 use uncertainty::Estimate;
 
 /// Why a take could not be fitted.
@@ -373,11 +373,11 @@ impl Prepared {
             let sd = preprocess::diff_noise_std(x);
             (sd > 0.0).then(|| vec![len as f64 * sd * sd; k_max + 1])
         };
-        let s_spec = forward(&spectral::end_match(&s, s_next));
+        let s_spec = forward_half(&spectral::end_match(&s, s_next));
         let s_harm = window.harmonics(&s_spec, k_max);
         let s_noise = spectral::noise_power(&window, &s_spec, k_max).or_else(|| white(&s));
         let velocity = window.synthesize(&spectral::differentiate(&window, &s_harm, 1));
-        let f_spec = forward(&spectral::end_match(&force, f_next));
+        let f_spec = forward_half(&spectral::end_match(&force, f_next));
         let f_harm = window.harmonics(&f_spec, k_max);
         let f_noise = spectral::noise_power(&window, &f_spec, k_max).or_else(|| white(&force));
         let periodic = window.synthesize(&s_harm);

@@ -25,7 +25,7 @@ use levenberg_marquardt::{LeastSquaresProblem, LevenbergMarquardt};
 use nalgebra::{DMatrix, DVector, Dyn, Owned};
 use rustfft::num_complex::Complex64;
 
-use super::spectral::forward;
+use super::spectral::forward_half;
 use super::uncertainty::{Estimate, RerunCase, SimulatedFit};
 use super::vmi::{SliderStops, VmiShape};
 use super::{FitError, FitOptions, InertancePoint, Prepared};
@@ -185,13 +185,12 @@ pub struct PeriodicBench<'a> {
 fn one_period(prep: &Prepared, s_harm: &[Complex64], points: usize) -> Vec<f64> {
     let ratio = points as f64 / prep.window.len as f64;
     let k_top = prep.k_max.min(points / 2 - 1);
-    let mut spec = vec![Complex64::new(0.0, 0.0); points];
-    spec[0] = Complex64::new(s_harm[0].re * ratio, 0.0);
+    let mut half = vec![Complex64::new(0.0, 0.0); points / 2 + 1];
+    half[0] = Complex64::new(s_harm[0].re * ratio, 0.0);
     for k in 1..=k_top {
-        spec[k] = s_harm[k] * ratio;
-        spec[points - k] = spec[k].conj();
+        half[k] = s_harm[k] * ratio;
     }
-    super::spectral::inverse_real(&spec)
+    super::spectral::inverse_half(half, points)
 }
 
 /// `pre + avg` periods of `one`, the simulation's input.
@@ -287,7 +286,7 @@ impl<'a> PeriodicBench<'a> {
 
     /// Harmonics `0..=K` of one simulated cycle, in window normalisation.
     pub fn harmonics_of_cycle(&self, cycle: &[f64]) -> Vec<Complex64> {
-        let spec = forward(cycle);
+        let spec = forward_half(cycle);
         (0..=self.k_max).map(|k| spec[k] * self.scale).collect()
     }
 

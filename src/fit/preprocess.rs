@@ -4,7 +4,7 @@
 use rustfft::num_complex::Complex64;
 
 use super::FitError;
-use super::spectral::{CycleWindow, forward};
+use super::spectral::{CycleWindow, forward_half};
 use crate::runname::Wave;
 
 /// Sampling interval of a time vector, checked to be uniform (within 1 % of the median).
@@ -251,10 +251,10 @@ pub fn ideal_wave(wave: Wave, phase: f64) -> f64 {
 /// when there is one, otherwise the ideal wave of the run name with amplitude `amplitude_m`,
 /// aligned on the measured fundamental's phase.
 pub fn tracking(w: &CycleWindow, s: &[f64], command: Option<&[f64]>, wave: Wave, amplitude_m: f64) -> Tracking {
-    let spec_s = forward(s);
+    let spec_s = forward_half(s);
     let hs = w.harmonics(&spec_s, 15.min(w.harmonic_limit(f64::INFINITY)));
     let reference: Vec<Complex64> = match command {
-        Some(cmd) => w.harmonics(&forward(cmd), hs.len() - 1),
+        Some(cmd) => w.harmonics(&forward_half(cmd), hs.len() - 1),
         None => {
             // The fundamental bin of sin(phase0 + w t) is (M/2) e^{i(phase0 - pi/2)}.
             let phase0 = hs[1].arg() + std::f64::consts::FRAC_PI_2;
@@ -262,7 +262,7 @@ pub fn tracking(w: &CycleWindow, s: &[f64], command: Option<&[f64]>, wave: Wave,
             let ideal: Vec<f64> = (0..w.len)
                 .map(|n| amplitude_m * ideal_wave(wave, phase0 + 2.0 * std::f64::consts::PI * n as f64 / per))
                 .collect();
-            w.harmonics(&forward(&ideal), hs.len() - 1)
+            w.harmonics(&forward_half(&ideal), hs.len() - 1)
         }
     };
     let r1 = reference[1].norm().max(f64::MIN_POSITIVE);
@@ -303,7 +303,7 @@ pub fn find_hum(residual: &[f64], dt_s: f64, lo_hz: f64, hi_hz: f64, snr: f64) -
     if m < 64 {
         return None;
     }
-    let spec = forward(residual);
+    let spec = forward_half(residual);
     let df = 1.0 / (m as f64 * dt_s);
     let j_lo = (lo_hz / df).floor() as usize;
     let j_hi = ((hi_hz / df).ceil() as usize).min(m / 2 - 1);
@@ -361,25 +361,37 @@ pub fn find_hum(residual: &[f64], dt_s: f64, lo_hz: f64, hi_hz: f64, snr: f64) -
 
 /// Least-squares `a cos(2 pi f t) + b sin(2 pi f t)` fitted to `x` sampled every `dt_s`.
 fn sinusoid(x: &[f64], dt_s: f64, f: f64) -> Option<(f64, f64)> {
-    let (mut scc, mut sss, mut scs, mut sxc, mut sxs) = (0.0, 0.0, 0.0, 0.0, 0.0);
-    // Rotate a phasor instead of calling sin/cos per sample.
-    let (sd, cd) = (2.0 * std::f64::consts::PI * f * dt_s).sin_cos();
-    let (mut c, mut s) = (1.0f64, 0.0f64);
-    for (n, &r) in x.iter().enumerate() {
-        if n % 1024 == 0 {
-            let (s0, c0) = (2.0 * std::f64::consts::PI * f * n as f64 * dt_s).sin_cos();
-            s = s0;
-            c = c0;
+    // Phase step; the data sums `sum x_n cos(n theta)`, `sum x_n sin(n theta)` by four phasors,
+    // each rotated by `4 theta` (four independent chains instead of one), set from sin/cos
+    // every `BLOCK` samples so that their rounding does not accumulate.
+    const LANES: usize = 4;
+    const BLOCK: usize = 1024;
+    let theta = 2.0 * std::f64::consts::PI * f * dt_s;
+    let phase = |n: usize| (2.0 * std::f64::consts::PI * f * n as f64 * dt_s).sin_cos();
+    let (sd, cd) = (LANES as f64 * theta).sin_cos();
+    let (mut sxc, mut sxs) = ([0.0f64; LANES], [0.0f64; LANES]);
+    for (b, block) in x.chunks(BLOCK).enumerate() {
+        let (mut c, mut s) = ([0.0f64; LANES], [0.0f64; LANES]);
+        for l in 0..LANES {
+            (s[l], c[l]) = phase(b * BLOCK + l);
         }
-        scc += c * c;
-        sss += s * s;
-        scs += c * s;
-        sxc += r * c;
-        sxs += r * s;
-        let c1 = c * cd - s * sd;
-        s = s * cd + c * sd;
-        c = c1;
+        for group in block.chunks(LANES) {
+            for (l, &r) in group.iter().enumerate() {
+                sxc[l] += r * c[l];
+                sxs[l] += r * s[l];
+                let c1 = c[l] * cd - s[l] * sd;
+                s[l] = s[l] * cd + c[l] * sd;
+                c[l] = c1;
+            }
+        }
     }
+    let (sxc, sxs): (f64, f64) = (sxc.iter().sum(), sxs.iter().sum());
+    // The sums of cos^2, sin^2 and cos sin over n = 0..N-1 in closed form, from
+    // `sum e^{2 i n theta} = e^{i (N - 1) theta} sin(N theta) / sin(theta)`.
+    let n = x.len() as f64;
+    let dirichlet = if theta.sin().abs() > 1e-12 { (n * theta).sin() / theta.sin() } else { n };
+    let (s2, c2) = ((n - 1.0) * theta).sin_cos();
+    let (scc, sss, scs) = (0.5 * (n + c2 * dirichlet), 0.5 * (n - c2 * dirichlet), 0.5 * s2 * dirichlet);
     let det = scc * sss - scs * scs;
     if det.abs() < f64::MIN_POSITIVE {
         return None;
@@ -489,6 +501,31 @@ mod tests {
         // The command, when logged, is the reference.
         let t = tracking(&w, &short, Some(&short), Wave::Sin, 0.008);
         assert!((t.amplitude_ratio - 1.0).abs() < 1e-9 && t.distortion < 1e-9, "{t:?}");
+    }
+
+    #[test]
+    fn the_least_squares_sinusoid_matches_direct_sums() {
+        // Direct normal equations, sin and cos evaluated at every sample; a length that is a
+        // multiple of neither the phasor lanes nor their blocks.
+        let dt = 1.0 / 2048.0;
+        let f = 50.3;
+        let x: Vec<f64> =
+            (0..5003).map(|n| (0.37 * n as f64).sin() + 0.8 * (2.0 * PI * f * n as f64 * dt + 0.4).cos()).collect();
+        let (mut scc, mut sss, mut scs, mut sxc, mut sxs) = (0.0, 0.0, 0.0, 0.0, 0.0);
+        for (n, &v) in x.iter().enumerate() {
+            let (s, c) = (2.0 * PI * f * n as f64 * dt).sin_cos();
+            scc += c * c;
+            sss += s * s;
+            scs += c * s;
+            sxc += v * c;
+            sxs += v * s;
+        }
+        let det = scc * sss - scs * scs;
+        let (a, b) = ((sxc * sss - sxs * scs) / det, (sxs * scc - sxc * scs) / det);
+        let (a1, b1) = sinusoid(&x, dt, f).unwrap();
+        assert!((a1 - a).abs() < 1e-12 && (b1 - b).abs() < 1e-12, "{a1} {b1} against {a} {b}");
+        // The fitted tone: 0.8 cos(phi + 0.4) = 0.8 cos 0.4 cos(phi) - 0.8 sin 0.4 sin(phi).
+        assert!((a - 0.8 * 0.4f64.cos()).abs() < 0.01 && (b + 0.8 * 0.4f64.sin()).abs() < 0.01, "{a} {b}");
     }
 
     #[test]

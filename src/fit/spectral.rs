@@ -1,5 +1,5 @@
 //! Harmonic (Fourier-series) analysis of a window of whole excitation cycles: periodic
-//! projection, spectral derivatives and a model-free noise spectrum, all with rustfft.
+//! projection, spectral derivatives and a model-free noise spectrum, with realfft (rustfft).
 //!
 //! Why this is the right tool for periodic takes. The MTS frame repeats one displacement
 //! cycle many times, so everything the device does lives at the harmonics `k f` of the drive
@@ -32,21 +32,33 @@
 use std::cell::RefCell;
 use std::sync::Arc;
 
+use realfft::{ComplexToReal, RealFftPlanner, RealToComplex};
 use rustfft::num_complex::Complex64;
-use rustfft::{Fft, FftPlanner};
 
-/// A cached plan for a long transform: its length, whether it is the inverse, the plan.
-type LongPlan = (usize, bool, Arc<dyn Fft<f64>>);
+/// The real-input forward and real-output inverse plans of one length (realfft: a transform of
+/// half the length and a twiddle pass, about half the work of a complex transform of the series).
+#[derive(Clone)]
+struct RealPlans {
+    len: usize,
+    forward: Arc<dyn RealToComplex<f64>>,
+    inverse: Arc<dyn ComplexToReal<f64>>,
+}
+
+impl RealPlans {
+    fn new(planner: &mut RealFftPlanner<f64>, len: usize) -> RealPlans {
+        RealPlans { len, forward: planner.plan_fft_forward(len), inverse: planner.plan_fft_inverse(len) }
+    }
+}
 
 thread_local! {
     /// One planner per thread for short transforms: it caches its plans by length, and
     /// planning (twiddle factors, Rader/Bluestein set-up for the odd lengths of real windows)
     /// costs far more than the transform itself when the output-error fit transforms one
     /// simulated cycle per call.
-    static PLANNER: RefCell<FftPlanner<f64>> = RefCell::new(FftPlanner::new());
+    static PLANNER: RefCell<RealFftPlanner<f64>> = RefCell::new(RealFftPlanner::new());
     /// The few most recent long plans (a take's whole window, transformed a dozen times while
     /// that take is fitted), most recent first.
-    static RECENT_LONG: RefCell<Vec<LongPlan>> = const { RefCell::new(Vec::new()) };
+    static RECENT_LONG: RefCell<Vec<RealPlans>> = const { RefCell::new(Vec::new()) };
 }
 
 /// Longest transform kept in the per-thread planner; longer plans (up to ~2e5 points, some
@@ -55,48 +67,100 @@ thread_local! {
 const CACHED_PLAN_MAX: usize = 1 << 15;
 const RECENT_LONG_PLANS: usize = 4;
 
-/// The forward or inverse plan for length `len`, cached per thread.
-pub fn plan(len: usize, inverse: bool) -> Arc<dyn Fft<f64>> {
+/// The real forward and inverse plans for length `len`, cached per thread.
+fn plans(len: usize) -> RealPlans {
     if len > CACHED_PLAN_MAX {
         return RECENT_LONG.with(|r| {
             let mut r = r.borrow_mut();
-            if let Some(i) = r.iter().position(|(l, inv, _)| *l == len && *inv == inverse) {
+            if let Some(i) = r.iter().position(|p| p.len == len) {
                 let hit = r.remove(i);
                 r.insert(0, hit);
             } else {
-                let mut p = FftPlanner::new();
-                let fft = if inverse { p.plan_fft_inverse(len) } else { p.plan_fft_forward(len) };
-                r.insert(0, (len, inverse, fft));
+                r.insert(0, RealPlans::new(&mut RealFftPlanner::new(), len));
                 r.truncate(RECENT_LONG_PLANS);
             }
-            r[0].2.clone()
+            r[0].clone()
         });
     }
-    PLANNER.with(|p| {
-        let mut p = p.borrow_mut();
-        if inverse { p.plan_fft_inverse(len) } else { p.plan_fft_forward(len) }
+    PLANNER.with(|p| RealPlans::new(&mut p.borrow_mut(), len))
+}
+
+thread_local! {
+    /// Scratch space of the transforms (grown to the longest seen; the transforms would
+    /// otherwise allocate and zero their own on every call).
+    static SCRATCH: RefCell<Vec<Complex64>> = const { RefCell::new(Vec::new()) };
+}
+
+/// Run `f` with this thread's scratch buffer, at least `len` long.
+fn with_scratch<R>(len: usize, f: impl FnOnce(&mut [Complex64]) -> R) -> R {
+    SCRATCH.with(|s| {
+        let mut s = s.borrow_mut();
+        if s.len() < len {
+            s.resize(len, Complex64::new(0.0, 0.0));
+        }
+        f(&mut s[..len])
     })
 }
 
-/// Forward FFT of a real series (unnormalised: `X_j = sum_n x_n e^{-2 pi i j n / M}`).
-pub fn forward(x: &[f64]) -> Vec<Complex64> {
-    let mut buf: Vec<Complex64> = x.iter().map(|&v| Complex64::new(v, 0.0)).collect();
-    if buf.is_empty() {
-        return buf;
+/// The lower half of the forward FFT of a real series, bins `0..=M/2` (unnormalised:
+/// `X_j = sum_n x_n e^{-2 pi i j n / M}`; the others are their conjugates, `X_{M-j} = conj(X_j)`).
+/// All that the harmonics (bins `k N <= M/2`) and the noise between them need.
+pub fn forward_half(x: &[f64]) -> Vec<Complex64> {
+    let m = x.len();
+    if m == 0 {
+        return Vec::new();
     }
-    plan(buf.len(), false).process(&mut buf);
-    buf
+    let fft = plans(m).forward;
+    let mut input = x.to_vec();
+    let mut spec = fft.make_output_vec();
+    with_scratch(fft.get_scratch_len(), |scratch| fft.process_with_scratch(&mut input, &mut spec, scratch))
+        .expect("buffers of the plan's lengths");
+    spec
+}
+
+/// Forward FFT of a real series (unnormalised: `X_j = sum_n x_n e^{-2 pi i j n / M}`), all `M`
+/// bins: [`forward_half`] and the conjugates of its bins above.
+pub fn forward(x: &[f64]) -> Vec<Complex64> {
+    let m = x.len();
+    let mut spec = forward_half(x);
+    let half = spec.len();
+    spec.reserve_exact(m.saturating_sub(half));
+    for j in half..m {
+        let mirror = spec[m - j].conj();
+        spec.push(mirror);
+    }
+    spec
+}
+
+/// The real series of length `m` whose spectrum has the lower half `half` (bins `0..=m/2`, the
+/// upper ones their conjugates), normalised so that `inverse_half(forward_half(x), M) == x`. The
+/// imaginary parts of bin 0 (and bin `m/2` of an even length), which a real series cannot have,
+/// are taken as zero.
+pub fn inverse_half(mut half: Vec<Complex64>, m: usize) -> Vec<f64> {
+    if m == 0 {
+        return Vec::new();
+    }
+    assert_eq!(half.len(), m / 2 + 1, "the lower half of a spectrum of {m} bins");
+    let fft = plans(m).inverse;
+    half[0].im = 0.0;
+    if m.is_multiple_of(2) {
+        half[m / 2].im = 0.0;
+    }
+    let mut out = fft.make_output_vec();
+    with_scratch(fft.get_scratch_len(), |scratch| fft.process_with_scratch(&mut half, &mut out, scratch))
+        .expect("a Hermitian spectrum of the plan's length");
+    let scale = 1.0 / m as f64;
+    out.iter_mut().for_each(|v| *v *= scale);
+    out
 }
 
 /// Inverse FFT returning the real part, normalised so that `inverse_real(forward(x)) == x`.
+/// The real part of the inverse of any spectrum is the inverse of its Hermitian part
+/// `(X_j + conj(X_{M-j})) / 2`, which [`inverse_half`] takes.
 pub fn inverse_real(spec: &[Complex64]) -> Vec<f64> {
-    let mut buf = spec.to_vec();
-    if buf.is_empty() {
-        return Vec::new();
-    }
-    let m = buf.len();
-    plan(m, true).process(&mut buf);
-    buf.iter().map(|c| c.re / m as f64).collect()
+    let m = spec.len();
+    let half: Vec<Complex64> = (0..m / 2 + 1).map(|j| 0.5 * (spec[j] + spec[(m - j) % m].conj())).collect();
+    inverse_half(half, m)
 }
 
 /// The window `x` with the linear ramp `(next - x[0]) n / M` removed, where `next` is the
@@ -157,7 +221,8 @@ impl CycleWindow {
         by_cutoff.min(by_nyquist)
     }
 
-    /// The harmonic coefficients `X[k N]`, `k = 0..=k_max`, of a full spectrum of this window.
+    /// The harmonic coefficients `X[k N]`, `k = 0..=k_max`, of a spectrum of this window (all its
+    /// bins, or the lower half of [`forward_half`]).
     pub fn harmonics(&self, spec: &[Complex64], k_max: usize) -> Vec<Complex64> {
         (0..=k_max).map(|k| spec[k * self.n_cycles]).collect()
     }
@@ -165,22 +230,21 @@ impl CycleWindow {
     /// Time series of the band-limited periodic signal with the given harmonic coefficients
     /// (same normalisation as [`forward`]), on the window's `len` samples.
     pub fn synthesize(&self, coef: &[Complex64]) -> Vec<f64> {
-        let mut spec = vec![Complex64::new(0.0, 0.0); self.len];
+        let mut half = vec![Complex64::new(0.0, 0.0); self.len / 2 + 1];
         for (k, &c) in coef.iter().enumerate() {
             let j = k * self.n_cycles;
             if k == 0 {
-                spec[0] = Complex64::new(c.re, 0.0);
+                half[0] = Complex64::new(c.re, 0.0);
             } else if j < self.len - j {
-                spec[j] = c;
-                spec[self.len - j] = c.conj();
+                half[j] = c;
             }
         }
-        inverse_real(&spec)
+        inverse_half(half, self.len)
     }
 
     /// Periodic projection of `x` onto harmonics `0..=k_max`, differentiated `order` times.
     pub fn derivative(&self, x: &[f64], k_max: usize, order: u32) -> Vec<f64> {
-        let coef = differentiate(self, &self.harmonics(&forward(x), k_max), order);
+        let coef = differentiate(self, &self.harmonics(&forward_half(x), k_max), order);
         self.synthesize(&coef)
     }
 
@@ -314,6 +378,29 @@ mod tests {
         let y = inverse_real(&forward(&x));
         for (a, b) in x.iter().zip(&y) {
             assert!((a - b).abs() < 1e-12);
+        }
+    }
+
+    #[test]
+    fn the_real_transforms_match_a_direct_dft_for_even_and_odd_lengths() {
+        for m in [36usize, 37, 1024] {
+            let x: Vec<f64> = (0..m).map(|i| (i as f64 * 0.37).sin() + 0.1 * i as f64).collect();
+            let spec = forward(&x);
+            let half = forward_half(&x);
+            assert_eq!((spec.len(), half.len()), (m, m / 2 + 1));
+            for (j, &bin) in spec.iter().enumerate() {
+                let direct: Complex64 = x
+                    .iter()
+                    .enumerate()
+                    .map(|(n, &v)| v * Complex64::from_polar(1.0, -2.0 * PI * (j * n % m) as f64 / m as f64))
+                    .sum();
+                assert!((bin - direct).norm() < 1e-9 * m as f64, "m {m} bin {j}: {bin} against {direct}");
+                if j <= m / 2 {
+                    assert_eq!(half[j], bin);
+                }
+            }
+            let back = inverse_half(half, m);
+            assert!(x.iter().zip(&back).all(|(a, b)| (a - b).abs() < 1e-12), "m {m}");
         }
     }
 

@@ -77,6 +77,14 @@ fn read(path: &Path, wanted: Option<&[&str]>) -> Result<DataFrame, StoreError> {
 pub fn f64_column(df: &DataFrame, name: &str, path: &Path) -> Result<Vec<f64>, StoreError> {
     let col = df.column(name).map_err(|_| StoreError::format(path, format!("missing column `{name}`")))?;
     let ca = col.f64().map_err(|_| StoreError::format(path, format!("column `{name}` is not float64")))?;
+    // Without nulls the values are copied as they are, in one piece where the column is one
+    // (the per-value null check of `iter` was a quarter of reading a take); a null reads as NaN.
+    if let Ok(values) = ca.cont_slice() {
+        return Ok(values.to_vec());
+    }
+    if ca.null_count() == 0 {
+        return Ok(ca.into_no_null_iter().collect());
+    }
     Ok(ca.iter().map(|v| v.unwrap_or(f64::NAN)).collect())
 }
 
