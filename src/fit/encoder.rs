@@ -129,7 +129,8 @@ impl Mts<'_> {
     fn at(&self, t: f64) -> [f64; 4] {
         let n = self.s.len();
         let u = ((t - self.t0) / self.dt).clamp(0.0, (n - 1) as f64);
-        let i = (u.floor() as usize).min(n - 2);
+        // `u >= 0`: the cast truncates, which is the floor (without a libm call).
+        let i = (u as usize).min(n - 2);
         let a = u - i as f64;
         let s = catmull_rom(self.s, i, a);
         let f = catmull_rom(self.f, i, a);
@@ -143,7 +144,7 @@ impl Mts<'_> {
 /// Linear interpolation of a uniformly sampled series at time `t` (clamped at the ends).
 fn interp(x: &[f64], t0: f64, dt: f64, t: f64) -> f64 {
     let u = ((t - t0) / dt).clamp(0.0, (x.len() - 1) as f64);
-    let i = (u.floor() as usize).min(x.len() - 2);
+    let i = (u as usize).min(x.len() - 2);
     let a = u - i as f64;
     x[i] * (1.0 - a) + x[i + 1] * a
 }

@@ -87,7 +87,9 @@ fn cycle_profile(x: &[f64], c: &Cycles, i: usize) -> [f64; 64] {
     let first = a.ceil() as usize;
     let last = (b.floor() as usize).min(x.len() - 1);
     for (n, &v) in x.iter().enumerate().take(last + 1).skip(first) {
-        let bin = (((n as f64 - a) / (b - a)) * 64.0).floor().clamp(0.0, 63.0) as usize;
+        // The cast truncates and saturates below at 0: the floor, clamped to the bins (without a
+        // libm call per sample).
+        let bin = ((((n as f64 - a) / (b - a)) * 64.0) as usize).min(63);
         sum[bin] += v;
         cnt[bin] += 1;
     }

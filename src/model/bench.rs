@@ -404,6 +404,7 @@ impl StepMatrix {
     };
 }
 
+#[derive(Clone)]
 struct Core {
     /// Reciprocals of the regular step, backward Euler (0) and BDF2 (1).
     matrices: [StepMatrix; 2],
@@ -1597,14 +1598,16 @@ pub fn simulate_bench_forces_on(
             members.iter().map(|&i| Core::at_rest(&params[i], rig, inputs[i][0], options)).collect();
         let h = dt_s / m as f64;
         crate::profile::count_steps(((n - 1) * m * members.len()) as u64, members.len() == 1);
-        // Four at a time side by side (`run_lanes`), then two, then one.
+        // Four at a time side by side (`run_lanes`), then two, then one. Three go as four, the
+        // last of them twice (its copy's force dropped): four lanes cost about what one core
+        // alone does, and two lanes and one alone together twice that (micro bench, CF device).
         let mut at = 0;
         while at < members.len() {
             let left = members.len() - at;
             let width = if left >= 4 {
                 4
             } else if left >= 2 {
-                2
+                left
             } else {
                 1
             };
@@ -1613,6 +1616,14 @@ pub fn simulate_bench_forces_on(
             let forces: Vec<Vec<f64>> = match width {
                 4 => run_lanes::<4>(lanes.try_into().expect("four"), std::array::from_fn(|l| inputs[chunk[l]]), h, m)
                     .into(),
+                3 => {
+                    let last = chunk[2];
+                    let mut four: Vec<Core> = lanes.iter().map(|c| c.clone()).collect();
+                    four.push(Core::at_rest(&params[last], rig, inputs[last][0], options));
+                    let four: &mut [Core; 4] = (&mut four[..]).try_into().expect("four");
+                    let [a, b, c, _] = run_lanes::<4>(four, std::array::from_fn(|l| inputs[chunk[l.min(2)]]), h, m);
+                    vec![a, b, c]
+                }
                 2 => run_lanes::<2>(lanes.try_into().expect("two"), std::array::from_fn(|l| inputs[chunk[l]]), h, m)
                     .into(),
                 _ => vec![run_alone(&mut lanes[0], inputs[chunk[0]], h, m)],
@@ -1698,6 +1709,28 @@ fn run<const ALL: bool>(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn three_and_seven_together_give_one_at_a_times_numbers() {
+        // Batches whose last group of lanes is three (it runs as four, the third doubled), with
+        // inputs of their own: small moves of one device, as a Jacobian's columns.
+        let rig = RigConstants::default();
+        let dt = 1.0 / 1024.0;
+        let s = sine(0.008, 2.0, dt, 3 * 512);
+        let other = sine(0.006, 2.0, dt, 3 * 512);
+        let options = BenchOptions::default();
+        for n in [3usize, 7] {
+            let devices: Vec<DeviceParams> = (0..n)
+                .map(|j| DeviceParams { damping_ns_per_m: cf().damping_ns_per_m * (1.0 + 1e-3 * j as f64), ..cf() })
+                .collect();
+            let substeps: Vec<usize> = devices.iter().map(|p| substeps_per_sample(p, &rig, dt)).collect();
+            assert!(substeps.iter().all(|&m| m == substeps[0]), "premise: one group {substeps:?}");
+            let inputs: Vec<&[f64]> = (0..n).map(|j| if j % 3 == 1 { &other[..] } else { &s[..] }).collect();
+            let own: Vec<Vec<f64>> =
+                devices.iter().zip(&inputs).map(|(p, x)| simulate_bench_force_with(p, &rig, dt, x, &options)).collect();
+            assert_eq!(simulate_bench_forces_on(&devices, &inputs, &rig, dt, &options), own, "{n} together");
+        }
+    }
 
     #[test]
     fn simulations_advanced_together_give_the_same_numbers_as_one_at_a_time() {
