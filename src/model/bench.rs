@@ -1618,7 +1618,7 @@ pub fn simulate_bench_forces_on(
                     .into(),
                 3 => {
                     let last = chunk[2];
-                    let mut four: Vec<Core> = lanes.iter().map(|c| c.clone()).collect();
+                    let mut four: Vec<Core> = lanes.to_vec();
                     four.push(Core::at_rest(&params[last], rig, inputs[last][0], options));
                     let four: &mut [Core; 4] = (&mut four[..]).try_into().expect("four");
                     let [a, b, c, _] = run_lanes::<4>(four, std::array::from_fn(|l| inputs[chunk[l.min(2)]]), h, m);
