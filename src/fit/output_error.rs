@@ -601,6 +601,16 @@ fn solve(
 /// each other; skipping the polish where LM had reached a reduced chi-square of 3 lost fits).
 const NELDER_MEAD_EVALUATIONS: usize = 20;
 
+/// Most that the ranking bench's cost may exceed the fine bench's (or the residual rows, whichever
+/// is more) at the start of the Nelder-Mead polish, which ranks on the former. Beyond, the two
+/// see different landscapes: the 5-10 Hz takes' ranking plan has 128 points a cycle where the
+/// fine one samples the window's 1024 phases (see [`SimPlan::on_window_phases`]), and at 1-2 Hz
+/// its pre-roll of six e-folds leaves a ringing of newtons (a whitened cost of 1e4-1e6 against
+/// the fine bench's 1e2). On the thesis campaign (seed 1) 49 of 278 polishes started beyond ten
+/// times; four of them led to a better fine cost, by 0.5-7.6 chi-square units in 20-256 rows.
+/// Skipping them saved 2.7 % of the fit's simulated steps.
+const POLISH_RANKING_AGREEMENT: f64 = 10.0;
+
 /// LM iterations (Jacobians) per start.
 const LM_ITERATIONS: usize = 8;
 
@@ -843,7 +853,8 @@ fn grid_search(
 /// 3. where LM moved `b`, `c` or `f` by more than 10 % (the rigid form's `c` and `f` are
 ///    biased by the dead band, and the grid's ranking depends on them), the grid once more
 ///    with the improved values, and LM from its best point outside the current basin;
-/// 4. a Nelder-Mead polish, which the jitter cannot stall, and LM from its end point;
+/// 4. a Nelder-Mead polish, which the jitter cannot stall, and LM from its end point (where the
+///    ranking bench agrees with the fine one at the start, see [`POLISH_RANKING_AGREEMENT`]);
 /// 5. where the reduced chi-square is still high, LM from further grid points (the restart);
 /// 6. where stage 0 found a shape, LM with the shape free.
 ///
@@ -1102,12 +1113,17 @@ pub fn fit_output_error(
         q
     };
     let polishing = profile::enter(Stage::Polish);
-    let (x, c, start_cost) = nelder_mead(
-        &|xs: &[Vec<f64>]| coarse.costs(&xs.iter().map(|x| at(x)).collect::<Vec<_>>()),
-        free.len(),
-        0.02,
-        polish * free.len(),
-    );
+    let ranks_alike = coarse.costs(&[base])[0] <= POLISH_RANKING_AGREEMENT * best.cost.max(bench.rows() as f64);
+    let (x, c, start_cost) = if ranks_alike {
+        nelder_mead(
+            &|xs: &[Vec<f64>]| coarse.costs(&xs.iter().map(|x| at(x)).collect::<Vec<_>>()),
+            free.len(),
+            0.02,
+            polish * free.len(),
+        )
+    } else {
+        (vec![0.0; free.len()], 0.0, 0.0)
+    };
     drop(polishing);
     if c < start_cost
         && let Some(s) = solve(&bench, at(&x), &free, typical, 4)
