@@ -598,8 +598,12 @@ fn solve(
 
 /// Nelder-Mead evaluations per free parameter in the polish. Halved from 40 (three synthetic
 /// campaigns: the fit 8-12 % faster; coverage and the done-criterion counts within a take of
-/// each other; skipping the polish where LM had reached a reduced chi-square of 3 lost fits).
-const NELDER_MEAD_EVALUATIONS: usize = 20;
+/// each other; skipping the polish where LM had reached a reduced chi-square of 3 lost fits),
+/// then from 20 to 16 (thesis campaigns, seeds 1-3: simulated steps -7/-11/-13 %; ok 520 takes
+/// against 521, coverage 94.1 % against 93.6 %, p90 errors of c and f 0.35 % and 0.70 %
+/// against 0.42 % and 0.77 %, the same done-criterion counts). At 14 the steps went down by
+/// 16-18 %, but the p90 error of f rose to 0.89 % and the p90 reduced chi-square from 10.2 to 11.0.
+const NELDER_MEAD_EVALUATIONS: usize = 16;
 
 /// Most that the ranking bench's cost may exceed the fine bench's (or the residual rows, whichever
 /// is more) at the start of the Nelder-Mead polish, which ranks on the former. Beyond, the two
