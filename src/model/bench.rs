@@ -1711,28 +1711,6 @@ mod tests {
     use super::*;
 
     #[test]
-    fn three_and_seven_together_give_one_at_a_times_numbers() {
-        // Batches whose last group of lanes is three (it runs as four, the third doubled), with
-        // inputs of their own: small moves of one device, as a Jacobian's columns.
-        let rig = RigConstants::default();
-        let dt = 1.0 / 1024.0;
-        let s = sine(0.008, 2.0, dt, 3 * 512);
-        let other = sine(0.006, 2.0, dt, 3 * 512);
-        let options = BenchOptions::default();
-        for n in [3usize, 7] {
-            let devices: Vec<DeviceParams> = (0..n)
-                .map(|j| DeviceParams { damping_ns_per_m: cf().damping_ns_per_m * (1.0 + 1e-3 * j as f64), ..cf() })
-                .collect();
-            let substeps: Vec<usize> = devices.iter().map(|p| substeps_per_sample(p, &rig, dt)).collect();
-            assert!(substeps.iter().all(|&m| m == substeps[0]), "premise: one group {substeps:?}");
-            let inputs: Vec<&[f64]> = (0..n).map(|j| if j % 3 == 1 { &other[..] } else { &s[..] }).collect();
-            let own: Vec<Vec<f64>> =
-                devices.iter().zip(&inputs).map(|(p, x)| simulate_bench_force_with(p, &rig, dt, x, &options)).collect();
-            assert_eq!(simulate_bench_forces_on(&devices, &inputs, &rig, dt, &options), own, "{n} together");
-        }
-    }
-
-    #[test]
     fn simulations_advanced_together_give_the_same_numbers_as_one_at_a_time() {
         // A batch as a fitter makes it: one device and small moves of it (different substeps
         // for the stiffer ones), a free VMI flywheel, and inputs of their own.
@@ -1756,6 +1734,19 @@ mod tests {
             substeps.iter().any(|&m| m != substeps[0]),
             "premise: the batch holds several substep counts {substeps:?}"
         );
+        // Batches whose last group of lanes is three (it runs as four, the third doubled): small
+        // moves of one device, as a Jacobian's columns.
+        for n in [3usize, 7] {
+            let moves: Vec<DeviceParams> = (0..n)
+                .map(|j| DeviceParams { damping_ns_per_m: cf().damping_ns_per_m * (1.0 + 1e-3 * j as f64), ..cf() })
+                .collect();
+            let substeps: Vec<usize> = moves.iter().map(|p| substeps_per_sample(p, &rig, dt)).collect();
+            assert!(substeps.iter().all(|&m| m == substeps[0]), "premise: one group {substeps:?}");
+            let inputs: Vec<&[f64]> = (0..n).map(|j| if j % 3 == 1 { &other[..] } else { &s[..] }).collect();
+            let own: Vec<Vec<f64>> =
+                moves.iter().zip(&inputs).map(|(p, x)| simulate_bench_force_with(p, &rig, dt, x, &options)).collect();
+            assert_eq!(simulate_bench_forces_on(&moves, &inputs, &rig, dt, &options), own, "{n} together");
+        }
     }
 
     /// Premise: `devices` have one substep count (so they run in chunks of four, two and one).
