@@ -21,9 +21,11 @@ pub enum Stage {
     Grid,
     /// The pre-roll a settled motion needs.
     Settle,
-    /// Levenberg-Marquardt's residuals at its trial points.
+    /// Levenberg-Marquardt's residuals at its trial points, with the first columns of the
+    /// Jacobian at each simulated beside it.
     LmTrial,
-    /// Levenberg-Marquardt's forward-difference Jacobians.
+    /// Levenberg-Marquardt's forward-difference Jacobians (the columns not simulated beside
+    /// the trial point).
     LmJacobian,
     /// The Nelder-Mead polish.
     Polish,

@@ -451,30 +451,43 @@ fn steps(p: &[f64], typical: &[f64; NP]) -> [f64; NP] {
     h
 }
 
-/// Forward-difference Jacobian of the residuals `r` at `q` in the parameters `free`.
+/// The points of a forward-difference Jacobian at `q`: `q` moved by its step in each of `free`.
+fn moved_points(q: &[f64; NP], free: &[usize], typical: &[f64; NP]) -> Vec<[f64; NP]> {
+    let h = steps(q, typical);
+    free.iter()
+        .map(|&i| {
+            let mut qq = *q;
+            qq[i] += h[i];
+            qq
+        })
+        .collect()
+}
+
+/// Forward-difference Jacobian of the residuals `r` at `q` in the parameters `free`; the residuals
+/// at the first `known.len()` moved points are given (simulated beside the trial of `q`, see
+/// [`Problem::set_params`]), the others are simulated here.
 fn fd_jacobian(
     bench: &PeriodicBench,
     q: &[f64; NP],
     free: &[usize],
     typical: &[f64; NP],
     r: &DVector<f64>,
+    known: &[Vec<f64>],
 ) -> DMatrix<f64> {
     let _stage = profile::enter(Stage::LmJacobian);
     let h = steps(q, typical);
-    let moved: Vec<[f64; NP]> = free
-        .iter()
-        .map(|&i| {
-            let mut qq = *q;
-            qq[i] += h[i];
-            qq
-        })
-        .collect();
+    let moved = moved_points(q, free, typical);
+    let rest = bench.residuals_many(&moved[known.len()..]);
     let mut j = DMatrix::zeros(r.len(), free.len());
-    for ((col, &i), rq) in free.iter().enumerate().zip(bench.residuals_many(&moved)) {
+    for ((col, &i), rq) in free.iter().enumerate().zip(known.iter().cloned().chain(rest)) {
         j.set_column(col, &((DVector::from_vec(rq) - r) / h[i]));
     }
     j
 }
+
+/// Moved points of the next Jacobian simulated beside each LM trial point (see
+/// [`Problem::set_params`]).
+const SPECULATED_COLUMNS: usize = 3;
 
 /// LM problem over the parameters listed in `free`; the others stay at `fixed`. It declines
 /// a Jacobian (which ends the minimisation) once `max_jacobians` have been computed: each
@@ -492,6 +505,9 @@ pub(crate) struct Problem<'a, 'b> {
     max_jacobians: usize,
     /// Lowest cost evaluated, with its parameters and residuals.
     best: Option<(f64, [f64; NP], DVector<f64>)>,
+    /// Residuals at the first moved points of the Jacobian at the current point, simulated with
+    /// it (empty where the point was not simulated anew).
+    speculated: Vec<Vec<f64>>,
 }
 
 impl<'a, 'b> Problem<'a, 'b> {
@@ -512,6 +528,7 @@ impl<'a, 'b> Problem<'a, 'b> {
             jacobians: std::cell::Cell::new(0),
             max_jacobians,
             best: None,
+            speculated: Vec::new(),
         };
         let x0 = DVector::from_iterator(free.len(), free.iter().map(|&i| start[i]));
         problem.set_params(&x0);
@@ -527,7 +544,8 @@ impl<'a, 'b> Problem<'a, 'b> {
     }
 
     fn jacobian_at(&self, x: &DVector<f64>, r: &DVector<f64>) -> DMatrix<f64> {
-        fd_jacobian(self.bench, &self.full(x), &self.free, &self.typical, r)
+        let known: &[Vec<f64>] = if *x == self.p { &self.speculated } else { &[] };
+        fd_jacobian(self.bench, &self.full(x), &self.free, &self.typical, r, known)
     }
 }
 
@@ -536,14 +554,26 @@ impl LeastSquaresProblem<f64, Dyn, Dyn> for Problem<'_, '_> {
     type JacobianStorage = Owned<f64, Dyn, Dyn>;
     type ParameterStorage = Owned<f64, Dyn>;
 
+    /// The residuals at `x`. A trial point is simulated together with the first
+    /// [`SPECULATED_COLUMNS`] moved points of the Jacobian at it, which LM asks for where it
+    /// accepts the trial (about every second one): four lanes side by side cost about what one
+    /// simulation alone does (see `model::bench::simulate_bench_forces`), and the lanes give each
+    /// simulation's numbers as alone, so the Jacobian is the same.
     fn set_params(&mut self, x: &DVector<f64>) {
         let q = self.full(x);
+        self.speculated.clear();
         // LM re-sets the accepted point after a rejected final trial: no new simulation.
         let r = match &self.best {
             Some((_, qb, rb)) if *qb == q => rb.clone(),
             _ => {
                 let _stage = profile::enter(Stage::LmTrial);
-                DVector::from_vec(self.bench.residuals(&q))
+                let ahead = self.free.len().min(SPECULATED_COLUMNS);
+                let mut points = vec![q];
+                points.extend(moved_points(&q, &self.free[..ahead], &self.typical));
+                let mut all = self.bench.residuals_many(&points).into_iter();
+                let r = DVector::from_vec(all.next().expect("the trial's residuals"));
+                self.speculated = all.collect();
+                r
             }
         };
         let cost = r.norm_squared();
@@ -1531,7 +1561,8 @@ mod tests {
         assert!((fit.backlash_band.value - 2.0 * p.backlash_half_m).abs() < 0.02e-3, "{:?}", fit.backlash_band);
         assert!((fit.f0.value - p.load_cell_offset_n).abs() < 1.0, "{:?}", fit.f0);
         // Budget: two rounds of the (gap, compliance) grid (15 x 17 here), four LM runs of at
-        // most 8 iterations, a Nelder-Mead polish of 200 and the standard errors (was 2000;
+        // most 8 iterations, a Nelder-Mead polish of `NELDER_MEAD_EVALUATIONS` per free
+        // parameter (40 when the budget was set, 16 now) and the standard errors (was 2000;
         // 950 before the friction split was freed: one more simulation per Jacobian; 1100 before
         // the step-halving of the standard errors and this take's converged synthesis, 1104 after).
         eprintln!("{} simulations", fit.evaluations);
@@ -1823,6 +1854,12 @@ mod tests {
         let xv = DVector::from_iterator(3, free.iter().map(|&i| x[i]));
         let problem = Problem::new(&bench, x, &free, typical, 1);
         let j = problem.jacobian_at(&xv, &problem.r);
+        // The columns simulated beside the trial point are those simulated on their own.
+        let free4 = vec![0usize, 1, 2, 3];
+        let x4 = DVector::from_iterator(4, free4.iter().map(|&i| x[i]));
+        let problem4 = Problem::new(&bench, x, &free4, typical, 1);
+        assert_eq!(problem4.speculated.len(), SPECULATED_COLUMNS);
+        assert_eq!(problem4.jacobian_at(&x4, &problem4.r), fd_jacobian(&bench, &x, &free4, &typical, &problem4.r, &[]));
         let h = steps(&x, &typical);
         for (col, &i) in free.iter().enumerate() {
             let (mut a, mut b) = (x, x);
