@@ -1148,18 +1148,17 @@ pub fn fit_output_error(
     };
     let polishing = profile::enter(Stage::Polish);
     let ranks_alike = coarse.costs(&[base])[0] <= POLISH_RANKING_AGREEMENT * best.cost.max(bench.rows() as f64);
-    let (x, c, start_cost) = if ranks_alike {
+    let polished = ranks_alike.then(|| {
         nelder_mead(
             &|xs: &[Vec<f64>]| coarse.costs(&xs.iter().map(|x| at(x)).collect::<Vec<_>>()),
             free.len(),
             0.02,
             polish * free.len(),
         )
-    } else {
-        (vec![0.0; free.len()], 0.0, 0.0)
-    };
+    });
     drop(polishing);
-    if c < start_cost
+    if let Some((x, c, start_cost)) = polished
+        && c < start_cost
         && let Some(s) = solve(&bench, at(&x), &free, typical, 4)
         && s.cost < best.cost
     {

@@ -154,15 +154,6 @@ pub fn inverse_half(mut half: Vec<Complex64>, m: usize) -> Vec<f64> {
     out
 }
 
-/// Inverse FFT returning the real part, normalised so that `inverse_real(forward(x)) == x`.
-/// The real part of the inverse of any spectrum is the inverse of its Hermitian part
-/// `(X_j + conj(X_{M-j})) / 2`, which [`inverse_half`] takes.
-pub fn inverse_real(spec: &[Complex64]) -> Vec<f64> {
-    let m = spec.len();
-    let half: Vec<Complex64> = (0..m / 2 + 1).map(|j| 0.5 * (spec[j] + spec[(m - j) % m].conj())).collect();
-    inverse_half(half, m)
-}
-
 /// The window `x` with the linear ramp `(next - x[0]) n / M` removed, where `next` is the
 /// sample following the window: the periodic extension then has no jump at the seam. (With
 /// a non-integer number of samples per window the jump would be a sawtooth across the whole
@@ -371,15 +362,6 @@ pub fn aperiodic_std(w: &CycleWindow, spec: &[Complex64]) -> Option<f64> {
 mod tests {
     use super::*;
     use std::f64::consts::PI;
-
-    #[test]
-    fn fft_round_trip() {
-        let x: Vec<f64> = (0..37).map(|i| (i as f64 * 0.37).sin() + 0.1 * i as f64).collect();
-        let y = inverse_real(&forward(&x));
-        for (a, b) in x.iter().zip(&y) {
-            assert!((a - b).abs() < 1e-12);
-        }
-    }
 
     #[test]
     fn the_real_transforms_match_a_direct_dft_for_even_and_odd_lengths() {
