@@ -5,6 +5,7 @@
 //! inside a restart counts as LM); the simulator reports its steps with [`count_steps`], saying
 //! whether it advanced one simulation alone (2-5x the cost per step of a batch on AVX2,
 //! `cargo bench`), and the output-error fit says how many of them were pre-roll ([`count_preroll`]).
+//! The steps are counted by the drive frequency of the take being fitted as well ([`enter_band`]).
 
 use std::cell::Cell;
 use std::sync::OnceLock;
@@ -63,8 +64,53 @@ static STEPS: [AtomicU64; 8] = [const { AtomicU64::new(0) }; 8];
 static ALONE: [AtomicU64; 8] = [const { AtomicU64::new(0) }; 8];
 static PREROLL: [AtomicU64; 8] = [const { AtomicU64::new(0) }; 8];
 
+/// Upper edges of the drive frequency bands the steps are counted in, Hz (the thesis campaign's
+/// frequencies fall between them: 0.05-0.1, 0.2-0.3, 0.4-0.7, 0.8-1, 2, 5 and 10 Hz).
+const BAND_EDGES_HZ: [f64; 6] = [0.15, 0.35, 0.75, 1.5, 3.0, 7.0];
+
+/// Bands: one per edge, one above the last, and the steps of no take's fit (the last).
+const BANDS: usize = BAND_EDGES_HZ.len() + 2;
+const NO_BAND: usize = BANDS - 1;
+
+static BAND_STEPS: [AtomicU64; BANDS] = [const { AtomicU64::new(0) }; BANDS];
+static BAND_PREROLL: [AtomicU64; BANDS] = [const { AtomicU64::new(0) }; BANDS];
+
 thread_local! {
     static CURRENT: Cell<Stage> = const { Cell::new(Stage::Other) };
+    static CURRENT_BAND: Cell<usize> = const { Cell::new(NO_BAND) };
+}
+
+/// The band of drive frequency `hz`: the number of band edges at or below it.
+fn band_of(hz: f64) -> usize {
+    if hz.is_finite() { BAND_EDGES_HZ.iter().filter(|&&e| e <= hz).count() } else { NO_BAND }
+}
+
+/// Label of band `i`.
+fn band_label(i: usize) -> String {
+    match i {
+        NO_BAND => "no take".to_string(),
+        0 => format!("< {} Hz", BAND_EDGES_HZ[0]),
+        i if i == BAND_EDGES_HZ.len() => format!(">= {} Hz", BAND_EDGES_HZ[i - 1]),
+        i => format!("{}-{} Hz", BAND_EDGES_HZ[i - 1], BAND_EDGES_HZ[i]),
+    }
+}
+
+/// Restores the band that was current before [`enter_band`] when dropped.
+#[must_use = "the band ends when the guard is dropped"]
+pub struct BandGuard {
+    previous: usize,
+}
+
+impl Drop for BandGuard {
+    fn drop(&mut self) {
+        CURRENT_BAND.with(|c| c.set(self.previous));
+    }
+}
+
+/// Count this thread's simulations under the band of a take driven at `frequency_hz` until the
+/// guard is dropped.
+pub fn enter_band(frequency_hz: f64) -> BandGuard {
+    BandGuard { previous: CURRENT_BAND.with(|c| c.replace(band_of(frequency_hz))) }
 }
 
 /// Whether steps are counted (`BENCHPROC_PROFILE` set, and neither empty nor `0`).
@@ -106,6 +152,7 @@ pub fn count_steps(steps: u64, alone: bool) {
     if alone {
         ALONE[i].fetch_add(steps, Ordering::Relaxed);
     }
+    BAND_STEPS[CURRENT_BAND.with(|c| c.get())].fetch_add(steps, Ordering::Relaxed);
 }
 
 /// Count `steps` of the current stage's steps as pre-roll: simulated before the cycles the
@@ -114,6 +161,7 @@ pub fn count_steps(steps: u64, alone: bool) {
 pub fn count_preroll(steps: u64) {
     if enabled() {
         PREROLL[current() as usize].fetch_add(steps, Ordering::Relaxed);
+        BAND_PREROLL[CURRENT_BAND.with(|c| c.get())].fetch_add(steps, Ordering::Relaxed);
     }
 }
 
@@ -141,7 +189,27 @@ pub fn table() -> Option<String> {
             preroll: load(&PREROLL, stage),
         })
         .collect();
-    Some(format_table(&rows))
+    let bands: Vec<(u64, u64)> =
+        (0..BANDS).map(|i| (BAND_STEPS[i].load(Ordering::Relaxed), BAND_PREROLL[i].load(Ordering::Relaxed))).collect();
+    Some(format_table(&rows) + &format_bands(&bands))
+}
+
+/// The steps and pre-roll by band (`(steps, pre-roll)` per band, in band order).
+fn format_bands(bands: &[(u64, u64)]) -> String {
+    let total: u64 = bands.iter().map(|b| b.0).sum();
+    let pct = |part: u64, of: u64| if of > 0 { 100.0 * part as f64 / of as f64 } else { 0.0 };
+    let mut out = String::from("by drive frequency of the take:\n");
+    out.push_str(&format!("{:<24} {:>10} {:>7} {:>9}\n", "band", "steps", "share", "pre-roll"));
+    for (i, &(steps, preroll)) in bands.iter().enumerate().filter(|(_, b)| b.0 > 0) {
+        out.push_str(&format!(
+            "{:<24} {:>10.3e} {:>6.1}% {:>8.0}%\n",
+            band_label(i),
+            steps as f64,
+            pct(steps, total),
+            pct(preroll, steps)
+        ));
+    }
+    out
 }
 
 fn format_table(rows: &[Row]) -> String {
@@ -184,6 +252,38 @@ mod tests {
             assert_eq!(current(), Stage::Polish);
         }
         assert_eq!(current(), Stage::Other);
+    }
+
+    #[test]
+    fn a_takes_band_is_the_number_of_edges_at_or_below_its_frequency() {
+        assert_eq!(band_of(0.05), 0);
+        assert_eq!(band_of(0.15), 1);
+        assert_eq!(band_of(1.0), 3);
+        assert_eq!(band_of(10.0), 6);
+        assert_eq!(band_of(f64::NAN), NO_BAND);
+        assert_eq!(band_label(0), "< 0.15 Hz");
+        assert_eq!(band_label(3), "0.75-1.5 Hz");
+        assert_eq!(band_label(6), ">= 7 Hz");
+        {
+            let _band = enter_band(2.0);
+            assert_eq!(CURRENT_BAND.with(|c| c.get()), 4);
+        }
+        assert_eq!(CURRENT_BAND.with(|c| c.get()), NO_BAND);
+    }
+
+    #[test]
+    fn the_band_table_gives_each_bands_share_and_pre_roll() {
+        let mut bands = vec![(0, 0); BANDS];
+        bands[1] = (300, 60);
+        bands[3] = (100, 100);
+        let t = format_bands(&bands);
+        let row = |label: &str| -> Vec<String> {
+            let l = t.lines().find(|l| l.starts_with(label)).unwrap_or_else(|| panic!("{label} in {t}"));
+            l.split_whitespace().rev().take(2).map(str::to_string).collect()
+        };
+        assert_eq!(row("0.15-0.35 Hz"), ["20%", "75.0%"]);
+        assert_eq!(row("0.75-1.5 Hz"), ["100%", "25.0%"]);
+        assert!(!t.contains("< 0.15 Hz"), "empty bands are left out: {t}");
     }
 
     #[test]

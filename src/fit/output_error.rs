@@ -928,6 +928,7 @@ pub fn fit_output_error(
     opts: &FitOptions,
 ) -> Result<OutputErrorFit, FitError> {
     let f_hz = prep.window.fundamental_hz();
+    let _band = profile::enter_band(f_hz);
     let omega = prep.omega();
     let k_max = compared_harmonics(prep);
     // The rigid form confuses friction with damping when a dead band is present (its f can
