@@ -5,6 +5,7 @@ pub mod cli;
 pub mod export;
 pub mod fit;
 pub mod ingest;
+pub mod memory;
 pub mod model;
 pub mod nightly;
 pub mod profile;

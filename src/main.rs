@@ -1,6 +1,7 @@
 use std::process::ExitCode;
 
 fn main() -> ExitCode {
+    benchproc::memory::tune_allocator();
     match benchproc::cli::run() {
         Ok(code) => code,
         Err(err) => {
