@@ -122,11 +122,39 @@ pub fn fit_campaign(
                 && fits[i].diagnostics.reduced_chi2.is_some_and(|c| c > HINT_REFIT_CHI2)
         })
         .collect();
+    // The later takes with an encoder log wait for a third pass: their encoder stage needs the
+    // series stiffness pooled over the takes that measure it (below), and fitted before it was
+    // known they had to be read, prepared and put through the encoder stage a second time (the
+    // thesis campaign's 41 encoder takes: 1.0-1.5 s of a 9-10 s fit).
+    let third = |r: &TakeRecord| later(r) && r.encoder_path.is_some();
     let jobs: Vec<(usize, bool)> = missed
         .iter()
         .map(|&i| (i, true))
-        .chain((0..takes.len()).filter(|&i| later(&takes[i])).map(|i| (i, false)))
+        .chain((0..takes.len()).filter(|&i| later(&takes[i]) && !third(&takes[i])).map(|i| (i, false)))
         .collect();
+    let fit_later = |i: usize, opts: &FitOptions| -> TakeFit {
+        let hinted =
+            hints[i].as_ref().map(|h| fit_one(&takes[i], &FitOptions { start_hint: Some(h.clone()), ..opts.clone() }));
+        // Where the rigid form gives no inertia, the take's own search would hold b at zero, the
+        // model error the hint's nuisance b removes (`fit_output_error`): the hinted fit stays.
+        // So it does for a triangle: its rigid form is dominated by the reversal transients, and
+        // the own search from it never did better (three synthetic campaigns: 39 of 39 triangles
+        // with the hinted fit above the restart chi-square ended at 1e5-3e8 against the hint's
+        // 20-320; 5 of 13 sines did better, e.g. VF-sin5-0.6 32 -> 2.2).
+        let reproduced = hinted.as_ref().is_some_and(|f| {
+            f.status != Status::Failed
+                && (f.diagnostics.rigid_b_kg.is_none_or(|b| b <= 0.0)
+                    || takes[i].run.wave == crate::runname::Wave::Tri
+                    || f.diagnostics.reduced_chi2.is_some_and(|c| c <= super::output_error::RESTART_CHI2))
+        });
+        let fit = match hinted {
+            Some(h) if reproduced => h,
+            Some(h) => better_of(h, fit_one(&takes[i], opts)),
+            None => fit_one(&takes[i], opts),
+        };
+        pb.inc(1);
+        fit
+    };
     let second_fits: Vec<(usize, bool, TakeFit)> = jobs
         .par_iter()
         .with_max_len(1)
@@ -134,31 +162,9 @@ pub fn fit_campaign(
             if refit {
                 return (i, true, fit_one(&takes[i], &FitOptions { start_hint: hints[i].clone(), ..opts.clone() }));
             }
-            let hinted = hints[i]
-                .as_ref()
-                .map(|h| fit_one(&takes[i], &FitOptions { start_hint: Some(h.clone()), ..opts.clone() }));
-            // Where the rigid form gives no inertia, the take's own search would hold b at zero, the
-            // model error the hint's nuisance b removes (`fit_output_error`): the hinted fit stays.
-            // So it does for a triangle: its rigid form is dominated by the reversal transients, and
-            // the own search from it never did better (three synthetic campaigns: 39 of 39 triangles
-            // with the hinted fit above the restart chi-square ended at 1e5-3e8 against the hint's
-            // 20-320; 5 of 13 sines did better, e.g. VF-sin5-0.6 32 -> 2.2).
-            let reproduced = hinted.as_ref().is_some_and(|f| {
-                f.status != Status::Failed
-                    && (f.diagnostics.rigid_b_kg.is_none_or(|b| b <= 0.0)
-                        || takes[i].run.wave == crate::runname::Wave::Tri
-                        || f.diagnostics.reduced_chi2.is_some_and(|c| c <= super::output_error::RESTART_CHI2))
-            });
-            let fit = match hinted {
-                Some(h) if reproduced => h,
-                Some(h) => better_of(h, fit_one(&takes[i], opts)),
-                None => fit_one(&takes[i], opts),
-            };
-            pb.inc(1);
-            (i, false, fit)
+            (i, false, fit_later(i, opts))
         })
         .collect();
-    pb.finish_and_clear();
     for (i, refit, f) in second_fits {
         if refit {
             let old =
@@ -168,13 +174,27 @@ pub fn fit_campaign(
             fits[i] = f;
         }
     }
-    // Second pass for takes with an encoder log: the series stiffness of the device (pooled
-    // over the takes that measure it) turns the measured force into elastic deflection.
+    // The takes with an encoder log: the series stiffness of the device (pooled over the takes
+    // that measure it) turns the measured force into elastic deflection. The later ones are
+    // fitted with it; those fitted before (anchors) have their encoder stage again.
     let pooled_now = pooled::pooled_parameters(&fits);
-    if let Some(k) = pooled::find(&pooled_now, "all", "k_e_n_per_m") {
-        let with_prior = FitOptions { series_stiffness_prior: Some(k.estimate), ..opts.clone() };
-        let redo: Vec<usize> =
-            (0..takes.len()).filter(|&i| takes[i].encoder_path.is_some() && fits[i].k_e.is_none()).collect();
+    let prior = pooled::find(&pooled_now, "all", "k_e_n_per_m").map(|k| k.estimate);
+    let with_prior = FitOptions { series_stiffness_prior: prior.or(opts.series_stiffness_prior), ..opts.clone() };
+    let third_fits: Vec<(usize, TakeFit)> = (0..takes.len())
+        .filter(|&i| third(&takes[i]))
+        .collect::<Vec<_>>()
+        .par_iter()
+        .with_max_len(1)
+        .map(|&i| (i, fit_later(i, &with_prior)))
+        .collect();
+    pb.finish_and_clear();
+    for (i, f) in third_fits {
+        fits[i] = f;
+    }
+    if prior.is_some() {
+        let redo: Vec<usize> = (0..takes.len())
+            .filter(|&i| takes[i].encoder_path.is_some() && !third(&takes[i]) && fits[i].k_e.is_none())
+            .collect();
         // Only the encoder stage runs again (the output-error fit does not depend on the prior).
         let refits: Vec<(usize, TakeFit)> = redo
             .par_iter()
