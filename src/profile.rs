@@ -95,22 +95,30 @@ fn band_label(i: usize) -> String {
     }
 }
 
-/// Restores the band that was current before [`enter_band`] when dropped.
-#[must_use = "the band ends when the guard is dropped"]
-pub struct BandGuard {
-    previous: usize,
+/// Restores the value a thread-local counting key (the stage, the band) had before it was set,
+/// when dropped: the keys nest.
+#[must_use = "the stage or band ends when the guard is dropped"]
+pub struct Guard<T: Copy + 'static> {
+    key: &'static std::thread::LocalKey<Cell<T>>,
+    previous: T,
 }
 
-impl Drop for BandGuard {
+impl<T: Copy + 'static> Guard<T> {
+    fn set(key: &'static std::thread::LocalKey<Cell<T>>, value: T) -> Guard<T> {
+        Guard { key, previous: key.with(|c| c.replace(value)) }
+    }
+}
+
+impl<T: Copy + 'static> Drop for Guard<T> {
     fn drop(&mut self) {
-        CURRENT_BAND.with(|c| c.set(self.previous));
+        self.key.with(|c| c.set(self.previous));
     }
 }
 
 /// Count this thread's simulations under the band of a take driven at `frequency_hz` until the
 /// guard is dropped.
-pub fn enter_band(frequency_hz: f64) -> BandGuard {
-    BandGuard { previous: CURRENT_BAND.with(|c| c.replace(band_of(frequency_hz))) }
+pub fn enter_band(frequency_hz: f64) -> Guard<usize> {
+    Guard::set(&CURRENT_BAND, band_of(frequency_hz))
 }
 
 /// Whether steps are counted (`BENCHPROC_PROFILE` set, and neither empty nor `0`).
@@ -119,21 +127,9 @@ pub fn enabled() -> bool {
     *ON.get_or_init(|| std::env::var_os("BENCHPROC_PROFILE").is_some_and(|v| !v.is_empty() && v != "0"))
 }
 
-/// Restores the stage that was current before [`enter`] when dropped.
-#[must_use = "the stage ends when the guard is dropped"]
-pub struct StageGuard {
-    previous: Stage,
-}
-
-impl Drop for StageGuard {
-    fn drop(&mut self) {
-        CURRENT.with(|c| c.set(self.previous));
-    }
-}
-
 /// Count this thread's simulations under `stage` until the guard is dropped.
-pub fn enter(stage: Stage) -> StageGuard {
-    StageGuard { previous: CURRENT.with(|c| c.replace(stage)) }
+pub fn enter(stage: Stage) -> Guard<Stage> {
+    Guard::set(&CURRENT, stage)
 }
 
 /// The stage this thread counts under.
