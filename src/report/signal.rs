@@ -309,8 +309,19 @@ impl<'a> Cursor<'a> {
             self.i = 0;
         }
         if self.i + 1 < n && self.x[self.i + 1] <= at {
-            // Binary search over what is left (strided callers jump far ahead).
-            self.i += self.x[self.i..n].partition_point(|&v| v <= at) - 1;
+            // Gallop ahead (1, 2, 4, ... samples: strided callers jump far, the others a few
+            // samples), then a binary search in the last bracket: the last sample at or before
+            // `at`, as a binary search over all that is left finds it, without its cache misses
+            // (that search was a quarter of a campaign report's CPU).
+            let (mut known, mut step) = (self.i + 1, 1);
+            let beyond = loop {
+                match known.checked_add(step).filter(|&probe| probe < n) {
+                    Some(probe) if self.x[probe] <= at => (known, step) = (probe, 2 * step),
+                    Some(probe) => break probe,
+                    None => break n,
+                }
+            };
+            self.i = known + self.x[known..beyond].partition_point(|&v| v <= at) - 1;
         }
         let i = self.i;
         if i + 1 >= n {
@@ -519,5 +530,25 @@ mod tests {
         assert_eq!(interp(&x, &y, 2.0), Some(20.0));
         assert_eq!(interp(&x, &y, 3.0), Some(30.0));
         assert_eq!(interp(&x, &y, 3.5), None);
+    }
+
+    #[test]
+    fn the_walking_cursor_interpolates_as_a_fresh_search_does() {
+        // Uneven abscissae with repeated values; queries that creep, jump far ahead, repeat,
+        // land on samples and on the last one, go back, and fall outside.
+        let x: Vec<f64> = (0..5000)
+            .scan(0.0, |t, i| {
+                *t += if i % 5 == 1 { 0.0 } else { 0.001 + 0.0005 * (i % 3) as f64 };
+                Some(*t)
+            })
+            .collect();
+        let y: Vec<f64> = (0..5000).map(|i| (0.01 * i as f64).sin()).collect();
+        let mut queries: Vec<f64> = (0..400).map(|k| 0.0003 * k as f64).collect();
+        queries.extend((0..60).map(|k| 0.13 + 0.277 * k as f64));
+        queries.extend([x[2000], x[2000], x[2001], x[4999], 0.05, 0.05, -1.0, 17.0, x[4999] + 1e-9]);
+        let mut cursor = Cursor::new(&x, &y);
+        for &q in &queries {
+            assert_eq!(cursor.at(q), interp(&x, &y, q), "at {q}");
+        }
     }
 }
