@@ -85,13 +85,14 @@ pub fn fit_campaign(
     // the other's last takes (seed-1 thesis campaign, two cores: one idle for the last 1.05-1.45 s
     // of the second pass's 13-14 s; now the two end within 0.05 s of each other).
     //
-    // Two passes. First the anchor takes (`is_anchor`: 1-2 Hz, where b, c, f and k_e are best
-    // determined), each by its own search from its rigid form. Then the others, from the device
-    // their configuration's anchors agree on (`configuration_hint`), which takes a third of the
-    // simulations of an own search; a take is searched from its own rigid form as well only where
-    // that hint is missing or left a reduced chi-square above 20. Free VMI flywheels (VF) are all
-    // in the second pass: their start is the VFMin device with the VFMax increment, far better than
-    // their own rigid form (thesis campaign: an own first pass left 3 in 4 above 2).
+    // Two passes (and a third for the later takes with an encoder log, below). First the anchor
+    // takes (`is_anchor`: 1-2 Hz, where b, c, f and k_e are best determined), each by its own
+    // search from its rigid form. Then the others, from the device their configuration's anchors
+    // agree on (`configuration_hint`), which takes a third of the simulations of an own search; a
+    // take is searched from its own rigid form as well only where that hint is missing or left a
+    // reduced chi-square above 20. Free VMI flywheels (VF) are all in the second pass: their start
+    // is the VFMin device with the VFMax increment, far better than their own rigid form (thesis
+    // campaign: an own first pass left 3 in 4 above 2).
     let later = |r: &TakeRecord| opts.output_error && !is_anchor(r);
     let mut fits: Vec<TakeFit> = takes
         .par_iter()
@@ -132,6 +133,7 @@ pub fn fit_campaign(
         .map(|&i| (i, true))
         .chain((0..takes.len()).filter(|&i| later(&takes[i]) && !third(&takes[i])).map(|i| (i, false)))
         .collect();
+    // A later take: from its configuration's hint, and by its own search as well where needed.
     let fit_later = |i: usize, opts: &FitOptions| -> TakeFit {
         let hinted =
             hints[i].as_ref().map(|h| fit_one(&takes[i], &FitOptions { start_hint: Some(h.clone()), ..opts.clone() }));
