@@ -356,14 +356,29 @@ impl<'a> PeriodicBench<'a> {
     /// of [`BATCH`] (see `model::bench::simulate_bench_forces`; the same numbers).
     pub fn residuals_many(&self, ps: &[[f64; NP]]) -> Vec<Vec<f64>> {
         self.evaluations.set(self.evaluations.get() + ps.len());
-        ps.chunks(BATCH)
-            .flat_map(|chunk| {
-                chunk.iter().for_each(|p| self.count_preroll(self.input.len(), p));
-                let devices: Vec<DeviceParams> = chunk.iter().map(|p| self.device(p)).collect();
-                simulate_bench_forces(&devices, self.rig, self.dt_sim, &self.input, &self.options())
-            })
-            .map(|force| self.residuals_of_force(&force))
-            .collect()
+        let devices: Vec<DeviceParams> = ps.iter().map(|p| self.device(p)).collect();
+        let mut out: Vec<Vec<f64>> = vec![Vec::new(); ps.len()];
+        for chunk in self.by_substeps(&devices, (0..ps.len()).collect()).chunks(BATCH) {
+            chunk.iter().for_each(|&i| self.count_preroll(self.input.len(), &ps[i]));
+            let batch: Vec<DeviceParams> = chunk.iter().map(|&i| devices[i].clone()).collect();
+            let forces = simulate_bench_forces(&batch, self.rig, self.dt_sim, &self.input, &self.options());
+            for (&i, force) in chunk.iter().zip(&forces) {
+                out[i] = self.residuals_of_force(force);
+            }
+        }
+        out
+    }
+
+    /// `members` (indices of `devices`) ordered by the integration step each takes, stably, so
+    /// that the batches cut from them advance together: `simulate_bench_forces` splits a batch
+    /// by substeps, and a grid's points differ in compliance and so in substeps (a batch of eight
+    /// in arrival order fell apart into groups of one to three, a sixth of the grid's steps alone,
+    /// at about four times the cost per step of a lane).
+    fn by_substeps(&self, devices: &[DeviceParams], mut members: Vec<usize>) -> Vec<usize> {
+        let options = self.options();
+        let step: Vec<f64> = devices.iter().map(|d| integration_step_s(d, self.rig, self.dt_sim, &options)).collect();
+        members.sort_by(|&a, &b| step[a].total_cmp(&step[b]));
+        members
     }
 
     /// Residuals of runs on inputs of their own (one plan's points per cycle; runs with inputs
@@ -374,11 +389,12 @@ impl<'a> PeriodicBench<'a> {
         let mut lengths: Vec<usize> = runs.iter().map(|(input, _)| input.len()).collect();
         lengths.sort_unstable();
         lengths.dedup();
+        let all: Vec<DeviceParams> = runs.iter().map(|(_, q)| self.device(q)).collect();
         for len in lengths {
             let members: Vec<usize> = (0..runs.len()).filter(|&i| runs[i].0.len() == len).collect();
-            for chunk in members.chunks(BATCH) {
+            for chunk in self.by_substeps(&all, members).chunks(BATCH) {
                 chunk.iter().for_each(|&i| self.count_preroll(len, &runs[i].1));
-                let devices: Vec<DeviceParams> = chunk.iter().map(|&i| self.device(&runs[i].1)).collect();
+                let devices: Vec<DeviceParams> = chunk.iter().map(|&i| all[i].clone()).collect();
                 let inputs: Vec<&[f64]> = chunk.iter().map(|&i| runs[i].0.as_slice()).collect();
                 let forces = simulate_bench_forces_on(&devices, &inputs, self.rig, self.dt_sim, &self.options());
                 for (&i, force) in chunk.iter().zip(&forces) {
