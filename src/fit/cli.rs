@@ -10,7 +10,7 @@ use std::path::PathBuf;
 use super::{FitOptions, Status, TakeFit, fit_take, pooled, table};
 use crate::cli::{GlobalOpts, Outcome};
 use crate::rig::RigConfig;
-use crate::store::{DEFAULT_STORE, Store, TakeRecord};
+use crate::store::{DEFAULT_STORE, Store, StoreError, TakeRecord, TakeSeries};
 
 /// Identify b, c, f, k_e, F0 and backlash (with standard errors and flags) for every take.
 ///
@@ -69,9 +69,10 @@ pub fn fit_campaign(
     quiet: bool,
 ) -> Vec<TakeFit> {
     let pb = crate::progress::bar(takes.len() as u64, "fit", quiet);
-    let fit_one = |rec: &TakeRecord, opts: &FitOptions| -> TakeFit {
-        match store.read_take(rec) {
-            Ok(series) => fit_take(&rec.run, rec.take, &rec.take_id, &series, &rig.constants, opts),
+    // A take's fit from its series as read (an unreadable take fails with the reader's message).
+    let fit_read = |rec: &TakeRecord, series: &Result<TakeSeries, StoreError>, opts: &FitOptions| -> TakeFit {
+        match series {
+            Ok(series) => fit_take(&rec.run, rec.take, &rec.take_id, series, &rig.constants, opts),
             Err(e) => {
                 let mut f = super::TakeFit::empty(&rec.run, rec.take, &rec.take_id);
                 f.flag("unreadable");
@@ -80,6 +81,7 @@ pub fn fit_campaign(
             }
         }
     };
+    let fit_one = |rec: &TakeRecord, opts: &FitOptions| -> TakeFit { fit_read(rec, &store.read_take(rec), opts) };
     // Each pass's takes are jobs of one take (`with_max_len(1)`): rayon otherwise splits a list
     // only as far as its threads need at the start, and a worker that ran out could not take over
     // the other's last takes (seed-1 thesis campaign, two cores: one idle for the last 1.05-1.45 s
@@ -134,9 +136,12 @@ pub fn fit_campaign(
         .chain((0..takes.len()).filter(|&i| later(&takes[i]) && !third(&takes[i])).map(|i| (i, false)))
         .collect();
     // A later take: from its configuration's hint, and by its own search as well where needed.
+    // The take is read once for both searches.
     let fit_later = |i: usize, opts: &FitOptions| -> TakeFit {
-        let hinted =
-            hints[i].as_ref().map(|h| fit_one(&takes[i], &FitOptions { start_hint: Some(h.clone()), ..opts.clone() }));
+        let series = store.read_take(&takes[i]);
+        let hinted = hints[i]
+            .as_ref()
+            .map(|h| fit_read(&takes[i], &series, &FitOptions { start_hint: Some(h.clone()), ..opts.clone() }));
         // Where the rigid form gives no inertia, the take's own search would hold b at zero, the
         // model error the hint's nuisance b removes (`fit_output_error`): the hinted fit stays.
         // So it does for a triangle: its rigid form is dominated by the reversal transients, and
@@ -151,8 +156,8 @@ pub fn fit_campaign(
         });
         let fit = match hinted {
             Some(h) if reproduced => h,
-            Some(h) => better_of(h, fit_one(&takes[i], opts)),
-            None => fit_one(&takes[i], opts),
+            Some(h) => better_of(h, fit_read(&takes[i], &series, opts)),
+            None => fit_read(&takes[i], &series, opts),
         };
         pb.inc(1);
         fit
