@@ -767,6 +767,11 @@ fn run_lanes<const N: usize>(cores: &mut [Core; N], inputs: [&[f64]; N], h: f64,
             if run.clock.i >= n {
                 break;
             }
+        } else if cores.iter().all(|c| matches!(c.lane_kind(h), Some(LaneKind::Coupled | LaneKind::Gap))) {
+            mixed_lanes(cores, &mut run);
+            if run.clock.i >= n {
+                break;
+            }
         }
         for (core, s) in cores.iter_mut().zip(&run.inputs) {
             core.step(h, run.clock.input(s));
@@ -987,6 +992,21 @@ fn gap_lanes<const N: usize>(cores: &mut [Core; N], run: &mut LaneRun<N>) {
         }
         if contact.iter().any(|&c| c) { None } else { Some(next) }
     });
+}
+
+/// BDF2 steps of four cores with constant flywheels, some coupled and the others in the gap,
+/// while none meets its event (a separation or a contact): each lane's step is taken both ways
+/// in AVX2 registers and its own mode's kept, so each gets [`coupled_lanes`]' or [`gap_lanes`]'
+/// numbers. Elsewhere (two lanes, or no AVX2) no step is taken here and the lanes step through
+/// `Core::step`. (Seed-1 thesis campaign: a quarter of the steps that four lanes took through
+/// `Core::step` were at events, three quarters with the lanes in different modes.)
+#[inline(always)]
+fn mixed_lanes<const N: usize>(cores: &mut [Core; N], run: &mut LaneRun<N>) {
+    #[cfg(target_arch = "x86_64")]
+    if let Some((four, run)) = run.avx2(cores) {
+        // SAFETY: `LaneRun::avx2` found the processor has AVX2.
+        unsafe { avx2::mixed_lanes(four, run) }
+    }
 }
 
 /// BDF2 steps of `N` free VMI flywheels side by side, all coupled (`COUPLED`) or all in the
@@ -1380,6 +1400,63 @@ mod avx2 {
             }
             if taken {
                 st.write_back(cores);
+            }
+        }
+    }
+
+    /// A lane mask of the cores for which `f` holds.
+    #[inline(always)]
+    unsafe fn lane_mask(cores: &[Core; 4], f: impl Fn(&Core) -> bool) -> __m256d {
+        unsafe {
+            let m = |l: usize| -i64::from(f(&cores[l]));
+            _mm256_castsi256_pd(_mm256_set_epi64x(m(3), m(2), m(1), m(0)))
+        }
+    }
+
+    /// [`super::mixed_lanes`]: the steps of [`coupled_lanes`] and [`gap_lanes`] on every lane,
+    /// blended by the lanes in the gap; a lane's event is that of its own mode.
+    #[target_feature(enable = "avx2")]
+    pub(super) fn mixed_lanes(cores: &mut [Core; 4], mut run: Run) {
+        // SAFETY: the helpers need AVX2, which this function is compiled for (its callers
+        // checked that the processor has it).
+        unsafe {
+            let bh = lanes(cores, |c| c.matrices[1].bh);
+            let e = Engaging::of(cores, bh, lanes(cores, |c| c.matrices[1].inv_bh));
+            let g = Coasting::of(cores, bh, lanes(cores, |c| c.matrices[1].inv_a_coast));
+            let b = lanes(cores, |c| c.b);
+            let inv_a = lanes(cores, |c| c.matrices[1].inv_a_engaged);
+            let offset = lanes(cores, |c| c.face() * c.delta);
+            let inertia = _mm256_cmp_pd::<_CMP_GT_OQ>(b, _mm256_setzero_pd());
+            let inv_b = lanes(cores, |c| c.matrices[1].inv_b);
+            let in_gap = lane_mask(cores, |c| matches!(c.mode, Mode::Gap));
+            let mut st = State::of(cores);
+            // The contact forces of the last step taken (of the coupled lanes).
+            let mut contact = None;
+            let n = run.inputs[0].len();
+            while run.clock.i < n {
+                let hx = bdf2_history(st.x, st.x_prev);
+                let hy = bdf2_history(st.y, st.y_prev);
+                let hp = bdf2_history(st.p, st.p_prev);
+                let drive = _mm256_mul_pd(e.k, _mm256_sub_pd(next_inputs(&run), hx));
+                let (xe, ve, fe, n1, separates) = engaged_step(&e, hx, hp, drive, inv_a);
+                let (xg, yg, pg, vg, fg, reaches) = coast_step(&g, hx, hy, hp, drive, inv_b, inertia);
+                let event = _mm256_or_pd(_mm256_andnot_pd(in_gap, separates), _mm256_and_pd(in_gap, reaches));
+                if _mm256_movemask_pd(event) != 0 {
+                    break;
+                }
+                let x = _mm256_blendv_pd(xe, xg, in_gap);
+                let y = _mm256_blendv_pd(_mm256_sub_pd(xe, offset), yg, in_gap);
+                let p = _mm256_blendv_pd(_mm256_mul_pd(b, ve), pg, in_gap);
+                st.commit(&mut run, x, y, p, _mm256_blendv_pd(ve, vg, in_gap), _mm256_blendv_pd(fe, fg, in_gap));
+                contact = Some(n1);
+            }
+            if let Some(n1) = contact {
+                st.write_back(cores);
+                for (core, n) in cores.iter_mut().zip(store(n1)) {
+                    if matches!(core.mode, Mode::Engaged(_)) {
+                        core.n_last = Some(n);
+                    }
+                }
             }
         }
     }
@@ -1851,7 +1928,8 @@ mod tests {
         // Seven devices of one substep count: a chunk of four, one of two and one alone. Their
         // gaps, friction and damping differ, so within a chunk the lanes make and break contact
         // and stick at different steps (a lane's event ends the side-by-side run of its chunk);
-        // one has no backlash (always coupled) beside ones that coast in the gap.
+        // one has no backlash (always coupled) beside ones that coast in the gap, so the chunk
+        // of four is also stepped with its lanes in different modes (`mixed_lanes`).
         let rig = RigConstants::default();
         let dt = 1.0 / 2048.0;
         let s = sine(0.005, 2.0, dt, 3 * 1024);
@@ -1873,6 +1951,12 @@ mod tests {
         let (first, second) = (contacts(&devices[0]), contacts(&devices[1]));
         assert!(first.len() >= 8, "premise: contacts and separations, {first:?}");
         assert_ne!(first, second, "premise: the lanes' events fall on different steps");
+        // Premise: the first chunk's lanes spend samples in different modes, some coupled and
+        // some in the gap (the mixed lanes), the always coupled device beside others.
+        let modes: Vec<Vec<i8>> = devices[..4].iter().map(|p| contact_record(p, &rig, dt, &s)).collect();
+        let mixed =
+            (0..s.len()).filter(|&i| modes.iter().any(|m| m[i] == 0) && modes.iter().any(|m| m[i] != 0)).count();
+        assert!(mixed > 100, "premise: lanes in different modes on {mixed} samples");
     }
 
     fn cf() -> DeviceParams {
