@@ -664,18 +664,10 @@ const POLISH_RANKING_AGREEMENT: f64 = 10.0;
 /// LM iterations (Jacobians) per start.
 const LM_ITERATIONS: usize = 8;
 
-/// Nelder-Mead minimisation of a function over `n` coordinates from the origin, initial simplex
-/// edge `step`, at most `max_evals` evaluations. Returns the best point and value, and the
-/// value at the origin. `f_many` evaluates the function at several points at once (the initial
-/// simplex, each step's candidates, a shrink: their points are independent, simulated together,
-/// see [`PeriodicBench::costs`]).
-pub fn nelder_mead(
-    f_many: &dyn Fn(&[Vec<f64>]) -> Vec<f64>,
-    n: usize,
-    step: f64,
-    max_evals: usize,
-) -> (Vec<f64>, f64, f64) {
-    let mut pts: Vec<Vec<f64>> = (0..=n)
+/// The initial simplex of [`nelder_mead`] over `n` coordinates: the origin first, then a step
+/// `step` along each coordinate.
+pub fn initial_simplex(n: usize, step: f64) -> Vec<Vec<f64>> {
+    (0..=n)
         .map(|i| {
             let mut x = vec![0.0; n];
             if i > 0 {
@@ -683,8 +675,22 @@ pub fn nelder_mead(
             }
             x
         })
-        .collect();
-    let mut vals: Vec<f64> = f_many(&pts);
+        .collect()
+}
+
+/// Nelder-Mead minimisation of a function from an initial simplex (`pts`, the origin first, see
+/// [`initial_simplex`]) and its values `vals`, at most `max_evals` evaluations (the simplex's
+/// among them). Returns the best point and value, and the value at the origin. `f_many`
+/// evaluates the function at several points at once (each step's candidates, a shrink: their
+/// points are independent, simulated together, see [`PeriodicBench::costs`]).
+pub fn nelder_mead(
+    f_many: &dyn Fn(&[Vec<f64>]) -> Vec<f64>,
+    mut pts: Vec<Vec<f64>>,
+    mut vals: Vec<f64>,
+    max_evals: usize,
+) -> (Vec<f64>, f64, f64) {
+    let n = pts.len() - 1;
+    assert_eq!(vals.len(), n + 1, "one value per point of the simplex");
     let at_origin = vals[0];
     let mut evals = n + 1;
     while evals < max_evals {
@@ -1164,15 +1170,14 @@ pub fn fit_output_error(
         q
     };
     let polishing = profile::enter(Stage::Polish);
-    let ranks_alike = coarse.costs(&[base])[0] <= POLISH_RANKING_AGREEMENT * best.cost.max(bench.rows() as f64);
-    let polished = ranks_alike.then(|| {
-        nelder_mead(
-            &|xs: &[Vec<f64>]| coarse.costs(&xs.iter().map(|x| at(x)).collect::<Vec<_>>()),
-            free.len(),
-            0.02,
-            polish * free.len(),
-        )
-    });
+    let ranking_costs = |xs: &[Vec<f64>]| coarse.costs(&xs.iter().map(|x| at(x)).collect::<Vec<_>>());
+    // The simplex's origin is the start, whose ranking cost decides whether the polish runs: it
+    // is simulated with the rest of the simplex, side by side, not alone before it (seed 1: 233
+    // of 279 polishes run; the other 46 pay for the rest of their simplex, in lanes).
+    let simplex = initial_simplex(free.len(), 0.02);
+    let simplex_costs = ranking_costs(&simplex);
+    let ranks_alike = simplex_costs[0] <= POLISH_RANKING_AGREEMENT * best.cost.max(bench.rows() as f64);
+    let polished = ranks_alike.then(|| nelder_mead(&ranking_costs, simplex, simplex_costs, polish * free.len()));
     drop(polishing);
     if let Some((x, c, start_cost)) = polished
         && c < start_cost
@@ -1383,7 +1388,6 @@ fn finish(
         bench.residuals_on(&runs)
     };
     let rows: Vec<usize> = (1..=bench.k_max).step_by(2).flat_map(|k| [k, k]).collect();
-    let residuals = |p: &[f64]| bench.residuals(p);
     let residuals_many = |ps: &[Vec<f64>]| -> Vec<Vec<f64>> {
         let qs: Vec<[f64; NP]> = ps.iter().map(|p| p.as_slice().try_into().expect("a full parameter vector")).collect();
         bench.residuals_many(&qs)
@@ -1405,7 +1409,6 @@ fn finish(
         typical: &typical,
         rows: &rows,
         weight_noise: bench.noise.as_deref(),
-        residuals: &residuals,
         residuals_many: &residuals_many,
         rerun: &rerun,
         halved_step_residuals: &halved_step_residuals,
@@ -1810,7 +1813,9 @@ mod tests {
         // A bowl with its minimum at (0.3, -0.2, 0.1), from the closed form.
         let f = |x: &[f64]| (x[0] - 0.3).powi(2) + 4.0 * (x[1] + 0.2).powi(2) + 9.0 * (x[2] - 0.1).powi(2);
         let many = |xs: &[Vec<f64>]| xs.iter().map(|x| f(x)).collect::<Vec<f64>>();
-        let (x, v, at_origin) = nelder_mead(&many, 3, 0.1, 600);
+        let simplex = initial_simplex(3, 0.1);
+        let values = many(&simplex);
+        let (x, v, at_origin) = nelder_mead(&many, simplex, values, 600);
         assert_eq!(at_origin, f(&[0.0; 3]));
         assert!(v < 1e-8, "minimum value {v}");
         for (got, want) in x.iter().zip([0.3, -0.2, 0.1]) {

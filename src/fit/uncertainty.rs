@@ -287,38 +287,41 @@ pub fn harmonic_covariance(j: &DMatrix<f64>, r: &DVector<f64>, noise: &RowNoise)
     Ok(Covariance { matrix: cov, chi2, dof: m - p, scale })
 }
 
-/// Jacobian of `residuals` in the parameters `free` of `q`, by central secants of half-width
-/// `rel_step * max(|q_i|, typical_i)`. For a simulated model with events on its time grid
-/// (stick-slip, impacts) the response jitters at a small scale: a secant wider than the jitter
-/// measures the response's trend, a narrow forward difference partly the jitter (see
+/// The residuals at `q` and their Jacobian in the parameters `free` of `q`, by central secants
+/// of half-width `rel_step * max(|q_i|, typical_i)`. For a simulated model with events on its
+/// time grid (stick-slip, impacts) the response jitters at a small scale: a secant wider than
+/// the jitter measures the response's trend, a narrow forward difference partly the jitter (see
 /// `output_error`).
-/// `residuals_many` evaluates a batch of parameter vectors (all `2 free.len()` at once).
+/// `residuals_many` evaluates a batch of parameter vectors: `q` and its `2 free.len()` moves at
+/// once (a simulated fit's `q` then runs beside them rather than alone).
 pub fn central_jacobian(
     residuals_many: &ResidualsMany,
     q: &[f64],
     free: &[usize],
     typical: &[f64],
     rel_step: f64,
-) -> DMatrix<f64> {
+) -> (DVector<f64>, DMatrix<f64>) {
     let steps: Vec<f64> = free.iter().map(|&i| rel_step * q[i].abs().max(typical[i])).collect();
-    let mut moved = Vec::with_capacity(2 * free.len());
+    let mut points = Vec::with_capacity(2 * free.len() + 1);
+    points.push(q.to_vec());
     for (&i, &h) in free.iter().zip(&steps) {
         let (mut up, mut down) = (q.to_vec(), q.to_vec());
         up[i] += h;
         down[i] -= h;
-        moved.push(up);
-        moved.push(down);
+        points.push(up);
+        points.push(down);
     }
-    let r = residuals_many(&moved);
+    let mut r = residuals_many(&points);
+    let moved = r.split_off(1);
     let cols: Vec<DVector<f64>> = steps
         .iter()
         .enumerate()
         .map(|(c, &h)| {
-            let (ru, rd) = (&r[2 * c], &r[2 * c + 1]);
+            let (ru, rd) = (&moved[2 * c], &moved[2 * c + 1]);
             DVector::from_iterator(ru.len(), ru.iter().zip(rd).map(|(a, b)| (a - b) / (2.0 * h)))
         })
         .collect();
-    DMatrix::from_columns(&cols)
+    (DVector::from_vec(r.remove(0)), DMatrix::from_columns(&cols))
 }
 
 /// Residuals of a batch of parameter vectors, in order.
@@ -381,8 +384,7 @@ pub struct SimulatedFit<'a> {
     pub rows: &'a [usize],
     /// Noise power the rows are whitened by (per harmonic), `None` when unknown.
     pub weight_noise: Option<&'a [f64]>,
-    /// Whitened residuals at a parameter vector, and at a batch of them.
-    pub residuals: &'a dyn Fn(&[f64]) -> Vec<f64>,
+    /// Whitened residuals at a batch of parameter vectors.
     pub residuals_many: &'a ResidualsMany<'a>,
     pub rerun: &'a Rerun<'a>,
     /// Whitened residuals at a parameter vector with the integration step halved (see
@@ -418,8 +420,7 @@ pub fn simulated_fit_covariance(
     prep: &super::Prepared,
     fit: &SimulatedFit,
 ) -> Result<(Covariance, DVector<f64>), FitError> {
-    let r = DVector::from_vec((fit.residuals)(fit.q));
-    let j = central_jacobian(fit.residuals_many, fit.q, fit.free, fit.typical, SIMULATED_JACOBIAN_STEP);
+    let (r, j) = central_jacobian(fit.residuals_many, fit.q, fit.free, fit.typical, SIMULATED_JACOBIAN_STEP);
     let converged = converged_step_change(&(DVector::from_vec((fit.halved_step_residuals)(fit.q)) - &r));
     let to_converged = shift_of_optimum(&j, &converged)?;
     let (Some(force_noise), Some(weights)) = (prep.f_noise.as_ref(), fit.weight_noise) else {
@@ -765,7 +766,8 @@ mod tests {
     #[test]
     fn central_jacobian_of_a_quadratic_is_exact() {
         let f = |qs: &[Vec<f64>]| qs.iter().map(|q| vec![q[0] * q[0] + 3.0 * q[1], q[0] * q[1]]).collect();
-        let jac = central_jacobian(&f, &[2.0, -1.0], &[0, 1], &[1.0, 1.0], 1e-3);
+        let (at, jac) = central_jacobian(&f, &[2.0, -1.0], &[0, 1], &[1.0, 1.0], 1e-3);
+        assert_eq!(at.as_slice(), &[1.0, -2.0]);
         let exact = [[4.0, 3.0], [-1.0, 2.0]];
         for r in 0..2 {
             for c in 0..2 {
