@@ -767,7 +767,9 @@ fn run_lanes<const N: usize>(cores: &mut [Core; N], inputs: [&[f64]; N], h: f64,
             if run.clock.i >= n {
                 break;
             }
-        } else if cores.iter().all(|c| matches!(c.lane_kind(h), Some(LaneKind::Coupled | LaneKind::Gap))) {
+        } else if cores.iter().all(|c| matches!(c.lane_kind(h), Some(LaneKind::Coupled | LaneKind::Gap)))
+            || cores.iter().all(|c| matches!(c.lane_kind(h), Some(LaneKind::SlidersCoupled | LaneKind::SlidersGap)))
+        {
             mixed_lanes(cores, &mut run);
             if run.clock.i >= n {
                 break;
@@ -994,18 +996,24 @@ fn gap_lanes<const N: usize>(cores: &mut [Core; N], run: &mut LaneRun<N>) {
     });
 }
 
-/// BDF2 steps of four cores with constant flywheels, some coupled and the others in the gap,
-/// while none meets its event (a separation or a contact): each lane's step is taken both ways
-/// in AVX2 registers and its own mode's kept, so each gets [`coupled_lanes`]' or [`gap_lanes`]'
-/// numbers. Elsewhere (two lanes, or no AVX2) no step is taken here and the lanes step through
-/// `Core::step`. (Seed-1 thesis campaign: a quarter of the steps that four lanes took through
-/// `Core::step` were at events, three quarters with the lanes in different modes.)
+/// BDF2 steps of four cores, all with constant flywheels or all with free VMI ones, some
+/// coupled and the others in the gap, while none meets its event (a separation or a contact):
+/// each lane's step is taken both ways in AVX2 registers and its own mode's kept, so each gets
+/// the numbers of [`coupled_lanes`] or [`gap_lanes`] ([`slider_lanes`]). Elsewhere (two lanes,
+/// or no AVX2) no step is taken here and the lanes step through `Core::step`. (Seed-1 thesis
+/// campaign: a quarter of the steps that four lanes took through `Core::step` were at events,
+/// three quarters with the lanes in different modes, a sixth of those with sliders.)
 #[inline(always)]
 fn mixed_lanes<const N: usize>(cores: &mut [Core; N], run: &mut LaneRun<N>) {
+    let sliders = cores.iter().filter(|core| core.sliders.is_some()).count();
     #[cfg(target_arch = "x86_64")]
     if let Some((four, run)) = run.avx2(cores) {
         // SAFETY: `LaneRun::avx2` found the processor has AVX2.
-        unsafe { avx2::mixed_lanes(four, run) }
+        match sliders {
+            0 => unsafe { avx2::mixed_lanes(four, run) },
+            4 => unsafe { avx2::slider_lanes::<false, true>(four, run) },
+            _ => {}
+        }
     }
 }
 
@@ -1024,7 +1032,7 @@ fn slider_lanes<const N: usize, const COUPLED: bool>(cores: &mut [Core; N], run:
     #[cfg(target_arch = "x86_64")]
     if let Some((four, run)) = run.avx2(cores) {
         // SAFETY: `LaneRun::avx2` found the processor has AVX2.
-        return unsafe { avx2::slider_lanes::<COUPLED>(four, run) };
+        return unsafe { avx2::slider_lanes::<COUPLED, false>(four, run) };
     }
     let mut sliders: [Sliders; N] = from_fn(|l| cores[l].sliders.expect("every lane has sliders"));
     let k: [f64; N] = from_fn(|l| cores[l].k);
@@ -1475,9 +1483,10 @@ mod avx2 {
 
     /// [`super::slider_lanes`] for four cores: `Sliders::step`'s arithmetic with its branches as
     /// lane masks (the BDF2 or backward-Euler start, the stops), then the reciprocals of the new
-    /// inertia's step and the coupled or gap step of [`coupled_lanes`] or [`gap_lanes`].
+    /// inertia's step and the coupled or gap step of [`coupled_lanes`] or [`gap_lanes`]; with
+    /// `MIXED` ([`super::mixed_lanes`]) both, blended by the lanes in the gap as in [`mixed_lanes`].
     #[target_feature(enable = "avx2")]
-    pub(super) fn slider_lanes<const COUPLED: bool>(cores: &mut [Core; 4], mut run: Run) {
+    pub(super) fn slider_lanes<const COUPLED: bool, const MIXED: bool>(cores: &mut [Core; 4], mut run: Run) {
         // SAFETY: the helpers need AVX2, which this function is compiled for (its callers
         // checked that the processor has it).
         unsafe {
@@ -1512,6 +1521,7 @@ mod avx2 {
             let h_tolerance = _mm256_set1_pd(1e-9 * run.h);
             let beta_bdf2 = _mm256_set1_pd(2.0 * run.h * ONE_THIRD);
             let offset = lanes(cores, |c| c.face() * c.delta);
+            let in_gap = lane_mask(cores, |c| matches!(c.mode, Mode::Gap));
             let zero = _mm256_setzero_pd();
             let one = _mm256_set1_pd(1.0);
             let sign = _mm256_set1_pd(-0.0);
@@ -1562,13 +1572,35 @@ mod avx2 {
                 let hx = bdf2_history(st.x, st.x_prev);
                 let hp = bdf2_history(st.p, st.p_prev);
                 let drive = _mm256_mul_pd(e.k, _mm256_sub_pd(next_inputs(&run), hx));
-                let (x, y, p, v, force) = if COUPLED {
-                    // `StepMatrix::new`'s engaged reciprocal for the new inertia.
-                    let inv_a = _mm256_div_pd(
+                // `StepMatrix::new`'s engaged reciprocal for the new inertia.
+                let engaged_inv_a = || {
+                    _mm256_div_pd(
                         one,
                         _mm256_add_pd(_mm256_add_pd(_mm256_mul_pd(b1, e.inv_bh), e.c), _mm256_mul_pd(bh, e.k)),
-                    );
-                    let (x, v, force, n1, separates) = engaged_step(&e, hx, hp, drive, inv_a);
+                    )
+                };
+                let (x, y, p, v, force) = if MIXED {
+                    let (xe, ve, fe, n1, separates) = engaged_step(&e, hx, hp, drive, engaged_inv_a());
+                    let hy = bdf2_history(st.y, st.y_prev);
+                    let inertia = _mm256_cmp_pd::<_CMP_GT_OQ>(b1, zero);
+                    let (xg, yg, pg, vg, fg, reaches) =
+                        coast_step(&gap, hx, hy, hp, drive, _mm256_div_pd(one, b1), inertia);
+                    let event = _mm256_or_pd(_mm256_andnot_pd(in_gap, separates), _mm256_and_pd(in_gap, reaches));
+                    if _mm256_movemask_pd(event) != 0 {
+                        break;
+                    }
+                    contact = Some(n1);
+                    let y = _mm256_blendv_pd(_mm256_sub_pd(xe, offset), yg, in_gap);
+                    let p = _mm256_blendv_pd(_mm256_mul_pd(b1, ve), pg, in_gap);
+                    (
+                        _mm256_blendv_pd(xe, xg, in_gap),
+                        y,
+                        p,
+                        _mm256_blendv_pd(ve, vg, in_gap),
+                        _mm256_blendv_pd(fe, fg, in_gap),
+                    )
+                } else if COUPLED {
+                    let (x, v, force, n1, separates) = engaged_step(&e, hx, hp, drive, engaged_inv_a());
                     if _mm256_movemask_pd(separates) != 0 {
                         break;
                     }
@@ -1921,6 +1953,11 @@ mod tests {
         assert!(in_gap > 100 && engaged > 500, "premise: in the gap together {in_gap}, engaged {engaged}");
         let apart = (0..s.len()).filter(|&i| contacts[0][i] != contacts[3][i]).count();
         assert!(apart > 0, "premise: the lanes meet the faces on different samples");
+        // Premise: the first chunk's lanes also spend samples some coupled, some in the gap.
+        let mixed = (0..s.len())
+            .filter(|&i| contacts[..4].iter().any(|c| c[i] == 0) && contacts[..4].iter().any(|c| c[i] != 0))
+            .count();
+        assert!(mixed > 20, "premise: lanes in different modes on {mixed} samples");
     }
 
     #[test]
