@@ -247,6 +247,12 @@ impl<'a> PeriodicBench<'a> {
         BenchOptions { max_step_s: self.max_step_s, ..BenchOptions::default() }
     }
 
+    /// [`PeriodicBench::options`] for a simulation on `len` input samples, recording the forces
+    /// of the compared cycles only (the last `avg`, all that [`PeriodicBench::cycle_of`] reads).
+    fn options_for(&self, len: usize) -> BenchOptions {
+        BenchOptions { record_from_sample: len.saturating_sub(self.plan.avg * self.plan.points), ..self.options() }
+    }
+
     /// The integration step the simulation of `p` takes, s.
     pub fn integration_step_s(&self, p: &[f64]) -> f64 {
         integration_step_s(&self.device(p), self.rig, self.dt_sim, &self.options())
@@ -294,7 +300,8 @@ impl<'a> PeriodicBench<'a> {
     /// (sample 0 = start of a window cycle).
     pub fn cycle_force(&self, p: &[f64]) -> Vec<f64> {
         self.count_preroll(self.input.len(), p);
-        self.cycle_of(&simulate_bench_force_with(&self.device(p), self.rig, self.dt_sim, &self.input, &self.options()))
+        let options = self.options_for(self.input.len());
+        self.cycle_of(&simulate_bench_force_with(&self.device(p), self.rig, self.dt_sim, &self.input, &options))
     }
 
     /// Count the pre-roll steps of a simulation of `p` on `len` input samples, all but the
@@ -307,7 +314,8 @@ impl<'a> PeriodicBench<'a> {
         }
     }
 
-    /// The average of the last `avg` cycles of a simulated force.
+    /// The average of the last `avg` cycles of a simulated force (recorded from them on, or from
+    /// the start).
     fn cycle_of(&self, force: &[f64]) -> Vec<f64> {
         let (points, avg) = (self.plan.points, self.plan.avg);
         let last = &force[force.len() - avg * points..];
@@ -361,7 +369,8 @@ impl<'a> PeriodicBench<'a> {
         for chunk in self.by_substeps(&devices, (0..ps.len()).collect()).chunks(BATCH) {
             chunk.iter().for_each(|&i| self.count_preroll(self.input.len(), &ps[i]));
             let batch: Vec<DeviceParams> = chunk.iter().map(|&i| devices[i].clone()).collect();
-            let forces = simulate_bench_forces(&batch, self.rig, self.dt_sim, &self.input, &self.options());
+            let options = self.options_for(self.input.len());
+            let forces = simulate_bench_forces(&batch, self.rig, self.dt_sim, &self.input, &options);
             for (&i, force) in chunk.iter().zip(&forces) {
                 out[i] = self.residuals_of_force(force);
             }
@@ -396,7 +405,7 @@ impl<'a> PeriodicBench<'a> {
                 chunk.iter().for_each(|&i| self.count_preroll(len, &runs[i].1));
                 let devices: Vec<DeviceParams> = chunk.iter().map(|&i| all[i].clone()).collect();
                 let inputs: Vec<&[f64]> = chunk.iter().map(|&i| runs[i].0.as_slice()).collect();
-                let forces = simulate_bench_forces_on(&devices, &inputs, self.rig, self.dt_sim, &self.options());
+                let forces = simulate_bench_forces_on(&devices, &inputs, self.rig, self.dt_sim, &self.options_for(len));
                 for (&i, force) in chunk.iter().zip(&forces) {
                     out[i] = self.residuals_of_force(force);
                 }
@@ -405,7 +414,7 @@ impl<'a> PeriodicBench<'a> {
         out
     }
 
-    /// Whitened residual rows of a simulated force (the whole run, pre-roll included).
+    /// Whitened residual rows of a simulated force (its last `avg` cycles, see [`PeriodicBench::cycle_of`]).
     fn residuals_of_force(&self, force: &[f64]) -> Vec<f64> {
         self.residuals_of(&self.harmonics_of_cycle(&self.cycle_of(force)))
     }

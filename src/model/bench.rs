@@ -84,6 +84,10 @@ pub struct BenchOptions {
     /// 2.0 N on the thesis device at 5 mm / 5 Hz, 0.48 N at 10 mm / 2 Hz, each halving of the
     /// step dividing it by ~4.
     pub max_step_s: f64,
+    /// First sample whose values the simulation returns (zero: all of them). A fitter that
+    /// compares only the last cycles skips the pre-roll's forces (63 % of a campaign fit's
+    /// steps), which it would throw away: the same numbers from there on, fewer of them kept.
+    pub record_from_sample: usize,
 }
 
 /// Simulate the one-DOF bench (model.md) for displacement samples at a uniform step dt_s,
@@ -675,6 +679,8 @@ struct Clock {
     i: usize,
     j: usize,
     m: usize,
+    /// First sample recorded (`BenchOptions::record_from_sample`).
+    from: usize,
 }
 
 impl Clock {
@@ -683,6 +689,17 @@ impl Clock {
     #[inline(always)]
     fn input(&self, s: &[f64]) -> f64 {
         if self.j == self.m { s[self.i] } else { catmull_rom(s, self.i - 1, self.j as f64 / self.m as f64) }
+    }
+
+    /// A clock at the first step of `m` per sample, recording from sample `from`.
+    fn start(m: usize, from: usize) -> Clock {
+        Clock { i: 1, j: 1, m, from }
+    }
+
+    /// Count the step just taken; true where it ended on a sample that is recorded.
+    #[inline(always)]
+    fn tick_recorded(&mut self) -> bool {
+        self.tick() && self.i > self.from
     }
 
     /// Count the step just taken; true where it ended on a sample.
@@ -742,18 +759,14 @@ impl Core {
 /// has it (`avx2`: 1.8-2.4x faster than four in locals; four VF devices 2.0-2.4x faster per
 /// device than one alone, where two in locals are not faster). (Stepped one core after another
 /// through `Core::step`, eight together ran no faster than one alone.)
-fn run_lanes<const N: usize>(cores: &mut [Core; N], inputs: [&[f64]; N], h: f64, m: usize) -> [Vec<f64>; N] {
+fn run_lanes<const N: usize>(cores: &mut [Core; N], inputs: [&[f64]; N], h: f64, clock: Clock) -> [Vec<f64>; N] {
     let n = inputs[0].len();
     let mut run = LaneRun {
-        forces: std::array::from_fn(|l| {
-            let mut f = Vec::with_capacity(n);
-            f.push(cores[l].force);
-            f
-        }),
+        forces: std::array::from_fn(|l| initial_forces(cores[l].force, n, &clock)),
         shared: inputs.iter().all(|s| std::ptr::eq(*s, inputs[0])),
         inputs,
         h,
-        clock: Clock { i: 1, j: 1, m },
+        clock,
     };
     while run.clock.i < n {
         let kind = cores[0].lane_kind(h);
@@ -826,7 +839,7 @@ impl<'a, const N: usize> LaneRun<'a, N> {
     /// Count the step just taken, and where it ended on a sample record the lanes' forces.
     #[inline(always)]
     fn sample_end(&mut self, forces: impl Iterator<Item = f64>) {
-        if self.clock.tick() {
+        if self.clock.tick_recorded() {
             for (f, force) in self.forces.iter_mut().zip(forces) {
                 f.push(force);
             }
@@ -836,16 +849,24 @@ impl<'a, const N: usize> LaneRun<'a, N> {
 
 /// [`run_lanes`] for one core: step by step through `Core::step_alone`, which is faster alone
 /// than the lanes' loop (one step's dependency chain is all there is to overlap).
-fn run_alone(core: &mut Core, input: &[f64], h: f64, m: usize) -> Vec<f64> {
+fn run_alone(core: &mut Core, input: &[f64], h: f64, mut clock: Clock) -> Vec<f64> {
     let n = input.len();
-    let mut forces = Vec::with_capacity(n);
-    forces.push(core.force);
-    let mut clock = Clock { i: 1, j: 1, m };
+    let mut forces = initial_forces(core.force, n, &clock);
     while clock.i < n {
         core.step_alone(h, clock.input(input));
-        if clock.tick() {
+        if clock.tick_recorded() {
             forces.push(core.force);
         }
+    }
+    forces
+}
+
+/// The forces of a run of `n` samples before its first step: the force at rest, where sample 0
+/// is recorded.
+fn initial_forces(at_rest: f64, n: usize, clock: &Clock) -> Vec<f64> {
+    let mut forces = Vec::with_capacity(n.saturating_sub(clock.from));
+    if clock.from == 0 {
+        forces.push(at_rest);
     }
     forces
 }
@@ -1183,7 +1204,7 @@ mod avx2 {
                 (self.x_prev, self.y_prev, self.p_prev) = (self.x, self.y, self.p);
                 (self.x, self.y, self.p, self.v, self.force) = (x, y, p, v, force);
                 self.t = _mm256_add_pd(self.t, _mm256_set1_pd(run.h));
-                if run.clock.tick() {
+                if run.clock.tick_recorded() {
                     for (out, value) in run.forces.iter_mut().zip(store(force)) {
                         out.push(value);
                     }
@@ -1706,6 +1727,7 @@ pub fn simulate_bench_forces_on(
         let mut cores: Vec<Core> =
             members.iter().map(|&i| Core::at_rest(&params[i], rig, inputs[i][0], options)).collect();
         let h = dt_s / m as f64;
+        let clock = Clock::start(m, options.record_from_sample);
         crate::profile::count_steps(((n - 1) * m * members.len()) as u64, members.len() == 1);
         // Four at a time side by side (`run_lanes`), then two, then one. Three go as four, the
         // last of them twice (its copy's force dropped): four lanes cost about what one core
@@ -1723,19 +1745,23 @@ pub fn simulate_bench_forces_on(
             let chunk = &members[at..at + width];
             let lanes = &mut cores[at..at + width];
             let forces: Vec<Vec<f64>> = match width {
-                4 => run_lanes::<4>(lanes.try_into().expect("four"), std::array::from_fn(|l| inputs[chunk[l]]), h, m)
-                    .into(),
+                4 => {
+                    run_lanes::<4>(lanes.try_into().expect("four"), std::array::from_fn(|l| inputs[chunk[l]]), h, clock)
+                        .into()
+                }
                 3 => {
                     let last = chunk[2];
                     let mut four: Vec<Core> = lanes.to_vec();
                     four.push(Core::at_rest(&params[last], rig, inputs[last][0], options));
                     let four: &mut [Core; 4] = (&mut four[..]).try_into().expect("four");
-                    let [a, b, c, _] = run_lanes::<4>(four, std::array::from_fn(|l| inputs[chunk[l.min(2)]]), h, m);
+                    let [a, b, c, _] = run_lanes::<4>(four, std::array::from_fn(|l| inputs[chunk[l.min(2)]]), h, clock);
                     vec![a, b, c]
                 }
-                2 => run_lanes::<2>(lanes.try_into().expect("two"), std::array::from_fn(|l| inputs[chunk[l]]), h, m)
-                    .into(),
-                _ => vec![run_alone(&mut lanes[0], inputs[chunk[0]], h, m)],
+                2 => {
+                    run_lanes::<2>(lanes.try_into().expect("two"), std::array::from_fn(|l| inputs[chunk[l]]), h, clock)
+                        .into()
+                }
+                _ => vec![run_alone(&mut lanes[0], inputs[chunk[0]], h, clock)],
             };
             for (f, &k) in forces.into_iter().zip(chunk) {
                 let offset = params[k].load_cell_offset_n;
@@ -1791,6 +1817,9 @@ fn run<const ALL: bool>(
                     core.power_last = power;
                 }
             }
+        }
+        if i < options.record_from_sample {
+            continue;
         }
         out.force_n.push(core.force + f0);
         if !ALL {
@@ -1994,6 +2023,29 @@ mod tests {
         let mixed =
             (0..s.len()).filter(|&i| modes.iter().any(|m| m[i] == 0) && modes.iter().any(|m| m[i] != 0)).count();
         assert!(mixed > 100, "premise: lanes in different modes on {mixed} samples");
+    }
+
+    #[test]
+    fn a_simulation_recording_from_a_later_sample_returns_the_same_numbers_from_there() {
+        // Lanes of different gaps (some in the gap while others are coupled), two lanes and one
+        // alone, with substeps between the samples (a VF device among them: sliders).
+        let rig = RigConstants::default();
+        let dt = 1.0 / 512.0;
+        let s = sine(0.005, 2.0, dt, 3 * 256);
+        let mut devices: Vec<DeviceParams> =
+            (0..7).map(|j| DeviceParams { backlash_half_m: 1e-4 * (1.0 + 0.3 * j as f64), ..cf() }).collect();
+        devices.push(DeviceParams { vmi: Some(VmiParams::thesis_default()), ..cf() });
+        assert!(substeps_per_sample(&devices[0], &rig, dt) > 1, "premise: substeps between samples");
+        let all = simulate_bench_forces(&devices, &rig, dt, &s, &BenchOptions::default());
+        for from in [0, 1, 300, s.len() - 1, s.len()] {
+            let options = BenchOptions { record_from_sample: from, ..BenchOptions::default() };
+            let tails: Vec<Vec<f64>> = all.iter().map(|f| f[from..].to_vec()).collect();
+            assert_eq!(simulate_bench_forces(&devices, &rig, dt, &s, &options), tails, "from {from}");
+            assert_eq!(simulate_bench_force_with(&devices[0], &rig, dt, &s, &options), tails[0], "alone, from {from}");
+            let response = simulate_bench_with(&devices[7], &rig, dt, &s, &options, None);
+            assert_eq!(response.force_n, tails[7], "with the motion, from {from}");
+            assert_eq!(response.motor_m.len(), s.len() - from);
+        }
     }
 
     fn cf() -> DeviceParams {
