@@ -1916,6 +1916,13 @@ mod tests {
         e.contact
     }
 
+    /// Samples at which some of the simulations (their [`contact_record`]s) are in the gap and
+    /// others coupled.
+    fn samples_in_mixed_modes(records: &[Vec<i8>]) -> usize {
+        let n = records.first().map_or(0, Vec::len);
+        (0..n).filter(|&i| records.iter().any(|c| c[i] == 0) && records.iter().any(|c| c[i] != 0)).count()
+    }
+
     #[test]
     fn four_lanes_coasting_in_the_gap_together_give_one_at_a_times_numbers() {
         // Four devices with a wide gap (1 mm each way at 5 mm / 1 Hz) and different friction and
@@ -1983,9 +1990,7 @@ mod tests {
         let apart = (0..s.len()).filter(|&i| contacts[0][i] != contacts[3][i]).count();
         assert!(apart > 0, "premise: the lanes meet the faces on different samples");
         // Premise: the first chunk's lanes also spend samples some coupled, some in the gap.
-        let mixed = (0..s.len())
-            .filter(|&i| contacts[..4].iter().any(|c| c[i] == 0) && contacts[..4].iter().any(|c| c[i] != 0))
-            .count();
+        let mixed = samples_in_mixed_modes(&contacts[..4]);
         assert!(mixed > 20, "premise: lanes in different modes on {mixed} samples");
     }
 
@@ -2020,8 +2025,7 @@ mod tests {
         // Premise: the first chunk's lanes spend samples in different modes, some coupled and
         // some in the gap (the mixed lanes), the always coupled device beside others.
         let modes: Vec<Vec<i8>> = devices[..4].iter().map(|p| contact_record(p, &rig, dt, &s)).collect();
-        let mixed =
-            (0..s.len()).filter(|&i| modes.iter().any(|m| m[i] == 0) && modes.iter().any(|m| m[i] != 0)).count();
+        let mixed = samples_in_mixed_modes(&modes);
         assert!(mixed > 100, "premise: lanes in different modes on {mixed} samples");
     }
 
