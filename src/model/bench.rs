@@ -1360,7 +1360,10 @@ mod avx2 {
             if run.shared {
                 _mm256_set1_pd(run.clock.input(run.inputs[0]))
             } else {
-                load(std::array::from_fn(|l| run.clock.input(run.inputs[l])))
+                // Spelt out: through `std::array::from_fn` the closure was a call of its own in
+                // the lanes' loop (not inlined into the AVX2 code), 2 % of a campaign fit's CPU.
+                let (clock, inputs) = (&run.clock, run.inputs);
+                load([clock.input(inputs[0]), clock.input(inputs[1]), clock.input(inputs[2]), clock.input(inputs[3])])
             }
         }
     }
