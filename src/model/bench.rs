@@ -769,8 +769,9 @@ fn run_lanes<const N: usize>(cores: &mut [Core; N], inputs: [&[f64]; N], h: f64,
         clock,
     };
     while run.clock.i < n {
-        let kind = cores[0].lane_kind(h);
-        if kind.is_some() && cores.iter().all(|c| c.lane_kind(h) == kind) {
+        let kinds: [Option<LaneKind>; N] = std::array::from_fn(|l| cores[l].lane_kind(h));
+        let kind = kinds[0];
+        if kind.is_some() && kinds.iter().all(|&k| k == kind) {
             match kind {
                 Some(LaneKind::Coupled) => coupled_lanes(cores, &mut run),
                 Some(LaneKind::Gap) => gap_lanes(cores, &mut run),
@@ -780,8 +781,8 @@ fn run_lanes<const N: usize>(cores: &mut [Core; N], inputs: [&[f64]; N], h: f64,
             if run.clock.i >= n {
                 break;
             }
-        } else if cores.iter().all(|c| matches!(c.lane_kind(h), Some(LaneKind::Coupled | LaneKind::Gap)))
-            || cores.iter().all(|c| matches!(c.lane_kind(h), Some(LaneKind::SlidersCoupled | LaneKind::SlidersGap)))
+        } else if kinds.iter().all(|k| matches!(k, Some(LaneKind::Coupled | LaneKind::Gap)))
+            || kinds.iter().all(|k| matches!(k, Some(LaneKind::SlidersCoupled | LaneKind::SlidersGap)))
         {
             mixed_lanes(cores, &mut run);
             if run.clock.i >= n {
@@ -1024,16 +1025,16 @@ fn gap_lanes<const N: usize>(cores: &mut [Core; N], run: &mut LaneRun<N>) {
 /// or no AVX2) no step is taken here and the lanes step through `Core::step`. (Seed-1 thesis
 /// campaign: a quarter of the steps that four lanes took through `Core::step` were at events,
 /// three quarters with the lanes in different modes, a sixth of those with sliders.)
+/// Its caller has all four of one kind: constant flywheels, or free VMI ones.
 #[inline(always)]
 fn mixed_lanes<const N: usize>(cores: &mut [Core; N], run: &mut LaneRun<N>) {
-    let sliders = cores.iter().filter(|core| core.sliders.is_some()).count();
     #[cfg(target_arch = "x86_64")]
     if let Some((four, run)) = run.avx2(cores) {
         // SAFETY: `LaneRun::avx2` found the processor has AVX2.
-        match sliders {
-            0 => unsafe { avx2::mixed_lanes(four, run) },
-            4 => unsafe { avx2::slider_lanes::<false, true>(four, run) },
-            _ => {}
+        if four[0].sliders.is_some() {
+            unsafe { avx2::slider_lanes::<false, true>(four, run) }
+        } else {
+            unsafe { avx2::mixed_lanes(four, run) }
         }
     }
 }
@@ -1445,6 +1446,46 @@ mod avx2 {
         }
     }
 
+    /// `StepMatrix::new`'s engaged reciprocal for the inertia `b1` (`bh` the regular step's).
+    #[inline(always)]
+    unsafe fn engaged_reciprocal(e: &Engaging, b1: __m256d, bh: __m256d) -> __m256d {
+        unsafe {
+            _mm256_div_pd(
+                _mm256_set1_pd(1.0),
+                _mm256_add_pd(_mm256_add_pd(_mm256_mul_pd(b1, e.inv_bh), e.c), _mm256_mul_pd(bh, e.k)),
+            )
+        }
+    }
+
+    /// The step of lanes in different modes: each lane's values of its own mode, the coupled
+    /// step's `(x, v, force, separates)` or the gap step's `(x, y, p, v, force, contact)` (lanes
+    /// in the gap: `in_gap`, a mask), with the coupled lanes' flywheel at `x - offset` and
+    /// momentum `b v`. `None` where a lane meets its own mode's event.
+    #[inline(always)]
+    #[allow(clippy::type_complexity)]
+    unsafe fn own_modes(
+        in_gap: __m256d,
+        offset: __m256d,
+        b: __m256d,
+        (xe, ve, fe, separates): (__m256d, __m256d, __m256d, __m256d),
+        (xg, yg, pg, vg, fg, reaches): (__m256d, __m256d, __m256d, __m256d, __m256d, __m256d),
+    ) -> Option<(__m256d, __m256d, __m256d, __m256d, __m256d)> {
+        unsafe {
+            let event = _mm256_or_pd(_mm256_andnot_pd(in_gap, separates), _mm256_and_pd(in_gap, reaches));
+            if _mm256_movemask_pd(event) != 0 {
+                return None;
+            }
+            // Blends written out: a closure here would not be compiled for AVX2.
+            Some((
+                _mm256_blendv_pd(xe, xg, in_gap),
+                _mm256_blendv_pd(_mm256_sub_pd(xe, offset), yg, in_gap),
+                _mm256_blendv_pd(_mm256_mul_pd(b, ve), pg, in_gap),
+                _mm256_blendv_pd(ve, vg, in_gap),
+                _mm256_blendv_pd(fe, fg, in_gap),
+            ))
+        }
+    }
+
     /// [`super::mixed_lanes`]: the steps of [`coupled_lanes`] and [`gap_lanes`] on every lane,
     /// blended by the lanes in the gap; a lane's event is that of its own mode.
     #[target_feature(enable = "avx2")]
@@ -1471,15 +1512,11 @@ mod avx2 {
                 let hp = bdf2_history(st.p, st.p_prev);
                 let drive = _mm256_mul_pd(e.k, _mm256_sub_pd(next_inputs(&run), hx));
                 let (xe, ve, fe, n1, separates) = engaged_step(&e, hx, hp, drive, inv_a);
-                let (xg, yg, pg, vg, fg, reaches) = coast_step(&g, hx, hy, hp, drive, inv_b, inertia);
-                let event = _mm256_or_pd(_mm256_andnot_pd(in_gap, separates), _mm256_and_pd(in_gap, reaches));
-                if _mm256_movemask_pd(event) != 0 {
+                let coasting = coast_step(&g, hx, hy, hp, drive, inv_b, inertia);
+                let Some((x, y, p, v, force)) = own_modes(in_gap, offset, b, (xe, ve, fe, separates), coasting) else {
                     break;
-                }
-                let x = _mm256_blendv_pd(xe, xg, in_gap);
-                let y = _mm256_blendv_pd(_mm256_sub_pd(xe, offset), yg, in_gap);
-                let p = _mm256_blendv_pd(_mm256_mul_pd(b, ve), pg, in_gap);
-                st.commit(&mut run, x, y, p, _mm256_blendv_pd(ve, vg, in_gap), _mm256_blendv_pd(fe, fg, in_gap));
+                };
+                st.commit(&mut run, x, y, p, v, force);
                 contact = Some(n1);
             }
             if let Some(n1) = contact {
@@ -1596,35 +1633,18 @@ mod avx2 {
                 let hx = bdf2_history(st.x, st.x_prev);
                 let hp = bdf2_history(st.p, st.p_prev);
                 let drive = _mm256_mul_pd(e.k, _mm256_sub_pd(next_inputs(&run), hx));
-                // `StepMatrix::new`'s engaged reciprocal for the new inertia.
-                let engaged_inv_a = || {
-                    _mm256_div_pd(
-                        one,
-                        _mm256_add_pd(_mm256_add_pd(_mm256_mul_pd(b1, e.inv_bh), e.c), _mm256_mul_pd(bh, e.k)),
-                    )
-                };
                 let (x, y, p, v, force) = if MIXED {
-                    let (xe, ve, fe, n1, separates) = engaged_step(&e, hx, hp, drive, engaged_inv_a());
+                    let (xe, ve, fe, n1, separates) = engaged_step(&e, hx, hp, drive, engaged_reciprocal(&e, b1, bh));
                     let hy = bdf2_history(st.y, st.y_prev);
                     let inertia = _mm256_cmp_pd::<_CMP_GT_OQ>(b1, zero);
-                    let (xg, yg, pg, vg, fg, reaches) =
-                        coast_step(&gap, hx, hy, hp, drive, _mm256_div_pd(one, b1), inertia);
-                    let event = _mm256_or_pd(_mm256_andnot_pd(in_gap, separates), _mm256_and_pd(in_gap, reaches));
-                    if _mm256_movemask_pd(event) != 0 {
+                    let coasting = coast_step(&gap, hx, hy, hp, drive, _mm256_div_pd(one, b1), inertia);
+                    let Some(step) = own_modes(in_gap, offset, b1, (xe, ve, fe, separates), coasting) else {
                         break;
-                    }
+                    };
                     contact = Some(n1);
-                    let y = _mm256_blendv_pd(_mm256_sub_pd(xe, offset), yg, in_gap);
-                    let p = _mm256_blendv_pd(_mm256_mul_pd(b1, ve), pg, in_gap);
-                    (
-                        _mm256_blendv_pd(xe, xg, in_gap),
-                        y,
-                        p,
-                        _mm256_blendv_pd(ve, vg, in_gap),
-                        _mm256_blendv_pd(fe, fg, in_gap),
-                    )
+                    step
                 } else if COUPLED {
-                    let (x, v, force, n1, separates) = engaged_step(&e, hx, hp, drive, engaged_inv_a());
+                    let (x, v, force, n1, separates) = engaged_step(&e, hx, hp, drive, engaged_reciprocal(&e, b1, bh));
                     if _mm256_movemask_pd(separates) != 0 {
                         break;
                     }
