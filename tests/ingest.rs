@@ -160,3 +160,21 @@ fn catalog_parquet_is_a_readable_dataset() {
     assert!(units.contains("Axial Force=kN") && units.contains("Time=Sec"), "{units}");
     assert!(store_dir.join("takes/config=CF/wave=sin/CF-sin3-1.parquet").is_file());
 }
+
+#[test]
+fn take_files_carry_their_take_id_on_every_row() {
+    let tmp = tempfile::tempdir().unwrap();
+    let data = tmp.path().join("data");
+    let store_dir = tmp.path().join("store");
+    campaign(&data);
+    ingest(&data, &store_dir);
+    let store = Store::open(&store_dir).unwrap();
+    let enco = store.takes().unwrap().into_iter().find(|t| t.take_id == "Enco-sin8-1").expect("encoder take");
+    let files = [(enco.series_path.clone(), 20), (enco.encoder_path.clone().expect("paired log"), 25)];
+    for (rel, rows) in files {
+        let df = store.read_parquet(&rel).unwrap();
+        let ids = df.column("take_id").unwrap().cast(&polars::prelude::DataType::String).unwrap();
+        let ids: Vec<_> = ids.str().unwrap().iter().collect();
+        assert_eq!(ids, vec![Some("Enco-sin8-1"); rows], "{rel}");
+    }
+}

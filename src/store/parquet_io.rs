@@ -1,4 +1,4 @@
-//! Take series as Parquet files (float64 columns, zstd level 1), written atomically: a temporary
+//! Take series as Parquet files (float64 columns and the take id, zstd level 1), written atomically: a temporary
 //! name in the same folder, then a rename, so a reader never sees half a file.
 
 use polars::polars_utils::compression::ZstdLevel;
@@ -98,7 +98,7 @@ pub fn mts_frame(
 ) -> PolarsResult<DataFrame> {
     let n = t_s.len();
     let mut cols = vec![
-        Column::new_scalar("take_id".into(), Scalar::from(PlSmallStr::from(take_id)), n),
+        take_id_column(take_id, n)?,
         Column::new("t_s".into(), t_s),
         Column::new("displacement_m".into(), displacement_m),
         Column::new("force_n".into(), force_n),
@@ -114,12 +114,17 @@ pub fn encoder_frame(take_id: &str, t_s: &[f64], theta_rad: &[f64]) -> PolarsRes
     let n = t_s.len();
     DataFrame::new(
         n,
-        vec![
-            Column::new_scalar("take_id".into(), Scalar::from(PlSmallStr::from(take_id)), n),
-            Column::new("t_s".into(), t_s),
-            Column::new("theta_rad".into(), theta_rad),
-        ],
+        vec![take_id_column(take_id, n)?, Column::new("t_s".into(), t_s), Column::new("theta_rad".into(), theta_rad)],
     )
+}
+
+/// The `take_id` column of a take's file: the one id on every row, as an enum of that one
+/// value, which Parquet stores as a dictionary of one string and its keys (any reader gets the
+/// strings). As a string column the writer first estimated its cardinality and then built its
+/// dictionary row by row: 10 % of an ingest's CPU (thesis campaign, seed 1).
+fn take_id_column(take_id: &str, n: usize) -> PolarsResult<Column> {
+    let one = DataType::from_frozen_categories(FrozenCategories::new([take_id])?);
+    Column::new_scalar("take_id".into(), Scalar::from(PlSmallStr::from(take_id)), n).cast(&one)
 }
 
 /// A numeric column as options, non-finite values and nulls as `None` (missing column: all `None`).
