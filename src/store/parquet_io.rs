@@ -1,5 +1,5 @@
-//! Take series as Parquet files (float64 columns and the take id, zstd level 1), written atomically: a temporary
-//! name in the same folder, then a rename, so a reader never sees half a file.
+//! Take series as Parquet files (float64 columns and the take id, zstd level 1), written
+//! atomically: a temporary name in the same folder, then a rename, so a reader never sees half a file.
 
 use polars::polars_utils::compression::ZstdLevel;
 use polars::prelude::*;
