@@ -752,13 +752,15 @@ impl Core {
 
 /// Simulate `N` cores on their inputs (all of one length) with `m` substeps of `h` per sample;
 /// the forces at the samples, without the load-cell offset. The same numbers as [`Core::step`]
-/// on each core in turn: where all `N` are in the same mode, on the BDF2 scheme, their steps are
-/// taken side by side with the states held in locals ([`coupled_lanes`], [`gap_lanes`], and
-/// [`slider_lanes`] for free VMI flywheels) until one of them meets an event (a separation, a
-/// contact), which `Core::step` then takes; four of them in AVX2 registers where the processor
-/// has it (`avx2`: 1.8-2.4x faster than four in locals; four VF devices 2.0-2.4x faster per
-/// device than one alone, where two in locals are not faster). (Stepped one core after another
-/// through `Core::step`, eight together ran no faster than one alone.)
+/// on each core in turn. Four constant flywheels without warm-up on a processor with AVX2 run
+/// to the end in `avx2::constant_lanes` (in AVX2 registers, 1.8-2.4x faster than four in
+/// locals, each lane's events taken alone). Otherwise, where all `N` are in the same mode, on
+/// the BDF2 scheme, their steps are taken side by side with the states held in locals
+/// ([`coupled_lanes`], [`gap_lanes`], and [`slider_lanes`] for free VMI flywheels, four VF
+/// devices in AVX2 registers 2.0-2.4x faster per device than one alone, where two in locals are
+/// not faster) until one of them meets an event (a separation, a contact), which `Core::step`
+/// then takes for all. (Stepped one core after another through `Core::step`, eight together ran
+/// no faster than one alone.)
 fn run_lanes<const N: usize>(cores: &mut [Core; N], inputs: [&[f64]; N], h: f64, clock: Clock) -> [Vec<f64>; N] {
     let n = inputs[0].len();
     let mut run = LaneRun {
@@ -768,6 +770,14 @@ fn run_lanes<const N: usize>(cores: &mut [Core; N], inputs: [&[f64]; N], h: f64,
         h,
         clock,
     };
+    #[cfg(target_arch = "x86_64")]
+    if cores.iter().all(|c| c.sliders.is_none() && c.warm.warm_up_excess == 0.0)
+        && let Some((four, lanes)) = run.avx2(cores)
+    {
+        // SAFETY: `LaneRun::avx2` found the processor has AVX2.
+        unsafe { avx2::constant_lanes(four, lanes) };
+        return run.forces;
+    }
     while run.clock.i < n {
         let kinds: [Option<LaneKind>; N] = std::array::from_fn(|l| cores[l].lane_kind(h));
         let kind = kinds[0];
@@ -781,10 +791,8 @@ fn run_lanes<const N: usize>(cores: &mut [Core; N], inputs: [&[f64]; N], h: f64,
             if run.clock.i >= n {
                 break;
             }
-        } else if kinds.iter().all(|k| matches!(k, Some(LaneKind::Coupled | LaneKind::Gap)))
-            || kinds.iter().all(|k| matches!(k, Some(LaneKind::SlidersCoupled | LaneKind::SlidersGap)))
-        {
-            mixed_lanes(cores, &mut run);
+        } else if kinds.iter().all(|k| matches!(k, Some(LaneKind::SlidersCoupled | LaneKind::SlidersGap))) {
+            mixed_slider_lanes(cores, &mut run);
             if run.clock.i >= n {
                 break;
             }
@@ -943,11 +951,6 @@ fn drive_lanes<const N: usize>(
 #[inline(always)]
 fn coupled_lanes<const N: usize>(cores: &mut [Core; N], run: &mut LaneRun<N>) {
     use std::array::from_fn;
-    #[cfg(target_arch = "x86_64")]
-    if let Some((four, run)) = run.avx2(cores) {
-        // SAFETY: `LaneRun::avx2` found the processor has AVX2.
-        return unsafe { avx2::coupled_lanes(four, run) };
-    }
     let k: [f64; N] = from_fn(|l| cores[l].k);
     let c: [f64; N] = from_fn(|l| cores[l].c);
     let b: [f64; N] = from_fn(|l| cores[l].b);
@@ -992,11 +995,6 @@ fn coupled_lanes<const N: usize>(cores: &mut [Core; N], run: &mut LaneRun<N>) {
 #[inline(always)]
 fn gap_lanes<const N: usize>(cores: &mut [Core; N], run: &mut LaneRun<N>) {
     use std::array::from_fn;
-    #[cfg(target_arch = "x86_64")]
-    if let Some((four, run)) = run.avx2(cores) {
-        // SAFETY: `LaneRun::avx2` found the processor has AVX2.
-        return unsafe { avx2::gap_lanes(four, run) };
-    }
     let k: [f64; N] = from_fn(|l| cores[l].k);
     let fm: [f64; N] = from_fn(|l| cores[l].fm);
     let fw: [f64; N] = from_fn(|l| cores[l].fw);
@@ -1018,24 +1016,17 @@ fn gap_lanes<const N: usize>(cores: &mut [Core; N], run: &mut LaneRun<N>) {
     });
 }
 
-/// BDF2 steps of four cores, all with constant flywheels or all with free VMI ones, some
-/// coupled and the others in the gap, while none meets its event (a separation or a contact):
-/// each lane's step is taken both ways in AVX2 registers and its own mode's kept, so each gets
-/// the numbers of [`coupled_lanes`] or [`gap_lanes`] ([`slider_lanes`]). Elsewhere (two lanes,
-/// or no AVX2) no step is taken here and the lanes step through `Core::step`. (Seed-1 thesis
-/// campaign: a quarter of the steps that four lanes took through `Core::step` were at events,
-/// three quarters with the lanes in different modes, a sixth of those with sliders.)
-/// Its caller has all four of one kind: constant flywheels, or free VMI ones.
+/// BDF2 steps of four free VMI flywheels, some coupled and the others in the gap, while none
+/// meets its event (a separation or a contact): each lane's step is taken both ways in AVX2
+/// registers and its own mode's kept, so each gets the numbers of [`slider_lanes`]. Elsewhere
+/// (two lanes, or no AVX2) no step is taken here and the lanes step through `Core::step`. Its
+/// caller has all four with sliders.
 #[inline(always)]
-fn mixed_lanes<const N: usize>(cores: &mut [Core; N], run: &mut LaneRun<N>) {
+fn mixed_slider_lanes<const N: usize>(cores: &mut [Core; N], run: &mut LaneRun<N>) {
     #[cfg(target_arch = "x86_64")]
     if let Some((four, run)) = run.avx2(cores) {
         // SAFETY: `LaneRun::avx2` found the processor has AVX2.
-        if four[0].sliders.is_some() {
-            unsafe { avx2::slider_lanes::<false, true>(four, run) }
-        } else {
-            unsafe { avx2::mixed_lanes(four, run) }
-        }
+        unsafe { avx2::slider_lanes::<false, true>(four, run) }
     }
 }
 
@@ -1112,8 +1103,9 @@ fn slider_lanes<const N: usize, const COUPLED: bool>(cores: &mut [Core; N], run:
     }
 }
 
-/// [`coupled_lanes`] and [`gap_lanes`] for four lanes in AVX2 registers: the same operations in
-/// the same order on each lane, so the same numbers, with the event tests as lane masks. Every
+/// The lanes of four cores in AVX2 registers (constant flywheels: [`constant_lanes`]; free VMI
+/// ones: [`slider_lanes`]): the same operations as `Core::step`'s in the same order on each
+/// lane, so the same numbers, with the event tests as lane masks. Every
 /// function here runs AVX2 instructions: the helpers are `unsafe` (the processor must have AVX2),
 /// the lanes functions are compiled for it.
 #[cfg(target_arch = "x86_64")]
@@ -1142,6 +1134,13 @@ mod avx2 {
             _mm256_storeu_pd(a.as_mut_ptr(), v);
             a
         }
+    }
+
+    /// One value of each core's field (spelt out, not through a closure: see `next_inputs`).
+    macro_rules! each {
+        ($cores:expr, $($field:tt)+) => {
+            load([$cores[0].$($field)+, $cores[1].$($field)+, $cores[2].$($field)+, $cores[3].$($field)+])
+        };
     }
 
     /// One value of each core.
@@ -1183,15 +1182,15 @@ mod avx2 {
         unsafe fn of(cores: &[Core; 4]) -> State {
             unsafe {
                 State {
-                    x: lanes(cores, |c| c.x),
-                    x_prev: lanes(cores, |c| c.x_prev),
-                    y: lanes(cores, |c| c.y),
-                    y_prev: lanes(cores, |c| c.y_prev),
-                    p: lanes(cores, |c| c.p),
-                    p_prev: lanes(cores, |c| c.p_prev),
-                    v: lanes(cores, |c| c.v),
-                    force: lanes(cores, |c| c.force),
-                    t: lanes(cores, |c| c.t),
+                    x: each!(cores, x),
+                    x_prev: each!(cores, x_prev),
+                    y: each!(cores, y),
+                    y_prev: each!(cores, y_prev),
+                    p: each!(cores, p),
+                    p_prev: each!(cores, p_prev),
+                    v: each!(cores, v),
+                    force: each!(cores, force),
+                    t: each!(cores, t),
                 }
             }
         }
@@ -1216,9 +1215,9 @@ mod avx2 {
         #[inline(always)]
         unsafe fn write_back(&self, cores: &mut [Core; 4]) {
             unsafe {
-                let [x, x_prev, y, y_prev, p, p_prev, v, force, t] =
-                    [self.x, self.x_prev, self.y, self.y_prev, self.p, self.p_prev, self.v, self.force, self.t]
-                        .map(|r| store(r));
+                let (x, x_prev, y, y_prev) = (store(self.x), store(self.x_prev), store(self.y), store(self.y_prev));
+                let (p, p_prev, v) = (store(self.p), store(self.p_prev), store(self.v));
+                let (force, t) = (store(self.force), store(self.t));
                 for (l, c) in cores.iter_mut().enumerate() {
                     (c.x, c.x_prev, c.y, c.y_prev) = (x[l], x_prev[l], y[l], y_prev[l]);
                     (c.p, c.p_prev, c.v, c.force, c.t) = (p[l], p_prev[l], v[l], force[l], t[l]);
@@ -1369,74 +1368,6 @@ mod avx2 {
         }
     }
 
-    /// [`super::coupled_lanes`] for four cores.
-    #[target_feature(enable = "avx2")]
-    pub(super) fn coupled_lanes(cores: &mut [Core; 4], mut run: Run) {
-        // SAFETY: the helpers need AVX2, which this function is compiled for (its callers
-        // checked that the processor has it).
-        unsafe {
-            let e = Engaging::of(cores, lanes(cores, |c| c.matrices[1].bh), lanes(cores, |c| c.matrices[1].inv_bh));
-            let b = lanes(cores, |c| c.b);
-            let inv_a = lanes(cores, |c| c.matrices[1].inv_a_engaged);
-            let offset = lanes(cores, |c| c.face() * c.delta);
-            let mut st = State::of(cores);
-            // The contact forces of the last step taken, for locating a separation later.
-            let mut contact = None;
-            let n = run.inputs[0].len();
-            while run.clock.i < n {
-                let hx = bdf2_history(st.x, st.x_prev);
-                let hp = bdf2_history(st.p, st.p_prev);
-                let drive = _mm256_mul_pd(e.k, _mm256_sub_pd(next_inputs(&run), hx));
-                let (x, v, force, n1, separates) = engaged_step(&e, hx, hp, drive, inv_a);
-                if _mm256_movemask_pd(separates) != 0 {
-                    break;
-                }
-                st.commit(&mut run, x, _mm256_sub_pd(x, offset), _mm256_mul_pd(b, v), v, force);
-                contact = Some(n1);
-            }
-            if let Some(n1) = contact {
-                st.write_back(cores);
-                for (core, n) in cores.iter_mut().zip(store(n1)) {
-                    if matches!(core.mode, Mode::Engaged(_)) {
-                        core.n_last = Some(n);
-                    }
-                }
-            }
-        }
-    }
-
-    /// [`super::gap_lanes`] for four cores.
-    #[target_feature(enable = "avx2")]
-    pub(super) fn gap_lanes(cores: &mut [Core; 4], mut run: Run) {
-        // SAFETY: the helpers need AVX2, which this function is compiled for (its callers
-        // checked that the processor has it).
-        unsafe {
-            let k = lanes(cores, |c| c.k);
-            let g =
-                Coasting::of(cores, lanes(cores, |c| c.matrices[1].bh), lanes(cores, |c| c.matrices[1].inv_a_coast));
-            let inertia = _mm256_cmp_pd::<_CMP_GT_OQ>(lanes(cores, |c| c.b), _mm256_setzero_pd());
-            let inv_b = lanes(cores, |c| c.matrices[1].inv_b);
-            let mut st = State::of(cores);
-            let mut taken = false;
-            let n = run.inputs[0].len();
-            while run.clock.i < n {
-                let hx = bdf2_history(st.x, st.x_prev);
-                let hy = bdf2_history(st.y, st.y_prev);
-                let hp = bdf2_history(st.p, st.p_prev);
-                let drive = _mm256_mul_pd(k, _mm256_sub_pd(next_inputs(&run), hx));
-                let (x, y, p, v, force, contact) = coast_step(&g, hx, hy, hp, drive, inv_b, inertia);
-                if _mm256_movemask_pd(contact) != 0 {
-                    break;
-                }
-                st.commit(&mut run, x, y, p, v, force);
-                taken = true;
-            }
-            if taken {
-                st.write_back(cores);
-            }
-        }
-    }
-
     /// A lane mask of the cores for which `f` holds.
     #[inline(always)]
     unsafe fn lane_mask(cores: &[Core; 4], f: impl Fn(&Core) -> bool) -> __m256d {
@@ -1460,71 +1391,320 @@ mod avx2 {
     /// The step of lanes in different modes: each lane's values of its own mode, the coupled
     /// step's `(x, v, force, separates)` or the gap step's `(x, y, p, v, force, contact)` (lanes
     /// in the gap: `in_gap`, a mask), with the coupled lanes' flywheel at `x - offset` and
-    /// momentum `b v`. `None` where a lane meets its own mode's event.
+    /// momentum `b v`; and the lanes that meet their own mode's event (a mask).
+    #[inline(always)]
+    #[allow(clippy::type_complexity)]
+    unsafe fn blend_modes(
+        in_gap: __m256d,
+        offset: __m256d,
+        b: __m256d,
+        (xe, ve, fe, separates): (__m256d, __m256d, __m256d, __m256d),
+        (xg, yg, pg, vg, fg, reaches): (__m256d, __m256d, __m256d, __m256d, __m256d, __m256d),
+    ) -> (__m256d, (__m256d, __m256d, __m256d, __m256d, __m256d)) {
+        unsafe {
+            let event = _mm256_or_pd(_mm256_andnot_pd(in_gap, separates), _mm256_and_pd(in_gap, reaches));
+            // Blends written out: a closure here would not be compiled for AVX2.
+            let step = (
+                _mm256_blendv_pd(xe, xg, in_gap),
+                _mm256_blendv_pd(_mm256_sub_pd(xe, offset), yg, in_gap),
+                _mm256_blendv_pd(_mm256_mul_pd(b, ve), pg, in_gap),
+                _mm256_blendv_pd(ve, vg, in_gap),
+                _mm256_blendv_pd(fe, fg, in_gap),
+            );
+            (event, step)
+        }
+    }
+
+    /// [`blend_modes`]' step, `None` where a lane meets its own mode's event.
     #[inline(always)]
     #[allow(clippy::type_complexity)]
     unsafe fn own_modes(
         in_gap: __m256d,
         offset: __m256d,
         b: __m256d,
-        (xe, ve, fe, separates): (__m256d, __m256d, __m256d, __m256d),
-        (xg, yg, pg, vg, fg, reaches): (__m256d, __m256d, __m256d, __m256d, __m256d, __m256d),
+        engaged: (__m256d, __m256d, __m256d, __m256d),
+        coasting: (__m256d, __m256d, __m256d, __m256d, __m256d, __m256d),
     ) -> Option<(__m256d, __m256d, __m256d, __m256d, __m256d)> {
         unsafe {
-            let event = _mm256_or_pd(_mm256_andnot_pd(in_gap, separates), _mm256_and_pd(in_gap, reaches));
-            if _mm256_movemask_pd(event) != 0 {
-                return None;
-            }
-            // Blends written out: a closure here would not be compiled for AVX2.
-            Some((
-                _mm256_blendv_pd(xe, xg, in_gap),
-                _mm256_blendv_pd(_mm256_sub_pd(xe, offset), yg, in_gap),
-                _mm256_blendv_pd(_mm256_mul_pd(b, ve), pg, in_gap),
-                _mm256_blendv_pd(ve, vg, in_gap),
-                _mm256_blendv_pd(fe, fg, in_gap),
-            ))
+            let (event, step) = blend_modes(in_gap, offset, b, engaged, coasting);
+            if _mm256_movemask_pd(event) != 0 { None } else { Some(step) }
         }
     }
 
-    /// [`super::mixed_lanes`]: the steps of [`coupled_lanes`] and [`gap_lanes`] on every lane,
-    /// blended by the lanes in the gap; a lane's event is that of its own mode.
+    /// The constants of four constant flywheels that no event changes ([`constant_lanes`]), with
+    /// those of the regular step of both schemes: backward Euler (the step after an event, and
+    /// the first) and BDF2, as `Core::regular_matrix` makes them for `h`, `b` and `c`.
+    struct Flywheels {
+        k: __m256d,
+        c: __m256d,
+        fm: __m256d,
+        fw: __m256d,
+        delta: __m256d,
+        b: __m256d,
+        inertia: __m256d,
+        inv_b: __m256d,
+        /// `bh`, `1 / bh`, the engaged reciprocal and the gap's motor reciprocal: backward Euler, BDF2.
+        schemes: [[__m256d; 4]; 2],
+    }
+
+    impl Flywheels {
+        #[inline(always)]
+        unsafe fn of(cores: &[Core; 4], h: f64) -> Flywheels {
+            unsafe {
+                let b = each!(cores, b);
+                Flywheels {
+                    k: each!(cores, k),
+                    c: each!(cores, c),
+                    fm: each!(cores, fm),
+                    fw: each!(cores, fw),
+                    delta: each!(cores, delta),
+                    b,
+                    inertia: _mm256_cmp_pd::<_CMP_GT_OQ>(b, _mm256_setzero_pd()),
+                    inv_b: _mm256_div_pd(_mm256_set1_pd(1.0), b),
+                    schemes: [Self::scheme(cores, h, 1.0), Self::scheme(cores, h, 2.0 / 3.0)],
+                }
+            }
+        }
+
+        /// `bh`, `1 / bh`, the engaged and the gap's motor reciprocals of the regular step `h` of
+        /// scheme `beta` (`StepMatrix::new`).
+        #[inline(always)]
+        unsafe fn scheme(cores: &[Core; 4], h: f64, beta: f64) -> [__m256d; 4] {
+            unsafe {
+                let m = [0, 1, 2, 3].map(|l| StepMatrix::new(h, beta, cores[l].b, cores[l].c, cores[l].k));
+                [each!(m, bh), each!(m, inv_bh), each!(m, inv_a_engaged), each!(m, inv_a_coast)]
+            }
+        }
+
+        /// The step's constants for lanes on BDF2 where `bdf2` (a mask), else on backward Euler,
+        /// engaged on faces `side` (0 in the gap or without backlash).
+        #[inline(always)]
+        unsafe fn step(&self, bdf2: __m256d, side: __m256d) -> StepConstants {
+            unsafe {
+                let [be, bd] = &self.schemes;
+                let bh = _mm256_blendv_pd(be[0], bd[0], bdf2);
+                let bhk = _mm256_mul_pd(bh, self.k);
+                StepConstants {
+                    e: Engaging {
+                        k: self.k,
+                        c: self.c,
+                        fm: self.fm,
+                        neg_fm: _mm256_xor_pd(self.fm, _mm256_set1_pd(-0.0)),
+                        friction: _mm256_add_pd(self.fm, self.fw),
+                        bh,
+                        bhk,
+                        inv_bh: _mm256_blendv_pd(be[1], bd[1], bdf2),
+                        side,
+                        engaged: _mm256_cmp_pd::<_CMP_NEQ_OQ>(side, _mm256_setzero_pd()),
+                    },
+                    g: Coasting {
+                        fm: self.fm,
+                        delta: self.delta,
+                        bh,
+                        bhk,
+                        lim: _mm256_mul_pd(bh, self.fw),
+                        inv_a: _mm256_blendv_pd(be[3], bd[3], bdf2),
+                    },
+                    inv_a: _mm256_blendv_pd(be[2], bd[2], bdf2),
+                    offset: _mm256_mul_pd(side, self.delta),
+                }
+            }
+        }
+    }
+
+    /// The constants of the lanes' next steps, each lane's scheme and face given.
+    struct StepConstants {
+        e: Engaging,
+        g: Coasting,
+        /// The engaged reciprocal.
+        inv_a: __m256d,
+        /// The flywheel's place behind the motor side where engaged (`side * delta`).
+        offset: __m256d,
+    }
+
+    /// Coupled BDF2 steps of the four lanes (all engaged or without backlash) while none
+    /// separates: the contact forces of the last step taken.
     #[target_feature(enable = "avx2")]
-    pub(super) fn mixed_lanes(cores: &mut [Core; 4], mut run: Run) {
-        // SAFETY: the helpers need AVX2, which this function is compiled for (its callers
-        // checked that the processor has it).
+    #[inline(never)]
+    unsafe fn coupled_run(state: &mut State, run: &mut Run, s: &StepConstants, b: __m256d) -> Option<__m256d> {
         unsafe {
-            let bh = lanes(cores, |c| c.matrices[1].bh);
-            let e = Engaging::of(cores, bh, lanes(cores, |c| c.matrices[1].inv_bh));
-            let g = Coasting::of(cores, bh, lanes(cores, |c| c.matrices[1].inv_a_coast));
-            let b = lanes(cores, |c| c.b);
-            let inv_a = lanes(cores, |c| c.matrices[1].inv_a_engaged);
-            let offset = lanes(cores, |c| c.face() * c.delta);
-            let inertia = _mm256_cmp_pd::<_CMP_GT_OQ>(b, _mm256_setzero_pd());
-            let inv_b = lanes(cores, |c| c.matrices[1].inv_b);
-            let in_gap = lane_mask(cores, |c| matches!(c.mode, Mode::Gap));
-            let mut st = State::of(cores);
-            // The contact forces of the last step taken (of the coupled lanes).
+            let mut st = *state;
+            let mut contact = None;
+            let n = run.inputs[0].len();
+            while run.clock.i < n {
+                let hx = bdf2_history(st.x, st.x_prev);
+                let hp = bdf2_history(st.p, st.p_prev);
+                let drive = _mm256_mul_pd(s.e.k, _mm256_sub_pd(next_inputs(run), hx));
+                let (x, v, force, n1, separates) = engaged_step(&s.e, hx, hp, drive, s.inv_a);
+                if _mm256_movemask_pd(separates) != 0 {
+                    break;
+                }
+                st.commit(run, x, _mm256_sub_pd(x, s.offset), _mm256_mul_pd(b, v), v, force);
+                contact = Some(n1);
+            }
+            *state = st;
+            contact
+        }
+    }
+
+    /// Gap BDF2 steps of the four lanes while none reaches a face.
+    #[target_feature(enable = "avx2")]
+    #[inline(never)]
+    unsafe fn gap_run(state: &mut State, run: &mut Run, s: &StepConstants, fly: &Flywheels) {
+        unsafe {
+            let mut st = *state;
+            let n = run.inputs[0].len();
+            while run.clock.i < n {
+                let hx = bdf2_history(st.x, st.x_prev);
+                let hy = bdf2_history(st.y, st.y_prev);
+                let hp = bdf2_history(st.p, st.p_prev);
+                let drive = _mm256_mul_pd(fly.k, _mm256_sub_pd(next_inputs(run), hx));
+                let (x, y, p, v, force, contact) = coast_step(&s.g, hx, hy, hp, drive, fly.inv_b, fly.inertia);
+                if _mm256_movemask_pd(contact) != 0 {
+                    break;
+                }
+                st.commit(run, x, y, p, v, force);
+            }
+            *state = st;
+        }
+    }
+
+    /// BDF2 steps of the four lanes, some coupled and the others in the gap (`in_gap`), while
+    /// none meets its own mode's event: each lane's step taken both ways, its own mode's kept.
+    /// The contact forces of the last step taken.
+    #[target_feature(enable = "avx2")]
+    #[inline(never)]
+    unsafe fn mixed_run(
+        state: &mut State,
+        run: &mut Run,
+        s: &StepConstants,
+        fly: &Flywheels,
+        in_gap: __m256d,
+    ) -> Option<__m256d> {
+        unsafe {
+            let mut st = *state;
             let mut contact = None;
             let n = run.inputs[0].len();
             while run.clock.i < n {
                 let hx = bdf2_history(st.x, st.x_prev);
                 let hy = bdf2_history(st.y, st.y_prev);
                 let hp = bdf2_history(st.p, st.p_prev);
-                let drive = _mm256_mul_pd(e.k, _mm256_sub_pd(next_inputs(&run), hx));
-                let (xe, ve, fe, n1, separates) = engaged_step(&e, hx, hp, drive, inv_a);
-                let coasting = coast_step(&g, hx, hy, hp, drive, inv_b, inertia);
-                let Some((x, y, p, v, force)) = own_modes(in_gap, offset, b, (xe, ve, fe, separates), coasting) else {
+                let drive = _mm256_mul_pd(fly.k, _mm256_sub_pd(next_inputs(run), hx));
+                let (xe, ve, fe, n1, separates) = engaged_step(&s.e, hx, hp, drive, s.inv_a);
+                let coasting = coast_step(&s.g, hx, hy, hp, drive, fly.inv_b, fly.inertia);
+                let Some((x, y, p, v, force)) = own_modes(in_gap, s.offset, fly.b, (xe, ve, fe, separates), coasting)
+                else {
                     break;
                 };
-                st.commit(&mut run, x, y, p, v, force);
+                st.commit(run, x, y, p, v, force);
                 contact = Some(n1);
             }
-            if let Some(n1) = contact {
-                st.write_back(cores);
-                for (core, n) in cores.iter_mut().zip(store(n1)) {
-                    if matches!(core.mode, Mode::Engaged(_)) {
-                        core.n_last = Some(n);
+            *state = st;
+            contact
+        }
+    }
+
+    /// `super::run_lanes` for four constant flywheels without warm-up, to the end of the run, in
+    /// AVX2 registers: the same numbers as `Core::step` on each core. The lanes run side by side
+    /// all coupled, all in the gap or in different modes ([`coupled_run`], [`gap_run`],
+    /// [`mixed_run`]) while they are on BDF2 and none meets an event; a step where some lane is
+    /// on backward Euler (the first, and the one after an event) is taken with each lane's own
+    /// scheme's history and reciprocals, and a lane's event step alone through `Core::step`, the
+    /// other lanes' steps kept. (Before, each event or backward-Euler step took all four lanes
+    /// through `Core::step`: seed-1 thesis campaign, 8 M of them with constant flywheels.)
+    #[target_feature(enable = "avx2")]
+    pub(super) fn constant_lanes(cores: &mut [Core; 4], mut run: Run) {
+        // SAFETY: the helpers need AVX2, which this function is compiled for (its callers
+        // checked that the processor has it).
+        unsafe {
+            let fly = Flywheels::of(cores, run.h);
+            let mut st = State::of(cores);
+            let mut bdf2 = lane_mask(cores, |c| c.hist);
+            let mut in_gap = lane_mask(cores, |c| matches!(c.mode, Mode::Gap));
+            let mut side = each!(cores, face());
+            // The contact forces of the lanes whose last step was taken here engaged (`fresh`);
+            // the others' are in their cores (`Core::n_last`).
+            let mut contact = _mm256_setzero_pd();
+            let mut fresh = 0;
+            let n = run.inputs[0].len();
+            while run.clock.i < n {
+                let s = Flywheels::step(&fly, bdf2, side);
+                let engaged = _mm256_movemask_pd(s.e.engaged);
+                if _mm256_movemask_pd(bdf2) == 0b1111 {
+                    let last = match _mm256_movemask_pd(in_gap) {
+                        0 => coupled_run(&mut st, &mut run, &s, fly.b),
+                        0b1111 => {
+                            gap_run(&mut st, &mut run, &s, &fly);
+                            None
+                        }
+                        _ => mixed_run(&mut st, &mut run, &s, &fly, in_gap),
+                    };
+                    if let Some(n1) = last {
+                        (contact, fresh) = (n1, engaged);
                     }
+                    if run.clock.i >= n {
+                        break;
+                    }
+                }
+                // A step with a lane on backward Euler, or one where a lane meets its event.
+                let hx = _mm256_blendv_pd(st.x, bdf2_history(st.x, st.x_prev), bdf2);
+                let hy = _mm256_blendv_pd(st.y, bdf2_history(st.y, st.y_prev), bdf2);
+                let hp = _mm256_blendv_pd(st.p, bdf2_history(st.p, st.p_prev), bdf2);
+                let s1 = next_inputs(&run);
+                let drive = _mm256_mul_pd(fly.k, _mm256_sub_pd(s1, hx));
+                let (xe, ve, fe, n1, separates) = engaged_step(&s.e, hx, hp, drive, s.inv_a);
+                let coasting = coast_step(&s.g, hx, hy, hp, drive, fly.inv_b, fly.inertia);
+                let (event, (x, y, p, v, force)) =
+                    blend_modes(in_gap, s.offset, fly.b, (xe, ve, fe, separates), coasting);
+                let event = _mm256_movemask_pd(event);
+                if event == 0 {
+                    st.commit(&mut run, x, y, p, v, force);
+                    bdf2 = _mm256_castsi256_pd(_mm256_set1_epi64x(-1));
+                    (contact, fresh) = (n1, engaged);
+                    continue;
+                }
+                // The lanes without an event take the step found; those with one, `Core::step`.
+                st.write_back(cores);
+                let (x, y, p, v, force, n1, s1) =
+                    (store(x), store(y), store(p), store(v), store(force), store(n1), store(s1));
+                let mut last_contact = store(contact);
+                let on_bdf2 = _mm256_movemask_pd(bdf2);
+                for (l, core) in cores.iter_mut().enumerate() {
+                    let bit = 1 << l;
+                    core.hist = on_bdf2 & bit != 0;
+                    if event & bit != 0 {
+                        if fresh & engaged & bit != 0 {
+                            core.n_last = Some(last_contact[l]);
+                        }
+                        fresh &= !bit;
+                        core.step(run.h, s1[l]);
+                    } else {
+                        core.commit_hist(x[l], y[l], p[l], true);
+                        (core.v, core.force, core.t) = (v[l], force[l], core.t + run.h);
+                        if engaged & bit != 0 {
+                            last_contact[l] = n1[l];
+                            fresh |= bit;
+                        }
+                    }
+                }
+                if run.clock.tick_recorded() {
+                    for (out, core) in run.forces.iter_mut().zip(cores.iter()) {
+                        out.push(core.force);
+                    }
+                }
+                st = State::of(cores);
+                bdf2 = lane_mask(cores, |c| c.hist);
+                in_gap = lane_mask(cores, |c| matches!(c.mode, Mode::Gap));
+                side = each!(cores, face());
+                contact = load(last_contact);
+            }
+            st.write_back(cores);
+            let (on_bdf2, last_contact) = (_mm256_movemask_pd(bdf2), store(contact));
+            let engaged = _mm256_movemask_pd(_mm256_cmp_pd::<_CMP_NEQ_OQ>(side, _mm256_setzero_pd()));
+            for (l, core) in cores.iter_mut().enumerate() {
+                core.hist = on_bdf2 & (1 << l) != 0;
+                if fresh & engaged & (1 << l) != 0 {
+                    core.n_last = Some(last_contact[l]);
                 }
             }
         }
@@ -1544,8 +1724,8 @@ mod avx2 {
 
     /// [`super::slider_lanes`] for four cores: `Sliders::step`'s arithmetic with its branches as
     /// lane masks (the BDF2 or backward-Euler start, the stops), then the reciprocals of the new
-    /// inertia's step and the coupled or gap step of [`coupled_lanes`] or [`gap_lanes`]; with
-    /// `MIXED` ([`super::mixed_lanes`]) both, blended by the lanes in the gap as in [`mixed_lanes`].
+    /// inertia's step and the coupled or gap step of [`coupled_run`] or [`gap_run`]; with
+    /// `MIXED` ([`super::mixed_slider_lanes`]) both, blended by the lanes in the gap as in [`mixed_run`].
     #[target_feature(enable = "avx2")]
     pub(super) fn slider_lanes<const COUPLED: bool, const MIXED: bool>(cores: &mut [Core; 4], mut run: Run) {
         // SAFETY: the helpers need AVX2, which this function is compiled for (its callers
@@ -2023,7 +2203,7 @@ mod tests {
         // gaps, friction and damping differ, so within a chunk the lanes make and break contact
         // and stick at different steps (a lane's event ends the side-by-side run of its chunk);
         // one has no backlash (always coupled) beside ones that coast in the gap, so the chunk
-        // of four is also stepped with its lanes in different modes (`mixed_lanes`).
+        // of four is also stepped with its lanes in different modes (`avx2::mixed_run`).
         let rig = RigConstants::default();
         let dt = 1.0 / 2048.0;
         let s = sine(0.005, 2.0, dt, 3 * 1024);
