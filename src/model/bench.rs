@@ -1931,7 +1931,6 @@ pub fn simulate_bench_forces_on(
             members.iter().map(|&i| Core::at_rest(&params[i], rig, inputs[i][0], options)).collect();
         let h = dt_s / m as f64;
         let clock = Clock::start(m, options.record_from_sample);
-        crate::profile::count_steps(((n - 1) * m * members.len()) as u64, members.len() == 1);
         // Four at a time side by side (`run_lanes`), then two, then one. Three go as four, the
         // last of them twice (its copy's force dropped): four lanes cost about what one core
         // alone does, and two lanes and one alone together twice that (micro bench, CF device).
@@ -1945,6 +1944,7 @@ pub fn simulate_bench_forces_on(
             } else {
                 1
             };
+            crate::profile::count_steps(((n - 1) * m * width) as u64, width == 1);
             let chunk = &members[at..at + width];
             let lanes = &mut cores[at..at + width];
             let forces: Vec<Vec<f64>> = match width {
@@ -2253,6 +2253,47 @@ mod tests {
             assert_eq!(response.force_n, tails[7], "with the motion, from {from}");
             assert_eq!(response.motor_m.len(), s.len() - from);
         }
+    }
+
+    #[test]
+    fn devices_of_different_substeps_side_by_side_give_one_at_a_times_numbers() {
+        // A batch whose devices differ in stiffness and so in substeps (as a compliance move makes
+        // them): each substep count's fours run together, and what is left of the groups runs
+        // four at a time with steps and clocks of its own (`avx2::hetero_lanes`; elsewhere, in
+        // twos and alone), the lanes meeting their events and their ends at different steps.
+        let rig = RigConstants::default();
+        let dt = 1.0 / 1024.0;
+        let s = sine(0.005, 2.0, dt, 3 * 512);
+        let other = sine(0.004, 2.0, dt, 3 * 512);
+        let devices: Vec<DeviceParams> = (0..11)
+            .map(|j| DeviceParams {
+                series_stiffness_n_per_m: 3e6 * 3f64.powi(j % 4),
+                backlash_half_m: if j == 5 { 0.0 } else { 1e-4 * (1.0 + 0.2 * j as f64) },
+                motor_friction_n: 25.0 + 4.0 * j as f64,
+                ..cf()
+            })
+            .collect();
+        let substeps: Vec<usize> = devices.iter().map(|p| substeps_per_sample(p, &rig, dt)).collect();
+        let mut counts = std::collections::BTreeMap::new();
+        substeps.iter().for_each(|&m| *counts.entry(m).or_insert(0) += 1);
+        let leftovers = counts.values().filter(|&&c| c % 4 != 0).count();
+        assert!(leftovers >= 3, "premise: three substep counts {counts:?} with devices left over from fours");
+        let inputs: Vec<&[f64]> = (0..devices.len()).map(|j| if j % 3 == 1 { &other[..] } else { &s[..] }).collect();
+        for from in [0, 700] {
+            let options = BenchOptions { record_from_sample: from, ..BenchOptions::default() };
+            let one_at_a_time: Vec<Vec<f64>> =
+                devices.iter().map(|p| simulate_bench_force_with(p, &rig, dt, &s, &options)).collect();
+            assert_eq!(simulate_bench_forces(&devices, &rig, dt, &s, &options), one_at_a_time, "from {from}");
+            let own: Vec<Vec<f64>> =
+                devices.iter().zip(&inputs).map(|(p, x)| simulate_bench_force_with(p, &rig, dt, x, &options)).collect();
+            assert_eq!(simulate_bench_forces_on(&devices, &inputs, &rig, dt, &options), own, "own inputs, from {from}");
+            // Fewer than four, of different substeps.
+            let three = [devices[0].clone(), devices[1].clone(), devices[2].clone()];
+            assert_eq!(simulate_bench_forces(&three, &rig, dt, &s, &options), one_at_a_time[..3], "three, from {from}");
+        }
+        // Premise: the devices meet events (contacts) at different samples.
+        let contacts: Vec<Vec<i8>> = devices.iter().map(|p| contact_record(p, &rig, dt, &s)).collect();
+        assert!(samples_in_mixed_modes(&contacts[..4]) > 20, "premise: lanes in different modes");
     }
 
     fn cf() -> DeviceParams {
