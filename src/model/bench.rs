@@ -2258,9 +2258,8 @@ mod tests {
     #[test]
     fn devices_of_different_substeps_side_by_side_give_one_at_a_times_numbers() {
         // A batch whose devices differ in stiffness and so in substeps (as a compliance move makes
-        // them): each substep count's fours run together, and what is left of the groups runs
-        // four at a time with steps and clocks of its own (`avx2::hetero_lanes`; elsewhere, in
-        // twos and alone), the lanes meeting their events and their ends at different steps.
+        // them): each substep count's devices run four at a time, then in a three (as four), a
+        // two or alone, the lanes meeting their events at different steps.
         let rig = RigConstants::default();
         let dt = 1.0 / 1024.0;
         let s = sine(0.005, 2.0, dt, 3 * 512);
