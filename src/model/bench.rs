@@ -1611,7 +1611,7 @@ mod avx2 {
     /// on backward Euler (the first, and the one after an event) is taken with each lane's own
     /// scheme's history and reciprocals, and a lane's event step alone through `Core::step`, the
     /// other lanes' steps kept. (Before, each event or backward-Euler step took all four lanes
-    /// through `Core::step`: seed-1 thesis campaign, 8 M of them with constant flywheels.)
+    /// through `Core::step`, and each run between events loaded the constants again.)
     #[target_feature(enable = "avx2")]
     pub(super) fn constant_lanes(cores: &mut [Core; 4], mut run: Run) {
         // SAFETY: the helpers need AVX2, which this function is compiled for (its callers
