@@ -1242,29 +1242,6 @@ mod avx2 {
         engaged: __m256d,
     }
 
-    impl Engaging {
-        /// The constants of `cores`, the regular step's `bh` and `1 / bh` given.
-        #[inline(always)]
-        unsafe fn of(cores: &[Core; 4], bh: __m256d, inv_bh: __m256d) -> Engaging {
-            unsafe {
-                let k = lanes(cores, |c| c.k);
-                let side = lanes(cores, Core::face);
-                Engaging {
-                    k,
-                    c: lanes(cores, |c| c.c),
-                    fm: lanes(cores, |c| c.fm),
-                    neg_fm: lanes(cores, |c| -c.fm),
-                    friction: lanes(cores, |c| c.fm + c.fw),
-                    bh,
-                    bhk: _mm256_mul_pd(bh, k),
-                    inv_bh,
-                    side,
-                    engaged: _mm256_cmp_pd::<_CMP_NEQ_OQ>(side, _mm256_setzero_pd()),
-                }
-            }
-        }
-    }
-
     /// `super::engaged_step` of four lanes from their histories `hx`, `hp` and spring forces
     /// `drive = k (S - hx)`, with the engaged reciprocal `inv_a`; then `Core::contact_force` and
     /// `super::separates` on the engaged lanes: `(x, v, force, n1, separates)`.
@@ -1304,23 +1281,6 @@ mod avx2 {
         bhk: __m256d,
         lim: __m256d,
         inv_a: __m256d,
-    }
-
-    impl Coasting {
-        /// The constants of `cores`, the regular step's `bh` and motor reciprocal given.
-        #[inline(always)]
-        unsafe fn of(cores: &[Core; 4], bh: __m256d, inv_a: __m256d) -> Coasting {
-            unsafe {
-                Coasting {
-                    fm: lanes(cores, |c| c.fm),
-                    delta: lanes(cores, |c| c.delta),
-                    bh,
-                    bhk: _mm256_mul_pd(bh, lanes(cores, |c| c.k)),
-                    lim: _mm256_mul_pd(bh, lanes(cores, |c| c.fw)),
-                    inv_a,
-                }
-            }
-        }
     }
 
     /// `super::coast_step` of four lanes from their histories and spring forces `drive`, with the
@@ -1752,16 +1712,14 @@ mod avx2 {
                 )),
             };
             let g_ratio = lanes(cores, |c| c.g_ratio);
-            // `StepMatrix::new` of the BDF2 step: `bh`, `1 / bh` and the gap's motor reciprocal do
-            // not depend on the inertia.
-            let regular = |c: &Core| StepMatrix::new(run.h, 2.0 / 3.0, 1.0, c.c, c.k);
-            let bh = lanes(cores, |c| regular(c).bh);
-            let e = Engaging::of(cores, bh, lanes(cores, |c| regular(c).inv_bh));
-            let gap = Coasting::of(cores, bh, lanes(cores, |c| regular(c).inv_a_coast));
+            // The BDF2 step's constants: `bh`, `1 / bh` and the gap's motor reciprocal do not
+            // depend on the inertia (the engaged reciprocal is made for each step's, below).
+            let bdf2 = _mm256_castsi256_pd(_mm256_set1_epi64x(-1));
+            let StepConstants { e, g: gap, offset, .. } = Flywheels::of(cores, run.h).step(bdf2, each!(cores, face()));
+            let bh = e.bh;
             let h = _mm256_set1_pd(run.h);
             let h_tolerance = _mm256_set1_pd(1e-9 * run.h);
             let beta_bdf2 = _mm256_set1_pd(2.0 * run.h * ONE_THIRD);
-            let offset = lanes(cores, |c| c.face() * c.delta);
             let in_gap = lane_mask(cores, |c| matches!(c.mode, Mode::Gap));
             let zero = _mm256_setzero_pd();
             let one = _mm256_set1_pd(1.0);
@@ -2091,8 +2049,7 @@ mod tests {
     }
 
     /// Premise: `devices` have one substep count (so they run in chunks of four, two and one).
-    /// Then: simulated together on `s`, and on inputs of their own (`other` for every third),
-    /// they give one at a time's forces.
+    /// Then [`together_as_one_at_a_time`].
     fn one_group_together_as_one_at_a_time(
         devices: &[DeviceParams],
         rig: &RigConstants,
@@ -2100,16 +2057,28 @@ mod tests {
         s: &[f64],
         other: &[f64],
     ) {
-        let options = BenchOptions::default();
         let substeps: Vec<usize> = devices.iter().map(|p| substeps_per_sample(p, rig, dt)).collect();
         assert!(substeps.iter().all(|&m| m == substeps[0]), "premise: one group {substeps:?}");
+        together_as_one_at_a_time(devices, rig, dt, s, other, &BenchOptions::default());
+    }
+
+    /// Simulated together with `options` on `s`, and on inputs of their own (`other` for every
+    /// third), `devices` give one at a time's forces.
+    fn together_as_one_at_a_time(
+        devices: &[DeviceParams],
+        rig: &RigConstants,
+        dt: f64,
+        s: &[f64],
+        other: &[f64],
+        options: &BenchOptions,
+    ) {
         let one_at_a_time: Vec<Vec<f64>> =
-            devices.iter().map(|p| simulate_bench_force_with(p, rig, dt, s, &options)).collect();
-        assert_eq!(simulate_bench_forces(devices, rig, dt, s, &options), one_at_a_time);
+            devices.iter().map(|p| simulate_bench_force_with(p, rig, dt, s, options)).collect();
+        assert_eq!(simulate_bench_forces(devices, rig, dt, s, options), one_at_a_time, "together, {options:?}");
         let inputs: Vec<&[f64]> = (0..devices.len()).map(|j| if j % 3 == 0 { other } else { s }).collect();
         let own: Vec<Vec<f64>> =
-            devices.iter().zip(&inputs).map(|(p, x)| simulate_bench_force_with(p, rig, dt, x, &options)).collect();
-        assert_eq!(simulate_bench_forces_on(devices, &inputs, rig, dt, &options), own);
+            devices.iter().zip(&inputs).map(|(p, x)| simulate_bench_force_with(p, rig, dt, x, options)).collect();
+        assert_eq!(simulate_bench_forces_on(devices, &inputs, rig, dt, options), own, "own inputs, {options:?}");
     }
 
     /// The coupling state at each sample of a simulation (0 in the gap, +1 / -1 engaged).
@@ -2277,18 +2246,11 @@ mod tests {
         substeps.iter().for_each(|&m| *counts.entry(m).or_insert(0) += 1);
         let leftovers = counts.values().filter(|&&c| c % 4 != 0).count();
         assert!(leftovers >= 3, "premise: three substep counts {counts:?} with devices left over from fours");
-        let inputs: Vec<&[f64]> = (0..devices.len()).map(|j| if j % 3 == 1 { &other[..] } else { &s[..] }).collect();
         for from in [0, 700] {
             let options = BenchOptions { record_from_sample: from, ..BenchOptions::default() };
-            let one_at_a_time: Vec<Vec<f64>> =
-                devices.iter().map(|p| simulate_bench_force_with(p, &rig, dt, &s, &options)).collect();
-            assert_eq!(simulate_bench_forces(&devices, &rig, dt, &s, &options), one_at_a_time, "from {from}");
-            let own: Vec<Vec<f64>> =
-                devices.iter().zip(&inputs).map(|(p, x)| simulate_bench_force_with(p, &rig, dt, x, &options)).collect();
-            assert_eq!(simulate_bench_forces_on(&devices, &inputs, &rig, dt, &options), own, "own inputs, from {from}");
+            together_as_one_at_a_time(&devices, &rig, dt, &s, &other, &options);
             // Fewer than four, of different substeps.
-            let three = [devices[0].clone(), devices[1].clone(), devices[2].clone()];
-            assert_eq!(simulate_bench_forces(&three, &rig, dt, &s, &options), one_at_a_time[..3], "three, from {from}");
+            together_as_one_at_a_time(&devices[..3], &rig, dt, &s, &other, &options);
         }
         // Premise: the devices meet events (contacts) at different samples.
         let contacts: Vec<Vec<i8>> = devices.iter().map(|p| contact_record(p, &rig, dt, &s)).collect();
