@@ -30,8 +30,8 @@ use super::uncertainty::{Estimate, RerunCase, SimulatedFit};
 use super::vmi::{SliderStops, VmiShape};
 use super::{FitError, FitOptions, InertancePoint, Prepared};
 use crate::model::{
-    BenchOptions, DeviceParams, integration_step_s, simulate_bench_force_with, simulate_bench_forces,
-    simulate_bench_forces_on,
+    BenchOptions, BenchState, DeviceParams, integration_step_s, simulate_bench_force_with, simulate_bench_forces,
+    simulate_bench_forces_from, simulate_bench_forces_on,
 };
 use crate::profile::{self, Stage};
 use crate::rig::RigConstants;
@@ -442,6 +442,51 @@ impl<'a> PeriodicBench<'a> {
     pub fn costs(&self, ps: &[[f64; NP]]) -> Vec<f64> {
         self.residuals_many(ps).iter().map(|r| cost_of(r)).collect()
     }
+
+    /// The cost at `p` from rest (one simulation alone) and the state where it ended, the last
+    /// sample of a cycle, to resume others from ([`PeriodicBench::costs_resumed`]).
+    fn cost_and_end(&self, p: &[f64; NP]) -> (f64, BenchState) {
+        self.evaluations.set(self.evaluations.get() + 1);
+        self.count_preroll(self.input.len(), p);
+        let options = self.options_for(self.input.len());
+        let (forces, ends) =
+            simulate_bench_forces_from(&[self.device(p)], &[&self.input], None, self.rig, self.dt_sim, &options);
+        (cost_of(&self.residuals_of_force(&forces[0])), ends[0])
+    }
+
+    /// The input of a run resumed where another ended: the last sample of a cycle, then
+    /// `pre + avg` cycles.
+    fn resumed_input(&self, pre: usize) -> Vec<f64> {
+        let one = self.one_input_period();
+        let mut input = Vec::with_capacity((pre + self.plan.avg) * one.len() + 1);
+        input.push(one[one.len() - 1]);
+        for _ in 0..pre + self.plan.avg {
+            input.extend_from_slice(one);
+        }
+        input
+    }
+
+    /// [`PeriodicBench::costs`] of runs resumed from `start` (see `model::BenchState`) with `pre`
+    /// cycles of pre-roll, in batches of [`BATCH`].
+    fn costs_resumed(&self, ps: &[[f64; NP]], start: &BenchState, pre: usize) -> Vec<f64> {
+        self.evaluations.set(self.evaluations.get() + ps.len());
+        let input = self.resumed_input(pre);
+        let options = self.options_for(input.len());
+        let devices: Vec<DeviceParams> = ps.iter().map(|p| self.device(p)).collect();
+        let mut out = vec![f64::INFINITY; ps.len()];
+        for chunk in self.by_substeps(&devices, (0..ps.len()).collect()).chunks(BATCH) {
+            chunk.iter().for_each(|&i| self.count_preroll(input.len(), &ps[i]));
+            let batch: Vec<DeviceParams> = chunk.iter().map(|&i| devices[i].clone()).collect();
+            let inputs = vec![input.as_slice(); chunk.len()];
+            let starts = vec![*start; chunk.len()];
+            let (forces, _) =
+                simulate_bench_forces_from(&batch, &inputs, Some(&starts), self.rig, self.dt_sim, &options);
+            for (&i, force) in chunk.iter().zip(&forces) {
+                out[i] = cost_of(&self.residuals_of_force(force));
+            }
+        }
+        out
+    }
 }
 
 /// Sum of squares of whitened residuals, infinite when not finite.
@@ -669,6 +714,17 @@ const NELDER_MEAD_EVALUATIONS: usize = 16;
 /// times; four of them led to a better fine cost, by 0.5-7.6 chi-square units in 20-256 rows.
 /// Skipping them saved 2.7 % of the fit's simulated steps.
 const POLISH_RANKING_AGREEMENT: f64 = 10.0;
+
+/// Pre-roll cycles of the polish's simulations, resumed from where the simulation of its start
+/// ended (`model::BenchState`): none, the compared cycle follows at once. The polish only ranks
+/// points 2 % apart, and a point's periodic motion is near its start's (the damping, friction and
+/// gap's part of the difference is gone within a cycle, the inertia and stiffness's decays by
+/// ~0.85 a cycle with the flywheel's place in the gap, see the model's tests), where from rest
+/// each point took the start's settled pre-roll again. Thesis campaigns, seeds 1-3, against
+/// pre-rolls from rest: simulated steps -26 %; 517 ok takes against 520, and per take as often
+/// better as worse (geometric mean error ratios: b 0.93, c 1.01, f 1.00, k_e 1.02), as with 1,
+/// 2 or 3 resumed cycles (3: more steps than from rest).
+const RESUMED_PREROLL: usize = 0;
 
 /// LM iterations (Jacobians) per start.
 const LM_ITERATIONS: usize = 8;
@@ -919,7 +975,8 @@ fn grid_search(
 ///    biased by the dead band, and the grid's ranking depends on them), the grid once more
 ///    with the improved values, and LM from its best point outside the current basin;
 /// 4. a Nelder-Mead polish, which the jitter cannot stall, and LM from its end point (where the
-///    ranking bench agrees with the fine one at the start, see [`POLISH_RANKING_AGREEMENT`]);
+///    ranking bench agrees with the fine one at the start, see [`POLISH_RANKING_AGREEMENT`]); its
+///    points are simulated from where the start's simulation ended ([`RESUMED_PREROLL`]);
 /// 5. where the reduced chi-square is still high, LM from further grid points (the restart);
 /// 6. where stage 0 found a shape, LM with the shape free.
 ///
@@ -1179,14 +1236,19 @@ pub fn fit_output_error(
         q
     };
     let polishing = profile::enter(Stage::Polish);
-    let ranking_costs = |xs: &[Vec<f64>]| coarse.costs(&xs.iter().map(|x| at(x)).collect::<Vec<_>>());
-    // The simplex's origin is the start, whose ranking cost decides whether the polish runs: it
-    // is simulated with the rest of the simplex, side by side, not alone before it (seed 1: 233
-    // of 279 polishes run; the other 46 pay for the rest of their simplex, in lanes).
-    let simplex = initial_simplex(free.len(), 0.02);
-    let simplex_costs = ranking_costs(&simplex);
-    let ranks_alike = simplex_costs[0] <= POLISH_RANKING_AGREEMENT * best.cost.max(bench.rows() as f64);
-    let polished = ranks_alike.then(|| nelder_mead(&ranking_costs, simplex, simplex_costs, polish * free.len()));
+    // The simplex's origin is the start, whose ranking cost decides whether the polish runs. The
+    // polish's points are simulated from where the start's simulation ended (see
+    // `model::BenchState`), with a short pre-roll.
+    let (origin_cost, origin_end) = coarse.cost_and_end(&base);
+    let ranks_alike = origin_cost <= POLISH_RANKING_AGREEMENT * best.cost.max(bench.rows() as f64);
+    let ranking_costs = |xs: &[Vec<f64>]| {
+        coarse.costs_resumed(&xs.iter().map(|x| at(x)).collect::<Vec<_>>(), &origin_end, RESUMED_PREROLL)
+    };
+    let polished = ranks_alike.then(|| {
+        let simplex = initial_simplex(free.len(), 0.02);
+        let simplex_costs = ranking_costs(&simplex);
+        nelder_mead(&ranking_costs, simplex, simplex_costs, polish * free.len())
+    });
     drop(polishing);
     if let Some((x, c, start_cost)) = polished
         && c < start_cost

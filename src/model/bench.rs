@@ -85,7 +85,7 @@ pub struct BenchOptions {
     /// step dividing it by ~4.
     pub max_step_s: f64,
     /// First sample whose values the simulation returns (zero: all of them). A fitter that
-    /// compares only the last cycles skips the pre-roll's forces (63 % of a campaign fit's
+    /// compares only the last cycles skips the pre-roll's forces (half of a campaign fit's
     /// steps), which it would throw away: the same numbers from there on, fewer of them kept.
     pub record_from_sample: usize,
 }
@@ -441,6 +441,25 @@ struct Core {
     dissipated: f64,
 }
 
+/// Where a simulation ended, to start another from ([`simulate_bench_forces_from`]): the spring
+/// force, the flywheel's place in the gap and its speed, the face of contact and the sliders. A
+/// device of other parameters takes it over as such (its spring compressed to that force, the
+/// flywheel at that place within its own gap, or on the face, at that speed), so that a
+/// simulation of a nearby device starts near its periodic motion instead of from rest.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct BenchState {
+    /// `k_e (S - x_n)`, N (without the load-cell offset).
+    spring_force_n: f64,
+    /// `x_n - y`, m.
+    gap_m: f64,
+    /// Flywheel speed `y'`, m/s.
+    flywheel_speed_m_s: f64,
+    /// `+1` / `-1` engaged on that face, 0 in the gap or without backlash.
+    face: f64,
+    /// Slider radius and its rate, m and m/s (free VMI flywheels).
+    sliders: Option<(f64, f64)>,
+}
+
 impl Core {
     /// The bench at rest at displacement `s0` (model.md's start: `x_n = y = S[0]`, the flywheel
     /// centred in the gap).
@@ -471,6 +490,39 @@ impl Core {
             n_last: None,
             power_last: 0.0,
             dissipated: 0.0,
+        }
+    }
+
+    /// The bench of `params` at displacement `s0` in the state `from` (see [`BenchState`]; the
+    /// first step backward Euler, as from rest).
+    fn resumed(params: &DeviceParams, rig: &RigConstants, s0: f64, options: &BenchOptions, from: &BenchState) -> Core {
+        let mut core = Core::at_rest(params, rig, s0, options);
+        core.x = s0 - from.spring_force_n / core.k;
+        core.force = from.spring_force_n;
+        (core.mode, core.y) = if core.delta == 0.0 {
+            (Mode::Locked, core.x)
+        } else if from.face != 0.0 {
+            (Mode::Engaged(from.face), core.x - from.face * core.delta)
+        } else {
+            (Mode::Gap, core.x - from.gap_m.clamp(-core.delta, core.delta))
+        };
+        if let (Some(sl), Some((gamma, rate))) = (core.sliders.as_mut(), from.sliders) {
+            sl.gamma = gamma.clamp(sl.gmin, sl.gmax);
+            sl.rate = rate;
+        }
+        core.v = from.flywheel_speed_m_s;
+        core.p = core.inertance() * core.v;
+        core
+    }
+
+    /// Where this core is (see [`BenchState`]).
+    fn state(&self) -> BenchState {
+        BenchState {
+            spring_force_n: self.force,
+            gap_m: self.x - self.y,
+            flywheel_speed_m_s: self.v,
+            face: self.face(),
+            sliders: self.sliders.as_ref().map(|sl| (sl.gamma, sl.rate)),
         }
     }
 
@@ -1870,14 +1922,33 @@ pub fn simulate_bench_forces_on(
     dt_s: f64,
     options: &BenchOptions,
 ) -> Vec<Vec<f64>> {
+    simulate_bench_forces_from(params, inputs, None, rig, dt_s, options).0
+}
+
+/// [`simulate_bench_forces_on`] from the states `starts` (one per device; `None`: from rest),
+/// with the states where the simulations ended.
+pub fn simulate_bench_forces_from(
+    params: &[DeviceParams],
+    inputs: &[&[f64]],
+    starts: Option<&[BenchState]>,
+    rig: &RigConstants,
+    dt_s: f64,
+    options: &BenchOptions,
+) -> (Vec<Vec<f64>>, Vec<BenchState>) {
     assert_eq!(params.len(), inputs.len(), "one input per device");
+    assert!(starts.is_none_or(|s| s.len() == params.len()), "one start per device");
     let n = inputs.first().map_or(0, |s| s.len());
     assert!(inputs.iter().all(|s| s.len() == n), "inputs of one length");
     assert!(dt_s > 0.0 && dt_s.is_finite(), "simulate_bench: sample interval dt_s = {dt_s} must be positive");
     let mut out: Vec<Vec<f64>> = params.iter().map(|_| Vec::with_capacity(n)).collect();
+    let mut ends: Vec<Option<BenchState>> = vec![None; params.len()];
     if n == 0 {
-        return out;
+        return (out, starts.map_or_else(Vec::new, <[BenchState]>::to_vec));
     }
+    let core_of = |i: usize| match starts {
+        Some(from) => Core::resumed(&params[i], rig, inputs[i][0], options, &from[i]),
+        None => Core::at_rest(&params[i], rig, inputs[i][0], options),
+    };
     // Devices with the same substeps advance together.
     let substeps_of: Vec<usize> = params.iter().map(|p| substeps(p, rig, dt_s, options)).collect();
     let mut groups = substeps_of.clone();
@@ -1885,8 +1956,7 @@ pub fn simulate_bench_forces_on(
     groups.dedup();
     for m in groups {
         let members: Vec<usize> = (0..params.len()).filter(|&i| substeps_of[i] == m).collect();
-        let mut cores: Vec<Core> =
-            members.iter().map(|&i| Core::at_rest(&params[i], rig, inputs[i][0], options)).collect();
+        let mut cores: Vec<Core> = members.iter().map(|&i| core_of(i)).collect();
         let h = dt_s / m as f64;
         let clock = Clock::start(m, options.record_from_sample);
         // Four at a time side by side (`run_lanes`), then two, then one. Three go as four, the
@@ -1906,32 +1976,40 @@ pub fn simulate_bench_forces_on(
             let chunk = &members[at..at + width];
             let lanes = &mut cores[at..at + width];
             let forces: Vec<Vec<f64>> = match width {
-                4 => {
-                    run_lanes::<4>(lanes.try_into().expect("four"), std::array::from_fn(|l| inputs[chunk[l]]), h, clock)
-                        .into()
-                }
+                4 => run_lanes::<4>(
+                    (&mut *lanes).try_into().expect("four"),
+                    std::array::from_fn(|l| inputs[chunk[l]]),
+                    h,
+                    clock,
+                )
+                .into(),
                 3 => {
-                    let last = chunk[2];
                     let mut four: Vec<Core> = lanes.to_vec();
-                    four.push(Core::at_rest(&params[last], rig, inputs[last][0], options));
-                    let four: &mut [Core; 4] = (&mut four[..]).try_into().expect("four");
-                    let [a, b, c, _] = run_lanes::<4>(four, std::array::from_fn(|l| inputs[chunk[l.min(2)]]), h, clock);
+                    four.push(lanes[2].clone());
+                    let four4: &mut [Core; 4] = (&mut four[..]).try_into().expect("four");
+                    let [a, b, c, _] =
+                        run_lanes::<4>(four4, std::array::from_fn(|l| inputs[chunk[l.min(2)]]), h, clock);
+                    lanes.clone_from_slice(&four[..3]);
                     vec![a, b, c]
                 }
-                2 => {
-                    run_lanes::<2>(lanes.try_into().expect("two"), std::array::from_fn(|l| inputs[chunk[l]]), h, clock)
-                        .into()
-                }
+                2 => run_lanes::<2>(
+                    (&mut *lanes).try_into().expect("two"),
+                    std::array::from_fn(|l| inputs[chunk[l]]),
+                    h,
+                    clock,
+                )
+                .into(),
                 _ => vec![run_alone(&mut lanes[0], inputs[chunk[0]], h, clock)],
             };
-            for (f, &k) in forces.into_iter().zip(chunk) {
+            for ((f, &k), core) in forces.into_iter().zip(chunk).zip(lanes.iter()) {
                 let offset = params[k].load_cell_offset_n;
                 out[k] = f.into_iter().map(|v| v + offset).collect();
+                ends[k] = Some(core.state());
             }
             at += width;
         }
     }
-    out
+    (out, ends.into_iter().map(|e| e.expect("every device simulated")).collect())
 }
 
 /// The simulation; `ALL`: record the motor, flywheel and inertance as well as the force.
@@ -2255,6 +2333,98 @@ mod tests {
         // Premise: the devices meet events (contacts) at different samples.
         let contacts: Vec<Vec<i8>> = devices.iter().map(|p| contact_record(p, &rig, dt, &s)).collect();
         assert!(samples_in_mixed_modes(&contacts[..4]) > 20, "premise: lanes in different modes");
+    }
+
+    /// Ends of `devices` simulated on `s` from rest (alone).
+    fn ends_of(devices: &[DeviceParams], rig: &RigConstants, dt: f64, s: &[f64]) -> Vec<BenchState> {
+        let inputs = vec![s; devices.len()];
+        simulate_bench_forces_from(devices, &inputs, None, rig, dt, &BenchOptions::default()).1
+    }
+
+    #[test]
+    fn runs_resumed_from_rest_or_together_give_the_numbers_of_runs_from_rest_and_alone() {
+        // Constant flywheels with and without backlash and a free VMI flywheel, in a batch of
+        // seven (a four and a three, which runs as four) and of five (a four and one alone).
+        let rig = RigConstants::default();
+        let dt = 1.0 / 1024.0;
+        let s = sine(0.008, 2.0, dt, 3 * 512);
+        let mut devices: Vec<DeviceParams> =
+            (0..5).map(|j| DeviceParams { damping_ns_per_m: 1500.0 * (1.0 + 0.1 * j as f64), ..cf() }).collect();
+        devices.push(DeviceParams { backlash_half_m: 0.0, ..cf() });
+        devices.push(DeviceParams { vmi: Some(VmiParams::thesis_default()), ..cf() });
+        let options = BenchOptions::default();
+        let inputs = vec![&s[..]; devices.len()];
+        // A run of no steps ends at rest: resumed from there, the runs are those from rest.
+        let at_rest = ends_of(&devices, &rig, dt, &s[..1]);
+        let from_rest = simulate_bench_forces_from(&devices, &inputs, None, &rig, dt, &options);
+        let resumed = simulate_bench_forces_from(&devices, &inputs, Some(&at_rest), &rig, dt, &options);
+        assert_eq!(resumed, from_rest);
+        // From where other runs ended (in contact, in the gap, sliders out), together as alone,
+        // their ends included.
+        let ends = ends_of(&devices, &rig, dt, &s[..700]);
+        assert!(ends.iter().any(|e| e.face != 0.0) && ends.iter().any(|e| e.face == 0.0), "premise: {ends:?}");
+        for n in [devices.len(), 5, 3] {
+            let together =
+                simulate_bench_forces_from(&devices[..n], &inputs[..n], Some(&ends[..n]), &rig, dt, &options);
+            for (i, device) in devices[..n].iter().enumerate() {
+                let alone = simulate_bench_forces_from(
+                    std::slice::from_ref(device),
+                    &inputs[..1],
+                    Some(&ends[i..=i]),
+                    &rig,
+                    dt,
+                    &options,
+                );
+                assert_eq!((&together.0[i], &together.1[i]), (&alone.0[0], &alone.1[0]), "device {i} of {n}");
+            }
+        }
+    }
+
+    #[test]
+    fn a_run_resumed_where_a_periodic_motion_ended_goes_on_with_it_and_a_nearby_devices_settles_sooner() {
+        // 2 Hz, 8 mm: 512 samples a cycle. The periodic motion of the device: its 21st and 22nd
+        // cycles from rest (the ringing decays at c / 2b, e^-55 in 20 cycles here).
+        let rig = RigConstants::default();
+        let dt = 1.0 / 1024.0;
+        let points = 512;
+        let one = sine(0.008, 2.0, dt, points);
+        let cycles = |n: usize| -> Vec<f64> { one.iter().copied().cycle().take(n * points).collect() };
+        let damped = DeviceParams { damping_ns_per_m: 4000.0, ..cf() };
+        let options = BenchOptions::default();
+        let periodic = |p: &DeviceParams| -> Vec<f64> {
+            let f = simulate_bench_force_with(p, &rig, dt, &cycles(22), &options);
+            f[20 * points..].to_vec()
+        };
+        let end = ends_of(std::slice::from_ref(&damped), &rig, dt, &cycles(20))[0];
+        // Resumed at the last sample of the 20th cycle, for two more.
+        let mut input = vec![one[points - 1]];
+        input.extend(cycles(2));
+        let resumed = |p: &DeviceParams| -> Vec<f64> {
+            let runs = simulate_bench_forces_from(std::slice::from_ref(p), &[&input], Some(&[end]), &rig, dt, &options);
+            runs.0[0][1..].to_vec()
+        };
+        let worst = |a: &[f64], b: &[f64]| a.iter().zip(b).fold(0.0f64, |m, (x, y)| m.max((x - y).abs()));
+        let amplitude = periodic(&damped).iter().fold(0.0f64, |m, v| m.max(v.abs()));
+        // The same device goes on as the run from rest does: its first step is backward Euler (no
+        // history), whose error decays with the rest of the transient.
+        let same = worst(&resumed(&damped)[points..], &periodic(&damped)[points..]);
+        assert!(same < 1e-3 * amplitude, "resumed {same} N off its periodic motion ({amplitude} N)");
+        // A device with 5 % more damping, friction and gap starts near its own periodic motion:
+        // after one cycle far nearer than from rest after one. (5 % more stiffness or inertia
+        // moves the periodic motion of this device by 380-430 N, its impacts ringing otherwise,
+        // and the resumed run approaches it slowly, by ~0.85 a cycle: the flywheel's place in
+        // the gap settles slowly.)
+        let nearby = DeviceParams {
+            damping_ns_per_m: 4200.0,
+            motor_friction_n: 26.25,
+            backlash_half_m: 1.05e-4,
+            ..damped.clone()
+        };
+        let own = periodic(&nearby);
+        let from_rest = simulate_bench_force_with(&nearby, &rig, dt, &cycles(2), &options);
+        let (warm, cold) =
+            (worst(&resumed(&nearby)[points..], &own[points..]), worst(&from_rest[points..], &own[points..]));
+        assert!(warm < 0.1 * cold, "one cycle after the resumed start {warm} N off, from rest {cold} N");
     }
 
     fn cf() -> DeviceParams {
