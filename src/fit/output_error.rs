@@ -720,10 +720,14 @@ const POLISH_RANKING_AGREEMENT: f64 = 10.0;
 /// points 2 % apart, and a point's periodic motion is near its start's (the damping, friction and
 /// gap's part of the difference is gone within a cycle, the inertia and stiffness's decays by
 /// ~0.85 a cycle with the flywheel's place in the gap, see the model's tests), where from rest
-/// each point took the start's settled pre-roll again. Thesis campaigns, seeds 1-3, against
-/// pre-rolls from rest: simulated steps -26 %; 517 ok takes against 520, and per take as often
-/// better as worse (geometric mean error ratios: b 0.93, c 1.01, f 1.00, k_e 1.02), as with 1,
-/// 2 or 3 resumed cycles (3: more steps than from rest).
+/// each point took the start's settled pre-roll again. Thesis campaigns against pre-rolls from
+/// rest: seeds 1-3, simulated steps -26 %, per take as often better as worse (geometric mean
+/// error ratios b 0.93, c 1.01, f 1.00, k_e 1.02), as with 1, 2 or 3 resumed cycles (3: more steps
+/// than from rest); seeds 4-6 (not used for tuning), steps -26 to -29 %, errors lower (ratios
+/// b 0.99, c 0.92, f 0.92; p90 of c 0.48 -> 0.38 %, f 0.90 -> 0.74 %). Ok takes 517 and 505
+/// against 520 and 511: VF triangle takes at the misfit limit in both (reduced chi-square 20-100),
+/// and Enco-sin3-5, whose search misses in both and whose refit from the campaign's device finds
+/// the basin or not.
 const RESUMED_PREROLL: usize = 0;
 
 /// LM iterations (Jacobians) per start.
