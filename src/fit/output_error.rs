@@ -30,8 +30,8 @@ use super::uncertainty::{Estimate, RerunCase, SimulatedFit};
 use super::vmi::{SliderStops, VmiShape};
 use super::{FitError, FitOptions, InertancePoint, Prepared};
 use crate::model::{
-    BenchOptions, BenchState, DeviceParams, integration_step_s, simulate_bench_force_with, simulate_bench_forces,
-    simulate_bench_forces_from, simulate_bench_forces_on,
+    BenchOptions, BenchState, DeviceParams, integration_step_s, simulate_bench_force_with, simulate_bench_forces_from,
+    simulate_bench_forces_on,
 };
 use crate::profile::{self, Stage};
 use crate::rig::RigConstants;
@@ -363,14 +363,23 @@ impl<'a> PeriodicBench<'a> {
     /// [`PeriodicBench::residuals`] of several parameter vectors, simulated together in batches
     /// of [`BATCH`] (see `model::bench::simulate_bench_forces`; the same numbers).
     pub fn residuals_many(&self, ps: &[[f64; NP]]) -> Vec<Vec<f64>> {
+        self.residuals_on_input(ps, &self.input, None)
+    }
+
+    /// [`PeriodicBench::residuals_many`] on `input` (`pre + avg` cycles, and a sample before
+    /// them where the runs resume from `start`).
+    fn residuals_on_input(&self, ps: &[[f64; NP]], input: &[f64], start: Option<&BenchState>) -> Vec<Vec<f64>> {
         self.evaluations.set(self.evaluations.get() + ps.len());
         let devices: Vec<DeviceParams> = ps.iter().map(|p| self.device(p)).collect();
+        let options = self.options_for(input.len());
         let mut out: Vec<Vec<f64>> = vec![Vec::new(); ps.len()];
         for chunk in self.by_substeps(&devices, (0..ps.len()).collect()).chunks(BATCH) {
-            chunk.iter().for_each(|&i| self.count_preroll(self.input.len(), &ps[i]));
+            chunk.iter().for_each(|&i| self.count_preroll(input.len(), &ps[i]));
             let batch: Vec<DeviceParams> = chunk.iter().map(|&i| devices[i].clone()).collect();
-            let options = self.options_for(self.input.len());
-            let forces = simulate_bench_forces(&batch, self.rig, self.dt_sim, &self.input, &options);
+            let inputs = vec![input; chunk.len()];
+            let starts = start.map(|s| vec![*s; chunk.len()]);
+            let (forces, _) =
+                simulate_bench_forces_from(&batch, &inputs, starts.as_deref(), self.rig, self.dt_sim, &options);
             for (&i, force) in chunk.iter().zip(&forces) {
                 out[i] = self.residuals_of_force(force);
             }
@@ -469,23 +478,7 @@ impl<'a> PeriodicBench<'a> {
     /// [`PeriodicBench::costs`] of runs resumed from `start` (see `model::BenchState`) with `pre`
     /// cycles of pre-roll, in batches of [`BATCH`].
     fn costs_resumed(&self, ps: &[[f64; NP]], start: &BenchState, pre: usize) -> Vec<f64> {
-        self.evaluations.set(self.evaluations.get() + ps.len());
-        let input = self.resumed_input(pre);
-        let options = self.options_for(input.len());
-        let devices: Vec<DeviceParams> = ps.iter().map(|p| self.device(p)).collect();
-        let mut out = vec![f64::INFINITY; ps.len()];
-        for chunk in self.by_substeps(&devices, (0..ps.len()).collect()).chunks(BATCH) {
-            chunk.iter().for_each(|&i| self.count_preroll(input.len(), &ps[i]));
-            let batch: Vec<DeviceParams> = chunk.iter().map(|&i| devices[i].clone()).collect();
-            let inputs = vec![input.as_slice(); chunk.len()];
-            let starts = vec![*start; chunk.len()];
-            let (forces, _) =
-                simulate_bench_forces_from(&batch, &inputs, Some(&starts), self.rig, self.dt_sim, &options);
-            for (&i, force) in chunk.iter().zip(&forces) {
-                out[i] = cost_of(&self.residuals_of_force(force));
-            }
-        }
-        out
+        self.residuals_on_input(ps, &self.resumed_input(pre), Some(start)).iter().map(|r| cost_of(r)).collect()
     }
 }
 

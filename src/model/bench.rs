@@ -1942,13 +1942,16 @@ pub fn simulate_bench_forces_from(
     assert!(dt_s > 0.0 && dt_s.is_finite(), "simulate_bench: sample interval dt_s = {dt_s} must be positive");
     let mut out: Vec<Vec<f64>> = params.iter().map(|_| Vec::with_capacity(n)).collect();
     let mut ends: Vec<Option<BenchState>> = vec![None; params.len()];
-    if n == 0 {
-        return (out, starts.map_or_else(Vec::new, <[BenchState]>::to_vec));
-    }
-    let core_of = |i: usize| match starts {
-        Some(from) => Core::resumed(&params[i], rig, inputs[i][0], options, &from[i]),
-        None => Core::at_rest(&params[i], rig, inputs[i][0], options),
+    let core_of = |i: usize| {
+        let s0 = inputs[i].first().copied().unwrap_or(0.0);
+        match starts {
+            Some(from) => Core::resumed(&params[i], rig, s0, options, &from[i]),
+            None => Core::at_rest(&params[i], rig, s0, options),
+        }
     };
+    if n == 0 {
+        return (out, (0..params.len()).map(|i| core_of(i).state()).collect());
+    }
     // Devices with the same substeps advance together.
     let substeps_of: Vec<usize> = params.iter().map(|p| substeps(p, rig, dt_s, options)).collect();
     let mut groups = substeps_of.clone();
@@ -1986,9 +1989,12 @@ pub fn simulate_bench_forces_from(
                 3 => {
                     let mut four: Vec<Core> = lanes.to_vec();
                     four.push(lanes[2].clone());
-                    let four4: &mut [Core; 4] = (&mut four[..]).try_into().expect("four");
-                    let [a, b, c, _] =
-                        run_lanes::<4>(four4, std::array::from_fn(|l| inputs[chunk[l.min(2)]]), h, clock);
+                    let [a, b, c, _] = run_lanes::<4>(
+                        (&mut four[..]).try_into().expect("four"),
+                        std::array::from_fn(|l| inputs[chunk[l.min(2)]]),
+                        h,
+                        clock,
+                    );
                     lanes.clone_from_slice(&four[..3]);
                     vec![a, b, c]
                 }
