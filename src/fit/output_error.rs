@@ -714,7 +714,7 @@ const POLISH_RANKING_AGREEMENT: f64 = 10.0;
 /// gap's part of the difference is gone within a cycle, the inertia and stiffness's decays by
 /// ~0.85 a cycle with the flywheel's place in the gap, see the model's tests), where from rest
 /// each point took the start's settled pre-roll again. Thesis campaigns against pre-rolls from
-/// rest: seeds 1-3, simulated steps -26 %, per take as often better as worse (geometric mean
+/// rest: seeds 1-3, simulated steps -23 to -26 %, per take as often better as worse (geometric mean
 /// error ratios b 0.93, c 1.01, f 1.00, k_e 1.02), as with 1, 2 or 3 resumed cycles (3: more steps
 /// than from rest); seeds 4-6 (not used for tuning), steps -26 to -29 %, errors lower (ratios
 /// b 0.99, c 0.92, f 0.92; p90 of c 0.48 -> 0.38 %, f 0.90 -> 0.74 %). Ok takes 517 and 505
