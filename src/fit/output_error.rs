@@ -369,6 +369,17 @@ impl<'a> PeriodicBench<'a> {
     /// [`PeriodicBench::residuals_many`] on `input` (`pre + avg` cycles, and a sample before
     /// them where the runs resume from `start`).
     fn residuals_on_input(&self, ps: &[[f64; NP]], input: &[f64], start: Option<&BenchState>) -> Vec<Vec<f64>> {
+        self.cycles_on_input(ps, input, start).iter().map(|c| self.residuals_of_cycle(c)).collect()
+    }
+
+    /// The simulated cycles ([`PeriodicBench::cycle_force`]) of several parameter vectors,
+    /// simulated together in batches of [`BATCH`].
+    pub fn cycles_many(&self, ps: &[[f64; NP]]) -> Vec<Vec<f64>> {
+        self.cycles_on_input(ps, &self.input, None)
+    }
+
+    /// [`PeriodicBench::cycles_many`] on `input` (see [`PeriodicBench::residuals_on_input`]).
+    fn cycles_on_input(&self, ps: &[[f64; NP]], input: &[f64], start: Option<&BenchState>) -> Vec<Vec<f64>> {
         self.evaluations.set(self.evaluations.get() + ps.len());
         let devices: Vec<DeviceParams> = ps.iter().map(|p| self.device(p)).collect();
         let options = self.options_for(input.len());
@@ -381,7 +392,7 @@ impl<'a> PeriodicBench<'a> {
             let (forces, _) =
                 simulate_bench_forces_from(&batch, &inputs, starts.as_deref(), self.rig, self.dt_sim, &options);
             for (&i, force) in chunk.iter().zip(&forces) {
-                out[i] = self.residuals_of_force(force);
+                out[i] = self.cycle_of(force);
             }
         }
         out
@@ -425,7 +436,12 @@ impl<'a> PeriodicBench<'a> {
 
     /// Whitened residual rows of a simulated force (its last `avg` cycles, see [`PeriodicBench::cycle_of`]).
     fn residuals_of_force(&self, force: &[f64]) -> Vec<f64> {
-        self.residuals_of(&self.harmonics_of_cycle(&self.cycle_of(force)))
+        self.residuals_of_cycle(&self.cycle_of(force))
+    }
+
+    /// Whitened residual rows of a simulated cycle.
+    pub fn residuals_of_cycle(&self, cycle: &[f64]) -> Vec<f64> {
+        self.residuals_of(&self.harmonics_of_cycle(cycle))
     }
 
     /// Whitened residual rows of simulated force harmonics `h`.
@@ -1456,9 +1472,15 @@ fn finish(
         bench.residuals_on(&runs)
     };
     let rows: Vec<usize> = (1..=bench.k_max).step_by(2).flat_map(|k| [k, k]).collect();
+    // The simulated cycle at the optimum, from the first batch (the Jacobian's, centred there).
+    let at_optimum: std::cell::RefCell<Option<Vec<f64>>> = std::cell::RefCell::new(None);
     let residuals_many = |ps: &[Vec<f64>]| -> Vec<Vec<f64>> {
         let qs: Vec<[f64; NP]> = ps.iter().map(|p| p.as_slice().try_into().expect("a full parameter vector")).collect();
-        bench.residuals_many(&qs)
+        let cycles = bench.cycles_many(&qs);
+        if qs.first() == Some(&q) && at_optimum.borrow().is_none() {
+            *at_optimum.borrow_mut() = Some(cycles[0].clone());
+        }
+        cycles.iter().map(|c| bench.residuals_of_cycle(c)).collect()
     };
     // The integrator's error at the optimum, from the residual change when the integration step
     // is halved (`uncertainty::converged_step_change`). It repeats every cycle, so the estimate
@@ -1491,11 +1513,17 @@ fn finish(
         to_converged.fill(0.0);
     }
     // F0 from the mean force: the model's mean with F0 = 0 against the measured mean. The
-    // offset adds to the simulated force, so one simulation gives the prediction as well.
-    let mut q0 = q;
-    q0[4] = 0.0;
-    let cycle0 = bench.cycle_force(&q0);
-    bench.evaluations.set(bench.evaluations.get() + 1);
+    // offset adds to the simulated force, so the cycle at the optimum less its offset gives it,
+    // and the prediction as well.
+    let cycle0: Vec<f64> = match at_optimum.take() {
+        Some(cycle) => cycle.iter().map(|v| v - q[4]).collect(),
+        None => {
+            let mut q0 = q;
+            q0[4] = 0.0;
+            bench.evaluations.set(bench.evaluations.get() + 1);
+            bench.cycle_force(&q0)
+        }
+    };
     let m = prep.window.len as f64;
     let mean0 = cycle0.iter().sum::<f64>() / cycle0.len() as f64;
     let f0 = prep.f_harm[0].re / m - mean0;
@@ -1863,6 +1891,30 @@ mod tests {
         let mut zero = x;
         zero[0] = 0.0;
         assert_ne!(bench.residuals(&zero), bench.residuals(&neg));
+    }
+
+    #[test]
+    fn a_batchs_cycles_are_each_points_and_the_offset_only_adds_to_them() {
+        // The covariance takes the optimum's cycle from its Jacobian's batch, and the cycle without
+        // the load-cell offset (for F0) from it less the offset: the simulator adds the offset to
+        // the force it simulated, so the two differ by rounding only.
+        let p = truth();
+        let prep = take(&p, 0.008, 2.0, 3, 1.0, 5);
+        let rig = RigConstants::default();
+        let bench = PeriodicBench::new(&prep, &rig, SimPlan::new(&prep, compared_harmonics(&prep), 6, 3, 2), 0.15);
+        let mut q = [0.0; NP];
+        q[..7].copy_from_slice(&[420.0, 2600.0, 60.0, 1.0 / 1.6e6, -6.0, 0.04e-3, 0.15]);
+        let mut moved = q;
+        moved[1] *= 1.01;
+        let cycles = bench.cycles_many(&[q, moved]);
+        assert_eq!(cycles, vec![bench.cycle_force(&q), bench.cycle_force(&moved)]);
+        assert_eq!(bench.residuals_of_cycle(&cycles[0]), bench.residuals(&q));
+        let mut q0 = q;
+        q0[4] = 0.0;
+        let without = bench.cycle_force(&q0);
+        let worst = cycles[0].iter().zip(&without).fold(0.0f64, |m, (a, b)| m.max((a - q[4] - b).abs()));
+        assert!(worst < 1e-9, "cycle less its offset {worst} N off the cycle without it");
+        assert!(cycles[0].iter().zip(&cycles[1]).any(|(a, b)| a != b), "premise: the points differ");
     }
 
     #[test]
