@@ -380,22 +380,34 @@ impl<'a> PeriodicBench<'a> {
 
     /// [`PeriodicBench::cycles_many`] on `input` (see [`PeriodicBench::residuals_on_input`]).
     fn cycles_on_input(&self, ps: &[[f64; NP]], input: &[f64], start: Option<&BenchState>) -> Vec<Vec<f64>> {
+        self.simulated_on_input(ps, input, start).0
+    }
+
+    /// [`PeriodicBench::cycles_on_input`] with the states where the simulations ended.
+    fn simulated_on_input(
+        &self,
+        ps: &[[f64; NP]],
+        input: &[f64],
+        start: Option<&BenchState>,
+    ) -> (Vec<Vec<f64>>, Vec<Option<BenchState>>) {
         self.evaluations.set(self.evaluations.get() + ps.len());
         let devices: Vec<DeviceParams> = ps.iter().map(|p| self.device(p)).collect();
         let options = self.options_for(input.len());
         let mut out: Vec<Vec<f64>> = vec![Vec::new(); ps.len()];
+        let mut out_ends: Vec<Option<BenchState>> = vec![None; ps.len()];
         for chunk in self.by_substeps(&devices, (0..ps.len()).collect()).chunks(BATCH) {
             chunk.iter().for_each(|&i| self.count_preroll(input.len(), &ps[i]));
             let batch: Vec<DeviceParams> = chunk.iter().map(|&i| devices[i].clone()).collect();
             let inputs = vec![input; chunk.len()];
             let starts = start.map(|s| vec![*s; chunk.len()]);
-            let (forces, _) =
+            let (forces, ends) =
                 simulate_bench_forces_from(&batch, &inputs, starts.as_deref(), self.rig, self.dt_sim, &options);
-            for (&i, force) in chunk.iter().zip(&forces) {
+            for ((&i, force), end) in chunk.iter().zip(&forces).zip(ends) {
                 out[i] = self.cycle_of(force);
+                out_ends[i] = Some(end);
             }
         }
-        out
+        (out, out_ends)
     }
 
     /// `members` (indices of `devices`) ordered by the integration step each takes, stably, so
@@ -471,12 +483,8 @@ impl<'a> PeriodicBench<'a> {
     /// The cost at `p` from rest (one simulation alone) and the state where it ended, the last
     /// sample of a cycle, to resume others from ([`PeriodicBench::costs_resumed`]).
     fn cost_and_end(&self, p: &[f64; NP]) -> (f64, BenchState) {
-        self.evaluations.set(self.evaluations.get() + 1);
-        self.count_preroll(self.input.len(), p);
-        let options = self.options_for(self.input.len());
-        let (forces, ends) =
-            simulate_bench_forces_from(&[self.device(p)], &[&self.input], None, self.rig, self.dt_sim, &options);
-        (cost_of(&self.residuals_of_force(&forces[0])), ends[0])
+        let (cycles, ends) = self.simulated_on_input(std::slice::from_ref(p), &self.input, None);
+        (cost_of(&self.residuals_of_cycle(&cycles[0])), ends[0].expect("one simulation"))
     }
 
     /// The input of a run resumed where another ended: the last sample of a cycle, then
@@ -735,8 +743,8 @@ const POLISH_RANKING_AGREEMENT: f64 = 10.0;
 /// than from rest); seeds 4-6 (not used for tuning), steps -26 to -29 %, errors lower (ratios
 /// b 0.99, c 0.92, f 0.92; p90 of c 0.48 -> 0.38 %, f 0.90 -> 0.74 %). Ok takes 517 and 505
 /// against 520 and 511: VF triangle takes at the misfit limit in both (reduced chi-square 20-100),
-/// and Enco-sin3-5, whose search misses in both and whose refit from the campaign's device finds
-/// the basin or not.
+/// and Enco-sin3-5, whose one search (LM from the CF hint) ends in a wrong gap in both and which
+/// the polish and LM from its end lead out of that basin or not.
 const RESUMED_PREROLL: usize = 0;
 
 /// LM iterations (Jacobians) per start.
