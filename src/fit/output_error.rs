@@ -743,8 +743,9 @@ const POLISH_RANKING_AGREEMENT: f64 = 10.0;
 /// than from rest); seeds 4-6 (not used for tuning), steps -26 to -29 %, errors lower (ratios
 /// b 0.99, c 0.92, f 0.92; p90 of c 0.48 -> 0.38 %, f 0.90 -> 0.74 %). Ok takes 517 and 505
 /// against 520 and 511: VF triangle takes at the misfit limit in both (reduced chi-square 20-100),
-/// and Enco-sin3-5, whose one search (LM from the CF hint) ends in a wrong gap in both and which
-/// the polish and LM from its end lead out of that basin or not.
+/// and Enco-sin3-5, whose LM from the CF hint ends in a wrong gap in both and which the polish
+/// and LM from its end led out of that basin or not (now the hinted restart does, see
+/// [`HINT_SCAN_POINTS`]).
 const RESUMED_PREROLL: usize = 0;
 
 /// LM iterations (Jacobians) per start.
@@ -998,7 +999,8 @@ fn grid_search(
 /// 4. a Nelder-Mead polish, which the jitter cannot stall, and LM from its end point (where the
 ///    ranking bench agrees with the fine one at the start, see [`POLISH_RANKING_AGREEMENT`]); its
 ///    points are simulated from where the start's simulation ended ([`RESUMED_PREROLL`]);
-/// 5. where the reduced chi-square is still high, LM from further grid points (the restart);
+/// 5. where the reduced chi-square is still high, LM from further grid points (the restart),
+///    and with a hint from its device at the best of a scan of inertances;
 /// 6. where stage 0 found a shape, LM with the shape free.
 ///
 /// The grid and Nelder-Mead only rank points, and do so on a cheaper simulation (half the
@@ -1281,9 +1283,12 @@ pub fn fit_output_error(
     // Stage 5, only where the search missed: a model that found its optimum reproduces the
     // force to a reduced chi-square of ~1-5 (thesis campaign, <= 2 Hz), a missed basin leaves
     // 1e2-1e6. Then LM once more from the grid's next best points, and from grids with the
-    // inertance scaled (the rigid start's b is biased by the dead band at low speed).
+    // inertance scaled (the rigid start's b is biased by the dead band at low speed); a hinted
+    // take also from the hint's device at the best of its inertances scanned
+    // ([`HINT_SCAN_POINTS`]). Not a hinted free VMI flywheel: the VF triangle takes are fitted
+    // at reduced chi-squares of 20-100 by every search (a model error, not a missed basin).
     let dof = (bench.rows().saturating_sub(free.len())).max(1) as f64;
-    if hint_q.is_none() && best.cost / dof > RESTART_CHI2 {
+    if (hint_q.is_none() || stops.is_none()) && best.cost / dof > RESTART_CHI2 {
         let mut starts: Vec<(f64, [f64; NP])> = grid_search(
             &coarse,
             [best.q[0], best.q[1], best.q[2]],
@@ -1310,6 +1315,17 @@ pub fn fit_output_error(
                     .take(1),
                 );
             }
+        }
+        if let Some(q) = hint_q {
+            let scan: Vec<[f64; NP]> = (0..HINT_SCAN_POINTS)
+                .map(|k| {
+                    let mut qq = q;
+                    qq[0] = b0 * HINT_SCAN_LOW * HINT_SCAN_RATIO.powi(k as i32);
+                    qq
+                })
+                .collect();
+            let scanned = coarse.costs(&scan).into_iter().zip(scan).filter(|(c, _)| c.is_finite());
+            starts.extend(scanned.min_by(|a, b| a.0.total_cmp(&b.0)));
         }
         starts.sort_by(|a, b| a.0.total_cmp(&b.0));
         if let Some(s) = lm_from(&bench, &starts, RESTART_STARTS)
@@ -1370,6 +1386,23 @@ pub(crate) const RESTART_CHI2: f64 = 20.0;
 /// LM starts of the restart, and the inertance scales of its extra grids.
 const RESTART_STARTS: usize = 4;
 const RESTART_INERTANCE_SCALES: [f64; 3] = [0.7, 0.85, 1.2];
+
+/// Inertances of a hinted take's restart: the hint's device (spring, gap, damping, friction) at
+/// `HINT_SCAN_LOW` times the start's `b` and up in steps of `HINT_SCAN_RATIO` (0.5-2x, 2 %
+/// apart), ranked on the ranking bench; LM starts from the best besides the grids' points.
+/// The encoder takes' nuisance `b` starts from the rigid form's corrected for the spring
+/// ([`nuisance_inertance_start`]), 30 % low at 2 Hz, and where the bare shaft's flywheel coasts
+/// through the gap at each reversal (5 N of bearing friction, 5.2 kg) its basin is 2 % wide:
+/// on the thesis campaign's Enco-sin8-2 the cost at the hint's device is 6.7e3 at 1.01 times the
+/// true b, 3.5e4 and 1.2e5 at 0.98 and 1.04 (1.9e2 at the truth, 100 rows). LM from the hint ended
+/// in other basins on Enco-sin8-2 and Enco-sin10-2 of all six thesis campaigns (reduced
+/// chi-squares 130-720), Enco-sin3-5 of three and Enco-tri10-0.5 of two; the grids' restart
+/// alone fixed 3 of these 8 on seeds 1-3, with the scan all 8, and 8 of 9 on seeds 4-6 (ok takes
+/// 517 -> 524 and 505 -> 513, simulated steps +1 to +4 %). It needs a hint near the device: with damping 3 % and friction
+/// 5 % off the hint's valley in `b` moves with them and LM from it missed.
+const HINT_SCAN_POINTS: usize = 71;
+const HINT_SCAN_LOW: f64 = 0.5;
+const HINT_SCAN_RATIO: f64 = 1.02;
 
 /// Slider starts of stage 0, as fractions of the take's peak flywheel speed (`w_on`, `w_full -
 /// w_on`), of the inertance (`b_max - b_min`), and lags `c_s / k_s` (s).
@@ -1973,6 +2006,55 @@ mod tests {
             fit.evaluations, fit.reduced_chi2, fit.b, fit.c, fit.f
         );
         assert!(fit.reduced_chi2 < 5.0, "reduced chi-square {}", fit.reduced_chi2);
+        assert!((fit.c.value / p.damping_ns_per_m - 1.0).abs() < 0.005, "c {:?}", fit.c);
+        assert!((fit.f.value / p.friction_n() - 1.0).abs() < 0.02, "f {:?}", fit.f);
+    }
+
+    #[test]
+    fn an_encoder_take_whose_shaft_coasts_through_the_gap_finds_its_narrow_inertance_basin() {
+        // The thesis campaign's bare shaft at 8 mm / 2 Hz: with 5 N of bearing friction the
+        // 5.2 kg flywheel coasts through the 0.2 mm gap at each reversal, and the force is within
+        // the noise only for b within about 2 % (at the truth a cost of 190 on 100 rows; 3 % off,
+        // 3.5e4 and 1.2e5). LM from the nuisance start (about 30 % low) ended in another basin on
+        // all six thesis campaigns (reduced chi-squares of 330-430) before the hinted restart.
+        let p = DeviceParams {
+            inertance_kg: 5.2064,
+            damping_ns_per_m: 6000.0,
+            motor_friction_n: 25.0,
+            flywheel_friction_n: 5.0,
+            series_stiffness_n_per_m: 3.0e6,
+            backlash_half_m: 0.1e-3,
+            load_cell_offset_n: 6.3,
+            vmi: None,
+        };
+        let prep = take(&p, 0.008, 2.0, 10, 1.5, 53);
+        let rig = RigConstants::default();
+        let mut start = rigid_start(&prep);
+        let rigid =
+            crate::fit::linear::fit_rigid(&prep.window, &prep.s_harm, &prep.velocity_m_s, &prep.f_harm, None).unwrap();
+        start.inertance_kg = rigid.b();
+        // The hint as the campaign's pooled CF device gives it: spring, gap, damping and friction
+        // within 0.1-0.2 % (the thesis campaigns'), no inertance.
+        let hint = DeviceParams {
+            inertance_kg: f64::NAN,
+            damping_ns_per_m: 1.001 * p.damping_ns_per_m,
+            motor_friction_n: 0.998 * p.motor_friction_n,
+            flywheel_friction_n: 0.998 * p.flywheel_friction_n,
+            ..p.clone()
+        };
+        let opts = FitOptions { start_hint: Some(hint), ..FitOptions::default() };
+        let fit = fit_output_error(&prep, &rig, &start, false, &opts).unwrap();
+        eprintln!(
+            "rigid b {}; {} simulations; chi2 {} b {:?} c {:?} f {:?}",
+            rigid.b(),
+            fit.evaluations,
+            fit.reduced_chi2,
+            fit.b,
+            fit.c,
+            fit.f
+        );
+        assert!(fit.reduced_chi2 < 5.0, "reduced chi-square {}", fit.reduced_chi2);
+        assert!((fit.b.value / p.inertance_kg - 1.0).abs() < 0.02, "b {:?}", fit.b);
         assert!((fit.c.value / p.damping_ns_per_m - 1.0).abs() < 0.005, "c {:?}", fit.c);
         assert!((fit.f.value / p.friction_n() - 1.0).abs() < 0.02, "f {:?}", fit.f);
     }
