@@ -1984,6 +1984,14 @@ mod tests {
         }
     }
 
+    /// The start of an encoder take as the pipeline gives it: the rigid form's, with its `b` as
+    /// it comes (unweighted), negative for the bare shaft.
+    fn encoder_start(prep: &Prepared) -> DeviceParams {
+        let rigid =
+            crate::fit::linear::fit_rigid(&prep.window, &prep.s_harm, &prep.velocity_m_s, &prep.f_harm, None).unwrap();
+        DeviceParams { inertance_kg: rigid.b(), ..rigid_start(prep) }
+    }
+
     #[test]
     fn an_encoder_take_fits_the_bare_shaft_as_a_nuisance() {
         // 8 mm / 5 Hz on the bare shaft (5.2 kg): the rigid form sees b - c^2 / k_e < 0, so the
@@ -1993,10 +2001,7 @@ mod tests {
         let p = DeviceParams { inertance_kg: 5.2, ..second_device() };
         let prep = take(&p, 0.008, 5.0, 10, 1.5, 47);
         let rig = RigConstants::default();
-        let mut start = rigid_start(&prep);
-        let rigid =
-            crate::fit::linear::fit_rigid(&prep.window, &prep.s_harm, &prep.velocity_m_s, &prep.f_harm, None).unwrap();
-        start.inertance_kg = rigid.b();
+        let start = encoder_start(&prep);
         assert!(start.inertance_kg < 0.0, "premise: the rigid form's b {} is negative", start.inertance_kg);
         let mut opts = hinted_near(&p, 1.0, 1.05);
         opts.start_hint.as_mut().unwrap().inertance_kg = f64::NAN;
@@ -2029,10 +2034,7 @@ mod tests {
         };
         let prep = take(&p, 0.008, 2.0, 10, 1.5, 53);
         let rig = RigConstants::default();
-        let mut start = rigid_start(&prep);
-        let rigid =
-            crate::fit::linear::fit_rigid(&prep.window, &prep.s_harm, &prep.velocity_m_s, &prep.f_harm, None).unwrap();
-        start.inertance_kg = rigid.b();
+        let start = encoder_start(&prep);
         // The hint as the campaign's pooled CF device gives it: spring, gap, damping and friction
         // within 0.1-0.2 % (the thesis campaigns'), no inertance.
         let hint = DeviceParams {
@@ -2046,12 +2048,7 @@ mod tests {
         let fit = fit_output_error(&prep, &rig, &start, false, &opts).unwrap();
         eprintln!(
             "rigid b {}; {} simulations; chi2 {} b {:?} c {:?} f {:?}",
-            rigid.b(),
-            fit.evaluations,
-            fit.reduced_chi2,
-            fit.b,
-            fit.c,
-            fit.f
+            start.inertance_kg, fit.evaluations, fit.reduced_chi2, fit.b, fit.c, fit.f
         );
         assert!(fit.reduced_chi2 < 5.0, "reduced chi-square {}", fit.reduced_chi2);
         assert!((fit.b.value / p.inertance_kg - 1.0).abs() < 0.02, "b {:?}", fit.b);
