@@ -1285,11 +1285,12 @@ pub fn fit_output_error(
     // 1e2-1e6. Then LM once more from the grid's next best points, and from grids with the
     // inertance scaled (the rigid start's b is biased by the dead band at low speed); a hinted
     // take also from the hint's device at the best of its inertances scanned
-    // ([`HINT_SCAN_POINTS`]), where its inertance is a nuisance (a take that measures b has its
-    // own search besides the hinted fit in the campaign, `fit::cli`, which a restarted hinted fit
-    // below the restart chi-square preempted: VFMin-sin5-0.6 of the thesis campaign, 3.8 by its
-    // own search, 15.6 so), and not a free VMI flywheel: the VF triangle takes are fitted at
-    // reduced chi-squares of 20-100 by every search (a model error, not a missed basin).
+    // ([`HINT_SCAN_POINTS`]). Only where that inertance is a nuisance: a take that measures b
+    // gets its own search in the campaign (`fit::cli`) where the hinted fit stays above the
+    // restart chi-square, and a restarted hinted fit just below it skipped that search
+    // (VFMin-sin5-0.6 of the thesis campaign: 15.6 against its own search's 3.8). And not for a
+    // free VMI flywheel: the VF triangle takes are fitted at reduced chi-squares of 20-100 by
+    // every search (a model error, not a missed basin).
     let dof = (bench.rows().saturating_sub(free.len())).max(1) as f64;
     if (hint_q.is_none() || (stops.is_none() && !fit_inertance)) && best.cost / dof > RESTART_CHI2 {
         let mut starts: Vec<(f64, [f64; NP])> = grid_search(
@@ -1401,8 +1402,9 @@ const RESTART_INERTANCE_SCALES: [f64; 3] = [0.7, 0.85, 1.2];
 /// in other basins on Enco-sin8-2 and Enco-sin10-2 of all six thesis campaigns (reduced
 /// chi-squares 130-720), Enco-sin3-5 of three and Enco-tri10-0.5 of two; the grids' restart
 /// alone fixed 3 of these 8 on seeds 1-3, with the scan all 8, and 8 of 9 on seeds 4-6 (ok takes
-/// 517 -> 524 and 505 -> 513, simulated steps +1 to +3 %). It needs a hint near the device: with damping 3 % and friction
-/// 5 % off the hint's valley in `b` moves with them and LM from it missed.
+/// 517 -> 524 and 505 -> 513, simulated steps +1 to +3 %). It needs a hint near the device: with
+/// damping 3 % and friction 5 % off, the hint's valley in `b` moves with them (the coasting lasts
+/// `b v / f_w`) and LM from its best point missed.
 const HINT_SCAN_POINTS: usize = 71;
 const HINT_SCAN_LOW: f64 = 0.5;
 const HINT_SCAN_RATIO: f64 = 1.02;
