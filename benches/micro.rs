@@ -144,7 +144,7 @@ fn bench_ingest(take: &SynthTake, reps: usize) {
     use benchproc::ingest::{IngestConfig, ingest};
     use benchproc::store::parquet_io;
     use polars::polars_utils::compression::ZstdLevel;
-    use polars::prelude::{ParquetCompression, ParquetWriter};
+    use polars::prelude::{ParallelStrategy, ParquetCompression, ParquetReader, ParquetWriter, SerReader};
     println!("-- ingest of one file (one thesis take, CF-sin10-1)");
     let ch = write::MtsChannels {
         dt_s: take.dt_s,
@@ -171,7 +171,7 @@ fn bench_ingest(take: &SynthTake, reps: usize) {
                 .expect("frame");
         parquet_io::write_parquet_atomic(&out, &mut df).expect("parquet written");
     });
-    report("DataFrame + Parquet write (store: zstd 1)", bytes.len(), &t);
+    report("DataFrame + Parquet write (store: lz4)", bytes.len(), &t);
     let pq = std::fs::metadata(&out).map(|m| m.len()).unwrap_or(0);
     println!("{:38} Parquet file {:.1} MB ({:.2} of the text)", "", pq as f64 / 1e6, pq as f64 / bytes.len() as f64);
 
@@ -185,13 +185,22 @@ fn bench_ingest(take: &SynthTake, reps: usize) {
         let mut df =
             parquet_io::mts_frame("CF-sin10-1", get(Role::Time), get(Role::Displacement), get(Role::Force), command)
                 .expect("frame");
-        let mut size = 0;
+        let mut file = Vec::new();
         let t = time_it(reps, || {
             let mut buf = Vec::with_capacity(bytes.len());
             ParquetWriter::new(&mut buf).with_compression(comp).finish(&mut df).expect("parquet");
-            size = buf.len();
+            file = buf;
         });
-        report(&format!("{label} ({:.2} of the text)", size as f64 / bytes.len() as f64), bytes.len(), &t);
+        report(&format!("{label} ({:.2} of the text)", file.len() as f64 / bytes.len() as f64), bytes.len(), &t);
+        // Read back as the fit reads a take: on the calling thread.
+        let t = time_it(reps, || {
+            ParquetReader::new(std::io::Cursor::new(&file))
+                .read_parallel(ParallelStrategy::None)
+                .finish()
+                .expect("parquet read")
+                .height()
+        });
+        report("      read back", bytes.len(), &t);
     }
 
     let hash = time_it(reps, || blake3::hash(&bytes));

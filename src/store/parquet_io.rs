@@ -1,17 +1,19 @@
-//! Take series as Parquet files (float64 columns and the take id, zstd level 1), written
-//! atomically: a temporary name in the same folder, then a rename, so a reader never sees half a file.
+//! Take series as Parquet files (float64 columns and the take id, LZ4), written atomically: a
+//! temporary name in the same folder, then a rename, so a reader never sees half a file.
 
-use polars::polars_utils::compression::ZstdLevel;
 use polars::prelude::*;
 use std::fs::File;
 use std::path::Path;
 
 use super::StoreError;
 
-/// zstd level of the store's Parquet files. Level 1 writes a take about 1.6 times as fast as the
-/// default level 3 for files about 9 % larger (noisy float64 samples compress little either way);
-/// `cargo bench --bench micro ingest` compares the codecs. Any Parquet reader (pyarrow, DuckDB) reads it.
-const ZSTD_LEVEL: i32 = 1;
+/// Codec of the store's Parquet files: LZ4 (the raw block format of the Parquet standard, which
+/// pyarrow, DuckDB and polars read). Noisy float64 samples compress little with any codec. On a
+/// thesis take (3.6 MB of text) zstd level 1, the codec before, made a file 0.38 of the text, LZ4
+/// 0.47, but LZ4 writes it in 4.7 ms against 6.1 ms and reads it in 1.6 ms against 3.5 ms
+/// (`cargo bench --bench micro ingest` compares the codecs). Thesis campaign, seed 1: ingest
+/// 2.3-2.7 s -> 2.0-2.2 s, fit 7.1 -> 6.8 s (the same numbers), store 370 -> 523 MB.
+const COMPRESSION: ParquetCompression = ParquetCompression::Lz4Raw;
 
 /// Write `df` to `path` atomically, creating parent folders.
 ///
@@ -26,7 +28,7 @@ pub fn write_parquet_atomic(path: &Path, df: &mut DataFrame) -> Result<(), Store
     let tmp = tmp_name(path);
     let file = File::create(&tmp).map_err(|e| StoreError::io(&tmp, e))?;
     ParquetWriter::new(file)
-        .with_compression(ParquetCompression::Zstd(Some(ZstdLevel::try_new(ZSTD_LEVEL).expect("valid zstd level"))))
+        .with_compression(COMPRESSION)
         .set_parallel(false)
         .finish(df)
         .map_err(|e| StoreError::format(&tmp, e.to_string()))?;
