@@ -254,6 +254,8 @@ def main():
     print(f"\nratio peer / benchproc (ingest+fit): wall {p['wall_s'] / o['wall_s']:.1f}x, "
           f"CPU {p['cpu_s'] / max(o['cpu_s'], 1e-9):.1f}x, peak memory {p['peak_mib'] / max(o['peak_mib'], 1e-9):.1f}x")
     print(f"throughput benchproc ingest+fit: {size_mb / o['wall_s']:.0f} MB/s of text")
+    store_mb = dir_size(store) / 1e6
+    print(f"benchproc store: {store_mb:.0f} MB ({store_mb / max(size_mb, 1e-9):.2f} of the text)")
 
     truth = os.path.join(camp, "truth.json")
     if os.path.isfile(truth):
