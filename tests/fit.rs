@@ -241,6 +241,42 @@ fn a_take_the_frame_cannot_follow_is_flagged() {
     assert!(fit.flags.iter().any(|f| f == "tracking_error"), "{:?}", fit.flags);
 }
 
+#[test]
+fn missing_samples_leave_the_take_fitted_on_the_longest_stretch_without_them() {
+    // A force sample missing two cycles in (an empty field, a `NaN` of the controller) and a
+    // displacement sample near the end: the fit is the one of the record between them, flagged.
+    let rig = RigConstants::default();
+    let r = run(Config::CF, Wave::Sin, 8.0, 2.0);
+    let p = device_a();
+    let opts = FitOptions { output_error: false, ..FitOptions::default() };
+    let mut series = synth_take(&p, &r, 16, 31, false);
+    let (gap_force, gap_disp) = (2048 * 2, series.t_s.len() - 2048 / 2);
+    let stretch = TakeSeries {
+        t_s: series.t_s[gap_force + 1..gap_disp].to_vec(),
+        displacement_m: series.displacement_m[gap_force + 1..gap_disp].to_vec(),
+        force_n: series.force_n[gap_force + 1..gap_disp].to_vec(),
+        command_m: series.command_m.as_ref().map(|c| c[gap_force + 1..gap_disp].to_vec()),
+        encoder: None,
+    };
+    series.force_n[gap_force] = f64::NAN;
+    series.displacement_m[gap_disp] = f64::NAN;
+    let fit = fit_take(&r, 1, &r.id(), &series, &rig, &opts);
+    let alone = fit_take(&r, 1, &r.id(), &stretch, &rig, &opts);
+    assert_ne!(fit.status, Status::Failed, "{fit:?}");
+    assert!(fit.flags.iter().any(|f| f == "missing_samples"), "{:?}", fit.flags);
+    assert!(!alone.flags.iter().any(|f| f == "missing_samples"), "{:?}", alone.flags);
+    assert_eq!((fit.n_samples, fit.cycles_used), (alone.n_samples, alone.cycles_used));
+    let (b, b_alone) = (fit.b.expect("b").value, alone.b.expect("b").value);
+    assert!(rel(b, b_alone) < 1e-9, "{b} against {b_alone}");
+    // Without a whole cycle between the missing samples: failed, and the message says why.
+    for i in (0..series.force_n.len()).step_by(600) {
+        series.force_n[i] = f64::NAN;
+    }
+    let fit = fit_take(&r, 1, &r.id(), &series, &rig, &opts);
+    assert_eq!(fit.status, Status::Failed, "{fit:?}");
+    assert!(fit.message.contains("without missing samples"), "{}", fit.message);
+}
+
 /// The encoder configuration's bare shaft (J 1.2e-5 kg m^2, a gap of 0.16 mm) with damping `c`
 /// and series stiffness `k_e`.
 fn bare_shaft(rig: &RigConstants, c: f64, k_e: f64) -> DeviceParams {
@@ -318,6 +354,20 @@ fn encoder_take_gives_the_backlash_within_two_hundredths_of_a_millimetre() {
             None => assert!(fit.flags.iter().any(|f| f == "f_unidentifiable")),
         }
         assert!((bl.value - 2.0 * p.backlash_half_m).abs() < 0.02e-3, "{}: {bl:?}", r.id());
+        // An encoder sample without a value (an empty field of the log): the encoder stage is
+        // left out, said so, and the rest of the take is fitted as without the log.
+        let mut holed = series.clone();
+        holed.encoder.as_mut().expect("an encoder log").theta_rad[97] = f64::NAN;
+        let with_hole = fit_take(&r, 1, &r.id(), &holed, &rig, &opts);
+        assert!(with_hole.backlash_m.is_none(), "{:?}", with_hole.backlash_m);
+        assert!(with_hole.flags.iter().any(|f| f == "missing_samples"), "{:?}", with_hole.flags);
+        assert!(
+            with_hole.message.contains("1 samples without a value (the first is sample 98)"),
+            "{}",
+            with_hole.message
+        );
+        let without_log = fit_take(&r, 1, &r.id(), &TakeSeries { encoder: None, ..series.clone() }, &rig, &opts);
+        assert_eq!(with_hole.c.map(|c| c.value), without_log.c.map(|c| c.value));
         let row = table::row(&fit, rig.transmission_rad_per_m());
         let deg: f64 = row[18].parse().unwrap();
         assert!((deg - (bl.value * rig.transmission_rad_per_m()).to_degrees()).abs() < 1e-9);

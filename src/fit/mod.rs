@@ -168,8 +168,8 @@ impl Status {
 /// and the backlash are invisible in most takes by design of the test (k_e below a few Hz, the
 /// backlash without an encoder): those values are empty and flagged, but the take's b, c and f
 /// are no less trustworthy for it, so a campaign's good takes are not all marked `flagged`.
-pub const INFORMATIONAL_FLAGS: [&str; 4] =
-    ["warmup_excluded", "hum_removed", "k_e_unidentifiable", "backlash_unidentifiable"];
+pub const INFORMATIONAL_FLAGS: [&str; 5] =
+    ["warmup_excluded", "missing_samples", "hum_removed", "k_e_unidentifiable", "backlash_unidentifiable"];
 
 /// One point of the identified `b(omega)` of a VF take.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -569,6 +569,22 @@ fn encoder_stage(
     };
     let t0 = series.t_s[0] + prep.start as f64 * prep.window.dt_s;
     let span = (t0, t0 + prep.window.len as f64 * prep.window.dt_s);
+    // The alignment resamples the log on its own uniform clock: a sample without a value (an
+    // empty field of the log) leaves the encoder stage out, and the backlash unidentified.
+    if let Some(k) = (0..enc.t_s.len()).find(|&k| !(enc.t_s[k].is_finite() && enc.theta_rad[k].is_finite())) {
+        let missing = enc.theta_rad.iter().zip(&enc.t_s).filter(|(a, t)| !(a.is_finite() && t.is_finite())).count();
+        out.flag("missing_samples");
+        let note = format!(
+            "encoder stage left out: the encoder log has {missing} samples without a value (the first is sample {})",
+            k + 1
+        );
+        if out.message.is_empty() {
+            out.message = note;
+        } else if !out.message.contains(&note) {
+            out.message = format!("{}; {note}", out.message);
+        }
+        return Ok(None);
+    }
     let e = encoder::backlash_from_encoder(series, enc, rig, span, prep.window.fundamental_hz(), f0, stiffness, opts)?;
     out.encoder_offset_s = Some(e.offset_s);
     out.encoder_rate_ppm = Some(e.rate_ppm);
@@ -599,8 +615,30 @@ pub fn prepare(
         )));
     }
     let dt = preprocess::uniform_dt(&series.t_s)?;
-    let cycles = preprocess::find_cycles(&series.displacement_m, dt, run.frequency_hz)?;
-    let (cut, tail) = preprocess::warmup_cycles(&series.displacement_m, &series.force_n, &cycles);
+    // Missing samples (an empty field of the file, a `NaN` written by the controller) would
+    // spoil every harmonic of a window that held them: the window is taken from the longest
+    // stretch of the record without any.
+    let (from, to) = preprocess::longest_finite_stretch(n, |i| {
+        series.displacement_m[i].is_finite() && series.force_n[i].is_finite()
+    });
+    // Where the stretch is all there is to fit, its errors say so.
+    let within = format!(
+        " in the longest stretch without missing samples (samples {}..{} of {n}; displacement or force \
+         not finite elsewhere)",
+        from + 1,
+        to
+    );
+    let in_stretch = |e: FitError| match e {
+        FitError::NoCycles(m) if to - from < n => FitError::NoCycles(m + &within),
+        FitError::Sampling(m) if to - from < n => FitError::Sampling(m + &within),
+        e => e,
+    };
+    if to - from < n {
+        out.flag("missing_samples");
+    }
+    let (displacement, force_n) = (&series.displacement_m[from..to], &series.force_n[from..to]);
+    let cycles = preprocess::find_cycles(displacement, dt, run.frequency_hz).map_err(in_stretch)?;
+    let (cut, tail) = preprocess::warmup_cycles(displacement, force_n, &cycles);
     if cut > 0 {
         out.flag("warmup_excluded");
     }
@@ -608,8 +646,8 @@ pub fn prepare(
         starts: cycles.starts[..cycles.starts.len() - tail].to_vec(),
         frequency_hz: cycles.frequency_hz,
     };
-    let last = cycles.starts.len() - 1;
     let start = cycles.starts[cut].round() as usize;
+    let n = to - from;
     let (per, mut n_cycles) = window_period(&cycles.starts[cut..], 1.0 / (run.frequency_hz * dt));
     // Whole cycles that fit in the record after `start`.
     while n_cycles > 0 && start + (n_cycles as f64 * per).round() as usize > n {
@@ -631,15 +669,16 @@ pub fn prepare(
     }
     n_cycles = best;
     let len = (n_cycles as f64 * per).round() as usize;
-    let _ = last;
     if n_cycles == 0 || start + len > n || len < 32 {
-        return Err(FitError::NoCycles("no whole cycle after the warm-up".into()));
+        return Err(in_stretch(FitError::NoCycles("no whole cycle after the warm-up".into())));
     }
     let window = CycleWindow { len, n_cycles, dt_s: dt };
-    let s = series.displacement_m[start..start + len].to_vec();
-    let force = series.force_n[start..start + len].to_vec();
+    let s = displacement[start..start + len].to_vec();
+    let force = force_n[start..start + len].to_vec();
     let mismatch = len as f64 - n_cycles as f64 * per;
-    let cmd = series.command_m.as_ref().filter(|c| c.len() == n).map(|c| c[start..start + len].to_vec());
+    // From here on `start` indexes the whole record.
+    let start = from + start;
+    let cmd = series.command_m.as_ref().filter(|c| c.len() == series.t_s.len()).map(|c| c[start..start + len].to_vec());
     out.frequency_measured_hz = Some(window.fundamental_hz());
     out.n_samples = len;
     out.cycles_used = n_cycles;

@@ -30,6 +30,21 @@ pub fn uniform_dt(t_s: &[f64]) -> Result<f64, FitError> {
     Ok(span / (t_s.len() - 1) as f64)
 }
 
+/// The longest run `from..to` of indices `0..n` where `ok` holds (the first of equal ones;
+/// `0..0` where it holds nowhere).
+pub fn longest_finite_stretch(n: usize, ok: impl Fn(usize) -> bool) -> (usize, usize) {
+    let (mut best, mut from) = ((0, 0), 0);
+    for i in 0..=n {
+        if i == n || !ok(i) {
+            if i - from > best.1 - best.0 {
+                best = (from, i);
+            }
+            from = i + 1;
+        }
+    }
+    best
+}
+
 /// Upward crossings of `x` through `level`, as fractional sample indices, with hysteresis:
 /// the signal must have gone below `level - hyst` since the previous crossing.
 pub fn upward_crossings(x: &[f64], level: f64, hyst: f64) -> Vec<f64> {
@@ -405,6 +420,17 @@ fn sinusoid(x: &[f64], dt_s: f64, f: f64) -> Option<(f64, f64)> {
 mod tests {
     use super::*;
     use std::f64::consts::PI;
+
+    #[test]
+    fn longest_finite_stretch_of_runs() {
+        let v = [1.0, f64::NAN, 2.0, 3.0, 4.0, f64::INFINITY, 5.0, 6.0, 7.0];
+        let ok = |i: usize| v[i].is_finite();
+        // `2..5` and `6..9` are as long: the first
+        assert_eq!(longest_finite_stretch(v.len(), ok), (2, 5));
+        assert_eq!(longest_finite_stretch(3, |_| true), (0, 3));
+        assert_eq!(longest_finite_stretch(3, |_| false), (0, 0));
+        assert_eq!(longest_finite_stretch(4, |i| i != 0), (1, 4));
+    }
 
     #[test]
     fn cycles_and_frequency_of_a_sine() {

@@ -49,7 +49,9 @@ pub(crate) fn detect(t: &Text<'_>) -> Result<Layout, Fail> {
     for _ in 0..12 {
         let Some((_, l)) = probe.next_line() else { break };
         let l = text::trim(l);
-        if l.starts_with(b"File Path:") || l.starts_with(b"Test Run:") || l.starts_with(b"Test:") {
+        // English and German TestSuite preambles
+        let preamble: [&[u8]; 5] = [b"File Path:", b"Test Run:", b"Test:", b"Dateipfad:", b"Testlauf:"];
+        if preamble.iter().any(|p| l.starts_with(p)) {
             return Ok(Layout::TestSuite);
         }
         if text::numeric_line(l).is_some() {

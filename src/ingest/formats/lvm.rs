@@ -60,6 +60,12 @@ fn is_data_row(fields: &[&[u8]], dec: u8) -> bool {
     }
 }
 
+/// A line of white space and separators only (a comma-separated LVM writes `,` for a blank line).
+fn is_blank_row(line: &[u8], sep: Sep) -> bool {
+    let c = if sep == Sep::Comma { b',' } else { b'\t' };
+    line.iter().all(|&b| b == c || b.is_ascii_whitespace())
+}
+
 /// One segment's header entries: key and the values after it, by position.
 struct SegHeader {
     entries: Vec<(String, Vec<String>)>,
@@ -160,7 +166,9 @@ pub(crate) fn parse(t: &Text<'_>, _rig: &RigConfig) -> Result<Assembled, Fail> {
     let mut col = Collector::default();
     let mut seg_no = 0;
     loop {
-        cur.skip_blank();
+        while cur.peek().is_some_and(|(l, _)| is_blank_row(l, sep)) {
+            cur.next_line();
+        }
         if cur.at_end() {
             break;
         }
@@ -176,7 +184,7 @@ pub(crate) fn parse(t: &Text<'_>, _rig: &RigConfig) -> Result<Assembled, Fail> {
             if text::trim(l).starts_with(END_OF_HEADER) {
                 break;
             }
-            if text::is_blank(l) {
+            if is_blank_row(l, sep) {
                 continue;
             }
             let f = split(l, sep);
@@ -199,7 +207,7 @@ pub(crate) fn parse(t: &Text<'_>, _rig: &RigConfig) -> Result<Assembled, Fail> {
         let mut names_row: Option<(usize, Vec<String>)> = None;
         if let Some((l, _)) = cur.peek() {
             let f = split(l, sep);
-            if !text::is_blank(l) && !is_data_row(&f, dec) && !f[0].eq_ignore_ascii_case(b"Channels") {
+            if !is_blank_row(l, sep) && !is_data_row(&f, dec) && !f[0].eq_ignore_ascii_case(b"Channels") {
                 let n = cur.line;
                 cur.next_line();
                 let mut names: Vec<String> = f.iter().map(|v| to_string(v, enc)).collect();
@@ -255,9 +263,13 @@ pub(crate) fn parse(t: &Text<'_>, _rig: &RigConfig) -> Result<Assembled, Fail> {
         let mut ys: Vec<Vec<f64>> = vec![Vec::new(); ny];
         let mut xs: Vec<Vec<f64>> = vec![Vec::new(); nx];
         let mut comments: Vec<String> = Vec::new();
+        // Empty fields of each y channel: how many, and the line of the first. LabVIEW leaves a
+        // channel's field empty where it has no sample (a channel of fewer `Samples` than the
+        // segment's rows, or none at all).
+        let mut empty: Vec<(usize, usize)> = vec![(0, 0); ny];
         let needed = layout.iter().rposition(|c| !matches!(c, Col::Comment)).map_or(0, |i| i + 1);
         while let Some((l, _)) = cur.peek() {
-            if text::is_blank(l) {
+            if is_blank_row(l, sep) {
                 break;
             }
             let f = split(l, sep);
@@ -297,7 +309,21 @@ pub(crate) fn parse(t: &Text<'_>, _rig: &RigConfig) -> Result<Assembled, Fail> {
                         continue;
                     }
                     Col::X if xcols == XColumns::No => continue,
+                    // the time column of a channel without a sample there (`X_Columns Multi`)
+                    Col::X if field.is_empty() && !row_x.is_empty() => {
+                        row_x.push(f64::NAN);
+                        continue;
+                    }
                     Col::X => "X_Value".to_string(),
+                    Col::Y(k) if field.is_empty() => {
+                        let e = &mut empty[*k];
+                        if e.0 == 0 {
+                            e.1 = n;
+                        }
+                        e.0 += 1;
+                        row_y.push(f64::NAN);
+                        continue;
+                    }
                     Col::Y(k) => y_names[*k].clone(),
                 };
                 let Some(v) = text::parse_field(field, dec) else {
@@ -347,6 +373,18 @@ pub(crate) fn parse(t: &Text<'_>, _rig: &RigConfig) -> Result<Assembled, Fail> {
         let mut units = vec![if x_is_time { "s".to_string() } else { String::new() }];
         let mut values = vec![time];
         for (k, (name, v)) in y_names.iter().zip(ys).enumerate() {
+            let (blank, first_blank) = empty[k];
+            if blank > 0 && blank == rows {
+                a.notes
+                    .push(format!("{label}: channel `{name}` has no samples (its {rows} fields are empty): left out"));
+                continue;
+            }
+            if blank > 0 {
+                a.warnings.push(format!(
+                    "line {first_blank}: {label}: channel `{name}` has {blank} empty fields of {rows} rows \
+                     (no sample there): read as missing (NaN)"
+                ));
+            }
             let unit = hdr
                 .get("Y_Unit_Label", k, xcols)
                 .map(str::to_string)
@@ -358,7 +396,9 @@ pub(crate) fn parse(t: &Text<'_>, _rig: &RigConfig) -> Result<Assembled, Fail> {
         if xs.len() > 1 {
             let mut dropped = 0;
             for (j, x) in xs.iter().enumerate().skip(1) {
-                if *x == xs[0] {
+                // where its channel has samples (empty fields elsewhere, see `empty`)
+                let same = x.iter().zip(&xs[0]).all(|(a, b)| a.is_nan() || a == b);
+                if same {
                     dropped += 1;
                 } else {
                     let of = y_names.get(j).map_or(String::new(), |n| format!(" ({n})"));
@@ -467,6 +507,56 @@ mod tests {
             "{:?}",
             p.warnings
         );
+    }
+
+    /// A segment as LabVIEW writes channels of other lengths beside each other (the file header
+    /// once, `Multi_Headings No`): the fields of a channel without a sample in a row are empty,
+    /// all of them for a channel of `Samples 0`.
+    const UNEVEN: &str = "LabVIEW Measurement\t\nWriter_Version\t2\nSeparator\tTab\nDecimal_Separator\t.\n\
+        X_Columns\tOne\n***End_of_Header***\t\n\t\nChannels\t3\nSamples\t4\t0\t1\n\
+        Y_Unit_Label\tN\tV\tDeg C\nX_Dimension\tTime\tTime\tTime\nX0\t0\t0\t0\n\
+        Delta_X\t0.5\t1\t2\n***End_of_Header***\t\nX_Value\tForce\tUntitled\tTemp\tComment\n\
+        0.000000\t1.5\t\t20.25\tfirst\n0.500000\t2.5\t\t\t\n1.000000\t3.5\t\t\t\n\
+        1.500000\t4.5\t\t21.5\tfirst\n";
+
+    #[test]
+    fn empty_fields_are_missing_samples_and_empty_channels_left_out() {
+        let p = parse_str(UNEVEN).unwrap();
+        assert_eq!(p.rows, 4);
+        let names: Vec<&str> = p.channels.iter().map(|c| c.name.as_str()).collect();
+        assert_eq!(names, ["X_Value", "Force", "Temp"]);
+        assert_eq!(p.channel(Role::Force).unwrap().values, [1.5, 2.5, 3.5, 4.5]);
+        let temp = &p.channels[2].values;
+        assert_eq!((temp[0], temp[3]), (20.25, 21.5));
+        assert!(temp[1].is_nan() && temp[2].is_nan(), "{temp:?}");
+        assert!(
+            p.warnings.iter().any(|w| w
+                == "line 17: segment 1: channel `Temp` has 2 empty fields of 4 rows (no sample there): read as missing (NaN)"),
+            "{:?}",
+            p.warnings
+        );
+        assert!(!p.warnings.iter().any(|w| w.contains("Deg C")), "{:?}", p.warnings);
+        assert!(
+            p.notes
+                .iter()
+                .any(|n| n == "segment 1: channel `Untitled` has no samples (its 4 fields are empty): left out"),
+            "{:?}",
+            p.notes
+        );
+        // an empty time field is still an error, naming the line
+        let e = parse_str(&UNEVEN.replace("1.000000\t3.5", "\t3.5")).unwrap_err();
+        assert_eq!(e.line, Some(18));
+    }
+
+    #[test]
+    fn comma_separated_blank_lines_are_blank() {
+        // a comma-separated LVM writes its blank line after the file header as `,`
+        let s = HEAD_COMMA.replace("***End_of_Header***,\n\n", "***End_of_Header***,\n,\n")
+            + &seg_comma("Encoder", "counts", &[(0.0, 0.0), (1.0, 4.0)])
+            + ",\n";
+        assert!(s.contains("***End_of_Header***,\n,\nChannels"), "{s}");
+        let p = parse_str(&s).unwrap();
+        assert_eq!((p.rows, p.blocks), (2, 1));
     }
 
     #[test]

@@ -208,6 +208,10 @@ pub fn parse_bytes(path: &Path, bytes: &[u8], rig: &RigConfig) -> Result<ParsedF
         Layout::EncoderText => encoder_text::parse(&text, rig),
     }
     .map_err(err)?;
+    let mut assembled = assembled;
+    if text.unquoted {
+        assembled.notes.push("every field is in double quotes (a TestSuite CSV export): quotes removed".into());
+    }
     blocks::finish(assembled, text.encoding, text.line_ending, rig).map_err(err)
 }
 

@@ -223,6 +223,32 @@ mod tests {
         }
     }
 
+    /// The shape of a German TestSuite CSV export: every field quoted, even the empty lines,
+    /// `;` between fields, decimal commas, a separator inside the quoted file path.
+    const QUOTED_TESTSUITE: &str = "\"Dateipfad: C:\\MTS TestSuite\\Data Files\\Run 5\\Zeit; Kraft.csv   \"\n\
+        \"Test: E_Modul 2\"\n\"Testlauf: Test Run 5\"\n\"Datum: 19.03.2024 10:33:42\"\n\"\"\n\"\"\n\
+        \"Zeit \";\"Ch 1 Kraft \";\"Ch 1 Weg \"\n\"sec\";\"kN\";\"mm\"\n\
+        \"296,5\";\"-40,25\";\"21,0004355758429\"\n\"297\";\"-40,5\";\"21,25E-01\"\n";
+
+    #[test]
+    fn a_quoted_testsuite_csv_export() {
+        let p = parse_str(QUOTED_TESTSUITE).unwrap();
+        assert_eq!(p.layout, Layout::TestSuite);
+        assert_eq!(p.decimal_separator, ',');
+        let names: Vec<&str> = p.channels.iter().map(|c| c.name.as_str()).collect();
+        assert_eq!(names, ["Zeit", "Ch 1 Kraft", "Ch 1 Weg"]);
+        assert_eq!(p.channel(Role::Time).unwrap().values, [296.5, 297.0]);
+        assert_eq!(p.channel(Role::Force).unwrap().values, [-40250.0, -40500.0]);
+        let s = &p.channel(Role::Displacement).unwrap().values;
+        assert!((s[0] - 0.0210004355758429).abs() < 1e-17 && (s[1] - 2.125e-3).abs() < 1e-17, "{s:?}");
+        assert_eq!(p.metadata["Testlauf"], "Test Run 5");
+        assert_eq!(p.metadata["Dateipfad"], "C:\\MTS TestSuite\\Data Files\\Run 5\\Zeit; Kraft.csv");
+        assert!(p.notes.iter().any(|n| n.contains("double quotes")), "{:?}", p.notes);
+        // a bad value is reported on its line of the file
+        let e = parse_str(&QUOTED_TESTSUITE.replace("\"-40,5\"", "\"-40,5x\"")).unwrap_err();
+        assert_eq!(e.line, Some(10), "{e}");
+    }
+
     #[test]
     fn header_count_mismatch_is_reported() {
         let e = parse_str("Time (s)\tForce (kN)\tX\n0\t1\n").unwrap_err();

@@ -32,6 +32,8 @@ pub(crate) struct Text<'a> {
     pub line_ending: LineEnding,
     /// The file started with a UTF-8 byte-order mark.
     pub had_bom: bool,
+    /// Every field was in double quotes (a TestSuite CSV export), removed (see [`unquote`]).
+    pub unquoted: bool,
 }
 
 const UTF8_BOM: &[u8] = &[0xEF, 0xBB, 0xBF];
@@ -54,7 +56,51 @@ pub(crate) fn decode(bytes: &[u8]) -> Text<'_> {
     } else {
         Cow::Borrowed(rest)
     };
-    Text { body, encoding, line_ending, had_bom }
+    let unquoted = is_quoted(&body);
+    let body = if unquoted { Cow::Owned(unquote(&body)) } else { body };
+    Text { body, encoding, line_ending, had_bom, unquoted }
+}
+
+/// Is every field quoted, as TestSuite writes its CSV exports (`"Zeit ";"Laufzeit "`,
+/// `"296,95";"276,71"`)? Its first non-blank line is one quoted field or more, and so is the
+/// first line that holds a digit after it.
+fn is_quoted(body: &[u8]) -> bool {
+    let quoted_line = |l: &[u8]| {
+        let t = trim(l);
+        t.len() >= 2 && t[0] == b'"' && t[t.len() - 1] == b'"'
+    };
+    let mut lines = body.split(|&b| b == b'\n').filter(|l| !is_blank(l));
+    match lines.next() {
+        Some(first) if quoted_line(first) => {}
+        _ => return false,
+    }
+    lines.find(|l| l.iter().any(u8::is_ascii_digit)).is_some_and(quoted_line)
+}
+
+/// The text with its CSV quoting removed: the quotes around fields dropped and a doubled quote
+/// inside one kept as one; separators inside quotes stay as they are (only preamble lines hold
+/// them), and so do the lines, so line numbers are those of the file.
+pub(crate) fn unquote(body: &[u8]) -> Vec<u8> {
+    let mut out = Vec::with_capacity(body.len());
+    let mut in_quotes = false;
+    let mut i = 0;
+    while i < body.len() {
+        match body[i] {
+            b'"' if in_quotes && body.get(i + 1) == Some(&b'"') => {
+                out.push(b'"');
+                i += 1;
+            }
+            b'"' => in_quotes = !in_quotes,
+            b'\n' => {
+                // a quote left open ends with its line
+                in_quotes = false;
+                out.push(b'\n');
+            }
+            b => out.push(b),
+        }
+        i += 1;
+    }
+    out
 }
 
 /// Line ending from the first 64 KiB (enough lines for any export; the whole file would cost as
@@ -894,6 +940,21 @@ mod tests {
         let t = decode(b"a\rb\r");
         assert_eq!(t.line_ending, LineEnding::Cr);
         assert_eq!(&*t.body, b"a\nb\n");
+    }
+
+    #[test]
+    fn quoted_fields_are_unquoted_line_by_line() {
+        assert_eq!(
+            unquote(b"\"a;b\";\"1,5\"\n\"\"\n\"say \"\"x\"\"\";\"2\"\n\"open\n3"),
+            b"a;b;1,5\n\nsay \"x\";2\nopen\n3"
+        );
+        assert!(is_quoted(b"\n\"Test: x\"\n\"\"\n\"t\";\"f\"\n\"0\";\"1\"\n"));
+        // a quoted names row over unquoted numbers is a plain table
+        assert!(!is_quoted(b"\"Time (s)\",\"Force [kN]\"\n0,1.5\n"));
+        assert!(!is_quoted(b"Time\tForce\n0\t1\n"));
+        let t = decode(b"\"t\";\"f\"\r\n\"0\";\"1,5\"\r\n");
+        assert!(t.unquoted);
+        assert_eq!(&*t.body, b"t;f\r\n0;1,5\r\n");
     }
 
     #[test]

@@ -100,7 +100,8 @@ pub fn lookup(unit: &str) -> UnitInfo {
         "v" | "mv" | "volt" | "volts" | "a" | "ma" | "ohm" | "hz" | "khz" | "%" | "g" | "m/s^2" | "m/s2" | "m/s²"
         | "mm/s" | "m/s" | "in/s" | "mm/min" | "n/s" | "kn/s" | "mpa" | "kpa" | "pa" | "gpa" | "bar" | "psi"
         | "ksi" | "degc" | "degf" | "ml" | "l" | "kg" | "rpm" | "rad/s" | "deg/s" | "nm" | "n*m" | "n-m" | "n.m"
-        | "mm/mm" | "m/m" | "in/in" | "µε" | "ue" | "strain" | "1" | "-" | "none" => u(Other, 1.0, ""),
+        | "mm/mm" | "m/m" | "in/in" | "µε" | "ue" | "strain" | "1" | "-" | "none" | "deg c" | "deg f" | "celsius"
+        | "gpm" | "lpm" | "slpm" | "l/min" | "sccm" | "na" | "n/a" => u(Other, 1.0, ""),
         _ => u(Unknown, 1.0, ""),
     }
 }
@@ -158,6 +159,10 @@ mod tests {
         assert_eq!(lookup("Volts").quantity, Quantity::Other);
         assert_eq!(lookup("m/s^2").quantity, Quantity::Other);
         assert_eq!(lookup("°C").quantity, Quantity::Other);
+        // a LabVIEW thermocouple and flow log's `Y_Unit_Label`s
+        for t in ["Deg C", "gpm", "SLPM", "NA"] {
+            assert_eq!(lookup(t).quantity, Quantity::Other, "{t}");
+        }
         assert_eq!(lookup("").quantity, Quantity::None);
         assert_eq!(lookup("furlong").quantity, Quantity::Unknown);
         assert_eq!(lookup("mN").si_scale, 1e-3);
