@@ -18,6 +18,7 @@ use std::path::Path;
 use crate::rig::RigConfig;
 
 mod blocks;
+mod datetime;
 mod detect;
 mod encoder_text;
 mod lvm;
@@ -198,8 +199,17 @@ impl ParsedFile {
 /// expected there.
 pub fn parse_bytes(path: &Path, bytes: &[u8], rig: &RigConfig) -> Result<ParsedFile, ParseError> {
     let err = |f: blocks::Fail| ParseError { path: path.display().to_string(), line: f.line, message: f.message };
-    let text = text::decode(bytes);
-    let layout = detect::detect(&text).map_err(err)?;
+    let mut text = text::decode(bytes);
+    let mut layout = detect::detect(&text).map_err(err)?;
+    // A plain table whose time is written as dates and times of day (see `datetime`).
+    let stamped = if layout == Layout::Plain { datetime::rewrite(&text.body) } else { None };
+    let stamped_note = stamped.map(|r| {
+        text.body = std::borrow::Cow::Owned(r.body);
+        format!("{} date-time stamps read as seconds after the first, `{}` (no time zone)", r.stamps, r.origin)
+    });
+    if stamped_note.is_some() {
+        layout = detect::detect(&text).map_err(err)?;
+    }
     let assembled = match layout {
         Layout::Mts793 => mts793::parse(&text, rig),
         Layout::TestSuite => plain::parse(&text, Layout::TestSuite),
@@ -209,6 +219,7 @@ pub fn parse_bytes(path: &Path, bytes: &[u8], rig: &RigConfig) -> Result<ParsedF
     }
     .map_err(err)?;
     let mut assembled = assembled;
+    assembled.notes.extend(stamped_note);
     if text.unquoted {
         assembled.notes.push("every field is in double quotes (a TestSuite CSV export): quotes removed".into());
     }

@@ -250,6 +250,26 @@ mod tests {
     }
 
     #[test]
+    fn absolute_date_time_stamps_become_seconds() {
+        // LabVIEW's "Write To Measurement File" without its header, absolute time per channel
+        let s = "Time\tEncoder\tTime\tVolt\r\n\
+            2/3/2019  02:25:15.834818\t0\t2/3/2019  02:25:15.834831\t1.5\r\n\
+            2/3/2019  02:25:15.838151\t4\t2/3/2019  02:25:15.838164\t1.25\r\n\
+            2/3/2019  02:25:15.841484\t8\t2/3/2019  02:25:15.841497\t1\r\n";
+        let p = parse_bytes(Path::new("e.lvm"), s.as_bytes(), &RigConfig::default()).unwrap();
+        assert_eq!(p.layout, Layout::Plain);
+        let t = &p.channel(Role::Time).unwrap().values;
+        assert_eq!(t, &[0.0, 0.003333, 0.006666]);
+        assert_eq!(p.channel(Role::EncoderAngle).unwrap().name, "Encoder");
+        assert!(
+            p.notes.iter().any(|n| n
+                == "6 date-time stamps read as seconds after the first, `2/3/2019  02:25:15.834818` (no time zone)"),
+            "{:?}",
+            p.notes
+        );
+    }
+
+    #[test]
     fn header_count_mismatch_is_reported() {
         let e = parse_str("Time (s)\tForce (kN)\tX\n0\t1\n").unwrap_err();
         assert_eq!(e.line, Some(1));
