@@ -79,8 +79,12 @@ fn is_quoted(body: &[u8]) -> bool {
 
 /// The text with its CSV quoting removed: the quotes around fields dropped and a doubled quote
 /// inside one kept as one; separators inside quotes stay as they are (only preamble lines hold
-/// them), and so do the lines, so line numbers are those of the file.
+/// them), and so do the lines, so line numbers are those of the file. Where commas separate the
+/// fields and quoted numbers have decimal commas (`"0,5","1,25"`), the separating commas become
+/// semicolons, so that neither is taken for the other.
 pub(crate) fn unquote(body: &[u8]) -> Vec<u8> {
+    let comma_separated = body.windows(3).any(|w| w == b"\",\"");
+    let outside_comma = if comma_separated && has_quoted_decimal_comma(body) { b';' } else { b',' };
     let mut out = Vec::with_capacity(body.len());
     let mut in_quotes = false;
     let mut i = 0;
@@ -96,11 +100,27 @@ pub(crate) fn unquote(body: &[u8]) -> Vec<u8> {
                 in_quotes = false;
                 out.push(b'\n');
             }
+            b',' if !in_quotes => out.push(outside_comma),
             b => out.push(b),
         }
         i += 1;
     }
     out
+}
+
+/// Does a quoted field hold a number with a decimal comma (`"-40,25"`, `"2,1E-05"`)?
+fn has_quoted_decimal_comma(body: &[u8]) -> bool {
+    let mut rest = body;
+    while let Some(open) = rest.iter().position(|&b| b == b'"') {
+        let after = &rest[open + 1..];
+        let Some(close) = after.iter().position(|&b| b == b'"' || b == b'\n') else { return false };
+        let field = trim(&after[..close]);
+        if field.contains(&b',') && parse_field(field, b',').is_some() {
+            return true;
+        }
+        rest = &after[(close + 1).min(after.len())..];
+    }
+    false
 }
 
 /// Line ending from the first 64 KiB (enough lines for any export; the whole file would cost as
@@ -952,6 +972,9 @@ mod tests {
         // a quoted names row over unquoted numbers is a plain table
         assert!(!is_quoted(b"\"Time (s)\",\"Force [kN]\"\n0,1.5\n"));
         assert!(!is_quoted(b"Time\tForce\n0\t1\n"));
+        // commas between fields and in the numbers: the separators become semicolons
+        assert_eq!(unquote(b"\"t\",\"f\"\n\"0,5\",\"-1,25E-01\"\n"), b"t;f\n0,5;-1,25E-01\n");
+        assert_eq!(unquote(b"\"t\",\"f\"\n\"0.5\",\"1.25\"\n"), b"t,f\n0.5,1.25\n");
         let t = decode(b"\"t\";\"f\"\r\n\"0\";\"1,5\"\r\n");
         assert!(t.unquoted);
         assert_eq!(&*t.body, b"t;f\r\n0;1,5\r\n");
