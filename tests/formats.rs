@@ -263,6 +263,26 @@ fn inspect_json_has_the_agreed_fields() {
 }
 
 #[test]
+fn inspect_prints_the_notes_as_well_as_the_warnings() {
+    // a quoted TestSuite CSV: its note (quotes removed) is shown
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("run.csv");
+    std::fs::write(
+        &file,
+        "\"Test: T\"\n\"Time\";\"Force\";\"Crosshead\"\n\"sec\";\"kN\";\"mm\"\n\"0\";\"1,5\";\"2\"\n\"0,5\";\"1,25\";\"2,5\"\n",
+    )
+    .unwrap();
+    let out = std::process::Command::new(crate::common::bin()).arg("inspect").arg(&file).output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let text = String::from_utf8(out.stdout).unwrap();
+    assert!(text.contains("  layout test_suite, encoding utf8, decimal separator `,`\n"), "{text}");
+    assert!(
+        text.contains("  note: every field is in double quotes (a TestSuite CSV export): quotes removed\n"),
+        "{text}"
+    );
+}
+
+#[test]
 fn every_real_file_parses() {
     let mut n = 0;
     for f in std::fs::read_dir(real_file("")).unwrap() {

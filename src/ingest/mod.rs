@@ -527,5 +527,8 @@ pub fn inspect_cli(args: InspectArgs, g: GlobalOpts) -> anyhow::Result<Outcome> 
     for w in &parsed.warnings {
         println!("  warning: {w}");
     }
+    for n in &parsed.notes {
+        println!("  note: {n}");
+    }
     Ok(Outcome::Clean)
 }
