@@ -119,6 +119,7 @@ pub fn nightly(args: &NightlyArgs, g: GlobalOpts) -> anyhow::Result<NightlySumma
     let cfg = IngestConfig { dir: args.dir.clone(), store: store_root.clone(), rig: rig.clone(), quiet: g.quiet };
     let (ingest, entries) = crate::ingest::ingest(&cfg)?;
     crate::ingest::report_entries(&entries, g.quiet);
+    crate::ingest::warn_if_no_inputs(&ingest, &args.dir);
     let store = Store::open(&store_root)?;
     let state_path = store.path(STATE_FILE);
     let mut state: State =

@@ -72,6 +72,20 @@ fn campaign(dir: &Path) {
 }
 
 #[test]
+fn a_folder_without_input_files_is_said_so() {
+    let tmp = tempfile::tempdir().unwrap();
+    let data = tmp.path().join("data");
+    write(&data, "notes.docx", b"not an export");
+    let (code, out, err) = ingest(&data, &tmp.path().join("store"));
+    assert_eq!(code, 0, "{out}\n{err}");
+    assert!(err.contains("no input files here or below (looked for .txt, .dat, .lvm"), "{err}");
+    // a folder with an export: no such warning
+    write(&data, "CF-sin3-0.05.txt", mts793(40).as_bytes());
+    let (_, _, err) = ingest(&data, &tmp.path().join("store"));
+    assert!(!err.contains("no input files"), "{err}");
+}
+
+#[test]
 fn ingest_pairs_converts_rejects_and_reruns_incrementally() {
     let tmp = tempfile::tempdir().unwrap();
     let data = tmp.path().join("data");

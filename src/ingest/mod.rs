@@ -476,6 +476,7 @@ pub fn run_cli(args: IngestArgs, g: GlobalOpts) -> anyhow::Result<Outcome> {
     let cfg = IngestConfig::from_args(&args, g)?;
     let (summary, entries) = ingest(&cfg)?;
     report_entries(&entries, g.quiet);
+    warn_if_no_inputs(&summary, &cfg.dir);
     if g.json {
         println!("{}", serde_json::to_string_pretty(&summary)?);
     } else if !g.quiet {
@@ -492,6 +493,18 @@ pub fn report_entries(entries: &[CatalogEntry], quiet: bool) {
             FileStatus::Warning if !quiet => eprintln!("warning: {}", with_path(&e.path, &e.message)),
             _ => {}
         }
+    }
+}
+
+/// Say on stderr that `dir` held no input file (a mistyped folder reads as a campaign with nothing new).
+pub fn warn_if_no_inputs(summary: &IngestSummary, dir: &Path) {
+    if summary.files == 0 {
+        let kinds: Vec<String> = EXTENSIONS.iter().filter(|e| !e.is_empty()).map(|e| format!(".{e}")).collect();
+        eprintln!(
+            "warning: {}: no input files here or below (looked for {} and files without an extension)",
+            dir.display(),
+            kinds.join(", ")
+        );
     }
 }
 
