@@ -303,7 +303,7 @@ pub(crate) fn finish(
         .zip(cols)
         .map(|((name, unit), values)| RawChannel { name, unit, values })
         .collect();
-    let channels = roles::assign(raw, rig, &mut warnings, &mut notes);
+    let channels = roles::assign_with(raw, rig, &mut warnings, &mut notes, layout == Layout::Lvm);
 
     // segments of the series
     let mut segments: Vec<Segment> = Vec::with_capacity(seg_starts.len());

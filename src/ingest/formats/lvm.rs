@@ -549,6 +549,24 @@ mod tests {
     }
 
     #[test]
+    fn the_only_unnamed_channel_of_a_log_is_the_encoder() {
+        // LabVIEW's default name and no unit: the angle, in counts by its values
+        let s = format!("{HEAD_COMMA}{}", seg_comma("Untitled", "", &[(0.0, 0.0), (0.5, 4.0), (1.0, 9.0)]));
+        let p = parse_str(&s).unwrap();
+        let th = p.channel(Role::EncoderAngle).expect("the angle");
+        assert_eq!(th.name, "Untitled");
+        assert_eq!(th.values[2], 9.0 * std::f64::consts::TAU / 1024.0);
+        assert!(p.notes.iter().any(|n| n.contains("the file's only data channel")), "{:?}", p.notes);
+        // two such channels: neither (which would it be?)
+        let two = s
+            .replace("Channels,1,", "Channels,2,")
+            .replace("X_Value,Untitled,Comment", "X_Value,Untitled,Untitled 1,Comment");
+        let two = two.replace("0,0\n", "0,0,1\n").replace("0.5,4\n", "0.5,4,1\n").replace("1,9\n", "1,9,1\n");
+        let p = parse_str(&two).unwrap();
+        assert!(p.channel(Role::EncoderAngle).is_none(), "{:?}", p.channels);
+    }
+
+    #[test]
     fn comma_separated_blank_lines_are_blank() {
         // a comma-separated LVM writes its blank line after the file header as `,`
         let s = HEAD_COMMA.replace("***End_of_Header***,\n\n", "***End_of_Header***,\n,\n")

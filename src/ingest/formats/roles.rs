@@ -109,6 +109,19 @@ pub(crate) fn assign(
     warnings: &mut Vec<String>,
     notes: &mut Vec<String>,
 ) -> Vec<Channel> {
+    assign_with(raw, rig, warnings, notes, false)
+}
+
+/// [`assign`]; with `sole_channel_angle` (a LabVIEW file), a file whose only data channel has
+/// neither a unit nor a telling name (`Untitled`, a DAQmx `Dev1/ctr0`) is the encoder log it was
+/// written for: that channel is the angle.
+pub(crate) fn assign_with(
+    raw: Vec<RawChannel>,
+    rig: &RigConfig,
+    warnings: &mut Vec<String>,
+    notes: &mut Vec<String>,
+    sole_channel_angle: bool,
+) -> Vec<Channel> {
     let info: Vec<UnitInfo> = raw.iter().map(|c| units::lookup(&c.unit)).collect();
     let mut roles: Vec<Option<Role>> = vec![None; raw.len()];
 
@@ -180,6 +193,21 @@ pub(crate) fn assign(
         });
         if let Some(i) = pick {
             roles[i] = Some(role);
+        }
+    }
+
+    // 3b. the only data channel of a LabVIEW log, unnamed and without a unit
+    let measured = |r: &Option<Role>| matches!(r, Some(Role::EncoderAngle | Role::Force | Role::Displacement));
+    if sole_channel_angle && !overridden.contains(&Role::EncoderAngle) && !roles.iter().any(measured) {
+        let data: Vec<usize> = (0..raw.len()).filter(|&i| roles[i].is_none()).collect();
+        if let [i] = data[..]
+            && info[i].quantity == Quantity::None
+        {
+            roles[i] = Some(Role::EncoderAngle);
+            notes.push(format!(
+                "channel `{}`: the file's only data channel, without a unit or a telling name: taken as the encoder angle",
+                raw[i].name
+            ));
         }
     }
 
