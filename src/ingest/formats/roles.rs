@@ -103,6 +103,7 @@ pub(crate) fn decide_angle_unit(values: &[f64], rig: &RigConfig, what: &str, not
 
 /// Assign roles and convert to SI. Only one channel each gets Time, Displacement, Force and
 /// EncoderAngle; several may be Command. `warnings`/`notes` receive what was decided and why.
+#[cfg(test)]
 pub(crate) fn assign(
     raw: Vec<RawChannel>,
     rig: &RigConfig,
