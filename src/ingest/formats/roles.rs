@@ -101,8 +101,7 @@ pub(crate) fn decide_angle_unit(values: &[f64], rig: &RigConfig, what: &str, not
     }
 }
 
-/// Assign roles and convert to SI. Only one channel each gets Time, Displacement, Force and
-/// EncoderAngle; several may be Command. `warnings`/`notes` receive what was decided and why.
+/// [`assign_with`] without the LabVIEW rule.
 #[cfg(test)]
 pub(crate) fn assign(
     raw: Vec<RawChannel>,
@@ -113,9 +112,11 @@ pub(crate) fn assign(
     assign_with(raw, rig, warnings, notes, false)
 }
 
-/// [`assign`]; with `sole_channel_angle` (a LabVIEW file), a file whose only data channel has
-/// neither a unit nor a telling name (`Untitled`, a DAQmx `Dev1/ctr0`) is the encoder log it was
-/// written for: that channel is the angle.
+/// Assign roles and convert to SI. Only one channel each gets Time, Displacement, Force and
+/// EncoderAngle; several may be Command. `warnings`/`notes` receive what was decided and why.
+/// With `sole_channel_angle` (a LabVIEW file), a file whose only data channel has neither a unit
+/// nor a telling name (`Untitled`, a DAQmx `Dev1/ctr0`) is the encoder log it was written for:
+/// that channel is the angle.
 pub(crate) fn assign_with(
     raw: Vec<RawChannel>,
     rig: &RigConfig,
