@@ -35,6 +35,11 @@ pub(crate) fn is_command_name(name: &str) -> bool {
     )
 }
 
+/// `Minute`, `Stunde`, `Segundo`...: a clock field, whose `m` is minutes, not metres.
+fn is_clock_name(name: &str) -> bool {
+    name_says(name, &[], &["hour", "hours", "minute", "minutes", "stunde", "minuten", "hora", "minuto", "minutos"])
+}
+
 pub(crate) fn is_time_name(name: &str) -> bool {
     name_says(name, &["zeit", "time", "tiempo", "temps", "tempo"], &["t"])
 }
@@ -181,8 +186,11 @@ pub(crate) fn assign_with(
         if overridden.contains(&role) {
             continue;
         }
-        let by_unit: Vec<usize> =
-            (0..raw.len()).filter(|&i| free(&roles, i) && quantities.contains(&info[i].quantity)).collect();
+        // (a LabVIEW clock channel `Minute [m]` is not a length)
+        let by_unit: Vec<usize> = (0..raw.len())
+            .filter(|&i| free(&roles, i) && quantities.contains(&info[i].quantity))
+            .filter(|&i| !(role == Role::Displacement && is_clock_name(&raw[i].name)))
+            .collect();
         let pick = by_unit.iter().copied().find(|&i| says(&raw[i].name)).or(by_unit.first().copied());
         let pick = pick.or_else(|| {
             // names second: a telling name without any unit
@@ -373,6 +381,21 @@ mod tests {
         let chs = assign(vec![raw("Time", "s"), raw("Axial Force", "kN"), raw("V1 ", "V")], &rig, &mut w, &mut n);
         assert_eq!(roles_of(&chs), vec![Role::Time, Role::Displacement, Role::Force]);
         assert!(w.iter().any(|m| m.contains("not a force unit")), "{w:?}");
+    }
+
+    #[test]
+    fn a_clock_channel_in_minutes_is_no_displacement() {
+        // a LabVIEW log's time-of-day fields beside its data
+        let (mut w, mut n) = (Vec::new(), Vec::new());
+        let chs = assign(
+            vec![raw("X_Value", "s"), raw("Voltage", "V"), raw("Hour", "h"), raw("Minute", "m")],
+            &RigConfig::default(),
+            &mut w,
+            &mut n,
+        );
+        assert_eq!(roles_of(&chs), vec![Role::Time, Role::Other, Role::Other, Role::Other]);
+        let chs = assign(vec![raw("Time", "s"), raw("Stroke", "m")], &RigConfig::default(), &mut w, &mut n);
+        assert_eq!(roles_of(&chs), vec![Role::Time, Role::Displacement]);
     }
 
     #[test]
