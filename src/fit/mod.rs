@@ -571,8 +571,9 @@ fn encoder_stage(
     let span = (t0, t0 + prep.window.len as f64 * prep.window.dt_s);
     // The alignment resamples the log on its own uniform clock: a sample without a value (an
     // empty field of the log) leaves the encoder stage out, and the backlash unidentified.
-    if let Some(k) = (0..enc.t_s.len()).find(|&k| !(enc.t_s[k].is_finite() && enc.theta_rad[k].is_finite())) {
-        let missing = enc.theta_rad.iter().zip(&enc.t_s).filter(|(a, t)| !(a.is_finite() && t.is_finite())).count();
+    let missing_at = |k: &usize| !(enc.t_s[*k].is_finite() && enc.theta_rad[*k].is_finite());
+    if let Some(k) = (0..enc.t_s.len()).find(missing_at) {
+        let missing = (0..enc.t_s.len()).filter(missing_at).count();
         out.flag("missing_samples");
         let note = format!(
             "encoder stage left out: the encoder log has {missing} samples without a value (the first is sample {})",
@@ -628,12 +629,13 @@ pub fn prepare(
         from + 1,
         to
     );
+    let holed = to - from < n;
     let in_stretch = |e: FitError| match e {
-        FitError::NoCycles(m) if to - from < n => FitError::NoCycles(m + &within),
-        FitError::Sampling(m) if to - from < n => FitError::Sampling(m + &within),
+        FitError::NoCycles(m) if holed => FitError::NoCycles(m + &within),
+        FitError::Sampling(m) if holed => FitError::Sampling(m + &within),
         e => e,
     };
-    if to - from < n {
+    if holed {
         out.flag("missing_samples");
     }
     let (displacement, force_n) = (&series.displacement_m[from..to], &series.force_n[from..to]);

@@ -5,7 +5,7 @@
 //! stamp becomes the exact decimal of its nanoseconds after the first one of the file (all time
 //! columns share that origin), in the stamps' own decimal mark; lines and all else stay as written.
 
-use super::text::{self, Sep};
+use super::text;
 
 /// A body whose date-time stamps were rewritten, and what to tell of it.
 pub(crate) struct Rewritten {
@@ -36,23 +36,18 @@ enum DateOrder {
 }
 
 /// The field separator of a line of stamps: tab if it has one, else semicolon, else comma.
-fn separator(line: &[u8]) -> Sep {
+fn separator(line: &[u8]) -> u8 {
     if line.contains(&b'\t') {
-        Sep::Tab
+        b'\t'
     } else if line.contains(&b';') {
-        Sep::Semicolon
+        b';'
     } else {
-        Sep::Comma
+        b','
     }
 }
 
-fn fields(line: &[u8], sep: Sep) -> Vec<&[u8]> {
-    let c = match sep {
-        Sep::Tab => b'\t',
-        Sep::Semicolon => b';',
-        _ => b',',
-    };
-    line.split(move |&b| b == c).collect()
+fn fields(line: &[u8], sep: u8) -> impl Iterator<Item = &[u8]> {
+    line.split(move |&b| b == sep)
 }
 
 /// Digits at `b[*i..]` (at most `max`), as a number; `None` without any.
@@ -196,16 +191,19 @@ pub(crate) fn rewrite(body: &[u8]) -> Option<Rewritten> {
     let probe: Vec<&[u8]> =
         lines(body).map(|(l, _)| l).filter(|l| l.iter().any(u8::is_ascii_digit)).take(PROBE_LINES).collect();
     let first_row = probe.iter().position(|l| {
-        let sep = separator(l);
-        let f = fields(l, sep);
+        let f: Vec<&[u8]> = fields(l, separator(l)).collect();
         f.iter().any(|x| parts(x).is_some()) && f.iter().all(|x| parts(x).is_some() || is_number_or_empty(x))
     })?;
     let sep = separator(probe[first_row]);
-    // Every stamp of the file, parsed once for the date order.
+    // Every stamp of the file, parsed once for the date order, and the first as written.
     let mut found: Vec<Parts> = Vec::new();
+    let mut origin = String::new();
     for (l, _) in lines(body) {
         for f in fields(l, sep) {
             if let Some(p) = parts(f) {
+                if found.is_empty() {
+                    origin = String::from_utf8_lossy(text::trim(f)).into_owned();
+                }
                 found.push(p);
             }
         }
@@ -213,22 +211,12 @@ pub(crate) fn rewrite(body: &[u8]) -> Option<Rewritten> {
     let order = date_order(&found);
     let stamps: Vec<Stamp> = found.iter().map(|p| stamp(p, order)).collect::<Option<_>>()?;
     let origin_ns = stamps.first()?.ns;
-    let origin = lines(body)
-        .flat_map(|(l, _)| fields(l, sep))
-        .find(|f| parts(f).is_some())
-        .map(|f| String::from_utf8_lossy(text::trim(f)).into_owned())
-        .unwrap_or_default();
-    let sep_byte = match sep {
-        Sep::Tab => b'\t',
-        Sep::Semicolon => b';',
-        _ => b',',
-    };
     let mut out = Vec::with_capacity(body.len());
     let mut next = stamps.iter();
     for (l, end) in lines(body) {
-        for (k, f) in fields(l, sep).into_iter().enumerate() {
+        for (k, f) in fields(l, sep).enumerate() {
             if k > 0 {
-                out.push(sep_byte);
+                out.push(sep);
             }
             if parts(f).is_some() {
                 let s = next.next().expect("one stamp per parsed field");

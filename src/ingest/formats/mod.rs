@@ -202,12 +202,15 @@ pub fn parse_bytes(path: &Path, bytes: &[u8], rig: &RigConfig) -> Result<ParsedF
     let mut text = text::decode(bytes);
     let mut layout = detect::detect(&text).map_err(err)?;
     // A plain table whose time is written as dates and times of day (see `datetime`).
-    let stamped = if layout == Layout::Plain { datetime::rewrite(&text.body) } else { None };
-    let stamped_note = stamped.map(|r| {
+    let mut stamped_note = None;
+    if layout == Layout::Plain
+        && let Some(r) = datetime::rewrite(&text.body)
+    {
+        stamped_note = Some(format!(
+            "{} date-time stamps read as seconds after the first, `{}` (no time zone)",
+            r.stamps, r.origin
+        ));
         text.body = std::borrow::Cow::Owned(r.body);
-        format!("{} date-time stamps read as seconds after the first, `{}` (no time zone)", r.stamps, r.origin)
-    });
-    if stamped_note.is_some() {
         layout = detect::detect(&text).map_err(err)?;
     }
     let assembled = match layout {
