@@ -15,6 +15,13 @@ use super::StoreError;
 /// 2.3-2.7 s -> 2.0-2.2 s, fit 7.1 -> 6.8 s (the same numbers), store 370 -> 523 MB.
 const COMPRESSION: ParquetCompression = ParquetCompression::Lz4Raw;
 
+/// Column statistics written: none. The store reads each file whole, so min/max statistics
+/// would skip nothing, and computing them was 6 % of an ingest's CPU (thesis campaign, seed 1:
+/// ingest 1.15 -> 1.06 s wall, the same data in the files).
+fn statistics() -> StatisticsOptions {
+    StatisticsOptions::empty()
+}
+
 /// Write `df` to `path` atomically, creating parent folders.
 ///
 /// Columns are encoded on the calling thread (`set_parallel(false)`): callers already write
@@ -29,6 +36,7 @@ pub fn write_parquet_atomic(path: &Path, df: &mut DataFrame) -> Result<(), Store
     let file = File::create(&tmp).map_err(|e| StoreError::io(&tmp, e))?;
     ParquetWriter::new(file)
         .with_compression(COMPRESSION)
+        .with_statistics(statistics())
         .set_parallel(false)
         .finish(df)
         .map_err(|e| StoreError::format(&tmp, e.to_string()))?;
