@@ -277,7 +277,7 @@ fn inspect_prints_the_notes_as_well_as_the_warnings() {
     let text = String::from_utf8(out.stdout).unwrap();
     assert!(text.contains("  layout test_suite, encoding utf8, decimal separator `,`\n"), "{text}");
     assert!(
-        text.contains("  note: every field is in double quotes (a TestSuite CSV export): quotes removed\n"),
+        text.contains("  note: the fields are in double quotes (a TestSuite or Bluehill CSV export): quotes removed\n"),
         "{text}"
     );
 }

@@ -250,6 +250,23 @@ mod tests {
     }
 
     #[test]
+    fn quoted_data_rows_under_an_unquoted_header() {
+        // the shape of Instron Bluehill's raw data CSV (Russian UI): key;value preamble lines,
+        // some values quoted, a names row, a units row in parentheses, quoted rows, CRLF
+        let s = "\u{414}\u{43b}\u{438}\u{43d}\u{430};\"30,00000\";mm\r\nGeometry;0\r\n\r\n\
+            Time;Extension;Load\r\n(s);(mm);(N)\r\n\
+            \"0,00000\";\"0,00000\";\"0,03241\"\r\n\"0,10000\";\"0,00578\";\"0,30490\"\r\n\
+            \"0,20000\";\"0,03069\";\"2,77361\"\r\n";
+        let p = parse_str(s).unwrap();
+        assert_eq!((p.layout, p.decimal_separator, p.rows), (Layout::Plain, ',', 3));
+        assert_eq!(p.channel(Role::Time).unwrap().values, [0.0, 0.1, 0.2]);
+        assert_eq!(p.channel(Role::Force).unwrap().values, [0.03241, 0.3049, 2.77361]);
+        let x = &p.channel(Role::Displacement).unwrap().values;
+        assert!(x.iter().zip([0.0, 5.78e-6, 3.069e-5]).all(|(a, b)| (a - b).abs() < 1e-18), "{x:?}");
+        assert!(p.notes.iter().any(|n| n.contains("double quotes")), "{:?}", p.notes);
+    }
+
+    #[test]
     fn absolute_date_time_stamps_become_seconds() {
         // LabVIEW's "Write To Measurement File" without its header, absolute time per channel
         let s = "Time\tEncoder\tTime\tVolt\r\n\

@@ -61,20 +61,25 @@ pub(crate) fn decode(bytes: &[u8]) -> Text<'_> {
     Text { body, encoding, line_ending, had_bom, unquoted }
 }
 
-/// Is every field quoted, as TestSuite writes its CSV exports (`"Zeit ";"Laufzeit "`,
-/// `"296,95";"276,71"`)? Its first non-blank line is one quoted field or more, and so is the
-/// first line that holds a digit after it.
+/// Are the fields quoted? Either every field, as TestSuite writes its CSV exports (`"Zeit ";"Laufzeit "`,
+/// `"296,95";"276,71"`): the first non-blank line is one quoted field or more, and so is the first
+/// line that holds a digit after it. Or the data rows, under a preamble and header that are
+/// not (Instron Bluehill's raw data CSV: `Geometry;0`, `Time;Extension;Load`, `(s);(mm);(N)`, then
+/// `"0,10000";"0,00578";"0,30490"`): the last two non-blank lines are quoted and hold digits.
 fn is_quoted(body: &[u8]) -> bool {
     let quoted_line = |l: &[u8]| {
         let t = trim(l);
         t.len() >= 2 && t[0] == b'"' && t[t.len() - 1] == b'"'
     };
+    let has_digit = |l: &[u8]| l.iter().any(u8::is_ascii_digit);
     let mut lines = body.split(|&b| b == b'\n').filter(|l| !is_blank(l));
-    match lines.next() {
-        Some(first) if quoted_line(first) => {}
-        _ => return false,
-    }
-    lines.find(|l| l.iter().any(u8::is_ascii_digit)).is_some_and(quoted_line)
+    let all_fields = match lines.next() {
+        Some(first) if quoted_line(first) => lines.find(|l| has_digit(l)).is_some_and(quoted_line),
+        _ => false,
+    };
+    let mut last = body.rsplit(|&b| b == b'\n').filter(|l| !is_blank(l)).take(2);
+    let data_rows = last.by_ref().filter(|l| quoted_line(l) && has_digit(l)).count() == 2;
+    all_fields || data_rows
 }
 
 /// The text with its CSV quoting removed: the quotes around fields dropped and a doubled quote
@@ -972,6 +977,12 @@ mod tests {
         // a quoted names row over unquoted numbers is a plain table
         assert!(!is_quoted(b"\"Time (s)\",\"Force [kN]\"\n0,1.5\n"));
         assert!(!is_quoted(b"Time\tForce\n0\t1\n"));
+        // quoted data rows under a preamble and header that are not (Instron Bluehill)
+        let bluehill = "Length;\"30,00000\";mm\n\nTime;Load\n(s);(N)\n\"0,00000\";\"0,03241\"\n\"0,10000\";\"0,30490\"\r\n\n";
+        assert!(is_quoted(bluehill.as_bytes()));
+        assert_eq!(unquote(bluehill.as_bytes()), b"Length;30,00000;mm\n\nTime;Load\n(s);(N)\n0,00000;0,03241\n0,10000;0,30490\r\n\n");
+        // one quoted row is no quoting of the data
+        assert!(!is_quoted(b"Time;Load\n0;1\n\"2\";\"3\"\n"));
         // commas between fields and in the numbers: the separators become semicolons
         assert_eq!(unquote(b"\"t\",\"f\"\n\"0,5\",\"-1,25E-01\"\n"), b"t;f\n0,5;-1,25E-01\n");
         assert_eq!(unquote(b"\"t\",\"f\"\n\"0.5\",\"1.25\"\n"), b"t,f\n0.5,1.25\n");
