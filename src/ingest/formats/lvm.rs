@@ -11,6 +11,8 @@ use super::text::{self, Cursor, Sep, Text, to_string};
 use super::{Encoding, Layout};
 
 const END_OF_HEADER: &[u8] = b"***End_of_Header***";
+const START_SPECIAL: &[u8] = b"***Start_Special***";
+const END_SPECIAL: &[u8] = b"***End_Special***";
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 enum XColumns {
@@ -78,7 +80,10 @@ impl SegHeader {
     /// The value of `key` for channel `k` (Multi: every second field), falling back to the first.
     fn get(&self, key: &str, k: usize, x: XColumns) -> Option<&str> {
         let v = self.values(key)?;
-        let idx = if x == XColumns::Multi { 2 * k } else { k };
+        // With an x column per channel a value stands before its blank (LabVIEW: `Volts`, ``,
+        // `g`), or after it, over its channel's data column (NI Multisim: ``, `V`, ``, `V`).
+        let after_blank = v.first().is_some_and(|s| s.is_empty()) && v.get(1).is_some_and(|s| !s.is_empty());
+        let idx = if x == XColumns::Multi { 2 * k + usize::from(after_blank) } else { k };
         v.get(idx).filter(|s| !s.is_empty()).or_else(|| v.iter().find(|s| !s.is_empty())).map(String::as_str)
     }
 }
@@ -165,12 +170,28 @@ pub(crate) fn parse(t: &Text<'_>, _rig: &RigConfig) -> Result<Assembled, Fail> {
 
     let mut col = Collector::default();
     let mut seg_no = 0;
+    let mut specials = 0;
     loop {
         while cur.peek().is_some_and(|(l, _)| is_blank_row(l, sep)) {
             cur.next_line();
         }
         if cur.at_end() {
             break;
+        }
+        // A special block (NI Multisim writes its page and graph titles in them): no data.
+        if cur.peek().is_some_and(|(l, _)| text::trim(l).starts_with(START_SPECIAL)) {
+            let start = cur.line;
+            cur.next_line();
+            loop {
+                let Some((_, l)) = cur.next_line() else {
+                    return Err(Fail::at(start, "special block not closed: expected `***End_Special***`".to_string()));
+                };
+                if text::trim(l).starts_with(END_SPECIAL) {
+                    break;
+                }
+            }
+            specials += 1;
+            continue;
         }
         seg_no += 1;
         let seg_line = cur.line;
@@ -224,7 +245,7 @@ pub(crate) fn parse(t: &Text<'_>, _rig: &RigConfig) -> Result<Assembled, Fail> {
                 for (i, n) in names.iter().enumerate() {
                     if i + 1 == names.len() && n.eq_ignore_ascii_case("Comment") {
                         lay.push(Col::Comment);
-                    } else if n.eq_ignore_ascii_case("X_Value") {
+                    } else if is_x_name(n) {
                         lay.push(Col::X);
                     } else {
                         lay.push(Col::Y(ys.len()));
@@ -448,10 +469,21 @@ pub(crate) fn parse(t: &Text<'_>, _rig: &RigConfig) -> Result<Assembled, Fail> {
     if col.is_empty() {
         return Err(Fail::file("LVM file without any segment: expected a segment header after the file header"));
     }
+    if specials > 0 {
+        a.notes.push(format!("{specials} special block(s) (`***Start_Special***` ... `***End_Special***`) skipped"));
+    }
     let (series, kept) = col.finish();
     a.series = series.unwrap_or_default();
     a.kept_out = kept;
     Ok(a)
+}
+
+/// Is `name` an x column's in a names row: `X_Value`, or numbered as NI Multisim writes its
+/// LVM exports (`X_Value_1`, `X_Value_2`)?
+fn is_x_name(name: &str) -> bool {
+    let Some(head) = name.get(..7).filter(|h| h.eq_ignore_ascii_case("X_Value")) else { return false };
+    let rest = &name[head.len()..];
+    rest.is_empty() || rest.strip_prefix('_').is_some_and(|n| !n.is_empty() && n.bytes().all(|b| b.is_ascii_digit()))
 }
 
 #[cfg(test)]
@@ -475,6 +507,29 @@ mod tests {
             s.push_str(&format!("{t},{v}\n"));
         }
         s
+    }
+
+    #[test]
+    fn multisim_special_blocks_and_numbered_x_columns() {
+        // the shape of NI Multisim's LVM export: special blocks before the segment, `X_Value_1`,
+        // `X_Value_2` (X_Columns Multi), `---` comments, no Decimal_Separator key, CRLF
+        let s = "LabVIEW Measurement\t\r\nWriter_Version\t0.92\r\nReader_Version\t1\r\nSeparator\tTab\r\n\
+            Multi_Headings\tYes\r\nX_Columns\tMulti\r\nTime_Pref\tRelative\r\n***End_of_Header***\t\r\n\r\n\r\n\
+            ***Start_Special***\r\nPage_tab_name\tTransient\r\n***End_Special***\r\n\
+            ***Start_Special***\r\nGraph name\tTransient\r\nLeft Axis\tLINEAR\tLabel=Voltage (V)\r\n***End_Special***\r\n\r\n\
+            Channels\t2\t\t\r\nSamples\t\t2\t\t2\t\r\nY_Unit_Label\t\tmm\t\tN\t\r\nX_Dimension\t\tTime\t\tTime\t\r\n\
+            X0\t\t0\t\t0\t\r\nDelta_X\t\t0.5\t\t0.5\t\r\n***End_of_Header***\t\r\n\
+            X_Value_1\tTrace_1(V(1) | V(PR1))\tX_Value_2\tTrace_2(V(2))\tComment\r\n\
+            0.000000e+00\t1.5\t0.000000e+00\t-2\t---\r\n5.000000e-01\t2.5\t5.000000e-01\t-3\t---\r\n";
+        let p = parse_str(s).unwrap();
+        assert_eq!((p.layout, p.rows, p.blocks), (Layout::Lvm, 2, 1));
+        assert_eq!(p.channel(Role::Time).unwrap().values, [0.0, 0.5]);
+        assert_eq!(p.channel(Role::Displacement).unwrap().values, [1.5e-3, 2.5e-3]);
+        assert_eq!(p.channel(Role::Force).unwrap().values, [-2.0, -3.0]);
+        assert!(p.notes.iter().any(|n| n.starts_with("2 special block(s)")), "{:?}", p.notes);
+        let e = parse_str(&s.replace("***End_Special***\r\n\r\n", "\r\n")).unwrap_err();
+        assert!(e.message.contains("special block not closed"), "{e}");
+        assert!(super::is_x_name("x_value_12") && !super::is_x_name("X_Value_") && !super::is_x_name("X_Values"));
     }
 
     #[test]

@@ -224,7 +224,9 @@ pub fn parse_bytes(path: &Path, bytes: &[u8], rig: &RigConfig) -> Result<ParsedF
     let mut assembled = assembled;
     assembled.notes.extend(stamped_note);
     if text.unquoted {
-        assembled.notes.push("the fields are in double quotes (a TestSuite or Bluehill CSV export): quotes removed".into());
+        assembled
+            .notes
+            .push("the fields are in double quotes (a TestSuite or Bluehill CSV export): quotes removed".into());
     }
     blocks::finish(assembled, text.encoding, text.line_ending, rig).map_err(err)
 }

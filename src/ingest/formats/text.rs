@@ -978,9 +978,13 @@ mod tests {
         assert!(!is_quoted(b"\"Time (s)\",\"Force [kN]\"\n0,1.5\n"));
         assert!(!is_quoted(b"Time\tForce\n0\t1\n"));
         // quoted data rows under a preamble and header that are not (Instron Bluehill)
-        let bluehill = "Length;\"30,00000\";mm\n\nTime;Load\n(s);(N)\n\"0,00000\";\"0,03241\"\n\"0,10000\";\"0,30490\"\r\n\n";
+        let bluehill =
+            "Length;\"30,00000\";mm\n\nTime;Load\n(s);(N)\n\"0,00000\";\"0,03241\"\n\"0,10000\";\"0,30490\"\r\n\n";
         assert!(is_quoted(bluehill.as_bytes()));
-        assert_eq!(unquote(bluehill.as_bytes()), b"Length;30,00000;mm\n\nTime;Load\n(s);(N)\n0,00000;0,03241\n0,10000;0,30490\r\n\n");
+        assert_eq!(
+            unquote(bluehill.as_bytes()),
+            b"Length;30,00000;mm\n\nTime;Load\n(s);(N)\n0,00000;0,03241\n0,10000;0,30490\r\n\n"
+        );
         // one quoted row is no quoting of the data
         assert!(!is_quoted(b"Time;Load\n0;1\n\"2\";\"3\"\n"));
         // commas between fields and in the numbers: the separators become semicolons
