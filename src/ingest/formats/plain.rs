@@ -38,6 +38,21 @@ fn looks_like_units(fields: &[String]) -> bool {
         && fields.iter().all(|f| f.is_empty() || units::lookup(f).quantity != Quantity::Unknown)
 }
 
+/// Where the lines under the first look like a table's rows with text fields among the
+/// numbers (`9.25,0.00005,"Qualified",,0.00`): the second line's number and its first text
+/// field, for the error message.
+fn text_among_numbers(hdr: &[(usize, &[u8])], enc: Encoding) -> Option<(usize, String)> {
+    let &(line, row) = hdr.get(1)?;
+    let sep = [Sep::Tab, Sep::Semicolon, Sep::Comma].into_iter().find(|s| row.iter().any(|&b| s.is_sep(b)))?;
+    let fields = split_fields(text::trim(row), sep);
+    let number = |f: &[u8]| text::parse_field(f, b'.').or_else(|| text::parse_field(f, b',')).is_some();
+    if !fields.iter().any(|f| number(f)) {
+        return None;
+    }
+    let (k, field) = fields.iter().enumerate().find(|(_, f)| !f.is_empty() && !number(f))?;
+    Some((line, format!("text among their numbers (field {}: `{}`)", k + 1, to_string(field, enc))))
+}
+
 /// Read a plain table or a TestSuite export (`layout` says which, detection decided it).
 pub(crate) fn parse(t: &Text<'_>, layout: Layout) -> Result<Assembled, Fail> {
     let buf: &[u8] = &t.body;
@@ -53,10 +68,18 @@ pub(crate) fn parse(t: &Text<'_>, layout: Layout) -> Result<Assembled, Fail> {
             break;
         }
         if hdr.len() >= 200 {
-            return Err(Fail::at(
-                cur.line,
-                "no numeric data within the first 200 lines: expected a header row, then rows of numbers",
-            ));
+            return Err(match text_among_numbers(&hdr, enc) {
+                Some((line, hint)) => Fail::at(
+                    line,
+                    format!(
+                        "no row of numbers alone within the first 200 lines: {hint}; expected a header row, then rows of numbers (text columns are not read)"
+                    ),
+                ),
+                None => Fail::at(
+                    cur.line,
+                    "no numeric data within the first 200 lines: expected a header row, then rows of numbers",
+                ),
+            });
         }
         hdr.push(cur.next_line().expect("peeked"));
     }
@@ -247,6 +270,17 @@ mod tests {
         // a bad value is reported on its line of the file
         let e = parse_str(&QUOTED_TESTSUITE.replace("\"-40,5\"", "\"-40,5x\"")).unwrap_err();
         assert_eq!(e.line, Some(10), "{e}");
+    }
+
+    #[test]
+    fn a_table_with_text_columns_is_named_for_them() {
+        let mut s = String::from("\"Stress Mpa\",\"Strain\",\"Qual State\",\"Elapsed Time Sec\"\n");
+        for i in 0..200 {
+            s.push_str(&format!("9.25,0.00005,\"Qualified\",{i}.5\n"));
+        }
+        let e = parse_str(&s).unwrap_err();
+        assert_eq!(e.line, Some(2), "{e}");
+        assert!(e.message.contains("the rows hold text among their numbers (field 3: `\"Qualified\"`)"), "{e}");
     }
 
     #[test]

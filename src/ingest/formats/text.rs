@@ -222,7 +222,7 @@ impl Sep {
         }
     }
     #[inline]
-    fn is_sep(self, b: u8) -> bool {
+    pub(crate) fn is_sep(self, b: u8) -> bool {
         match self {
             Sep::Tab => b == b'\t',
             Sep::Comma => b == b',',
