@@ -72,7 +72,7 @@ pub(crate) fn parse(t: &Text<'_>, layout: Layout) -> Result<Assembled, Fail> {
                 Some((line, hint)) => Fail::at(
                     line,
                     format!(
-                        "no row of numbers alone within the first 200 lines: {hint}; expected a header row, then rows of numbers (text columns are not read)"
+                        "no row of numbers alone within the first 200 lines: the rows hold {hint}, and text columns are not read: expected a header row, then rows of numbers"
                     ),
                 ),
                 None => Fail::at(
