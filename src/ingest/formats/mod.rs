@@ -26,6 +26,7 @@ mod mts793;
 mod plain;
 mod roles;
 pub mod text;
+mod textcols;
 pub mod units;
 
 pub use text::LineEnding;
@@ -219,9 +220,23 @@ pub fn parse_bytes(path: &Path, bytes: &[u8], rig: &RigConfig) -> Result<ParsedF
         Layout::Plain => plain::parse(&text, Layout::Plain),
         Layout::Lvm => lvm::parse(&text, rig),
         Layout::EncoderText => encoder_text::parse(&text, rig),
+    };
+    // A plain table that could not be read, once more without its text columns (see `textcols`).
+    let mut text_columns_note = None;
+    let assembled = match assembled {
+        Err(_)
+            if layout == Layout::Plain
+                && let Some(r) = textcols::rewrite(&text.body) =>
+        {
+            text_columns_note = Some(text_columns_note_of(&r));
+            text.body = std::borrow::Cow::Owned(r.body);
+            plain::parse(&text, Layout::Plain)
+        }
+        other => other,
     }
     .map_err(err)?;
     let mut assembled = assembled;
+    assembled.notes.extend(text_columns_note);
     assembled.notes.extend(stamped_note);
     if text.unquoted {
         assembled
@@ -229,6 +244,16 @@ pub fn parse_bytes(path: &Path, bytes: &[u8], rig: &RigConfig) -> Result<ParsedF
             .push("the fields are in double quotes (a TestSuite or Bluehill CSV export): quotes removed".into());
     }
     blocks::finish(assembled, text.encoding, text.line_ending, rig).map_err(err)
+}
+
+/// The note of a table read without its text columns.
+fn text_columns_note_of(r: &textcols::Rewritten) -> String {
+    let list = |names: &[String]| names.iter().map(|n| format!("`{n}`")).collect::<Vec<_>>().join(", ");
+    let mut note = format!("the rows hold text among their numbers: text columns {} left out", list(&r.text_columns));
+    if !r.empty_columns.is_empty() {
+        note.push_str(&format!(", and the empty columns {}", list(&r.empty_columns)));
+    }
+    note
 }
 
 /// Read one file from disk.

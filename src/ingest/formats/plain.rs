@@ -273,14 +273,32 @@ mod tests {
     }
 
     #[test]
-    fn a_table_with_text_columns_is_named_for_them() {
-        let mut s = String::from("\"Stress Mpa\",\"Strain\",\"Qual State\",\"Elapsed Time Sec\"\n");
+    fn a_table_with_text_columns_is_read_without_them() {
+        let mut s = String::from("\"Stress Mpa\",\"Strain\",\"Qual State\",\"Elapsed Time (s)\"\n");
         for i in 0..200 {
             s.push_str(&format!("9.25,0.00005,\"Qualified\",{i}.5\n"));
         }
+        let p = parse_str(&s).unwrap();
+        assert_eq!((p.layout, p.rows), (Layout::Plain, 200));
+        let names: Vec<&str> = p.channels.iter().map(|c| c.name.as_str()).collect();
+        assert_eq!(names, ["Stress Mpa", "Strain", "Elapsed Time (s)"]);
+        assert_eq!(p.channel(Role::Time).unwrap().values[..2], [0.5, 1.5]);
+        assert!(
+            p.notes.iter().any(|n| n == "the rows hold text among their numbers: text columns `Qual State` left out"),
+            "{:?}",
+            p.notes
+        );
+        // a text field later in a kept column is an error on its line
+        let e = parse_str(&s.replace("9.25,0.00005,\"Qualified\",7.5", "9.25,n/a,\"Qualified\",7.5")).unwrap_err();
+        assert_eq!(e.line, Some(9), "{e}");
+        // one column of numbers beside the text: not a table, named for its text
+        let mut s = String::from("\"Label\",\"Time (s)\"\n");
+        for i in 0..200 {
+            s.push_str(&format!("\"Qualified\",{i}.5\n"));
+        }
         let e = parse_str(&s).unwrap_err();
         assert_eq!(e.line, Some(2), "{e}");
-        assert!(e.message.contains("the rows hold text among their numbers (field 3: `\"Qualified\"`)"), "{e}");
+        assert!(e.message.contains("the rows hold text among their numbers (field 1: `\"Qualified\"`)"), "{e}");
     }
 
     #[test]
