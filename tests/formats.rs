@@ -283,6 +283,32 @@ fn inspect_prints_the_notes_as_well_as_the_warnings() {
 }
 
 #[test]
+fn inspect_reads_several_files_and_names_the_ones_it_cannot() {
+    let good = real_file("labview-short.lvm");
+    let dir = tempfile::tempdir().unwrap();
+    let bad = dir.path().join("bad.txt");
+    std::fs::write(&bad, "Time (s)\tForce [kN]\n0\t1\n0.5\tx\n").unwrap();
+    let run = |args: &[&std::ffi::OsStr]| std::process::Command::new(crate::common::bin()).args(args).output().unwrap();
+    let out = run(&["inspect".as_ref(), good.as_os_str(), bad.as_os_str()]);
+    assert_eq!(out.status.code(), Some(1));
+    let stdout = String::from_utf8(out.stdout).unwrap();
+    assert!(stdout.starts_with(&format!("{}\n  layout lvm,", good.display())), "{stdout}");
+    let stderr = String::from_utf8(out.stderr).unwrap();
+    assert!(stderr.contains(&format!("{}:3:", bad.display())), "{stderr}");
+    // JSON: an array, the file that cannot be read as its path and error
+    let out = run(&["--json".as_ref(), "inspect".as_ref(), good.as_os_str(), bad.as_os_str()]);
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(v[0]["path"], good.display().to_string());
+    assert_eq!(v[0]["layout"], "lvm");
+    assert_eq!(v[1]["path"], bad.display().to_string());
+    assert!(v[1]["error"].as_str().unwrap().contains(":3:"), "{v}");
+    // a folder is not a file: a usage error saying what to do
+    let out = run(&["inspect".as_ref(), dir.path().as_os_str()]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8(out.stderr).unwrap().contains("is a folder: inspect reads files"));
+}
+
+#[test]
 fn every_real_file_parses() {
     let mut n = 0;
     for f in std::fs::read_dir(real_file("")).unwrap() {

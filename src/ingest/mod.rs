@@ -33,13 +33,18 @@ pub struct IngestArgs {
     pub rig: Option<PathBuf>,
 }
 
-/// Show what one file holds: layout, encoding, channels with roles and units, rows, rate, warnings.
+/// Show what files hold: layout, encoding, channels with roles and units, rows, rate, warnings.
 ///
-/// Example: `benchproc inspect data/CF-sin3-0.05.txt --json`
+/// Several files are shown in turn; one that cannot be read is named on stderr with its line and
+/// reason, the others go on (exit status 1). With `--json`, one file gives an object, several an
+/// array (a file that cannot be read: its `path` and `error`).
+///
+/// Example: `benchproc inspect data/CF-sin3-0.05.txt --json`, `benchproc inspect data/CF/*.txt`
 #[derive(Debug, clap::Args)]
 pub struct InspectArgs {
-    /// The file to read.
-    pub file: PathBuf,
+    /// The files to read.
+    #[arg(required = true)]
+    pub files: Vec<PathBuf>,
     /// Rig configuration (TOML): channel-role overrides.
     #[arg(long)]
     pub rig: Option<PathBuf>,
@@ -515,12 +520,48 @@ fn with_path(path: &str, message: &str) -> String {
 /// `benchproc inspect`.
 pub fn inspect_cli(args: InspectArgs, g: GlobalOpts) -> anyhow::Result<Outcome> {
     let rig = crate::rig::RigConfig::load_or_default(args.rig.as_deref())?;
-    let parsed = formats::parse_file(&args.file, &rig)?;
-    if g.json {
-        println!("{}", serde_json::to_string_pretty(&parsed)?);
-        return Ok(Outcome::Clean);
+    let mut outcome = Outcome::Clean;
+    let mut json = Vec::with_capacity(args.files.len());
+    for file in &args.files {
+        let parsed = if file.is_dir() {
+            let dir = file.display().to_string();
+            let dir = dir.trim_end_matches('/');
+            Err(anyhow::anyhow!(
+                "{dir}: is a folder: inspect reads files (`benchproc inspect {dir}/*.txt`), `benchproc ingest {dir}` a folder"
+            ))
+        } else {
+            formats::parse_file(file, &rig).map_err(anyhow::Error::from)
+        };
+        let parsed = match parsed {
+            Ok(p) => p,
+            Err(e) if args.files.len() > 1 => {
+                eprintln!("benchproc: error: {e}");
+                outcome = Outcome::SomeRejected;
+                json.push(serde_json::json!({ "path": file.display().to_string(), "error": e.to_string() }));
+                continue;
+            }
+            Err(e) => return Err(e),
+        };
+        if g.json {
+            let mut v = serde_json::to_value(&parsed)?;
+            if let Some(o) = v.as_object_mut() {
+                o.insert("path".into(), file.display().to_string().into());
+            }
+            json.push(v);
+        } else {
+            print_inspected(file, &parsed);
+        }
     }
-    println!("{}", args.file.display());
+    if g.json {
+        let out = if json.len() == 1 { json.remove(0) } else { serde_json::Value::Array(json) };
+        println!("{}", serde_json::to_string_pretty(&out)?);
+    }
+    Ok(outcome)
+}
+
+/// The text form of what `inspect` read from `file`.
+fn print_inspected(file: &Path, parsed: &formats::ParsedFile) {
+    println!("{}", file.display());
     println!(
         "  layout {}, encoding {}, decimal separator `{}`",
         parsed.layout.as_str(),
@@ -543,5 +584,4 @@ pub fn inspect_cli(args: InspectArgs, g: GlobalOpts) -> anyhow::Result<Outcome> 
     for n in &parsed.notes {
         println!("  note: {n}");
     }
-    Ok(Outcome::Clean)
 }
