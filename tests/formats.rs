@@ -528,6 +528,43 @@ proptest! {
         }
     }
 
+    /// Tables of numbers, quoted words and empty fields under a names row: read (every channel
+    /// as long as the rows) or refused with a message, never a panic.
+    #[test]
+    fn tables_with_text_fields_never_panic(
+        sep in prop_oneof![Just(","), Just(";"), Just("\t")],
+        kinds in proptest::collection::vec(0u8..4, 2..6),
+        rows in 1usize..60,
+        seed in any::<u64>(),
+    ) {
+        let mut s: String = kinds.iter().enumerate().map(|(k, _)| format!("\"c{k} (s)\"")).collect::<Vec<_>>().join(sep);
+        s.push('\n');
+        let mut x = seed | 1;
+        for r in 0..rows {
+            let fields: Vec<String> = kinds
+                .iter()
+                .map(|&kind| {
+                    x ^= x << 13;
+                    x ^= x >> 7;
+                    x ^= x << 17;
+                    match (kind, x % 7) {
+                        (_, 0) => String::new(),
+                        (0, _) => format!("{r}.5"),
+                        (1, _) => format!("{}", (x % 1000) as f64 / 8.0),
+                        (2, _) => "\"Qualified\"".into(),
+                        _ => format!("\"E-{}\"", x % 20),
+                    }
+                })
+                .collect();
+            s.push_str(&fields.join(sep));
+            s.push('\n');
+        }
+        match parse_bytes(Path::new("t.csv"), s.as_bytes(), &RigConfig::default()) {
+            Ok(p) => prop_assert!(p.channels.iter().all(|c| c.values.len() == p.rows)),
+            Err(e) => prop_assert!(!e.message.is_empty()),
+        }
+    }
+
     /// Any finite numbers written with `.` or `,` (shortest round-trip form, exponents too)
     /// come back bit for bit.
     #[test]
