@@ -72,8 +72,8 @@ fn mixes_text_and_numbers(line: &[u8]) -> bool {
     f.iter().any(|x| is_number(x)) && f.iter().any(|x| !x.is_empty() && !is_number(x))
 }
 
-/// The body with the text and empty columns left out, where its rows mix text and numbers and
-/// at least two columns of numbers remain; `None` otherwise.
+/// The body with the text and empty columns left out, where its rows mix text and numbers, there
+/// is such a column, and at least two columns of numbers remain; `None` otherwise.
 pub(crate) fn rewrite(body: &[u8]) -> Option<Rewritten> {
     let lines: Vec<(&[u8], &[u8])> = lines(body).collect();
     let first = lines
@@ -102,7 +102,8 @@ pub(crate) fn rewrite(body: &[u8]) -> Option<Rewritten> {
             }
         })
         .collect();
-    if kinds.iter().filter(|k| **k == Column::Numbers).count() < 2 {
+    let numbers = kinds.iter().filter(|k| **k == Column::Numbers).count();
+    if numbers < 2 || numbers == width {
         return None;
     }
     // The names row: the last non-blank line above the rows with as many fields.
@@ -171,5 +172,7 @@ mod tests {
         let r = rewrite(b"t,x,q,f\n\"0,5\",\"1,25\",\"ok\",2\n").expect("text column");
         assert_eq!(String::from_utf8(r.body).unwrap(), "t;x;f\n0,5;1,25;2\n");
         assert!(rewrite(b"t,x\n0,ok\n1,ok\n").is_none());
+        // a stray word in columns of numbers: no column to leave out
+        assert!(rewrite(b"t,x,y\n0,n/a,1\n1,2,3\n2,3,4\n").is_none());
     }
 }
