@@ -167,20 +167,6 @@ fn is_number_or_empty(f: &[u8]) -> bool {
     t.is_empty() || text::parse_field(t, b'.').is_some() || text::parse_field(t, b',').is_some()
 }
 
-/// Lines of the body: content without its line end, and the line end as written.
-fn lines(body: &[u8]) -> impl Iterator<Item = (&[u8], &[u8])> {
-    let mut pos = 0;
-    std::iter::from_fn(move || {
-        if pos >= body.len() {
-            return None;
-        }
-        let (content, next) = text::line_at(body, pos);
-        let end = &body[pos + content.len()..next];
-        pos = next;
-        Some((content, end))
-    })
-}
-
 /// How many of the first lines that hold a digit are looked at for stamps.
 const PROBE_LINES: usize = 20;
 
@@ -188,8 +174,11 @@ const PROBE_LINES: usize = 20;
 /// stamps and numbers (at least one stamp a row); `None` where they are not.
 pub(crate) fn rewrite(body: &[u8]) -> Option<Rewritten> {
     // The first lines with a digit: a header row has none, or is not all stamps and numbers.
-    let probe: Vec<&[u8]> =
-        lines(body).map(|(l, _)| l).filter(|l| l.iter().any(u8::is_ascii_digit)).take(PROBE_LINES).collect();
+    let probe: Vec<&[u8]> = text::lines_with_ends(body)
+        .map(|(l, _)| l)
+        .filter(|l| l.iter().any(u8::is_ascii_digit))
+        .take(PROBE_LINES)
+        .collect();
     let first_row = probe.iter().position(|l| {
         let f: Vec<&[u8]> = fields(l, separator(l)).collect();
         f.iter().any(|x| parts(x).is_some()) && f.iter().all(|x| parts(x).is_some() || is_number_or_empty(x))
@@ -198,7 +187,7 @@ pub(crate) fn rewrite(body: &[u8]) -> Option<Rewritten> {
     // Every stamp of the file, parsed once for the date order, and the first as written.
     let mut found: Vec<Parts> = Vec::new();
     let mut origin = String::new();
-    for (l, _) in lines(body) {
+    for (l, _) in text::lines_with_ends(body) {
         for f in fields(l, sep) {
             if let Some(p) = parts(f) {
                 if found.is_empty() {
@@ -213,7 +202,7 @@ pub(crate) fn rewrite(body: &[u8]) -> Option<Rewritten> {
     let origin_ns = stamps.first()?.ns;
     let mut out = Vec::with_capacity(body.len());
     let mut next = stamps.iter();
-    for (l, end) in lines(body) {
+    for (l, end) in text::lines_with_ends(body) {
         for (k, f) in fields(l, sep).enumerate() {
             if k > 0 {
                 out.push(sep);

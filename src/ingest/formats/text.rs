@@ -312,6 +312,20 @@ pub(crate) fn line_at(buf: &[u8], pos: usize) -> (&[u8], usize) {
     }
 }
 
+/// Lines of the body: content without its line end, and the line end as written.
+pub(crate) fn lines_with_ends(body: &[u8]) -> impl Iterator<Item = (&[u8], &[u8])> {
+    let mut pos = 0;
+    std::iter::from_fn(move || {
+        if pos >= body.len() {
+            return None;
+        }
+        let (content, next) = line_at(body, pos);
+        let end = &body[pos + content.len()..next];
+        pos = next;
+        Some((content, end))
+    })
+}
+
 // ---------------------------------------------------------------------------------------------
 // Numbers
 // ---------------------------------------------------------------------------------------------

@@ -75,7 +75,7 @@ fn mixes_text_and_numbers(line: &[u8]) -> bool {
 /// The body with the text and empty columns left out, where its rows mix text and numbers, there
 /// is such a column, and at least two columns of numbers remain; `None` otherwise.
 pub(crate) fn rewrite(body: &[u8]) -> Option<Rewritten> {
-    let lines: Vec<(&[u8], &[u8])> = lines(body).collect();
+    let lines: Vec<(&[u8], &[u8])> = text::lines_with_ends(body).collect();
     let first = lines
         .iter()
         .enumerate()
@@ -135,20 +135,6 @@ pub(crate) fn rewrite(body: &[u8]) -> Option<Rewritten> {
         out.extend_from_slice(end);
     }
     Some(Rewritten { body: out, text_columns: named(Column::Text), empty_columns: named(Column::Empty) })
-}
-
-/// Lines of the body: content without its line end, and the line end as written.
-fn lines(body: &[u8]) -> impl Iterator<Item = (&[u8], &[u8])> {
-    let mut pos = 0;
-    std::iter::from_fn(move || {
-        if pos >= body.len() {
-            return None;
-        }
-        let (content, next) = text::line_at(body, pos);
-        let end = &body[pos + content.len()..next];
-        pos = next;
-        Some((content, end))
-    })
 }
 
 #[cfg(test)]
