@@ -133,14 +133,36 @@ pub(crate) fn parse(t: &Text<'_>, layout: Layout) -> Result<Assembled, Fail> {
             ),
         ));
     }
+    // Preamble lines: `key: value` (TestSuite) or `key;value;unit` in the table's separator
+    // (Instron Bluehill) become metadata; the others are skipped, and said so.
+    let mut skipped: Vec<(usize, &[u8])> = Vec::new();
     for &(n, l) in &hdr[..names_idx] {
         let s = to_string(text::trim(l), enc);
+        let fields = header_fields(l, sep, enc);
         match s.split_once(':') {
             Some((k, v)) if !k.trim().is_empty() && k.len() <= 40 => {
                 a.metadata.entry(k.trim().to_string()).or_insert_with(|| v.trim().to_string());
             }
-            _ => a.notes.push(format!("line {n}: preamble line `{}` skipped", text::show(l))),
+            _ if sep != Sep::Whitespace
+                && fields.len() >= 2
+                && !fields[0].is_empty()
+                && fields[0].chars().count() <= 60
+                && text::parse_field(fields[0].as_bytes(), dec).is_none() =>
+            {
+                let value: Vec<&str> = fields[1..].iter().map(|f| f.as_str()).filter(|f| !f.is_empty()).collect();
+                a.metadata.entry(fields[0].clone()).or_insert_with(|| value.join(" "));
+            }
+            _ => skipped.push((n, l)),
         }
+    }
+    match skipped.as_slice() {
+        [] => {}
+        [(n, l)] => a.notes.push(format!("line {n}: preamble line `{}` skipped", text::show(l))),
+        [(first, l), .., (last, _)] => a.notes.push(format!(
+            "lines {first}-{last}: {} preamble lines skipped, the first `{}`",
+            skipped.len(),
+            text::show(l)
+        )),
     }
     let units: Vec<String> = match units_row {
         Some(mut u) => {
@@ -316,6 +338,19 @@ mod tests {
         let x = &p.channel(Role::Displacement).unwrap().values;
         assert!(x.iter().zip([0.0, 5.78e-6, 3.069e-5]).all(|(a, b)| (a - b).abs() < 1e-18), "{x:?}");
         assert!(p.notes.iter().any(|n| n.contains("double quotes")), "{:?}", p.notes);
+        // its `key;value;unit` preamble is metadata
+        assert_eq!(p.metadata["\u{414}\u{43b}\u{438}\u{43d}\u{430}"], "30,00000 mm");
+        assert_eq!(p.metadata["Geometry"], "0");
+        assert!(!p.notes.iter().any(|n| n.contains("preamble")), "{:?}", p.notes);
+    }
+
+    #[test]
+    fn free_text_preamble_lines_are_skipped_in_one_note() {
+        let one = parse_str("Tensile test\nTime (s)\tForce [kN]\n0\t1.5\n0.5\t2\n").unwrap();
+        assert_eq!(one.notes, ["line 1: preamble line `Tensile test` skipped"]);
+        let four =
+            parse_str("Tensile test\nplate 4\n\nsecond run\nlast\nTime (s)\tForce [kN]\n0\t1.5\n0.5\t2\n").unwrap();
+        assert_eq!(four.notes, ["lines 1-5: 4 preamble lines skipped, the first `Tensile test`"]);
     }
 
     #[test]
