@@ -72,7 +72,7 @@ def tree_rss_kib(root_pid):
 
 
 def measure(cmd, label, env=None):
-    """Run cmd; return dict(wall_s, cpu_s, peak_mib, code)."""
+    """Run cmd; return dict(wall_s, cpu_s, peak_mib, code, stderr)."""
     before = os.times()
     t0 = time.perf_counter()
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=env)
@@ -107,7 +107,8 @@ def measure(cmd, label, env=None):
     if proc.returncode not in (0, 1):
         sys.stderr.write(err.decode(errors="replace")[-4000:])
         raise SystemExit(f"{label} failed with exit code {proc.returncode}")
-    return dict(wall_s=wall, cpu_s=cpu, peak_mib=peak[0] / 1024.0, code=proc.returncode)
+    return dict(wall_s=wall, cpu_s=cpu, peak_mib=peak[0] / 1024.0, code=proc.returncode,
+                stderr=err.decode(errors="replace"))
 
 
 def run(cmd):
@@ -144,39 +145,51 @@ def num(x):
         return None
 
 
-def accuracy(truth_path, peer_csv, ours_csv):
-    """Median and 90th-percentile relative error per parameter, over takes both tools report."""
+PARAMETERS = ("b_kg", "c_ns_per_m", "f_n", "k_e_n_per_m")
+
+
+def truth_by_take(truth_path):
+    """The campaign's true parameters by take id (truth.json of `benchproc synth`)."""
     with open(truth_path) as f:
         truth = json.load(f)
     takes = truth["takes"] if isinstance(truth, dict) and "takes" in truth else truth
-    by_id = {}
-    for t in takes:
-        by_id[t.get("take_id") or t["run_id"]] = t
-    peer = {r["run_id"]: r for r in read_csv(peer_csv) if r.get("status") == "ok"}
+    return {t.get("take_id") or t["run_id"]: t for t in takes}
+
+
+def our_fits(fits_csv):
+    """benchproc's fits.csv rows by take id (`run_id`, `run_id_takeN` for repeats)."""
     ours = {}
-    for r in read_csv(ours_csv):
+    for r in read_csv(fits_csv):
         key = r["run_id"] if r.get("take", "1") in ("", "1") else f'{r["run_id"]}_take{r["take"]}'
         ours[key] = r
-    params = [("b_kg", "b_kg"), ("c_ns_per_m", "c_ns_per_m"), ("f_n", "f_n"), ("k_e_n_per_m", "k_e_n_per_m")]
+    return ours
+
+
+def error_stats(by_id, table, col):
+    """(takes reported, median, 90th percentile) of the relative error of `col` against truth."""
+    errs = []
+    for tid, t in by_id.items():
+        true = num((t.get("fit_truth") or t.get("truth") or t).get(col))
+        if true is None or true == 0 or tid not in table:
+            continue
+        est = num(table[tid].get(col))
+        if est is not None:
+            errs.append(abs(est - true) / abs(true))
+    if not errs:
+        return 0, float("nan"), float("nan")
+    errs.sort()
+    return len(errs), statistics.median(errs), errs[min(len(errs) - 1, int(0.9 * len(errs)))]
+
+
+def accuracy(truth_path, peer_csv, ours_csv):
+    """Median and 90th-percentile relative error per parameter, over takes both tools report."""
+    by_id = truth_by_take(truth_path)
+    peer = {r["run_id"]: r for r in read_csv(peer_csv) if r.get("status") == "ok"}
+    ours = our_fits(ours_csv)
     rows = []
-    for col, tkey in params:
+    for col in PARAMETERS:
         for tool, table in (("peer", peer), ("benchproc", ours)):
-            errs, reported = [], 0
-            for tid, t in by_id.items():
-                true = num((t.get("fit_truth") or t.get("truth") or t).get(tkey))
-                if true is None or true == 0 or tid not in table:
-                    continue
-                est = num(table[tid].get(col))
-                if est is None:
-                    continue
-                reported += 1
-                errs.append(abs(est - true) / abs(true))
-            if errs:
-                errs.sort()
-                p90 = errs[min(len(errs) - 1, int(0.9 * len(errs)))]
-                rows.append((col, tool, reported, statistics.median(errs), p90))
-            else:
-                rows.append((col, tool, 0, float("nan"), float("nan")))
+            rows.append((col, tool, *error_stats(by_id, table, col)))
     return rows
 
 
