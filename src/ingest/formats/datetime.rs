@@ -35,15 +35,9 @@ enum DateOrder {
     Dmy,
 }
 
-/// The field separator of a line of stamps: tab if it has one, else semicolon, else comma.
+/// The field separator of a line of stamps (comma where it has no other).
 fn separator(line: &[u8]) -> u8 {
-    if line.contains(&b'\t') {
-        b'\t'
-    } else if line.contains(&b';') {
-        b';'
-    } else {
-        b','
-    }
+    text::row_separator(line).unwrap_or(b',')
 }
 
 fn fields(line: &[u8], sep: u8) -> impl Iterator<Item = &[u8]> {
@@ -164,7 +158,7 @@ fn date_order(all: &[Parts]) -> DateOrder {
 /// Is the field a number (or empty)?
 fn is_number_or_empty(f: &[u8]) -> bool {
     let t = text::trim(f);
-    t.is_empty() || text::parse_field(t, b'.').is_some() || text::parse_field(t, b',').is_some()
+    t.is_empty() || text::is_number_any_mark(t)
 }
 
 /// How many of the first lines that hold a digit are looked at for stamps.

@@ -45,7 +45,7 @@ fn text_among_numbers(hdr: &[(usize, &[u8])], enc: Encoding) -> Option<(usize, S
     let &(line, row) = hdr.get(1)?;
     let sep = [Sep::Tab, Sep::Semicolon, Sep::Comma].into_iter().find(|s| row.iter().any(|&b| s.is_sep(b)))?;
     let fields = split_fields(text::trim(row), sep);
-    let number = |f: &[u8]| text::parse_field(f, b'.').or_else(|| text::parse_field(f, b',')).is_some();
+    let number = text::is_number_any_mark;
     if !fields.iter().any(|f| number(f)) {
         return None;
     }

@@ -326,6 +326,12 @@ pub(crate) fn lines_with_ends(body: &[u8]) -> impl Iterator<Item = (&[u8], &[u8]
     })
 }
 
+/// The field separator of a table's row: tab if it has one, else semicolon, else comma; `None`
+/// without any of them.
+pub(crate) fn row_separator(line: &[u8]) -> Option<u8> {
+    [b'\t', b';', b','].into_iter().find(|s| line.contains(s))
+}
+
 // ---------------------------------------------------------------------------------------------
 // Numbers
 // ---------------------------------------------------------------------------------------------
@@ -491,6 +497,11 @@ pub(crate) fn parse_field(field: &[u8], dec: u8) -> Option<f64> {
         Some((v, end)) if end == field.len() => Some(v),
         _ => None,
     }
+}
+
+/// Is the field a number with either decimal mark (`1.5`, `1,5`)?
+pub(crate) fn is_number_any_mark(field: &[u8]) -> bool {
+    parse_field(field, b'.').is_some() || parse_field(field, b',').is_some()
 }
 
 /// True if the token could be the beginning of a number cut short (a truncated last row).

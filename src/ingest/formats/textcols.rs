@@ -48,10 +48,6 @@ fn bare(field: &[u8]) -> &[u8] {
     }
 }
 
-fn is_number(field: &[u8]) -> bool {
-    text::parse_field(field, b'.').is_some() || text::parse_field(field, b',').is_some()
-}
-
 /// What a column holds on the rows looked at, mostly.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 enum Column {
@@ -60,16 +56,11 @@ enum Column {
     Empty,
 }
 
-/// The separator of a row: tab if it has one, else semicolon, else comma.
-fn separator(line: &[u8]) -> Option<u8> {
-    [b'\t', b';', b','].into_iter().find(|s| line.contains(s))
-}
-
 /// Does the row hold numbers and text fields side by side?
 fn mixes_text_and_numbers(line: &[u8]) -> bool {
-    let Some(sep) = separator(line) else { return false };
+    let Some(sep) = text::row_separator(line) else { return false };
     let f: Vec<&[u8]> = fields(line, sep).into_iter().map(bare).collect();
-    f.iter().any(|x| is_number(x)) && f.iter().any(|x| !x.is_empty() && !is_number(x))
+    f.iter().any(|x| text::is_number_any_mark(x)) && f.iter().any(|x| !x.is_empty() && !text::is_number_any_mark(x))
 }
 
 /// The body with the text and empty columns left out, where its rows mix text and numbers, there
@@ -83,7 +74,7 @@ pub(crate) fn rewrite(body: &[u8]) -> Option<Rewritten> {
         .take(SEARCH_LINES)
         .find(|(_, (l, _))| mixes_text_and_numbers(l))?
         .0;
-    let sep = separator(lines[first].0)?;
+    let sep = text::row_separator(lines[first].0)?;
     let width = fields(lines[first].0, sep).len();
     let rows: Vec<Vec<&[u8]>> =
         lines[first..].iter().map(|(l, _)| fields(l, sep)).filter(|f| f.len() == width).take(PROBE_ROWS).collect();
@@ -92,7 +83,7 @@ pub(crate) fn rewrite(body: &[u8]) -> Option<Rewritten> {
             // Text where most values are (a stray `n/a` in a column of numbers stays, and is an
             // error on its line).
             let values: Vec<&[u8]> = rows.iter().map(|r| bare(r[k])).filter(|v| !v.is_empty()).collect();
-            let numbers = values.iter().filter(|v| is_number(v)).count();
+            let numbers = values.iter().filter(|v| text::is_number_any_mark(v)).count();
             if values.is_empty() {
                 Column::Empty
             } else if 2 * numbers >= values.len() {
