@@ -30,8 +30,8 @@ use super::uncertainty::{Estimate, RerunCase, SimulatedFit};
 use super::vmi::{SliderStops, VmiShape};
 use super::{FitError, FitOptions, InertancePoint, Prepared};
 use crate::model::{
-    BenchOptions, BenchState, DeviceParams, integration_step_s, simulate_bench_force_with, simulate_bench_forces_from,
-    simulate_bench_forces_on,
+    BenchOptions, BenchState, DeviceParams, integration_step_s, lanes_side_by_side, simulate_bench_force_with,
+    simulate_bench_forces_from, simulate_bench_forces_on,
 };
 use crate::profile::{self, Stage};
 use crate::rig::RigConstants;
@@ -573,8 +573,11 @@ fn fd_jacobian(
 }
 
 /// Moved points of the next Jacobian simulated beside each LM trial point (see
-/// [`Problem::set_params`]).
-const SPECULATED_COLUMNS: usize = 3;
+/// [`Problem::set_params`]): as many as fill the lanes that advance at about the cost of one
+/// simulation (seven of eight with AVX-512, three of four with AVX2).
+fn speculated_columns() -> usize {
+    lanes_side_by_side() - 1
+}
 
 /// LM problem over the parameters listed in `free`; the others stay at `fixed`. It declines
 /// a Jacobian (which ends the minimisation) once `max_jacobians` have been computed: each
@@ -642,10 +645,10 @@ impl LeastSquaresProblem<f64, Dyn, Dyn> for Problem<'_, '_> {
     type ParameterStorage = Owned<f64, Dyn>;
 
     /// The residuals at `x`. A trial point is simulated together with the first
-    /// [`SPECULATED_COLUMNS`] moved points of the Jacobian at it, which LM asks for where it
-    /// accepts the trial (about every second one): four lanes side by side cost about what one
-    /// simulation alone does (see `model::bench::simulate_bench_forces`), and the lanes give each
-    /// simulation's numbers as alone, so the Jacobian is the same.
+    /// [`speculated_columns`] moved points of the Jacobian at it, which LM asks for where it
+    /// accepts the trial (about every second one): four lanes side by side (eight with AVX-512)
+    /// cost about what one simulation alone does (see `model::bench::simulate_bench_forces`),
+    /// and the lanes give each simulation's numbers as alone, so the Jacobian is the same.
     fn set_params(&mut self, x: &DVector<f64>) {
         let q = self.full(x);
         self.speculated.clear();
@@ -654,7 +657,7 @@ impl LeastSquaresProblem<f64, Dyn, Dyn> for Problem<'_, '_> {
             Some((_, qb, rb)) if *qb == q => rb.clone(),
             _ => {
                 let _stage = profile::enter(Stage::LmTrial);
-                let ahead = self.free.len().min(SPECULATED_COLUMNS);
+                let ahead = self.free.len().min(speculated_columns());
                 let mut points = vec![q];
                 points.extend(moved_points(&q, &self.free[..ahead], &self.typical));
                 let mut all = self.bench.residuals_many(&points).into_iter();
@@ -2091,7 +2094,7 @@ mod tests {
         let free4 = vec![0usize, 1, 2, 3];
         let x4 = DVector::from_iterator(4, free4.iter().map(|&i| x[i]));
         let problem4 = Problem::new(&bench, x, &free4, typical, 1);
-        assert_eq!(problem4.speculated.len(), SPECULATED_COLUMNS);
+        assert_eq!(problem4.speculated.len(), speculated_columns().min(4));
         assert_eq!(problem4.jacobian_at(&x4, &problem4.r), fd_jacobian(&bench, &x, &free4, &typical, &problem4.r, &[]));
         let h = steps(&x, &typical);
         for (col, &i) in free.iter().enumerate() {

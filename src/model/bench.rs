@@ -824,10 +824,8 @@ fn run_lanes<const N: usize>(cores: &mut [Core; N], inputs: [&[f64]; N], h: f64,
     };
     #[cfg(target_arch = "x86_64")]
     if cores.iter().all(|c| c.sliders.is_none() && c.warm.warm_up_excess == 0.0)
-        && let Some((four, lanes)) = run.avx2(cores)
+        && packed::constant(cores, run.packed())
     {
-        // SAFETY: `LaneRun::avx2` found the processor has AVX2.
-        unsafe { avx2::constant_lanes(four, lanes) };
         return run.forces;
     }
     while run.clock.i < n {
@@ -878,23 +876,17 @@ impl<'a, const N: usize> LaneRun<'a, N> {
         }
     }
 
-    /// Four cores and their run for the AVX2 lanes, where there are four and the processor has
-    /// AVX2 (packed arithmetic on four f64; the x86-64 baseline, SSE2, has two).
+    /// The run for the packed lanes (`packed`).
     #[cfg(target_arch = "x86_64")]
     #[inline(always)]
-    fn avx2<'c>(&'c mut self, cores: &'c mut [Core; N]) -> Option<(&'c mut [Core; 4], avx2::Run<'c, 'a>)> {
-        if N != 4 || !std::arch::is_x86_feature_detected!("avx2") {
-            return None;
-        }
-        let four: &mut [Core; 4] = (&mut cores[..]).try_into().ok()?;
-        let run = avx2::Run {
+    fn packed(&mut self) -> packed::Run<'_, 'a> {
+        packed::Run {
             inputs: &self.inputs[..],
             shared: self.shared,
             h: self.h,
             clock: &mut self.clock,
             forces: &mut self.forces[..],
-        };
-        Some((four, run))
+        }
     }
 
     /// Count the step just taken, and where it ended on a sample record the lanes' forces.
@@ -1076,10 +1068,7 @@ fn gap_lanes<const N: usize>(cores: &mut [Core; N], run: &mut LaneRun<N>) {
 #[inline(always)]
 fn mixed_slider_lanes<const N: usize>(cores: &mut [Core; N], run: &mut LaneRun<N>) {
     #[cfg(target_arch = "x86_64")]
-    if let Some((four, run)) = run.avx2(cores) {
-        // SAFETY: `LaneRun::avx2` found the processor has AVX2.
-        unsafe { avx2::slider_lanes::<false, true>(four, run) }
-    }
+    packed::sliders::<N, false, true>(cores, run.packed());
 }
 
 /// BDF2 steps of `N` free VMI flywheels side by side, all coupled (`COUPLED`) or all in the
@@ -1095,9 +1084,8 @@ fn slider_lanes<const N: usize, const COUPLED: bool>(cores: &mut [Core; N], run:
         return;
     }
     #[cfg(target_arch = "x86_64")]
-    if let Some((four, run)) = run.avx2(cores) {
-        // SAFETY: `LaneRun::avx2` found the processor has AVX2.
-        return unsafe { avx2::slider_lanes::<COUPLED, false>(four, run) };
+    if packed::sliders::<N, COUPLED, false>(cores, run.packed()) {
+        return;
     }
     let mut sliders: [Sliders; N] = from_fn(|l| cores[l].sliders.expect("every lane has sliders"));
     let k: [f64; N] = from_fn(|l| cores[l].k);
@@ -1155,736 +1143,8 @@ fn slider_lanes<const N: usize, const COUPLED: bool>(cores: &mut [Core; N], run:
     }
 }
 
-/// The lanes of four cores in AVX2 registers (constant flywheels: [`constant_lanes`]; free VMI
-/// ones: [`slider_lanes`]): the same operations as `Core::step`'s in the same order on each
-/// lane, so the same numbers, with the event tests as lane masks. Every
-/// function here runs AVX2 instructions: the helpers are `unsafe` (the processor must have AVX2),
-/// the lanes functions are compiled for it.
 #[cfg(target_arch = "x86_64")]
-mod avx2 {
-    use super::{Clock, Core, Mode, ONE_THIRD, StepMatrix};
-    use std::arch::x86_64::*;
-
-    /// The lanes' inputs, step and clock, and where their forces at the samples go.
-    pub(super) struct Run<'a, 'b> {
-        pub inputs: &'a [&'b [f64]],
-        pub shared: bool,
-        pub h: f64,
-        pub clock: &'a mut Clock,
-        pub forces: &'a mut [Vec<f64>],
-    }
-
-    #[inline(always)]
-    unsafe fn load(a: [f64; 4]) -> __m256d {
-        unsafe { _mm256_loadu_pd(a.as_ptr()) }
-    }
-
-    #[inline(always)]
-    unsafe fn store(v: __m256d) -> [f64; 4] {
-        unsafe {
-            let mut a = [0.0; 4];
-            _mm256_storeu_pd(a.as_mut_ptr(), v);
-            a
-        }
-    }
-
-    /// One value of each core's field (spelt out, not through a closure: see `next_inputs`).
-    macro_rules! each {
-        ($cores:expr, $($field:tt)+) => {
-            load([$cores[0].$($field)+, $cores[1].$($field)+, $cores[2].$($field)+, $cores[3].$($field)+])
-        };
-    }
-
-    /// One value of each core.
-    #[inline(always)]
-    unsafe fn lanes(cores: &[Core; 4], f: impl Fn(&Core) -> f64) -> __m256d {
-        unsafe { load(std::array::from_fn(|l| f(&cores[l]))) }
-    }
-
-    /// `a` with the sign of `b` (`f64::copysign`), `sign` holding -0.0.
-    #[inline(always)]
-    unsafe fn copysign(a: __m256d, b: __m256d, sign: __m256d) -> __m256d {
-        unsafe { _mm256_or_pd(_mm256_andnot_pd(sign, a), _mm256_and_pd(sign, b)) }
-    }
-
-    /// `(4 q - q_prev) / 3` as `super::bdf2_history` computes it.
-    #[inline(always)]
-    unsafe fn bdf2_history(q: __m256d, q_prev: __m256d) -> __m256d {
-        unsafe {
-            _mm256_mul_pd(_mm256_sub_pd(_mm256_mul_pd(_mm256_set1_pd(4.0), q), q_prev), _mm256_set1_pd(ONE_THIRD))
-        }
-    }
-
-    /// The BDF2 states of the four lanes (`super::LaneState`).
-    #[derive(Clone, Copy)]
-    struct State {
-        x: __m256d,
-        x_prev: __m256d,
-        y: __m256d,
-        y_prev: __m256d,
-        p: __m256d,
-        p_prev: __m256d,
-        v: __m256d,
-        force: __m256d,
-        t: __m256d,
-    }
-
-    impl State {
-        #[inline(always)]
-        unsafe fn of(cores: &[Core; 4]) -> State {
-            unsafe {
-                State {
-                    x: each!(cores, x),
-                    x_prev: each!(cores, x_prev),
-                    y: each!(cores, y),
-                    y_prev: each!(cores, y_prev),
-                    p: each!(cores, p),
-                    p_prev: each!(cores, p_prev),
-                    v: each!(cores, v),
-                    force: each!(cores, force),
-                    t: each!(cores, t),
-                }
-            }
-        }
-
-        /// Commit a step to `(x, y, p)` with speed `v` and force `force` (`Core::commit_hist`'s
-        /// book-keeping, with `Core::step`'s time), and record the forces where it ends on a sample.
-        #[inline(always)]
-        #[allow(clippy::too_many_arguments)]
-        unsafe fn commit(&mut self, run: &mut Run, x: __m256d, y: __m256d, p: __m256d, v: __m256d, force: __m256d) {
-            unsafe {
-                (self.x_prev, self.y_prev, self.p_prev) = (self.x, self.y, self.p);
-                (self.x, self.y, self.p, self.v, self.force) = (x, y, p, v, force);
-                self.t = _mm256_add_pd(self.t, _mm256_set1_pd(run.h));
-                if run.clock.tick_recorded() {
-                    for (out, value) in run.forces.iter_mut().zip(store(force)) {
-                        out.push(value);
-                    }
-                }
-            }
-        }
-
-        #[inline(always)]
-        unsafe fn write_back(&self, cores: &mut [Core; 4]) {
-            unsafe {
-                let (x, x_prev, y, y_prev) = (store(self.x), store(self.x_prev), store(self.y), store(self.y_prev));
-                let (p, p_prev, v) = (store(self.p), store(self.p_prev), store(self.v));
-                let (force, t) = (store(self.force), store(self.t));
-                for (l, c) in cores.iter_mut().enumerate() {
-                    (c.x, c.x_prev, c.y, c.y_prev) = (x[l], x_prev[l], y[l], y_prev[l]);
-                    (c.p, c.p_prev, c.v, c.force, c.t) = (p[l], p_prev[l], v[l], force[l], t[l]);
-                }
-            }
-        }
-    }
-
-    /// The engaged step's constants of four lanes: `super::engaged_step`'s and those of the
-    /// separation test on face `side` (`engaged`: the lanes in contact, a mask).
-    #[derive(Clone, Copy)]
-    struct Engaging {
-        k: __m256d,
-        c: __m256d,
-        fm: __m256d,
-        neg_fm: __m256d,
-        friction: __m256d,
-        bh: __m256d,
-        bhk: __m256d,
-        inv_bh: __m256d,
-        side: __m256d,
-        engaged: __m256d,
-    }
-
-    /// `super::engaged_step` of four lanes from their histories `hx`, `hp` and spring forces
-    /// `drive = k (S - hx)`, with the engaged reciprocal `inv_a`; then `Core::contact_force` and
-    /// `super::separates` on the engaged lanes: `(x, v, force, n1, separates)`.
-    #[inline(always)]
-    unsafe fn engaged_step(
-        e: &Engaging,
-        hx: __m256d,
-        hp: __m256d,
-        drive: __m256d,
-        inv_a: __m256d,
-    ) -> (__m256d, __m256d, __m256d, __m256d, __m256d) {
-        unsafe {
-            let zero = _mm256_setzero_pd();
-            let sign = _mm256_set1_pd(-0.0);
-            let r = _mm256_add_pd(_mm256_mul_pd(hp, e.inv_bh), drive);
-            let stuck = _mm256_cmp_pd::<_CMP_LE_OQ>(_mm256_andnot_pd(sign, r), e.friction);
-            let slip = _mm256_mul_pd(_mm256_sub_pd(r, copysign(e.friction, r, sign)), inv_a);
-            let v = _mm256_blendv_pd(slip, zero, stuck);
-            let force = _mm256_sub_pd(drive, _mm256_mul_pd(e.bhk, v));
-            let moving_friction = _mm256_blendv_pd(copysign(e.fm, v, sign), zero, _mm256_cmp_pd::<_CMP_EQ_OQ>(v, zero));
-            let n1 = _mm256_sub_pd(_mm256_sub_pd(force, _mm256_mul_pd(e.c, v)), moving_friction);
-            let x = _mm256_add_pd(hx, _mm256_mul_pd(e.bh, v));
-            let sticks_apart = _mm256_cmp_pd::<_CMP_LT_OQ>(_mm256_mul_pd(e.side, force), e.neg_fm);
-            let pulls_apart = _mm256_cmp_pd::<_CMP_LT_OQ>(_mm256_mul_pd(e.side, n1), zero);
-            let separates = _mm256_and_pd(e.engaged, _mm256_blendv_pd(pulls_apart, sticks_apart, stuck));
-            (x, v, force, n1, separates)
-        }
-    }
-
-    /// The gap step's constants of four lanes (`super::coast_step`): the motor's friction and
-    /// reciprocal `inv_a`, the half-gap, `bh`, `bh k` and the flywheel's friction impulse `bh f_w`.
-    #[derive(Clone, Copy)]
-    struct Coasting {
-        fm: __m256d,
-        delta: __m256d,
-        bh: __m256d,
-        bhk: __m256d,
-        lim: __m256d,
-        inv_a: __m256d,
-    }
-
-    /// `super::coast_step` of four lanes from their histories and spring forces `drive`, with the
-    /// flywheel's `1 / b` and the lanes with inertia (a mask): `(x, y, p, v, force, contact)`,
-    /// `contact` the lanes that reach a face.
-    #[inline(always)]
-    #[allow(clippy::too_many_arguments)]
-    unsafe fn coast_step(
-        g: &Coasting,
-        hx: __m256d,
-        hy: __m256d,
-        hp: __m256d,
-        drive: __m256d,
-        inv_b: __m256d,
-        inertia: __m256d,
-    ) -> (__m256d, __m256d, __m256d, __m256d, __m256d, __m256d) {
-        unsafe {
-            let zero = _mm256_setzero_pd();
-            let sign = _mm256_set1_pd(-0.0);
-            let motor_stuck = _mm256_cmp_pd::<_CMP_LE_OQ>(_mm256_andnot_pd(sign, drive), g.fm);
-            let slip = _mm256_mul_pd(_mm256_sub_pd(drive, copysign(g.fm, drive, sign)), g.inv_a);
-            let w = _mm256_blendv_pd(slip, zero, motor_stuck);
-            let flywheel_stuck = _mm256_cmp_pd::<_CMP_LE_OQ>(_mm256_andnot_pd(sign, hp), g.lim);
-            let p = _mm256_blendv_pd(_mm256_sub_pd(hp, copysign(g.lim, hp, sign)), zero, flywheel_stuck);
-            let v = _mm256_blendv_pd(zero, _mm256_mul_pd(p, inv_b), inertia);
-            let x = _mm256_add_pd(hx, _mm256_mul_pd(g.bh, w));
-            let y = _mm256_add_pd(hy, _mm256_mul_pd(g.bh, v));
-            let contact = _mm256_cmp_pd::<_CMP_GT_OQ>(_mm256_andnot_pd(sign, _mm256_sub_pd(x, y)), g.delta);
-            (x, y, p, v, _mm256_sub_pd(drive, _mm256_mul_pd(g.bhk, w)), contact)
-        }
-    }
-
-    /// The lanes' inputs at the end of the next step.
-    #[inline(always)]
-    unsafe fn next_inputs(run: &Run) -> __m256d {
-        unsafe {
-            if run.shared {
-                _mm256_set1_pd(run.clock.input(run.inputs[0]))
-            } else {
-                // Spelt out: through `std::array::from_fn` the closure was a call of its own in
-                // the lanes' loop (not inlined into the AVX2 code), 2 % of a campaign fit's CPU.
-                let (clock, inputs) = (&run.clock, run.inputs);
-                load([clock.input(inputs[0]), clock.input(inputs[1]), clock.input(inputs[2]), clock.input(inputs[3])])
-            }
-        }
-    }
-
-    /// A lane mask of the cores for which `f` holds.
-    #[inline(always)]
-    unsafe fn lane_mask(cores: &[Core; 4], f: impl Fn(&Core) -> bool) -> __m256d {
-        unsafe {
-            let m = |l: usize| -i64::from(f(&cores[l]));
-            _mm256_castsi256_pd(_mm256_set_epi64x(m(3), m(2), m(1), m(0)))
-        }
-    }
-
-    /// `StepMatrix::new`'s engaged reciprocal for the inertia `b1` (`bh` the regular step's).
-    #[inline(always)]
-    unsafe fn engaged_reciprocal(e: &Engaging, b1: __m256d, bh: __m256d) -> __m256d {
-        unsafe {
-            _mm256_div_pd(
-                _mm256_set1_pd(1.0),
-                _mm256_add_pd(_mm256_add_pd(_mm256_mul_pd(b1, e.inv_bh), e.c), _mm256_mul_pd(bh, e.k)),
-            )
-        }
-    }
-
-    /// The step of lanes in different modes: each lane's values of its own mode, the coupled
-    /// step's `(x, v, force, separates)` or the gap step's `(x, y, p, v, force, contact)` (lanes
-    /// in the gap: `in_gap`, a mask), with the coupled lanes' flywheel at `x - offset` and
-    /// momentum `b v`; and the lanes that meet their own mode's event (a mask).
-    #[inline(always)]
-    #[allow(clippy::type_complexity)]
-    unsafe fn blend_modes(
-        in_gap: __m256d,
-        offset: __m256d,
-        b: __m256d,
-        (xe, ve, fe, separates): (__m256d, __m256d, __m256d, __m256d),
-        (xg, yg, pg, vg, fg, reaches): (__m256d, __m256d, __m256d, __m256d, __m256d, __m256d),
-    ) -> (__m256d, (__m256d, __m256d, __m256d, __m256d, __m256d)) {
-        unsafe {
-            let event = _mm256_or_pd(_mm256_andnot_pd(in_gap, separates), _mm256_and_pd(in_gap, reaches));
-            // Blends written out: a closure here would not be compiled for AVX2.
-            let step = (
-                _mm256_blendv_pd(xe, xg, in_gap),
-                _mm256_blendv_pd(_mm256_sub_pd(xe, offset), yg, in_gap),
-                _mm256_blendv_pd(_mm256_mul_pd(b, ve), pg, in_gap),
-                _mm256_blendv_pd(ve, vg, in_gap),
-                _mm256_blendv_pd(fe, fg, in_gap),
-            );
-            (event, step)
-        }
-    }
-
-    /// [`blend_modes`]' step, `None` where a lane meets its own mode's event.
-    #[inline(always)]
-    #[allow(clippy::type_complexity)]
-    unsafe fn own_modes(
-        in_gap: __m256d,
-        offset: __m256d,
-        b: __m256d,
-        engaged: (__m256d, __m256d, __m256d, __m256d),
-        coasting: (__m256d, __m256d, __m256d, __m256d, __m256d, __m256d),
-    ) -> Option<(__m256d, __m256d, __m256d, __m256d, __m256d)> {
-        unsafe {
-            let (event, step) = blend_modes(in_gap, offset, b, engaged, coasting);
-            if _mm256_movemask_pd(event) != 0 { None } else { Some(step) }
-        }
-    }
-
-    /// The constants of four constant flywheels that no event changes ([`constant_lanes`]), with
-    /// those of the regular step of both schemes: backward Euler (the step after an event, and
-    /// the first) and BDF2, as `Core::regular_matrix` makes them for `h`, `b` and `c`.
-    struct Flywheels {
-        k: __m256d,
-        c: __m256d,
-        fm: __m256d,
-        fw: __m256d,
-        delta: __m256d,
-        b: __m256d,
-        inertia: __m256d,
-        inv_b: __m256d,
-        /// `bh`, `1 / bh`, the engaged reciprocal and the gap's motor reciprocal: backward Euler, BDF2.
-        schemes: [[__m256d; 4]; 2],
-    }
-
-    impl Flywheels {
-        #[inline(always)]
-        unsafe fn of(cores: &[Core; 4], h: f64) -> Flywheels {
-            unsafe {
-                let b = each!(cores, b);
-                Flywheels {
-                    k: each!(cores, k),
-                    c: each!(cores, c),
-                    fm: each!(cores, fm),
-                    fw: each!(cores, fw),
-                    delta: each!(cores, delta),
-                    b,
-                    inertia: _mm256_cmp_pd::<_CMP_GT_OQ>(b, _mm256_setzero_pd()),
-                    inv_b: _mm256_div_pd(_mm256_set1_pd(1.0), b),
-                    schemes: [Self::scheme(cores, h, 1.0), Self::scheme(cores, h, 2.0 / 3.0)],
-                }
-            }
-        }
-
-        /// `bh`, `1 / bh`, the engaged and the gap's motor reciprocals of the regular step `h` of
-        /// scheme `beta` (`StepMatrix::new`).
-        #[inline(always)]
-        unsafe fn scheme(cores: &[Core; 4], h: f64, beta: f64) -> [__m256d; 4] {
-            unsafe {
-                let m = [0, 1, 2, 3].map(|l| StepMatrix::new(h, beta, cores[l].b, cores[l].c, cores[l].k));
-                [each!(m, bh), each!(m, inv_bh), each!(m, inv_a_engaged), each!(m, inv_a_coast)]
-            }
-        }
-
-        /// The step's constants for lanes on BDF2 where `bdf2` (a mask), else on backward Euler,
-        /// engaged on faces `side` (0 in the gap or without backlash).
-        #[inline(always)]
-        unsafe fn step(&self, bdf2: __m256d, side: __m256d) -> StepConstants {
-            unsafe {
-                let [be, bd] = &self.schemes;
-                let bh = _mm256_blendv_pd(be[0], bd[0], bdf2);
-                let bhk = _mm256_mul_pd(bh, self.k);
-                StepConstants {
-                    e: Engaging {
-                        k: self.k,
-                        c: self.c,
-                        fm: self.fm,
-                        neg_fm: _mm256_xor_pd(self.fm, _mm256_set1_pd(-0.0)),
-                        friction: _mm256_add_pd(self.fm, self.fw),
-                        bh,
-                        bhk,
-                        inv_bh: _mm256_blendv_pd(be[1], bd[1], bdf2),
-                        side,
-                        engaged: _mm256_cmp_pd::<_CMP_NEQ_OQ>(side, _mm256_setzero_pd()),
-                    },
-                    g: Coasting {
-                        fm: self.fm,
-                        delta: self.delta,
-                        bh,
-                        bhk,
-                        lim: _mm256_mul_pd(bh, self.fw),
-                        inv_a: _mm256_blendv_pd(be[3], bd[3], bdf2),
-                    },
-                    inv_a: _mm256_blendv_pd(be[2], bd[2], bdf2),
-                    offset: _mm256_mul_pd(side, self.delta),
-                }
-            }
-        }
-    }
-
-    /// The constants of the lanes' next steps, each lane's scheme and face given.
-    struct StepConstants {
-        e: Engaging,
-        g: Coasting,
-        /// The engaged reciprocal.
-        inv_a: __m256d,
-        /// The flywheel's place behind the motor side where engaged (`side * delta`).
-        offset: __m256d,
-    }
-
-    /// Coupled BDF2 steps of the four lanes (all engaged or without backlash) while none
-    /// separates: the contact forces of the last step taken.
-    #[target_feature(enable = "avx2")]
-    #[inline(never)]
-    unsafe fn coupled_run(state: &mut State, run: &mut Run, s: &StepConstants, b: __m256d) -> Option<__m256d> {
-        unsafe {
-            let mut st = *state;
-            let mut contact = None;
-            let n = run.inputs[0].len();
-            while run.clock.i < n {
-                let hx = bdf2_history(st.x, st.x_prev);
-                let hp = bdf2_history(st.p, st.p_prev);
-                let drive = _mm256_mul_pd(s.e.k, _mm256_sub_pd(next_inputs(run), hx));
-                let (x, v, force, n1, separates) = engaged_step(&s.e, hx, hp, drive, s.inv_a);
-                if _mm256_movemask_pd(separates) != 0 {
-                    break;
-                }
-                st.commit(run, x, _mm256_sub_pd(x, s.offset), _mm256_mul_pd(b, v), v, force);
-                contact = Some(n1);
-            }
-            *state = st;
-            contact
-        }
-    }
-
-    /// Gap BDF2 steps of the four lanes while none reaches a face.
-    #[target_feature(enable = "avx2")]
-    #[inline(never)]
-    unsafe fn gap_run(state: &mut State, run: &mut Run, s: &StepConstants, fly: &Flywheels) {
-        unsafe {
-            let mut st = *state;
-            let n = run.inputs[0].len();
-            while run.clock.i < n {
-                let hx = bdf2_history(st.x, st.x_prev);
-                let hy = bdf2_history(st.y, st.y_prev);
-                let hp = bdf2_history(st.p, st.p_prev);
-                let drive = _mm256_mul_pd(fly.k, _mm256_sub_pd(next_inputs(run), hx));
-                let (x, y, p, v, force, contact) = coast_step(&s.g, hx, hy, hp, drive, fly.inv_b, fly.inertia);
-                if _mm256_movemask_pd(contact) != 0 {
-                    break;
-                }
-                st.commit(run, x, y, p, v, force);
-            }
-            *state = st;
-        }
-    }
-
-    /// BDF2 steps of the four lanes, some coupled and the others in the gap (`in_gap`), while
-    /// none meets its own mode's event: each lane's step taken both ways, its own mode's kept.
-    /// The contact forces of the last step taken.
-    #[target_feature(enable = "avx2")]
-    #[inline(never)]
-    unsafe fn mixed_run(
-        state: &mut State,
-        run: &mut Run,
-        s: &StepConstants,
-        fly: &Flywheels,
-        in_gap: __m256d,
-    ) -> Option<__m256d> {
-        unsafe {
-            let mut st = *state;
-            let mut contact = None;
-            let n = run.inputs[0].len();
-            while run.clock.i < n {
-                let hx = bdf2_history(st.x, st.x_prev);
-                let hy = bdf2_history(st.y, st.y_prev);
-                let hp = bdf2_history(st.p, st.p_prev);
-                let drive = _mm256_mul_pd(fly.k, _mm256_sub_pd(next_inputs(run), hx));
-                let (xe, ve, fe, n1, separates) = engaged_step(&s.e, hx, hp, drive, s.inv_a);
-                let coasting = coast_step(&s.g, hx, hy, hp, drive, fly.inv_b, fly.inertia);
-                let Some((x, y, p, v, force)) = own_modes(in_gap, s.offset, fly.b, (xe, ve, fe, separates), coasting)
-                else {
-                    break;
-                };
-                st.commit(run, x, y, p, v, force);
-                contact = Some(n1);
-            }
-            *state = st;
-            contact
-        }
-    }
-
-    /// `super::run_lanes` for four constant flywheels without warm-up, to the end of the run, in
-    /// AVX2 registers: the same numbers as `Core::step` on each core. The lanes run side by side
-    /// all coupled, all in the gap or in different modes ([`coupled_run`], [`gap_run`],
-    /// [`mixed_run`]) while they are on BDF2 and none meets an event; a step where some lane is
-    /// on backward Euler (the first, and the one after an event) is taken with each lane's own
-    /// scheme's history and reciprocals, and a lane's event step alone through `Core::step`, the
-    /// other lanes' steps kept. (Before, each event or backward-Euler step took all four lanes
-    /// through `Core::step`, and each run between events loaded the constants again.)
-    #[target_feature(enable = "avx2")]
-    pub(super) fn constant_lanes(cores: &mut [Core; 4], mut run: Run) {
-        // SAFETY: the helpers need AVX2, which this function is compiled for (its callers
-        // checked that the processor has it).
-        unsafe {
-            let fly = Flywheels::of(cores, run.h);
-            let mut st = State::of(cores);
-            let mut bdf2 = lane_mask(cores, |c| c.hist);
-            let mut in_gap = lane_mask(cores, |c| matches!(c.mode, Mode::Gap));
-            let mut side = each!(cores, face());
-            // The contact forces of the lanes whose last step was taken here engaged (`fresh`);
-            // the others' are in their cores (`Core::n_last`).
-            let mut contact = _mm256_setzero_pd();
-            let mut fresh = 0;
-            let n = run.inputs[0].len();
-            while run.clock.i < n {
-                let s = Flywheels::step(&fly, bdf2, side);
-                let engaged = _mm256_movemask_pd(s.e.engaged);
-                if _mm256_movemask_pd(bdf2) == 0b1111 {
-                    let last = match _mm256_movemask_pd(in_gap) {
-                        0 => coupled_run(&mut st, &mut run, &s, fly.b),
-                        0b1111 => {
-                            gap_run(&mut st, &mut run, &s, &fly);
-                            None
-                        }
-                        _ => mixed_run(&mut st, &mut run, &s, &fly, in_gap),
-                    };
-                    if let Some(n1) = last {
-                        (contact, fresh) = (n1, engaged);
-                    }
-                    if run.clock.i >= n {
-                        break;
-                    }
-                }
-                // A step with a lane on backward Euler, or one where a lane meets its event.
-                let hx = _mm256_blendv_pd(st.x, bdf2_history(st.x, st.x_prev), bdf2);
-                let hy = _mm256_blendv_pd(st.y, bdf2_history(st.y, st.y_prev), bdf2);
-                let hp = _mm256_blendv_pd(st.p, bdf2_history(st.p, st.p_prev), bdf2);
-                let s1 = next_inputs(&run);
-                let drive = _mm256_mul_pd(fly.k, _mm256_sub_pd(s1, hx));
-                let (xe, ve, fe, n1, separates) = engaged_step(&s.e, hx, hp, drive, s.inv_a);
-                let coasting = coast_step(&s.g, hx, hy, hp, drive, fly.inv_b, fly.inertia);
-                let (event, (x, y, p, v, force)) =
-                    blend_modes(in_gap, s.offset, fly.b, (xe, ve, fe, separates), coasting);
-                let event = _mm256_movemask_pd(event);
-                if event == 0 {
-                    st.commit(&mut run, x, y, p, v, force);
-                    bdf2 = _mm256_castsi256_pd(_mm256_set1_epi64x(-1));
-                    (contact, fresh) = (n1, engaged);
-                    continue;
-                }
-                // The lanes without an event take the step found; those with one, `Core::step`.
-                st.write_back(cores);
-                let (x, y, p, v, force, n1, s1) =
-                    (store(x), store(y), store(p), store(v), store(force), store(n1), store(s1));
-                let mut last_contact = store(contact);
-                let on_bdf2 = _mm256_movemask_pd(bdf2);
-                for (l, core) in cores.iter_mut().enumerate() {
-                    let bit = 1 << l;
-                    core.hist = on_bdf2 & bit != 0;
-                    if event & bit != 0 {
-                        if fresh & engaged & bit != 0 {
-                            core.n_last = Some(last_contact[l]);
-                        }
-                        fresh &= !bit;
-                        core.step(run.h, s1[l]);
-                    } else {
-                        core.commit_hist(x[l], y[l], p[l], true);
-                        (core.v, core.force, core.t) = (v[l], force[l], core.t + run.h);
-                        if engaged & bit != 0 {
-                            last_contact[l] = n1[l];
-                            fresh |= bit;
-                        }
-                    }
-                }
-                if run.clock.tick_recorded() {
-                    for (out, core) in run.forces.iter_mut().zip(cores.iter()) {
-                        out.push(core.force);
-                    }
-                }
-                st = State::of(cores);
-                bdf2 = lane_mask(cores, |c| c.hist);
-                in_gap = lane_mask(cores, |c| matches!(c.mode, Mode::Gap));
-                side = each!(cores, face());
-                contact = load(last_contact);
-            }
-            st.write_back(cores);
-            let (on_bdf2, last_contact) = (_mm256_movemask_pd(bdf2), store(contact));
-            let engaged = _mm256_movemask_pd(_mm256_cmp_pd::<_CMP_NEQ_OQ>(side, _mm256_setzero_pd()));
-            for (l, core) in cores.iter_mut().enumerate() {
-                core.hist = on_bdf2 & (1 << l) != 0;
-                if fresh & engaged & (1 << l) != 0 {
-                    core.n_last = Some(last_contact[l]);
-                }
-            }
-        }
-    }
-
-    /// The sliders' state of the four lanes (`super::Sliders`), `hist` as a lane mask.
-    #[derive(Clone, Copy)]
-    struct SliderState {
-        gamma: __m256d,
-        rate: __m256d,
-        gamma_prev: __m256d,
-        rate_prev: __m256d,
-        omega_prev: __m256d,
-        h_prev: __m256d,
-        hist: __m256d,
-    }
-
-    /// [`super::slider_lanes`] for four cores: `Sliders::step`'s arithmetic with its branches as
-    /// lane masks (the BDF2 or backward-Euler start, the stops), then the reciprocals of the new
-    /// inertia's step and the coupled or gap step of [`coupled_run`] or [`gap_run`]; with
-    /// `MIXED` ([`super::mixed_slider_lanes`]) both, blended by the lanes in the gap as in [`mixed_run`].
-    #[target_feature(enable = "avx2")]
-    pub(super) fn slider_lanes<const COUPLED: bool, const MIXED: bool>(cores: &mut [Core; 4], mut run: Run) {
-        // SAFETY: the helpers need AVX2, which this function is compiled for (its callers
-        // checked that the processor has it).
-        unsafe {
-            let sl: [super::Sliders; 4] =
-                std::array::from_fn(|l| cores[l].sliders.expect("`super::slider_lanes` checked the sliders"));
-            let of = |f: &dyn Fn(&super::Sliders) -> f64| load(std::array::from_fn(|l| f(&sl[l])));
-            let (m, ks, cs) = (of(&|s| s.m), of(&|s| s.ks), of(&|s| s.cs));
-            let ks_rest = of(&|s| s.ks * s.rest);
-            let (gmin, gmax, j0, mass_total) = (of(&|s| s.gmin), of(&|s| s.gmax), of(&|s| s.j0), of(&|s| s.mass_total));
-            let mut slider = SliderState {
-                gamma: of(&|s| s.gamma),
-                rate: of(&|s| s.rate),
-                gamma_prev: of(&|s| s.gamma_prev),
-                rate_prev: of(&|s| s.rate_prev),
-                omega_prev: of(&|s| s.omega_prev),
-                h_prev: of(&|s| s.h_prev),
-                hist: _mm256_castsi256_pd(_mm256_set_epi64x(
-                    -i64::from(sl[3].hist),
-                    -i64::from(sl[2].hist),
-                    -i64::from(sl[1].hist),
-                    -i64::from(sl[0].hist),
-                )),
-            };
-            let g_ratio = lanes(cores, |c| c.g_ratio);
-            // The BDF2 step's constants: `bh`, `1 / bh` and the gap's motor reciprocal do not
-            // depend on the inertia (the engaged reciprocal is made for each step's, below).
-            let bdf2 = _mm256_castsi256_pd(_mm256_set1_epi64x(-1));
-            let StepConstants { e, g: gap, offset, .. } = Flywheels::of(cores, run.h).step(bdf2, each!(cores, face()));
-            let bh = e.bh;
-            let h = _mm256_set1_pd(run.h);
-            let h_tolerance = _mm256_set1_pd(1e-9 * run.h);
-            let beta_bdf2 = _mm256_set1_pd(2.0 * run.h * ONE_THIRD);
-            let in_gap = lane_mask(cores, |c| matches!(c.mode, Mode::Gap));
-            let zero = _mm256_setzero_pd();
-            let one = _mm256_set1_pd(1.0);
-            let sign = _mm256_set1_pd(-0.0);
-            let mut st = State::of(cores);
-            let mut contact = None;
-            let mut taken = false;
-            let n = run.inputs[0].len();
-            while run.clock.i < n {
-                // `Sliders::step` with the flywheel speed at the start of the step.
-                let omega = _mm256_mul_pd(g_ratio, st.v);
-                let uniform = _mm256_and_pd(
-                    slider.hist,
-                    _mm256_cmp_pd::<_CMP_LE_OQ>(_mm256_andnot_pd(sign, _mm256_sub_pd(h, slider.h_prev)), h_tolerance),
-                );
-                let beta = _mm256_blendv_pd(h, beta_bdf2, uniform);
-                let hist_gamma = _mm256_blendv_pd(slider.gamma, bdf2_history(slider.gamma, slider.gamma_prev), uniform);
-                let hist_rate = _mm256_blendv_pd(slider.rate, bdf2_history(slider.rate, slider.rate_prev), uniform);
-                let extrapolated = _mm256_sub_pd(_mm256_mul_pd(_mm256_set1_pd(2.0), omega), slider.omega_prev);
-                let w = _mm256_blendv_pd(omega, extrapolated, uniform);
-                let stiff = _mm256_sub_pd(_mm256_mul_pd(_mm256_mul_pd(m, w), w), ks);
-                let den = _mm256_max_pd(
-                    _mm256_sub_pd(
-                        _mm256_add_pd(m, _mm256_mul_pd(beta, cs)),
-                        _mm256_mul_pd(_mm256_mul_pd(beta, beta), stiff),
-                    ),
-                    _mm256_set1_pd(1e-12),
-                );
-                let u = _mm256_div_pd(
-                    _mm256_add_pd(
-                        _mm256_mul_pd(m, hist_rate),
-                        _mm256_mul_pd(beta, _mm256_add_pd(_mm256_mul_pd(stiff, hist_gamma), ks_rest)),
-                    ),
-                    den,
-                );
-                let g = _mm256_add_pd(hist_gamma, _mm256_mul_pd(beta, u));
-                let at_inner = _mm256_cmp_pd::<_CMP_LE_OQ>(g, gmin);
-                let at_outer = _mm256_andnot_pd(at_inner, _mm256_cmp_pd::<_CMP_GE_OQ>(g, gmax));
-                let g = _mm256_blendv_pd(_mm256_blendv_pd(g, gmin, at_inner), gmax, at_outer);
-                let inward = _mm256_and_pd(at_inner, _mm256_cmp_pd::<_CMP_LT_OQ>(u, zero));
-                let outward = _mm256_and_pd(at_outer, _mm256_cmp_pd::<_CMP_GT_OQ>(u, zero));
-                let u = _mm256_blendv_pd(u, zero, _mm256_or_pd(inward, outward));
-                let stopped = _mm256_or_pd(at_inner, at_outer);
-                // The step's reciprocals for the new inertia (`StepMatrix::new`).
-                let b1 = _mm256_mul_pd(
-                    _mm256_mul_pd(_mm256_add_pd(j0, _mm256_mul_pd(_mm256_mul_pd(mass_total, g), g)), g_ratio),
-                    g_ratio,
-                );
-                let hx = bdf2_history(st.x, st.x_prev);
-                let hp = bdf2_history(st.p, st.p_prev);
-                let drive = _mm256_mul_pd(e.k, _mm256_sub_pd(next_inputs(&run), hx));
-                let (x, y, p, v, force) = if MIXED {
-                    let (xe, ve, fe, n1, separates) = engaged_step(&e, hx, hp, drive, engaged_reciprocal(&e, b1, bh));
-                    let hy = bdf2_history(st.y, st.y_prev);
-                    let inertia = _mm256_cmp_pd::<_CMP_GT_OQ>(b1, zero);
-                    let coasting = coast_step(&gap, hx, hy, hp, drive, _mm256_div_pd(one, b1), inertia);
-                    let Some(step) = own_modes(in_gap, offset, b1, (xe, ve, fe, separates), coasting) else {
-                        break;
-                    };
-                    contact = Some(n1);
-                    step
-                } else if COUPLED {
-                    let (x, v, force, n1, separates) = engaged_step(&e, hx, hp, drive, engaged_reciprocal(&e, b1, bh));
-                    if _mm256_movemask_pd(separates) != 0 {
-                        break;
-                    }
-                    contact = Some(n1);
-                    (x, _mm256_sub_pd(x, offset), _mm256_mul_pd(b1, v), v, force)
-                } else {
-                    let hy = bdf2_history(st.y, st.y_prev);
-                    let inertia = _mm256_cmp_pd::<_CMP_GT_OQ>(b1, zero);
-                    let (x, y, p, v, force, contact) =
-                        coast_step(&gap, hx, hy, hp, drive, _mm256_div_pd(one, b1), inertia);
-                    if _mm256_movemask_pd(contact) != 0 {
-                        break;
-                    }
-                    (x, y, p, v, force)
-                };
-                slider = SliderState {
-                    gamma: g,
-                    rate: u,
-                    gamma_prev: slider.gamma,
-                    rate_prev: slider.rate,
-                    omega_prev: omega,
-                    h_prev: h,
-                    hist: _mm256_andnot_pd(stopped, _mm256_castsi256_pd(_mm256_set1_epi64x(-1))),
-                };
-                st.commit(&mut run, x, y, p, v, force);
-                taken = true;
-            }
-            if taken {
-                st.write_back(cores);
-                let [gamma, rate, gamma_prev, rate_prev, omega_prev, h_prev] =
-                    [slider.gamma, slider.rate, slider.gamma_prev, slider.rate_prev, slider.omega_prev, slider.h_prev]
-                        .map(|r| store(r));
-                let hist = _mm256_movemask_pd(slider.hist);
-                for (l, core) in cores.iter_mut().enumerate() {
-                    if let Some(s) = core.sliders.as_mut() {
-                        (s.gamma, s.rate, s.gamma_prev, s.rate_prev) = (gamma[l], rate[l], gamma_prev[l], rate_prev[l]);
-                        (s.omega_prev, s.h_prev, s.hist) = (omega_prev[l], h_prev[l], hist & (1 << l) != 0);
-                    }
-                }
-            }
-            if let Some(n1) = contact {
-                for (core, n) in cores.iter_mut().zip(store(n1)) {
-                    if matches!(core.mode, Mode::Engaged(_)) {
-                        core.n_last = Some(n);
-                    }
-                }
-            }
-        }
-    }
-}
+mod packed;
 
 /// Catmull-Rom cubic through `s[i-1..=i+2]` at fraction `u` of the interval `[i, i+1]`.
 #[inline(always)]
@@ -1935,6 +1195,26 @@ pub fn simulate_bench_forces_from(
     dt_s: f64,
     options: &BenchOptions,
 ) -> (Vec<Vec<f64>>, Vec<BenchState>) {
+    simulate_in_lanes(params, inputs, starts, rig, dt_s, options, lanes_side_by_side())
+}
+
+/// How many simulations of one substep count [`simulate_bench_forces`] advances side by side
+/// at about the cost of one alone: eight where the processor has AVX-512, else four.
+pub fn lanes_side_by_side() -> usize {
+    if packed_lanes(8) { 8 } else { 4 }
+}
+
+/// [`simulate_bench_forces_from`] with at most `widest` lanes side by side (4 or 8): eight
+/// where the processor has AVX-512, else four (`run_lanes` takes either on any processor).
+fn simulate_in_lanes(
+    params: &[DeviceParams],
+    inputs: &[&[f64]],
+    starts: Option<&[BenchState]>,
+    rig: &RigConstants,
+    dt_s: f64,
+    options: &BenchOptions,
+    widest: usize,
+) -> (Vec<Vec<f64>>, Vec<BenchState>) {
     assert_eq!(params.len(), inputs.len(), "one input per device");
     assert!(starts.is_none_or(|s| s.len() == params.len()), "one start per device");
     let n = inputs.first().map_or(0, |s| s.len());
@@ -1962,49 +1242,32 @@ pub fn simulate_bench_forces_from(
         let mut cores: Vec<Core> = members.iter().map(|&i| core_of(i)).collect();
         let h = dt_s / m as f64;
         let clock = Clock::start(m, options.record_from_sample);
-        // Four at a time side by side (`run_lanes`), then two, then one. Three go as four, the
-        // last of them twice (its copy's force dropped): four lanes cost about what one core
-        // alone does, and two lanes and one alone together twice that (micro bench, CF device).
+        // `widest` at a time side by side (`run_lanes`), then four, two, one. With eight, five to
+        // seven go as eight; three go as four; the last of them more than once (its copies'
+        // forces dropped): eight lanes in AVX-512 or four in AVX2 cost about what one core alone
+        // does, and two lanes and one alone together twice that (micro bench, CF device).
+        let eight = widest == 8;
         let mut at = 0;
         while at < members.len() {
             let left = members.len() - at;
-            let width = if left >= 4 {
-                4
-            } else if left >= 2 {
-                left
-            } else {
-                1
+            let (width, padded) = match left {
+                8.. if eight => (8, 8),
+                5.. if eight => (left, 8),
+                4.. => (4, 4),
+                3 => (3, 4),
+                2 => (2, 2),
+                _ => (1, 1),
             };
             crate::profile::count_steps(((n - 1) * m * width) as u64, width == 1);
             let chunk = &members[at..at + width];
             let lanes = &mut cores[at..at + width];
-            let forces: Vec<Vec<f64>> = match width {
-                4 => run_lanes::<4>(
-                    (&mut *lanes).try_into().expect("four"),
-                    std::array::from_fn(|l| inputs[chunk[l]]),
-                    h,
-                    clock,
-                )
-                .into(),
-                3 => {
-                    let mut four: Vec<Core> = lanes.to_vec();
-                    four.push(lanes[2].clone());
-                    let [a, b, c, _] = run_lanes::<4>(
-                        (&mut four[..]).try_into().expect("four"),
-                        std::array::from_fn(|l| inputs[chunk[l.min(2)]]),
-                        h,
-                        clock,
-                    );
-                    lanes.clone_from_slice(&four[..3]);
-                    vec![a, b, c]
+            let input = |l: usize| inputs[chunk[l.min(width - 1)]];
+            let forces: Vec<Vec<f64>> = match padded {
+                8 => padded_lanes::<8>(lanes, std::array::from_fn(input), h, clock),
+                4 => padded_lanes::<4>(lanes, std::array::from_fn(input), h, clock),
+                2 => {
+                    run_lanes::<2>((&mut *lanes).try_into().expect("two"), std::array::from_fn(input), h, clock).into()
                 }
-                2 => run_lanes::<2>(
-                    (&mut *lanes).try_into().expect("two"),
-                    std::array::from_fn(|l| inputs[chunk[l]]),
-                    h,
-                    clock,
-                )
-                .into(),
                 _ => vec![run_alone(&mut lanes[0], inputs[chunk[0]], h, clock)],
             };
             for ((f, &k), core) in forces.into_iter().zip(chunk).zip(lanes.iter()) {
@@ -2016,6 +1279,30 @@ pub fn simulate_bench_forces_from(
         }
     }
     (out, ends.into_iter().map(|e| e.expect("every device simulated")).collect())
+}
+
+/// [`run_lanes`] of `W` lanes for `lanes` (at most `W`), the last of them repeated to fill the
+/// others (their forces dropped); `inputs` one per lane, the filling ones the last's.
+fn padded_lanes<const W: usize>(lanes: &mut [Core], inputs: [&[f64]; W], h: f64, clock: Clock) -> Vec<Vec<f64>> {
+    let width = lanes.len();
+    if width == W {
+        return run_lanes::<W>(lanes.try_into().expect("W lanes"), inputs, h, clock).into();
+    }
+    let mut full: Vec<Core> = lanes.to_vec();
+    full.resize(W, lanes[width - 1].clone());
+    let mut forces: Vec<Vec<f64>> =
+        run_lanes::<W>((&mut full[..]).try_into().expect("W lanes"), inputs, h, clock).into();
+    lanes.clone_from_slice(&full[..width]);
+    forces.truncate(width);
+    forces
+}
+
+/// Whether `w` lanes run packed on this processor (`packed::supported`).
+fn packed_lanes(w: usize) -> bool {
+    #[cfg(target_arch = "x86_64")]
+    return packed::supported(w);
+    #[cfg(not(target_arch = "x86_64"))]
+    return false;
 }
 
 /// The simulation; `ALL`: record the motor, flywheel and inertance as well as the force.
@@ -2117,9 +1404,9 @@ mod tests {
             substeps.iter().any(|&m| m != substeps[0]),
             "premise: the batch holds several substep counts {substeps:?}"
         );
-        // Batches whose last group of lanes is three (it runs as four, the third doubled): small
-        // moves of one device, as a Jacobian's columns.
-        for n in [3usize, 7] {
+        // Batches whose last group of lanes is three or five to seven (they run as four or eight,
+        // the last lane repeated): small moves of one device, as a Jacobian's columns.
+        for n in [3usize, 5, 7] {
             let moves: Vec<DeviceParams> = (0..n)
                 .map(|j| DeviceParams { damping_ns_per_m: cf().damping_ns_per_m * (1.0 + 1e-3 * j as f64), ..cf() })
                 .collect();
@@ -2129,6 +1416,10 @@ mod tests {
             let own: Vec<Vec<f64>> =
                 moves.iter().zip(&inputs).map(|(p, x)| simulate_bench_force_with(p, &rig, dt, x, &options)).collect();
             assert_eq!(simulate_bench_forces_on(&moves, &inputs, &rig, dt, &options), own, "{n} together");
+            for widest in [4, 8] {
+                let together = simulate_in_lanes(&moves, &inputs, None, &rig, dt, &options, widest).0;
+                assert_eq!(together, own, "{n} together in at most {widest} lanes");
+            }
         }
     }
 
@@ -2163,6 +1454,13 @@ mod tests {
         let own: Vec<Vec<f64>> =
             devices.iter().zip(&inputs).map(|(p, x)| simulate_bench_force_with(p, rig, dt, x, options)).collect();
         assert_eq!(simulate_bench_forces_on(devices, &inputs, rig, dt, options), own, "own inputs, {options:?}");
+        for widest in [4, 8] {
+            let shared = vec![s; devices.len()];
+            let together = simulate_in_lanes(devices, &shared, None, rig, dt, options, widest).0;
+            assert_eq!(together, one_at_a_time, "together in {widest} lanes, {options:?}");
+            let together = simulate_in_lanes(devices, &inputs, None, rig, dt, options, widest).0;
+            assert_eq!(together, own, "own inputs in {widest} lanes, {options:?}");
+        }
     }
 
     /// The coupling state at each sample of a simulation (0 in the gap, +1 / -1 engaged).
@@ -2256,7 +1554,7 @@ mod tests {
         // gaps, friction and damping differ, so within a chunk the lanes make and break contact
         // and stick at different steps (a lane's event ends the side-by-side run of its chunk);
         // one has no backlash (always coupled) beside ones that coast in the gap, so the chunk
-        // of four is also stepped with its lanes in different modes (`avx2::mixed_run`).
+        // of four is also stepped with its lanes in different modes (`packed::mixed_run`).
         let rig = RigConstants::default();
         let dt = 1.0 / 2048.0;
         let s = sine(0.005, 2.0, dt, 3 * 1024);
