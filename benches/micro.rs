@@ -367,6 +367,9 @@ fn bench_svg(take: &SynthTake, series: &TakeSeries, text_bytes: usize, reps: usi
 }
 
 fn main() {
+    // The allocator as the binary sets it (`main`): without, the batches' force buffers were
+    // fresh mappings, and their page faults moved the simulation figures by up to 60 %.
+    benchproc::memory::tune_allocator();
     let mut mb = 100usize;
     let mut reps = 5usize;
     let mut filters: Vec<String> = Vec::new();

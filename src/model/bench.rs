@@ -299,8 +299,8 @@ fn coulomb(inv_a: f64, r: f64, f: f64) -> (f64, bool) {
 
 /// Engaged step of stiffness `k` and total friction `friction` from history values `hx`, `hp`
 /// (BDF2 or BE, as `m` was made for) to `s1`, inertance `b1`: `x' = v`,
-/// `(b v)' = k (S - x) - c v - f sgn v`. `Core::step` and the scalar lanes take it; the AVX2
-/// lanes do the same operations (`avx2::engaged_step`).
+/// `(b v)' = k (S - x) - c v - f sgn v`. `Core::step` and the scalar lanes take it; the packed
+/// lanes do the same operations (`packed::engaged_step`).
 #[inline(always)]
 fn engaged_step(m: &StepMatrix, k: f64, friction: f64, hx: f64, hp: f64, s1: f64, b1: f64) -> Engaged {
     let bh = m.bh;
@@ -310,8 +310,8 @@ fn engaged_step(m: &StepMatrix, k: f64, friction: f64, hx: f64, hp: f64, s1: f64
 }
 
 /// Gap step: motor `c w + f_m sgn w = k (S - x)`, flywheel `p' = -f_w sgn v` (motor friction
-/// `fm`, flywheel friction `fw`). `Core::step` and the scalar lanes take it; the AVX2 lanes do
-/// the same operations (`avx2::coast_step`).
+/// `fm`, flywheel friction `fw`). `Core::step` and the scalar lanes take it; the packed lanes do
+/// the same operations (`packed::coast_step`).
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
 fn coast_step(m: &StepMatrix, k: f64, fm: f64, fw: f64, hx: f64, hy: f64, hp: f64, s1: f64, b1: f64) -> Coast {
@@ -804,14 +804,15 @@ impl Core {
 
 /// Simulate `N` cores on their inputs (all of one length) with `m` substeps of `h` per sample;
 /// the forces at the samples, without the load-cell offset. The same numbers as [`Core::step`]
-/// on each core in turn. Four constant flywheels without warm-up on a processor with AVX2 run
-/// to the end in `avx2::constant_lanes` (in AVX2 registers, 1.8-2.4x faster than four in
-/// locals, each lane's events taken alone). Otherwise, where all `N` are in the same mode, on
+/// on each core in turn. Four constant flywheels without warm-up on a processor with AVX2, or
+/// eight with AVX-512, run to the end in `packed::constant_lanes` (in AVX2 registers four ran
+/// 1.8-2.4x faster than four in locals, each lane's events taken alone; eight in AVX-512 ones
+/// take about the time of four in AVX2). Otherwise, where all `N` are in the same mode, on
 /// the BDF2 scheme, their steps are taken side by side with the states held in locals
 /// ([`coupled_lanes`], [`gap_lanes`], and [`slider_lanes`] for free VMI flywheels, four VF
 /// devices in AVX2 registers 2.0-2.4x faster per device than one alone, where two in locals are
-/// not faster) until one of them meets an event (a separation, a contact), which `Core::step`
-/// then takes for all. (Stepped one core after another through `Core::step`, eight together ran
+/// not faster; eight in AVX-512 ones, 1.4x faster per device than four) until one of them
+/// meets an event (a separation, a contact), which `Core::step` then takes for all. (Stepped one core after another through `Core::step`, eight together ran
 /// no faster than one alone.)
 fn run_lanes<const N: usize>(cores: &mut [Core; N], inputs: [&[f64]; N], h: f64, clock: Clock) -> [Vec<f64>; N] {
     let n = inputs[0].len();
@@ -1060,11 +1061,11 @@ fn gap_lanes<const N: usize>(cores: &mut [Core; N], run: &mut LaneRun<N>) {
     });
 }
 
-/// BDF2 steps of four free VMI flywheels, some coupled and the others in the gap, while none
-/// meets its event (a separation or a contact): each lane's step is taken both ways in AVX2
-/// registers and its own mode's kept, so each gets the numbers of [`slider_lanes`]. Elsewhere
-/// (two lanes, or no AVX2) no step is taken here and the lanes step through `Core::step`. Its
-/// caller has all four with sliders.
+/// BDF2 steps of four (AVX2) or eight (AVX-512) free VMI flywheels, some coupled and the
+/// others in the gap, while none meets its event (a separation or a contact): each lane's step
+/// is taken both ways in packed registers and its own mode's kept, so each gets the numbers of
+/// [`slider_lanes`]. Elsewhere (two lanes, or no such instructions) no step is taken here and
+/// the lanes step through `Core::step`. Its caller has all of them with sliders.
 #[inline(always)]
 fn mixed_slider_lanes<const N: usize>(cores: &mut [Core; N], run: &mut LaneRun<N>) {
     #[cfg(target_arch = "x86_64")]
