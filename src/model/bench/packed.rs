@@ -158,6 +158,8 @@ impl LaneMask for Mask8 {
     }
 }
 
+// SAFETY of the blocks of both impls: the processor has the pack's instructions, as it has
+// wherever a pack exists (`Pack`), and the unsafe functions' callers checked it.
 impl Pack<4> for F64x4 {
     type Mask = Mask4;
     #[inline(always)]
@@ -728,7 +730,8 @@ unsafe fn mixed_run<const W: usize, V: Pack<W>>(
 }
 
 /// The runs between events of a width, each a function of its own compiled for the width's
-/// instruction set (inlined into [`constant_lanes`], the three loops ran 13 % slower).
+/// instruction set. (Inlined into [`constant_lanes`], eight lanes of the CF device at 2 and
+/// 10 Hz took 1.6 ns a step against 1.3; four at 0.1 Hz, 2.7 against 3.0: micro bench.)
 trait Runs<const W: usize>: Pack<W> {
     /// [`coupled_run`].
     unsafe fn coupled(
