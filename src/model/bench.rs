@@ -814,7 +814,13 @@ impl Core {
 /// not faster; eight in AVX-512 ones, 1.4x faster per device than four) until one of them
 /// meets an event (a separation, a contact), which `Core::step` then takes for all. (Stepped one core after another through `Core::step`, eight together ran
 /// no faster than one alone.)
-fn run_lanes<const N: usize>(cores: &mut [Core; N], inputs: [&[f64]; N], h: f64, clock: Clock) -> [Vec<f64>; N] {
+fn run_lanes<const N: usize>(
+    cores: &mut [Core; N],
+    inputs: [&[f64]; N],
+    h: f64,
+    clock: Clock,
+    avx512: bool,
+) -> [Vec<f64>; N] {
     let n = inputs[0].len();
     let mut run = LaneRun {
         forces: std::array::from_fn(|l| initial_forces(cores[l].force, n, &clock)),
@@ -822,6 +828,7 @@ fn run_lanes<const N: usize>(cores: &mut [Core; N], inputs: [&[f64]; N], h: f64,
         inputs,
         h,
         clock,
+        avx512,
     };
     #[cfg(target_arch = "x86_64")]
     if cores.iter().all(|c| c.sliders.is_none() && c.warm.warm_up_excess == 0.0)
@@ -864,6 +871,8 @@ struct LaneRun<'a, const N: usize> {
     h: f64,
     clock: Clock,
     forces: [Vec<f64>; N],
+    /// Eight lanes in an AVX-512 register where the processor has one (else in two AVX2 ones).
+    avx512: bool,
 }
 
 impl<'a, const N: usize> LaneRun<'a, N> {
@@ -887,6 +896,7 @@ impl<'a, const N: usize> LaneRun<'a, N> {
             h: self.h,
             clock: &mut self.clock,
             forces: &mut self.forces[..],
+            avx512: self.avx512,
         }
     }
 
@@ -1196,17 +1206,33 @@ pub fn simulate_bench_forces_from(
     dt_s: f64,
     options: &BenchOptions,
 ) -> (Vec<Vec<f64>>, Vec<BenchState>) {
-    simulate_in_lanes(params, inputs, starts, rig, dt_s, options, lanes_side_by_side())
+    simulate_in_lanes(params, inputs, starts, rig, dt_s, options, Lanes::of_processor())
 }
 
 /// How many simulations of one substep count [`simulate_bench_forces`] advances side by side
-/// at about the cost of one alone: eight where the processor has AVX-512, else four.
+/// at about the cost of one alone: eight where the processor has AVX2 (in one AVX-512
+/// register, or two AVX2 ones), else four.
 pub fn lanes_side_by_side() -> usize {
-    if packed_lanes(8) { 8 } else { 4 }
+    Lanes::of_processor().widest
 }
 
-/// [`simulate_bench_forces_from`] with at most `widest` lanes side by side (4 or 8): eight
-/// where the processor has AVX-512, else four (`run_lanes` takes either on any processor).
+/// How [`simulate_in_lanes`] lays a batch out side by side.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+struct Lanes {
+    /// At most this many lanes (4 or 8; `run_lanes` takes either on any processor).
+    widest: usize,
+    /// Eight lanes in an AVX-512 register where the processor has one, else in two AVX2 ones.
+    avx512: bool,
+}
+
+impl Lanes {
+    /// Eight where they run packed, else four; AVX-512 where there is.
+    fn of_processor() -> Lanes {
+        Lanes { widest: if packed_lanes(8) { 8 } else { 4 }, avx512: true }
+    }
+}
+
+/// [`simulate_bench_forces_from`] laid out in `lanes`.
 fn simulate_in_lanes(
     params: &[DeviceParams],
     inputs: &[&[f64]],
@@ -1214,7 +1240,7 @@ fn simulate_in_lanes(
     rig: &RigConstants,
     dt_s: f64,
     options: &BenchOptions,
-    widest: usize,
+    lanes: Lanes,
 ) -> (Vec<Vec<f64>>, Vec<BenchState>) {
     assert_eq!(params.len(), inputs.len(), "one input per device");
     assert!(starts.is_none_or(|s| s.len() == params.len()), "one start per device");
@@ -1247,7 +1273,7 @@ fn simulate_in_lanes(
         // seven go as eight; three go as four; the last of them more than once (its copies'
         // forces dropped): eight lanes in AVX-512 or four in AVX2 cost about what one core alone
         // does, and two lanes and one alone together twice that (micro bench, CF device).
-        let eight = widest == 8;
+        let (eight, avx512) = (lanes.widest == 8, lanes.avx512);
         let mut at = 0;
         while at < members.len() {
             let left = members.len() - at;
@@ -1261,17 +1287,18 @@ fn simulate_in_lanes(
             };
             crate::profile::count_steps(((n - 1) * m * width) as u64, width == 1);
             let chunk = &members[at..at + width];
-            let lanes = &mut cores[at..at + width];
+            let side_by_side = &mut cores[at..at + width];
             let input = |l: usize| inputs[chunk[l.min(width - 1)]];
             let forces: Vec<Vec<f64>> = match padded {
-                8 => padded_lanes::<8>(lanes, std::array::from_fn(input), h, clock),
-                4 => padded_lanes::<4>(lanes, std::array::from_fn(input), h, clock),
+                8 => padded_lanes::<8>(side_by_side, std::array::from_fn(input), h, clock, avx512),
+                4 => padded_lanes::<4>(side_by_side, std::array::from_fn(input), h, clock, avx512),
                 2 => {
-                    run_lanes::<2>((&mut *lanes).try_into().expect("two"), std::array::from_fn(input), h, clock).into()
+                    let two = (&mut *side_by_side).try_into().expect("two");
+                    run_lanes::<2>(two, std::array::from_fn(input), h, clock, avx512).into()
                 }
-                _ => vec![run_alone(&mut lanes[0], inputs[chunk[0]], h, clock)],
+                _ => vec![run_alone(&mut side_by_side[0], inputs[chunk[0]], h, clock)],
             };
-            for ((f, &k), core) in forces.into_iter().zip(chunk).zip(lanes.iter()) {
+            for ((f, &k), core) in forces.into_iter().zip(chunk).zip(side_by_side.iter()) {
                 let offset = params[k].load_cell_offset_n;
                 out[k] = f.into_iter().map(|v| v + offset).collect();
                 ends[k] = Some(core.state());
@@ -1284,15 +1311,21 @@ fn simulate_in_lanes(
 
 /// [`run_lanes`] of `W` lanes for `lanes` (at most `W`), the last of them repeated to fill the
 /// others (their forces dropped); `inputs` one per lane, the filling ones the last's.
-fn padded_lanes<const W: usize>(lanes: &mut [Core], inputs: [&[f64]; W], h: f64, clock: Clock) -> Vec<Vec<f64>> {
+fn padded_lanes<const W: usize>(
+    lanes: &mut [Core],
+    inputs: [&[f64]; W],
+    h: f64,
+    clock: Clock,
+    avx512: bool,
+) -> Vec<Vec<f64>> {
     let width = lanes.len();
     if width == W {
-        return run_lanes::<W>(lanes.try_into().expect("W lanes"), inputs, h, clock).into();
+        return run_lanes::<W>(lanes.try_into().expect("W lanes"), inputs, h, clock, avx512).into();
     }
     let mut full: Vec<Core> = lanes.to_vec();
     full.resize(W, lanes[width - 1].clone());
     let mut forces: Vec<Vec<f64>> =
-        run_lanes::<W>((&mut full[..]).try_into().expect("W lanes"), inputs, h, clock).into();
+        run_lanes::<W>((&mut full[..]).try_into().expect("W lanes"), inputs, h, clock, avx512).into();
     lanes.clone_from_slice(&full[..width]);
     forces.truncate(width);
     forces
@@ -1417,9 +1450,9 @@ mod tests {
             let own: Vec<Vec<f64>> =
                 moves.iter().zip(&inputs).map(|(p, x)| simulate_bench_force_with(p, &rig, dt, x, &options)).collect();
             assert_eq!(simulate_bench_forces_on(&moves, &inputs, &rig, dt, &options), own, "{n} together");
-            for widest in [4, 8] {
-                let together = simulate_in_lanes(&moves, &inputs, None, &rig, dt, &options, widest).0;
-                assert_eq!(together, own, "{n} together in at most {widest} lanes");
+            for lanes in every_layout() {
+                let together = simulate_in_lanes(&moves, &inputs, None, &rig, dt, &options, lanes).0;
+                assert_eq!(together, own, "{n} together in {lanes:?}");
             }
         }
     }
@@ -1455,13 +1488,19 @@ mod tests {
         let own: Vec<Vec<f64>> =
             devices.iter().zip(&inputs).map(|(p, x)| simulate_bench_force_with(p, rig, dt, x, options)).collect();
         assert_eq!(simulate_bench_forces_on(devices, &inputs, rig, dt, options), own, "own inputs, {options:?}");
-        for widest in [4, 8] {
+        for lanes in every_layout() {
             let shared = vec![s; devices.len()];
-            let together = simulate_in_lanes(devices, &shared, None, rig, dt, options, widest).0;
-            assert_eq!(together, one_at_a_time, "together in {widest} lanes, {options:?}");
-            let together = simulate_in_lanes(devices, &inputs, None, rig, dt, options, widest).0;
-            assert_eq!(together, own, "own inputs in {widest} lanes, {options:?}");
+            let together = simulate_in_lanes(devices, &shared, None, rig, dt, options, lanes).0;
+            assert_eq!(together, one_at_a_time, "together in {lanes:?}, {options:?}");
+            let together = simulate_in_lanes(devices, &inputs, None, rig, dt, options, lanes).0;
+            assert_eq!(together, own, "own inputs in {lanes:?}, {options:?}");
         }
+    }
+
+    /// Every layout of the lanes: at most four, and eight in AVX2 registers and in AVX-512 ones
+    /// (each on this processor's instructions, in locals where it has not them).
+    fn every_layout() -> [Lanes; 3] {
+        [Lanes { widest: 4, avx512: false }, Lanes { widest: 8, avx512: false }, Lanes { widest: 8, avx512: true }]
     }
 
     /// The coupling state at each sample of a simulation (0 in the gap, +1 / -1 engaged).

@@ -1,9 +1,10 @@
-//! The lanes of four cores in AVX2 registers or eight in AVX-512 ones (constant flywheels:
+//! The lanes of four or eight cores in AVX2 or AVX-512 registers (constant flywheels:
 //! [`constant_lanes`]; free VMI ones: [`slider_lanes`]): `Core::step`'s operations in its order.
 //!
 //! Each lane does the same operations as `Core::step` in the same order, so it gets the same
-//! numbers, with the event tests as lane masks. The step is written once, over [`Pack`] (four
-//! f64 in a `__m256d`, eight in a `__m512d`); the entry points are compiled for their
+//! numbers, with the event tests as lane masks. The step is written once, over [`Pack`]: four
+//! f64 in a `__m256d` ([`F64x4`]), eight in two ([`F64x4x2`], two dependency chains the
+//! processor overlaps) or in a `__m512d` ([`F64x8`]). The entry points are compiled for their
 //! instruction set and run only where [`supported`] found the processor has it.
 
 use super::{Clock, Core, Mode, ONE_THIRD, StepMatrix};
@@ -17,16 +18,21 @@ pub(super) struct Run<'a, 'b> {
     pub h: f64,
     pub clock: &'a mut Clock,
     pub forces: &'a mut [Vec<f64>],
+    /// Eight lanes in an AVX-512 register where the processor has one (else in two AVX2 ones).
+    pub avx512: bool,
 }
 
-/// Whether the processor runs `W` lanes packed: four with AVX2, eight with AVX-512 (F).
+/// Whether the processor runs `W` lanes packed: four or eight (in two registers) with AVX2;
+/// eight in one register with AVX-512 (F) as well, [`avx512`].
 #[inline(always)]
 pub(super) fn supported(w: usize) -> bool {
-    match w {
-        4 => std::arch::is_x86_feature_detected!("avx2"),
-        8 => std::arch::is_x86_feature_detected!("avx512f"),
-        _ => false,
-    }
+    matches!(w, 4 | 8) && std::arch::is_x86_feature_detected!("avx2")
+}
+
+/// Whether the processor has AVX-512 (F).
+#[inline(always)]
+fn avx512() -> bool {
+    std::arch::is_x86_feature_detected!("avx512f")
 }
 
 /// `W` packed f64 and their lane masks: the operations of the lanes' step.
@@ -91,6 +97,15 @@ pub(super) struct F64x8(__m512d);
 #[derive(Clone, Copy)]
 pub(super) struct Mask8(__mmask8);
 
+/// Eight f64 in two AVX2 registers: two independent dependency chains, which the processor
+/// overlaps.
+#[derive(Clone, Copy)]
+pub(super) struct F64x4x2(__m256d, __m256d);
+
+/// The lanes of [`F64x4x2`], as [`Mask4`] halves.
+#[derive(Clone, Copy)]
+pub(super) struct Mask4x2(__m256d, __m256d);
+
 /// The binary operators of a pack, each one instruction.
 macro_rules! operators {
     ($pack:ident: $($trait:ident $method:ident $intrinsic:ident),+) => {
@@ -108,6 +123,48 @@ macro_rules! operators {
 operators!(F64x4: Add add _mm256_add_pd, Sub sub _mm256_sub_pd, Mul mul _mm256_mul_pd, Div div _mm256_div_pd);
 operators!(F64x8: Add add _mm512_add_pd, Sub sub _mm512_sub_pd, Mul mul _mm512_mul_pd, Div div _mm512_div_pd);
 operators!(Mask4: BitAnd bitand _mm256_and_pd, BitOr bitor _mm256_or_pd);
+
+/// The binary operators of a pack of two registers, one instruction on each.
+macro_rules! pair_operators {
+    ($pack:ident: $($trait:ident $method:ident $intrinsic:ident),+) => {
+        $(impl $trait for $pack {
+            type Output = $pack;
+            #[inline(always)]
+            fn $method(self, b: $pack) -> $pack {
+                // SAFETY: a pack exists only where the processor has its instructions (`Pack`).
+                unsafe { $pack($intrinsic(self.0, b.0), $intrinsic(self.1, b.1)) }
+            }
+        })+
+    };
+}
+
+pair_operators!(F64x4x2: Add add _mm256_add_pd, Sub sub _mm256_sub_pd, Mul mul _mm256_mul_pd, Div div _mm256_div_pd);
+pair_operators!(Mask4x2: BitAnd bitand _mm256_and_pd, BitOr bitor _mm256_or_pd);
+
+impl Mask4x2 {
+    #[inline(always)]
+    fn halves(self) -> (Mask4, Mask4) {
+        (Mask4(self.0), Mask4(self.1))
+    }
+}
+
+impl LaneMask for Mask4x2 {
+    #[inline(always)]
+    fn andnot(self, b: Mask4x2) -> Mask4x2 {
+        let ((a0, a1), (b0, b1)) = (self.halves(), b.halves());
+        Mask4x2(a0.andnot(b0).0, a1.andnot(b1).0)
+    }
+    #[inline(always)]
+    fn bits(self) -> u32 {
+        let (a0, a1) = self.halves();
+        a0.bits() | a1.bits() << 4
+    }
+    #[inline(always)]
+    fn pick(self, a: Mask4x2, b: Mask4x2) -> Mask4x2 {
+        let ((m0, m1), (a0, a1), (b0, b1)) = (self.halves(), a.halves(), b.halves());
+        Mask4x2(m0.pick(a0, b0).0, m1.pick(a1, b1).0)
+    }
+}
 
 impl BitAnd for Mask8 {
     type Output = Mask8;
@@ -302,6 +359,108 @@ impl Pack<8> for F64x8 {
     #[inline(always)]
     fn ne(self, b: F64x8) -> Mask8 {
         unsafe { Mask8(_mm512_cmp_pd_mask::<_CMP_NEQ_OQ>(self.0, b.0)) }
+    }
+}
+
+impl F64x4x2 {
+    #[inline(always)]
+    fn halves(self) -> (F64x4, F64x4) {
+        (F64x4(self.0), F64x4(self.1))
+    }
+
+    #[inline(always)]
+    fn of(lo: F64x4, hi: F64x4) -> F64x4x2 {
+        F64x4x2(lo.0, hi.0)
+    }
+
+    /// `f` on each half.
+    #[inline(always)]
+    fn each(self, f: impl Fn(F64x4) -> F64x4) -> F64x4x2 {
+        let (a0, a1) = self.halves();
+        F64x4x2::of(f(a0), f(a1))
+    }
+
+    /// `f` on the halves of `self` and `b`.
+    #[inline(always)]
+    fn with(self, b: F64x4x2, f: impl Fn(F64x4, F64x4) -> F64x4) -> F64x4x2 {
+        let ((a0, a1), (b0, b1)) = (self.halves(), b.halves());
+        F64x4x2::of(f(a0, b0), f(a1, b1))
+    }
+
+    /// A compare on each half.
+    #[inline(always)]
+    fn compare(self, b: F64x4x2, f: impl Fn(F64x4, F64x4) -> Mask4) -> Mask4x2 {
+        let ((a0, a1), (b0, b1)) = (self.halves(), b.halves());
+        Mask4x2(f(a0, b0).0, f(a1, b1).0)
+    }
+}
+
+impl Pack<8> for F64x4x2 {
+    type Mask = Mask4x2;
+    #[inline(always)]
+    unsafe fn load(a: [f64; 8]) -> F64x4x2 {
+        unsafe { F64x4x2(_mm256_loadu_pd(a.as_ptr()), _mm256_loadu_pd(a[4..].as_ptr())) }
+    }
+    #[inline(always)]
+    unsafe fn splat(a: f64) -> F64x4x2 {
+        unsafe { F64x4x2(_mm256_set1_pd(a), _mm256_set1_pd(a)) }
+    }
+    #[inline(always)]
+    unsafe fn mask(bits: u32) -> Mask4x2 {
+        unsafe { Mask4x2(F64x4::mask(bits & 0b1111).0, F64x4::mask(bits >> 4).0) }
+    }
+    #[inline(always)]
+    fn store(self) -> [f64; 8] {
+        let mut a = [0.0; 8];
+        let (lo, hi) = self.halves();
+        a[..4].copy_from_slice(&lo.store());
+        a[4..].copy_from_slice(&hi.store());
+        a
+    }
+    #[inline(always)]
+    fn max(self, b: F64x4x2) -> F64x4x2 {
+        self.with(b, F64x4::max)
+    }
+    #[inline(always)]
+    fn abs(self) -> F64x4x2 {
+        self.each(F64x4::abs)
+    }
+    #[inline(always)]
+    fn neg(self) -> F64x4x2 {
+        self.each(F64x4::neg)
+    }
+    #[inline(always)]
+    fn copysign(self, b: F64x4x2) -> F64x4x2 {
+        self.with(b, F64x4::copysign)
+    }
+    #[inline(always)]
+    fn blend(self, b: F64x4x2, m: Mask4x2) -> F64x4x2 {
+        let ((a0, a1), (b0, b1), (m0, m1)) = (self.halves(), b.halves(), m.halves());
+        F64x4x2::of(a0.blend(b0, m0), a1.blend(b1, m1))
+    }
+    #[inline(always)]
+    fn le(self, b: F64x4x2) -> Mask4x2 {
+        self.compare(b, F64x4::le)
+    }
+    #[inline(always)]
+    fn lt(self, b: F64x4x2) -> Mask4x2 {
+        self.compare(b, F64x4::lt)
+    }
+    #[inline(always)]
+    fn gt(self, b: F64x4x2) -> Mask4x2 {
+        self.compare(b, F64x4::gt)
+    }
+    #[inline(always)]
+    fn ge(self, b: F64x4x2) -> Mask4x2 {
+        self.compare(b, F64x4::ge)
+    }
+    #[inline(always)]
+    fn eq(self, b: F64x4x2) -> Mask4x2 {
+        self.compare(b, F64x4::eq)
+    }
+    #[inline(always)]
+    fn ne(self, b: F64x4x2) -> Mask4x2 {
+        self.compare(b, F64x4::ne)
     }
 }
 
@@ -1096,10 +1255,11 @@ macro_rules! entry_points {
 
 entry_points!("avx2", 4, F64x4, constant_avx2, sliders_avx2, runs_avx2);
 entry_points!("avx512f", 8, F64x8, constant_avx512, sliders_avx512, runs_avx512);
+entry_points!("avx2", 8, F64x4x2, constant_avx2x2, sliders_avx2x2, runs_avx2x2);
 
 /// `N` cores of constant flywheels without warm-up run to the end in packed registers, where
-/// there are four and the processor has AVX2 or eight and it has AVX-512; false (nothing done)
-/// elsewhere.
+/// there are four or eight and the processor has AVX2 (eight in an AVX-512 register where it
+/// has one and `run.avx512`); false (nothing done) elsewhere.
 pub(super) fn constant<const N: usize>(cores: &mut [Core; N], run: Run) -> bool {
     if !supported(N) {
         return false;
@@ -1109,8 +1269,13 @@ pub(super) fn constant<const N: usize>(cores: &mut [Core; N], run: Run) -> bool 
         // SAFETY: `supported` found the processor has AVX2.
         unsafe { constant_avx2(four, run) };
     } else if let Ok(eight) = <&mut [Core; 8]>::try_from(cores) {
-        // SAFETY: `supported` found the processor has AVX-512.
-        unsafe { constant_avx512(eight, run) };
+        if run.avx512 && avx512() {
+            // SAFETY: the processor has AVX-512.
+            unsafe { constant_avx512(eight, run) };
+        } else {
+            // SAFETY: `supported` found the processor has AVX2.
+            unsafe { constant_avx2x2(eight, run) };
+        }
     }
     true
 }
@@ -1127,8 +1292,13 @@ pub(super) fn sliders<const N: usize, const COUPLED: bool, const MIXED: bool>(co
         // SAFETY: `supported` found the processor has AVX2.
         unsafe { sliders_avx2::<COUPLED, MIXED>(four, run) };
     } else if let Ok(eight) = <&mut [Core; 8]>::try_from(cores) {
-        // SAFETY: `supported` found the processor has AVX-512.
-        unsafe { sliders_avx512::<COUPLED, MIXED>(eight, run) };
+        if run.avx512 && avx512() {
+            // SAFETY: the processor has AVX-512.
+            unsafe { sliders_avx512::<COUPLED, MIXED>(eight, run) };
+        } else {
+            // SAFETY: `supported` found the processor has AVX2.
+            unsafe { sliders_avx2x2::<COUPLED, MIXED>(eight, run) };
+        }
     }
     true
 }
