@@ -215,6 +215,33 @@ impl LaneMask for Mask8 {
     }
 }
 
+/// The compares of a pack, each an instruction (`$cmp` with its predicate), in a `Pack` impl.
+macro_rules! compares {
+    ($pack:ident, $mask:ident, $cmp:ident) => {
+        compares!(@ $pack, $mask, $cmp, le _CMP_LE_OQ, lt _CMP_LT_OQ, gt _CMP_GT_OQ, ge _CMP_GE_OQ,
+            eq _CMP_EQ_OQ, ne _CMP_NEQ_OQ);
+    };
+    (@ $pack:ident, $mask:ident, $cmp:ident, $($name:ident $predicate:ident),+) => {
+        $(#[inline(always)]
+        fn $name(self, b: $pack) -> $mask {
+            unsafe { $mask($cmp::<$predicate>(self.0, b.0)) }
+        })+
+    };
+}
+
+/// The compares of [`F64x4x2`], each [`F64x4`]'s on both halves, in its `Pack` impl.
+macro_rules! pair_compares {
+    () => {
+        pair_compares!(@ le, lt, gt, ge, eq, ne);
+    };
+    (@ $($name:ident),+) => {
+        $(#[inline(always)]
+        fn $name(self, b: F64x4x2) -> Mask4x2 {
+            self.compare(b, F64x4::$name)
+        })+
+    };
+}
+
 // SAFETY of the blocks of both impls: the processor has the pack's instructions, as it has
 // wherever a pack exists (`Pack`), and the unsafe functions' callers checked it.
 impl Pack<4> for F64x4 {
@@ -262,30 +289,7 @@ impl Pack<4> for F64x4 {
     fn blend(self, b: F64x4, m: Mask4) -> F64x4 {
         unsafe { F64x4(_mm256_blendv_pd(self.0, b.0, m.0)) }
     }
-    #[inline(always)]
-    fn le(self, b: F64x4) -> Mask4 {
-        unsafe { Mask4(_mm256_cmp_pd::<_CMP_LE_OQ>(self.0, b.0)) }
-    }
-    #[inline(always)]
-    fn lt(self, b: F64x4) -> Mask4 {
-        unsafe { Mask4(_mm256_cmp_pd::<_CMP_LT_OQ>(self.0, b.0)) }
-    }
-    #[inline(always)]
-    fn gt(self, b: F64x4) -> Mask4 {
-        unsafe { Mask4(_mm256_cmp_pd::<_CMP_GT_OQ>(self.0, b.0)) }
-    }
-    #[inline(always)]
-    fn ge(self, b: F64x4) -> Mask4 {
-        unsafe { Mask4(_mm256_cmp_pd::<_CMP_GE_OQ>(self.0, b.0)) }
-    }
-    #[inline(always)]
-    fn eq(self, b: F64x4) -> Mask4 {
-        unsafe { Mask4(_mm256_cmp_pd::<_CMP_EQ_OQ>(self.0, b.0)) }
-    }
-    #[inline(always)]
-    fn ne(self, b: F64x4) -> Mask4 {
-        unsafe { Mask4(_mm256_cmp_pd::<_CMP_NEQ_OQ>(self.0, b.0)) }
-    }
+    compares!(F64x4, Mask4, _mm256_cmp_pd);
 }
 
 impl Pack<8> for F64x8 {
@@ -336,30 +340,7 @@ impl Pack<8> for F64x8 {
     fn blend(self, b: F64x8, m: Mask8) -> F64x8 {
         unsafe { F64x8(_mm512_mask_blend_pd(m.0, self.0, b.0)) }
     }
-    #[inline(always)]
-    fn le(self, b: F64x8) -> Mask8 {
-        unsafe { Mask8(_mm512_cmp_pd_mask::<_CMP_LE_OQ>(self.0, b.0)) }
-    }
-    #[inline(always)]
-    fn lt(self, b: F64x8) -> Mask8 {
-        unsafe { Mask8(_mm512_cmp_pd_mask::<_CMP_LT_OQ>(self.0, b.0)) }
-    }
-    #[inline(always)]
-    fn gt(self, b: F64x8) -> Mask8 {
-        unsafe { Mask8(_mm512_cmp_pd_mask::<_CMP_GT_OQ>(self.0, b.0)) }
-    }
-    #[inline(always)]
-    fn ge(self, b: F64x8) -> Mask8 {
-        unsafe { Mask8(_mm512_cmp_pd_mask::<_CMP_GE_OQ>(self.0, b.0)) }
-    }
-    #[inline(always)]
-    fn eq(self, b: F64x8) -> Mask8 {
-        unsafe { Mask8(_mm512_cmp_pd_mask::<_CMP_EQ_OQ>(self.0, b.0)) }
-    }
-    #[inline(always)]
-    fn ne(self, b: F64x8) -> Mask8 {
-        unsafe { Mask8(_mm512_cmp_pd_mask::<_CMP_NEQ_OQ>(self.0, b.0)) }
-    }
+    compares!(F64x8, Mask8, _mm512_cmp_pd_mask);
 }
 
 impl F64x4x2 {
@@ -438,30 +419,7 @@ impl Pack<8> for F64x4x2 {
         let ((a0, a1), (b0, b1), (m0, m1)) = (self.halves(), b.halves(), m.halves());
         F64x4x2::of(a0.blend(b0, m0), a1.blend(b1, m1))
     }
-    #[inline(always)]
-    fn le(self, b: F64x4x2) -> Mask4x2 {
-        self.compare(b, F64x4::le)
-    }
-    #[inline(always)]
-    fn lt(self, b: F64x4x2) -> Mask4x2 {
-        self.compare(b, F64x4::lt)
-    }
-    #[inline(always)]
-    fn gt(self, b: F64x4x2) -> Mask4x2 {
-        self.compare(b, F64x4::gt)
-    }
-    #[inline(always)]
-    fn ge(self, b: F64x4x2) -> Mask4x2 {
-        self.compare(b, F64x4::ge)
-    }
-    #[inline(always)]
-    fn eq(self, b: F64x4x2) -> Mask4x2 {
-        self.compare(b, F64x4::eq)
-    }
-    #[inline(always)]
-    fn ne(self, b: F64x4x2) -> Mask4x2 {
-        self.compare(b, F64x4::ne)
-    }
+    pair_compares!();
 }
 
 /// One value of each core's field, loaded (a loop, not a closure: see [`next_inputs`]).
@@ -1165,68 +1123,34 @@ unsafe fn slider_lanes<const W: usize, V: Pack<W>, const COUPLED: bool, const MI
 
 /// The entry points and runs of one width, compiled for its instruction set.
 macro_rules! entry_points {
-    ($feature:literal, $w:literal, $pack:ty, $constant:ident, $sliders:ident, $runs:ident) => {
-        mod $runs {
-            use super::*;
-
-            #[target_feature(enable = $feature)]
-            #[inline(never)]
-            pub(super) fn coupled(
-                state: &mut State<$pack>,
-                run: &mut Run,
-                s: &StepConstants<$pack, <$pack as Pack<$w>>::Mask>,
-                b: $pack,
-            ) -> Option<$pack> {
-                // SAFETY: as the constant lanes'.
-                unsafe { coupled_run(state, run, s, b) }
-            }
-
-            #[target_feature(enable = $feature)]
-            #[inline(never)]
-            pub(super) fn gap(
-                state: &mut State<$pack>,
-                run: &mut Run,
-                s: &StepConstants<$pack, <$pack as Pack<$w>>::Mask>,
-                fly: &Flywheels<$pack, <$pack as Pack<$w>>::Mask>,
-            ) {
-                // SAFETY: as the constant lanes'.
-                unsafe { gap_run(state, run, s, fly) }
-            }
-
-            #[target_feature(enable = $feature)]
-            #[inline(never)]
-            pub(super) fn mixed(
-                state: &mut State<$pack>,
-                run: &mut Run,
-                s: &StepConstants<$pack, <$pack as Pack<$w>>::Mask>,
-                fly: &Flywheels<$pack, <$pack as Pack<$w>>::Mask>,
-                in_gap: <$pack as Pack<$w>>::Mask,
-            ) -> Option<$pack> {
-                // SAFETY: as the constant lanes'.
-                unsafe { mixed_run(state, run, s, fly, in_gap) }
-            }
-        }
-
+    ($feature:literal, $w:literal, $pack:ty, $constant:ident, $sliders:ident) => {
+        // SAFETY of the three: the callers (`constant_lanes`, run by `constant`) checked that
+        // the processor has the instruction set.
         impl Runs<$w> for $pack {
-            #[inline(always)]
+            #[target_feature(enable = $feature)]
+            #[inline(never)]
             unsafe fn coupled(
                 state: &mut State<Self>,
                 run: &mut Run,
                 s: &StepConstants<Self, Self::Mask>,
                 b: Self,
             ) -> Option<Self> {
-                unsafe { $runs::coupled(state, run, s, b) }
+                unsafe { coupled_run(state, run, s, b) }
             }
-            #[inline(always)]
+
+            #[target_feature(enable = $feature)]
+            #[inline(never)]
             unsafe fn gap(
                 state: &mut State<Self>,
                 run: &mut Run,
                 s: &StepConstants<Self, Self::Mask>,
                 fly: &Flywheels<Self, Self::Mask>,
             ) {
-                unsafe { $runs::gap(state, run, s, fly) }
+                unsafe { gap_run(state, run, s, fly) }
             }
-            #[inline(always)]
+
+            #[target_feature(enable = $feature)]
+            #[inline(never)]
             unsafe fn mixed(
                 state: &mut State<Self>,
                 run: &mut Run,
@@ -1234,7 +1158,7 @@ macro_rules! entry_points {
                 fly: &Flywheels<Self, Self::Mask>,
                 in_gap: Self::Mask,
             ) -> Option<Self> {
-                unsafe { $runs::mixed(state, run, s, fly, in_gap) }
+                unsafe { mixed_run(state, run, s, fly, in_gap) }
             }
         }
 
@@ -1253,9 +1177,9 @@ macro_rules! entry_points {
     };
 }
 
-entry_points!("avx2", 4, F64x4, constant_avx2, sliders_avx2, runs_avx2);
-entry_points!("avx512f", 8, F64x8, constant_avx512, sliders_avx512, runs_avx512);
-entry_points!("avx2", 8, F64x4x2, constant_avx2x2, sliders_avx2x2, runs_avx2x2);
+entry_points!("avx2", 4, F64x4, constant_avx2, sliders_avx2);
+entry_points!("avx512f", 8, F64x8, constant_avx512, sliders_avx512);
+entry_points!("avx2", 8, F64x4x2, constant_avx2x2, sliders_avx2x2);
 
 /// `N` cores of constant flywheels without warm-up run to the end in packed registers, where
 /// there are four or eight and the processor has AVX2 (eight in an AVX-512 register where it
