@@ -3,7 +3,7 @@
 //!
 //! A stage is entered with [`enter`] (the guard restores the stage before it, so stages nest: LM
 //! inside a restart counts as LM); the simulator reports its steps with [`count_steps`], saying
-//! whether it advanced one simulation alone (2-5x the cost per step of a batch on AVX2,
+//! whether it advanced one simulation alone (4-10x the cost per step of a batch of eight,
 //! `cargo bench`), and the output-error fit says how many of them were pre-roll ([`count_preroll`]).
 //! The steps are counted by the drive frequency of the take being fitted as well ([`enter_band`]).
 

@@ -574,7 +574,7 @@ fn fd_jacobian(
 
 /// Moved points of the next Jacobian simulated beside each LM trial point (see
 /// [`Problem::set_params`]): as many as fill the lanes that advance at about the cost of one
-/// simulation (seven of eight with AVX-512, three of four with AVX2).
+/// simulation (seven of eight where the processor has AVX2, three of four elsewhere).
 fn speculated_columns() -> usize {
     lanes_side_by_side() - 1
 }
@@ -646,8 +646,8 @@ impl LeastSquaresProblem<f64, Dyn, Dyn> for Problem<'_, '_> {
 
     /// The residuals at `x`. A trial point is simulated together with the first
     /// [`speculated_columns`] moved points of the Jacobian at it, which LM asks for where it
-    /// accepts the trial (about every second one): four lanes side by side (eight with AVX-512)
-    /// cost about what one simulation alone does (see `model::bench::simulate_bench_forces`),
+    /// accepts the trial (about every second one): eight lanes side by side in AVX2 or AVX-512
+    /// registers cost about what one simulation alone does (see `model::bench::simulate_bench_forces`),
     /// and the lanes give each simulation's numbers as alone, so the Jacobian is the same.
     fn set_params(&mut self, x: &DVector<f64>) {
         let q = self.full(x);

@@ -804,16 +804,17 @@ impl Core {
 
 /// Simulate `N` cores on their inputs (all of one length) with `m` substeps of `h` per sample;
 /// the forces at the samples, without the load-cell offset. The same numbers as [`Core::step`]
-/// on each core in turn. Four constant flywheels without warm-up on a processor with AVX2, or
-/// eight with AVX-512, run to the end in `packed::constant_lanes` (in AVX2 registers four ran
-/// 1.8-2.4x faster than four in locals, each lane's events taken alone; eight in AVX-512 ones
-/// take about the time of four in AVX2). Otherwise, where all `N` are in the same mode, on
-/// the BDF2 scheme, their steps are taken side by side with the states held in locals
-/// ([`coupled_lanes`], [`gap_lanes`], and [`slider_lanes`] for free VMI flywheels, four VF
-/// devices in AVX2 registers 2.0-2.4x faster per device than one alone, where two in locals are
-/// not faster; eight in AVX-512 ones, 1.4x faster per device than four) until one of them
-/// meets an event (a separation, a contact), which `Core::step` then takes for all. (Stepped one core after another through `Core::step`, eight together ran
-/// no faster than one alone.)
+/// on each core in turn. Four or eight constant flywheels without warm-up on a processor with
+/// AVX2 run to the end in `packed::constant_lanes`, eight in AVX-512 registers where it has
+/// them and `avx512`, each lane's events taken alone. Otherwise, where all `N` are in the same
+/// mode, on the BDF2 scheme, their steps are taken side by side with the states held in locals
+/// ([`coupled_lanes`], [`gap_lanes`], and [`slider_lanes`] for free VMI flywheels, four or
+/// eight of which step in packed registers as well) until one of them meets an event (a
+/// separation, a contact), which `Core::step` then takes for all. Per step of one device (micro
+/// bench, CF 0.1 Hz / VF 0.5 Hz): alone 12.2 / 17.2 ns, four in AVX2 3.0 / 6.2, eight in two
+/// AVX2 registers 1.8 / 4.2, eight in AVX-512 1.2 / 3.6. (Stepped one core after another
+/// through `Core::step`, eight together ran no faster than one alone; four in AVX2 registers
+/// ran 1.8-2.4x faster than four in locals.)
 fn run_lanes<const N: usize>(
     cores: &mut [Core; N],
     inputs: [&[f64]; N],
@@ -1071,7 +1072,7 @@ fn gap_lanes<const N: usize>(cores: &mut [Core; N], run: &mut LaneRun<N>) {
     });
 }
 
-/// BDF2 steps of four (AVX2) or eight (AVX-512) free VMI flywheels, some coupled and the
+/// BDF2 steps of four or eight free VMI flywheels (AVX2 or AVX-512), some coupled and the
 /// others in the gap, while none meets its event (a separation or a contact): each lane's step
 /// is taken both ways in packed registers and its own mode's kept, so each gets the numbers of
 /// [`slider_lanes`]. Elsewhere (two lanes, or no such instructions) no step is taken here and
