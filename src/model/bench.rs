@@ -873,6 +873,7 @@ struct LaneRun<'a, const N: usize> {
     clock: Clock,
     forces: [Vec<f64>; N],
     /// Eight lanes in an AVX-512 register where the processor has one (else in two AVX2 ones).
+    #[cfg_attr(not(target_arch = "x86_64"), allow(dead_code))]
     avx512: bool,
 }
 
