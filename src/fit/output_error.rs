@@ -155,6 +155,7 @@ impl SimPlan {
 }
 
 /// The steady-state simulation of one cycle and its comparison with the measurement.
+#[derive(Clone)]
 pub struct PeriodicBench<'a> {
     rig: &'a RigConstants,
     /// Input displacement: `pre + avg` periods of `points` samples, starting where the
@@ -172,6 +173,9 @@ pub struct PeriodicBench<'a> {
     friction_share: f64,
     /// Longest integration step, s (zero: the simulator's choice for the plan's points).
     max_step_s: f64,
+    /// Integration steps per plan point for every parameter vector (zero: each its own, see
+    /// [`PeriodicBench::on_one_grid`]).
+    substeps: usize,
     /// Slider stops of a free VMI flywheel (configuration `VF`): the shape entries of the
     /// parameter vector then describe its sliders.
     stops: Option<SliderStops>,
@@ -221,6 +225,7 @@ impl<'a> PeriodicBench<'a> {
             noise: prep.f_noise.clone(),
             friction_share,
             max_step_s: if plan.min_steps > plan.points { period_s / plan.min_steps as f64 } else { 0.0 },
+            substeps: 0,
             stops: None,
             evaluations: std::cell::Cell::new(0),
         }
@@ -244,7 +249,20 @@ impl<'a> PeriodicBench<'a> {
     }
 
     fn options(&self) -> BenchOptions {
-        BenchOptions { max_step_s: self.max_step_s, ..BenchOptions::default() }
+        BenchOptions { max_step_s: self.max_step_s, substeps: self.substeps, ..BenchOptions::default() }
+    }
+
+    /// The same bench simulating every parameter vector with the integration step of `p` (its
+    /// evaluations counted apart). The polish ranks points 2 % apart on it: with each point's own
+    /// step, those whose compliance crossed a step count ran alone beside the others' lanes (9 % of
+    /// the polish's steps, at ten times a lane's cost per step) and their cost jumped with it.
+    /// Thesis campaigns, seeds 1-6: fit 0.5-4 % faster, ok takes 1037 as before, median and p90
+    /// errors of b, c, f and k_e within the seeds' spread of each other.
+    fn on_one_grid(&self, p: &[f64]) -> PeriodicBench<'a> {
+        let mut one = self.clone();
+        one.substeps = (self.dt_sim / self.integration_step_s(p)).round() as usize;
+        one.evaluations.set(0);
+        one
     }
 
     /// [`PeriodicBench::options`] for a simulation on `len` input samples, recording the forces
@@ -905,13 +923,18 @@ fn settled_preroll(bench: &PeriodicBench, q: &[f64; NP]) -> usize {
     let start = bench.plan.pre;
     let mut pre = start;
     let mut last_change = f64::INFINITY;
+    // The residuals with `pre` cycles: the last round's longer run's.
+    let mut at_pre: Option<Vec<f64>> = None;
     while pre < MAX_PREROLL {
         let longer = (2 * pre + 2).min(MAX_PREROLL);
+        let lengths: &[usize] = if at_pre.is_some() { &[longer] } else { &[pre, longer] };
         let runs: Vec<(Vec<f64>, [f64; NP])> =
-            [pre, longer].iter().map(|&p| (repeated(one, &SimPlan { pre: p, ..bench.plan }), *q)).collect();
-        let r = bench.residuals_on(&runs);
-        let change: f64 = r[0].iter().zip(&r[1]).map(|(a, b)| (a - b).powi(2)).sum();
-        if change.is_nan() || change <= SETTLED_CHI2_PER_ROW * r[0].len() as f64 {
+            lengths.iter().map(|&p| (repeated(one, &SimPlan { pre: p, ..bench.plan }), *q)).collect();
+        let mut r = bench.residuals_on(&runs);
+        let r_longer = r.pop().expect("the longer run's residuals");
+        let r_pre = at_pre.take().or_else(|| r.pop()).expect("the residuals with the pre-roll");
+        let change: f64 = r_pre.iter().zip(&r_longer).map(|(a, b)| (a - b).powi(2)).sum();
+        if change.is_nan() || change <= SETTLED_CHI2_PER_ROW * r_pre.len() as f64 {
             return pre;
         }
         // A motion that does not settle (irregular impacts: the change stays as large with
@@ -921,6 +944,7 @@ fn settled_preroll(bench: &PeriodicBench, q: &[f64; NP]) -> usize {
         }
         last_change = change;
         pre = longer;
+        at_pre = Some(r_longer);
     }
     start
 }
@@ -1264,11 +1288,13 @@ pub fn fit_output_error(
     let polishing = profile::enter(Stage::Polish);
     // The simplex's origin is the start, whose ranking cost decides whether the polish runs. The
     // polish's points are simulated from where the start's simulation ended (see
-    // `model::BenchState`), with a short pre-roll.
-    let (origin_cost, origin_end) = coarse.cost_and_end(&base);
+    // `model::BenchState`), with a short pre-roll, and all with the start's integration step
+    // ([`PeriodicBench::on_one_grid`]).
+    let ranking = coarse.on_one_grid(&base);
+    let (origin_cost, origin_end) = ranking.cost_and_end(&base);
     let ranks_alike = origin_cost <= POLISH_RANKING_AGREEMENT * best.cost.max(bench.rows() as f64);
     let ranking_costs = |xs: &[Vec<f64>]| {
-        coarse.costs_resumed(&xs.iter().map(|x| at(x)).collect::<Vec<_>>(), &origin_end, RESUMED_PREROLL)
+        ranking.costs_resumed(&xs.iter().map(|x| at(x)).collect::<Vec<_>>(), &origin_end, RESUMED_PREROLL)
     };
     let polished = ranks_alike.then(|| {
         let simplex = initial_simplex(free.len(), 0.02);
@@ -1276,6 +1302,7 @@ pub fn fit_output_error(
         nelder_mead(&ranking_costs, simplex, simplex_costs, polish * free.len())
     });
     drop(polishing);
+    coarse.evaluations.set(coarse.evaluations.get() + ranking.evaluations.get());
     if let Some((x, c, start_cost)) = polished
         && c < start_cost
         && let Some(s) = solve(&bench, at(&x), &free, typical, 4)
@@ -1690,6 +1717,26 @@ mod tests {
     /// A take simulated by the model itself (noise added to the force), cut to whole cycles.
     fn take(p: &DeviceParams, amp: f64, freq: f64, cycles: usize, noise: f64, seed: u64) -> Prepared {
         take_after(p, amp, freq, cycles, noise, seed, 6.0f64.max((3.0 * freq).ceil()))
+    }
+
+    #[test]
+    fn one_grid_takes_the_step_of_its_point_for_all() {
+        // The polish's bench: every vector with the step of the start, the start's numbers as on
+        // the bench itself (a stiffer spring alone would take more substeps).
+        let p = truth();
+        let prep = take(&p, 0.008, 2.0, 3, 1.0, 7);
+        let rig = RigConstants::default();
+        let bench = PeriodicBench::new(&prep, &rig, SimPlan::new(&prep, compared_harmonics(&prep), 6, 3, 1), 0.15);
+        let mut x = [0.0; NP];
+        x[..7].copy_from_slice(&[420.0, 2600.0, 60.0, 1.0 / 1.6e6, -6.0, 0.04e-3, 0.15]);
+        let mut stiffer = x;
+        stiffer[3] *= 0.5;
+        assert!(bench.integration_step_s(&stiffer) < bench.integration_step_s(&x), "the stiffer spring's own step");
+        let ranking = bench.on_one_grid(&x);
+        assert_eq!(ranking.integration_step_s(&stiffer), bench.integration_step_s(&x));
+        assert_eq!(ranking.costs(&[x]), bench.costs(&[x]));
+        assert_ne!(ranking.costs(&[stiffer]), bench.costs(&[stiffer]));
+        assert_eq!(ranking.evaluations.get(), 2);
     }
 
     /// [`take`] with the window starting `pre` cycles after the drive.

@@ -88,6 +88,10 @@ pub struct BenchOptions {
     /// compares only the last cycles skips the pre-roll's forces (half of a campaign fit's
     /// steps), which it would throw away: the same numbers from there on, fewer of them kept.
     pub record_from_sample: usize,
+    /// Integration steps per input sample for every device (zero: as [`substeps_per_sample`] and
+    /// `max_step_s` pick). A search that ranks nearby points on one time grid sets it, so that the
+    /// points advance side by side and the ranking does not jump where a point's own pick would.
+    pub substeps: usize,
 }
 
 /// Simulate the one-DOF bench (model.md) for displacement samples at a uniform step dt_s,
@@ -131,6 +135,9 @@ pub fn integration_step_s(params: &DeviceParams, rig: &RigConstants, dt_s: f64, 
 }
 
 fn substeps(params: &DeviceParams, rig: &RigConstants, dt_s: f64, options: &BenchOptions) -> usize {
+    if options.substeps > 0 {
+        return options.substeps;
+    }
     let by_step = if options.max_step_s > 0.0 { (dt_s / options.max_step_s).ceil().max(1.0) as usize } else { 1 };
     substeps_per_sample(params, rig, dt_s).max(by_step)
 }
@@ -2038,6 +2045,14 @@ mod tests {
             integration_step_s(&p, &rig, dt, &BenchOptions { max_step_s: dt / 3.0, ..Default::default() }),
             dt / 3.0
         );
+        // Fixed substeps: those of the step asked for, finer or coarser than the device's own.
+        let own = (dt / h).round() as usize;
+        for m in [own, own + 1, 2 * own] {
+            let fixed = BenchOptions { substeps: m, max_step_s: dt / (m as f64 + 5.0), ..BenchOptions::default() };
+            assert_eq!(integration_step_s(&p, &rig, dt, &fixed), dt / m as f64);
+            let by_step = simulate_bench_force_with(&p, &rig, dt, &s, &fixed);
+            assert_eq!(by_step, force(dt / m as f64), "{m} substeps");
+        }
     }
 
     #[test]
