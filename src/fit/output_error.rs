@@ -31,7 +31,7 @@ use super::vmi::{SliderStops, VmiShape};
 use super::{FitError, FitOptions, InertancePoint, Prepared};
 use crate::model::{
     BenchOptions, BenchState, DeviceParams, integration_step_s, lanes_side_by_side, simulate_bench_force_with,
-    simulate_bench_forces_from, simulate_bench_forces_on,
+    simulate_bench_forces_from,
 };
 use crate::profile::{self, Stage};
 use crate::rig::RigConstants;
@@ -195,6 +195,17 @@ fn one_period(prep: &Prepared, s_harm: &[Complex64], points: usize) -> Vec<f64> 
         half[k] = s_harm[k] * ratio;
     }
     super::spectral::inverse_half(half, points)
+}
+
+/// The input of a run resumed at the end of a cycle of `one`: its last sample, then `cycles`
+/// periods.
+fn resumed(one: &[f64], cycles: usize) -> Vec<f64> {
+    let mut input = Vec::with_capacity(cycles * one.len() + 1);
+    input.push(one[one.len() - 1]);
+    for _ in 0..cycles {
+        input.extend_from_slice(one);
+    }
+    input
 }
 
 /// `pre + avg` periods of `one`, the simulation's input.
@@ -441,8 +452,9 @@ impl<'a> PeriodicBench<'a> {
     }
 
     /// Residuals of runs on inputs of their own (one plan's points per cycle; runs with inputs
-    /// of one length are simulated together, in batches of [`BATCH`]), in order.
-    fn residuals_on(&self, runs: &[(Vec<f64>, [f64; NP])]) -> Vec<Vec<f64>> {
+    /// of one length are simulated together, in batches of [`BATCH`]), in order; from rest, or
+    /// all resumed from `start` (their inputs then begin with the sample before the first cycle).
+    fn residuals_on(&self, runs: &[(Vec<f64>, [f64; NP])], start: Option<&BenchState>) -> Vec<Vec<f64>> {
         self.evaluations.set(self.evaluations.get() + runs.len());
         let mut out: Vec<Vec<f64>> = vec![Vec::new(); runs.len()];
         let mut lengths: Vec<usize> = runs.iter().map(|(input, _)| input.len()).collect();
@@ -455,7 +467,15 @@ impl<'a> PeriodicBench<'a> {
                 chunk.iter().for_each(|&i| self.count_preroll(len, &runs[i].1));
                 let devices: Vec<DeviceParams> = chunk.iter().map(|&i| all[i].clone()).collect();
                 let inputs: Vec<&[f64]> = chunk.iter().map(|&i| runs[i].0.as_slice()).collect();
-                let forces = simulate_bench_forces_on(&devices, &inputs, self.rig, self.dt_sim, &self.options_for(len));
+                let starts = start.map(|s| vec![*s; chunk.len()]);
+                let (forces, _) = simulate_bench_forces_from(
+                    &devices,
+                    &inputs,
+                    starts.as_deref(),
+                    self.rig,
+                    self.dt_sim,
+                    &self.options_for(len),
+                );
                 for (&i, force) in chunk.iter().zip(&forces) {
                     out[i] = self.residuals_of_force(force);
                 }
@@ -508,13 +528,7 @@ impl<'a> PeriodicBench<'a> {
     /// The input of a run resumed where another ended: the last sample of a cycle, then
     /// `pre + avg` cycles.
     fn resumed_input(&self, pre: usize) -> Vec<f64> {
-        let one = self.one_input_period();
-        let mut input = Vec::with_capacity((pre + self.plan.avg) * one.len() + 1);
-        input.push(one[one.len() - 1]);
-        for _ in 0..pre + self.plan.avg {
-            input.extend_from_slice(one);
-        }
-        input
+        resumed(self.one_input_period(), pre + self.plan.avg)
     }
 
     /// [`PeriodicBench::costs`] of runs resumed from `start` (see `model::BenchState`) with `pre`
@@ -611,8 +625,8 @@ pub(crate) struct Problem<'a, 'b> {
     typical: [f64; NP],
     jacobians: std::cell::Cell<usize>,
     max_jacobians: usize,
-    /// Lowest cost evaluated, with its parameters and residuals.
-    best: Option<(f64, [f64; NP], DVector<f64>)>,
+    /// Lowest cost evaluated, with its parameters, residuals and where its simulation ended.
+    best: Option<(f64, [f64; NP], DVector<f64>, BenchState)>,
     /// Residuals at the first moved points of the Jacobian at the current point, simulated with
     /// it (empty where the point was not simulated anew).
     speculated: Vec<Vec<f64>>,
@@ -671,22 +685,28 @@ impl LeastSquaresProblem<f64, Dyn, Dyn> for Problem<'_, '_> {
         let q = self.full(x);
         self.speculated.clear();
         // LM re-sets the accepted point after a rejected final trial: no new simulation.
+        let mut end = None;
         let r = match &self.best {
-            Some((_, qb, rb)) if *qb == q => rb.clone(),
+            Some((_, qb, rb, _)) if *qb == q => rb.clone(),
             _ => {
                 let _stage = profile::enter(Stage::LmTrial);
                 let ahead = self.free.len().min(speculated_columns());
                 let mut points = vec![q];
                 points.extend(moved_points(&q, &self.free[..ahead], &self.typical));
-                let mut all = self.bench.residuals_many(&points).into_iter();
+                let (cycles, ends) = self.bench.simulated_on_input(&points, &self.bench.input, None);
+                end = ends[0];
+                let mut all = cycles.iter().map(|c| self.bench.residuals_of_cycle(c));
                 let r = DVector::from_vec(all.next().expect("the trial's residuals"));
                 self.speculated = all.collect();
                 r
             }
         };
         let cost = r.norm_squared();
-        if cost.is_finite() && self.best.as_ref().is_none_or(|b| cost < b.0) {
-            self.best = Some((cost, q, r.clone()));
+        if let Some(end) = end
+            && cost.is_finite()
+            && self.best.as_ref().is_none_or(|b| cost < b.0)
+        {
+            self.best = Some((cost, q, r.clone(), end));
         }
         self.p = x.clone();
         self.r = r;
@@ -715,6 +735,10 @@ impl LeastSquaresProblem<f64, Dyn, Dyn> for Problem<'_, '_> {
 struct Solved {
     q: [f64; NP],
     cost: f64,
+    /// The whitened residuals at `q` from rest, and where that simulation ended (see
+    /// `model::BenchState`): the standard errors' runs resume from there ([`finish`]).
+    residuals: Vec<f64>,
+    end: BenchState,
 }
 
 /// Minimise over `free` from `start` with at most `max_jacobians` LM iterations; the lowest
@@ -731,7 +755,7 @@ fn solve(
     // at the costs met here (1e2..1e5), and 1e-5 in the parameters is far below their errors.
     let (solved, _report) =
         LevenbergMarquardt::new().with_ftol(1e-5).with_xtol(1e-5).with_patience(max_jacobians + 2).minimize(problem);
-    solved.best.map(|(cost, q, _)| Solved { q, cost })
+    solved.best.map(|(cost, q, r, end)| Solved { q, cost, residuals: r.as_slice().to_vec(), end })
 }
 
 /// Nelder-Mead evaluations per free parameter in the polish. Halved from 40 (three synthetic
@@ -768,6 +792,20 @@ const POLISH_RANKING_AGREEMENT: f64 = 10.0;
 /// and LM from its end led out of that basin or not (now the hinted restart does, see
 /// [`HINT_SCAN_POINTS`]).
 const RESUMED_PREROLL: usize = 0;
+
+/// Pre-roll cycles of the standard errors' runs (the Jacobian's secants, the noise draws, the
+/// friction split and the halved step), resumed from where the simulation of the optimum from
+/// rest ended: half the fit's. Their points are 1e-3 from the optimum, so each starts near its own
+/// periodic motion, and half the pre-roll's e-folds of that small difference are left (the
+/// secants agree with those from rest, see the tests). The chi-square, the nuisance step and the
+/// longer pre-roll's check stay those of the run from rest (`uncertainty::SimulatedFit::from_rest`).
+/// Thesis campaigns, seeds 1-6: the covariance's simulated steps -19 % (seed 1), the fit 0-6 %
+/// faster, ok takes 1045 against 1037 (all the changes VF takes at the misfit limit, both ways),
+/// coverage of b, c, f, k_e within a per cent of before. A quarter of the pre-roll saved 7 % more
+/// of the steps, with the ok takes 1036.
+fn covariance_resumed_preroll(pre: usize) -> usize {
+    pre.div_ceil(2)
+}
 
 /// LM iterations (Jacobians) per start.
 const LM_ITERATIONS: usize = 8;
@@ -930,7 +968,7 @@ fn settled_preroll(bench: &PeriodicBench, q: &[f64; NP]) -> usize {
         let lengths: &[usize] = if at_pre.is_some() { &[longer] } else { &[pre, longer] };
         let runs: Vec<(Vec<f64>, [f64; NP])> =
             lengths.iter().map(|&p| (repeated(one, &SimPlan { pre: p, ..bench.plan }), *q)).collect();
-        let mut r = bench.residuals_on(&runs);
+        let mut r = bench.residuals_on(&runs, None);
         let r_longer = r.pop().expect("the longer run's residuals");
         let r_pre = at_pre.take().or_else(|| r.pop()).expect("the residuals with the pre-roll");
         let change: f64 = r_pre.iter().zip(&r_longer).map(|(a, b)| (a - b).powi(2)).sum();
@@ -1531,28 +1569,39 @@ fn finish(
 ) -> Result<OutputErrorFit, FitError> {
     let _stage = profile::enter(Stage::Covariance);
     let q = best.q;
+    // The runs below resume where the simulation of the optimum from rest ended (`best.end`),
+    // with a shorter pre-roll ([`covariance_resumed_preroll`]).
+    let (plan, end) = (bench.plan, best.end);
+    let resumed_pre = covariance_resumed_preroll(plan.pre);
     // Covariance: see `uncertainty::simulated_fit_covariance` (the bench rerun with drawn
     // displacement noise, small parameter moves for the simulation's jitter, a longer
-    // pre-roll and, where it is held, another friction split).
+    // pre-roll and, where it is held, another friction split). A longer pre-roll than the fit's
+    // continues the optimum's simulation (which ran `pre + avg` cycles) to that many before the
+    // compared cycles.
     let rerun = |cases: &[RerunCase]| -> Vec<Vec<f64>> {
         let runs: Vec<(Vec<f64>, [f64; NP])> = cases
             .iter()
             .map(|case| {
-                let plan = SimPlan { pre: case.pre_roll, ..bench.plan };
-                let input = repeated(&one_period(prep, case.s_harm.unwrap_or(&prep.s_harm), plan.points), &plan);
+                let one = one_period(prep, case.s_harm.unwrap_or(&prep.s_harm), plan.points);
+                let pre = if case.pre_roll > plan.pre {
+                    case.pre_roll.saturating_sub(plan.pre + plan.avg)
+                } else {
+                    resumed_pre
+                };
                 let mut p: [f64; NP] = case.q.try_into().expect("a full parameter vector");
                 p[6] = case.share;
-                (input, p)
+                (resumed(&one, pre + plan.avg), p)
             })
             .collect();
-        bench.residuals_on(&runs)
+        bench.residuals_on(&runs, Some(&end))
     };
     let rows: Vec<usize> = (1..=bench.k_max).step_by(2).flat_map(|k| [k, k]).collect();
     // The simulated cycle at the optimum, from the first batch (the Jacobian's, centred there).
     let at_optimum: std::cell::RefCell<Option<Vec<f64>>> = std::cell::RefCell::new(None);
+    let jacobian_input = bench.resumed_input(resumed_pre);
     let residuals_many = |ps: &[Vec<f64>]| -> Vec<Vec<f64>> {
         let qs: Vec<[f64; NP]> = ps.iter().map(|p| p.as_slice().try_into().expect("a full parameter vector")).collect();
-        let cycles = bench.cycles_many(&qs);
+        let cycles = bench.cycles_on_input(&qs, &jacobian_input, Some(&end));
         if qs.first() == Some(&q) && at_optimum.borrow().is_none() {
             *at_optimum.borrow_mut() = Some(cycles[0].clone());
         }
@@ -1565,9 +1614,11 @@ fn finish(
     let mut halved = PeriodicBench::new(prep, bench.rig, bench.plan, bench.friction_share).with_sliders(bench.stops);
     halved.noise = bench.noise.clone();
     halved.max_step_s = 0.5 * bench.integration_step_s(&q);
+    let halved_input = halved.resumed_input(resumed_pre);
     let halved_step_residuals = |p: &[f64]| {
         bench.evaluations.set(bench.evaluations.get() + 1);
-        halved.residuals(p)
+        let p: [f64; NP] = p.try_into().expect("a full parameter vector");
+        halved.residuals_on_input(&[p], &halved_input, Some(&end)).remove(0)
     };
     let sim = SimulatedFit {
         q: &q,
@@ -1578,6 +1629,7 @@ fn finish(
         residuals_many: &residuals_many,
         rerun: &rerun,
         halved_step_residuals: &halved_step_residuals,
+        from_rest: &best.residuals,
         pre_roll: bench.plan.pre,
         friction_share: friction_share_of(q[6]),
         share_free: free.contains(&6),
@@ -1737,6 +1789,50 @@ mod tests {
         assert_eq!(ranking.costs(&[x]), bench.costs(&[x]));
         assert_ne!(ranking.costs(&[stiffer]), bench.costs(&[stiffer]));
         assert_eq!(ranking.evaluations.get(), 2);
+    }
+
+    #[test]
+    fn resumed_secants_are_those_from_rest() {
+        // The standard errors' Jacobian from runs resumed at the optimum's end with half the
+        // pre-roll (`covariance_resumed_preroll`), against one from rest with 40 cycles: as close
+        // as the one from rest with the fit's pre-roll. 1 Hz without the gap (its impacts make
+        // any secant jitter, see `forward_difference_jacobian_agrees_with_central_differences`).
+        let p = DeviceParams { backlash_half_m: 0.0, ..truth() };
+        let prep = take(&p, 0.008, 1.0, 3, 1.0, 5);
+        let rig = RigConstants::default();
+        let pre = preroll_cycles(p.inertance_kg, p.damping_ns_per_m, 1.0, 12.0);
+        let on = |pre: usize| {
+            PeriodicBench::new(&prep, &rig, SimPlan::new(&prep, compared_harmonics(&prep), 8, pre, 2), 0.15)
+        };
+        let (bench, long) = (on(pre), on(MAX_PREROLL));
+        let mut x = [0.0; NP];
+        x[..7].copy_from_slice(&[420.0, 2600.0, 60.0, 1.0 / 1.6e6, -6.0, 0.0, 0.15]);
+        let (_, ends) = bench.simulated_on_input(&[x], &bench.input, None);
+        let end = ends[0].expect("one simulation");
+        let input = bench.resumed_input(covariance_resumed_preroll(pre));
+        assert!(input.len() < bench.input.len(), "a shorter run: {} of {} samples", input.len(), bench.input.len());
+        let points =
+            |ps: &[Vec<f64>]| -> Vec<[f64; NP]> { ps.iter().map(|v| v.as_slice().try_into().unwrap()).collect() };
+        let resumed = |ps: &[Vec<f64>]| bench.residuals_on_input(&points(ps), &input, Some(&end));
+        let from_rest = |ps: &[Vec<f64>]| bench.residuals_many(&points(ps));
+        let settled = |ps: &[Vec<f64>]| long.residuals_many(&points(ps));
+        let typical = [400.0, 2000.0, 50.0, 1e-6, 1.0, 1e-5, 0.1, 40.0, 50.0, 50.0, 0.05];
+        let free = [0usize, 1, 2, 3];
+        let jacobian = |f: &crate::fit::uncertainty::ResidualsMany| {
+            use crate::fit::uncertainty::{SIMULATED_JACOBIAN_STEP, central_jacobian};
+            central_jacobian(f, &x, &free, &typical, SIMULATED_JACOBIAN_STEP)
+        };
+        let ((r_rest, j_rest), (r_resumed, j_resumed), (_, j_settled)) =
+            (jacobian(&from_rest), jacobian(&resumed), jacobian(&settled));
+        // The resumed runs have settled longer: their residuals differ from those from rest by what
+        // the settle check lets a longer pre-roll change.
+        let change = (&r_resumed - &r_rest).norm_squared();
+        assert!(change <= SETTLED_CHI2_PER_ROW * bench.rows() as f64, "residuals changed by {change} (squared)");
+        for (c, i) in free.iter().enumerate() {
+            let off = |j: &DMatrix<f64>| (j.column(c) - j_settled.column(c)).norm() / j_settled.column(c).norm();
+            println!("parameter {i}: secants off by {:.1e} resumed, {:.1e} from rest", off(&j_resumed), off(&j_rest));
+            assert!(off(&j_resumed) <= 1e-3 && off(&j_rest) <= 1e-3, "parameter {i}");
+        }
     }
 
     /// [`take`] with the window starting `pre` cycles after the drive.

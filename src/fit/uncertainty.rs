@@ -363,7 +363,9 @@ pub fn add_systematic_shifts(
 }
 
 /// One rerun of a simulated fit: other displacement harmonics (`None`: the measured ones), a
-/// pre-roll in cycles, a friction split and a parameter vector.
+/// pre-roll in cycles, a friction split and a parameter vector. (`output_error` resumes reruns
+/// where the simulation of the optimum ended: one with the fit's pre-roll with a shorter one, one
+/// with a longer pre-roll as the continuation of that simulation to as many cycles.)
 pub struct RerunCase<'a> {
     pub s_harm: Option<&'a [Complex64]>,
     pub pre_roll: usize,
@@ -390,6 +392,11 @@ pub struct SimulatedFit<'a> {
     /// Whitened residuals at a parameter vector with the integration step halved (see
     /// [`converged_step_change`]).
     pub halved_step_residuals: &'a dyn Fn(&[f64]) -> Vec<f64>,
+    /// Whitened residuals at `q` simulated from rest with the fit's pre-roll (those the fit
+    /// minimised): the chi-square, the nuisance step and the rerun with a longer pre-roll are
+    /// taken from them. The Jacobian's runs, the noise draws and the halved step may resume from
+    /// that simulation's end; they are compared with the Jacobian's residuals at `q`.
+    pub from_rest: &'a [f64],
     /// Pre-roll cycles and friction split (`f_w / f`) the fit used, and whether the split is
     /// one of the fitted parameters (else it is released as a systematic shift).
     pub pre_roll: usize,
@@ -420,8 +427,10 @@ pub fn simulated_fit_covariance(
     prep: &super::Prepared,
     fit: &SimulatedFit,
 ) -> Result<(Covariance, DVector<f64>), FitError> {
-    let (r, j) = central_jacobian(fit.residuals_many, fit.q, fit.free, fit.typical, SIMULATED_JACOBIAN_STEP);
-    let converged = converged_step_change(&(DVector::from_vec((fit.halved_step_residuals)(fit.q)) - &r));
+    // The residuals the fit minimised, and those at `q` of the runs compared with each other.
+    let (reference, j) = central_jacobian(fit.residuals_many, fit.q, fit.free, fit.typical, SIMULATED_JACOBIAN_STEP);
+    let r = DVector::from_column_slice(fit.from_rest);
+    let converged = converged_step_change(&(DVector::from_vec((fit.halved_step_residuals)(fit.q)) - &reference));
     let to_converged = shift_of_optimum(&j, &converged)?;
     let (Some(force_noise), Some(weights)) = (prep.f_noise.as_ref(), fit.weight_noise) else {
         return Ok((covariance(&j, &r, Whitening::Unknown, 1.0)?, to_converged));
@@ -454,7 +463,8 @@ pub fn simulated_fit_covariance(
         .zip(&moves)
         .map(|(s, (q, _))| RerunCase { s_harm: Some(s), pre_roll: fit.pre_roll, share: fit.friction_share, q })
         .collect();
-    let draws: Vec<DVector<f64>> = rerun(&cases).into_iter().zip(&moves).map(|(rq, (_, d))| rq - &r - &j * d).collect();
+    let draws: Vec<DVector<f64>> =
+        rerun(&cases).into_iter().zip(&moves).map(|(rq, (_, d))| rq - &reference - &j * d).collect();
     let global = covariance(&j, &r, Whitening::MeasuredNoise, 1.0)?;
     let mut cov =
         harmonic_covariance(&j, &r, &RowNoise { output_var: &output_var, harmonic: fit.rows, draws: &[&draws] })?
