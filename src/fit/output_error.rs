@@ -829,58 +829,112 @@ pub fn initial_simplex(n: usize, step: f64) -> Vec<Vec<f64>> {
 /// among them). Returns the best point and value, and the value at the origin. `f_many`
 /// evaluates the function at several points at once (each step's candidates, a shrink: their
 /// points are independent, simulated together, see [`PeriodicBench::costs`]).
+///
+/// The points keep their places in `pts` (the worst is replaced in its place) and each centroid
+/// sums them in that order, so that the candidates of the next step can be computed before this
+/// step's values are known: see [`nm_candidates`].
 pub fn nelder_mead(
+    f_many: &dyn Fn(&[Vec<f64>]) -> Vec<f64>,
+    pts: Vec<Vec<f64>>,
+    vals: Vec<f64>,
+    max_evals: usize,
+) -> (Vec<f64>, f64, f64) {
+    // Speculate where eight lanes advance side by side: the four free ones cost little.
+    nelder_mead_ahead(f_many, pts, vals, max_evals, lanes_side_by_side() >= 8)
+}
+
+/// [`nelder_mead`], simulating the next step's candidates with each step's where `speculate`
+/// (the same points and values either way).
+fn nelder_mead_ahead(
     f_many: &dyn Fn(&[Vec<f64>]) -> Vec<f64>,
     mut pts: Vec<Vec<f64>>,
     mut vals: Vec<f64>,
     max_evals: usize,
+    speculate: bool,
 ) -> (Vec<f64>, f64, f64) {
     let n = pts.len() - 1;
     assert_eq!(vals.len(), n + 1, "one value per point of the simplex");
     let at_origin = vals[0];
     let mut evals = n + 1;
+    // The next step's candidates and values, simulated with this step's (see below).
+    let mut ahead: Option<([Vec<f64>; 4], Vec<f64>)> = None;
     while evals < max_evals {
         let mut order: Vec<usize> = (0..=n).collect();
         order.sort_by(|&a, &b| vals[a].total_cmp(&vals[b]));
-        pts = order.iter().map(|&i| pts[i].clone()).collect();
-        vals = order.iter().map(|&i| vals[i]).collect();
-        if (vals[n] - vals[0]).abs() <= 1e-9 * vals[0].abs().max(1e-300) {
+        let (best, second, worst) = (order[0], order[n - 1], order[n]);
+        if (vals[worst] - vals[best]).abs() <= 1e-9 * vals[best].abs().max(1e-300) {
             break;
         }
-        let centroid: Vec<f64> = (0..n).map(|j| pts[..n].iter().map(|p| p[j]).sum::<f64>() / n as f64).collect();
-        let along = |t: f64| -> Vec<f64> { (0..n).map(|j| centroid[j] + t * (pts[n][j] - centroid[j])).collect() };
-        // The reflection and the three points that can follow it (expansion, outside and inside
-        // contraction) simulated as one batch, side by side: four cost 0.8-2 times what one
-        // alone does (micro bench, AVX2), against 1.5 on average for the one or two the method
-        // uses. The decisions, and the count of evaluations against `max_evals`, are the
-        // sequential method's.
-        let candidates = [along(-1.0), along(-2.0), along(-0.5), along(0.5)];
-        let values = f_many(&candidates);
+        let candidates = nm_candidates(&pts, worst);
+        let values = match ahead.take() {
+            Some((points, values)) if points == candidates => values,
+            _ if speculate => {
+                // The inside contraction kept, not the new worst, is the most common outcome of
+                // a step (51 % of the thesis campaign's polish steps, seed 1; the reflection 30 %,
+                // the outside contraction 11 %): the next step's candidates under that outcome
+                // are simulated with this step's, and used where it came true. Thesis campaigns,
+                // seeds 1-6: the fit 2.5-3 % faster (CPU); over the six, median and p90 errors of
+                // b, c, f, k_e as before or lower (f p90 0.78 -> 0.68 %), coverage within 0.5 %,
+                // ok takes 1039 against 1045 (six VF takes at the misfit limit, whose search the
+                // centroids' other rounding led elsewhere).
+                let mut guess = pts.clone();
+                guess[worst] = candidates[3].clone();
+                let next = nm_candidates(&guess, second);
+                let all: Vec<Vec<f64>> = candidates.iter().chain(&next).cloned().collect();
+                let mut values = f_many(&all);
+                ahead = Some((next, values.split_off(4)));
+                values
+            }
+            _ => f_many(&candidates),
+        };
         let [xr, xe, xoc, xic] = candidates;
         let fr = values[0];
         evals += 1;
-        if fr < vals[0] {
+        if fr < vals[best] {
             let fe = values[1];
             evals += 1;
-            if fe < fr { (pts[n], vals[n]) = (xe, fe) } else { (pts[n], vals[n]) = (xr, fr) }
-        } else if fr < vals[n - 1] {
-            (pts[n], vals[n]) = (xr, fr);
+            if fe < fr { (pts[worst], vals[worst]) = (xe, fe) } else { (pts[worst], vals[worst]) = (xr, fr) }
+        } else if fr < vals[second] {
+            (pts[worst], vals[worst]) = (xr, fr);
         } else {
-            let (xc, fc) = if fr < vals[n] { (xoc, values[2]) } else { (xic, values[3]) };
+            let (xc, fc) = if fr < vals[worst] { (xoc, values[2]) } else { (xic, values[3]) };
             evals += 1;
-            if fc < vals[n].min(fr) {
-                (pts[n], vals[n]) = (xc, fc);
+            if fc < vals[worst].min(fr) {
+                (pts[worst], vals[worst]) = (xc, fc);
             } else {
-                for i in 1..=n {
-                    pts[i] = (0..n).map(|j| pts[0][j] + 0.5 * (pts[i][j] - pts[0][j])).collect();
+                let others: Vec<usize> = (0..=n).filter(|&i| i != best).collect();
+                for &i in &others {
+                    pts[i] = (0..n).map(|j| pts[best][j] + 0.5 * (pts[i][j] - pts[best][j])).collect();
                 }
-                vals.splice(1..=n, f_many(&pts[1..=n]));
+                let shrunk = f_many(&others.iter().map(|&i| pts[i].clone()).collect::<Vec<_>>());
+                for (&i, v) in others.iter().zip(shrunk) {
+                    vals[i] = v;
+                }
                 evals += n;
             }
         }
     }
     let i = (0..=n).min_by(|&a, &b| vals[a].total_cmp(&vals[b])).unwrap_or(0);
     (pts[i].clone(), vals[i], at_origin)
+}
+
+/// The candidates of a Nelder-Mead step that replaces the point `worst` of `pts`: the reflection
+/// through the centroid of the others (summed in their order in `pts`), the expansion and the
+/// outside and inside contractions. The four are simulated as one batch, side by side: four cost
+/// 0.8-2 times what one alone does (micro bench, AVX2), against 1.5 on average for the one or
+/// two the method uses. The decisions, and the count of evaluations against `max_evals`, are the
+/// sequential method's.
+fn nm_candidates(pts: &[Vec<f64>], worst: usize) -> [Vec<f64>; 4] {
+    let n = pts.len() - 1;
+    let mut centroid = vec![0.0; n];
+    for p in pts.iter().enumerate().filter(|(i, _)| *i != worst).map(|(_, p)| p) {
+        for (c, v) in centroid.iter_mut().zip(p) {
+            *c += v;
+        }
+    }
+    centroid.iter_mut().for_each(|c| *c /= n as f64);
+    let along = |t: f64| -> Vec<f64> { (0..n).map(|j| centroid[j] + t * (pts[worst][j] - centroid[j])).collect() };
+    [along(-1.0), along(-2.0), along(-0.5), along(0.5)]
 }
 
 /// Series resonance `w_e` (rad/s) from the rigid form's residual: the odd harmonic (from
@@ -1871,9 +1925,11 @@ mod tests {
         // most 8 iterations, a Nelder-Mead polish of `NELDER_MEAD_EVALUATIONS` per free
         // parameter (40 when the budget was set, 16 now) and the standard errors (was 2000;
         // 950 before the friction split was freed: one more simulation per Jacobian; 1100 before
-        // the step-halving of the standard errors and this take's converged synthesis, 1104 after).
+        // the step-halving of the standard errors and this take's converged synthesis, 1104 after;
+        // 1227 since the polish simulates the next step's candidates beside each step's, in lanes
+        // that advanced anyway: `nelder_mead`).
         eprintln!("{} simulations", fit.evaluations);
-        assert!(fit.evaluations < 1150, "{} simulations", fit.evaluations);
+        assert!(fit.evaluations < 1280, "{} simulations", fit.evaluations);
     }
 
     /// The rigid-form start of the pipeline for a prepared take.
@@ -1919,7 +1975,9 @@ mod tests {
         // is ~50 N, the noise 2 N): not the ~1.0 of a fit that lost the force.
         let (nrmse, _) = prep.goodness(&fit.predicted_force);
         assert!(nrmse < 0.1, "nrmse {nrmse}");
-        assert!(fit.evaluations < 600, "{} simulations", fit.evaluations);
+        // 614 since the polish simulates its next step's candidates beside each step's (590 before,
+        // see `nelder_mead`).
+        assert!(fit.evaluations < 640, "{} simulations", fit.evaluations);
     }
 
     /// A second device (the second synthetic campaign's: friction split 0.2, gap 0.14 mm).
@@ -2118,6 +2176,28 @@ mod tests {
         let mut x = [0.0; NP];
         x[..7].copy_from_slice(&[p.inertance_kg, 4500.0, 44.0, 1.0 / 2.2e6, 0.0, 0.07e-3, 0.2]);
         assert_eq!(bench.rows(), bench.residuals(&x).len());
+    }
+
+    #[test]
+    fn nelder_mead_ahead_takes_the_same_steps_in_fewer_batches() {
+        // A tilted bowl over four coordinates: the speculated steps' values are the function's at
+        // the same points, so the search is the same; where the guess holds it saves a batch.
+        let f = |x: &[f64]| {
+            (x[0] - 0.3).powi(2) + 4.0 * (x[1] + 0.2).powi(2) + 9.0 * (x[2] - 0.1).powi(2) + x[3].powi(2) + x[0] * x[3]
+        };
+        let batches = std::cell::Cell::new(0);
+        let many = |xs: &[Vec<f64>]| {
+            batches.set(batches.get() + 1);
+            xs.iter().map(|x| f(x)).collect::<Vec<f64>>()
+        };
+        let simplex = initial_simplex(4, 0.1);
+        let values: Vec<f64> = simplex.iter().map(|x| f(x)).collect();
+        let plain = nelder_mead_ahead(&many, simplex.clone(), values.clone(), 200, false);
+        let plain_batches = batches.replace(0);
+        let ahead = nelder_mead_ahead(&many, simplex, values, 200, true);
+        assert_eq!(ahead, plain);
+        assert!(batches.get() < plain_batches, "{} batches against {plain_batches}", batches.get());
+        assert!(plain.1 < 1e-4, "minimum value {}", plain.1);
     }
 
     #[test]
