@@ -1820,6 +1820,22 @@ mod tests {
         }
     }
 
+    /// The parameter vector of a device without sliders: `[b, c, f, C, F0, delta, f_w / f]`.
+    fn point_of(p: &DeviceParams) -> [f64; NP] {
+        let f = p.friction_n();
+        let mut x = [0.0; NP];
+        x[..7].copy_from_slice(&[
+            p.inertance_kg,
+            p.damping_ns_per_m,
+            f,
+            1.0 / p.series_stiffness_n_per_m,
+            p.load_cell_offset_n,
+            p.backlash_half_m,
+            p.flywheel_friction_n / f,
+        ]);
+        x
+    }
+
     /// A take simulated by the model itself (noise added to the force), cut to whole cycles.
     fn take(p: &DeviceParams, amp: f64, freq: f64, cycles: usize, noise: f64, seed: u64) -> Prepared {
         take_after(p, amp, freq, cycles, noise, seed, 6.0f64.max((3.0 * freq).ceil()))
@@ -1833,8 +1849,7 @@ mod tests {
         let prep = take(&p, 0.008, 2.0, 3, 1.0, 7);
         let rig = RigConstants::default();
         let bench = PeriodicBench::new(&prep, &rig, SimPlan::new(&prep, compared_harmonics(&prep), 6, 3, 1), 0.15);
-        let mut x = [0.0; NP];
-        x[..7].copy_from_slice(&[420.0, 2600.0, 60.0, 1.0 / 1.6e6, -6.0, 0.04e-3, 0.15]);
+        let x = point_of(&p);
         let mut stiffer = x;
         stiffer[3] *= 0.5;
         assert!(bench.integration_step_s(&stiffer) < bench.integration_step_s(&x), "the stiffer spring's own step");
@@ -1859,8 +1874,7 @@ mod tests {
             PeriodicBench::new(&prep, &rig, SimPlan::new(&prep, compared_harmonics(&prep), 8, pre, 2), 0.15)
         };
         let (bench, long) = (on(pre), on(MAX_PREROLL));
-        let mut x = [0.0; NP];
-        x[..7].copy_from_slice(&[420.0, 2600.0, 60.0, 1.0 / 1.6e6, -6.0, 0.0, 0.15]);
+        let x = point_of(&p);
         let (_, ends) = bench.simulated_on_input(&[x], &bench.input, None);
         let end = ends[0].expect("one simulation");
         let input = bench.resumed_input(covariance_resumed_preroll(pre));
@@ -2152,8 +2166,7 @@ mod tests {
         let prep = take(&p, 0.008, 2.0, 3, 1.0, 5);
         let rig = RigConstants::default();
         let bench = PeriodicBench::new(&prep, &rig, SimPlan::new(&prep, compared_harmonics(&prep), 6, 3, 2), 0.15);
-        let mut q = [0.0; NP];
-        q[..7].copy_from_slice(&[420.0, 2600.0, 60.0, 1.0 / 1.6e6, -6.0, 0.04e-3, 0.15]);
+        let q = point_of(&p);
         let mut moved = q;
         moved[1] *= 1.01;
         let cycles = bench.cycles_many(&[q, moved]);
