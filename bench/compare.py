@@ -165,6 +165,27 @@ def our_fits(fits_csv):
     return ours
 
 
+def standard_error_column(col):
+    """fits.csv's standard-error column of a parameter column (`b_kg` -> `b_se`)."""
+    return {"b_kg": "b_se", "c_ns_per_m": "c_se", "f_n": "f_se", "k_e_n_per_m": "k_e_se"}[col]
+
+
+def coverage(by_id, table, col):
+    """Share of the takes with a finite standard error whose estimate of `col` lies within 1.96
+    standard errors of the truth (NaN where there are none)."""
+    inside = total = 0
+    for tid, t in by_id.items():
+        true = num((t.get("fit_truth") or t.get("truth") or t).get(col))
+        if true is None or true == 0 or tid not in table:
+            continue
+        est, se = num(table[tid].get(col)), num(table[tid].get(standard_error_column(col)))
+        if est is None or se is None or se <= 0:
+            continue
+        total += 1
+        inside += abs(est - true) <= 1.96 * se
+    return inside / total if total else float("nan")
+
+
 def error_stats(by_id, table, col):
     """(takes reported, median, 90th percentile) of the relative error of `col` against truth."""
     errs = []

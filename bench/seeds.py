@@ -4,7 +4,8 @@
 For each seed, the thesis-preset campaign (`benchproc synth`, written once into WORK), a cold
 ingest, then the timed `benchproc fit`; prints the fit's wall and CPU time, the takes by status,
 and the median / 90th-percentile relative error of b, c, f and k_e against the campaign's
-truth.json. Each `--env NAME=VALUE` is set for the fit (a scratch build's experiment switch);
+truth.json, and the coverage (the share of estimates within 1.96 standard errors of the truth).
+Each `--env NAME=VALUE` is set for the fit (a scratch build's experiment switch);
 `--profile` sets BENCHPROC_PROFILE=1 and prints the total simulated steps as well.
 
 usage: python3 bench/seeds.py [--bin PATH] [--seeds 1 2 3] [--work DIR] [--env NAME=VALUE ...]
@@ -21,7 +22,8 @@ import shutil
 import sys
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from compare import BIN, PARAMETERS, ROOT, error_stats, measure, our_fits, read_csv, run, truth_by_take  # noqa: E402
+from compare import (  # noqa: E402
+    BIN, PARAMETERS, ROOT, coverage, error_stats, measure, our_fits, read_csv, run, truth_by_take)
 
 
 def main():
@@ -49,7 +51,7 @@ def main():
     os.makedirs(a.work, exist_ok=True)
 
     head = f"{'seed':>4} {'fit wall s':>10} {'CPU s':>7} {'steps':>9}  {'statuses':28}"
-    print(head + "".join(f" {col[:3] + ' med / p90':>17}" for col in PARAMETERS))
+    print(head + "".join(f" {col[:3] + ' med / p90':>17}" for col in PARAMETERS) + "  coverage b / c / f / k_e")
     for seed in a.seeds:
         camp = os.path.join(a.work, f"campaign-thesis-{seed}")
         if not os.path.isdir(camp):
@@ -70,8 +72,9 @@ def main():
         for col in PARAMETERS:
             _, med, p90 = error_stats(by_id, ours, col)
             cells.append(f" {100 * med:7.3f} / {100 * p90:5.2f}%")
+        covered = " / ".join(f"{100 * coverage(by_id, ours, col):.0f}" for col in PARAMETERS)
         print(f"{seed:4d} {t['wall_s']:10.2f} {t['cpu_s']:7.2f} {steps.group(1) if steps else '-':>9}  "
-              f"{status_text:28}" + "".join(cells), flush=True)
+              f"{status_text:28}" + "".join(cells) + f"  {covered} %", flush=True)
 
 
 if __name__ == "__main__":
