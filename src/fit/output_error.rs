@@ -1009,22 +1009,25 @@ const SETTLING_RATIO: f64 = 0.25;
 /// flywheel's place in the gap can settle far more slowly: on the thesis campaign's CF-sin5-2
 /// (5 mm / 2 Hz) the measured cycles approach their final form by a factor of ~0.83 a cycle,
 /// and with the plan's 3 cycles the fit ended at a reduced chi-square of 19.5 with k_e 1.2 % low
-/// (z -6.7); with 25 cycles at 1.06, k_e 0.08 % off.
+/// (z -6.7); with 25 cycles at 1.06, k_e 0.08 % off. Each longer pre-roll is simulated as the
+/// continuation of the last run (against a run from rest each: the check's steps -40 %, thesis
+/// campaigns, seeds 1-6; the same statuses on four seeds, one take more flagged on two).
 fn settled_preroll(bench: &PeriodicBench, q: &[f64; NP]) -> usize {
     let one = bench.one_input_period();
-    let start = bench.plan.pre;
+    let (start, avg) = (bench.plan.pre, bench.plan.avg);
     let mut pre = start;
     let mut last_change = f64::INFINITY;
-    // The residuals with `pre` cycles: the last round's longer run's.
-    let mut at_pre: Option<Vec<f64>> = None;
+    // The run from rest with the plan's pre-roll, then each longer pre-roll as its continuation
+    // from where the last run ended (which was `avg` cycles past its pre-roll): the same motion,
+    // without simulating its first cycles again.
+    let alone = |input: &[f64], from: Option<&BenchState>| {
+        let (cycles, ends) = bench.simulated_on_input(std::slice::from_ref(q), input, from);
+        (bench.residuals_of_cycle(&cycles[0]), ends[0].expect("one simulation"))
+    };
+    let (mut r_pre, mut end) = alone(&repeated(one, &bench.plan), None);
     while pre < MAX_PREROLL {
         let longer = (2 * pre + 2).min(MAX_PREROLL);
-        let lengths: &[usize] = if at_pre.is_some() { &[longer] } else { &[pre, longer] };
-        let runs: Vec<(Vec<f64>, [f64; NP])> =
-            lengths.iter().map(|&p| (repeated(one, &SimPlan { pre: p, ..bench.plan }), *q)).collect();
-        let mut r = bench.residuals_on(&runs, None);
-        let r_longer = r.pop().expect("the longer run's residuals");
-        let r_pre = at_pre.take().or_else(|| r.pop()).expect("the residuals with the pre-roll");
+        let (r_longer, longer_end) = alone(&resumed(one, (longer - pre).max(avg)), Some(&end));
         let change: f64 = r_pre.iter().zip(&r_longer).map(|(a, b)| (a - b).powi(2)).sum();
         if change.is_nan() || change <= SETTLED_CHI2_PER_ROW * r_pre.len() as f64 {
             return pre;
@@ -1035,8 +1038,7 @@ fn settled_preroll(bench: &PeriodicBench, q: &[f64; NP]) -> usize {
             return start;
         }
         last_change = change;
-        pre = longer;
-        at_pre = Some(r_longer);
+        (pre, r_pre, end) = (longer, r_longer, longer_end);
     }
     start
 }
