@@ -398,7 +398,18 @@ impl<'a> PeriodicBench<'a> {
     /// [`PeriodicBench::residuals_many`] on `input` (`pre + avg` cycles, and a sample before
     /// them where the runs resume from `start`).
     fn residuals_on_input(&self, ps: &[[f64; NP]], input: &[f64], start: Option<&BenchState>) -> Vec<Vec<f64>> {
-        self.cycles_on_input(ps, input, start).iter().map(|c| self.residuals_of_cycle(c)).collect()
+        self.residuals_and_ends(ps, input, start).0
+    }
+
+    /// [`PeriodicBench::residuals_on_input`] with the states where the simulations ended.
+    fn residuals_and_ends(
+        &self,
+        ps: &[[f64; NP]],
+        input: &[f64],
+        start: Option<&BenchState>,
+    ) -> (Vec<Vec<f64>>, Vec<BenchState>) {
+        let (cycles, ends) = self.simulated_on_input(ps, input, start);
+        (cycles.iter().map(|c| self.residuals_of_cycle(c)).collect(), ends)
     }
 
     /// The simulated cycles ([`PeriodicBench::cycle_force`]) of several parameter vectors,
@@ -418,7 +429,7 @@ impl<'a> PeriodicBench<'a> {
         ps: &[[f64; NP]],
         input: &[f64],
         start: Option<&BenchState>,
-    ) -> (Vec<Vec<f64>>, Vec<Option<BenchState>>) {
+    ) -> (Vec<Vec<f64>>, Vec<BenchState>) {
         self.evaluations.set(self.evaluations.get() + ps.len());
         let devices: Vec<DeviceParams> = ps.iter().map(|p| self.device(p)).collect();
         let options = self.options_for(input.len());
@@ -436,7 +447,7 @@ impl<'a> PeriodicBench<'a> {
                 out_ends[i] = Some(end);
             }
         }
-        (out, out_ends)
+        (out, out_ends.into_iter().map(|e| e.expect("every vector simulated")).collect())
     }
 
     /// `members` (indices of `devices`) ordered by the integration step each takes, stably, so
@@ -521,8 +532,8 @@ impl<'a> PeriodicBench<'a> {
     /// The cost at `p` from rest (one simulation alone) and the state where it ended, the last
     /// sample of a cycle, to resume others from ([`PeriodicBench::costs_resumed`]).
     fn cost_and_end(&self, p: &[f64; NP]) -> (f64, BenchState) {
-        let (cycles, ends) = self.simulated_on_input(std::slice::from_ref(p), &self.input, None);
-        (cost_of(&self.residuals_of_cycle(&cycles[0])), ends[0].expect("one simulation"))
+        let (r, ends) = self.residuals_and_ends(std::slice::from_ref(p), &self.input, None);
+        (cost_of(&r[0]), ends[0])
     }
 
     /// The input of a run resumed where another ended: the last sample of a cycle, then
@@ -693,9 +704,9 @@ impl LeastSquaresProblem<f64, Dyn, Dyn> for Problem<'_, '_> {
                 let ahead = self.free.len().min(speculated_columns());
                 let mut points = vec![q];
                 points.extend(moved_points(&q, &self.free[..ahead], &self.typical));
-                let (cycles, ends) = self.bench.simulated_on_input(&points, &self.bench.input, None);
-                end = ends[0];
-                let mut all = cycles.iter().map(|c| self.bench.residuals_of_cycle(c));
+                let (all, ends) = self.bench.residuals_and_ends(&points, &self.bench.input, None);
+                end = Some(ends[0]);
+                let mut all = all.into_iter();
                 let r = DVector::from_vec(all.next().expect("the trial's residuals"));
                 self.speculated = all.collect();
                 r
@@ -1021,8 +1032,8 @@ fn settled_preroll(bench: &PeriodicBench, q: &[f64; NP]) -> usize {
     // from where the last run ended (which was `avg` cycles past its pre-roll): the same motion,
     // without simulating its first cycles again.
     let alone = |input: &[f64], from: Option<&BenchState>| {
-        let (cycles, ends) = bench.simulated_on_input(std::slice::from_ref(q), input, from);
-        (bench.residuals_of_cycle(&cycles[0]), ends[0].expect("one simulation"))
+        let (mut r, ends) = bench.residuals_and_ends(std::slice::from_ref(q), input, from);
+        (r.remove(0), ends[0])
     };
     let (mut r_pre, mut end) = alone(&repeated(one, &bench.plan), None);
     while pre < MAX_PREROLL {
@@ -1667,8 +1678,7 @@ fn finish(
     // is halved (`uncertainty::converged_step_change`). It repeats every cycle, so the estimate
     // carries it as a bias; on a campaign simulated with a converged step, the thesis device's
     // k_e came out 0.1-1 % off with intervals 10x narrower than that.
-    let mut halved = PeriodicBench::new(prep, bench.rig, bench.plan, bench.friction_share).with_sliders(bench.stops);
-    halved.noise = bench.noise.clone();
+    let mut halved = bench.clone();
     halved.max_step_s = 0.5 * bench.integration_step_s(&q);
     let halved_input = halved.resumed_input(resumed_pre);
     let halved_step_residuals = |p: &[f64]| {
@@ -1877,8 +1887,7 @@ mod tests {
         };
         let (bench, long) = (on(pre), on(MAX_PREROLL));
         let x = point_of(&p);
-        let (_, ends) = bench.simulated_on_input(&[x], &bench.input, None);
-        let end = ends[0].expect("one simulation");
+        let end = bench.simulated_on_input(&[x], &bench.input, None).1[0];
         let input = bench.resumed_input(covariance_resumed_preroll(pre));
         assert!(input.len() < bench.input.len(), "a shorter run: {} of {} samples", input.len(), bench.input.len());
         let points =
