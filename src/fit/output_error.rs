@@ -1007,6 +1007,26 @@ pub fn preroll_cycles(b: f64, c: f64, frequency_hz: f64, e_folds: f64) -> usize 
 /// Most pre-roll cycles (the cap of [`preroll_cycles`] as well).
 const MAX_PREROLL: usize = 40;
 
+/// Simulated cycles whose average is compared with the window: two where the flywheel has
+/// inertia and rings for long enough to carry a difference from one cycle into the next (its
+/// impacts at the gap can then make the motion alternate from cycle to cycle); one where the
+/// ringing has decayed by [`QUIET_HALF_CYCLE_E_FOLDS`] within half a cycle (the slow takes: at
+/// each reversal the flywheel stops in the gap and is picked up by the other face, so a half cycle
+/// starts engaged whatever came before), and one without inertia, where the massless device is
+/// periodic from the first reversal on (the pre-roll cycle holds that reversal).
+pub fn compared_cycles(b: f64, c: f64, frequency_hz: f64) -> usize {
+    if b <= 0.0 {
+        return 1;
+    }
+    let half_cycle_s = 0.5 / frequency_hz;
+    let tau = if c > 0.0 { 2.0 * b / c } else { f64::INFINITY };
+    if half_cycle_s >= QUIET_HALF_CYCLE_E_FOLDS * tau { 1 } else { 2 }
+}
+
+/// E-folds of the ringing (rate `c / 2b`) within half a cycle past which one simulated cycle is
+/// compared instead of two ([`compared_cycles`]): the fine plan's pre-roll e-folds.
+const QUIET_HALF_CYCLE_E_FOLDS: f64 = 12.0;
+
 /// Change of the whitened residuals, per row, below which a longer pre-roll leaves the
 /// compared cycles as they are (a twentieth of a chi-square unit per row).
 const SETTLED_CHI2_PER_ROW: f64 = 0.05;
@@ -1197,10 +1217,6 @@ pub fn fit_output_error(
     // Gaps up to half the amplitude (a larger one would never close).
     let deltas: Vec<f64> =
         std::iter::once(0.0).chain(DELTA_GRID_M.iter().copied()).filter(|&d| d <= 0.5 * prep.amplitude_m).collect();
-    // Cycles compared: two where the flywheel has inertia (its impacts at the gap can make
-    // the motion alternate from cycle to cycle); one without, where the massless device is
-    // periodic from the first reversal on (the pre-roll cycle holds that reversal).
-    let compared = if b0 > 0.0 { 2 } else { 1 };
     // Pre-roll for the slowest decay among the starts (a rigid c is too high at 5-10 Hz). A rigid
     // c that is not positive is no start (LM starts from the hint's): counted, it made the decay
     // endless and the pre-roll its cap of 40 cycles (CF-sin3-0.05_take2 of the thesis campaign,
@@ -1212,6 +1228,7 @@ pub fn fit_output_error(
         }
         _ => (b0, c_start),
     };
+    let compared = compared_cycles(b_decay, c_decay, f_hz);
     let fine = SimPlan::new(prep, k_max, POINTS_PER_HARMONIC, preroll_cycles(b_decay, c_decay, f_hz, 12.0), compared)
         .with_min_steps(FINE_STEPS_PER_CYCLE)
         .on_window_phases(prep, WINDOW_PHASES_CAP);
@@ -2134,6 +2151,35 @@ mod tests {
         assert!((fit.b.value / p.inertance_kg - 1.0).abs() < 1e-3, "b {:?}", fit.b);
         let k = fit.k_e.unwrap();
         assert!((k.value / p.series_stiffness_n_per_m - 1.0).abs() < 1e-3, "k_e {k:?}");
+    }
+
+    #[test]
+    fn a_slow_take_repeats_from_cycle_to_cycle_so_one_cycle_is_compared() {
+        // Thesis device: the ringing decays at c / 2b = 8.2 /s, twelve e-folds in 1.46 s, half a
+        // cycle below 1 / (24 tau) = c / 48 b = 0.342 Hz.
+        let rig = RigConstants::default();
+        let p = DeviceParams::thesis_default(crate::runname::Config::CF, &rig);
+        let (b, c) = (p.inertance_kg, p.damping_ns_per_m);
+        assert!((c / (48.0 * b) - 0.3425).abs() < 1e-3, "premise: the thesis device, {b} kg, {c} N s/m");
+        assert_eq!(compared_cycles(b, c, 0.3), 1);
+        assert_eq!(compared_cycles(b, c, 0.4), 2);
+        assert_eq!(compared_cycles(0.0, c, 10.0), 1, "no inertia, nothing rings");
+        assert_eq!(compared_cycles(b, 0.0, 0.05), 2, "no damping, the ringing never decays");
+        // The premise: from rest, with the gap, 3 mm at the data rate, the third and fourth cycles
+        // are the same motion where one cycle is compared (0.3 Hz: the ringing is gone and at each
+        // reversal the flywheel stops in the gap and is picked up by the other face; the second
+        // cycle still differs by 12 mN, what the pre-roll and its check are for), not where two are
+        // (2 Hz: the flywheel's place in the gap carries over from cycle to cycle, by 25 N).
+        let cycle_change = |freq: f64| {
+            let per = (2048.0 / freq).round() as usize;
+            let s: Vec<f64> =
+                (0..4 * per).map(|i| 0.003 * (2.0 * std::f64::consts::PI * i as f64 / per as f64).sin()).collect();
+            let force = crate::model::simulate_bench_force(&p, &rig, 1.0 / 2048.0, &s);
+            force[2 * per..3 * per].iter().zip(&force[3 * per..]).fold(0.0f64, |m, (a, b)| m.max((a - b).abs()))
+        };
+        let (slow, fast) = (cycle_change(0.3), cycle_change(2.0));
+        assert!(slow < 1e-6, "0.3 Hz: cycles 3 and 4 differ by {slow} N");
+        assert!(fast > 1.0, "2 Hz: cycles 3 and 4 differ by {fast} N");
     }
 
     #[test]
