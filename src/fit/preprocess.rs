@@ -97,20 +97,26 @@ pub fn find_cycles(s: &[f64], dt_s: f64, nominal_hz: f64) -> Result<Cycles, FitE
 /// Mean of `x` over 64 phase bins of cycle `i` (a noise-reduced cycle profile).
 fn cycle_profile(x: &[f64], c: &Cycles, i: usize) -> [f64; 64] {
     let (a, b) = (c.starts[i], c.starts[i + 1]);
-    let mut sum = [0.0; 64];
-    let mut cnt = [0usize; 64];
     let first = a.ceil() as usize;
     let last = (b.floor() as usize).min(x.len() - 1);
-    for (n, &v) in x.iter().enumerate().take(last + 1).skip(first) {
-        // The cast truncates and saturates below at 0: the floor, clamped to the bins (without a
-        // libm call per sample).
-        let bin = ((((n as f64 - a) / (b - a)) * 64.0) as usize).min(63);
-        sum[bin] += v;
-        cnt[bin] += 1;
-    }
-    let mut out = [0.0; 64];
-    for k in 0..64 {
-        out[k] = if cnt[k] > 0 { sum[k] / cnt[k] as f64 } else { f64::NAN };
+    // The phase bin of sample `n` (the cast truncates and saturates below at 0: the floor, clamped
+    // to the bins). It never decreases with `n`, so each bin holds one run of samples, whose end is
+    // found by the same expression from just before where the bin width puts it: the sums are
+    // those of binning sample by sample, in the same order, without a division per sample.
+    let bin = |n: usize| ((((n as f64 - a) / (b - a)) * 64.0) as usize).min(63);
+    let width = (b - a) / 64.0;
+    let mut out = [f64::NAN; 64];
+    let mut n = first;
+    while n <= last {
+        let k = bin(n);
+        // A sample before the bin's edge: one sample below it is far more than rounding can move.
+        let mut end = (((a + (k + 1) as f64 * width).floor() - 1.0).max(0.0) as usize).clamp(n + 1, last + 1);
+        while end <= last && bin(end) <= k {
+            end += 1;
+        }
+        let sum = x[n..end].iter().fold(0.0, |s, v| s + v);
+        out[k] = sum / (end - n) as f64;
+        n = end;
     }
     out
 }
@@ -420,6 +426,40 @@ fn sinusoid(x: &[f64], dt_s: f64, f: f64) -> Option<(f64, f64)> {
 mod tests {
     use super::*;
     use std::f64::consts::PI;
+
+    use proptest::strategy::Strategy;
+
+    proptest::proptest! {
+        #[test]
+        fn the_cycle_profile_is_the_sample_by_sample_binning(
+            // Whole-sample starts and bin widths as well, where samples fall on the bin edges.
+            start in proptest::prop_oneof![0.0f64..50.0, (0u32..50).prop_map(f64::from)],
+            len in proptest::prop_oneof![10.0f64..3000.0, (1u32..40).prop_map(|m| 64.0 * f64::from(m)), 17.0f64..19.0],
+            tail in 0usize..3,
+            seed in 0u64..1000,
+        ) {
+            // The reference: each sample divided into its bin, summed in sample order.
+            let n = (start + len).floor() as usize + 1 - tail.min(1);
+            let mut rng = crate::model::measurement::NoiseRng::new(seed);
+            let x: Vec<f64> = (0..n).map(|_| rng.normal()).collect();
+            let c = Cycles { starts: vec![start, start + len], frequency_hz: 1.0 };
+            let (a, b) = (start, start + len);
+            let (mut sum, mut cnt) = ([0.0f64; 64], [0usize; 64]);
+            for (k, &v) in x.iter().enumerate().take((b.floor() as usize).min(n - 1) + 1).skip(a.ceil() as usize) {
+                let bin = ((((k as f64 - a) / (b - a)) * 64.0) as usize).min(63);
+                sum[bin] += v;
+                cnt[bin] += 1;
+            }
+            let profile = cycle_profile(&x, &c, 0);
+            for k in 0..64 {
+                let expected = if cnt[k] > 0 { sum[k] / cnt[k] as f64 } else { f64::NAN };
+                proptest::prop_assert!(
+                    profile[k].to_bits() == expected.to_bits(),
+                    "bin {k}: {} against {expected}", profile[k]
+                );
+            }
+        }
+    }
 
     #[test]
     fn longest_finite_stretch_of_runs() {
