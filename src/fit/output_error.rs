@@ -1399,38 +1399,45 @@ pub fn fit_output_error(
         best
     };
     // Stage 4, with steps relative to the parameters (2 % of each to start with).
-    let base = best.q;
-    let at = |x: &[f64]| -> [f64; NP] {
-        let mut q = base;
-        for (j, &i) in free.iter().enumerate() {
-            q[i] = base[i] + x[j] * typical[i].max(base[i].abs());
+    // Not where stage 6 follows (a free VMI flywheel whose force needed the sliders): its LM in
+    // all parameters, the shape included, moves every parameter, so the polish would rank points
+    // around one that is left (thesis campaigns, seeds 1-6, with it skipped there: ok takes 1039
+    // against 1038, the geometric mean of the error ratios c 0.99, f 0.99, b 0.99; the VF takes'
+    // polish was a fifth of their simulated steps).
+    if shape0[1] <= 0.0 {
+        let base = best.q;
+        let at = |x: &[f64]| -> [f64; NP] {
+            let mut q = base;
+            for (j, &i) in free.iter().enumerate() {
+                q[i] = base[i] + x[j] * typical[i].max(base[i].abs());
+            }
+            q
+        };
+        let polishing = profile::enter(Stage::Polish);
+        // The simplex's origin is the start, whose ranking cost decides whether the polish runs. The
+        // polish's points are simulated from where the start's simulation ended (see
+        // `model::BenchState`), with a short pre-roll, and all with the start's integration step
+        // ([`PeriodicBench::on_one_grid`]).
+        let ranking = coarse.on_one_grid(&base);
+        let (origin_cost, origin_end) = ranking.cost_and_end(&base);
+        let ranks_alike = origin_cost <= POLISH_RANKING_AGREEMENT * best.cost.max(bench.rows() as f64);
+        let ranking_costs = |xs: &[Vec<f64>]| {
+            ranking.costs_resumed(&xs.iter().map(|x| at(x)).collect::<Vec<_>>(), &origin_end, RESUMED_PREROLL)
+        };
+        let polished = ranks_alike.then(|| {
+            let simplex = initial_simplex(free.len(), 0.02);
+            let simplex_costs = ranking_costs(&simplex);
+            nelder_mead(&ranking_costs, simplex, simplex_costs, polish * free.len())
+        });
+        drop(polishing);
+        coarse.evaluations.set(coarse.evaluations.get() + ranking.evaluations.get());
+        if let Some((x, c, start_cost)) = polished
+            && c < start_cost
+            && let Some(s) = solve(&bench, at(&x), &free, typical, 4)
+            && s.cost < best.cost
+        {
+            best = s;
         }
-        q
-    };
-    let polishing = profile::enter(Stage::Polish);
-    // The simplex's origin is the start, whose ranking cost decides whether the polish runs. The
-    // polish's points are simulated from where the start's simulation ended (see
-    // `model::BenchState`), with a short pre-roll, and all with the start's integration step
-    // ([`PeriodicBench::on_one_grid`]).
-    let ranking = coarse.on_one_grid(&base);
-    let (origin_cost, origin_end) = ranking.cost_and_end(&base);
-    let ranks_alike = origin_cost <= POLISH_RANKING_AGREEMENT * best.cost.max(bench.rows() as f64);
-    let ranking_costs = |xs: &[Vec<f64>]| {
-        ranking.costs_resumed(&xs.iter().map(|x| at(x)).collect::<Vec<_>>(), &origin_end, RESUMED_PREROLL)
-    };
-    let polished = ranks_alike.then(|| {
-        let simplex = initial_simplex(free.len(), 0.02);
-        let simplex_costs = ranking_costs(&simplex);
-        nelder_mead(&ranking_costs, simplex, simplex_costs, polish * free.len())
-    });
-    drop(polishing);
-    coarse.evaluations.set(coarse.evaluations.get() + ranking.evaluations.get());
-    if let Some((x, c, start_cost)) = polished
-        && c < start_cost
-        && let Some(s) = solve(&bench, at(&x), &free, typical, 4)
-        && s.cost < best.cost
-    {
-        best = s;
     }
     // Stage 5, only where the search missed: a model that found its optimum reproduces the
     // force to a reduced chi-square of ~1-5 (thesis campaign, <= 2 Hz), a missed basin leaves
