@@ -377,9 +377,7 @@ impl Prepared {
         let s_harm = window.harmonics(&s_spec, k_max);
         let s_noise = spectral::noise_power(&window, &s_spec, k_max).or_else(|| white(&s));
         let velocity = window.synthesize(&spectral::differentiate(&window, &s_harm, 1));
-        let f_spec = forward_half(&spectral::end_match(&force, f_next));
-        let f_harm = window.harmonics(&f_spec, k_max);
-        let f_noise = spectral::noise_power(&window, &f_spec, k_max).or_else(|| white(&force));
+        let (f_harm, f_noise) = Prepared::force_side(&window, &force, f_next, k_max);
         let periodic = window.synthesize(&s_harm);
         let (lo, hi) = preprocess::min_max(&periodic);
         Prepared {
@@ -399,6 +397,23 @@ impl Prepared {
             velocity_m_s: velocity,
             amplitude_m: 0.5 * (hi - lo),
         }
+    }
+
+    /// The force's harmonics `0..=k_max` of the window and the noise power around each (white at
+    /// the level of the samples' second differences where the window has no bin between them).
+    fn force_side(
+        window: &CycleWindow,
+        force: &[f64],
+        f_next: f64,
+        k_max: usize,
+    ) -> (Vec<Complex64>, Option<Vec<f64>>) {
+        let f_spec = forward_half(&spectral::end_match(force, f_next));
+        let f_harm = window.harmonics(&f_spec, k_max);
+        let f_noise = spectral::noise_power(window, &f_spec, k_max).or_else(|| {
+            let sd = preprocess::diff_noise_std(force);
+            (sd > 0.0).then(|| vec![window.len as f64 * sd * sd; k_max + 1])
+        });
+        (f_harm, f_noise)
     }
 
     pub fn omega(&self) -> f64 {
@@ -475,7 +490,39 @@ impl Prepared {
 
     /// The same window with a different force (e.g. hum removed).
     pub fn with_force(&self, force: Vec<f64>, cutoff_hz: f64) -> Prepared {
-        Prepared::new(self.window, self.start, self.displacement_m.clone(), force, self.mismatch, cutoff_hz)
+        if self.window.harmonic_limit(cutoff_hz).max(1) != self.k_max || force.len() != self.window.len {
+            return Prepared::new(
+                self.window,
+                self.start,
+                self.displacement_m.clone(),
+                force,
+                self.mismatch,
+                cutoff_hz,
+            );
+        }
+        // The displacement's side (its harmonics, noise, velocity and amplitude) is that of `self`:
+        // only the force's is new (the numbers of `Prepared::new`, without its three transforms
+        // of the displacement).
+        let h = 8.min(force.len() - 1).max(1);
+        let f_next = force[0] + self.mismatch * (force[h] - force[0]) / h as f64;
+        let (f_harm, f_noise) = Prepared::force_side(&self.window, &force, f_next, self.k_max);
+        Prepared {
+            window: self.window,
+            start: self.start,
+            mismatch: self.mismatch,
+            s_next: self.s_next,
+            f_next,
+            displacement_m: self.displacement_m.clone(),
+            force_n: force,
+            k_max: self.k_max,
+            s_harm: self.s_harm.clone(),
+            f_harm,
+            f_noise,
+            s_noise: self.s_noise.clone(),
+            excluded: Vec::new(),
+            velocity_m_s: self.velocity_m_s.clone(),
+            amplitude_m: self.amplitude_m,
+        }
     }
 
     /// Periodic acceleration of the window (band-limited spectral derivative).
@@ -989,6 +1036,27 @@ mod tests {
             })
             .collect();
         (s, force)
+    }
+
+    /// The same window with another force (the hum removed) is the window built anew from it, to
+    /// the last bit: several cycles whose period is not whole samples, and one cycle (white noise).
+    #[test]
+    fn a_window_with_another_force_is_that_window_built_anew() {
+        let fs = 2048.0;
+        for (len, n_cycles, mismatch) in [(20480usize, 6usize, -0.4), (40960, 1, -9.0)] {
+            let w = 2.0 * std::f64::consts::PI * n_cycles as f64 * fs / (len as f64 - mismatch);
+            let (s, force) = sine_take(len, fs, w, 0.005, 1.5, 3);
+            let (_, other) = sine_take(len, fs, w, 0.005, 1.5, 4);
+            let window = CycleWindow { len, n_cycles, dt_s: 1.0 / fs };
+            let first = Prepared::new(window, 7, s.clone(), force, mismatch, 200.0);
+            let anew = Prepared::new(window, 7, s, other.clone(), mismatch, 200.0);
+            let swapped = first.with_force(other.clone(), 200.0);
+            assert_eq!(format!("{swapped:?}"), format!("{anew:?}"), "{len} samples, {n_cycles} cycles");
+            // Another cut-off changes the harmonics: built anew as well.
+            let cut = first.with_force(other.clone(), 20.0);
+            let anew_cut = Prepared::new(window, 7, anew.displacement_m.clone(), other, mismatch, 20.0);
+            assert_eq!(format!("{cut:?}"), format!("{anew_cut:?}"));
+        }
     }
 
     /// One slow cycle (0.05 Hz, 9 samples longer than the window's 40 960) with white noise of
