@@ -817,7 +817,8 @@ fn fit_take_inner(
         out.flag("hum_removed");
         out.diagnostics.hum_n = Some(hum.amplitude_n);
         let dt = prep.window.dt_s;
-        let cleaned: Vec<f64> = prep.force_n.iter().enumerate().map(|(i, v)| v - hum.at(i as f64 * dt)).collect();
+        let cleaned: Vec<f64> =
+            prep.force_n.iter().zip(hum.on_samples(prep.force_n.len(), dt)).map(|(v, h)| v - h).collect();
         let excluded = prep.excluded.clone();
         prep = prep.with_force(cleaned, opts.cutoff_hz);
         prep.excluded = excluded;

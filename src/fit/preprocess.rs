@@ -315,7 +315,27 @@ impl Hum {
         let ph = 2.0 * std::f64::consts::PI * self.frequency_hz * t_s;
         self.cos_n * ph.cos() + self.sin_n * ph.sin()
     }
+
+    /// The hum at samples `0..n`, `dt_s` apart: [`Hum::at`] by a phasor turned one sample's phase
+    /// at a time and set from `sin_cos` every [`HUM_BLOCK`] samples (its rounding then stays at that
+    /// of the phase itself, `2 pi f t` rounded), instead of a sine and a cosine per sample.
+    pub fn on_samples(&self, n: usize, dt_s: f64) -> Vec<f64> {
+        let w = 2.0 * std::f64::consts::PI * self.frequency_hz;
+        let (sd, cd) = (w * dt_s).sin_cos();
+        let mut out = Vec::with_capacity(n);
+        for block in (0..n).step_by(HUM_BLOCK) {
+            let (mut s, mut c) = (w * block as f64 * dt_s).sin_cos();
+            for _ in block..(block + HUM_BLOCK).min(n) {
+                out.push(self.cos_n * c + self.sin_n * s);
+                (s, c) = (s * cd + c * sd, c * cd - s * sd);
+            }
+        }
+        out
+    }
 }
+
+/// Samples between the exact phases of [`Hum::on_samples`].
+const HUM_BLOCK: usize = 1024;
 
 /// Look for a hum line between `lo_hz` and `hi_hz` in the residual of a force fit (the
 /// model has taken the device's own harmonics out, so a line there is interference, even
@@ -459,6 +479,21 @@ mod tests {
                 );
             }
         }
+    }
+
+    #[test]
+    fn the_hum_on_samples_is_the_hum_at_their_times() {
+        // 60 s at 2048 Hz of a 50.02 Hz line of 2.5 N: as close to the sine and cosine per sample as
+        // the rounding of their phase allows (1.9e4 rad at the end, a few ulps of it times the
+        // amplitude: 4e-11 N).
+        let hum = Hum { frequency_hz: 50.02, amplitude_n: 2.5, cos_n: 1.5, sin_n: -2.0 };
+        let dt = 1.0 / 2048.0;
+        let n = 60 * 2048 + 17;
+        let on = hum.on_samples(n, dt);
+        assert_eq!(on.len(), n);
+        let worst = on.iter().enumerate().map(|(i, v)| (v - hum.at(i as f64 * dt)).abs()).fold(0.0, f64::max);
+        let phase_ulp = 2.0 * PI * 50.02 * n as f64 * dt * f64::EPSILON;
+        assert!(worst < 4.0 * 2.5 * phase_ulp, "worst {worst} N");
     }
 
     #[test]
