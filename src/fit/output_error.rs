@@ -1361,7 +1361,14 @@ pub fn fit_output_error(
         });
         coarse.noise = bench.noise.clone();
         settle(&mut bench, &mut coarse, &q);
-        solve(&bench, q, &free, typical, 2 * LM_ITERATIONS)
+        // A free VMI flywheel whose force needs the sliders goes from the hint to stage 6 at once:
+        // LM here would move b, c, f, C, the gap and the split at the hint's slider shape, and
+        // stage 6's LM in all parameters moves them all again (thesis campaigns, seeds 1-6, with
+        // LM skipped there: ok takes 1045 against 1043, geometric mean of the error ratios b and c
+        // 0.97, f 0.98, k_e 0.92; the fit's simulated steps -2.7 %, seed 1). The start is
+        // evaluated all the same.
+        let iterations = if shape0[1] > 0.0 { 0 } else { 2 * LM_ITERATIONS };
+        solve(&bench, q, &free, typical, iterations)
             .ok_or_else(|| FitError::Singular("output-error fit: the hint is not a finite start".into()))?
     } else {
         // Stages 1 and 2.
@@ -1516,6 +1523,12 @@ pub fn fit_output_error(
         let s = solve(&bench, first.q, &vfree, typical, 2 * LM_ITERATIONS)
             .filter(|s| s.cost <= first.cost)
             .unwrap_or(first);
+        // Where the hint was not improved on at all, the LM skipped above after all.
+        let s = if hint_q.is_some() && s.cost >= best.cost {
+            solve(&bench, best.q, &free, typical, 2 * LM_ITERATIONS).filter(|t| t.cost < s.cost).unwrap_or(s)
+        } else {
+            s
+        };
         // A shape the covariance cannot resolve (the Jacobian singular) is held as found.
         let other = coarse.evaluations.get();
         match finish(prep, &bench, s.clone(), &vfree, typical, other, opts.vf_nodes) {
