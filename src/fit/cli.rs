@@ -96,18 +96,19 @@ pub fn fit_campaign(
     // is the VFMin device with the VFMax increment, far better than their own rigid form (thesis
     // campaign: an own first pass left 3 in 4 above 2).
     let later = |r: &TakeRecord| opts.output_error && !is_anchor(r);
-    let mut fits: Vec<TakeFit> = takes
+    let mut fits: Vec<TakeFit> = takes.iter().map(|r| super::TakeFit::empty(&r.run, r.take, &r.take_id)).collect();
+    let first: Vec<(usize, TakeFit)> = longest_first(takes, (0..takes.len()).filter(|&i| !later(&takes[i])).collect())
         .par_iter()
         .with_max_len(1)
-        .map(|r| {
-            if later(r) {
-                return super::TakeFit::empty(&r.run, r.take, &r.take_id);
-            }
-            let f = fit_one(r, opts);
+        .map(|&i| {
+            let f = fit_one(&takes[i], opts);
             pb.inc(1);
-            f
+            (i, f)
         })
         .collect();
+    for (i, f) in first {
+        fits[i] = f;
+    }
     let pooled_first = pooled::pooled_parameters(&fits);
     let hints: Vec<Option<crate::model::DeviceParams>> =
         fits.iter().map(|f| configuration_hint(&fits, &pooled_first, f.run.config, &rig.constants, opts)).collect();
@@ -130,11 +131,12 @@ pub fn fit_campaign(
     // known they had to be read, prepared and put through the encoder stage a second time (the
     // thesis campaign's 41 encoder takes: 1.0-1.5 s of a 9-10 s fit).
     let third = |r: &TakeRecord| later(r) && r.encoder_path.is_some();
-    let jobs: Vec<(usize, bool)> = missed
+    let mut jobs: Vec<(usize, bool)> = missed
         .iter()
         .map(|&i| (i, true))
         .chain((0..takes.len()).filter(|&i| later(&takes[i]) && !third(&takes[i])).map(|i| (i, false)))
         .collect();
+    jobs.sort_by(|a, b| expected_cost(&takes[b.0]).total_cmp(&expected_cost(&takes[a.0])));
     // A later take: from its configuration's hint, and by its own search as well where needed.
     // The take is read once for both searches.
     let fit_later = |i: usize, opts: &FitOptions| -> TakeFit {
@@ -187,13 +189,12 @@ pub fn fit_campaign(
     let pooled_now = pooled::pooled_parameters(&fits);
     let prior = pooled::find(&pooled_now, "all", "k_e_n_per_m").map(|k| k.estimate);
     let with_prior = FitOptions { series_stiffness_prior: prior.or(opts.series_stiffness_prior), ..opts.clone() };
-    let third_fits: Vec<(usize, TakeFit)> = (0..takes.len())
-        .filter(|&i| third(&takes[i]))
-        .collect::<Vec<_>>()
-        .par_iter()
-        .with_max_len(1)
-        .map(|&i| (i, fit_later(i, &with_prior)))
-        .collect();
+    let third_fits: Vec<(usize, TakeFit)> =
+        longest_first(takes, (0..takes.len()).filter(|&i| third(&takes[i])).collect())
+            .par_iter()
+            .with_max_len(1)
+            .map(|&i| (i, fit_later(i, &with_prior)))
+            .collect();
     pb.finish_and_clear();
     for (i, f) in third_fits {
         fits[i] = f;
@@ -218,6 +219,22 @@ pub fn fit_campaign(
         }
     }
     fits
+}
+
+/// A key that orders takes by their fitting time, for the order of a pass: the drive period (the
+/// thesis campaign's takes took 60 ms each at 0.05 Hz, 34 ms at 1 Hz, 23 ms at 10 Hz), doubled for a
+/// free VMI flywheel (its sliders' lanes cost about three times a constant flywheel's per step).
+/// Only the order depends on it: each take's fit is its own.
+fn expected_cost(r: &TakeRecord) -> f64 {
+    let per_cycle = 1.0 / r.run.frequency_hz.max(1e-3);
+    if r.run.config == crate::runname::Config::VF { 2.0 * per_cycle } else { per_cycle }
+}
+
+/// The takes `indices` in the order a pass fits them: the longest expected first, so that the
+/// pass ends on short takes and no worker waits long for the other's last one.
+fn longest_first(takes: &[TakeRecord], mut indices: Vec<usize>) -> Vec<usize> {
+    indices.sort_by(|&a, &b| expected_cost(&takes[b]).total_cmp(&expected_cost(&takes[a])));
+    indices
 }
 
 /// Takes of the first pass of [`fit_campaign`]: 1-2 Hz, not VF (their hint is the locked
