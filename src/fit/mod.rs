@@ -838,7 +838,9 @@ fn fit_take_inner(
     let mut c = Estimate::new(rigid.c(), cov.se(1));
     let mut f = Estimate::new(rigid.f(), cov.se(2));
     let mut f0 = Estimate::new(rigid.f0(), cov.se(3));
-    let mut predicted = prep.rigid_force(&rigid.solution.theta);
+    // The force prediction: the rigid form's, unless a fit below brings its own (built only where
+    // none does: it costs a transform of the window).
+    let mut predicted: Option<Vec<f64>> = None;
 
     // VF takes: the harmonic b(omega) regression where the output-error fit does not run; where
     // it does, the full model with the sliders (`output_error`, stage 6) starts from the rigid form
@@ -851,7 +853,7 @@ fn fit_take_inner(
         c = v.c;
         f = v.f;
         f0 = v.f0;
-        predicted = v.predicted_force.clone();
+        predicted = Some(v.predicted_force.clone());
         out.b_omega = v.points;
     }
 
@@ -925,8 +927,9 @@ fn fit_take_inner(
         out.diagnostics.model_flywheel_friction_share =
             Some(out.diagnostics.flywheel_friction_share.unwrap_or(opts.flywheel_friction_share));
         out.diagnostics.model_k_e_n_per_m = oe.k_e.map(|k| k.value);
-        predicted = oe.predicted_force.clone();
+        predicted = Some(oe.predicted_force.clone());
     }
+    let predicted = predicted.unwrap_or_else(|| prep.rigid_force(&rigid.solution.theta));
     let (nrmse, r2) = prep.goodness(&predicted);
     out.nrmse = Some(nrmse);
     out.r2 = Some(r2);
