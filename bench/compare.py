@@ -45,22 +45,31 @@ def ensure_peer_deps():
         subprocess.run([sys.executable, "-m", "pip", "install", "--quiet", "pandas", "scipy"], check=True)
 
 
-def tree_rss_kib(root_pid):
-    """Sum of VmRSS over root_pid and all its descendants, from /proc."""
-    children = {}
-    for d in os.listdir("/proc"):
-        if not d.isdigit():
-            continue
+def children_of(pid):
+    """Child pids of pid, from /proc/PID/task/*/children (without scanning all of /proc)."""
+    kids = []
+    try:
+        tasks = os.listdir(f"/proc/{pid}/task")
+    except OSError:
+        return kids
+    for tid in tasks:
         try:
-            with open(f"/proc/{d}/stat") as f:
-                parts = f.read().rsplit(")", 1)[1].split()
-            children.setdefault(int(parts[1]), []).append(int(d))
-        except (OSError, IndexError, ValueError):
+            with open(f"/proc/{pid}/task/{tid}/children") as f:
+                kids.extend(int(k) for k in f.read().split())
+        except (OSError, ValueError):
             pass
+    return kids
+
+
+def tree_rss_kib(root_pid):
+    """Sum of VmRSS over root_pid and all its descendants, from /proc. The descendants are
+    followed through each process's children list, so that a scan costs a few file reads
+    instead of one per process of the machine (a full scan took ~1 ms every 20 ms, CPU taken
+    from the tools being timed)."""
     total, stack = 0, [root_pid]
     while stack:
         pid = stack.pop()
-        stack.extend(children.get(pid, []))
+        stack.extend(children_of(pid))
         try:
             with open(f"/proc/{pid}/status") as f:
                 for line in f:
@@ -83,7 +92,7 @@ def measure(cmd, label, env=None):
     def poll():
         while not done.is_set():
             peak[0] = max(peak[0], tree_rss_kib(proc.pid))
-            time.sleep(0.02)
+            time.sleep(0.05)  # the workers hold their peak for seconds; each scan costs CPU
 
     def drain():
         err_chunks.append(proc.stderr.read())
