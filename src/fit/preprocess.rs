@@ -12,6 +12,14 @@ pub fn uniform_dt(t_s: &[f64]) -> Result<f64, FitError> {
     if t_s.len() < 16 {
         return Err(FitError::TooShort { samples: t_s.len() });
     }
+    let span = t_s[t_s.len() - 1] - t_s[0];
+    // Every step within 0.5 % of the mean one: then so is the median, the test below passes, and
+    // the steps need not be sorted (the result is the same).
+    let mean = span / (t_s.len() - 1) as f64;
+    let (lo, hi) = (0.995 * mean, 1.005 * mean);
+    if t_s.windows(2).all(|w| (lo..=hi).contains(&(w[1] - w[0]))) {
+        return Ok(mean);
+    }
     let mut d: Vec<f64> = t_s.windows(2).map(|w| w[1] - w[0]).collect();
     let bad = d.iter().position(|v| !v.is_finite() || *v <= 0.0);
     if let Some(i) = bad {
@@ -19,7 +27,6 @@ pub fn uniform_dt(t_s: &[f64]) -> Result<f64, FitError> {
     }
     let n = d.len();
     let med = *d.select_nth_unstable_by(n / 2, |a, b| a.total_cmp(b)).1;
-    let span = t_s[t_s.len() - 1] - t_s[0];
     let expect = med * (t_s.len() - 1) as f64;
     if ((span - expect) / expect).abs() > 0.01 {
         return Err(FitError::Sampling(format!(
@@ -479,6 +486,28 @@ mod tests {
                 );
             }
         }
+    }
+
+    #[test]
+    fn the_sample_interval_is_the_mean_step_of_a_uniform_record() {
+        let dt = 1.0 / 2048.0;
+        let span = |t: &[f64]| (t[t.len() - 1] - t[0]) / (t.len() - 1) as f64;
+        // Steps within 0.1 % of each other (the quick path), and one step 3 % long among them
+        // (the median's path): the mean step either way.
+        let jittered: Vec<f64> = (0..4096).map(|i| i as f64 * dt + 1e-3 * dt * ((i * 7) % 3) as f64 / 3.0).collect();
+        assert_eq!(uniform_dt(&jittered).unwrap(), span(&jittered));
+        let mut one_long: Vec<f64> = (0..4096).map(|i| i as f64 * dt).collect();
+        one_long.iter_mut().skip(2000).for_each(|t| *t += 0.03 * dt);
+        assert_eq!(uniform_dt(&one_long).unwrap(), span(&one_long));
+        // A step back, and a record whose second half is sampled at half the rate.
+        let mut back = one_long.clone();
+        back[100] = back[98];
+        let e = uniform_dt(&back).unwrap_err().to_string();
+        assert!(e.contains("time does not increase at sample 100"), "{e}");
+        let halves: Vec<f64> =
+            (0..4096).map(|i| if i < 2048 { i as f64 } else { 2.0 * i as f64 - 2048.0 } * dt).collect();
+        let e = uniform_dt(&halves).unwrap_err().to_string();
+        assert!(e.contains("sampling is not uniform"), "{e}");
     }
 
     #[test]
