@@ -358,26 +358,10 @@ impl Prepared {
     ) -> Prepared {
         let len = window.len;
         assert!(s.len() == len && force.len() == len, "window samples");
-        let next = |x: &[f64]| {
-            let h = 8.min(len - 1).max(1);
-            x[0] + mismatch * (x[h] - x[0]) / h as f64
-        };
-        let (s_next, f_next) = (next(&s), next(&force));
         let k_max = window.harmonic_limit(cutoff_hz).max(1);
-        // A window of one cycle has no bin between its harmonics: its noise is taken as white, at
-        // the level of the samples' second differences (every bin then holds `M s^2`). The
-        // non-harmonic bins of such a window hold the leakage of its period mismatch: on the
-        // thesis campaign's CF-sin3-0.05 (40 969 samples for a period of 40 960) they gave a
-        // force noise of 5100 N, an unweighted fit and f at z 4.5.
-        let white = |x: &[f64]| {
-            let sd = preprocess::diff_noise_std(x);
-            (sd > 0.0).then(|| vec![len as f64 * sd * sd; k_max + 1])
-        };
-        let s_spec = forward_half(&spectral::end_match(&s, s_next));
-        let s_harm = window.harmonics(&s_spec, k_max);
-        let s_noise = spectral::noise_power(&window, &s_spec, k_max).or_else(|| white(&s));
+        let (s_next, s_harm, s_noise) = Prepared::signal_side(&window, &s, mismatch, k_max);
         let velocity = window.synthesize(&spectral::differentiate(&window, &s_harm, 1));
-        let (f_harm, f_noise) = Prepared::force_side(&window, &force, f_next, k_max);
+        let (f_next, f_harm, f_noise) = Prepared::signal_side(&window, &force, mismatch, k_max);
         let periodic = window.synthesize(&s_harm);
         let (lo, hi) = preprocess::min_max(&periodic);
         Prepared {
@@ -399,21 +383,29 @@ impl Prepared {
         }
     }
 
-    /// The force's harmonics `0..=k_max` of the window and the noise power around each (white at
-    /// the level of the samples' second differences where the window has no bin between them).
-    fn force_side(
+    /// A signal's value at sample `len` of its periodic extension (the seam value, see
+    /// [`Prepared::new`]), its harmonics `0..=k_max` of the window and the noise power around each.
+    fn signal_side(
         window: &CycleWindow,
-        force: &[f64],
-        f_next: f64,
+        x: &[f64],
+        mismatch: f64,
         k_max: usize,
-    ) -> (Vec<Complex64>, Option<Vec<f64>>) {
-        let f_spec = forward_half(&spectral::end_match(force, f_next));
-        let f_harm = window.harmonics(&f_spec, k_max);
-        let f_noise = spectral::noise_power(window, &f_spec, k_max).or_else(|| {
-            let sd = preprocess::diff_noise_std(force);
-            (sd > 0.0).then(|| vec![window.len as f64 * sd * sd; k_max + 1])
+    ) -> (f64, Vec<Complex64>, Option<Vec<f64>>) {
+        let len = window.len;
+        let h = 8.min(len - 1).max(1);
+        let next = x[0] + mismatch * (x[h] - x[0]) / h as f64;
+        let spec = forward_half(&spectral::end_match(x, next));
+        let harm = window.harmonics(&spec, k_max);
+        // A window of one cycle has no bin between its harmonics: its noise is taken as white, at
+        // the level of the samples' second differences (every bin then holds `M s^2`). The
+        // non-harmonic bins of such a window hold the leakage of its period mismatch: on the
+        // thesis campaign's CF-sin3-0.05 (40 969 samples for a period of 40 960) they gave a
+        // force noise of 5100 N, an unweighted fit and f at z 4.5.
+        let noise = spectral::noise_power(window, &spec, k_max).or_else(|| {
+            let sd = preprocess::diff_noise_std(x);
+            (sd > 0.0).then(|| vec![len as f64 * sd * sd; k_max + 1])
         });
-        (f_harm, f_noise)
+        (next, harm, noise)
     }
 
     pub fn omega(&self) -> f64 {
@@ -503,9 +495,7 @@ impl Prepared {
         // The displacement's side (its harmonics, noise, velocity and amplitude) is that of `self`:
         // only the force's is new (the numbers of `Prepared::new`, without its three transforms
         // of the displacement).
-        let h = 8.min(force.len() - 1).max(1);
-        let f_next = force[0] + self.mismatch * (force[h] - force[0]) / h as f64;
-        let (f_harm, f_noise) = Prepared::force_side(&self.window, &force, f_next, self.k_max);
+        let (f_next, f_harm, f_noise) = Prepared::signal_side(&self.window, &force, self.mismatch, self.k_max);
         Prepared {
             window: self.window,
             start: self.start,
