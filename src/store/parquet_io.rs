@@ -34,13 +34,52 @@ pub fn write_parquet_atomic(path: &Path, df: &mut DataFrame) -> Result<(), Store
     }
     let tmp = tmp_name(path);
     let file = File::create(&tmp).map_err(|e| StoreError::io(&tmp, e))?;
-    ParquetWriter::new(file)
-        .with_compression(COMPRESSION)
-        .with_statistics(statistics())
-        .set_parallel(false)
-        .finish(df)
-        .map_err(|e| StoreError::format(&tmp, e.to_string()))?;
+    write_frame(std::io::BufWriter::new(file), df).map_err(|e| StoreError::format(&tmp, e.to_string()))?;
     std::fs::rename(&tmp, path).map_err(|e| StoreError::io(path, e))
+}
+
+/// Rows per row group, at most: polars' default (`ParquetWriter`'s `512 * 512`; a frame of one
+/// chunk is cut into `rows / ROW_GROUP_ROWS` equal groups).
+const ROW_GROUP_ROWS: usize = 512 * 512;
+
+/// `df` as a Parquet file on `w`, as polars' `ParquetWriter` writes it (one thread, row groups of
+/// groups as [`ROW_GROUP_ROWS`] sets them, [`COMPRESSION`], no [`statistics`]), but the float columns plain-encoded
+/// at once: polars tries a dictionary for every primitive column, and for floats first estimates
+/// their distinct values (a HyperLogLog over every value, 8 % of an ingest's CPU on the thesis
+/// campaign), to find what noisy samples always give: nearly all distinct, so plain after all.
+fn write_frame<W: std::io::Write>(w: W, df: &mut DataFrame) -> PolarsResult<()> {
+    use polars_parquet::write::{
+        CompressionOptions, Encoding, FileWriter, Version, WriteOptions, get_dtype_encoding, row_group_iter,
+        to_parquet_schema,
+    };
+    let schema = df.schema().to_arrow(CompatLevel::newest());
+    let parquet_schema = to_parquet_schema(&schema)?;
+    let encodings: Vec<Vec<Encoding>> = schema
+        .iter_values()
+        .map(|field| match field.dtype {
+            ArrowDataType::Float64 | ArrowDataType::Float32 => vec![Encoding::Plain],
+            ref other => get_dtype_encoding(other),
+        })
+        .collect();
+    let options = WriteOptions {
+        statistics: statistics(),
+        version: Version::V1,
+        compression: match COMPRESSION {
+            ParquetCompression::Lz4Raw => CompressionOptions::Lz4Raw,
+            _ => unreachable!("the store's codec is LZ4"),
+        },
+        data_page_size: None,
+    };
+    let mut writer = FileWriter::try_new(w, schema, options)?;
+    for batch in polars::frame::chunk_df_for_writing(df, ROW_GROUP_ROWS)?.iter_chunks(CompatLevel::newest(), false) {
+        let rows = batch.len();
+        if rows > 0 {
+            let columns = row_group_iter(batch, encodings.clone().into(), parquet_schema.fields().to_vec(), options);
+            writer.write(rows as u64, columns)?;
+        }
+    }
+    writer.end(None)?;
+    Ok(())
 }
 
 /// Write bytes to `path` atomically.
@@ -150,5 +189,69 @@ pub fn str_column(df: &DataFrame, name: &str) -> Vec<String> {
     match df.column(name).ok().and_then(|c| c.str().ok().cloned()) {
         Some(ca) => ca.iter().map(|v| v.unwrap_or_default().to_string()).collect(),
         None => vec![String::new(); df.height()],
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A take's frame of `n` rows: noisy floats (nearly all distinct), with the values a writer
+    /// could garble (NaN, signed zero, infinities, a subnormal) among them.
+    fn noisy_frame(n: usize) -> DataFrame {
+        let mut rng = crate::model::measurement::NoiseRng::new(7);
+        let mut force: Vec<f64> = (0..n).map(|_| 100.0 * rng.normal()).collect();
+        force[..5].copy_from_slice(&[f64::NAN, -0.0, f64::INFINITY, f64::NEG_INFINITY, 5e-324]);
+        let t: Vec<f64> = (0..n).map(|i| i as f64 / 2048.0).collect();
+        let x: Vec<f64> = t.iter().map(|t| 3e-3 * (t * 0.6).sin()).collect();
+        mts_frame("CF-sin3-0.1", &t, &x, &force, None).unwrap()
+    }
+
+    fn bits(df: &DataFrame, name: &str) -> Vec<u64> {
+        f64_column(df, name, Path::new("test")).unwrap().iter().map(|v| v.to_bits()).collect()
+    }
+
+    #[test]
+    fn a_take_is_written_as_polars_writes_it_in_row_groups_and_read_back_bit_for_bit() {
+        let dir = tempfile::tempdir().unwrap();
+        // Rows for two and a half row groups: two groups.
+        let mut df = noisy_frame(5 * ROW_GROUP_ROWS / 2);
+        let ours = dir.path().join("ours.parquet");
+        write_parquet_atomic(&ours, &mut df).unwrap();
+        let theirs = dir.path().join("theirs.parquet");
+        ParquetWriter::new(File::create(&theirs).unwrap())
+            .with_compression(COMPRESSION)
+            .with_statistics(statistics())
+            .set_parallel(false)
+            .finish(&mut df)
+            .unwrap();
+        // Noisy floats are plain-encoded by polars as well, after its estimate: the same bytes.
+        let (ours_bytes, theirs_bytes) = (std::fs::read(&ours).unwrap(), std::fs::read(&theirs).unwrap());
+        assert!(ours_bytes == theirs_bytes, "{} bytes against polars' {}", ours_bytes.len(), theirs_bytes.len());
+        let mut file = File::open(&ours).unwrap();
+        assert_eq!(polars_parquet::read::read_metadata(&mut file).unwrap().row_groups.len(), 2);
+        let back = read_parquet(&ours).unwrap();
+        assert_eq!(back.height(), df.height());
+        for name in ["t_s", "displacement_m", "force_n"] {
+            assert_eq!(bits(&back, name), bits(&df, name), "{name}");
+        }
+        let ids = back.column("take_id").unwrap().cast(&DataType::String).unwrap();
+        assert_eq!(ids.str().unwrap().get(back.height() - 1), Some("CF-sin3-0.1"));
+    }
+
+    #[test]
+    fn floats_with_few_values_are_plain_encoded_and_read_back_as_they_were() {
+        let dir = tempfile::tempdir().unwrap();
+        let t: Vec<f64> = (0..5000).map(|i| (i % 3) as f64).collect();
+        let mut df = encoder_frame("Enco-sin10-0.2", &t, &vec![0.25; t.len()]).unwrap();
+        let path = dir.path().join("few.parquet");
+        write_parquet_atomic(&path, &mut df).unwrap();
+        // polars would have chosen a dictionary for these columns: another file, the same data.
+        let theirs = dir.path().join("theirs.parquet");
+        ParquetWriter::new(File::create(&theirs).unwrap()).with_compression(COMPRESSION).finish(&mut df).unwrap();
+        assert_ne!(std::fs::read(&path).unwrap(), std::fs::read(&theirs).unwrap());
+        let back = read_parquet(&path).unwrap();
+        assert_eq!(bits(&back, "t_s"), bits(&df, "t_s"));
+        assert_eq!(bits(&back, "theta_rad"), bits(&df, "theta_rad"));
     }
 }
