@@ -380,8 +380,13 @@ pub fn find_hum(residual: &[f64], dt_s: f64, lo_hz: f64, hi_hz: f64, snr: f64) -
     }
     // Refine by maximising the power of the least-squares sinusoid around the peak (golden
     // section over +- one bin; the rectangular window's peak is flat enough for it).
-    let power_at = |f: f64| sinusoid(residual, dt_s, f).map(|(a, b)| a * a + b * b).unwrap_or(0.0);
     let (mut lo, mut hi) = ((j as f64 + frac - 1.0) * df, (j as f64 + frac + 1.0) * df);
+    let zoom = ZoomSums::new(residual, 2.0 * std::f64::consts::PI * 0.5 * (lo + hi) * dt_s);
+    let power_at = |f: f64| {
+        let theta = 2.0 * std::f64::consts::PI * f * dt_s;
+        let (sxc, sxs) = zoom.sums(theta);
+        tone_of_sums(sxc, sxs, residual.len(), theta).map(|(a, b)| a * a + b * b).unwrap_or(0.0)
+    };
     let gr = 0.5 * (5f64.sqrt() - 1.0);
     let mut x1 = hi - gr * (hi - lo);
     let mut x2 = lo + gr * (hi - lo);
@@ -435,10 +440,15 @@ fn sinusoid(x: &[f64], dt_s: f64, f: f64) -> Option<(f64, f64)> {
             }
         }
     }
-    let (sxc, sxs): (f64, f64) = (sxc.iter().sum(), sxs.iter().sum());
+    tone_of_sums(sxc.iter().sum(), sxs.iter().sum(), x.len(), theta)
+}
+
+/// The least-squares `(a, b)` of `a cos(n theta) + b sin(n theta)` over `n = 0..len` from the data
+/// sums `sum x_n cos(n theta)`, `sum x_n sin(n theta)` ([`sinusoid`]).
+fn tone_of_sums(sxc: f64, sxs: f64, len: usize, theta: f64) -> Option<(f64, f64)> {
     // The sums of cos^2, sin^2 and cos sin over n = 0..N-1 in closed form, from
     // `sum e^{2 i n theta} = e^{i (N - 1) theta} sin(N theta) / sin(theta)`.
-    let n = x.len() as f64;
+    let n = len as f64;
     let dirichlet = if theta.sin().abs() > 1e-12 { (n * theta).sin() / theta.sin() } else { n };
     let (s2, c2) = ((n - 1.0) * theta).sin_cos();
     let (scc, sss, scs) = (0.5 * (n + c2 * dirichlet), 0.5 * (n - c2 * dirichlet), 0.5 * s2 * dirichlet);
@@ -449,10 +459,92 @@ fn sinusoid(x: &[f64], dt_s: f64, f: f64) -> Option<(f64, f64)> {
     Some(((sxc * sss - sxs * scs) / det, (sxs * scc - sxc * scs) / det))
 }
 
+/// Samples per block of [`ZoomSums`].
+const ZOOM_BLOCK: usize = 32;
+
+/// Terms of the Taylor series of `e^{i d j}` within a block of [`ZoomSums`]: within a bin or two
+/// of the centre of a 100k-sample record `|d j| < 0.004` and the first term left out is 1e-17.
+const ZOOM_TERMS: usize = 6;
+
+/// The data sums of [`sinusoid`], `sum x_n e^{i n theta}`, for phase steps `theta` a few bins from
+/// `theta0`, at a tenth of the cost of a pass over the samples each: the series demodulated at
+/// `theta0` is summed in blocks with the powers of the sample's place in its block (`M_bk =
+/// sum_j x_{bB+j} e^{i (bB+j) theta0} j^k`), and `e^{i d j}` (`d = theta - theta0`) expanded in
+/// [`ZOOM_TERMS`] terms. The golden-section search of [`find_hum`] evaluates some thirty such steps.
+struct ZoomSums {
+    theta0: f64,
+    moments: Vec<[Complex64; ZOOM_TERMS]>,
+}
+
+impl ZoomSums {
+    fn new(x: &[f64], theta0: f64) -> ZoomSums {
+        let step = Complex64::from_polar(1.0, theta0);
+        let moments = x
+            .chunks(ZOOM_BLOCK)
+            .enumerate()
+            .map(|(b, block)| {
+                // The phasor set exactly at each block's start, turned sample by sample within it.
+                let mut z = Complex64::from_polar(1.0, (b * ZOOM_BLOCK) as f64 * theta0);
+                let mut m = [Complex64::new(0.0, 0.0); ZOOM_TERMS];
+                for (j, &v) in block.iter().enumerate() {
+                    let mut term = z * v;
+                    for mk in m.iter_mut() {
+                        *mk += term;
+                        term *= j as f64;
+                    }
+                    z *= step;
+                }
+                m
+            })
+            .collect();
+        ZoomSums { theta0, moments }
+    }
+
+    /// `(sum x_n cos(n theta), sum x_n sin(n theta))`.
+    fn sums(&self, theta: f64) -> (f64, f64) {
+        let d = theta - self.theta0;
+        // `(i d)^k / k!`, the Taylor coefficients of `e^{i d j}` in `j`.
+        let mut coef = [Complex64::new(0.0, 0.0); ZOOM_TERMS];
+        let mut c = Complex64::new(1.0, 0.0);
+        for (k, ck) in coef.iter_mut().enumerate() {
+            *ck = c;
+            c *= Complex64::new(0.0, d) / (k + 1) as f64;
+        }
+        let mut total = Complex64::new(0.0, 0.0);
+        for (b, m) in self.moments.iter().enumerate() {
+            let inner: Complex64 = m.iter().zip(&coef).map(|(mk, ck)| mk * ck).sum();
+            total += inner * Complex64::from_polar(1.0, (b * ZOOM_BLOCK) as f64 * d);
+        }
+        (total.re, total.im)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
     use std::f64::consts::PI;
+
+    #[test]
+    fn the_zoomed_sums_are_the_sums_over_the_samples_near_their_centre() {
+        // A record of 100k samples that is no multiple of the block, a tone and a second line.
+        let dt = 1.0 / 2048.0;
+        let n = 100_003;
+        let x: Vec<f64> =
+            (0..n).map(|k| (0.37 * k as f64).sin() + 0.8 * (2.0 * PI * 50.3 * k as f64 * dt + 0.4).cos()).collect();
+        let bin = 2.0 * PI / n as f64;
+        let theta0 = 2.0 * PI * 50.3 * dt;
+        let zoom = ZoomSums::new(&x, theta0);
+        for offset in [-2.0, -1.0, -0.3, 0.0, 0.01, 0.7, 1.5, 2.0] {
+            let theta = theta0 + offset * bin;
+            let (sxc, sxs) = x.iter().enumerate().fold((0.0, 0.0), |(c, s), (k, &v)| {
+                let (sn, cs) = (k as f64 * theta).sin_cos();
+                (c + v * cs, s + v * sn)
+            });
+            let (zc, zs) = zoom.sums(theta);
+            // Sums of 1e5 terms of size 1, each to a rounding (1e-16): agreement to 1e-8 is ample.
+            assert!((zc - sxc).abs() < 1e-8 && (zs - sxs).abs() < 1e-8, "{offset}: {zc} {zs} against {sxc} {sxs}");
+        }
+    }
 
     use proptest::strategy::Strategy;
 
