@@ -354,7 +354,17 @@ impl<'a> PeriodicBench<'a> {
                 *acc += v;
             }
         }
-        cycle.iter_mut().for_each(|v| *v /= avg as f64);
+        // One cycle is its own average; over a power of two (two cycles, or four) the product with
+        // the reciprocal is the quotient exactly (both are `v` scaled by a power of two, rounded
+        // once), at a fraction of a division's cost: this ran once per simulation, 2 % of a fit.
+        if avg.is_power_of_two() {
+            if avg > 1 {
+                let inv = 1.0 / avg as f64;
+                cycle.iter_mut().for_each(|v| *v *= inv);
+            }
+        } else {
+            cycle.iter_mut().for_each(|v| *v /= avg as f64);
+        }
         cycle
     }
 
