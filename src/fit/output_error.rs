@@ -605,7 +605,7 @@ fn moved_points(q: &[f64; NP], free: &[usize], typical: &[f64; NP]) -> Vec<[f64;
 
 /// Forward-difference Jacobian of the residuals `r` at `q` in the parameters `free`; the residuals
 /// at the first `known.len()` moved points are given (simulated beside the trial of `q`, see
-/// [`Problem::set_params`]), the others are simulated here.
+/// [`Problem::set_params`]), the others are simulated here, on `input` from `start` as `q` was.
 fn fd_jacobian(
     bench: &PeriodicBench,
     q: &[f64; NP],
@@ -613,11 +613,12 @@ fn fd_jacobian(
     typical: &[f64; NP],
     r: &DVector<f64>,
     known: &[Vec<f64>],
+    (input, start): (&[f64], Option<&BenchState>),
 ) -> DMatrix<f64> {
     let _stage = profile::enter(Stage::LmJacobian);
     let h = steps(q, typical);
     let moved = moved_points(q, free, typical);
-    let rest = bench.residuals_many(&moved[known.len()..]);
+    let rest = bench.residuals_on_input(&moved[known.len()..], input, start);
     let mut j = DMatrix::zeros(r.len(), free.len());
     for ((col, &i), rq) in free.iter().enumerate().zip(known.iter().cloned().chain(rest)) {
         j.set_column(col, &((DVector::from_vec(rq) - r) / h[i]));
@@ -646,20 +647,26 @@ pub(crate) struct Problem<'a, 'b> {
     typical: [f64; NP],
     jacobians: std::cell::Cell<usize>,
     max_jacobians: usize,
-    /// Lowest cost evaluated, with its parameters, residuals and where its simulation ended.
-    best: Option<(f64, [f64; NP], DVector<f64>, BenchState)>,
+    /// The point of lowest cost evaluated.
+    best: Option<Evaluated>,
     /// Residuals at the first moved points of the Jacobian at the current point, simulated with
     /// it (empty where the point was not simulated anew).
     speculated: Vec<Vec<f64>>,
+    /// The input of the runs resumed from the best point's end (`None`: every run from rest).
+    resumed_input: Option<Vec<f64>>,
+    /// Where the current point's simulation started (`None`: from rest).
+    p_start: Option<BenchState>,
 }
 
 impl<'a, 'b> Problem<'a, 'b> {
+    /// `resume`: LM's later points resumed where the best one's ended, where [`lm_resumes`].
     fn new(
         bench: &'b PeriodicBench<'a>,
         start: [f64; NP],
         free: &[usize],
         typical: [f64; NP],
         max_jacobians: usize,
+        resume: bool,
     ) -> Self {
         let mut problem = Problem {
             bench,
@@ -672,6 +679,8 @@ impl<'a, 'b> Problem<'a, 'b> {
             max_jacobians,
             best: None,
             speculated: Vec::new(),
+            resumed_input: (resume && lm_resumes(bench)).then(|| bench.resumed_input(0)),
+            p_start: None,
         };
         let x0 = DVector::from_iterator(free.len(), free.iter().map(|&i| start[i]));
         problem.set_params(&x0);
@@ -688,7 +697,11 @@ impl<'a, 'b> Problem<'a, 'b> {
 
     fn jacobian_at(&self, x: &DVector<f64>, r: &DVector<f64>) -> DMatrix<f64> {
         let known: &[Vec<f64>] = if *x == self.p { &self.speculated } else { &[] };
-        fd_jacobian(self.bench, &self.full(x), &self.free, &self.typical, r, known)
+        let run = match (&self.p_start, &self.resumed_input) {
+            (Some(start), Some(input)) => (input.as_slice(), Some(start)),
+            _ => (self.bench.input.as_slice(), None),
+        };
+        fd_jacobian(self.bench, &self.full(x), &self.free, &self.typical, r, known, run)
     }
 }
 
@@ -708,13 +721,23 @@ impl LeastSquaresProblem<f64, Dyn, Dyn> for Problem<'_, '_> {
         // LM re-sets the accepted point after a rejected final trial: no new simulation.
         let mut end = None;
         let r = match &self.best {
-            Some((_, qb, rb, _)) if *qb == q => rb.clone(),
+            Some(best) if best.q == q => {
+                self.p_start = best.start;
+                best.r.clone()
+            }
             _ => {
                 let _stage = profile::enter(Stage::LmTrial);
                 let ahead = self.free.len().min(speculated_columns());
                 let mut points = vec![q];
                 points.extend(moved_points(&q, &self.free[..ahead], &self.typical));
-                let (all, ends) = self.bench.residuals_and_ends(&points, &self.bench.input, None);
+                // The first point from rest, the others resumed where the best one's run ended (on
+                // the benches of `lm_resumes`).
+                let (input, start) = match (&self.best, &self.resumed_input) {
+                    (Some(best), Some(input)) => (input.as_slice(), Some(best.end)),
+                    _ => (self.bench.input.as_slice(), None),
+                };
+                let (all, ends) = self.bench.residuals_and_ends(&points, input, start.as_ref());
+                self.p_start = start;
                 end = Some(ends[0]);
                 let mut all = all.into_iter();
                 let r = DVector::from_vec(all.next().expect("the trial's residuals"));
@@ -725,9 +748,9 @@ impl LeastSquaresProblem<f64, Dyn, Dyn> for Problem<'_, '_> {
         let cost = r.norm_squared();
         if let Some(end) = end
             && cost.is_finite()
-            && self.best.as_ref().is_none_or(|b| cost < b.0)
+            && self.best.as_ref().is_none_or(|b| cost < b.cost)
         {
-            self.best = Some((cost, q, r.clone(), end));
+            self.best = Some(Evaluated { cost, q, r: r.clone(), end, start: self.p_start });
         }
         self.p = x.clone();
         self.r = r;
@@ -751,15 +774,28 @@ impl LeastSquaresProblem<f64, Dyn, Dyn> for Problem<'_, '_> {
     }
 }
 
+/// A point LM evaluated: cost, parameters, whitened residuals, where its simulation ended and
+/// where it started (`None`: from rest).
+struct Evaluated {
+    cost: f64,
+    q: [f64; NP],
+    r: DVector<f64>,
+    end: BenchState,
+    start: Option<BenchState>,
+}
+
 /// A local optimum: parameters, cost and whitened residuals.
 #[derive(Debug, Clone)]
 struct Solved {
     q: [f64; NP],
     cost: f64,
-    /// The whitened residuals at `q` from rest, and where that simulation ended (see
-    /// `model::BenchState`): the standard errors' runs resume from there ([`finish`]).
+    /// The whitened residuals at `q`, and where that simulation ended (see `model::BenchState`):
+    /// the standard errors' runs resume from there ([`finish`]).
     residuals: Vec<f64>,
     end: BenchState,
+    /// Whether `residuals` and `end` are of a run from rest, else of one resumed ([`lm_resumes`]):
+    /// [`finish`] then simulates `q` from rest again.
+    from_rest: bool,
 }
 
 /// Minimise over `free` from `start` with at most `max_jacobians` LM iterations; the lowest
@@ -771,12 +807,31 @@ fn solve(
     typical: [f64; NP],
     max_jacobians: usize,
 ) -> Option<Solved> {
-    let problem = Problem::new(bench, start, free, typical, max_jacobians);
+    solve_resuming(bench, start, free, typical, max_jacobians, true)
+}
+
+/// [`solve`], its later points resumed where the best one's run ended where `resume` and
+/// [`lm_resumes`], else all from rest.
+fn solve_resuming(
+    bench: &PeriodicBench,
+    start: [f64; NP],
+    free: &[usize],
+    typical: [f64; NP],
+    max_jacobians: usize,
+    resume: bool,
+) -> Option<Solved> {
+    let problem = Problem::new(bench, start, free, typical, max_jacobians, resume);
     // Tolerances: a relative change of 1e-5 in the cost is a hundredth of a chi-square unit
     // at the costs met here (1e2..1e5), and 1e-5 in the parameters is far below their errors.
     let (solved, _report) =
         LevenbergMarquardt::new().with_ftol(1e-5).with_xtol(1e-5).with_patience(max_jacobians + 2).minimize(problem);
-    solved.best.map(|(cost, q, r, end)| Solved { q, cost, residuals: r.as_slice().to_vec(), end })
+    solved.best.map(|b| Solved {
+        q: b.q,
+        cost: b.cost,
+        residuals: b.r.as_slice().to_vec(),
+        end: b.end,
+        from_rest: b.start.is_none(),
+    })
 }
 
 /// Nelder-Mead evaluations per free parameter in the polish. Halved from 40 (three synthetic
@@ -826,6 +881,23 @@ const RESUMED_PREROLL: usize = 0;
 /// of the steps, with the ok takes 1036.
 fn covariance_resumed_preroll(pre: usize) -> usize {
     pre.div_ceil(2)
+}
+
+/// Whether LM's points after its first are simulated from where the best point's run ended,
+/// without pre-roll (the compared cycle at once, as the polish's points are, see
+/// [`RESUMED_PREROLL`]), instead of from rest: on the quiet benches, which compare one cycle
+/// because the ringing decays by twelve e-folds within half a cycle ([`compared_cycles`]), so
+/// that a start near the point's own periodic motion is forgotten early in the compared cycle,
+/// and where no sliders carry a state of their own (their relaxation is not in that criterion).
+/// The optimum's residuals are simulated from rest again for the standard errors ([`finish`]).
+/// Thesis campaigns, seeds 1-6: the fit's simulated steps -6 % (seed 1), its CPU -1.8 % (A/B);
+/// ok takes 1045 as before, no status changed, geometric means of the error ratios b 0.987,
+/// c 0.984, f 0.999. With the sliders' benches as well: three VF triangle takes at the misfit
+/// limit flagged (ok 1042). On the other benches a start from a neighbour's state is not
+/// forgotten within the pre-roll it would save: resumed with half of it, 15 takes went from ok
+/// to flagged (five times VFMax-sin5-0.5 or VF-tri10-0.5 of different seeds) and 10 back.
+fn lm_resumes(bench: &PeriodicBench) -> bool {
+    bench.plan.avg == 1 && bench.stops.is_none()
 }
 
 /// LM iterations (Jacobians) per start.
@@ -1683,6 +1755,13 @@ fn finish(
 ) -> Result<OutputErrorFit, FitError> {
     let _stage = profile::enter(Stage::Covariance);
     let q = best.q;
+    // The optimum from rest, where LM found it resumed ([`lm_resumes`]).
+    let best = if best.from_rest {
+        best
+    } else {
+        let (mut r, ends) = bench.residuals_and_ends(&[q], &bench.input, None);
+        Solved { residuals: r.remove(0), end: ends[0], from_rest: true, ..best }
+    };
     // The runs below resume where the simulation of the optimum from rest ended (`best.end`),
     // with a shorter pre-roll ([`covariance_resumed_preroll`]).
     let (plan, end) = (bench.plan, best.end);
@@ -2213,6 +2292,42 @@ mod tests {
     }
 
     #[test]
+    fn lm_on_a_quiet_take_resumed_from_its_best_points_finds_the_optimum_from_rest() {
+        // 0.1 Hz, 8 mm, with the gap: the ringing (c / 2b = 3.1 /s) decays by twelve e-folds within
+        // half a cycle, so one cycle is compared and LM resumes its points (`lm_resumes`).
+        let p = truth();
+        let (b, c, freq) = (p.inertance_kg, p.damping_ns_per_m, 0.1);
+        let prep = take(&p, 0.008, freq, 3, 1.0, 11);
+        let rig = RigConstants::default();
+        let plan =
+            SimPlan::new(&prep, compared_harmonics(&prep), POINTS_PER_HARMONIC, preroll_cycles(b, c, freq, 12.0), 1);
+        assert_eq!(compared_cycles(b, c, freq), 1, "premise: a quiet take");
+        let bench = PeriodicBench::new(&prep, &rig, plan, 0.15);
+        assert!(lm_resumes(&bench));
+        let typical = [400.0, 2000.0, 50.0, 1e-6, 1.0, 1e-5, 0.1, 40.0, 50.0, 50.0, 0.05];
+        let free = [0usize, 1, 2, 3, 5];
+        // From 5 % off in c and f, 10 % in the compliance.
+        let mut start = point_of(&p);
+        (start[1], start[2], start[3]) = (1.05 * start[1], 0.95 * start[2], 1.1 * start[3]);
+        let resumed = solve_resuming(&bench, start, &free, typical, LM_ITERATIONS, true).unwrap();
+        let from_rest = solve_resuming(&bench, start, &free, typical, LM_ITERATIONS, false).unwrap();
+        assert!(!resumed.from_rest && from_rest.from_rest, "premise: LM moved and resumed its points");
+        // The two optima agree far within the estimates' standard errors (the whitened residuals'
+        // Jacobian at the optimum from rest, unit noise): to a tenth of one.
+        let r = DVector::from_vec(from_rest.residuals.clone());
+        let j = fd_jacobian(&bench, &from_rest.q, &free, &typical, &r, &[], (bench.input.as_slice(), None));
+        let cov = (j.transpose() * &j).try_inverse().unwrap();
+        for (col, &i) in free.iter().enumerate() {
+            let (d, se) = (resumed.q[i] - from_rest.q[i], cov[(col, col)].sqrt());
+            assert!(d.abs() < 0.1 * se, "parameter {i}: {} against {} (se {se})", resumed.q[i], from_rest.q[i]);
+        }
+        // And the resumed cost is the cost from rest at its point, to the settled criterion.
+        let cost_from_rest = bench.costs(&[resumed.q])[0];
+        let settled = SETTLED_CHI2_PER_ROW * bench.rows() as f64;
+        assert!((resumed.cost - cost_from_rest).abs() < settled, "{} against {cost_from_rest}", resumed.cost);
+    }
+
+    #[test]
     fn the_nuisance_inertance_starts_from_the_rigid_form_corrected_for_the_spring() {
         // Thesis device, bias c^2 / k_e = 6000^2 / 3e6 = 12 kg.
         let start = |rigid, hidden| nuisance_inertance_start(rigid, 6000.0, 3.0e6, hidden);
@@ -2411,14 +2526,18 @@ mod tests {
         let typical = [400.0, 2000.0, 50.0, 1e-6, 1.0, 1e-5, 0.1, 40.0, 50.0, 50.0, 0.05];
         let free = vec![0usize, 1, 2];
         let xv = DVector::from_iterator(3, free.iter().map(|&i| x[i]));
-        let problem = Problem::new(&bench, x, &free, typical, 1);
+        let problem = Problem::new(&bench, x, &free, typical, 1, false);
         let j = problem.jacobian_at(&xv, &problem.r);
         // The columns simulated beside the trial point are those simulated on their own.
         let free4 = vec![0usize, 1, 2, 3];
         let x4 = DVector::from_iterator(4, free4.iter().map(|&i| x[i]));
-        let problem4 = Problem::new(&bench, x, &free4, typical, 1);
+        let problem4 = Problem::new(&bench, x, &free4, typical, 1, false);
         assert_eq!(problem4.speculated.len(), speculated_columns().min(4));
-        assert_eq!(problem4.jacobian_at(&x4, &problem4.r), fd_jacobian(&bench, &x, &free4, &typical, &problem4.r, &[]));
+        let from_rest = (bench.input.as_slice(), None);
+        assert_eq!(
+            problem4.jacobian_at(&x4, &problem4.r),
+            fd_jacobian(&bench, &x, &free4, &typical, &problem4.r, &[], from_rest)
+        );
         let h = steps(&x, &typical);
         for (col, &i) in free.iter().enumerate() {
             let (mut a, mut b) = (x, x);
