@@ -697,11 +697,24 @@ impl<'a, 'b> Problem<'a, 'b> {
 
     fn jacobian_at(&self, x: &DVector<f64>, r: &DVector<f64>) -> DMatrix<f64> {
         let known: &[Vec<f64>] = if *x == self.p { &self.speculated } else { &[] };
-        let run = match (&self.p_start, &self.resumed_input) {
+        fd_jacobian(
+            self.bench,
+            &self.full(x),
+            &self.free,
+            &self.typical,
+            r,
+            known,
+            self.run_from(self.p_start.as_ref()),
+        )
+    }
+
+    /// The input and start of a run resumed from `start`, or from rest (the bench's input) where
+    /// there is none or the runs are not resumed.
+    fn run_from<'s>(&'s self, start: Option<&'s BenchState>) -> (&'s [f64], Option<&'s BenchState>) {
+        match (start, &self.resumed_input) {
             (Some(start), Some(input)) => (input.as_slice(), Some(start)),
             _ => (self.bench.input.as_slice(), None),
-        };
-        fd_jacobian(self.bench, &self.full(x), &self.free, &self.typical, r, known, run)
+        }
     }
 }
 
@@ -732,11 +745,9 @@ impl LeastSquaresProblem<f64, Dyn, Dyn> for Problem<'_, '_> {
                 points.extend(moved_points(&q, &self.free[..ahead], &self.typical));
                 // The first point from rest, the others resumed where the best one's run ended (on
                 // the benches of `lm_resumes`).
-                let (input, start) = match (&self.best, &self.resumed_input) {
-                    (Some(best), Some(input)) => (input.as_slice(), Some(best.end)),
-                    _ => (self.bench.input.as_slice(), None),
-                };
-                let (all, ends) = self.bench.residuals_and_ends(&points, input, start.as_ref());
+                let start = self.best.as_ref().filter(|_| self.resumed_input.is_some()).map(|b| b.end);
+                let (input, from) = self.run_from(start.as_ref());
+                let (all, ends) = self.bench.residuals_and_ends(&points, input, from);
                 self.p_start = start;
                 end = Some(ends[0]);
                 let mut all = all.into_iter();

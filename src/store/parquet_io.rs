@@ -42,9 +42,9 @@ pub fn write_parquet_atomic(path: &Path, df: &mut DataFrame) -> Result<(), Store
 /// chunk is cut into `rows / ROW_GROUP_ROWS` equal groups).
 const ROW_GROUP_ROWS: usize = 512 * 512;
 
-/// `df` as a Parquet file on `w`, as polars' `ParquetWriter` writes it (one thread, row groups of
-/// groups as [`ROW_GROUP_ROWS`] sets them, [`COMPRESSION`], no [`statistics`]), but the float columns plain-encoded
-/// at once: polars tries a dictionary for every primitive column, and for floats first estimates
+/// `df` as a Parquet file on `w`, as polars' `ParquetWriter` writes it (one thread, row groups as
+/// [`ROW_GROUP_ROWS`] cuts them, [`COMPRESSION`], no [`statistics`]), but the float columns
+/// plain-encoded at once: polars tries a dictionary for every primitive column, and for floats first estimates
 /// their distinct values (a HyperLogLog over every value, 8 % of an ingest's CPU on the thesis
 /// campaign), to find what noisy samples always give: nearly all distinct, so plain after all.
 fn write_frame<W: std::io::Write>(w: W, df: &mut DataFrame) -> PolarsResult<()> {
