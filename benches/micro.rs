@@ -171,9 +171,18 @@ fn bench_ingest(take: &SynthTake, reps: usize) {
                 .expect("frame");
         parquet_io::write_parquet_atomic(&out, &mut df).expect("parquet written");
     });
-    report("DataFrame + Parquet write (store: lz4)", bytes.len(), &t);
+    report("DataFrame + Parquet write (store: lz4, split floats)", bytes.len(), &t);
     let pq = std::fs::metadata(&out).map(|m| m.len()).unwrap_or(0);
     println!("{:38} Parquet file {:.1} MB ({:.2} of the text)", "", pq as f64 / 1e6, pq as f64 / bytes.len() as f64);
+    let t = time_it(reps, || {
+        parquet_io::read_f64_columns(&out, &["t_s", "displacement_m", "force_n", "command_m"])
+            .expect("store read")
+            .len()
+    });
+    report("      read back as the fit reads a take", bytes.len(), &t);
+    let t = time_it(reps, || parquet_io::read_parquet(&out).expect("store read").height());
+    report("      read back by polars", bytes.len(), &t);
+    println!("-- polars' writer (floats plain-encoded), one codec each");
 
     for (label, comp) in [
         ("  zstd level 3 (default)", ParquetCompression::Zstd(None)),

@@ -128,24 +128,27 @@ impl Store {
     /// The SI series of a take.
     pub fn read_take(&self, rec: &TakeRecord) -> Result<TakeSeries, StoreError> {
         let p = self.path(&rec.series_path);
-        let df = parquet_io::read_parquet_columns(&p, &["t_s", "displacement_m", "force_n", "command_m"])?;
-        let command_m =
-            if df.column("command_m").is_ok() { Some(parquet_io::f64_column(&df, "command_m", &p)?) } else { None };
+        let [t_s, displacement_m, force_n, command_m] =
+            <[Option<Vec<f64>>; 4]>::try_from(parquet_io::read_f64_columns(&p, &MTS_COLUMNS)?).expect("four columns");
+        let missing = |name: &str| StoreError::format(&p, format!("missing column `{name}`"));
         let encoder = match &rec.encoder_path {
             Some(ep) => {
                 let p = self.path(ep);
-                let df = parquet_io::read_parquet_columns(&p, &["t_s", "theta_rad"])?;
+                let [t_s, theta_rad] =
+                    <[Option<Vec<f64>>; 2]>::try_from(parquet_io::read_f64_columns(&p, &ENCODER_COLUMNS)?)
+                        .expect("two columns");
+                let missing = |name: &str| StoreError::format(&p, format!("missing column `{name}`"));
                 Some(EncoderSeries {
-                    t_s: parquet_io::f64_column(&df, "t_s", &p)?,
-                    theta_rad: parquet_io::f64_column(&df, "theta_rad", &p)?,
+                    t_s: t_s.ok_or_else(|| missing("t_s"))?,
+                    theta_rad: theta_rad.ok_or_else(|| missing("theta_rad"))?,
                 })
             }
             None => None,
         };
         Ok(TakeSeries {
-            t_s: parquet_io::f64_column(&df, "t_s", &p)?,
-            displacement_m: parquet_io::f64_column(&df, "displacement_m", &p)?,
-            force_n: parquet_io::f64_column(&df, "force_n", &p)?,
+            t_s: t_s.ok_or_else(|| missing("t_s"))?,
+            displacement_m: displacement_m.ok_or_else(|| missing("displacement_m"))?,
+            force_n: force_n.ok_or_else(|| missing("force_n"))?,
             command_m,
             encoder,
         })
@@ -163,6 +166,10 @@ impl Store {
 }
 
 /// File names of the catalog inside the store.
+/// The float64 columns read of a take's MTS file and of its encoder file.
+const MTS_COLUMNS: [&str; 4] = ["t_s", "displacement_m", "force_n", "command_m"];
+const ENCODER_COLUMNS: [&str; 2] = ["t_s", "theta_rad"];
+
 pub const CATALOG_JSON: &str = "catalog.json";
 pub const CATALOG_PARQUET: &str = "catalog.parquet";
 
