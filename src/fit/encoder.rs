@@ -287,12 +287,11 @@ struct Problem<'a> {
 }
 
 impl Problem<'_> {
-    /// Normal equations at `st` over the samples `(index, face)`.
-    fn normal(&self, st: &Classified, used: impl Iterator<Item = (usize, i8)>) -> Normal {
+    /// Normal equations at `st` over the samples `(index, face, motor side at st.align)`.
+    fn normal(&self, st: &Classified, used: impl Iterator<Item = (usize, i8, Motor)>) -> Normal {
         let mut n = DMatrix::<f64>::zeros(NP, NP);
         let mut g = DVector::<f64>::zeros(NP);
-        for (i, s) in used {
-            let m = self.smp.motor(&self.mts, &st.align, i);
+        for (i, s, m) in used {
             let s = s as f64;
             let res = self.smp.theta[i] - (st.theta0 + st.p * m.x - st.q * s);
             let row = model_row(&m, st.p, s);
@@ -354,18 +353,27 @@ impl Problem<'_> {
 
     /// Step 2: alternate Gauss-Newton (labels held) and re-labelling of every `stride`-th sample
     /// until the labels settle or `max_iter` rounds.
-    fn refine(&self, st: &mut Classified, max_iter: usize, stride: usize) {
+    /// `at_start`: the motor side of every sample at `st.align`, where the caller has it.
+    fn refine(&self, st: &mut Classified, max_iter: usize, stride: usize, at_start: Option<Vec<Motor>>) {
         let n = self.smp.t_d.len();
-        let mut motors: Vec<Motor> = vec![Motor::default(); n];
+        // Whether `motors` are those at `st.align` (the re-labelling's, where the next round's
+        // first pass starts: the clock held, the labels changed).
+        let mut motors_current = at_start.is_some();
+        let mut motors: Vec<Motor> = at_start.unwrap_or_else(|| vec![Motor::default(); n]);
         for _ in 0..max_iter {
-            for _ in 0..2 {
-                let used = (0..n).step_by(stride).map(|i| (i, st.labels[i])).filter(|u| u.1 != 0);
-                let nm = self.normal(st, used);
+            for pass in 0..2 {
+                let used = (0..n).step_by(stride).filter(|&i| st.labels[i] != 0);
+                let nm = if pass == 0 && motors_current {
+                    self.normal(st, used.map(|i| (i, st.labels[i], motors[i])))
+                } else {
+                    self.normal(st, used.map(|i| (i, st.labels[i], self.smp.motor(&self.mts, &st.align, i))))
+                };
                 self.step(st, &nm);
             }
             for i in (0..n).step_by(stride) {
                 motors[i] = self.smp.motor(&self.mts, &st.align, i);
             }
+            motors_current = true;
             let dev = (0..n)
                 .step_by(stride)
                 .filter(|&i| st.labels[i] != 0)
@@ -403,15 +411,16 @@ impl Problem<'_> {
         }
     }
 
-    /// Re-label all samples under `st` (after a strided refinement).
-    fn relabel_all(&self, st: &mut Classified) {
+    /// Re-label all samples under `st` (after a strided refinement); their motor sides.
+    fn relabel_all(&self, st: &mut Classified) -> Vec<Motor> {
+        let motors: Vec<Motor> = (0..self.smp.t_d.len()).map(|i| self.smp.motor(&self.mts, &st.align, i)).collect();
         let mut engaged = 0;
-        for i in 0..self.smp.t_d.len() {
-            let m = self.smp.motor(&self.mts, &st.align, i);
-            st.labels[i] = self.nearest_face(st, &m, i);
+        for (i, m) in motors.iter().enumerate() {
+            st.labels[i] = self.nearest_face(st, m, i);
             engaged += (st.labels[i] != 0) as usize;
         }
         st.engaged = engaged;
+        motors
     }
 
     /// `sum_i min(d_i^2, cut^2)` over every `stride`-th sample, `d_i` the distance of sample `i`
@@ -517,7 +526,7 @@ impl Problem<'_> {
         let mut st = cl.clone();
         let used: Vec<(usize, i8)> = runs.iter().flat_map(|r| r.central.iter().map(move |&i| (i, r.face))).collect();
         for it in 0..10 {
-            let nm = self.normal(&st, used.iter().copied());
+            let nm = self.normal(&st, used.iter().map(|&(i, s)| (i, s, self.smp.motor(&self.mts, &st.align, i))));
             let d = self.step(&mut st, &nm);
 
             if it > 0 && (d[3] * 2.0 * PI * frequency_hz).abs() < 1e-9 && (d[1] / st.p).abs() < 1e-10 {
@@ -766,6 +775,8 @@ pub fn backlash_from_encoder(
     };
     let wrap = |x: f64| (x + PI).rem_euclid(2.0 * PI) - PI;
     let p0 = sign * g;
+    // Every start's first pass is at `align0`.
+    let at_align0: Vec<Motor> = (0..n).map(|i| problem.smp.motor(&problem.mts, &align0, i)).collect();
     const STRIDE: usize = 4;
     let quarter = 0.25 * PI;
     let mut starts: Vec<Classified> = (0..=8)
@@ -785,7 +796,7 @@ pub fn backlash_from_encoder(
                 })
                 .collect();
             let mut st = problem.start(align0, p0, labels);
-            problem.refine(&mut st, 2, STRIDE);
+            problem.refine(&mut st, 2, STRIDE, Some(at_align0.clone()));
             st
         })
         .collect();
@@ -793,8 +804,8 @@ pub fn backlash_from_encoder(
     let losses: Vec<f64> = starts.iter().map(|s| problem.truncated_loss(s, cut, STRIDE)).collect();
     let best = (0..starts.len()).min_by(|&a, &b| losses[a].total_cmp(&losses[b])).expect("nine starts");
     let mut cl = starts.swap_remove(best);
-    problem.relabel_all(&mut cl);
-    problem.refine(&mut cl, 12, 1);
+    let motors = problem.relabel_all(&mut cl);
+    problem.refine(&mut cl, 12, 1, Some(motors));
     Problem::orient(&mut cl);
     // Drive phase of the gap crossings (median over the samples in the gap, folded to a half cycle).
     let gap_phase_deg = {
