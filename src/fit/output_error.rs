@@ -656,10 +656,14 @@ pub(crate) struct Problem<'a, 'b> {
     resumed_input: Option<Vec<f64>>,
     /// Where the current point's simulation started (`None`: from rest).
     p_start: Option<BenchState>,
+    /// The first trial, simulated already ([`settle`]).
+    first: Option<FirstTrial>,
 }
 
 impl<'a, 'b> Problem<'a, 'b> {
     /// `resume`: LM's later points resumed where the best one's ended, where [`lm_resumes`].
+    /// `first`: the trial at `start`, where it was simulated already (used where it is that
+    /// trial: its point and its moved points those of `start`, `free` and `typical`).
     fn new(
         bench: &'b PeriodicBench<'a>,
         start: [f64; NP],
@@ -667,6 +671,7 @@ impl<'a, 'b> Problem<'a, 'b> {
         typical: [f64; NP],
         max_jacobians: usize,
         resume: bool,
+        first: Option<FirstTrial>,
     ) -> Self {
         let mut problem = Problem {
             bench,
@@ -681,6 +686,7 @@ impl<'a, 'b> Problem<'a, 'b> {
             speculated: Vec::new(),
             resumed_input: (resume && lm_resumes(bench)).then(|| bench.resumed_input(0)),
             p_start: None,
+            first: first.filter(|f| f.q == start && f.moved == trial_companions(&start, free, &typical)),
         };
         let x0 = DVector::from_iterator(free.len(), free.iter().map(|&i| start[i]));
         problem.set_params(&x0);
@@ -740,16 +746,21 @@ impl LeastSquaresProblem<f64, Dyn, Dyn> for Problem<'_, '_> {
             }
             _ => {
                 let _stage = profile::enter(Stage::LmTrial);
-                let ahead = self.free.len().min(speculated_columns());
-                let mut points = vec![q];
-                points.extend(moved_points(&q, &self.free[..ahead], &self.typical));
                 // The first point from rest, the others resumed where the best one's run ended (on
                 // the benches of `lm_resumes`).
                 let start = self.best.as_ref().filter(|_| self.resumed_input.is_some()).map(|b| b.end);
-                let (input, from) = self.run_from(start.as_ref());
-                let (all, ends) = self.bench.residuals_and_ends(&points, input, from);
+                let (all, end_of_q) = match self.first.take().filter(|f| f.q == q) {
+                    Some(first) => (first.residuals, first.end),
+                    None => {
+                        let mut points = vec![q];
+                        points.extend(trial_companions(&q, &self.free, &self.typical));
+                        let (input, from) = self.run_from(start.as_ref());
+                        let (all, ends) = self.bench.residuals_and_ends(&points, input, from);
+                        (all, ends[0])
+                    }
+                };
                 self.p_start = start;
-                end = Some(ends[0]);
+                end = Some(end_of_q);
                 let mut all = all.into_iter();
                 let r = DVector::from_vec(all.next().expect("the trial's residuals"));
                 self.speculated = all.collect();
@@ -818,11 +829,11 @@ fn solve(
     typical: [f64; NP],
     max_jacobians: usize,
 ) -> Option<Solved> {
-    solve_resuming(bench, start, free, typical, max_jacobians, true)
+    solve_resuming(bench, start, free, typical, max_jacobians, true, None)
 }
 
 /// [`solve`], its later points resumed where the best one's run ended where `resume` and
-/// [`lm_resumes`], else all from rest.
+/// [`lm_resumes`], else all from rest; its first trial `first` where simulated already.
 fn solve_resuming(
     bench: &PeriodicBench,
     start: [f64; NP],
@@ -830,8 +841,9 @@ fn solve_resuming(
     typical: [f64; NP],
     max_jacobians: usize,
     resume: bool,
+    first: Option<FirstTrial>,
 ) -> Option<Solved> {
-    let problem = Problem::new(bench, start, free, typical, max_jacobians, resume);
+    let problem = Problem::new(bench, start, free, typical, max_jacobians, resume, first);
     // Tolerances: a relative change of 1e-5 in the cost is a hundredth of a chi-square unit
     // at the costs met here (1e2..1e5), and 1e-5 in the parameters is far below their errors.
     let (solved, _report) =
@@ -1136,7 +1148,11 @@ const SETTLING_RATIO: f64 = 0.25;
 /// (z -6.7); with 25 cycles at 1.06, k_e 0.08 % off. Each longer pre-roll is simulated as the
 /// continuation of the last run (against a run from rest each: the check's steps -40 %, thesis
 /// campaigns, seeds 1-6; the same statuses on four seeds, one take more flagged on two).
-fn settled_preroll(bench: &PeriodicBench, q: &[f64; NP]) -> usize {
+///
+/// The run from rest with the plan's pre-roll is simulated with the points `beside` (the moved
+/// points of LM's first Jacobian at `q`, see [`FirstTrial`]); their residuals and the run's are
+/// returned with where it ended.
+fn settled_preroll(bench: &PeriodicBench, q: &[f64; NP], beside: &[[f64; NP]]) -> (usize, Vec<Vec<f64>>, BenchState) {
     let one = bench.one_input_period();
     let (start, avg) = (bench.plan.pre, bench.plan.avg);
     let mut pre = start;
@@ -1148,37 +1164,69 @@ fn settled_preroll(bench: &PeriodicBench, q: &[f64; NP]) -> usize {
         let (mut r, ends) = bench.residuals_and_ends(std::slice::from_ref(q), input, from);
         (r.remove(0), ends[0])
     };
-    let (mut r_pre, mut end) = alone(&repeated(one, &bench.plan), None);
+    let points: Vec<[f64; NP]> = std::iter::once(*q).chain(beside.iter().copied()).collect();
+    let (first, first_ends) = bench.residuals_and_ends(&points, &bench.input, None);
+    let settled = |pre: usize| (pre, first.clone(), first_ends[0]);
+    let (mut r_pre, mut end) = (first[0].clone(), first_ends[0]);
     while pre < MAX_PREROLL {
         let longer = (2 * pre + 2).min(MAX_PREROLL);
         let (r_longer, longer_end) = alone(&resumed(one, (longer - pre).max(avg)), Some(&end));
         let change: f64 = r_pre.iter().zip(&r_longer).map(|(a, b)| (a - b).powi(2)).sum();
         if change.is_nan() || change <= SETTLED_CHI2_PER_ROW * r_pre.len() as f64 {
-            return pre;
+            return settled(pre);
         }
         // A motion that does not settle (irregular impacts: the change stays as large with
         // twice the pre-roll) gains nothing from a longer one.
         if change > SETTLING_RATIO * last_change {
-            return start;
+            return settled(start);
         }
         last_change = change;
         (pre, r_pre, end) = (longer, r_longer, longer_end);
     }
-    start
+    settled(start)
+}
+
+/// LM's first trial at a start `q` with the moved points of its first Jacobian (the first
+/// [`speculated_columns`] of `free`), simulated before LM by [`settle`], whose run from rest at
+/// `q` it is: their residuals, and where the run of `q` ended.
+struct FirstTrial {
+    q: [f64; NP],
+    moved: Vec<[f64; NP]>,
+    residuals: Vec<Vec<f64>>,
+    end: BenchState,
+}
+
+/// The moved points of LM's first Jacobian at `q` simulated beside its trial ([`Problem::set_params`]).
+fn trial_companions(q: &[f64; NP], free: &[usize], typical: &[f64; NP]) -> Vec<[f64; NP]> {
+    moved_points(q, &free[..free.len().min(speculated_columns())], typical)
 }
 
 /// Both benches with the pre-roll the fine one needs to settle at `q` (see
 /// [`settled_preroll`]); nothing where the flywheel has no inertia (nothing rings or drifts).
-fn settle(bench: &mut PeriodicBench, coarse: &mut PeriodicBench, q: &[f64; NP]) {
+///
+/// Where the pre-roll stays, also LM's first trial from `q` over `free` ([`FirstTrial`]): the
+/// check's run from rest at `q` is that trial's, and the trial's moved points beside it in the
+/// lanes cost about nothing more (a run alone costs about what eight lanes do). Thesis campaign,
+/// seed 1: the check's steps alone 8.7e6 -> 5.6e6, the fits the same.
+fn settle(
+    bench: &mut PeriodicBench,
+    coarse: &mut PeriodicBench,
+    q: &[f64; NP],
+    free: &[usize],
+    typical: &[f64; NP],
+) -> Option<FirstTrial> {
     if q[0] <= 0.0 {
-        return;
+        return None;
     }
     let _stage = profile::enter(Stage::Settle);
-    let pre = settled_preroll(bench, q);
+    let moved = trial_companions(q, free, typical);
+    let (pre, residuals, ends) = settled_preroll(bench, q, &moved);
     if pre > bench.plan.pre {
         bench.set_preroll(pre);
         coarse.set_preroll(pre.max(coarse.plan.pre));
+        return None;
     }
+    Some(FirstTrial { q: *q, moved, residuals, end: ends })
 }
 
 /// Half-gaps tried when the backlash search starts, m.
@@ -1379,14 +1427,20 @@ pub fn fit_output_error(
     if b0 > 0.0 {
         free.push(6);
     }
-    let lm_from = |bench: &PeriodicBench, grid: &[(f64, [f64; NP])], starts: usize| -> Option<Solved> {
+    // LM from the first `starts` points of `grid`, the first trial of the first `first` where
+    // simulated already ([`settle`]).
+    let lm_from = |bench: &PeriodicBench,
+                   grid: &[(f64, [f64; NP])],
+                   starts: usize,
+                   mut first: Option<FirstTrial>|
+     -> Option<Solved> {
         let mut best: Option<Solved> = None;
         for (_, q) in grid.iter().take(starts) {
             let mut q = *q;
             if q[5] == 0.0 {
                 q[5] = 1e-3 * DELTA_GRID_M[0];
             }
-            if let Some(s) = solve(bench, q, &free, typical, LM_ITERATIONS)
+            if let Some(s) = solve_resuming(bench, q, &free, typical, LM_ITERATIONS, true, first.take())
                 && best.as_ref().is_none_or(|b| s.cost < b.cost)
             {
                 best = Some(s);
@@ -1453,7 +1507,7 @@ pub fn fit_output_error(
             if k.is_finite() { series_stiffness2(b, c, k, w) } else { super::linear::rigid_stiffness2(b, c, w) }
         });
         coarse.noise = bench.noise.clone();
-        settle(&mut bench, &mut coarse, &q);
+        let first = settle(&mut bench, &mut coarse, &q, &free, &typical);
         // A free VMI flywheel whose force needs the sliders goes from the hint to stage 6 at once:
         // LM here would move b, c, f, C, the gap and the split at the hint's slider shape, and
         // stage 6's LM in all parameters moves them all again (thesis campaigns, seeds 1-6, with
@@ -1461,7 +1515,7 @@ pub fn fit_output_error(
         // 0.97, f 0.98, k_e 0.92; the fit's simulated steps -2.7 %, seed 1). The start is
         // evaluated all the same.
         let iterations = if shape0[1] > 0.0 { 0 } else { 2 * LM_ITERATIONS };
-        solve(&bench, q, &free, typical, iterations)
+        solve_resuming(&bench, q, &free, typical, iterations, true, first)
             .ok_or_else(|| FitError::Singular("output-error fit: the hint is not a finite start".into()))?
     } else {
         // Stages 1 and 2.
@@ -1474,12 +1528,10 @@ pub fn fit_output_error(
             bench.noise = prep.effective_noise(|w| series_stiffness2(b, c, k, w));
             coarse.noise = bench.noise.clone();
         }
-        if let Some((_, q)) = grid.first() {
-            settle(&mut bench, &mut coarse, q);
-        }
+        let first = grid.first().and_then(|(_, q)| settle(&mut bench, &mut coarse, q, &free, &typical));
         // Without inertia the landscape has fewer basins (no ringing whose phase the gap and the
         // compliance set): two LM starts and a shorter polish there (`starts`, `polish` above).
-        let mut best = lm_from(&bench, &grid, starts)
+        let mut best = lm_from(&bench, &grid, starts, first)
             .ok_or_else(|| FitError::Singular("output-error fit: no finite start".into()))?;
         // Stage 3.
         let moved = (0..3).any(|i| (best.q[i] - bcf0[i]).abs() > 0.1 * bcf0[i].abs().max(typical[i]));
@@ -1490,7 +1542,7 @@ pub fn fit_output_error(
             // would lead LM back there: only new basins are worth the simulations.
             let (d, c) = (best.q[5].abs(), best.q[3].abs());
             grid.retain(|(_, q)| !((q[5] - d).abs() <= 0.1 * d.max(DELTA_GRID_M[0]) && (q[3] - c).abs() <= 0.1 * c));
-            if let Some(s) = lm_from(&bench, &grid, 1)
+            if let Some(s) = lm_from(&bench, &grid, 1, None)
                 && s.cost < best.cost
             {
                 best = s;
@@ -1591,7 +1643,7 @@ pub fn fit_output_error(
             starts.extend(scanned.min_by(|a, b| a.0.total_cmp(&b.0)));
         }
         starts.sort_by(|a, b| a.0.total_cmp(&b.0));
-        if let Some(s) = lm_from(&bench, &starts, RESTART_STARTS)
+        if let Some(s) = lm_from(&bench, &starts, RESTART_STARTS, None)
             && s.cost < best.cost
         {
             best = s;
@@ -2320,8 +2372,8 @@ mod tests {
         // From 5 % off in c and f, 10 % in the compliance.
         let mut start = point_of(&p);
         (start[1], start[2], start[3]) = (1.05 * start[1], 0.95 * start[2], 1.1 * start[3]);
-        let resumed = solve_resuming(&bench, start, &free, typical, LM_ITERATIONS, true).unwrap();
-        let from_rest = solve_resuming(&bench, start, &free, typical, LM_ITERATIONS, false).unwrap();
+        let resumed = solve_resuming(&bench, start, &free, typical, LM_ITERATIONS, true, None).unwrap();
+        let from_rest = solve_resuming(&bench, start, &free, typical, LM_ITERATIONS, false, None).unwrap();
         assert!(!resumed.from_rest && from_rest.from_rest, "premise: LM moved and resumed its points");
         // The two optima agree far within the estimates' standard errors (the whitened residuals'
         // Jacobian at the optimum from rest, unit noise): to a tenth of one.
@@ -2336,6 +2388,57 @@ mod tests {
         let cost_from_rest = bench.costs(&[resumed.q])[0];
         let settled = SETTLED_CHI2_PER_ROW * bench.rows() as f64;
         assert!((resumed.cost - cost_from_rest).abs() < settled, "{} against {cost_from_rest}", resumed.cost);
+    }
+
+    #[test]
+    fn lm_takes_its_first_trial_from_the_settle_check_where_the_pre_roll_stays() {
+        let p = truth();
+        let (b, c, freq) = (p.inertance_kg, p.damping_ns_per_m, 1.0);
+        let prep = take(&p, 0.008, freq, 4, 1.0, 5);
+        let rig = RigConstants::default();
+        let plan = |pre| SimPlan::new(&prep, compared_harmonics(&prep), POINTS_PER_HARMONIC, pre, 2);
+        let typical = [400.0, 2000.0, 50.0, 1e-6, 1.0, 1e-5, 0.1, 40.0, 50.0, 50.0, 0.05];
+        let free = [0usize, 1, 2, 3, 5, 6];
+        let start = point_of(&p);
+        let settled = preroll_cycles(b, c, freq, 12.0).max(
+            settled_preroll(
+                &PeriodicBench::new(&prep, &rig, plan(preroll_cycles(b, c, freq, 12.0)), 0.15),
+                &start,
+                &[],
+            )
+            .0,
+        );
+        // At the settled pre-roll the check keeps it and hands LM its first trial: LM's first
+        // residuals are those of a trial simulated anew, and it simulates no first trial itself.
+        let mut bench = PeriodicBench::new(&prep, &rig, plan(settled), 0.15);
+        let mut coarse = bench.clone();
+        let first = settle(&mut bench, &mut coarse, &start, &free, &typical).expect("the pre-roll stays");
+        assert_eq!(bench.plan.pre, settled);
+        assert_eq!(first.moved.len(), free.len(), "the trial's lanes: its point and six moved points");
+        let before = bench.evaluations.get();
+        let given = Problem::new(&bench, start, &free, typical, 1, true, Some(first));
+        assert_eq!(bench.evaluations.get(), before, "no simulation for the first trial");
+        let anew = Problem::new(&bench, start, &free, typical, 1, true, None);
+        let bits = |v: &DVector<f64>| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        assert_eq!(bits(&given.r), bits(&anew.r));
+        assert_eq!(given.speculated, anew.speculated);
+        // Another point's trial, or another set of free parameters, is simulated as before.
+        let other = settle(&mut bench, &mut coarse, &start, &free, &typical).unwrap();
+        let before = bench.evaluations.get();
+        let mut moved = start;
+        moved[1] *= 1.01;
+        let _ = Problem::new(&bench, moved, &free, typical, 1, true, Some(other));
+        assert_eq!(bench.evaluations.get(), before + 1 + free.len());
+        let other = settle(&mut bench, &mut coarse, &start, &free, &typical).unwrap();
+        let before = bench.evaluations.get();
+        let _ = Problem::new(&bench, start, &free[..5], typical, 1, true, Some(other));
+        assert_eq!(bench.evaluations.get(), before + 6);
+        // Where the check lengthens the pre-roll, there is no trial to hand on.
+        let mut short = PeriodicBench::new(&prep, &rig, plan(1), 0.15);
+        let mut short_coarse = short.clone();
+        assert!(settled > 1, "premise: the gap motion settles over more than a cycle");
+        assert!(settle(&mut short, &mut short_coarse, &start, &free, &typical).is_none());
+        assert_eq!(short.plan.pre, settled);
     }
 
     #[test]
@@ -2537,12 +2640,12 @@ mod tests {
         let typical = [400.0, 2000.0, 50.0, 1e-6, 1.0, 1e-5, 0.1, 40.0, 50.0, 50.0, 0.05];
         let free = vec![0usize, 1, 2];
         let xv = DVector::from_iterator(3, free.iter().map(|&i| x[i]));
-        let problem = Problem::new(&bench, x, &free, typical, 1, false);
+        let problem = Problem::new(&bench, x, &free, typical, 1, false, None);
         let j = problem.jacobian_at(&xv, &problem.r);
         // The columns simulated beside the trial point are those simulated on their own.
         let free4 = vec![0usize, 1, 2, 3];
         let x4 = DVector::from_iterator(4, free4.iter().map(|&i| x[i]));
-        let problem4 = Problem::new(&bench, x, &free4, typical, 1, false);
+        let problem4 = Problem::new(&bench, x, &free4, typical, 1, false, None);
         assert_eq!(problem4.speculated.len(), speculated_columns().min(4));
         let from_rest = (bench.input.as_slice(), None);
         assert_eq!(
