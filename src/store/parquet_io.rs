@@ -137,11 +137,15 @@ fn split_pages(
         let mut buffer = Vec::new();
         write_def_levels(&mut buffer, optional, page.validity(), page.len(), options.version)?;
         // The levels say which rows are null; the values are those of the others.
-        let present: Vec<f64> = match page.validity().filter(|v| v.unset_bits() > 0) {
-            Some(_) => page.non_null_values_iter().collect(),
-            None => page.values().as_slice().to_vec(),
+        let with_nulls: Vec<f64>;
+        let present: &[f64] = match page.validity().filter(|v| v.unset_bits() > 0) {
+            Some(_) => {
+                with_nulls = page.non_null_values_iter().collect();
+                &with_nulls
+            }
+            None => page.values().as_slice(),
         };
-        byte_stream_split(&present, &mut buffer);
+        byte_stream_split(present, &mut buffer);
         let header = DataPageHeader::V1(DataPageHeaderV1 {
             num_values: page.len() as i32,
             encoding: Encoding::ByteStreamSplit.into(),
