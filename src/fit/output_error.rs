@@ -418,8 +418,25 @@ impl<'a> PeriodicBench<'a> {
         input: &[f64],
         start: Option<&BenchState>,
     ) -> (Vec<Vec<f64>>, Vec<BenchState>) {
-        let (cycles, ends) = self.simulated_on_input(ps, input, start);
+        self.residuals_and_ends_at(ps, input, start, self.substeps)
+    }
+
+    /// [`PeriodicBench::residuals_and_ends`] with `substeps` integration steps per point for all
+    /// (zero: each vector's own, see [`PeriodicBench::on_one_grid`]).
+    fn residuals_and_ends_at(
+        &self,
+        ps: &[[f64; NP]],
+        input: &[f64],
+        start: Option<&BenchState>,
+        substeps: usize,
+    ) -> (Vec<Vec<f64>>, Vec<BenchState>) {
+        let (cycles, ends) = self.simulated_on_input_at(ps, input, start, substeps);
         (cycles.iter().map(|c| self.residuals_of_cycle(c)).collect(), ends)
+    }
+
+    /// The integration steps per point that the simulation of `p` takes.
+    fn substeps_of(&self, p: &[f64]) -> usize {
+        (self.dt_sim / self.integration_step_s(p)).round() as usize
     }
 
     /// The simulated cycles ([`PeriodicBench::cycle_force`]) of several parameter vectors,
@@ -440,9 +457,20 @@ impl<'a> PeriodicBench<'a> {
         input: &[f64],
         start: Option<&BenchState>,
     ) -> (Vec<Vec<f64>>, Vec<BenchState>) {
+        self.simulated_on_input_at(ps, input, start, self.substeps)
+    }
+
+    /// [`PeriodicBench::simulated_on_input`] with `substeps` per point (zero: each vector's own).
+    fn simulated_on_input_at(
+        &self,
+        ps: &[[f64; NP]],
+        input: &[f64],
+        start: Option<&BenchState>,
+        substeps: usize,
+    ) -> (Vec<Vec<f64>>, Vec<BenchState>) {
         self.evaluations.set(self.evaluations.get() + ps.len());
         let devices: Vec<DeviceParams> = ps.iter().map(|p| self.device(p)).collect();
-        let options = self.options_for(input.len());
+        let options = BenchOptions { substeps, ..self.options_for(input.len()) };
         let mut out: Vec<Vec<f64>> = vec![Vec::new(); ps.len()];
         let mut out_ends: Vec<Option<BenchState>> = vec![None; ps.len()];
         for chunk in self.by_substeps(&devices, (0..ps.len()).collect()).chunks(BATCH) {
@@ -605,7 +633,8 @@ fn moved_points(q: &[f64; NP], free: &[usize], typical: &[f64; NP]) -> Vec<[f64;
 
 /// Forward-difference Jacobian of the residuals `r` at `q` in the parameters `free`; the residuals
 /// at the first `known.len()` moved points are given (simulated beside the trial of `q`, see
-/// [`Problem::set_params`]), the others are simulated here, on `input` from `start` as `q` was.
+/// [`Problem::set_params`]), the others are simulated here, on `input` from `start` as `q` was,
+/// with the integration step of `q`.
 fn fd_jacobian(
     bench: &PeriodicBench,
     q: &[f64; NP],
@@ -618,7 +647,7 @@ fn fd_jacobian(
     let _stage = profile::enter(Stage::LmJacobian);
     let h = steps(q, typical);
     let moved = moved_points(q, free, typical);
-    let rest = bench.residuals_on_input(&moved[known.len()..], input, start);
+    let rest = bench.residuals_and_ends_at(&moved[known.len()..], input, start, bench.substeps_of(q)).0;
     let mut j = DMatrix::zeros(r.len(), free.len());
     for ((col, &i), rq) in free.iter().enumerate().zip(known.iter().cloned().chain(rest)) {
         j.set_column(col, &((DVector::from_vec(rq) - r) / h[i]));
@@ -734,6 +763,14 @@ impl LeastSquaresProblem<f64, Dyn, Dyn> for Problem<'_, '_> {
     /// accepts the trial (about every second one): eight lanes side by side in AVX2 or AVX-512
     /// registers cost about what one simulation alone does (see `model::bench::simulate_bench_forces`),
     /// and the lanes give each simulation's numbers as alone, so the Jacobian is the same.
+    ///
+    /// The moved points take the trial's integration step, as the Jacobian's other columns do
+    /// ([`fd_jacobian`]) and the standard errors' Jacobian does ([`finish`]): a moved point whose step
+    /// rounded to another substep count ran alone beside the others' lanes, and its secant measured
+    /// the jump of the time grid as well (the polish's points already took one step, see
+    /// [`PeriodicBench::on_one_grid`]). Thesis campaigns, seeds 1-6: ok takes 1049 against 1045
+    /// (four VF takes flagged before, none the other way), geometric mean of the error ratios f
+    /// 0.977, b and c 0.998; coverage c 97.4 -> 97.8 %, f 97.6 -> 98.0 %; LM's steps alone 1 -> 0 %.
     fn set_params(&mut self, x: &DVector<f64>) {
         let q = self.full(x);
         self.speculated.clear();
@@ -755,7 +792,8 @@ impl LeastSquaresProblem<f64, Dyn, Dyn> for Problem<'_, '_> {
                         let mut points = vec![q];
                         points.extend(trial_companions(&q, &self.free, &self.typical));
                         let (input, from) = self.run_from(start.as_ref());
-                        let (all, ends) = self.bench.residuals_and_ends(&points, input, from);
+                        let grid = self.bench.substeps_of(&q);
+                        let (all, ends) = self.bench.residuals_and_ends_at(&points, input, from, grid);
                         (all, ends[0])
                     }
                 };
@@ -1857,7 +1895,8 @@ fn finish(
     let jacobian_input = bench.resumed_input(resumed_pre);
     let residuals_many = |ps: &[Vec<f64>]| -> Vec<Vec<f64>> {
         let qs: Vec<[f64; NP]> = ps.iter().map(|p| p.as_slice().try_into().expect("a full parameter vector")).collect();
-        let cycles = bench.cycles_on_input(&qs, &jacobian_input, Some(&end));
+        // On the optimum's time grid, as LM's Jacobians (see `Problem::set_params`).
+        let cycles = bench.simulated_on_input_at(&qs, &jacobian_input, Some(&end), bench.substeps_of(&q)).0;
         if qs.first() == Some(&q) && at_optimum.borrow().is_none() {
             *at_optimum.borrow_mut() = Some(cycles[0].clone());
         }
@@ -2059,6 +2098,49 @@ mod tests {
         assert_eq!(ranking.costs(&[x]), bench.costs(&[x]));
         assert_ne!(ranking.costs(&[stiffer]), bench.costs(&[stiffer]));
         assert_eq!(ranking.evaluations.get(), 2);
+    }
+
+    #[test]
+    fn lm_takes_its_trials_moved_points_with_the_trials_step() {
+        // A point just stiffer than a substep boundary: its compliance's forward step crosses it,
+        // so that moved point alone would take one substep fewer a point.
+        let p = truth();
+        let prep = take(&p, 0.008, 2.0, 3, 1.0, 7);
+        let rig = RigConstants::default();
+        let plan = SimPlan::new(&prep, compared_harmonics(&prep), POINTS_PER_HARMONIC, 3, 1)
+            .with_min_steps(FINE_STEPS_PER_CYCLE)
+            .on_window_phases(&prep, WINDOW_PHASES_CAP);
+        let bench = PeriodicBench::new(&prep, &rig, plan, 0.15);
+        let typical = [400.0, 2000.0, 50.0, 1e-6, 1.0, 1e-5, 0.1, 40.0, 50.0, 50.0, 0.05];
+        let free = [0usize, 1, 2, 3, 5, 6];
+        let mut q = point_of(&p);
+        let (mut stiff, mut soft) = (0.05 * q[3], 20.0 * q[3]);
+        let with = |c: f64| {
+            let mut x = q;
+            x[3] = c;
+            bench.substeps_of(&x)
+        };
+        assert!(with(stiff) > with(soft), "premise: the compliance sets the substeps");
+        while soft - stiff > 1e-7 * soft {
+            let mid = 0.5 * (stiff + soft);
+            if with(mid) > with(soft) { stiff = mid } else { soft = mid }
+        }
+        q[3] = stiff;
+        let moved = trial_companions(&q, &free, &typical);
+        let column = free.iter().position(|&i| i == 3).expect("the compliance is free");
+        assert!(bench.substeps_of(&moved[column]) < bench.substeps_of(&q), "premise: the step crosses");
+        let problem = Problem::new(&bench, q, &free, typical, 1, false, None);
+        let on_trials_grid = bench.on_one_grid(&q).residuals_many(&moved);
+        let own_grids = bench.residuals_many(&moved);
+        assert_eq!(problem.speculated, on_trials_grid);
+        assert_ne!(problem.speculated[column], own_grids[column]);
+        // The trial itself as on the bench, and the other columns of its Jacobian on its grid too.
+        assert_eq!(problem.r.as_slice(), bench.residuals(&q).as_slice());
+        let r = DVector::from_vec(bench.residuals(&q));
+        let all = fd_jacobian(&bench, &q, &free, &typical, &r, &[], (bench.input.as_slice(), None));
+        let from_trial =
+            fd_jacobian(&bench, &q, &free, &typical, &r, &problem.speculated, (bench.input.as_slice(), None));
+        assert_eq!(all, from_trial);
     }
 
     #[test]
