@@ -37,10 +37,11 @@ BIN = os.path.join(ROOT, "target", "release", "benchproc")
 
 
 def ensure_peer_deps():
-    try:
-        import pandas  # noqa: F401
-        import scipy  # noqa: F401
-    except ImportError:
+    # Found, not imported: a child's peak resident set (wait4's ru_maxrss, see `measure`) starts
+    # from this interpreter's at the fork, and pandas would make that 70-100 MiB.
+    import importlib.util
+
+    if any(importlib.util.find_spec(m) is None for m in ("pandas", "scipy")):
         print("installing pandas and scipy with pip ...", file=sys.stderr)
         subprocess.run([sys.executable, "-m", "pip", "install", "--quiet", "pandas", "scipy"], check=True)
 
@@ -80,6 +81,19 @@ def tree_rss_kib(root_pid):
     return total
 
 
+def vm_hwm_kib(pid):
+    """VmHWM of pid from /proc: the peak resident set of the program it runs (its own, from its
+    exec on), 0 where it is gone."""
+    try:
+        with open(f"/proc/{pid}/status") as f:
+            for line in f:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1])
+    except OSError:
+        pass
+    return 0
+
+
 def measure(cmd, label, env=None):
     """Run cmd; return dict(wall_s, cpu_s, peak_mib, code, stderr)."""
     before = os.times()
@@ -91,7 +105,7 @@ def measure(cmd, label, env=None):
 
     def poll():
         while not done.is_set():
-            peak[0] = max(peak[0], tree_rss_kib(proc.pid))
+            peak[0] = max(peak[0], tree_rss_kib(proc.pid), vm_hwm_kib(proc.pid))
             time.sleep(0.05)  # the workers hold their peak for seconds; each scan costs CPU
 
     def drain():
@@ -102,7 +116,11 @@ def measure(cmd, label, env=None):
     reader = threading.Thread(target=drain, daemon=True)
     reader.start()
     # wait4 gives the child's own peak resident set (ru_maxrss, KiB on Linux), which sampling
-    # can miss for a short-lived peak; the sampled tree sum covers multiprocessing workers.
+    # can miss for a short-lived peak; the sampled tree sum covers multiprocessing workers. Linux
+    # counts into ru_maxrss the resident set of the interpreter the child was forked from (until
+    # it runs its program): with pandas imported here every benchproc run read as 69-100 MiB, a
+    # nightly rerun that holds 27 MiB among them. So pandas is not imported in this process, and the
+    # child's VmHWM (its program's own peak) is sampled too.
     _, status, usage = os.wait4(proc.pid, 0)
     wall = time.perf_counter() - t0
     proc.returncode = os.waitstatus_to_exitcode(status)
