@@ -408,29 +408,19 @@ impl<'a> PeriodicBench<'a> {
     /// [`PeriodicBench::residuals_many`] on `input` (`pre + avg` cycles, and a sample before
     /// them where the runs resume from `start`).
     fn residuals_on_input(&self, ps: &[[f64; NP]], input: &[f64], start: Option<&BenchState>) -> Vec<Vec<f64>> {
-        self.residuals_and_ends(ps, input, start).0
+        self.residuals_and_ends(ps, input, start, self.substeps).0
     }
 
-    /// [`PeriodicBench::residuals_on_input`] with the states where the simulations ended.
+    /// [`PeriodicBench::residuals_on_input`] with `substeps` integration steps per point for all
+    /// (see [`PeriodicBench::simulated_on_input`]), and the states where the simulations ended.
     fn residuals_and_ends(
-        &self,
-        ps: &[[f64; NP]],
-        input: &[f64],
-        start: Option<&BenchState>,
-    ) -> (Vec<Vec<f64>>, Vec<BenchState>) {
-        self.residuals_and_ends_at(ps, input, start, self.substeps)
-    }
-
-    /// [`PeriodicBench::residuals_and_ends`] with `substeps` integration steps per point for all
-    /// (zero: each vector's own, see [`PeriodicBench::on_one_grid`]).
-    fn residuals_and_ends_at(
         &self,
         ps: &[[f64; NP]],
         input: &[f64],
         start: Option<&BenchState>,
         substeps: usize,
     ) -> (Vec<Vec<f64>>, Vec<BenchState>) {
-        let (cycles, ends) = self.simulated_on_input_at(ps, input, start, substeps);
+        let (cycles, ends) = self.simulated_on_input(ps, input, start, substeps);
         (cycles.iter().map(|c| self.residuals_of_cycle(c)).collect(), ends)
     }
 
@@ -447,21 +437,13 @@ impl<'a> PeriodicBench<'a> {
 
     /// [`PeriodicBench::cycles_many`] on `input` (see [`PeriodicBench::residuals_on_input`]).
     fn cycles_on_input(&self, ps: &[[f64; NP]], input: &[f64], start: Option<&BenchState>) -> Vec<Vec<f64>> {
-        self.simulated_on_input(ps, input, start).0
+        self.simulated_on_input(ps, input, start, self.substeps).0
     }
 
-    /// [`PeriodicBench::cycles_on_input`] with the states where the simulations ended.
+    /// [`PeriodicBench::cycles_on_input`] with `substeps` integration steps per point for all
+    /// (zero: each vector's own, see [`PeriodicBench::on_one_grid`]), and the states where the
+    /// simulations ended.
     fn simulated_on_input(
-        &self,
-        ps: &[[f64; NP]],
-        input: &[f64],
-        start: Option<&BenchState>,
-    ) -> (Vec<Vec<f64>>, Vec<BenchState>) {
-        self.simulated_on_input_at(ps, input, start, self.substeps)
-    }
-
-    /// [`PeriodicBench::simulated_on_input`] with `substeps` per point (zero: each vector's own).
-    fn simulated_on_input_at(
         &self,
         ps: &[[f64; NP]],
         input: &[f64],
@@ -570,7 +552,7 @@ impl<'a> PeriodicBench<'a> {
     /// The cost at `p` from rest (one simulation alone) and the state where it ended, the last
     /// sample of a cycle, to resume others from ([`PeriodicBench::costs_resumed`]).
     fn cost_and_end(&self, p: &[f64; NP]) -> (f64, BenchState) {
-        let (r, ends) = self.residuals_and_ends(std::slice::from_ref(p), &self.input, None);
+        let (r, ends) = self.residuals_and_ends(std::slice::from_ref(p), &self.input, None, self.substeps);
         (cost_of(&r[0]), ends[0])
     }
 
@@ -647,7 +629,7 @@ fn fd_jacobian(
     let _stage = profile::enter(Stage::LmJacobian);
     let h = steps(q, typical);
     let moved = moved_points(q, free, typical);
-    let rest = bench.residuals_and_ends_at(&moved[known.len()..], input, start, bench.substeps_of(q)).0;
+    let rest = bench.residuals_and_ends(&moved[known.len()..], input, start, bench.substeps_of(q)).0;
     let mut j = DMatrix::zeros(r.len(), free.len());
     for ((col, &i), rq) in free.iter().enumerate().zip(known.iter().cloned().chain(rest)) {
         j.set_column(col, &((DVector::from_vec(rq) - r) / h[i]));
@@ -793,7 +775,7 @@ impl LeastSquaresProblem<f64, Dyn, Dyn> for Problem<'_, '_> {
                         points.extend(trial_companions(&q, &self.free, &self.typical));
                         let (input, from) = self.run_from(start.as_ref());
                         let grid = self.bench.substeps_of(&q);
-                        let (all, ends) = self.bench.residuals_and_ends_at(&points, input, from, grid);
+                        let (all, ends) = self.bench.residuals_and_ends(&points, input, from, grid);
                         (all, ends[0])
                     }
                 };
@@ -1199,11 +1181,11 @@ fn settled_preroll(bench: &PeriodicBench, q: &[f64; NP], beside: &[[f64; NP]]) -
     // from where the last run ended (which was `avg` cycles past its pre-roll): the same motion,
     // without simulating its first cycles again.
     let alone = |input: &[f64], from: Option<&BenchState>| {
-        let (mut r, ends) = bench.residuals_and_ends(std::slice::from_ref(q), input, from);
+        let (mut r, ends) = bench.residuals_and_ends(std::slice::from_ref(q), input, from, bench.substeps);
         (r.remove(0), ends[0])
     };
     let points: Vec<[f64; NP]> = std::iter::once(*q).chain(beside.iter().copied()).collect();
-    let (first, first_ends) = bench.residuals_and_ends(&points, &bench.input, None);
+    let (first, first_ends) = bench.residuals_and_ends(&points, &bench.input, None, bench.substeps);
     let settled = |pre: usize| (pre, first.clone(), first_ends[0]);
     let (mut r_pre, mut end) = (first[0].clone(), first_ends[0]);
     while pre < MAX_PREROLL {
@@ -1860,7 +1842,7 @@ fn finish(
     let best = if best.from_rest {
         best
     } else {
-        let (mut r, ends) = bench.residuals_and_ends(&[q], &bench.input, None);
+        let (mut r, ends) = bench.residuals_and_ends(&[q], &bench.input, None, bench.substeps);
         Solved { residuals: r.remove(0), end: ends[0], from_rest: true, ..best }
     };
     // The runs below resume where the simulation of the optimum from rest ended (`best.end`),
@@ -1896,7 +1878,7 @@ fn finish(
     let residuals_many = |ps: &[Vec<f64>]| -> Vec<Vec<f64>> {
         let qs: Vec<[f64; NP]> = ps.iter().map(|p| p.as_slice().try_into().expect("a full parameter vector")).collect();
         // On the optimum's time grid, as LM's Jacobians (see `Problem::set_params`).
-        let cycles = bench.simulated_on_input_at(&qs, &jacobian_input, Some(&end), bench.substeps_of(&q)).0;
+        let cycles = bench.simulated_on_input(&qs, &jacobian_input, Some(&end), bench.substeps_of(&q)).0;
         if qs.first() == Some(&q) && at_optimum.borrow().is_none() {
             *at_optimum.borrow_mut() = Some(cycles[0].clone());
         }
@@ -2158,7 +2140,7 @@ mod tests {
         };
         let (bench, long) = (on(pre), on(MAX_PREROLL));
         let x = point_of(&p);
-        let end = bench.simulated_on_input(&[x], &bench.input, None).1[0];
+        let end = bench.simulated_on_input(&[x], &bench.input, None, bench.substeps).1[0];
         let input = bench.resumed_input(covariance_resumed_preroll(pre));
         assert!(input.len() < bench.input.len(), "a shorter run: {} of {} samples", input.len(), bench.input.len());
         let points =
