@@ -429,6 +429,20 @@ impl<'a> PeriodicBench<'a> {
         (self.dt_sim / self.integration_step_s(p)).round() as usize
     }
 
+    /// An LM trial at `q` with the moved points `companions` of its next Jacobian beside it in the
+    /// lanes, all with the integration step of `q` (see `Problem::set_params`): residuals, `q`'s
+    /// first, and where the runs ended.
+    fn trial_runs(
+        &self,
+        q: &[f64; NP],
+        companions: &[[f64; NP]],
+        input: &[f64],
+        start: Option<&BenchState>,
+    ) -> (Vec<Vec<f64>>, Vec<BenchState>) {
+        let points: Vec<[f64; NP]> = std::iter::once(*q).chain(companions.iter().copied()).collect();
+        self.residuals_and_ends(&points, input, start, self.substeps_of(q))
+    }
+
     /// The simulated cycles ([`PeriodicBench::cycle_force`]) of several parameter vectors,
     /// simulated together in batches of [`BATCH`].
     pub fn cycles_many(&self, ps: &[[f64; NP]]) -> Vec<Vec<f64>> {
@@ -771,11 +785,9 @@ impl LeastSquaresProblem<f64, Dyn, Dyn> for Problem<'_, '_> {
                 let (all, end_of_q) = match self.first.take().filter(|f| f.q == q) {
                     Some(first) => (first.residuals, first.end),
                     None => {
-                        let mut points = vec![q];
-                        points.extend(trial_companions(&q, &self.free, &self.typical));
                         let (input, from) = self.run_from(start.as_ref());
-                        let grid = self.bench.substeps_of(&q);
-                        let (all, ends) = self.bench.residuals_and_ends(&points, input, from, grid);
+                        let companions = trial_companions(&q, &self.free, &self.typical);
+                        let (all, ends) = self.bench.trial_runs(&q, &companions, input, from);
                         (all, ends[0])
                     }
                 };
@@ -1184,8 +1196,7 @@ fn settled_preroll(bench: &PeriodicBench, q: &[f64; NP], beside: &[[f64; NP]]) -
         let (mut r, ends) = bench.residuals_and_ends(std::slice::from_ref(q), input, from, bench.substeps);
         (r.remove(0), ends[0])
     };
-    let points: Vec<[f64; NP]> = std::iter::once(*q).chain(beside.iter().copied()).collect();
-    let (first, first_ends) = bench.residuals_and_ends(&points, &bench.input, None, bench.substeps);
+    let (first, first_ends) = bench.trial_runs(q, beside, &bench.input, None);
     let settled = |pre: usize| (pre, first.clone(), first_ends[0]);
     let (mut r_pre, mut end) = (first[0].clone(), first_ends[0]);
     while pre < MAX_PREROLL {
@@ -2027,6 +2038,10 @@ mod tests {
     use super::*;
     use crate::fit::spectral::CycleWindow;
 
+    /// Typical magnitudes of the parameter vector for the thesis device (LM's and the Jacobians'
+    /// steps): b, c, f, C, F0, the half-gap, the split and the VMI shape.
+    const TYPICAL: [f64; NP] = [400.0, 2000.0, 50.0, 1e-6, 1.0, 1e-5, 0.1, 40.0, 50.0, 50.0, 0.05];
+
     fn truth() -> DeviceParams {
         // Friction split as the fit assumes (15 % at the bearing); with all friction at the
         // motor instead, f comes out ~11 % high on this take (the split acts in the gap).
@@ -2093,7 +2108,7 @@ mod tests {
             .with_min_steps(FINE_STEPS_PER_CYCLE)
             .on_window_phases(&prep, WINDOW_PHASES_CAP);
         let bench = PeriodicBench::new(&prep, &rig, plan, 0.15);
-        let typical = [400.0, 2000.0, 50.0, 1e-6, 1.0, 1e-5, 0.1, 40.0, 50.0, 50.0, 0.05];
+        let typical = TYPICAL;
         let free = [0usize, 1, 2, 3, 5, 6];
         let mut q = point_of(&p);
         let (mut stiff, mut soft) = (0.05 * q[3], 20.0 * q[3]);
@@ -2116,6 +2131,13 @@ mod tests {
         let own_grids = bench.residuals_many(&moved);
         assert_eq!(problem.speculated, on_trials_grid);
         assert_ne!(problem.speculated[column], own_grids[column]);
+        // The settle check's batch, handed to LM as its first trial, is that trial's too.
+        let (mut settled, mut settled_coarse) = (bench.clone(), bench.clone());
+        // (The first check may lengthen the pre-roll; the second keeps it.)
+        let _ = settle(&mut settled, &mut settled_coarse, &q, &free, &typical);
+        let first = settle(&mut settled, &mut settled_coarse, &q, &free, &typical).expect("the pre-roll stays");
+        let anew = Problem::new(&settled, q, &free, typical, 1, false, None);
+        assert_eq!(first.residuals[1..], anew.speculated[..]);
         // The trial itself as on the bench, and the other columns of its Jacobian on its grid too.
         assert_eq!(problem.r.as_slice(), bench.residuals(&q).as_slice());
         let r = DVector::from_vec(bench.residuals(&q));
@@ -2148,7 +2170,7 @@ mod tests {
         let resumed = |ps: &[Vec<f64>]| bench.residuals_on_input(&points(ps), &input, Some(&end));
         let from_rest = |ps: &[Vec<f64>]| bench.residuals_many(&points(ps));
         let settled = |ps: &[Vec<f64>]| long.residuals_many(&points(ps));
-        let typical = [400.0, 2000.0, 50.0, 1e-6, 1.0, 1e-5, 0.1, 40.0, 50.0, 50.0, 0.05];
+        let typical = TYPICAL;
         let free = [0usize, 1, 2, 3];
         let jacobian = |f: &crate::fit::uncertainty::ResidualsMany| {
             use crate::fit::uncertainty::{SIMULATED_JACOBIAN_STEP, central_jacobian};
@@ -2431,7 +2453,7 @@ mod tests {
         assert_eq!(compared_cycles(b, c, freq), 1, "premise: a quiet take");
         let bench = PeriodicBench::new(&prep, &rig, plan, 0.15);
         assert!(lm_resumes(&bench));
-        let typical = [400.0, 2000.0, 50.0, 1e-6, 1.0, 1e-5, 0.1, 40.0, 50.0, 50.0, 0.05];
+        let typical = TYPICAL;
         let free = [0usize, 1, 2, 3, 5];
         // From 5 % off in c and f, 10 % in the compliance.
         let mut start = point_of(&p);
@@ -2461,7 +2483,7 @@ mod tests {
         let prep = take(&p, 0.008, freq, 4, 1.0, 5);
         let rig = RigConstants::default();
         let plan = |pre| SimPlan::new(&prep, compared_harmonics(&prep), POINTS_PER_HARMONIC, pre, 2);
-        let typical = [400.0, 2000.0, 50.0, 1e-6, 1.0, 1e-5, 0.1, 40.0, 50.0, 50.0, 0.05];
+        let typical = TYPICAL;
         let free = [0usize, 1, 2, 3, 5, 6];
         let start = point_of(&p);
         let settled = preroll_cycles(b, c, freq, 12.0).max(
@@ -2701,7 +2723,7 @@ mod tests {
             0.0,
             0.0,
         ]);
-        let typical = [400.0, 2000.0, 50.0, 1e-6, 1.0, 1e-5, 0.1, 40.0, 50.0, 50.0, 0.05];
+        let typical = TYPICAL;
         let free = vec![0usize, 1, 2];
         let xv = DVector::from_iterator(3, free.iter().map(|&i| x[i]));
         let problem = Problem::new(&bench, x, &free, typical, 1, false, None);
