@@ -5,7 +5,8 @@
 //! inside a restart counts as LM); the simulator reports its steps with [`count_steps`], saying
 //! whether it advanced one simulation alone (4-10x the cost per step of a batch of eight,
 //! `cargo bench`), and the output-error fit says how many of them were pre-roll ([`count_preroll`]).
-//! The steps are counted by the drive frequency of the take being fitted as well ([`enter_band`]).
+//! The steps are counted by the drive frequency of the take being fitted as well ([`enter_band`]),
+//! and each take's fitting time by its configuration, start and band ([`count_take`]).
 
 use std::cell::Cell;
 use std::sync::OnceLock;
@@ -78,6 +79,22 @@ static BAND_PREROLL: [AtomicU64; BANDS] = [const { AtomicU64::new(0) }; BANDS];
 thread_local! {
     static CURRENT: Cell<Stage> = const { Cell::new(Stage::Other) };
     static CURRENT_BAND: Cell<usize> = const { Cell::new(NO_BAND) };
+}
+
+/// Takes fitted and their fitting time, s, by configuration (`CF`, `VF`, ...), start (from a
+/// campaign hint or by the take's own search) and band of drive frequency.
+type TakeTimes = std::collections::BTreeMap<(&'static str, bool, usize), (u64, f64)>;
+
+static TAKE_TIMES: std::sync::Mutex<TakeTimes> = std::sync::Mutex::new(std::collections::BTreeMap::new());
+
+/// Count one take's fit of `seconds` (on its thread: with one worker a core, its CPU time) under
+/// its configuration `config`, its start (`hinted`) and the band of its drive frequency.
+pub fn count_take(config: &'static str, hinted: bool, frequency_hz: f64, seconds: f64) {
+    if enabled() {
+        let mut times = TAKE_TIMES.lock().unwrap_or_else(|e| e.into_inner());
+        let entry = times.entry((config, hinted, band_of(frequency_hz))).or_insert((0, 0.0));
+        *entry = (entry.0 + 1, entry.1 + seconds);
+    }
 }
 
 /// The band of drive frequency `hz`: the number of band edges at or below it.
@@ -187,7 +204,33 @@ pub fn table() -> Option<String> {
         .collect();
     let bands: Vec<(u64, u64)> =
         (0..BANDS).map(|i| (BAND_STEPS[i].load(Ordering::Relaxed), BAND_PREROLL[i].load(Ordering::Relaxed))).collect();
-    Some(format_table(&rows) + &format_bands(&bands))
+    let takes = TAKE_TIMES.lock().unwrap_or_else(|e| e.into_inner()).clone();
+    Some(format_table(&rows) + &format_bands(&bands) + &format_takes(&takes))
+}
+
+/// The takes' fitting times by group, the costliest group first.
+fn format_takes(takes: &TakeTimes) -> String {
+    let total: f64 = takes.values().map(|t| t.1).sum();
+    let mut groups: Vec<_> = takes.iter().collect();
+    groups.sort_by(|a, b| b.1.1.total_cmp(&a.1.1));
+    let mut out = String::from("fitting time of the takes (on their threads) by configuration, start and band:\n");
+    out.push_str(&format!(
+        "{:<8} {:<8} {:<13} {:>6} {:>9} {:>7} {:>9}\n",
+        "config", "start", "band", "takes", "time s", "share", "ms/take"
+    ));
+    for (&(config, hinted, band), &(count, seconds)) in groups {
+        out.push_str(&format!(
+            "{:<8} {:<8} {:<13} {:>6} {:>9.3} {:>6.1}% {:>9.1}\n",
+            config,
+            if hinted { "hint" } else { "own" },
+            band_label(band),
+            count,
+            seconds,
+            if total > 0.0 { 100.0 * seconds / total } else { 0.0 },
+            1e3 * seconds / count.max(1) as f64
+        ));
+    }
+    out
 }
 
 /// The steps and pre-roll by band (`(steps, pre-roll)` per band, in band order).
@@ -248,6 +291,20 @@ mod tests {
             assert_eq!(current(), Stage::Polish);
         }
         assert_eq!(current(), Stage::Other);
+    }
+
+    #[test]
+    fn the_takes_times_are_listed_by_group_costliest_first_with_their_shares() {
+        let mut takes = TakeTimes::new();
+        takes.insert(("CF", false, band_of(1.0)), (2, 0.1));
+        takes.insert(("VF", true, band_of(0.5)), (3, 0.3));
+        let table = format_takes(&takes);
+        let lines: Vec<&str> = table.lines().collect();
+        assert_eq!(lines.len(), 4, "{table}");
+        // 0.3 s of 0.4 s over three takes: 75 %, 100 ms a take; then 25 %, 50 ms a take.
+        let words = |l: &str| l.split_whitespace().map(str::to_string).collect::<Vec<_>>();
+        assert_eq!(words(lines[2]), ["VF", "hint", "0.35-0.75", "Hz", "3", "0.300", "75.0%", "100.0"]);
+        assert_eq!(words(lines[3]), ["CF", "own", "0.75-1.5", "Hz", "2", "0.100", "25.0%", "50.0"]);
     }
 
     #[test]

@@ -552,7 +552,12 @@ pub fn fit_take(
     opts: &FitOptions,
 ) -> TakeFit {
     let mut out = TakeFit::empty(run, take, take_id);
+    let started = crate::profile::enabled().then(std::time::Instant::now);
     let result = fit_take_inner(run, series, rig, opts, &mut out);
+    if let Some(t0) = started {
+        let seconds = t0.elapsed().as_secs_f64();
+        crate::profile::count_take(run.config.as_str(), opts.start_hint.is_some(), run.frequency_hz, seconds);
+    }
     out.settle(result);
     out
 }
