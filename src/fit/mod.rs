@@ -412,23 +412,27 @@ impl Prepared {
         self.window.omega(1)
     }
 
-    /// `count` copies of the displacement harmonics with a fresh draw of the displacement
-    /// noise added: complex normal at each harmonic `k >= 1` with `E|dS_k|^2` the noise power
-    /// measured around it (`s_noise`). The mean (DC) is left alone: the model does not depend
-    /// on it. Empty when the noise is unknown (fewer than two cycles). Reproducible: the draws
-    /// depend on `seed` only.
-    pub fn displacement_noise_draws(&self, count: usize, seed: u64) -> Vec<Vec<Complex64>> {
+    /// `count` copies of the displacement harmonics `0..=top` with a fresh draw of the
+    /// displacement noise added: complex normal at each harmonic `k >= 1` with `E|dS_k|^2` the
+    /// noise power measured around it (`s_noise`). The mean (DC) is left alone: the model does
+    /// not depend on it. Empty when the noise is unknown (fewer than two cycles). Reproducible:
+    /// the draws depend on `seed` only, and those of a harmonic not on `top` (the harmonics above
+    /// it are drawn in turn, as by `top = k_max`, but not transformed: on a slow take the
+    /// simulation's input carries a quarter of the window's `k_max` or less).
+    pub fn displacement_noise_draws(&self, count: usize, seed: u64, top: usize) -> Vec<Vec<Complex64>> {
         let Some(noise) = self.s_noise.as_ref() else {
             return Vec::new();
         };
+        let top = top.min(self.s_harm.len() - 1);
         let mut rng = crate::model::measurement::NoiseRng::new(seed);
         (0..count)
             .map(|_| {
-                let mut s = self.s_harm.clone();
+                let mut s = self.s_harm[..=top].to_vec();
                 for (k, h) in s.iter_mut().enumerate().skip(1) {
                     let a = (0.5 * noise[k]).sqrt();
                     *h += Complex64::new(a * rng.normal(), a * rng.normal());
                 }
+                rng.skip_normals(2 * (self.s_harm.len() - 1 - top));
                 s
             })
             .collect()
@@ -1091,6 +1095,30 @@ mod tests {
         // mismatch: 0.14 of the step |mismatch x'| here); the other sign is off by twice the step.
         let step = (mismatch * 0.01 * w).abs();
         assert!((prep.s_next - x(len as f64)).abs() < 0.25 * step, "{} vs {}", prep.s_next, x(len as f64));
+    }
+
+    /// The displacement noise draws cut at a harmonic are the full draws' first harmonics, bit for
+    /// bit, draw after draw (the ones above drawn in turn but not kept).
+    #[test]
+    fn noise_draws_cut_at_a_harmonic_are_the_full_draws_first_harmonics() {
+        let (fs, hz, cycles) = (2048.0, 1.0, 4usize);
+        let len = (cycles as f64 * fs / hz) as usize;
+        let (mut s, force) = sine_take(len, fs, 2.0 * std::f64::consts::PI * hz, 0.01, 1.5, 5);
+        let mut g = testutil::gauss(6);
+        s.iter_mut().for_each(|v| *v += 1e-6 * g());
+        let prep = Prepared::new(CycleWindow { len, n_cycles: cycles, dt_s: 1.0 / fs }, 0, s, force, 0.0, 200.0);
+        let full = prep.displacement_noise_draws(5, 9, prep.k_max);
+        assert_eq!((full.len(), full[0].len()), (5, prep.k_max + 1));
+        for top in [1, 2, 57, prep.k_max - 1, prep.k_max, prep.k_max + 10] {
+            let cut = prep.displacement_noise_draws(5, 9, top);
+            let kept = top.min(prep.k_max) + 1;
+            for (d, (c, f)) in cut.iter().zip(&full).enumerate() {
+                assert_eq!(c.len(), kept, "top {top}");
+                assert_eq!(format!("{c:?}"), format!("{:?}", &f[..kept]), "top {top}, draw {d}");
+            }
+            // The noise is there: each draw differs from the measured harmonics.
+            assert!(cut.iter().all(|c| c[1] != prep.s_harm[1]));
+        }
     }
 
     /// A take whose period is not a whole number of samples (0.6 Hz at 2048 Hz: 3413.33

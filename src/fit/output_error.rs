@@ -188,13 +188,18 @@ pub struct PeriodicBench<'a> {
 /// represented on the simulation grid and are left out rather than aliased).
 fn one_period(prep: &Prepared, s_harm: &[Complex64], points: usize) -> Vec<f64> {
     let ratio = points as f64 / prep.window.len as f64;
-    let k_top = prep.k_max.min(points / 2 - 1);
+    let k_top = input_harmonics(prep, points);
     let mut half = vec![Complex64::new(0.0, 0.0); points / 2 + 1];
     half[0] = Complex64::new(s_harm[0].re * ratio, 0.0);
     for k in 1..=k_top {
         half[k] = s_harm[k] * ratio;
     }
     super::spectral::inverse_half(half, points)
+}
+
+/// The highest harmonic of the window's displacement that [`one_period`] puts on `points` phases.
+fn input_harmonics(prep: &Prepared, points: usize) -> usize {
+    prep.k_max.min(points / 2 - 1)
 }
 
 /// The input of a run resumed at the end of a cycle of `one`: its last sample, then `cycles`
@@ -1920,6 +1925,7 @@ fn finish(
         pre_roll: bench.plan.pre,
         friction_share: friction_share_of(q[6]),
         share_free: free.contains(&6),
+        input_harmonics: input_harmonics(prep, plan.points),
     };
     let (cov, mut to_converged) = super::uncertainty::simulated_fit_covariance(prep, &sim)?;
     // A shift that is not finite (a direction the Jacobian barely sees, such as the speeds of

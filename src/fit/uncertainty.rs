@@ -402,6 +402,8 @@ pub struct SimulatedFit<'a> {
     pub pre_roll: usize,
     pub friction_share: f64,
     pub share_free: bool,
+    /// Highest displacement harmonic the reruns' inputs carry (the noise draws stop there).
+    pub input_harmonics: usize,
 }
 
 /// Relative half-width of the Jacobian's central secants for simulated fits: the contact and
@@ -447,7 +449,7 @@ pub fn simulated_fit_covariance(
     // mean outer product is the sum of theirs (drawn apart, they cost twice the simulations: 64
     // of a hinted fit's ~100).
     let mut rng = crate::model::measurement::NoiseRng::new(prep.window.len as u64 ^ 0x6a17);
-    let inputs = prep.displacement_noise_draws(DISPLACEMENT_DRAWS, prep.window.len as u64);
+    let inputs = prep.displacement_noise_draws(DISPLACEMENT_DRAWS, prep.window.len as u64, fit.input_harmonics);
     let mut moves: Vec<(Vec<f64>, DVector<f64>)> = Vec::with_capacity(inputs.len());
     for _ in &inputs {
         let mut q = fit.q.to_vec();

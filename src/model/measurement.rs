@@ -104,14 +104,34 @@ impl NoiseRng {
         if let Some(z) = self.spare.take() {
             return z;
         }
+        let (u, v, q) = self.polar_point();
+        let m = (-2.0 * q.ln() / q).sqrt();
+        self.spare = Some(v * m);
+        u * m
+    }
+
+    /// The stream advanced past `n` draws of [`NoiseRng::normal`], to the state they would leave,
+    /// without the logarithm and root of the pairs none of whose values is kept.
+    pub fn skip_normals(&mut self, mut n: usize) {
+        if n > 0 && self.spare.take().is_some() {
+            n -= 1;
+        }
+        for _ in 0..n / 2 {
+            self.polar_point();
+        }
+        if n % 2 == 1 {
+            self.normal();
+        }
+    }
+
+    /// The polar method's point: uniform in the unit disc (not its centre), and its squared radius.
+    fn polar_point(&mut self) -> (f64, f64, f64) {
         loop {
             let u = 2.0 * self.uniform() - 1.0;
             let v = 2.0 * self.uniform() - 1.0;
             let q = u * u + v * v;
             if q > 0.0 && q < 1.0 {
-                let m = (-2.0 * q.ln() / q).sqrt();
-                self.spare = Some(v * m);
-                return u * m;
+                return (u, v, q);
             }
         }
     }
@@ -222,6 +242,26 @@ mod tests {
         let var = xs.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / n as f64;
         // standard errors: mean 1/sqrt(n) = 0.0022, variance sqrt(2/n) = 0.0032
         assert!(mean.abs() < 0.01 && (var - 1.0).abs() < 0.015, "{mean} {var}");
+    }
+
+    #[test]
+    fn skipping_normals_leaves_the_stream_where_drawing_them_does() {
+        // From a fresh stream and from one holding a spare (after an odd number of draws), each
+        // count of skipped draws: the draws after it are those after drawing as many.
+        for before in [0, 1, 2, 5] {
+            for n in 0..9 {
+                let (mut drawn, mut skipped) = (NoiseRng::new(11), NoiseRng::new(11));
+                for _ in 0..before {
+                    assert_eq!(drawn.normal().to_bits(), skipped.normal().to_bits());
+                }
+                for _ in 0..n {
+                    drawn.normal();
+                }
+                skipped.skip_normals(n);
+                let after = |r: &mut NoiseRng| (0..5).map(|_| r.normal().to_bits()).collect::<Vec<_>>();
+                assert_eq!(after(&mut drawn), after(&mut skipped), "{before} drawn, {n} skipped");
+            }
+        }
     }
 
     #[test]
