@@ -416,9 +416,9 @@ impl Prepared {
     /// displacement noise added: complex normal at each harmonic `k >= 1` with `E|dS_k|^2` the
     /// noise power measured around it (`s_noise`). The mean (DC) is left alone: the model does
     /// not depend on it. Empty when the noise is unknown (fewer than two cycles). Reproducible:
-    /// the draws depend on `seed` only, and those of a harmonic not on `top` (the harmonics above
-    /// it are drawn in turn, as by `top = k_max`, but not transformed: on a slow take the
-    /// simulation's input carries a quarter of the window's `k_max` or less).
+    /// the draws depend on `seed` only, not on `top`: the harmonics above it are drawn in turn,
+    /// as with `top = k_max`, but not transformed nor kept (a slow take's window has thousands,
+    /// of which the simulation's input carries at most half its points per cycle).
     pub fn displacement_noise_draws(&self, count: usize, seed: u64, top: usize) -> Vec<Vec<Complex64>> {
         let Some(noise) = self.s_noise.as_ref() else {
             return Vec::new();

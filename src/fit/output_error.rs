@@ -276,7 +276,7 @@ impl<'a> PeriodicBench<'a> {
     /// errors of b, c, f and k_e within the seeds' spread of each other.
     fn on_one_grid(&self, p: &[f64]) -> PeriodicBench<'a> {
         let mut one = self.clone();
-        one.substeps = (self.dt_sim / self.integration_step_s(p)).round() as usize;
+        one.substeps = self.substeps_of(p);
         one.evaluations.set(0);
         one
     }
@@ -342,7 +342,7 @@ impl<'a> PeriodicBench<'a> {
     /// compared cycles' (`BENCHPROC_PROFILE`, see `profile::count_preroll`).
     fn count_preroll(&self, len: usize, p: &[f64]) {
         if profile::enabled() {
-            let substeps = (self.dt_sim / self.integration_step_s(p)).round() as usize;
+            let substeps = self.substeps_of(p);
             let compared = self.plan.avg * self.plan.points;
             profile::count_preroll((len.saturating_sub(compared + 1) * substeps) as u64);
         }
