@@ -10,7 +10,7 @@ use nalgebra::{DMatrix, DVector};
 use rustfft::num_complex::Complex64;
 
 use super::FitError;
-use super::spectral::{CycleWindow, differentiate, forward_half};
+use super::spectral::{CycleWindow, differentiate};
 use super::uncertainty::{Covariance, RowNoise, Whitening, covariance, harmonic_covariance};
 
 /// A linear least-squares problem on harmonics `0..=K`: target, regressor columns, noise.
@@ -120,7 +120,7 @@ pub fn rigid_columns(w: &CycleWindow, s_harm: &[Complex64], velocity: &[f64]) ->
     let accel = differentiate(w, s_harm, 2);
     let vel = differentiate(w, s_harm, 1);
     let sgn: Vec<f64> = velocity.iter().map(|v| sign(*v)).collect();
-    let sgn_h = w.harmonics(&forward_half(&sgn), k_max);
+    let sgn_h = w.harmonics_of(&sgn, k_max);
     let mut dc = vec![Complex64::new(0.0, 0.0); k_max + 1];
     dc[0] = Complex64::new(w.len as f64, 0.0);
     vec![accel, vel, sgn_h, dc]
@@ -206,7 +206,7 @@ pub fn fit_rigid_prepared(prep: &super::Prepared) -> Result<RigidFit, FitError> 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::fit::spectral::noise_power;
+    use crate::fit::spectral::{forward_half, noise_power};
     use std::f64::consts::PI;
 
     /// Gaussian-ish deterministic noise (sum of 12 uniforms).

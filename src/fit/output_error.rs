@@ -25,7 +25,6 @@ use levenberg_marquardt::{LeastSquaresProblem, LevenbergMarquardt};
 use nalgebra::{DMatrix, DVector, Dyn, Owned};
 use rustfft::num_complex::Complex64;
 
-use super::spectral::forward_half;
 use super::uncertainty::{Estimate, RerunCase, SimulatedFit};
 use super::vmi::{SliderStops, VmiShape};
 use super::{FitError, FitOptions, InertancePoint, Prepared};
@@ -326,8 +325,7 @@ impl<'a> PeriodicBench<'a> {
 
     /// Harmonics `0..=K` of one simulated cycle, in window normalisation.
     pub fn harmonics_of_cycle(&self, cycle: &[f64]) -> Vec<Complex64> {
-        let spec = forward_half(cycle);
-        (0..=self.k_max).map(|k| spec[k] * self.scale).collect()
+        super::spectral::lower_bins(cycle, self.k_max + 1, self.scale)
     }
 
     /// The simulated steady state averaged over the last `avg` cycles, one cycle long

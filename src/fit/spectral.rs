@@ -118,6 +118,31 @@ pub fn forward_half(x: &[f64]) -> Vec<Complex64> {
     spec
 }
 
+thread_local! {
+    /// The input copy and the spectrum of [`lower_bins`] (the transform overwrites its input).
+    static BINS: RefCell<(Vec<f64>, Vec<Complex64>)> = const { RefCell::new((Vec::new(), Vec::new())) };
+}
+
+/// Bins `0..count` of [`forward_half`]`(x)`, each times `scale`: the same numbers, with the
+/// transform's input copy and spectrum in this thread's buffers rather than allocated (the
+/// output-error fit takes a few harmonics of one simulated cycle some 1e5 times a campaign).
+pub fn lower_bins(x: &[f64], count: usize, scale: f64) -> Vec<Complex64> {
+    let m = x.len();
+    if m == 0 {
+        return Vec::new();
+    }
+    let fft = plans(m).forward;
+    BINS.with(|b| {
+        let (input, spec) = &mut *b.borrow_mut();
+        input.clear();
+        input.extend_from_slice(x);
+        spec.resize(m / 2 + 1, Complex64::new(0.0, 0.0));
+        with_scratch(fft.get_scratch_len(), |scratch| fft.process_with_scratch(input, spec, scratch))
+            .expect("buffers of the plan's lengths");
+        spec[..count].iter().map(|c| c * scale).collect()
+    })
+}
+
 /// Forward FFT of a real series (unnormalised: `X_j = sum_n x_n e^{-2 pi i j n / M}`), all `M`
 /// bins: [`forward_half`] and the conjugates of its bins above.
 pub fn forward(x: &[f64]) -> Vec<Complex64> {
@@ -219,18 +244,47 @@ impl CycleWindow {
     }
 
     /// Time series of the band-limited periodic signal with the given harmonic coefficients
-    /// (same normalisation as [`forward`]), on the window's `len` samples.
+    /// (same normalisation as [`forward`]), on the window's `len` samples. Harmonics at or above
+    /// the window's Nyquist bin are left out. The samples repeat after [`Self::sampled_phases`]:
+    /// that many are the inverse transform of that length (harmonic `k` in its bin
+    /// `k N / gcd(len, N)`), repeated over the window.
     pub fn synthesize(&self, coef: &[Complex64]) -> Vec<f64> {
-        let mut half = vec![Complex64::new(0.0, 0.0); self.len / 2 + 1];
+        let stride = self.periodic_bin_stride();
+        let period = self.len / stride;
+        let bin_step = self.n_cycles / stride;
+        // The window's bin k N is the period's bin k N / stride, with 1 / period in place of 1 / len.
+        let scale = period as f64 / self.len as f64;
+        let mut half = vec![Complex64::new(0.0, 0.0); period / 2 + 1];
         for (k, &c) in coef.iter().enumerate() {
-            let j = k * self.n_cycles;
             if k == 0 {
-                half[0] = Complex64::new(c.re, 0.0);
-            } else if j < self.len - j {
-                half[j] = c;
+                half[0] = Complex64::new(c.re * scale, 0.0);
+            } else if 2 * k * self.n_cycles < self.len {
+                half[k * bin_step] = c * scale;
             }
         }
-        inverse_half(half, self.len)
+        let one = inverse_half(half, period);
+        let mut series = Vec::with_capacity(self.len);
+        while series.len() < self.len {
+            let more = (self.len - series.len()).min(period);
+            series.extend_from_slice(&one[..more]);
+        }
+        series
+    }
+
+    /// [`Self::harmonics`] of the window's series `x`: from the transform of its first
+    /// [`Self::sampled_phases`] samples (times `gcd(len, N)`) where the series repeats after them
+    /// exactly, as [`Self::synthesize`]'s series and functions of them sample by sample do; else
+    /// from the whole window's.
+    pub fn harmonics_of(&self, x: &[f64], k_max: usize) -> Vec<Complex64> {
+        let stride = self.periodic_bin_stride();
+        let period = self.len / stride;
+        let repeats = x.len() == self.len && x[period..].chunks(period).all(|c| c == &x[..c.len()]);
+        if stride == 1 || !repeats {
+            return self.harmonics(&forward_half(x), k_max);
+        }
+        let spec = forward_half(&x[..period]);
+        let bin_step = self.n_cycles / stride;
+        (0..=k_max).map(|k| spec[k * bin_step] * stride as f64).collect()
     }
 
     /// Periodic projection of `x` onto harmonics `0..=k_max`, differentiated `order` times.
@@ -495,6 +549,71 @@ mod tests {
             let ph = 2.0 * PI * n as f64 / 100.0;
             let exact = 1.5 + ph.cos() + 0.3 * (3.0 * ph + 1.0).sin();
             assert!((v - exact).abs() < 1e-9, "{n}: {v} vs {exact}");
+        }
+    }
+
+    /// Harmonic coefficients of the series `sum_k a_k cos(2 pi k N n / len + phi_k)` for
+    /// `k = 1..=k_max`, plus a mean, in window normalisation.
+    fn test_coefficients(k_max: usize) -> Vec<Complex64> {
+        (0..=k_max)
+            .map(|k| Complex64::new(100.0 / (k + 1) as f64, if k == 0 { 0.0 } else { 37.0 - 5.0 * k as f64 }))
+            .collect()
+    }
+
+    #[test]
+    fn synthesis_on_one_period_is_the_whole_windows() {
+        // 2048 Hz: 0.6 Hz is 3413 1/3 samples a cycle, a whole number every 3 cycles (stride 3);
+        // 0.5 Hz 4096 (stride N); a prime length has stride 1.
+        for (len, n_cycles) in [(30720, 9), (20480, 5), (4099, 7), (1000, 10)] {
+            let w = CycleWindow { len, n_cycles, dt_s: 1.0 / 2048.0 };
+            let k_max = w.harmonic_limit(f64::INFINITY).min(40);
+            let coef = test_coefficients(k_max);
+            let x = w.synthesize(&coef);
+            // the reference: the whole window's inverse transform, each harmonic in its bin k N
+            let mut half = vec![Complex64::new(0.0, 0.0); len / 2 + 1];
+            half[0] = Complex64::new(coef[0].re, 0.0);
+            for k in 1..=k_max {
+                half[k * n_cycles] = coef[k];
+            }
+            let whole = inverse_half(half, len);
+            let top = whole.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+            assert_eq!(x.len(), len);
+            for (n, (a, b)) in x.iter().zip(&whole).enumerate() {
+                assert!((a - b).abs() <= 1e-13 * top, "len {len}, sample {n}: {a} against {b}");
+            }
+            // the samples repeat after the sampled phases, exactly
+            let p = w.sampled_phases();
+            assert!(x[p..].iter().zip(&x).all(|(a, b)| a == b), "len {len}");
+            // and the harmonics come back from one period as from the window
+            let back = w.harmonics_of(&x, k_max);
+            let full = w.harmonics(&forward_half(&x), k_max);
+            for k in 0..=k_max {
+                let expect = coef[k]; // the transform's normalisation is the synthesis's
+                assert!((back[k] - full[k]).norm() <= 1e-9 * expect.norm().max(1.0), "len {len}, k {k}");
+                assert!((back[k] - expect).norm() <= 1e-9 * expect.norm().max(1.0), "len {len}, k {k}");
+            }
+        }
+    }
+
+    #[test]
+    fn harmonics_of_a_series_that_does_not_repeat_are_the_whole_windows() {
+        let w = CycleWindow { len: 20480, n_cycles: 5, dt_s: 1.0 / 2048.0 };
+        let mut x = w.synthesize(&test_coefficients(30));
+        x[4096 * 3 + 17] += 1e-9; // one sample of the fourth cycle off
+        let full = w.harmonics(&forward_half(&x), 30);
+        assert_eq!(w.harmonics_of(&x, 30), full);
+    }
+
+    #[test]
+    fn lower_bins_are_the_half_spectrums_scaled() {
+        for m in [2048, 1000, 7] {
+            let x: Vec<f64> = (0..m).map(|n| ((n * 7919) % 1013) as f64 - 500.0).collect();
+            let full = forward_half(&x);
+            for _ in 0..2 {
+                // twice: the thread's buffers hold the last call's numbers
+                let bins = lower_bins(&x, 4, 0.25);
+                assert_eq!(bins, full[..4].iter().map(|c| c * 0.25).collect::<Vec<_>>());
+            }
         }
     }
 }

@@ -23,7 +23,6 @@
 use rustfft::num_complex::Complex64;
 
 use super::linear::{HarmonicProblem, rigid_columns};
-use super::spectral::forward_half;
 use super::uncertainty::Estimate;
 use super::{FitError, FitOptions, InertancePoint, Prepared};
 use crate::rig::RigConstants;
@@ -67,7 +66,7 @@ pub fn fit_vf(prep: &Prepared, rig: &RigConstants, opts: &FitOptions) -> Result<
     for j in 0..nodes {
         let series: Vec<f64> = v.iter().map(|x| hat(j, nodes, top, x.abs()) * x).collect();
         mean_phi.push(v.iter().map(|x| hat(j, nodes, top, x.abs())).sum::<f64>() / v.len() as f64);
-        let h = w.harmonics(&forward_half(&series), prep.k_max);
+        let h = w.harmonics_of(&series, prep.k_max);
         columns.push(super::spectral::differentiate(w, &h, 1));
     }
     columns.extend(base.into_iter().skip(1)); // c, f, F0
