@@ -387,13 +387,21 @@ pub(crate) fn scan_number(b: &[u8], mut i: usize, dec: u8) -> Option<(f64, usize
             mant = mant.wrapping_mul(100_000_000).wrapping_add(eight_digits(v));
             i += 8;
         }
-        while let Some(&c) = b.get(i) {
-            let d = c.wrapping_sub(b'0');
-            if d > 9 {
-                break;
+        // the last (fewer than eight) fraction digits at once where eight bytes follow
+        if let Some(chunk) = b.get(i..i + 8) {
+            let v = u64::from_le_bytes(chunk.try_into().expect("8 bytes"));
+            let n = digit_run(v);
+            mant = mant.wrapping_mul(POW10_U64[n]).wrapping_add(leading_digits(v, n));
+            i += n;
+        } else {
+            while let Some(&c) = b.get(i) {
+                let d = c.wrapping_sub(b'0');
+                if d > 9 {
+                    break;
+                }
+                mant = mant.wrapping_mul(10).wrapping_add(d as u64);
+                i += 1;
             }
-            mant = mant.wrapping_mul(10).wrapping_add(d as u64);
-            i += 1;
         }
         frac_digits = i - frac_start;
         ndigits += frac_digits;
@@ -435,6 +443,29 @@ pub(crate) fn scan_number(b: &[u8], mut i: usize, dec: u8) -> Option<(f64, usize
         }
     }
     slow_parse(&b[start..i], dec).map(|v| (v, i))
+}
+
+/// `'0'` in every byte.
+const ZEROS: u64 = 0x3030_3030_3030_3030;
+
+/// Powers of ten exact in a `u64`, to 10^8.
+const POW10_U64: [u64; 9] = [1, 10, 100, 1_000, 10_000, 100_000, 1_000_000, 10_000_000, 100_000_000];
+
+/// The number of ASCII digits that begin the eight bytes of `v` (little endian), 0-8. Carries and
+/// borrows run only towards later bytes, so the first non-digit's flag is exact.
+#[inline(always)]
+fn digit_run(v: u64) -> usize {
+    let above = v.wrapping_add(0x4646_4646_4646_4646);
+    let below = v.wrapping_sub(ZEROS);
+    ((above | below) & 0x8080_8080_8080_8080).trailing_zeros() as usize / 8
+}
+
+/// The value of the first `n` (0-7) ASCII digits of `v`: the digits are moved to the top bytes
+/// and `'0'`s written ahead of them.
+#[inline(always)]
+fn leading_digits(v: u64, n: usize) -> u64 {
+    let n = n as u32;
+    eight_digits(v.checked_shl(8 * (8 - n)).unwrap_or(0) | (ZEROS >> (8 * n)))
 }
 
 /// Are the eight bytes of `v` (little endian) all ASCII digits?
@@ -888,6 +919,38 @@ mod tests {
         // a digit run interrupted inside an 8-byte window
         assert_eq!(scan_number(b"0.1234x678", 0, b'.'), Some((0.1234, 6)));
         assert_eq!(scan_number(b"0.12345678\t1", 0, b'.'), Some((0.12345678, 10)));
+    }
+
+    #[test]
+    fn numbers_within_a_row_match_std() {
+        // the last fraction digits are read eight bytes at a time where the row goes on
+        for frac in 0..=24usize {
+            for int in ["0", "-7", "12", "-4096"] {
+                let digits: String = (0..frac).map(|k| char::from(b'0' + ((k * 7 + 3) % 10) as u8)).collect();
+                for tail in ["", "e-5", "E+3"] {
+                    let tok = format!("{int}.{digits}{tail}");
+                    let expect: f64 = tok.parse().unwrap();
+                    for rest in ["\t0.5\t-1\r\n", "\r\n0.25\t1", " ;12345678", "x1234567"] {
+                        let row = format!("{tok}{rest}");
+                        assert_eq!(scan_number(row.as_bytes(), 0, b'.'), Some((expect, tok.len())), "{row:?}");
+                        let comma = row.replacen('.', ",", 1);
+                        assert_eq!(scan_number(comma.as_bytes(), 0, b','), Some((expect, tok.len())), "{comma:?}");
+                    }
+                }
+            }
+        }
+    }
+
+    proptest::proptest! {
+        #[test]
+        fn any_decimal_within_a_row_matches_std(
+            tok in "-?[0-9]{1,7}\\.[0-9]{0,18}([eE][-+]?[0-9]{1,3})?",
+            rest in "[\t ;\r\nx.e0-9-]{0,12}",
+        ) {
+            let expect: f64 = tok.parse().unwrap();
+            let row = format!("{tok}\t{rest}");
+            proptest::prop_assert_eq!(scan_number(row.as_bytes(), 0, b'.'), Some((expect, tok.len())));
+        }
     }
 
     #[test]
