@@ -364,16 +364,9 @@ pub(crate) fn scan_number(b: &[u8], mut i: usize, dec: u8) -> Option<(f64, usize
         return scan_special(b, i, neg);
     }
     // digits are accumulated with wrapping arithmetic: exact whenever there are at most 19
-    let mut mant: u64 = 0;
     let int_start = i;
-    while let Some(&c) = b.get(i) {
-        let d = c.wrapping_sub(b'0');
-        if d > 9 {
-            break;
-        }
-        mant = mant.wrapping_mul(10).wrapping_add(d as u64);
-        i += 1;
-    }
+    let (mut mant, after_int) = byte_digits(b, i, 0);
+    i = after_int;
     let mut ndigits = i - int_start;
     let mut frac_digits = 0usize;
     if b.get(i) == Some(&dec) {
@@ -394,14 +387,7 @@ pub(crate) fn scan_number(b: &[u8], mut i: usize, dec: u8) -> Option<(f64, usize
             mant = mant.wrapping_mul(POW10_U64[n]).wrapping_add(leading_digits(v, n));
             i += n;
         } else {
-            while let Some(&c) = b.get(i) {
-                let d = c.wrapping_sub(b'0');
-                if d > 9 {
-                    break;
-                }
-                mant = mant.wrapping_mul(10).wrapping_add(d as u64);
-                i += 1;
-            }
+            (mant, i) = byte_digits(b, i, mant);
         }
         frac_digits = i - frac_start;
         ndigits += frac_digits;
@@ -443,6 +429,21 @@ pub(crate) fn scan_number(b: &[u8], mut i: usize, dec: u8) -> Option<(f64, usize
         }
     }
     slow_parse(&b[start..i], dec).map(|v| (v, i))
+}
+
+/// The ASCII digits from `b[i..]` appended one byte at a time to `mant` (wrapping): the new
+/// mantissa and the index after the digits.
+#[inline(always)]
+fn byte_digits(b: &[u8], mut i: usize, mut mant: u64) -> (u64, usize) {
+    while let Some(&c) = b.get(i) {
+        let d = c.wrapping_sub(b'0');
+        if d > 9 {
+            break;
+        }
+        mant = mant.wrapping_mul(10).wrapping_add(d as u64);
+        i += 1;
+    }
+    (mant, i)
 }
 
 /// `'0'` in every byte.
