@@ -249,8 +249,7 @@ impl CycleWindow {
     /// that many are the inverse transform of that length (harmonic `k` in its bin
     /// `k N / gcd(len, N)`), repeated over the window.
     pub fn synthesize(&self, coef: &[Complex64]) -> Vec<f64> {
-        let stride = self.periodic_bin_stride();
-        let period = self.len / stride;
+        let (stride, period) = (self.periodic_bin_stride(), self.sampled_phases());
         let bin_step = self.n_cycles / stride;
         // The window's bin k N is the period's bin k N / stride, with 1 / period in place of 1 / len.
         let scale = period as f64 / self.len as f64;
@@ -276,10 +275,9 @@ impl CycleWindow {
     /// exactly, as [`Self::synthesize`]'s series and functions of them sample by sample do; else
     /// from the whole window's.
     pub fn harmonics_of(&self, x: &[f64], k_max: usize) -> Vec<Complex64> {
-        let stride = self.periodic_bin_stride();
-        let period = self.len / stride;
-        let repeats = x.len() == self.len && x[period..].chunks(period).all(|c| c == &x[..c.len()]);
-        if stride == 1 || !repeats {
+        let (stride, period) = (self.periodic_bin_stride(), self.sampled_phases());
+        let repeats = || x.len() == self.len && x[period..].chunks(period).all(|c| c == &x[..c.len()]);
+        if stride == 1 || !repeats() {
             return self.harmonics(&forward_half(x), k_max);
         }
         let spec = forward_half(&x[..period]);

@@ -452,13 +452,20 @@ const ZEROS: u64 = 0x3030_3030_3030_3030;
 /// Powers of ten exact in a `u64`, to 10^8.
 const POW10_U64: [u64; 9] = [1, 10, 100, 1_000, 10_000, 100_000, 1_000_000, 10_000_000, 100_000_000];
 
-/// The number of ASCII digits that begin the eight bytes of `v` (little endian), 0-8. Carries and
-/// borrows run only towards later bytes, so the first non-digit's flag is exact.
+/// The high bit of each byte of `v` that is not an ASCII digit, up to the first such byte: carries
+/// and borrows run only towards later bytes, so the first non-digit's flag is exact (the later
+/// flags may not be).
 #[inline(always)]
-fn digit_run(v: u64) -> usize {
+fn non_digit_flags(v: u64) -> u64 {
     let above = v.wrapping_add(0x4646_4646_4646_4646);
     let below = v.wrapping_sub(ZEROS);
-    ((above | below) & 0x8080_8080_8080_8080).trailing_zeros() as usize / 8
+    (above | below) & 0x8080_8080_8080_8080
+}
+
+/// The number of ASCII digits that begin the eight bytes of `v` (little endian), 0-8.
+#[inline(always)]
+fn digit_run(v: u64) -> usize {
+    non_digit_flags(v).trailing_zeros() as usize / 8
 }
 
 /// The value of the first `n` (0-7) ASCII digits of `v`: the digits are moved to the top bytes
@@ -472,9 +479,7 @@ fn leading_digits(v: u64, n: usize) -> u64 {
 /// Are the eight bytes of `v` (little endian) all ASCII digits?
 #[inline(always)]
 fn is_eight_digits(v: u64) -> bool {
-    let a = v.wrapping_add(0x4646_4646_4646_4646);
-    let b = v.wrapping_sub(0x3030_3030_3030_3030);
-    (a | b) & 0x8080_8080_8080_8080 == 0
+    non_digit_flags(v) == 0
 }
 
 /// The value of eight ASCII digits packed little endian in `v` (first digit in the low byte).
