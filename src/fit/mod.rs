@@ -330,6 +330,10 @@ pub struct Prepared {
     pub k_max: usize,
     pub s_harm: Vec<Complex64>,
     pub f_harm: Vec<Complex64>,
+    /// The half spectrum (bins `0..=len / 2`) of the force window with its seam end-matched,
+    /// whose harmonics `f_harm` are: the hum search's residual is read from it
+    /// ([`Prepared::force_residual_bin`]).
+    pub f_spectrum: Vec<Complex64>,
     /// Force noise power around each harmonic (None: fewer than 2 cycles).
     pub f_noise: Option<Vec<f64>>,
     /// Displacement noise power around each harmonic.
@@ -359,9 +363,9 @@ impl Prepared {
         let len = window.len;
         assert!(s.len() == len && force.len() == len, "window samples");
         let k_max = window.harmonic_limit(cutoff_hz).max(1);
-        let (s_next, s_harm, s_noise) = Prepared::signal_side(&window, &s, mismatch, k_max);
+        let (s_next, s_harm, s_noise, _) = Prepared::signal_side(&window, &s, mismatch, k_max);
         let velocity = window.synthesize(&spectral::differentiate(&window, &s_harm, 1));
-        let (f_next, f_harm, f_noise) = Prepared::signal_side(&window, &force, mismatch, k_max);
+        let (f_next, f_harm, f_noise, f_spectrum) = Prepared::signal_side(&window, &force, mismatch, k_max);
         let periodic = window.synthesize(&s_harm);
         let (lo, hi) = preprocess::min_max(&periodic);
         Prepared {
@@ -375,6 +379,7 @@ impl Prepared {
             k_max,
             s_harm,
             f_harm,
+            f_spectrum,
             f_noise,
             s_noise,
             excluded: Vec::new(),
@@ -384,13 +389,15 @@ impl Prepared {
     }
 
     /// A signal's value at sample `len` of its periodic extension (the seam value, see
-    /// [`Prepared::new`]), its harmonics `0..=k_max` of the window and the noise power around each.
+    /// [`Prepared::new`]), its harmonics `0..=k_max` of the window, the noise power around each,
+    /// and the half spectrum they were taken from.
+    #[allow(clippy::type_complexity)]
     fn signal_side(
         window: &CycleWindow,
         x: &[f64],
         mismatch: f64,
         k_max: usize,
-    ) -> (f64, Vec<Complex64>, Option<Vec<f64>>) {
+    ) -> (f64, Vec<Complex64>, Option<Vec<f64>>, Vec<Complex64>) {
         let len = window.len;
         let h = 8.min(len - 1).max(1);
         let next = x[0] + mismatch * (x[h] - x[0]) / h as f64;
@@ -405,11 +412,30 @@ impl Prepared {
             let sd = preprocess::diff_noise_std(x);
             (sd > 0.0).then(|| vec![len as f64 * sd * sd; k_max + 1])
         });
-        (next, harm, noise)
+        (next, harm, noise, spec)
     }
 
     pub fn omega(&self) -> f64 {
         self.window.omega(1)
+    }
+
+    /// Bin `j` (`<= len / 2`) of the transform of the force window less its periodic part
+    /// (`force_n - synthesize(f_harm)`): the end-matched spectrum's bin, zero in the harmonics'
+    /// bins (which `f_harm` holds), plus the removed ramp's ([`spectral::ramp_bin`]).
+    pub fn force_residual_bin(&self, j: usize) -> Complex64 {
+        let n = self.window.n_cycles.max(1);
+        let harmonic = j.is_multiple_of(n) && j / n < self.f_harm.len();
+        let ramp = spectral::ramp_bin(self.window.len, self.f_next - self.force_n[0], j);
+        if harmonic { ramp } else { self.f_spectrum[j] + ramp }
+    }
+
+    /// The harmonics `0..=k_top` of the measured displacement window as it is, without the seam's
+    /// end match (what [`preprocess::tracking`] transforms), from [`Prepared::s_harm`] and the
+    /// removed ramp's closed form: `None` where `k_top` is above [`Prepared::k_max`].
+    pub fn unmatched_displacement_harmonics(&self, k_top: usize) -> Option<Vec<Complex64>> {
+        let first = *self.displacement_m.first()?;
+        (k_top < self.s_harm.len())
+            .then(|| spectral::unmatched_harmonics(&self.window, &self.s_harm, first, self.s_next, k_top))
     }
 
     /// `count` copies of the displacement harmonics `0..=top` with a fresh draw of the
@@ -499,7 +525,8 @@ impl Prepared {
         // The displacement's side (its harmonics, noise, velocity and amplitude) is that of `self`:
         // only the force's is new (the numbers of `Prepared::new`, without its three transforms
         // of the displacement).
-        let (f_next, f_harm, f_noise) = Prepared::signal_side(&self.window, &force, self.mismatch, self.k_max);
+        let (f_next, f_harm, f_noise, f_spectrum) =
+            Prepared::signal_side(&self.window, &force, self.mismatch, self.k_max);
         Prepared {
             window: self.window,
             start: self.start,
@@ -511,6 +538,7 @@ impl Prepared {
             k_max: self.k_max,
             s_harm: self.s_harm.clone(),
             f_harm,
+            f_spectrum,
             f_noise,
             s_noise: self.s_noise.clone(),
             excluded: Vec::new(),
@@ -773,8 +801,12 @@ fn fit_take_inner(
     let (mut prep, cmd) = prepare(run, series, opts, out)?;
 
     // Did the frame follow?
-    let tr =
-        preprocess::tracking(&prep.window, &prep.displacement_m, cmd.as_deref(), run.wave, run.amplitude_mm * 1e-3);
+    let tr = match prep.unmatched_displacement_harmonics(preprocess::tracking_harmonics(&prep.window)) {
+        Some(hs) => preprocess::tracking_of(&prep.window, &hs, cmd.as_deref(), run.wave, run.amplitude_mm * 1e-3),
+        None => {
+            preprocess::tracking(&prep.window, &prep.displacement_m, cmd.as_deref(), run.wave, run.amplitude_mm * 1e-3)
+        }
+    };
     out.diagnostics.tracking_amplitude_ratio = Some(tr.amplitude_ratio);
     out.diagnostics.tracking_distortion = Some(tr.distortion);
     if !tr.followed(opts.tracking_amplitude_tol, opts.tracking_distortion_tol) {
@@ -806,8 +838,9 @@ fn fit_take_inner(
     if hum_on.is_some() {
         prep.excluded = [opts.hum_hz, 2.0 * opts.hum_hz].iter().filter_map(|&h| on_harmonic(h)).collect();
         rigid = linear::fit_rigid_prepared(&prep)?;
-    } else if let Some(hum) = preprocess::find_hum(
+    } else if let Some(hum) = preprocess::find_hum_with(
         &residual,
+        &|j| prep.force_residual_bin(j),
         prep.window.dt_s,
         opts.hum_hz - opts.hum_band_hz,
         opts.hum_hz + opts.hum_band_hz,
@@ -1059,6 +1092,41 @@ mod tests {
             let cut = first.with_force(other.clone(), 20.0);
             let anew_cut = Prepared::new(window, 7, anew.displacement_m.clone(), other, mismatch, 20.0);
             assert_eq!(format!("{cut:?}"), format!("{anew_cut:?}"));
+        }
+    }
+
+    /// The hum search's residual bins and the tracking's displacement harmonics, read from the
+    /// end-matched transforms and the removed ramp, are those of the windows as they are:
+    /// cycles that are not whole samples, a drift that leaves a seam, a 50 Hz hum off the
+    /// harmonics, and one cycle.
+    #[test]
+    fn residual_bins_and_unmatched_harmonics_are_the_windows_transforms() {
+        let fs = 2048.0;
+        for (len, n_cycles, mismatch) in [(20480usize, 6usize, -0.4), (40960, 1, -9.0)] {
+            let w = 2.0 * std::f64::consts::PI * n_cycles as f64 * fs / (len as f64 - mismatch);
+            let (mut s, mut force) = sine_take(len, fs, w, 0.005, 1.5, 3);
+            for (n, (x, f)) in s.iter_mut().zip(force.iter_mut()).enumerate() {
+                let t = n as f64 / fs;
+                *x += 1e-5 * t;
+                *f += 20.0 * t + 3.0 * (2.0 * std::f64::consts::PI * 50.3 * t).sin();
+            }
+            let window = CycleWindow { len, n_cycles, dt_s: 1.0 / fs };
+            let prep = Prepared::new(window, 0, s.clone(), force.clone(), mismatch, 200.0);
+            let periodic = window.synthesize(&prep.f_harm);
+            let residual: Vec<f64> = force.iter().zip(&periodic).map(|(a, b)| a - b).collect();
+            let direct = spectral::forward_half(&residual);
+            let peak = direct.iter().map(|c| c.norm()).fold(0.0, f64::max);
+            for j in (0..=len / 2).step_by(7).chain([n_cycles, 2 * n_cycles, len / 2]) {
+                let bin = prep.force_residual_bin(j);
+                assert!((bin - direct[j]).norm() < 1e-10 * peak, "{len}: bin {j}: {bin} against {}", direct[j]);
+            }
+            let top = preprocess::tracking_harmonics(&window);
+            let hs = prep.unmatched_displacement_harmonics(top).unwrap();
+            let raw = window.harmonics(&spectral::forward_half(&s), top);
+            let peak = raw.iter().map(|c| c.norm()).fold(0.0, f64::max);
+            assert!(hs.iter().zip(&raw).all(|(a, b)| (a - b).norm() < 1e-12 * peak), "{len}: {hs:?} against {raw:?}");
+            // Above the fitted harmonics there are none to read.
+            assert!(prep.unmatched_displacement_harmonics(prep.k_max + 1).is_none());
         }
     }
 

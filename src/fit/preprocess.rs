@@ -277,12 +277,26 @@ pub fn ideal_wave(wave: Wave, phase: f64) -> f64 {
     }
 }
 
+/// Harmonics of a window that [`tracking`] compares: `0..=15`, or to the Nyquist bin.
+pub fn tracking_harmonics(w: &CycleWindow) -> usize {
+    15.min(w.harmonic_limit(f64::INFINITY))
+}
+
 /// Compare the measured displacement of a window with its reference: the logged command
 /// when there is one, otherwise the ideal wave of the run name with amplitude `amplitude_m`,
 /// aligned on the measured fundamental's phase.
 pub fn tracking(w: &CycleWindow, s: &[f64], command: Option<&[f64]>, wave: Wave, amplitude_m: f64) -> Tracking {
-    let spec_s = forward_half(s);
-    let hs = w.harmonics(&spec_s, 15.min(w.harmonic_limit(f64::INFINITY)));
+    tracking_of(w, &w.harmonics(&forward_half(s), tracking_harmonics(w)), command, wave, amplitude_m)
+}
+
+/// [`tracking`] from the displacement's harmonics `hs` (`0..=`[`tracking_harmonics`]).
+pub fn tracking_of(
+    w: &CycleWindow,
+    hs: &[Complex64],
+    command: Option<&[f64]>,
+    wave: Wave,
+    amplitude_m: f64,
+) -> Tracking {
     let reference: Vec<Complex64> = match command {
         Some(cmd) => w.harmonics(&forward_half(cmd), hs.len() - 1),
         None => {
@@ -349,18 +363,38 @@ const HUM_BLOCK: usize = 1024;
 /// when it sits exactly on a harmonic of the drive). Returns it when its power is more
 /// than `snr` times the median bin power of the band.
 pub fn find_hum(residual: &[f64], dt_s: f64, lo_hz: f64, hi_hz: f64, snr: f64) -> Option<Hum> {
+    if residual.len() < 64 {
+        return None;
+    }
+    let spec = forward_half(residual);
+    find_hum_with(residual, &|j| spec[j], dt_s, lo_hz, hi_hz, snr)
+}
+
+/// [`find_hum`] with the residual's transform given: `bin(j)`, `j <= len / 2`, its bin `j`
+/// (as [`forward_half`] would give it; only those of the band and its two neighbours are read).
+pub fn find_hum_with(
+    residual: &[f64],
+    bin: &dyn Fn(usize) -> Complex64,
+    dt_s: f64,
+    lo_hz: f64,
+    hi_hz: f64,
+    snr: f64,
+) -> Option<Hum> {
     let m = residual.len();
     if m < 64 {
         return None;
     }
-    let spec = forward_half(residual);
     let df = 1.0 / (m as f64 * dt_s);
     let j_lo = (lo_hz / df).floor() as usize;
     let j_hi = ((hi_hz / df).ceil() as usize).min(m / 2 - 1);
     if j_hi <= j_lo + 4 {
         return None;
     }
-    let band: Vec<f64> = (j_lo..=j_hi).map(|j| spec[j].norm_sqr()).collect();
+    // The band's bins and a neighbour on each side (`j_hi < m / 2`), from `first`.
+    let first = j_lo.saturating_sub(1);
+    let spec: Vec<Complex64> = (first..=j_hi + 1).map(bin).collect();
+    let at = |j: usize| spec[j - first];
+    let band: Vec<f64> = (j_lo..=j_hi).map(|j| at(j).norm_sqr()).collect();
     let (peak_i, &peak) = band.iter().enumerate().max_by(|a, b| a.1.total_cmp(b.1))?;
     let mut sorted = band.clone();
     sorted.sort_by(|a, b| a.total_cmp(b));
@@ -372,7 +406,7 @@ pub fn find_hum(residual: &[f64], dt_s: f64, lo_hz: f64, hi_hz: f64, snr: f64) -
     let j = j_lo + peak_i;
     let mut frac = 0.0;
     if j > 0 && j + 1 < m / 2 {
-        let (a, b, c) = (spec[j - 1].norm().ln(), spec[j].norm().ln(), spec[j + 1].norm().ln());
+        let (a, b, c) = (at(j - 1).norm().ln(), at(j).norm().ln(), at(j + 1).norm().ln());
         let den = a - 2.0 * b + c;
         if den < 0.0 {
             frac = (0.5 * (a - c) / den).clamp(-0.5, 0.5);

@@ -190,6 +190,33 @@ pub fn end_match(x: &[f64], next: f64) -> Vec<f64> {
     x.iter().enumerate().map(|(n, v)| v - jump * n as f64 / m).collect()
 }
 
+/// Bin `j` of the transform of the ramp `jump n / M` over `M` samples, which [`end_match`]
+/// removes: `jump (M - 1) / 2` in bin 0, else `jump / (e^{-2 pi i j / M} - 1)` (from
+/// `sum_n n z^n = M / (z - 1)` where `z^M = 1`).
+pub fn ramp_bin(m: usize, jump: f64, j: usize) -> Complex64 {
+    if j == 0 {
+        return Complex64::new(jump * (m as f64 - 1.0) / 2.0, 0.0);
+    }
+    // z - 1 with cos - 1 as -2 sin^2(theta / 2), exact for the small angles of the lower bins
+    // of a long window.
+    let theta = 2.0 * std::f64::consts::PI * j as f64 / m as f64;
+    let half = (0.5 * theta).sin();
+    jump / Complex64::new(-2.0 * half * half, -theta.sin())
+}
+
+/// The harmonics `X[k N]`, `k = 0..=k_top`, of the window `x` itself, from those of
+/// [`end_match`]`(x, next)` (`matched`, at least `k_top + 1` of them) and the ramp it removed
+/// ([`ramp_bin`], `jump = next - x[0]`, `first = x[0]`).
+pub fn unmatched_harmonics(
+    w: &CycleWindow,
+    matched: &[Complex64],
+    first: f64,
+    next: f64,
+    k_top: usize,
+) -> Vec<Complex64> {
+    (0..=k_top).map(|k| matched[k] + ramp_bin(w.len, next - first, k * w.n_cycles)).collect()
+}
+
 /// Greatest common divisor.
 pub fn gcd(a: usize, b: usize) -> usize {
     if b == 0 { a } else { gcd(b, a % b) }
@@ -600,6 +627,33 @@ mod tests {
         x[4096 * 3 + 17] += 1e-9; // one sample of the fourth cycle off
         let full = w.harmonics(&forward_half(&x), 30);
         assert_eq!(w.harmonics_of(&x, 30), full);
+    }
+
+    #[test]
+    fn unmatched_harmonics_are_those_of_the_window_as_it_is() {
+        // Three cycles of a drifting, distorted sine whose seam does not close: 2048.7 samples a
+        // cycle, a slow drift and an offset, so that the end match removes a ramp of a few mm.
+        let (per, cycles) = (2048.7, 3usize);
+        let len = (per * cycles as f64) as usize;
+        let w = CycleWindow { len, n_cycles: cycles, dt_s: 1.0 / 2048.0 };
+        let x: Vec<f64> = (0..len)
+            .map(|n| {
+                let ph = 2.0 * PI * n as f64 / per;
+                0.004 + 0.01 * ph.sin() + 0.001 * (3.0 * ph + 0.4).sin() + 2e-7 * n as f64
+            })
+            .collect();
+        let next = x[0] + 0.003;
+        let k_top = 15;
+        let matched = w.harmonics(&forward_half(&end_match(&x, next)), k_top);
+        let direct = w.harmonics(&forward_half(&x), k_top);
+        let closed = unmatched_harmonics(&w, &matched, x[0], next, k_top);
+        let peak = direct.iter().map(|c| c.norm()).fold(0.0, f64::max);
+        assert!(peak > 10.0, "{peak}");
+        for (k, (a, b)) in closed.iter().zip(&direct).enumerate() {
+            assert!((a - b).norm() < 1e-12 * peak, "harmonic {k}: {a} against {b}");
+            // the ramp is a large part of each: a wrong sign or scale would show
+            assert!((matched[k] - b).norm() > 1e-6 * peak, "harmonic {k}");
+        }
     }
 
     #[test]
