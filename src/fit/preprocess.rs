@@ -298,7 +298,10 @@ pub fn tracking_of(
     amplitude_m: f64,
 ) -> Tracking {
     let reference: Vec<Complex64> = match command {
-        Some(cmd) => w.harmonics(&forward_half(cmd), hs.len() - 1),
+        // A logged command repeats after the window's sampled phases where its period is whole
+        // samples (the controller's wave, printed to the export's digits): then one period's
+        // transform is enough (`CycleWindow::harmonics_of`).
+        Some(cmd) => w.harmonics_of(cmd, hs.len() - 1),
         None => {
             // The fundamental bin of sin(phase0 + w t) is (M/2) e^{i(phase0 - pi/2)}.
             let phase0 = hs[1].arg() + std::f64::consts::FRAC_PI_2;
@@ -759,6 +762,14 @@ mod tests {
         // The command, when logged, is the reference.
         let t = tracking(&w, &short, Some(&short), Wave::Sin, 0.008);
         assert!((t.amplitude_ratio - 1.0).abs() < 1e-9 && t.distortion < 1e-9, "{t:?}");
+        // One that repeats exactly (one cycle's samples four times, read from one period's
+        // transform): the measured sine against it, as against its whole window's transform.
+        let repeated: Vec<f64> = short[..2048].iter().cycle().take(len).copied().collect();
+        // The sine has the command's fundamental over 0.85 and none of its third harmonic
+        // (0.0008 of 0.0068), which the amplitude ratio scales.
+        let t = tracking(&w, &good, Some(&repeated), Wave::Sin, 0.008);
+        assert!((t.amplitude_ratio - 1.0 / 0.85).abs() < 1e-6, "{t:?}");
+        assert!((t.distortion - 0.0008 / 0.0068 / 0.85).abs() < 1e-6, "{t:?}");
     }
 
     #[test]
