@@ -379,15 +379,7 @@ impl<'a> PeriodicBench<'a> {
     /// One simulated cycle on `len` window samples of step `dt`.
     pub fn window_force_of_cycle(&self, cycle: &[f64], len: usize, dt: f64) -> Vec<f64> {
         let points = self.plan.points;
-        let per = self.dt_sim * points as f64;
-        (0..len)
-            .map(|n| {
-                let u = ((n as f64 * dt) / per).fract() * points as f64;
-                let i = u.floor() as usize % points;
-                let a = u - u.floor();
-                cycle[i] * (1.0 - a) + cycle[(i + 1) % points] * a
-            })
-            .collect()
+        cycle_on_samples(&cycle[..points], self.dt_sim * points as f64, len, dt)
     }
 
     /// Whitened residual rows (measured minus model), odd harmonics only.
@@ -598,6 +590,27 @@ fn cost_of(r: &[f64]) -> f64 {
 pub fn friction_share_of(p: f64) -> f64 {
     let s = p.abs() % 2.0;
     if s > 1.0 { 2.0 - s } else { s }
+}
+
+/// The periodic series of one cycle `cycle` (its points equally spaced over `per` seconds)
+/// on `len` samples `dt` apart, by linear interpolation in phase.
+fn cycle_on_samples(cycle: &[f64], per: f64, len: usize, dt: f64) -> Vec<f64> {
+    let points = cycle.len();
+    // The phase's whole and fractional parts by conversions to integers, which equal `trunc` and
+    // `floor` for these non-negative values below 2^52 (without SSE4.1 those two are software
+    // calls, three a sample: 0.9 % of a campaign fit's CPU); `u` is below `points`, or equal to
+    // it by rounding.
+    (0..len)
+        .map(|n| {
+            let cycles = (n as f64 * dt) / per;
+            let u = (cycles - (cycles as u64) as f64) * points as f64;
+            let whole = u as usize;
+            let a = u - whole as f64;
+            let i = if whole == points { 0 } else { whole };
+            let next = if i + 1 == points { 0 } else { i + 1 };
+            cycle[i] * (1.0 - a) + cycle[next] * a
+        })
+        .collect()
 }
 
 /// Harmonics the output-error fit compares: those of the window, at most [`OE_HARMONICS`]
@@ -2595,6 +2608,32 @@ mod tests {
         let mut x = [0.0; NP];
         x[..7].copy_from_slice(&[p.inertance_kg, 4500.0, 44.0, 1.0 / 2.2e6, 0.0, 0.07e-3, 0.2]);
         assert_eq!(bench.rows(), bench.residuals(&x).len());
+    }
+
+    #[test]
+    fn a_cycle_on_the_samples_is_the_floor_and_fract_interpolation() {
+        // The reference: the phase's fractional part and its floor as f64 functions.
+        let reference = |cycle: &[f64], per: f64, len: usize, dt: f64| -> Vec<f64> {
+            let points = cycle.len();
+            (0..len)
+                .map(|n| {
+                    let u = ((n as f64 * dt) / per).fract() * points as f64;
+                    let i = u.floor() as usize % points;
+                    let a = u - u.floor();
+                    cycle[i] * (1.0 - a) + cycle[(i + 1) % points] * a
+                })
+                .collect()
+        };
+        let mut rng = crate::model::measurement::NoiseRng::new(5);
+        for (points, per, dt, len) in [
+            (2048, 0.5, 1.0 / 2048.0, 20480),
+            (1000, 3.3, 1.0 / 2048.0, 30000),
+            (7, 1.0, 0.1, 1000),
+            (128, 0.1, 1.0 / 2048.0, 9000),
+        ] {
+            let cycle: Vec<f64> = (0..points).map(|_| rng.normal()).collect();
+            assert_eq!(cycle_on_samples(&cycle, per, len, dt), reference(&cycle, per, len, dt), "{points} points");
+        }
     }
 
     #[test]
