@@ -2018,8 +2018,12 @@ fn vmi_inertance(
     let nodes = nodes.max(2);
     let speeds: Vec<f64> = prep.velocity_m_s.iter().map(|v| g * v.abs()).collect();
     let top = speeds.iter().fold(0.0f64, |m, w| m.max(*w));
-    let law = |p: &[f64; NP], w: f64| VmiShape::from_vector(p[0], &p[SHAPE..]).inertance_at(w, stops);
-    let mean = |p: &[f64; NP]| speeds.iter().map(|&w| law(p, w)).sum::<f64>() / speeds.len().max(1) as f64;
+    let law_of = |p: &[f64; NP]| VmiShape::from_vector(p[0], &p[SHAPE..]).inertance_law(stops);
+    let law = |p: &[f64; NP], w: f64| law_of(p).at(w);
+    let mean = |p: &[f64; NP]| {
+        let law = law_of(p);
+        speeds.iter().map(|&w| law.at(w)).sum::<f64>() / speeds.len().max(1) as f64
+    };
     let relevant: Vec<(usize, usize)> =
         free.iter().enumerate().filter(|(_, i)| **i == 0 || **i >= SHAPE).map(|(c, &i)| (c, i)).collect();
     let estimate = |value: &dyn Fn(&[f64; NP]) -> f64| {

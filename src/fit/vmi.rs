@@ -92,17 +92,52 @@ impl VmiShape {
     /// Quasi-static inertance at flywheel speed `omega` (the slider at its equilibrium
     /// `gamma = k gamma_0 / (k - m w^2)` between the stops), kg.
     pub fn inertance_at(&self, omega_rad_s: f64, stops: &SliderStops) -> f64 {
-        let w = omega_rad_s.abs();
-        if self.increment_kg <= 0.0 || w <= self.omega_on_rad_s {
-            return self.b_min_kg;
-        }
-        if w >= self.omega_full_rad_s {
-            return self.b_min_kg + self.increment_kg;
-        }
+        self.inertance_law(stops).at(omega_rad_s)
+    }
+
+    /// [`VmiShape::inertance_at`] with the constants of the shape and stops made once, for many
+    /// speeds.
+    pub fn inertance_law(&self, stops: &SliderStops) -> InertanceLaw {
         let (g0, g1) = (stops.gamma_min_m, stops.gamma_max_m);
         let kappa = self.spring_rate2(stops);
-        let gamma = (g0 * (kappa - self.omega_on_rad_s.powi(2)) / (kappa - w * w)).clamp(g0, g1);
-        self.b_min_kg + self.increment_kg * (gamma * gamma - g0 * g0) / (g1 * g1 - g0 * g0)
+        InertanceLaw {
+            shape: *self,
+            g0,
+            g1,
+            kappa,
+            numerator: g0 * (kappa - self.omega_on_rad_s.powi(2)),
+            g0_squared: g0 * g0,
+            span: g1 * g1 - g0 * g0,
+        }
+    }
+}
+
+/// The inertance of a [`VmiShape`] between its stops as a function of the flywheel speed
+/// ([`VmiShape::inertance_law`]).
+#[derive(Debug, Clone, Copy)]
+pub struct InertanceLaw {
+    shape: VmiShape,
+    g0: f64,
+    g1: f64,
+    kappa: f64,
+    numerator: f64,
+    g0_squared: f64,
+    span: f64,
+}
+
+impl InertanceLaw {
+    /// The inertance at flywheel speed `omega`, kg.
+    pub fn at(&self, omega_rad_s: f64) -> f64 {
+        let s = &self.shape;
+        let w = omega_rad_s.abs();
+        if s.increment_kg <= 0.0 || w <= s.omega_on_rad_s {
+            return s.b_min_kg;
+        }
+        if w >= s.omega_full_rad_s {
+            return s.b_min_kg + s.increment_kg;
+        }
+        let gamma = (self.numerator / (self.kappa - w * w)).clamp(self.g0, self.g1);
+        s.b_min_kg + s.increment_kg * (gamma * gamma - self.g0_squared) / self.span
     }
 }
 
