@@ -191,28 +191,55 @@ fn compliance_prior(k: &Estimate) -> Option<(f64, f64)> {
     (c.is_finite() && c > 0.0 && se.is_finite() && se >= 0.0).then_some((c, se))
 }
 
-/// Solve the symmetric normal equations `N d = g` with column equilibration, dropping the
-/// directions the data do not determine (eigenvalues below `1e-10` of the largest): no step along
-/// them, and variance `1e300` in the returned inverse (i.e. "unknown").
-fn solve_normal(n: &DMatrix<f64>, g: &DVector<f64>) -> (DVector<f64>, DMatrix<f64>) {
+/// The symmetric normal matrix `N` with column equilibration: the scales `d` (`1 / sqrt|N_ii|`),
+/// the eigen-decomposition of `D N D` and its largest eigenvalue.
+fn equilibrated_eigen(n: &DMatrix<f64>) -> (Vec<f64>, nalgebra::SymmetricEigen<f64, nalgebra::Dyn>, f64) {
     let p = n.nrows();
     let d: Vec<f64> = (0..p).map(|i| 1.0 / n[(i, i)].abs().sqrt().max(1e-300)).collect();
     let ns = DMatrix::from_fn(p, p, |i, j| n[(i, j)] * d[i] * d[j]);
-    let gs = DVector::from_fn(p, |i, _| g[i] * d[i]);
     let eig = ns.symmetric_eigen();
     let lmax = eig.eigenvalues.iter().cloned().fold(0.0, f64::max);
+    (d, eig, lmax)
+}
+
+/// Whether an eigenvalue `l` of the equilibrated normal matrix is a direction the data
+/// determine: above `1e-10` of the largest, `lmax`.
+fn determined(l: f64, lmax: f64) -> bool {
+    l > 1e-10 * lmax && l > 0.0
+}
+
+/// Solve the symmetric normal equations `N d = g` with column equilibration, dropping the
+/// directions the data do not determine (eigenvalues below `1e-10` of the largest): no step
+/// along them.
+fn solve_normal(n: &DMatrix<f64>, g: &DVector<f64>) -> DVector<f64> {
+    let (d, eig, lmax) = equilibrated_eigen(n);
+    let p = n.nrows();
+    let gs = DVector::from_fn(p, |i, _| g[i] * d[i]);
     let mut step = DVector::zeros(p);
+    for (k, &l) in eig.eigenvalues.iter().enumerate() {
+        if determined(l, lmax) {
+            let v = eig.eigenvectors.column(k);
+            step += v * (v.dot(&gs) / l);
+        }
+    }
+    DVector::from_fn(p, |i, _| step[i] * d[i])
+}
+
+/// The inverse of the symmetric normal matrix `N`, equilibrated as in [`solve_normal`], with
+/// variance `1e300` (i.e. "unknown") along the directions the data do not determine.
+fn normal_inverse(n: &DMatrix<f64>) -> DMatrix<f64> {
+    let (d, eig, lmax) = equilibrated_eigen(n);
+    let p = n.nrows();
     let mut inv = DMatrix::zeros(p, p);
     for (k, &l) in eig.eigenvalues.iter().enumerate() {
         let v = eig.eigenvectors.column(k);
-        if l > 1e-10 * lmax && l > 0.0 {
-            step += v * (v.dot(&gs) / l);
+        if determined(l, lmax) {
             inv += v * v.transpose() / l;
         } else {
             inv += v * v.transpose() * 1e300;
         }
     }
-    (DVector::from_fn(p, |i, _| step[i] * d[i]), DMatrix::from_fn(p, p, |i, j| inv[(i, j)] * d[i] * d[j]))
+    DMatrix::from_fn(p, p, |i, j| inv[(i, j)] * d[i] * d[j])
 }
 
 /// Two-sided 95 % quantile of Student's t with `dof` degrees of freedom: exact for 1 and 2,
@@ -321,7 +348,7 @@ impl Problem<'_> {
         }
         n[(5, 5)] = 1.0;
         g[5] = 0.0;
-        let (d, _) = solve_normal(&n, &g);
+        let d = solve_normal(&n, &g);
         st.theta0 += d[0];
         st.p += d[1];
         st.q += d[2];
@@ -573,7 +600,7 @@ impl Problem<'_> {
         // Restrict to the fitted parameters (a held compliance is a separate budget line).
         let idx: Vec<usize> = (0..k).collect();
         let sub = |m: &DMatrix<f64>| DMatrix::from_fn(k, k, |a, b| m[(idx[a], idx[b])]);
-        let (_, ninv) = solve_normal(&sub(&nmat), &DVector::zeros(k));
+        let ninv = normal_inverse(&sub(&nmat));
         // Delete-one-bin jackknife of the linearised fit: without bin c the estimate moves by
         // -(N - N_c)^-1 u_c (N_c, u_c its J^T J and J^T r). Unlike the plain cluster sandwich it
         // accounts for the leverage of a bin, which matters when a fast take is sampled at only
@@ -584,8 +611,7 @@ impl Problem<'_> {
             .values()
             .map(|(cn, cu)| {
                 let without = DMatrix::from_fn(k, k, |a, b| nk[(a, b)] - cn[a][b]);
-                let (d, _) = solve_normal(&without, &DVector::from_fn(k, |a, _| -cu[a]));
-                d
+                solve_normal(&without, &DVector::from_fn(k, |a, _| -cu[a]))
             })
             .collect();
         let mean = deltas.iter().fold(DVector::<f64>::zeros(k), |acc, d| acc + d) / g_bins.max(1) as f64;
