@@ -43,12 +43,19 @@ pub fn holdout_nrmse(prep: &Prepared) -> Option<f64> {
         scale += row(i).map(|x| x * x);
     }
     let scale = scale.map(|s| if s > 0.0 { (cut as f64 / s).sqrt() } else { 0.0 });
+    // The normal matrix's upper triangle, mirrored after (`r_i r_j` is `r_j r_i`, bit for bit:
+    // the full outer product's sums).
     let (mut ata, mut aty) = (Matrix4::zeros(), Vector4::zeros());
     for i in 0..cut {
         let r = row(i).component_mul(&scale);
-        ata += r * r.transpose();
+        for a in 0..4 {
+            for b in a..4 {
+                ata[(a, b)] += r[a] * r[b];
+            }
+        }
         aty += r * prep.force_n[i];
     }
+    ata.fill_lower_triangle_with_upper_triangle();
     let theta = ata.cholesky()?.solve(&aty).component_mul(&scale);
     let test = &prep.force_n[cut..];
     let mean = test.iter().sum::<f64>() / test.len() as f64;
