@@ -135,9 +135,21 @@ impl Mts<'_> {
         let s = catmull_rom(self.s, i, a);
         let f = catmull_rom(self.f, i, a);
         let (lo, hi) = (t - self.h, t + self.h);
-        let sd = (interp(self.s, self.t0, self.dt, hi) - interp(self.s, self.t0, self.dt, lo)) / (2.0 * self.h);
-        let fd = (interp(self.f, self.t0, self.dt, hi) - interp(self.f, self.t0, self.dt, lo)) / (2.0 * self.h);
+        let ([s_hi, f_hi], [s_lo, f_lo]) = (self.interp(hi), self.interp(lo));
+        let sd = (s_hi - s_lo) / (2.0 * self.h);
+        let fd = (f_hi - f_lo) / (2.0 * self.h);
         [s, sd, f - self.f0, fd]
+    }
+
+    /// [`interp`] of `S` and `F` at time `t`, the position found once for both (their samples
+    /// are the same MTS frame's, as `Mts::at`'s cubic takes them).
+    #[inline(always)]
+    fn interp(&self, t: f64) -> [f64; 2] {
+        let n = self.s.len();
+        let u = ((t - self.t0) / self.dt).clamp(0.0, (n - 1) as f64);
+        let i = (u as usize).min(n - 2);
+        let a = u - i as f64;
+        [self.s[i] * (1.0 - a) + self.s[i + 1] * a, self.f[i] * (1.0 - a) + self.f[i + 1] * a]
     }
 }
 
@@ -316,8 +328,10 @@ struct Problem<'a> {
 impl Problem<'_> {
     /// Normal equations at `st` over the samples `(index, face, motor side at st.align)`.
     fn normal(&self, st: &Classified, used: impl Iterator<Item = (usize, i8, Motor)>) -> Normal {
-        let mut n = DMatrix::<f64>::zeros(NP, NP);
-        let mut g = DVector::<f64>::zeros(NP);
+        // The sums in arrays on the stack, which the compiler keeps in registers (a matrix on
+        // the heap is loaded and stored at every sample); the same sums in the same order.
+        let mut n = [[0.0f64; NP]; NP];
+        let mut g = [0.0f64; NP];
         for (i, s, m) in used {
             let s = s as f64;
             let res = self.smp.theta[i] - (st.theta0 + st.p * m.x - st.q * s);
@@ -325,16 +339,12 @@ impl Problem<'_> {
             for a in 0..NP {
                 g[a] += row[a] * res;
                 for b in a..NP {
-                    n[(a, b)] += row[a] * row[b];
+                    n[a][b] += row[a] * row[b];
                 }
             }
         }
-        for a in 0..NP {
-            for b in 0..a {
-                n[(a, b)] = n[(b, a)];
-            }
-        }
-        Normal { n, g }
+        let n = DMatrix::from_fn(NP, NP, |a, b| if b >= a { n[a][b] } else { n[b][a] });
+        Normal { n, g: DVector::from_column_slice(&g) }
     }
 
     /// Apply a Gauss-Newton step (the clock parameters limited to a fraction of a period).
@@ -564,7 +574,8 @@ impl Problem<'_> {
         let k = NP - 1;
         let w = 2.0 * PI * frequency_hz;
         let bins_per_cycle = (1.0 / (frequency_hz * dt_e)).floor().max(1.0);
-        let mut nmat = DMatrix::<f64>::zeros(NP, NP);
+        // The sums on the stack (see `normal`).
+        let mut sums = [[0.0f64; NP]; NP];
         // per drive-phase bin: sum of J^T J and of J^T r
         let mut clusters: std::collections::BTreeMap<i64, ([[f64; NP]; NP], [f64; NP])> =
             std::collections::BTreeMap::new();
@@ -581,11 +592,13 @@ impl Problem<'_> {
                 let row = model_row(&m, st.p, s);
                 for a in 0..NP {
                     for b in 0..NP {
-                        nmat[(a, b)] += row[a] * row[b];
+                        sums[a][b] += row[a] * row[b];
                     }
                 }
                 let t_m = st.align.tau + st.align.r * m.dtd;
-                let bin = ((w * t_m).rem_euclid(2.0 * PI) / (2.0 * PI) * bins_per_cycle).floor() as i64;
+                // The cast is the floor of this non-negative phase (without SSE4.1 `floor` is a
+                // software call).
+                let bin = ((w * t_m).rem_euclid(2.0 * PI) / (2.0 * PI) * bins_per_cycle) as i64;
                 let (cn, cu) = clusters.entry(bin).or_insert(([[0.0; NP]; NP], [0.0; NP]));
                 for a in 0..NP {
                     cu[a] += row[a] * res;
@@ -597,6 +610,7 @@ impl Problem<'_> {
             }
             run_dev.push(sum / run.central.len() as f64);
         }
+        let nmat = DMatrix::from_fn(NP, NP, |a, b| sums[a][b]);
         // Restrict to the fitted parameters (a held compliance is a separate budget line).
         let idx: Vec<usize> = (0..k).collect();
         let sub = |m: &DMatrix<f64>| DMatrix::from_fn(k, k, |a, b| m[(idx[a], idx[b])]);
