@@ -127,11 +127,7 @@ impl Mts<'_> {
     /// `(S, S', F - F0, F')` at MTS time `t` (clamped to the record).
     #[inline(always)]
     fn at(&self, t: f64) -> [f64; 4] {
-        let n = self.s.len();
-        let u = ((t - self.t0) / self.dt).clamp(0.0, (n - 1) as f64);
-        // `u >= 0`: the cast truncates, which is the floor (without a libm call).
-        let i = (u as usize).min(n - 2);
-        let a = u - i as f64;
+        let (i, a) = position(self.s.len(), self.t0, self.dt, t);
         let s = catmull_rom(self.s, i, a);
         let f = catmull_rom(self.f, i, a);
         let (lo, hi) = (t - self.h, t + self.h);
@@ -145,19 +141,24 @@ impl Mts<'_> {
     /// are the same MTS frame's, as `Mts::at`'s cubic takes them).
     #[inline(always)]
     fn interp(&self, t: f64) -> [f64; 2] {
-        let n = self.s.len();
-        let u = ((t - self.t0) / self.dt).clamp(0.0, (n - 1) as f64);
-        let i = (u as usize).min(n - 2);
-        let a = u - i as f64;
+        let (i, a) = position(self.s.len(), self.t0, self.dt, t);
         [self.s[i] * (1.0 - a) + self.s[i + 1] * a, self.f[i] * (1.0 - a) + self.f[i + 1] * a]
     }
 }
 
+/// Where time `t` falls in `n` samples from `t0`, `dt` apart (clamped at the ends): the sample
+/// `i` below it (at most `n - 2`) and the fraction `a` of the interval after it.
+#[inline(always)]
+fn position(n: usize, t0: f64, dt: f64, t: f64) -> (usize, f64) {
+    let u = ((t - t0) / dt).clamp(0.0, (n - 1) as f64);
+    // `u >= 0`: the cast truncates, which is the floor (without a libm call).
+    let i = (u as usize).min(n - 2);
+    (i, u - i as f64)
+}
+
 /// Linear interpolation of a uniformly sampled series at time `t` (clamped at the ends).
 fn interp(x: &[f64], t0: f64, dt: f64, t: f64) -> f64 {
-    let u = ((t - t0) / dt).clamp(0.0, (x.len() - 1) as f64);
-    let i = (u as usize).min(x.len() - 2);
-    let a = u - i as f64;
+    let (i, a) = position(x.len(), t0, dt, t);
     x[i] * (1.0 - a) + x[i + 1] * a
 }
 
