@@ -801,12 +801,11 @@ fn fit_take_inner(
     let (mut prep, cmd) = prepare(run, series, opts, out)?;
 
     // Did the frame follow?
-    let tr = match prep.unmatched_displacement_harmonics(preprocess::tracking_harmonics(&prep.window)) {
-        Some(hs) => preprocess::tracking_of(&prep.window, &hs, cmd.as_deref(), run.wave, run.amplitude_mm * 1e-3),
-        None => {
-            preprocess::tracking(&prep.window, &prep.displacement_m, cmd.as_deref(), run.wave, run.amplitude_mm * 1e-3)
-        }
-    };
+    let top = preprocess::tracking_harmonics(&prep.window);
+    let hs = prep
+        .unmatched_displacement_harmonics(top)
+        .unwrap_or_else(|| prep.window.harmonics(&spectral::forward_half(&prep.displacement_m), top));
+    let tr = preprocess::tracking_of(&prep.window, &hs, cmd.as_deref(), run.wave, run.amplitude_mm * 1e-3);
     out.diagnostics.tracking_amplitude_ratio = Some(tr.amplitude_ratio);
     out.diagnostics.tracking_distortion = Some(tr.distortion);
     if !tr.followed(opts.tracking_amplitude_tol, opts.tracking_distortion_tol) {

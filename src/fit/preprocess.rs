@@ -366,9 +366,6 @@ const HUM_BLOCK: usize = 1024;
 /// when it sits exactly on a harmonic of the drive). Returns it when its power is more
 /// than `snr` times the median bin power of the band.
 pub fn find_hum(residual: &[f64], dt_s: f64, lo_hz: f64, hi_hz: f64, snr: f64) -> Option<Hum> {
-    if residual.len() < 64 {
-        return None;
-    }
     let spec = forward_half(residual);
     find_hum_with(residual, &|j| spec[j], dt_s, lo_hz, hi_hz, snr)
 }
@@ -763,7 +760,7 @@ mod tests {
         let t = tracking(&w, &short, Some(&short), Wave::Sin, 0.008);
         assert!((t.amplitude_ratio - 1.0).abs() < 1e-9 && t.distortion < 1e-9, "{t:?}");
         // One that repeats exactly (one cycle's samples four times, read from one period's
-        // transform): the measured sine against it, as against its whole window's transform.
+        // transform), against the measured sine.
         let repeated: Vec<f64> = short[..2048].iter().cycle().take(len).copied().collect();
         // The sine has the command's fundamental over 0.85 and none of its third harmonic
         // (0.0008 of 0.0068), which the amplitude ratio scales.
