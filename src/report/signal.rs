@@ -17,29 +17,31 @@ pub fn decimate_minmax(x: &[f64], y: &[f64], buckets: usize) -> Vec<(f64, f64)> 
     }
     let mut out = Vec::with_capacity(2 * buckets);
     for b in 0..buckets {
-        let lo = b * n / buckets;
-        let hi = (b + 1) * n / buckets;
-        let mut imin = None::<usize>;
-        let mut imax = None::<usize>;
-        for i in lo..hi {
-            if !finite(i) {
+        let (lo, hi) = (b * n / buckets, (b + 1) * n / buckets);
+        // The first sample of the bucket's least `y` and the first of its largest, with the
+        // values kept beside the indices (finite values are below the infinite starts).
+        let (mut imin, mut imax) = (usize::MAX, usize::MAX);
+        let (mut ymin, mut ymax) = (f64::INFINITY, f64::NEG_INFINITY);
+        for (i, (&xi, &v)) in (lo..hi).zip(x[lo..hi].iter().zip(&y[lo..hi])) {
+            if !(xi.is_finite() && v.is_finite()) {
                 continue;
             }
-            if imin.is_none_or(|j| y[i] < y[j]) {
-                imin = Some(i);
+            if v < ymin {
+                (ymin, imin) = (v, i);
             }
-            if imax.is_none_or(|j| y[i] > y[j]) {
-                imax = Some(i);
+            if v > ymax {
+                (ymax, imax) = (v, i);
             }
         }
-        match (imin, imax) {
-            (Some(a), Some(b)) if a == b => out.push((x[a], y[a])),
-            (Some(a), Some(b)) => {
-                let (first, second) = if a < b { (a, b) } else { (b, a) };
-                out.push((x[first], y[first]));
-                out.push((x[second], y[second]));
-            }
-            _ => {}
+        if imin == usize::MAX {
+            continue;
+        }
+        if imin == imax {
+            out.push((x[imin], y[imin]));
+        } else {
+            let (first, second) = (imin.min(imax), imin.max(imax));
+            out.push((x[first], y[first]));
+            out.push((x[second], y[second]));
         }
     }
     out
@@ -294,16 +296,29 @@ struct Cursor<'a> {
     x: &'a [f64],
     y: &'a [f64],
     i: usize,
+    /// Samples per unit of `x` over the whole record (0 where it has no span): the index a
+    /// uniform grid puts `at` at, checked before the walk.
+    per_unit: f64,
 }
 
 impl<'a> Cursor<'a> {
     fn new(x: &'a [f64], y: &'a [f64]) -> Self {
-        Cursor { x, y, i: 0 }
+        let n = x.len().min(y.len());
+        let span = if n > 1 { x[n - 1] - x[0] } else { 0.0 };
+        let per_unit = if span > 0.0 && span.is_finite() { (n - 1) as f64 / span } else { 0.0 };
+        Cursor { x, y, i: 0, per_unit }
     }
     fn at(&mut self, at: f64) -> Option<f64> {
         let n = self.x.len().min(self.y.len());
         if n == 0 || at < self.x[0] || at > self.x[n - 1] {
             return None;
+        }
+        // On a uniform grid (the MTS clock) the bracket is where the record's rate puts it. The
+        // walk below starts from any sample at or before `at` and ends on the last one, so a
+        // guess that misses (an uneven record) costs only the walk it would have taken anyway.
+        let guess = (((at - self.x[0]) * self.per_unit) as usize).min(n - 1);
+        if self.x[guess] <= at && (guess + 1 == n || self.x[guess + 1] > at) {
+            self.i = guess;
         }
         if self.x[self.i] > at {
             self.i = 0;
@@ -437,6 +452,44 @@ mod tests {
         assert!(d.windows(2).all(|w| w[0].0 < w[1].0));
     }
 
+    use proptest::strategy::Strategy as _;
+
+    proptest::proptest! {
+        /// Against the definition, bucket by bucket: the finite samples' first least and first
+        /// largest `y` (ties and missing values drawn often, from a few levels).
+        #[test]
+        fn decimation_keeps_each_buckets_first_extremes(
+            ys in proptest::collection::vec(proptest::prop_oneof![
+                (0u8..4).prop_map(f64::from),
+                proptest::strategy::Just(f64::NAN),
+                -1e3f64..1e3,
+            ], 0..400),
+            buckets in 1usize..60,
+        ) {
+            let x: Vec<f64> = (0..ys.len()).map(|i| if i % 37 == 5 { f64::INFINITY } else { i as f64 }).collect();
+            let got = decimate_minmax(&x, &ys, buckets);
+            let n = ys.len();
+            let mut want = Vec::new();
+            if n <= 2 * buckets {
+                want.extend((0..n).filter(|&i| x[i].is_finite() && ys[i].is_finite()).map(|i| (x[i], ys[i])));
+            } else {
+                for b in 0..buckets {
+                    let ok: Vec<usize> =
+                        (b * n / buckets..(b + 1) * n / buckets).filter(|&i| x[i].is_finite() && ys[i].is_finite()).collect();
+                    let Some(&first) = ok.first() else { continue };
+                    let lo = ok.iter().copied().fold(first, |m, i| if ys[i] < ys[m] { i } else { m });
+                    let hi = ok.iter().copied().fold(first, |m, i| if ys[i] > ys[m] { i } else { m });
+                    let mut picked = vec![lo.min(hi), lo.max(hi)];
+                    picked.dedup();
+                    want.extend(picked.into_iter().map(|i| (x[i], ys[i])));
+                }
+            }
+            // Compared as bits: NaN never enters either.
+            let bits = |v: &[(f64, f64)]| v.iter().map(|(a, b)| (a.to_bits(), b.to_bits())).collect::<Vec<_>>();
+            proptest::prop_assert_eq!(bits(&got), bits(&want));
+        }
+    }
+
     #[test]
     fn energy_of_viscous_damper_is_pi_c_omega_a_squared() {
         // F = c S' + b S'': the inertial part does no work over a cycle, the viscous part
@@ -546,6 +599,17 @@ mod tests {
         let mut queries: Vec<f64> = (0..400).map(|k| 0.0003 * k as f64).collect();
         queries.extend((0..60).map(|k| 0.13 + 0.277 * k as f64));
         queries.extend([x[2000], x[2000], x[2001], x[4999], 0.05, 0.05, -1.0, 17.0, x[4999] + 1e-9]);
+        let mut cursor = Cursor::new(&x, &y);
+        for &q in &queries {
+            assert_eq!(cursor.at(q), interp(&x, &y, q), "at {q}");
+        }
+        // A uniform clock written with rounding (as an export's decimals are), where the rate's
+        // index is right or one off: every sample time, times just beside them, mid-points.
+        let x: Vec<f64> = (0..3000).map(|i| 12.5 + ((i as f64 / 2048.0) * 1e7).round() / 1e7).collect();
+        let y: Vec<f64> = (0..3000).map(|i| (0.003 * i as f64).cos()).collect();
+        let mut queries: Vec<f64> = x.iter().step_by(7).flat_map(|&t| [t, t - 1e-12, t + 1e-12]).collect();
+        queries.extend(x.windows(2).step_by(11).map(|w| 0.5 * (w[0] + w[1])));
+        queries.extend([x[0], x[2999], 12.0, 14.0]);
         let mut cursor = Cursor::new(&x, &y);
         for &q in &queries {
             assert_eq!(cursor.at(q), interp(&x, &y, q), "at {q}");
