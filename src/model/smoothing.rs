@@ -1,7 +1,7 @@
 //! Zero-phase low-pass of a measured displacement before it drives the model: with a stiff
 //! series spring the model turns displacement noise into force (`k_e` or `b w^2` times it).
 
-use rustfft::{FftPlanner, num_complex::Complex64};
+use crate::fit::spectral::{forward_half, inverse_half};
 
 /// Cut-off used to drive the model with a measured take of fundamental `frequency_hz`: twenty
 /// harmonics (enough for the corners of a triangle wave), at least 10 Hz, at most 200 Hz.
@@ -12,6 +12,11 @@ pub fn drive_cutoff_hz(frequency_hz: f64) -> f64 {
 /// `x` low-passed at `cutoff_hz` without phase shift: the straight line through the end points is
 /// removed (so the periodic extension has no jump), the spectrum above the cut-off is removed
 /// with a raised-cosine taper over the last 20 % of the pass band, and the line is added back.
+///
+/// The series less its line is zero at both ends, so it is padded with zeros to a length whose
+/// only factors are 2, 3 and 5 (at most a few per cent longer): the transforms of a campaign's
+/// takes then share a few cached plans (`fit::spectral`) instead of planning an odd length each
+/// (whose twiddle factors were a tenth of a campaign report's CPU).
 pub fn lowpass(x: &[f64], dt_s: f64, cutoff_hz: f64) -> Vec<f64> {
     let n = x.len();
     if n < 4 || dt_s.is_nan() || dt_s <= 0.0 || cutoff_hz.is_nan() || cutoff_hz <= 0.0 {
@@ -19,13 +24,14 @@ pub fn lowpass(x: &[f64], dt_s: f64, cutoff_hz: f64) -> Vec<f64> {
     }
     let (a, b) = (x[0], x[n - 1]);
     let line = |i: usize| a + (b - a) * i as f64 / (n - 1) as f64;
-    let mut buf: Vec<Complex64> = (0..n).map(|i| Complex64::new(x[i] - line(i), 0.0)).collect();
-    let mut planner = FftPlanner::new();
-    planner.plan_fft_forward(n).process(&mut buf);
-    let df = 1.0 / (n as f64 * dt_s);
+    let m = smooth_length(n);
+    let mut detrended: Vec<f64> = (0..n).map(|i| x[i] - line(i)).collect();
+    detrended.resize(m, 0.0);
+    let mut half = forward_half(&detrended);
+    let df = 1.0 / (m as f64 * dt_s);
     let taper_from = 0.8 * cutoff_hz;
-    for (j, v) in buf.iter_mut().enumerate() {
-        let f = j.min(n - j) as f64 * df;
+    for (j, v) in half.iter_mut().enumerate() {
+        let f = j as f64 * df;
         let gain = if f <= taper_from {
             1.0
         } else if f >= cutoff_hz {
@@ -35,13 +41,34 @@ pub fn lowpass(x: &[f64], dt_s: f64, cutoff_hz: f64) -> Vec<f64> {
         };
         *v *= gain;
     }
-    planner.plan_fft_inverse(n).process(&mut buf);
-    buf.iter().enumerate().map(|(i, v)| v.re / n as f64 + line(i)).collect()
+    let filtered = inverse_half(half, m);
+    filtered[..n].iter().enumerate().map(|(i, v)| v + line(i)).collect()
+}
+
+/// The least length at or above `n` whose only prime factors are 2, 3 and 5.
+fn smooth_length(n: usize) -> usize {
+    let smooth = |mut m: usize| {
+        for p in [2, 3, 5] {
+            while m.is_multiple_of(p) {
+                m /= p;
+            }
+        }
+        m == 1
+    };
+    (n.max(1)..).find(|&m| smooth(m)).expect("a 5-smooth length")
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn padded_lengths_are_the_next_with_factors_2_3_5() {
+        // 7 -> 8, 11 -> 12, 13 -> 15, 49 -> 50, 2048 stays, 83457 -> 84375 = 3^3 5^5 (none between).
+        for (n, m) in [(1, 1), (7, 8), (11, 12), (13, 15), (49, 50), (2048, 2048), (83_457, 84_375)] {
+            assert_eq!(smooth_length(n), m, "{n}");
+        }
+    }
 
     #[test]
     fn passes_the_wave_and_removes_high_frequencies() {
