@@ -1939,9 +1939,10 @@ fn finish(
         input_harmonics: input_harmonics(prep, plan.points),
     };
     let (cov, mut to_converged) = super::uncertainty::simulated_fit_covariance(prep, &sim)?;
-    // A shift that is not finite (a direction the Jacobian barely sees, such as the speeds of
-    // sliders that hardly move) leaves the estimates at the plan step's optimum.
-    if !to_converged.iter().all(|v| v.is_finite()) {
+    // A shift that is not finite, or that leaves the region where one Gauss-Newton step can be
+    // trusted (a direction the Jacobian barely sees, such as the speeds of sliders that hardly
+    // move), leaves the estimates at the plan step's optimum; its size stays in the covariance.
+    if !shift_is_local(&to_converged, &q, free, &typical) {
         to_converged.fill(0.0);
     }
     // F0 from the mean force: the model's mean with F0 = 0 against the measured mean. The
@@ -1998,6 +1999,21 @@ fn finish(
         evaluations: bench.evaluations.get() + other_evaluations,
         reduced_chi2: cov.chi2 / cov.dof as f64,
     })
+}
+
+/// Whether the converged-step shift `shift` of the `free` parameters of `q` is finite and
+/// leaves each magnitude (b, c, f, the compliance, the gap, the sliders' increment, speeds and
+/// lag) on its side of zero: no more than its size (at least its typical size, `typical`).
+/// The offset and the friction split's parameter take any value. The integrator's bias at the
+/// fine plan's step is a per cent or so of a parameter (thesis campaign, seed 1: the largest
+/// shift of each take has a median of 0.7 % and a p90 of 7 %); a shift past zero lies outside
+/// the region where one Gauss-Newton step describes the model. On a single free-slider take
+/// (8 mm / 2 Hz, no campaign hint) the step moved the inertance at the inner stop from 456 to
+/// -4437 kg and the sliders' speeds by thousands of rad/s, which zeroed the reported b(omega).
+fn shift_is_local(shift: &DVector<f64>, q: &[f64; NP], free: &[usize], typical: &[f64; NP]) -> bool {
+    free.iter()
+        .zip(shift.iter())
+        .all(|(&i, d)| d.is_finite() && (i == 4 || i == 6 || d.abs() <= q[i].abs().max(typical[i])))
 }
 
 /// `b(omega)` of a free VMI flywheel at `nodes` speeds equally spaced up to the take's peak
@@ -2097,6 +2113,24 @@ mod tests {
     /// A take simulated by the model itself (noise added to the force), cut to whole cycles.
     fn take(p: &DeviceParams, amp: f64, freq: f64, cycles: usize, noise: f64, seed: u64) -> Prepared {
         take_after(p, amp, freq, cycles, noise, seed, 6.0f64.max((3.0 * freq).ceil()))
+    }
+
+    #[test]
+    fn a_converged_step_shift_is_applied_only_where_it_keeps_each_magnitude_on_its_side_of_zero() {
+        let q = point_of(&truth());
+        let typical = [1.0; NP];
+        let free = [0, 1, 4, 6];
+        let shift = |d: [f64; 4]| DVector::from_row_slice(&d);
+        // A per-cent shift of each, and any shift of the offset and the split's parameter.
+        assert!(shift_is_local(&shift([0.01 * q[0], -0.01 * q[1], 1e3, -50.0]), &q, &free, &typical));
+        // The inertance carried past zero (its whole size and a little more), a damping shift
+        // beyond its size, or a shift that is not finite: none is applied.
+        assert!(!shift_is_local(&shift([-1.01 * q[0], 0.0, 0.0, 0.0]), &q, &free, &typical));
+        assert!(!shift_is_local(&shift([0.0, 1.01 * q[1], 0.0, 0.0]), &q, &free, &typical));
+        assert!(!shift_is_local(&shift([0.0, 0.0, f64::NAN, 0.0]), &q, &free, &typical));
+        // Where a magnitude is below its typical size, that size is the scale.
+        let small = [0.5; NP];
+        assert!(shift_is_local(&shift([0.9, 0.9, 0.0, 0.0]), &small, &free, &typical));
     }
 
     #[test]
