@@ -834,6 +834,7 @@ fn the_overlay_scores_as_the_fit_on_takes_whose_stiffness_and_dead_band_go_unrep
         flywheel_friction_share: Some(truth.flywheel_friction_n / f_total),
         k_e_n_per_m: Some(truth.series_stiffness_n_per_m),
         backlash_force_mm: Some(2e3 * truth.backlash_half_m),
+        sliders: None,
     };
     for (amplitude_mm, frequency_hz, unreported) in [
         (5.0, 1.0, &["k_e_unidentifiable", "backlash_unidentifiable"][..]),
@@ -870,4 +871,58 @@ fn the_overlay_scores_as_the_fit_on_takes_whose_stiffness_and_dead_band_go_unrep
         // band and the split): what this test tells apart.
         assert!(reported > 5.0 * bound, "{msg}");
     }
+}
+
+#[test]
+fn the_overlay_of_a_free_vmi_flywheel_scores_as_the_fit() {
+    use benchproc::fit::vmi::VmiShape;
+    use benchproc::fit::{FitOptions, fit_take, table};
+    use benchproc::report::input::FittedModel;
+    use benchproc::runname::{Config, Wave};
+    // The thesis VF flywheel (model.md: the sliders leave the inner stop at 20 rad/s of flywheel
+    // speed and reach the outer one at 60 rad/s) at 8 mm / 2 Hz, whose peak flywheel speed G S'
+    // carries them across the tracks every half-cycle.
+    let rig = RigConstants::default();
+    let truth = benchproc::model::DeviceParams {
+        load_cell_offset_n: 4.0,
+        ..benchproc::model::DeviceParams::thesis_default(Config::VF, &rig)
+    };
+    let vmi = truth.vmi.clone().expect("the VF flywheel has sliders");
+    let g2 = rig.transmission_rad_per_m().powi(2);
+    let b_at = |gamma: f64| vmi.inertia_kg_m2(gamma) * g2;
+    let f_total = truth.motor_friction_n + truth.flywheel_friction_n;
+    let truth_model = FittedModel {
+        b_kg: Some(truth.inertance_kg),
+        c_ns_per_m: Some(truth.damping_ns_per_m),
+        f_n: Some(f_total),
+        flywheel_friction_share: Some(truth.flywheel_friction_n / f_total),
+        k_e_n_per_m: Some(truth.series_stiffness_n_per_m),
+        backlash_force_mm: Some(2e3 * truth.backlash_half_m),
+        sliders: Some(VmiShape {
+            b_min_kg: b_at(vmi.gamma_min_m),
+            increment_kg: b_at(vmi.gamma_max_m) - b_at(vmi.gamma_min_m),
+            omega_on_rad_s: 20.0,
+            omega_full_rad_s: 60.0,
+            lag_s: vmi.slider_damping_ns_per_m / vmi.spring_n_per_m,
+        }),
+    };
+    let run = RunName { config: Config::VF, wave: Wave::Sin, amplitude_mm: 8.0, frequency_hz: 2.0 };
+    let series = bench_take(&truth, &run, 8, 12);
+    let fit = fit_take(&run, 1, &run.id(), &series, &rig, &FitOptions::default());
+    let df = table::fits_frame(std::slice::from_ref(&fit), rig.transmission_rad_per_m()).unwrap();
+    let row = benchproc::report::load::fit_rows(&df).remove(0);
+    assert!(row.model.sliders.is_some(), "{}: the fit's model has no sliders: {:?}", run.id(), row.model);
+    let fit_nrmse = row.nrmse.unwrap();
+    let overlay = overlay_nrmse(&row, &run, &series);
+    // The same model with the sliders locked at the inner stop (what the overlay drew before
+    // the store kept the sliders).
+    let locked =
+        overlay_nrmse(&FitRow { model: FittedModel { sliders: None, ..row.model }, ..row.clone() }, &run, &series);
+    let floor = overlay_nrmse(&FitRow { model: truth_model, ..row.clone() }, &run, &series);
+    // As in the CF test above: overlay^2 <= fit^2 + floor^2.
+    let bound = (fit_nrmse.powi(2) + floor.powi(2)).sqrt();
+    let msg = format!("{}: overlay {overlay}, sliders locked {locked}, fit {fit_nrmse}, truth {floor}", run.id());
+    assert!(overlay <= bound, "{msg}");
+    // Drawn with the sliders locked it misses by far: what this test tells apart.
+    assert!(locked > 5.0 * bound, "{msg}");
 }

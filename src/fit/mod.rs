@@ -246,6 +246,9 @@ pub struct Diagnostics {
     pub model_f_n: Option<f64>,
     pub model_flywheel_friction_share: Option<f64>,
     pub model_k_e_n_per_m: Option<f64>,
+    /// The sliders' shape in that model, where the sliders were fitted (a free VMI flywheel whose
+    /// force needed them; `b_min_kg` is `model_b_kg`). `None`: a constant inertia.
+    pub model_sliders: Option<vmi::VmiShape>,
 }
 
 impl TakeFit {
@@ -958,6 +961,7 @@ fn fit_take_inner(
         out.diagnostics.model_flywheel_friction_share =
             Some(out.diagnostics.flywheel_friction_share.unwrap_or(opts.flywheel_friction_share));
         out.diagnostics.model_k_e_n_per_m = oe.k_e.map(|k| k.value);
+        out.diagnostics.model_sliders = oe.sliders;
         predicted = Some(oe.predicted_force.clone());
     }
     let predicted = predicted.unwrap_or_else(|| prep.rigid_force(&rigid.solution.theta));

@@ -168,6 +168,10 @@ pub fn fits_frame(fits: &[TakeFit], g: f64) -> PolarsResult<DataFrame> {
         f64col("model_f_n", &|f| f.diagnostics.model_f_n),
         f64col("model_flywheel_friction_share", &|f| f.diagnostics.model_flywheel_friction_share),
         f64col("model_k_e_n_per_m", &|f| f.diagnostics.model_k_e_n_per_m),
+        f64col("model_vmi_increment_kg", &|f| f.diagnostics.model_sliders.map(|v| v.increment_kg)),
+        f64col("model_vmi_omega_on_rad_s", &|f| f.diagnostics.model_sliders.map(|v| v.omega_on_rad_s)),
+        f64col("model_vmi_omega_full_rad_s", &|f| f.diagnostics.model_sliders.map(|v| v.omega_full_rad_s)),
+        f64col("model_vmi_lag_s", &|f| f.diagnostics.model_sliders.map(|v| v.lag_s)),
         strcol("message", &|f| f.message.clone()),
     ]);
     DataFrame::new(fits.len(), cols)

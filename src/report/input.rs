@@ -179,6 +179,8 @@ pub struct FittedModel {
     pub k_e_n_per_m: Option<f64>,
     /// Full dead band as the force sees it, mm.
     pub backlash_force_mm: Option<f64>,
+    /// The VMI sliders' shape, where the fitter's model has free sliders (`b_min_kg` is `b_kg`).
+    pub sliders: Option<crate::fit::vmi::VmiShape>,
 }
 
 /// design.md's `fit` CSV header, in order (the fitter's own).

@@ -11,9 +11,10 @@ use super::ReportError;
 use super::input::{
     BOmegaBin, Campaign, CatalogRow, FIT_COLUMNS, FitRow, FitStatus, FittedModel, TakeInput, TakeSource,
 };
-use crate::model::DeviceParams;
+use crate::fit::vmi::{SliderStops, VmiShape};
 use crate::model::bench::simulate_bench_force;
 use crate::model::smoothing::{drive_cutoff_hz, lowpass};
+use crate::model::{DeviceParams, VmiParams};
 use crate::rig::RigConstants;
 use crate::runname::{Config, RunName, Wave};
 use crate::store::{Store, StoreError, TakeRecord};
@@ -35,6 +36,10 @@ pub fn fit_rows(df: &DataFrame) -> Vec<FitRow> {
         "flywheel_friction_share",
         "model_k_e_n_per_m",
         "backlash_force_mm",
+        "model_vmi_increment_kg",
+        "model_vmi_omega_on_rad_s",
+        "model_vmi_omega_full_rad_s",
+        "model_vmi_lag_s",
     ]
     .iter()
     .map(|n| f(n))
@@ -63,6 +68,12 @@ pub fn fit_rows(df: &DataFrame) -> Vec<FitRow> {
                 flywheel_friction_share: model[3][i].or(model[4][i]),
                 k_e_n_per_m: model[5][i],
                 backlash_force_mm: model[6][i],
+                sliders: match (model[0][i], model[7][i], model[8][i], model[9][i], model[10][i]) {
+                    (Some(b_min_kg), Some(increment_kg), Some(omega_on_rad_s), Some(omega_full_rad_s), Some(lag_s)) => {
+                        Some(VmiShape { b_min_kg, increment_kg, omega_on_rad_s, omega_full_rad_s, lag_s })
+                    }
+                    _ => None,
+                },
             };
             Some(r)
         })
@@ -73,11 +84,12 @@ pub fn fit_rows(df: &DataFrame) -> Vec<FitRow> {
 ///
 /// Where the store has the model behind the fitter's prediction (`FittedModel`, the
 /// output-error stage), that model: its b, c, f split between motor and flywheel bearing, its
-/// compliance (`None`: rigid) and its force-seen dead band, whether reported or not, so that the
-/// overlay is the curve the fit's `nrmse` scored. Otherwise (VF takes, older stores) the reported
-/// columns: friction at the motor (same force while engaged), an undetermined `k_e` rigid and an
-/// undetermined backlash zero.
-pub fn device_of(row: &FitRow) -> Option<DeviceParams> {
+/// compliance (`None`: rigid), its force-seen dead band and its VMI sliders, whether reported or
+/// not, so that the overlay is the curve the fit's `nrmse` scored. The sliders run between the
+/// stops the fitter assumes (the thesis flywheel's, `fit::fit_take`), on the rig's transmission
+/// `rig`. Otherwise (older stores) the reported columns: friction at the motor (same force while
+/// engaged), an undetermined `k_e` rigid and an undetermined backlash zero.
+pub fn device_of(row: &FitRow, rig: &RigConstants) -> Option<DeviceParams> {
     if row.status == FitStatus::Failed {
         return None;
     }
@@ -96,7 +108,10 @@ pub fn device_of(row: &FitRow) -> Option<DeviceParams> {
             series_stiffness_n_per_m: m.k_e_n_per_m.filter(|k| *k > 0.0).unwrap_or(RIGID_N_PER_M),
             backlash_half_m: band_mm * 0.5e-3,
             load_cell_offset_n,
-            vmi: None,
+            vmi: m.sliders.and_then(|shape| {
+                let stops = SliderStops::of(&VmiParams::thesis_default());
+                shape.to_params(rig.transmission_rad_per_m(), &stops)
+            }),
         });
     }
     Some(DeviceParams {
@@ -120,7 +135,7 @@ pub fn overlay_force(
     series: &crate::store::TakeSeries,
     dt_s: f64,
 ) -> Option<Vec<f64>> {
-    let d = device_of(fit).filter(|_| dt_s > 0.0)?;
+    let d = device_of(fit, rig).filter(|_| dt_s > 0.0)?;
     let drive = lowpass(&series.displacement_m, dt_s, drive_cutoff_hz(fit.frequency_hz));
     Some(simulate_bench_force(&d, rig, dt_s, &drive))
 }
@@ -233,8 +248,32 @@ mod tests {
             flywheel_friction_share: Some(0.25),
             k_e_n_per_m: Some(2.0e6),
             backlash_force_mm: Some(0.1),
+            sliders: None,
         };
         r
+    }
+
+    /// Free sliders of the fitter's model (a VF take): 400 kg at the inner stop, 150 kg more at
+    /// the outer one, leaving the inner stop at 25 rad/s and reaching the outer at 70 rad/s.
+    fn vf_sliders() -> VmiShape {
+        VmiShape { b_min_kg: 400.0, increment_kg: 150.0, omega_on_rad_s: 25.0, omega_full_rad_s: 70.0, lag_s: 0.05 }
+    }
+
+    #[test]
+    fn the_overlay_of_a_free_vmi_flywheel_has_its_fitted_sliders() {
+        // The sliders between the thesis flywheel's stops (model.md: 22.5 and 37.5 mm), as the
+        // fitter's bench sets them up from the same shape.
+        let rig = RigConstants::default();
+        let mut r = row_with_model();
+        r.model.sliders = Some(vf_sliders());
+        let vmi = device_of(&r, &rig).unwrap().vmi.expect("sliders in the overlay's model");
+        assert_eq!((vmi.gamma_min_m, vmi.gamma_max_m), (0.0225, 0.0375));
+        let stops = SliderStops { gamma_min_m: 0.0225, gamma_max_m: 0.0375 };
+        assert_eq!(Some(&vmi), vf_sliders().to_params(rig.transmission_rad_per_m(), &stops).as_ref());
+        // Its inertance at the stops is the shape's: b = (J_0 + M_s gamma^2) G^2 (eq. 4.17-4.18).
+        let g2 = rig.transmission_rad_per_m().powi(2);
+        let b_at = |gamma: f64| vmi.inertia_kg_m2(gamma) * g2;
+        assert!((b_at(0.0225) - 400.0).abs() < 1e-9 && (b_at(0.0375) - 550.0).abs() < 1e-9);
     }
 
     #[test]
@@ -242,7 +281,7 @@ mod tests {
         // By hand: f = 40 N split 25 % to the bearing gives 10 N there and 30 N at the motor;
         // a 0.1 mm band is a half-gap of 0.05 mm; b, c and k_e as fitted though not reported,
         // the encoder's 0.3 mm not used where the force saw its own band; F0 as reported.
-        let d = device_of(&row_with_model()).unwrap();
+        let d = device_of(&row_with_model(), &RigConstants::default()).unwrap();
         assert_eq!(
             d,
             DeviceParams {
@@ -259,7 +298,7 @@ mod tests {
         // A rigid fitted model (no compliance) stays rigid.
         let mut r = row_with_model();
         r.model.k_e_n_per_m = None;
-        assert_eq!(device_of(&r).unwrap().series_stiffness_n_per_m, 1e12);
+        assert_eq!(device_of(&r, &RigConstants::default()).unwrap().series_stiffness_n_per_m, 1e12);
     }
 
     #[test]
@@ -267,16 +306,16 @@ mod tests {
         // An older store (or a VF take): reported b, c, f at the motor, rigid, encoder backlash.
         let mut r = row_with_model();
         r.model = FittedModel::default();
-        assert_eq!(device_of(&r), None, "no b reported, no fitted model: no overlay");
+        assert_eq!(device_of(&r, &RigConstants::default()), None, "no b reported, no fitted model: no overlay");
         r.b_kg = Some(365.0);
-        let d = device_of(&r).unwrap();
+        let d = device_of(&r, &RigConstants::default()).unwrap();
         assert_eq!(
             (d.inertance_kg, d.damping_ns_per_m, d.motor_friction_n, d.flywheel_friction_n),
             (365.0, 2000.0, 50.0, 0.0)
         );
         assert_eq!((d.series_stiffness_n_per_m, d.backlash_half_m), (1e12, 0.15e-3));
         r.status = FitStatus::Failed;
-        assert_eq!(device_of(&r), None);
+        assert_eq!(device_of(&r, &RigConstants::default()), None);
     }
 
     #[test]
@@ -296,9 +335,10 @@ mod tests {
         (dg.model_b_kg, dg.model_c_ns_per_m, dg.model_f_n) = (Some(400.0), Some(1800.0), Some(40.0));
         (dg.model_flywheel_friction_share, dg.model_k_e_n_per_m, dg.backlash_force_mm) =
             (Some(0.25), Some(2.0e6), Some(0.1));
+        dg.model_sliders = Some(vf_sliders());
         let df = table::fits_frame(&[tf], RigConstants::default().transmission_rad_per_m()).unwrap();
         let rows = fit_rows(&df);
-        assert_eq!(rows[0].model, row_with_model().model);
+        assert_eq!(rows[0].model, FittedModel { sliders: Some(vf_sliders()), ..row_with_model().model });
         // The CSV keeps design.md's columns only.
         assert!(!table::COLUMNS.iter().any(|c| c.starts_with("model_")));
         // A frame without those columns (an older store) loads with an empty model.
@@ -310,6 +350,10 @@ mod tests {
             "model_k_e_n_per_m",
             "backlash_force_mm",
             "flywheel_friction_share",
+            "model_vmi_increment_kg",
+            "model_vmi_omega_on_rad_s",
+            "model_vmi_omega_full_rad_s",
+            "model_vmi_lag_s",
         ]);
         assert_eq!(fit_rows(&old)[0].model, FittedModel::default());
     }
