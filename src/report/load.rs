@@ -80,6 +80,9 @@ pub fn fit_rows(df: &DataFrame) -> Vec<FitRow> {
         .collect()
 }
 
+/// Series stiffness of a rigid overlay model, N/m (`k_e` undetermined or not in the model).
+const RIGID_N_PER_M: f64 = 1e12;
+
 /// The bench device a fit row describes, for the model overlay (`None` without an inertance).
 ///
 /// Where the store has the model behind the fitter's prediction (`FittedModel`, the
@@ -93,7 +96,6 @@ pub fn device_of(row: &FitRow, rig: &RigConstants) -> Option<DeviceParams> {
     if row.status == FitStatus::Failed {
         return None;
     }
-    const RIGID_N_PER_M: f64 = 1e12;
     let m = &row.model;
     let load_cell_offset_n = row.f0_n.unwrap_or(0.0);
     if let Some(b) = m.b_kg {
@@ -127,8 +129,8 @@ pub fn device_of(row: &FitRow, rig: &RigConstants) -> Option<DeviceParams> {
 }
 
 /// The overlay's model force on a take's samples (uniform step `dt_s`): the bench of
-/// [`device_of`] simulated from rest on the measured displacement, low-passed at the drive
-/// cutoff of the take's frequency. `None` without a device or a step.
+/// [`device_of`] simulated from rest on the measured displacement, low-passed at
+/// [`overlay_cutoff_hz`]. `None` without a device or a step.
 pub fn overlay_force(
     fit: &FitRow,
     rig: &RigConstants,
@@ -136,8 +138,27 @@ pub fn overlay_force(
     dt_s: f64,
 ) -> Option<Vec<f64>> {
     let d = device_of(fit, rig).filter(|_| dt_s > 0.0)?;
-    let drive = lowpass(&series.displacement_m, dt_s, drive_cutoff_hz(fit.frequency_hz));
+    let drive = lowpass(&series.displacement_m, dt_s, overlay_cutoff_hz(fit, &d, dt_s));
     Some(simulate_bench_force(&d, rig, dt_s, &drive))
+}
+
+/// Cut-off of the overlay's drive: the drive cutoff of the take's frequency, and for a triangle
+/// wave through a series spring at least five times the series resonance `sqrt(k_e / b) / 2 pi`
+/// (below 0.4 of the sampling rate). A triangle's corners excite that resonance, which the
+/// measured force rings at; cut near it (20 harmonics of 0.5 Hz are 10 Hz, the thesis device
+/// rings at 13 Hz) the drive loses that excitation and gains the filter's own ringing. On the
+/// thesis campaign (seed 1) the VF triangle takes' overlay NRMSE was a median 46x the fit's
+/// (max 120x), 3.0x (max 5.6x) with this cut-off. A sine has nothing there but displacement
+/// noise, which the spring turns into force: with the same cut-off the sine takes' median rose
+/// from 1.0-1.4x to 1.6-2.0x the fit's, so they keep the drive cutoff.
+pub fn overlay_cutoff_hz(fit: &FitRow, device: &DeviceParams, dt_s: f64) -> f64 {
+    let drive = drive_cutoff_hz(fit.frequency_hz);
+    let k = device.series_stiffness_n_per_m;
+    if fit.wave != Wave::Tri || k >= RIGID_N_PER_M || device.inertance_kg <= 0.0 {
+        return drive;
+    }
+    let resonance_hz = (k / device.inertance_kg).sqrt() / (2.0 * std::f64::consts::PI);
+    drive.max((5.0 * resonance_hz).min(0.4 / dt_s))
 }
 
 /// A store as the report reads it: the catalog, the fit tables and every take's record in
@@ -299,6 +320,29 @@ mod tests {
         let mut r = row_with_model();
         r.model.k_e_n_per_m = None;
         assert_eq!(device_of(&r, &RigConstants::default()).unwrap().series_stiffness_n_per_m, 1e12);
+    }
+
+    #[test]
+    fn a_triangle_drive_keeps_five_times_the_series_resonance() {
+        // By hand: sqrt(3e6 / 463.8) = 80.43 rad/s = 12.80 Hz, five times 64.0 Hz; the drive
+        // cutoff of 0.5 Hz is 10 Hz (20 harmonics, at least 10 Hz).
+        let rig = RigConstants::default();
+        let dt = 1.0 / 2048.0;
+        let tri = RunName { config: Config::CF, wave: Wave::Tri, amplitude_mm: 10.0, frequency_hz: 0.5 };
+        let mut r = FitRow { model: row_with_model().model, ..FitRow::empty(&tri, 1, FitStatus::Ok) };
+        (r.model.b_kg, r.model.k_e_n_per_m) = (Some(463.8), Some(3.0e6));
+        let d = device_of(&r, &rig).unwrap();
+        assert!((overlay_cutoff_hz(&r, &d, dt) - 64.0).abs() < 0.05, "{}", overlay_cutoff_hz(&r, &d, dt));
+        // A sine at the same frequency, and a rigid model, keep the drive cutoff.
+        let sine = FitRow { wave: Wave::Sin, ..r.clone() };
+        assert_eq!(overlay_cutoff_hz(&sine, &device_of(&sine, &rig).unwrap(), dt), 10.0);
+        let mut rigid = r.clone();
+        rigid.model.k_e_n_per_m = None;
+        assert_eq!(overlay_cutoff_hz(&rigid, &device_of(&rigid, &rig).unwrap(), dt), 10.0);
+        // A spring so stiff that five resonances pass 0.4 of the sampling rate: 819.2 Hz.
+        let mut stiff = r.clone();
+        stiff.model.k_e_n_per_m = Some(1e10);
+        assert_eq!(overlay_cutoff_hz(&stiff, &device_of(&stiff, &rig).unwrap(), dt), 0.4 * 2048.0);
     }
 
     #[test]
