@@ -813,38 +813,54 @@ fn overlay_nrmse(row: &FitRow, run: &RunName, series: &TakeSeries) -> f64 {
     signal::rms_and_nrmse(&series.force_n, &resid, w.range()).1
 }
 
-#[test]
-fn the_overlay_scores_as_the_fit_on_takes_whose_stiffness_and_dead_band_go_unreported() {
-    use benchproc::fit::{FitOptions, fit_take, table};
-    use benchproc::report::input::FittedModel;
-    use benchproc::runname::{Config, Wave};
-    // The thesis device (k_e 3 MN/m, a 0.2 mm dead band, friction at both bearings) on CF takes
-    // (no encoder, so no backlash reported): at 5 mm / 1 Hz b w^2 / k_e = 0.005 leaves k_e
-    // unreported too; at 8 mm / 2 Hz k_e is reported.
+/// The thesis device of `config` with a load-cell offset of 4 N, and its parameters as a fitted
+/// model's (the overlay's floor), with the VMI `sliders` given.
+fn thesis_truth(
+    config: benchproc::runname::Config,
+    sliders: Option<benchproc::fit::vmi::VmiShape>,
+) -> (benchproc::model::DeviceParams, benchproc::report::input::FittedModel) {
     let rig = RigConstants::default();
     let truth = benchproc::model::DeviceParams {
         load_cell_offset_n: 4.0,
-        ..benchproc::model::DeviceParams::thesis_default(Config::CF, &rig)
+        ..benchproc::model::DeviceParams::thesis_default(config, &rig)
     };
     let f_total = truth.motor_friction_n + truth.flywheel_friction_n;
-    let truth_model = FittedModel {
+    let model = benchproc::report::input::FittedModel {
         b_kg: Some(truth.inertance_kg),
         c_ns_per_m: Some(truth.damping_ns_per_m),
         f_n: Some(f_total),
         flywheel_friction_share: Some(truth.flywheel_friction_n / f_total),
         k_e_n_per_m: Some(truth.series_stiffness_n_per_m),
         backlash_force_mm: Some(2e3 * truth.backlash_half_m),
-        sliders: None,
+        sliders,
     };
+    (truth, model)
+}
+
+/// The fits.parquet row of `run` fitted on `series` alone, as the report reads it back.
+fn fitted_row(run: &RunName, series: &TakeSeries) -> FitRow {
+    use benchproc::fit::{FitOptions, fit_take, table};
+    let rig = RigConstants::default();
+    let fit = fit_take(run, 1, &run.id(), series, &rig, &FitOptions::default());
+    let df = table::fits_frame(std::slice::from_ref(&fit), rig.transmission_rad_per_m()).unwrap();
+    benchproc::report::load::fit_rows(&df).remove(0)
+}
+
+#[test]
+fn the_overlay_scores_as_the_fit_on_takes_whose_stiffness_and_dead_band_go_unreported() {
+    use benchproc::report::input::FittedModel;
+    use benchproc::runname::{Config, Wave};
+    // The thesis device (k_e 3 MN/m, a 0.2 mm dead band, friction at both bearings) on CF takes
+    // (no encoder, so no backlash reported): at 5 mm / 1 Hz b w^2 / k_e = 0.005 leaves k_e
+    // unreported too; at 8 mm / 2 Hz k_e is reported.
+    let (truth, truth_model) = thesis_truth(Config::CF, None);
     for (amplitude_mm, frequency_hz, unreported) in [
         (5.0, 1.0, &["k_e_unidentifiable", "backlash_unidentifiable"][..]),
         (8.0, 2.0, &["backlash_unidentifiable"][..]),
     ] {
         let run = RunName { config: Config::CF, wave: Wave::Sin, amplitude_mm, frequency_hz };
         let series = bench_take(&truth, &run, 8, 11);
-        let fit = fit_take(&run, 1, &run.id(), &series, &rig, &FitOptions::default());
-        let df = table::fits_frame(std::slice::from_ref(&fit), rig.transmission_rad_per_m()).unwrap();
-        let row = benchproc::report::load::fit_rows(&df).remove(0);
+        let row = fitted_row(&run, &series);
         for flag in unreported {
             assert!(row.flags.iter().any(|f| f == flag), "{}: {:?}", run.id(), row.flags);
         }
@@ -876,41 +892,28 @@ fn the_overlay_scores_as_the_fit_on_takes_whose_stiffness_and_dead_band_go_unrep
 #[test]
 fn the_overlay_of_a_free_vmi_flywheel_scores_as_the_fit() {
     use benchproc::fit::vmi::VmiShape;
-    use benchproc::fit::{FitOptions, fit_take, table};
     use benchproc::report::input::FittedModel;
     use benchproc::runname::{Config, Wave};
     // The thesis VF flywheel (model.md: the sliders leave the inner stop at 20 rad/s of flywheel
     // speed and reach the outer one at 60 rad/s) at 8 mm / 2 Hz, whose peak flywheel speed G S'
     // carries them across the tracks every half-cycle.
-    let rig = RigConstants::default();
-    let truth = benchproc::model::DeviceParams {
-        load_cell_offset_n: 4.0,
-        ..benchproc::model::DeviceParams::thesis_default(Config::VF, &rig)
-    };
-    let vmi = truth.vmi.clone().expect("the VF flywheel has sliders");
-    let g2 = rig.transmission_rad_per_m().powi(2);
+    let vmi = benchproc::model::VmiParams::thesis_default();
+    let g2 = RigConstants::default().transmission_rad_per_m().powi(2);
     let b_at = |gamma: f64| vmi.inertia_kg_m2(gamma) * g2;
-    let f_total = truth.motor_friction_n + truth.flywheel_friction_n;
-    let truth_model = FittedModel {
-        b_kg: Some(truth.inertance_kg),
-        c_ns_per_m: Some(truth.damping_ns_per_m),
-        f_n: Some(f_total),
-        flywheel_friction_share: Some(truth.flywheel_friction_n / f_total),
-        k_e_n_per_m: Some(truth.series_stiffness_n_per_m),
-        backlash_force_mm: Some(2e3 * truth.backlash_half_m),
-        sliders: Some(VmiShape {
+    let (truth, truth_model) = thesis_truth(
+        Config::VF,
+        Some(VmiShape {
             b_min_kg: b_at(vmi.gamma_min_m),
             increment_kg: b_at(vmi.gamma_max_m) - b_at(vmi.gamma_min_m),
             omega_on_rad_s: 20.0,
             omega_full_rad_s: 60.0,
             lag_s: vmi.slider_damping_ns_per_m / vmi.spring_n_per_m,
         }),
-    };
+    );
+    assert_eq!(truth.vmi, Some(vmi.clone()), "the VF flywheel has the default sliders");
     let run = RunName { config: Config::VF, wave: Wave::Sin, amplitude_mm: 8.0, frequency_hz: 2.0 };
     let series = bench_take(&truth, &run, 8, 12);
-    let fit = fit_take(&run, 1, &run.id(), &series, &rig, &FitOptions::default());
-    let df = table::fits_frame(std::slice::from_ref(&fit), rig.transmission_rad_per_m()).unwrap();
-    let row = benchproc::report::load::fit_rows(&df).remove(0);
+    let row = fitted_row(&run, &series);
     assert!(row.model.sliders.is_some(), "{}: the fit's model has no sliders: {:?}", run.id(), row.model);
     let fit_nrmse = row.nrmse.unwrap();
     let overlay = overlay_nrmse(&row, &run, &series);
