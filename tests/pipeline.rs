@@ -307,3 +307,61 @@ fn exported_parameters_reproduce_the_campaign_forces() {
     // Where the gap is crossed slowly the split decides how the coasting flywheel slows down.
     assert!(fails_unsplit.contains(&"CF-sin10-1".to_string()), "the split should matter at 1 Hz: {fails_unsplit:?}");
 }
+
+#[test]
+fn the_report_draws_the_encoder_on_the_fitters_clock() {
+    use benchproc::report::input::TakeSource;
+    use benchproc::report::load::StoreCampaign;
+    use benchproc::runname::{Config, RunName, Wave};
+    use benchproc::synth::{MtsLayout, Preset, SynthParams, TakeSpec, write_campaign};
+    // Two encoder takes of the default device, each log on its own DAQ clock (offset and rate
+    // drawn by synth, in truth.json): the report's alignment is the fitter's, which must map the
+    // log onto the MTS clock as the truth does, to whole drive periods (a periodic record fixes
+    // no more), with the truth's rate. The CF takes give the campaign its series stiffness:
+    // without it the flywheel's lag behind the motor through the spring (`c / k_e` = 2 ms where
+    // the damping force dominates) passes for a clock offset (2.0 ms off on both takes).
+    let tmp = tempfile::tempdir().unwrap();
+    let data = tmp.path().join("campaign");
+    let take = |config, amplitude_mm, frequency_hz, cycles| TakeSpec {
+        run: RunName { config, wave: Wave::Sin, amplitude_mm, frequency_hz },
+        take: 1,
+        cycles: Some(cycles),
+    };
+    let specs = [
+        take(Config::Enco, 10.0, 1.0, 4),
+        take(Config::Enco, 5.0, 0.5, 4),
+        take(Config::CF, 10.0, 2.0, 6),
+        take(Config::CF, 8.0, 2.0, 6),
+    ];
+    let (truth, _) =
+        write_campaign(&data, &specs, &SynthParams::default(), 3, Preset::Small, MtsLayout::Mts793, true).unwrap();
+    let store_dir = tmp.path().join("store");
+    let s = store_dir.to_str().unwrap();
+    for args in [&["ingest", data.to_str().unwrap(), "--store", s, "--quiet"][..], &["fit", "--store", s, "--quiet"]] {
+        let (code, out, err) = run(args);
+        assert_eq!(code, 0, "{out}{err}");
+    }
+    let store = Store::open(&store_dir).unwrap();
+    let campaign = StoreCampaign::open(&store, &RigConstants::default(), "clock").unwrap();
+    for t in truth.takes.iter().filter(|t| t.config == Config::Enco) {
+        let clock = t.encoder.as_ref().expect("an encoder take has its log");
+        let i = campaign.campaign().records.iter().position(|r| r.take_id == t.take_id).unwrap();
+        let input = campaign.take(i).unwrap();
+        let al = input.encoder_alignment.expect("the fitter's alignment");
+        let daq = &input.series.encoder.as_ref().unwrap().t_s;
+        let period = 1.0 / t.frequency_hz;
+        for &t_daq in [daq[0], daq[daq.len() / 2], daq[daq.len() - 1]].iter() {
+            let want = clock.offset_s + t_daq / (1.0 + clock.rate_error_ppm * 1e-6);
+            let off = al.to_mts_s(t_daq) - want;
+            let residue = off - (off / period).round() * period;
+            // 5-80 us on both takes (the log samples every 3.3 ms).
+            assert!(
+                residue.abs() < 2e-4,
+                "{}: at DAQ {t_daq} s off by {off} s ({residue} s beside whole periods)",
+                t.take_id
+            );
+        }
+        let rate = 1.0 / (1.0 + clock.rate_error_ppm * 1e-6);
+        assert!((al.rate_ratio - rate).abs() < 5e-6, "{}: rate {} vs {rate}", t.take_id, al.rate_ratio);
+    }
+}

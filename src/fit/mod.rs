@@ -210,9 +210,14 @@ pub struct TakeFit {
     pub peak_inertial_n: Option<f64>,
     /// `b w^2 / k_e` at the drive frequency.
     pub stiffness_ratio: Option<f64>,
-    /// Encoder alignment (time offset s, clock-rate difference) when an encoder was used.
+    /// Encoder alignment when an encoder was used (`encoder::EncoderFit`): the MTS time of the
+    /// log's mid time `encoder_mid_log_s` (DAQ clock) less that mid time, s; the clock-rate
+    /// difference, ppm; and the angle's scale against `G S` (its sign the encoder's direction,
+    /// or a half-period ambiguity of the offset).
     pub encoder_offset_s: Option<f64>,
     pub encoder_rate_ppm: Option<f64>,
+    pub encoder_mid_log_s: Option<f64>,
+    pub encoder_angle_scale: Option<f64>,
     /// VF takes: inertance against flywheel speed.
     pub b_omega: Vec<InertancePoint>,
     /// The raw estimates even where not identifiable (for diagnostics in the Parquet).
@@ -277,6 +282,8 @@ impl TakeFit {
             stiffness_ratio: None,
             encoder_offset_s: None,
             encoder_rate_ppm: None,
+            encoder_mid_log_s: None,
+            encoder_angle_scale: None,
             b_omega: Vec::new(),
             diagnostics: Diagnostics::default(),
         }
@@ -666,6 +673,8 @@ fn encoder_stage(
     let e = encoder::backlash_from_encoder(series, enc, rig, span, prep.window.fundamental_hz(), f0, stiffness, opts)?;
     out.encoder_offset_s = Some(e.offset_s);
     out.encoder_rate_ppm = Some(e.rate_ppm);
+    out.encoder_mid_log_s = Some(e.mid_log_s);
+    out.encoder_angle_scale = Some(e.angle_scale);
     Ok(Some(e.backlash_band))
 }
 

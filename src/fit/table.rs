@@ -155,6 +155,8 @@ pub fn fits_frame(fits: &[TakeFit], g: f64) -> PolarsResult<DataFrame> {
         f64col("stiffness_ratio", &|f| f.stiffness_ratio),
         f64col("encoder_offset_s", &|f| f.encoder_offset_s),
         f64col("encoder_rate_ppm", &|f| f.encoder_rate_ppm),
+        f64col("encoder_mid_log_s", &|f| f.encoder_mid_log_s),
+        f64col("encoder_angle_scale", &|f| f.encoder_angle_scale),
         f64col("rigid_b_kg", &|f| f.diagnostics.rigid_b_kg),
         f64col("tracking_amplitude_ratio", &|f| f.diagnostics.tracking_amplitude_ratio),
         f64col("tracking_distortion", &|f| f.diagnostics.tracking_distortion),

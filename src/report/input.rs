@@ -163,6 +163,39 @@ pub struct FitRow {
     pub flags: Vec<String>,
     /// The model the fitter's own prediction used (fits.parquet only; empty from a CSV).
     pub model: FittedModel,
+    /// The encoder log's clock as the fitter aligned it (fits.parquet only, encoder takes).
+    pub encoder_clock: Option<FittedClock>,
+}
+
+/// The encoder's DAQ clock as the fitter aligned it (`fit::encoder::EncoderFit`):
+/// `t_mts = offset_s + mid_log_s + (1 + rate_ppm 1e-6) (t_daq - mid_log_s)`, the angle
+/// `angle_scale G S` (plus a constant and the dead band).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FittedClock {
+    pub offset_s: f64,
+    pub rate_ppm: f64,
+    pub mid_log_s: f64,
+    pub angle_scale: f64,
+}
+
+impl FittedClock {
+    /// This clock as `t_mts = offset_s + rate_ratio t_daq`, for an angle that counts as `G S`
+    /// does. A periodic record fixes the fitter's offset only modulo half a drive period, the
+    /// angle's sign flipping with each half (a sine or triangle `S` is odd over half a period):
+    /// where the scale came out negative the offset moves by `half_period_s`, towards where the
+    /// log `daq_s` (first and last time) overlaps the MTS record `mts_s` more. (A genuinely
+    /// reversed encoder is drawn half a period off, as the report's own estimate draws it.)
+    pub fn alignment(&self, half_period_s: f64, mts_s: (f64, f64), daq_s: (f64, f64)) -> EncoderAlignment {
+        let rate_ratio = 1.0 + self.rate_ppm * 1e-6;
+        let at_zero = self.offset_s + self.mid_log_s - rate_ratio * self.mid_log_s;
+        let aligned = |offset_s: f64| EncoderAlignment { offset_s, rate_ratio };
+        if self.angle_scale >= 0.0 {
+            return aligned(at_zero);
+        }
+        let overlap = |a: &EncoderAlignment| a.to_mts_s(daq_s.1).min(mts_s.1) - a.to_mts_s(daq_s.0).max(mts_s.0);
+        let (later, earlier) = (aligned(at_zero + half_period_s), aligned(at_zero - half_period_s));
+        if overlap(&earlier) > overlap(&later) { earlier } else { later }
+    }
 }
 
 /// The parameters of the model behind the fitter's prediction and `nrmse`, reported or not
@@ -216,6 +249,7 @@ impl FitRow {
             cycles_used: None,
             flags: Vec::new(),
             model: FittedModel::default(),
+            encoder_clock: None,
         }
     }
 
@@ -382,6 +416,7 @@ pub fn read_fit_csv(text: &str, file: &str) -> Result<Vec<FitRow>, FitCsvError> 
             cycles_used: int(23)?.map(|v| v as u32),
             flags: cell(24).split(';').map(str::trim).filter(|f| !f.is_empty()).map(String::from).collect(),
             model: FittedModel::default(),
+            encoder_clock: None,
         });
     }
     Ok(rows)
@@ -390,6 +425,24 @@ pub fn read_fit_csv(text: &str, file: &str) -> Result<Vec<FitRow>, FitCsvError> 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_fitted_clock_maps_the_log_as_the_fitter_did() {
+        // By hand: 50 ppm fast, the log's mid time 30 s at MTS 30.2 s: A = 0.2 + 30 - 1.00005 * 30
+        // = 0.1985 s. A negative angle scale moves A by half a period (0.25 s at 2 Hz) towards
+        // the larger overlap: the log's 0-41 s against the record's 0-40 s overlap 39.55 s at
+        // A = 0.4485 s and 40 s at A = -0.0515 s.
+        let clock = FittedClock { offset_s: 0.2, rate_ppm: 50.0, mid_log_s: 30.0, angle_scale: 1.0 };
+        let al = clock.alignment(0.25, (0.0, 40.0), (0.0, 41.0));
+        assert!((al.offset_s - 0.1985).abs() < 1e-12 && (al.rate_ratio - 1.00005).abs() < 1e-15, "{al:?}");
+        assert!((al.to_mts_s(30.0) - 30.2).abs() < 1e-12);
+        let reversed = FittedClock { angle_scale: -0.98, ..clock };
+        let al = reversed.alignment(0.25, (0.0, 40.0), (0.0, 41.0));
+        assert!((al.offset_s + 0.0515).abs() < 1e-12, "{al:?}");
+        // With the log late in the record the later half period overlaps more.
+        let al = reversed.alignment(0.25, (0.0, 40.0), (-1.0, 39.0));
+        assert!((al.offset_s - 0.4485).abs() < 1e-12, "{al:?}");
+    }
 
     #[test]
     fn fit_csv_reads_back_what_the_report_writes() {

@@ -9,7 +9,7 @@ use crate::store::parquet_io::{opt_f64_column, str_column};
 
 use super::ReportError;
 use super::input::{
-    BOmegaBin, Campaign, CatalogRow, FIT_COLUMNS, FitRow, FitStatus, FittedModel, TakeInput, TakeSource,
+    BOmegaBin, Campaign, CatalogRow, FIT_COLUMNS, FitRow, FitStatus, FittedClock, FittedModel, TakeInput, TakeSource,
 };
 use crate::fit::vmi::{SliderStops, VmiShape};
 use crate::model::bench::simulate_bench_force;
@@ -44,6 +44,11 @@ pub fn fit_rows(df: &DataFrame) -> Vec<FitRow> {
     .iter()
     .map(|n| f(n))
     .collect();
+    let clock: Vec<Vec<Option<f64>>> =
+        ["encoder_offset_s", "encoder_rate_ppm", "encoder_mid_log_s", "encoder_angle_scale"]
+            .iter()
+            .map(|n| f(n))
+            .collect();
     (0..df.height())
         .filter_map(|i| {
             let run = RunName {
@@ -61,6 +66,12 @@ pub fn fit_rows(df: &DataFrame) -> Vec<FitRow> {
             r.n_samples = c(15).map(|x| x as u64);
             r.cycles_used = c(16).map(|x| x as u32);
             r.flags = flags[i].split(';').filter(|x| !x.is_empty()).map(str::to_string).collect();
+            r.encoder_clock = match (clock[0][i], clock[1][i], clock[2][i], clock[3][i]) {
+                (Some(offset_s), Some(rate_ppm), Some(mid_log_s), Some(angle_scale)) => {
+                    Some(FittedClock { offset_s, rate_ppm, mid_log_s, angle_scale })
+                }
+                _ => None,
+            };
             r.model = FittedModel {
                 b_kg: model[0][i],
                 c_ns_per_m: model[1][i],
@@ -244,7 +255,13 @@ impl TakeSource for StoreCampaign {
             0.0
         };
         let model_force_n = fit.and_then(|f| overlay_force(f, &self.rig, &series, dt));
-        Ok(Cow::Owned(TakeInput { record, series, model_force_n, encoder_alignment: None }))
+        let encoder_alignment = fit.and_then(|f| {
+            let clock = f.encoder_clock?;
+            let ends = |t: &[f64]| Some((*t.first()?, *t.last()?));
+            let (mts, daq) = (ends(&series.t_s)?, ends(&series.encoder.as_ref()?.t_s)?);
+            Some(clock.alignment(0.5 / f.frequency_hz, mts, daq))
+        });
+        Ok(Cow::Owned(TakeInput { record, series, model_force_n, encoder_alignment }))
     }
 }
 
