@@ -136,11 +136,13 @@ pub fn excitation_phase_rad(t_s: &[f64], s: &[f64], frequency_hz: f64) -> Option
     // Normal equations of the basis (sin, cos, 1).
     let mut ata = nalgebra::Matrix3::<f64>::zeros();
     let mut atb = nalgebra::Vector3::<f64>::zeros();
-    for (&t, &v) in t_s.iter().zip(s) {
+    let mut phases = UniformPhases::new(t_s, omega);
+    for (i, (&t, &v)) in t_s.iter().zip(s).enumerate() {
         if !(t.is_finite() && v.is_finite()) {
             continue;
         }
-        let row = nalgebra::Vector3::new((omega * t).sin(), (omega * t).cos(), 1.0);
+        let (sin, cos) = phases.sin_cos(i, t);
+        let row = nalgebra::Vector3::new(sin, cos, 1.0);
         ata += row * row.transpose();
         atb += row * v;
     }
@@ -148,6 +150,54 @@ pub fn excitation_phase_rad(t_s: &[f64], s: &[f64], frequency_hz: f64) -> Option
     // a sin + b cos = R sin(wt + phi) with R cos(phi) = a, R sin(phi) = b.
     let (a, b) = (sol[0], sol[1]);
     (a.hypot(b) > 0.0).then(|| b.atan2(a))
+}
+
+/// `sin` and `cos` of `omega t` at the samples of a record on a near-uniform clock, without a
+/// `sin_cos` per sample (a twentieth of a campaign report's CPU): the phase of the uniform clock
+/// through the record's ends advances by a rotation, re-anchored every [`ANCHOR_SAMPLES`], and a
+/// sample's departure `e` from that clock (its time written with 8 significant digits: up to
+/// 5e-7 s, 3e-5 rad at 10 Hz) is added to second order, `sin(x + e) = sin x + e cos x - e^2 / 2
+/// sin x` (the rest, `e^3 / 6`, at most 2e-13 where `e` is within 1e-4 rad). A sample farther
+/// off (a gap, an uneven record) takes `sin_cos` itself.
+struct UniformPhases {
+    omega: f64,
+    t0: f64,
+    dt: f64,
+    /// `sin_cos(omega dt)`.
+    step: (f64, f64),
+    /// The clock's phase at the sample last asked for, and that sample.
+    at: Option<(usize, f64, f64)>,
+}
+
+/// Samples between exact phases of [`UniformPhases`]: the rotation's rounding grows to about
+/// 1e-14 over them.
+const ANCHOR_SAMPLES: usize = 256;
+
+impl UniformPhases {
+    fn new(t_s: &[f64], omega: f64) -> UniformPhases {
+        let (t0, t1) = (t_s.first().copied().unwrap_or(0.0), t_s.last().copied().unwrap_or(0.0));
+        let dt = if t_s.len() > 1 { (t1 - t0) / (t_s.len() - 1) as f64 } else { 0.0 };
+        UniformPhases { omega, t0, dt, step: (omega * dt).sin_cos(), at: None }
+    }
+
+    /// `(omega t).sin_cos()` for the sample `i` at time `t`.
+    fn sin_cos(&mut self, i: usize, t: f64) -> (f64, f64) {
+        let clock = |k: usize| self.t0 + k as f64 * self.dt;
+        let (sin, cos) = match self.at {
+            Some((k, s, c)) if k + 1 == i && !i.is_multiple_of(ANCHOR_SAMPLES) => {
+                (s * self.step.1 + c * self.step.0, c * self.step.1 - s * self.step.0)
+            }
+            _ => (self.omega * clock(i)).sin_cos(),
+        };
+        self.at = Some((i, sin, cos));
+        let e = self.omega * (t - clock(i));
+        if e.abs() <= 1e-4 && self.dt.is_finite() {
+            let half_e2 = 0.5 * e * e;
+            (sin + e * cos - half_e2 * sin, cos - e * sin - half_e2 * cos)
+        } else {
+            (self.omega * t).sin_cos()
+        }
+    }
 }
 
 /// Estimate a pure clock offset between the encoder log and the MTS file: the offset at which
@@ -513,6 +563,44 @@ mod tests {
         let s: Vec<f64> = s.iter().map(|v| v + 0.001).collect();
         let phi = excitation_phase_rad(&t, &s, 2.0).unwrap();
         assert!((phi - (-1.1)).abs() < 1e-9, "{phi}");
+    }
+
+    #[test]
+    fn the_phases_of_a_rounded_clock_are_those_of_its_times() {
+        // 2048 Hz clocks written to 8 significant digits (as MTS exports write them): a slow take
+        // (0.2 Hz, 200 s) and a fast one (10 Hz, 20 s), each with a missing time, then with a
+        // gap of 1.5 s. Every sin and cos is `sin_cos` of the time itself to 1e-12 (the rounding
+        // of `omega t`, up to 1257 rad here, is 3e-13); without the gap nearly all come from the
+        // rotation.
+        for (frequency_hz, seconds) in [(0.2, 200.0), (10.0, 20.0)] {
+            let omega = 2.0 * std::f64::consts::PI * frequency_hz;
+            let n = (seconds * 2048.0) as usize;
+            let mut t: Vec<f64> = (0..n).map(|i| 7.0 + i as f64 / 2048.0).collect();
+            for v in t.iter_mut() {
+                let digits = 10f64.powi(7 - v.abs().log10().floor() as i32);
+                *v = (*v * digits).round() / digits;
+            }
+            t[1234] = f64::NAN;
+            let check = |t: &[f64]| {
+                let mut phases = UniformPhases::new(t, omega);
+                let (mut worst, mut rotated) = (0.0f64, 0usize);
+                for (i, &ti) in t.iter().enumerate().filter(|(_, v)| v.is_finite()) {
+                    let (s, c) = phases.sin_cos(i, ti);
+                    let (s0, c0) = (omega * ti).sin_cos();
+                    worst = worst.max((s - s0).abs()).max((c - c0).abs());
+                    let off_clock = omega * (ti - (phases.t0 + i as f64 * phases.dt));
+                    rotated += usize::from(off_clock.abs() <= 1e-4);
+                }
+                (worst, rotated as f64 / t.len() as f64)
+            };
+            let (worst, rotated) = check(&t);
+            assert!(worst < 1e-12 && rotated > 0.99, "{frequency_hz} Hz: {worst} {rotated}");
+            for v in &mut t[n / 2..] {
+                *v += 1.5;
+            }
+            let (worst, _) = check(&t);
+            assert!(worst < 1e-12, "{frequency_hz} Hz with a gap: {worst}");
+        }
     }
 
     #[test]
