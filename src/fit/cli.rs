@@ -290,7 +290,6 @@ fn configuration_hint(
     let b = if config == Config::Enco { f64::NAN } else { pooled::find(pooled_now, &name, "b_kg")?.estimate.value };
     let vmi = if config == Config::VF {
         let b_max = pooled::find(pooled_now, &Config::VFMax.to_string(), "b_kg")?.estimate.value;
-        let stops = crate::model::VmiParams::thesis_default();
         // The speeds only make the parameter set valid; the fit reads the increment.
         let shape = super::vmi::VmiShape {
             b_min_kg: b,
@@ -299,7 +298,7 @@ fn configuration_hint(
             omega_full_rad_s: 2.0,
             lag_s: 0.0,
         };
-        Some(shape.to_params(rig.transmission_rad_per_m(), &super::vmi::SliderStops::of(&stops))?)
+        Some(shape.to_params(rig.transmission_rad_per_m(), &super::vmi::SliderStops::assumed())?)
     } else {
         None
     };

@@ -920,7 +920,7 @@ fn fit_take_inner(
             series_stiffness_n_per_m: f64::INFINITY,
             backlash_half_m: 0.0,
             load_cell_offset_n: f0.value,
-            // The sliders' stops (geometry); their shape is fitted.
+            // The sliders' stops (geometry, `vmi::SliderStops::assumed`); their shape is fitted.
             vmi: is_vf.then(crate::model::VmiParams::thesis_default),
         };
         let oe = output_error::fit_output_error(&prep, rig, &start, b_verdict.ok(), opts)?;

@@ -40,6 +40,12 @@ impl SliderStops {
     pub fn of(v: &VmiParams) -> SliderStops {
         SliderStops { gamma_min_m: v.gamma_min_m, gamma_max_m: v.gamma_max_m }
     }
+
+    /// The stops the fit assumes for a free VMI flywheel (geometry, not fitted): the thesis
+    /// flywheel's. The fit's start device, the campaign hint and the report's overlay use them.
+    pub fn assumed() -> SliderStops {
+        SliderStops::of(&VmiParams::thesis_default())
+    }
 }
 
 impl VmiShape {

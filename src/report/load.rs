@@ -12,9 +12,9 @@ use super::input::{
     BOmegaBin, Campaign, CatalogRow, FIT_COLUMNS, FitRow, FitStatus, FittedClock, FittedModel, TakeInput, TakeSource,
 };
 use crate::fit::vmi::{SliderStops, VmiShape};
+use crate::model::DeviceParams;
 use crate::model::bench::simulate_bench_force;
 use crate::model::smoothing::{drive_cutoff_hz, lowpass};
-use crate::model::{DeviceParams, VmiParams};
 use crate::rig::RigConstants;
 use crate::runname::{Config, RunName, Wave};
 use crate::store::{Store, StoreError, TakeRecord};
@@ -100,7 +100,7 @@ const RIGID_N_PER_M: f64 = 1e12;
 /// output-error stage), that model: its b, c, f split between motor and flywheel bearing, its
 /// compliance (`None`: rigid), its force-seen dead band and its VMI sliders, whether reported or
 /// not, so that the overlay is the curve the fit's `nrmse` scored. The sliders run between the
-/// stops the fitter assumes (the thesis flywheel's, `fit::fit_take`), on the rig's transmission
+/// stops the fitter assumes (`SliderStops::assumed`), on the rig's transmission
 /// `rig`. Otherwise (older stores) the reported columns: friction at the motor (same force while
 /// engaged), an undetermined `k_e` rigid and an undetermined backlash zero.
 pub fn device_of(row: &FitRow, rig: &RigConstants) -> Option<DeviceParams> {
@@ -121,10 +121,7 @@ pub fn device_of(row: &FitRow, rig: &RigConstants) -> Option<DeviceParams> {
             series_stiffness_n_per_m: m.k_e_n_per_m.filter(|k| *k > 0.0).unwrap_or(RIGID_N_PER_M),
             backlash_half_m: band_mm * 0.5e-3,
             load_cell_offset_n,
-            vmi: m.sliders.and_then(|shape| {
-                let stops = SliderStops::of(&VmiParams::thesis_default());
-                shape.to_params(rig.transmission_rad_per_m(), &stops)
-            }),
+            vmi: m.sliders.and_then(|shape| shape.to_params(rig.transmission_rad_per_m(), &SliderStops::assumed())),
         });
     }
     Some(DeviceParams {
