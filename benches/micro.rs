@@ -365,7 +365,15 @@ fn bench_svg(take: &SynthTake, series: &TakeSeries, text_bytes: usize, reps: usi
         amplitude_mm: take.truth.amplitude_mm,
         frequency_hz: take.truth.frequency_hz,
     };
-    let data = TakeData { take_id: id, run, series, model_force_n: None, fit: None };
+    let data = TakeData {
+        take_id: id,
+        run,
+        series,
+        model_force_n: None,
+        model_departure_nrmse: None,
+        analysis_window: None,
+        fit: None,
+    };
     let mut svg_len = 0;
     let t = time_it(reps, || {
         let fig = figures::time_history(&data);

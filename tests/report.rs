@@ -109,6 +109,8 @@ fn take(name: &str, cycles: f64, encoder: bool) -> TakeInput {
         },
         series: TakeSeries { t_s: t, displacement_m: s, force_n: force, command_m: None, encoder: enc },
         model_force_n: Some(model),
+        model_departure_nrmse: None,
+        analysis_window: None,
         encoder_alignment: None,
     }
 }
@@ -807,9 +809,9 @@ fn bench_take(p: &benchproc::model::DeviceParams, run: &RunName, cycles: u32, se
 fn overlay_nrmse(row: &FitRow, run: &RunName, series: &TakeSeries) -> f64 {
     use benchproc::report::{load, signal};
     let dt = series.t_s[1] - series.t_s[0];
-    let model = load::overlay_force(row, &RigConstants::default(), series, dt).expect("an overlay");
-    let resid: Vec<f64> = series.force_n.iter().zip(&model).map(|(f, m)| f - m).collect();
     let w = signal::fit_window(run, &run.id(), series).unwrap();
+    let (model, _) = load::overlay_force(row, &RigConstants::default(), series, dt, Some(&w)).expect("an overlay");
+    let resid: Vec<f64> = series.force_n.iter().zip(&model).map(|(f, m)| f - m).collect();
     signal::rms_and_nrmse(&series.force_n, &resid, w.range()).1
 }
 
@@ -860,7 +862,8 @@ fn the_overlay_scores_as_the_fit_on_takes_whose_stiffness_and_dead_band_go_unrep
     ] {
         let run = RunName { config: Config::CF, wave: Wave::Sin, amplitude_mm, frequency_hz };
         let series = bench_take(&truth, &run, 8, 11);
-        let row = fitted_row(&run, &series);
+        // The simulation from rest (drawn before and after the window), without the settled cycle.
+        let row = FitRow { model_cycle_n: None, ..fitted_row(&run, &series) };
         for flag in unreported {
             assert!(row.flags.iter().any(|f| f == flag), "{}: {:?}", run.id(), row.flags);
         }
@@ -913,7 +916,8 @@ fn the_overlay_of_a_free_vmi_flywheel_scores_as_the_fit() {
     assert_eq!(truth.vmi, Some(vmi.clone()), "the VF flywheel has the default sliders");
     let run = RunName { config: Config::VF, wave: Wave::Sin, amplitude_mm: 8.0, frequency_hz: 2.0 };
     let series = bench_take(&truth, &run, 8, 12);
-    let row = fitted_row(&run, &series);
+    // The simulation from rest (drawn before and after the window), without the settled cycle.
+    let row = FitRow { model_cycle_n: None, ..fitted_row(&run, &series) };
     assert!(row.model.sliders.is_some(), "{}: the fit's model has no sliders: {:?}", run.id(), row.model);
     let fit_nrmse = row.nrmse.unwrap();
     let overlay = overlay_nrmse(&row, &run, &series);
@@ -928,4 +932,85 @@ fn the_overlay_of_a_free_vmi_flywheel_scores_as_the_fit() {
     assert!(overlay <= bound, "{msg}");
     // Drawn with the sliders locked it misses by far: what this test tells apart.
     assert!(locked > 5.0 * bound, "{msg}");
+}
+
+#[test]
+fn over_the_window_the_overlay_is_the_fitters_settled_cycle_where_the_start_decides_the_motion() {
+    use benchproc::model::bench::simulate_bench_with;
+    use benchproc::model::measurement::{MeasurementParams, NoiseRng};
+    use benchproc::model::{Excitation, ServoParams};
+    use benchproc::report::figures::{TakeData, model_overlay};
+    use benchproc::report::{load, signal};
+    use benchproc::runname::{Config, Wave};
+    // The thesis VFMax flywheel at 5 mm / 0.7 Hz, a take as synth writes it (its step, start and
+    // cycles): simulated from rest the model's motion depends on how it starts, and the bench
+    // drawn from rest on the low-passed measured drive is not the motion measured. Of three
+    // noise draws the fit matched this one (NRMSE 0.014 against 0.06-0.3 for fits that landed
+    // in another motion). At 8 mm / 0.5 Hz the simulation from rest is the motion measured.
+    let (truth, _) = thesis_truth(Config::VFMax, None);
+    let rig = RigConstants::default();
+    let dt = 1.0 / rig.mts_rate_hz;
+    for (amplitude_mm, frequency_hz, cycles, sensitive) in [(5.0, 0.7, 28, true), (8.0, 0.5, 20, false)] {
+        let run = RunName { config: Config::VFMax, wave: Wave::Sin, amplitude_mm, frequency_hz };
+        let exc = Excitation { wave: run.wave, amplitude_m: amplitude_mm * 1e-3, frequency_hz, cycles, start_s: 0.25 };
+        let n = ((exc.end_s() + 0.5) * rig.mts_rate_hz).round() as usize;
+        let command = exc.sample(dt, n);
+        let s = ServoParams::default().track(&command, dt);
+        let options = benchproc::synth::take::synthetic_bench_options();
+        let clean = simulate_bench_with(&truth, &rig, dt, &s, &options, None).force_n;
+        let meas = MeasurementParams::default();
+        let mut rng = NoiseRng::new(23);
+        let hum_phase = rng.range(0.0, 6.0);
+        let series = TakeSeries {
+            t_s: (0..n).map(|i| i as f64 * dt).collect(),
+            force_n: meas.measure_force(&clean, dt, hum_phase, &mut rng),
+            displacement_m: meas.measure_displacement(&s, &mut rng),
+            command_m: Some(command),
+            encoder: None,
+        };
+        let row = fitted_row(&run, &series);
+        assert!(row.model_cycle_n.is_some(), "{}: no settled cycle in the fit row", run.id());
+        let w = signal::fit_window(&run, &run.id(), &series).unwrap();
+        let (overlay, departure) = load::overlay_force(&row, &rig, &series, dt, Some(&w)).expect("an overlay");
+        let departure = departure.expect("the settled cycle over the window");
+        let (from_rest, none) =
+            load::overlay_force(&FitRow { model_cycle_n: None, ..row.clone() }, &rig, &series, dt, Some(&w)).unwrap();
+        assert_eq!(none, None);
+        let nrmse_against = |reference: &[f64], model: &[f64]| {
+            let resid: Vec<f64> = reference.iter().zip(model).map(|(f, m)| f - m).collect();
+            signal::rms_and_nrmse(reference, &resid, w.range()).1
+        };
+        let fit_nrmse = row.nrmse.unwrap();
+        // Against the noise-free force: the fit's residual is its model error plus independent
+        // noise, so the model error is below the fit's NRMSE.
+        let overlay_error = nrmse_against(&clean, &overlay);
+        let from_rest_error = nrmse_against(&clean, &from_rest);
+        let msg = format!(
+            "{}: settled cycle {overlay_error}, from rest {from_rest_error}, departure {departure}, fit {fit_nrmse}",
+            run.id()
+        );
+        assert!(overlay_error < fit_nrmse, "{msg}");
+        // Outside the window the overlay is the simulation from rest, unchanged.
+        assert_eq!(overlay[..w.start], from_rest[..w.start], "{msg}");
+        assert_eq!(overlay[w.start + w.len..], from_rest[w.start + w.len..], "{msg}");
+        let data = TakeData {
+            take_id: &run.id(),
+            run,
+            series: &series,
+            model_force_n: Some(&overlay),
+            model_departure_nrmse: Some(departure),
+            analysis_window: None,
+            fit: Some(&row),
+        };
+        let caption = model_overlay(&data).unwrap().caption;
+        if sensitive {
+            // From rest the bench settles into another motion: it misses the measured one by
+            // more than five times the fit, and the figure says why.
+            assert!(from_rest_error > 5.0 * fit_nrmse && departure > 5.0 * fit_nrmse, "{msg}");
+            assert!(caption.contains("sensitive to how it starts"), "{msg}: {caption}");
+        } else {
+            assert!(from_rest_error < fit_nrmse && departure < 2.0 * fit_nrmse, "{msg}");
+            assert!(!caption.contains("sensitive"), "{msg}: {caption}");
+        }
+    }
 }

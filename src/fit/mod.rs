@@ -254,6 +254,10 @@ pub struct Diagnostics {
     /// The sliders' shape in that model, where the sliders were fitted (a free VMI flywheel whose
     /// force needed them; `b_min_kg` is `model_b_kg`). `None`: a constant inertia.
     pub model_sliders: Option<vmi::VmiShape>,
+    /// That model's settled cycle, the one its prediction and `nrmse` come from
+    /// (`output_error::OutputErrorFit::predicted_cycle`): one period of force, N, on equally
+    /// spaced phases from the analysis window's first sample.
+    pub model_cycle_n: Option<Vec<f64>>,
 }
 
 impl TakeFit {
@@ -971,6 +975,7 @@ fn fit_take_inner(
             Some(out.diagnostics.flywheel_friction_share.unwrap_or(opts.flywheel_friction_share));
         out.diagnostics.model_k_e_n_per_m = oe.k_e.map(|k| k.value);
         out.diagnostics.model_sliders = oe.sliders;
+        out.diagnostics.model_cycle_n = Some(oe.predicted_cycle.clone());
         predicted = Some(oe.predicted_force.clone());
     }
     let predicted = predicted.unwrap_or_else(|| prep.rigid_force(&rigid.solution.theta));

@@ -53,6 +53,9 @@ pub struct OutputErrorFit {
     pub predicted: Vec<Complex64>,
     /// The model force on the window's samples (simulated cycle, periodically extended).
     pub predicted_force: Vec<f64>,
+    /// That simulated cycle: the settled periodic motion the fit compared, on the plan's equally
+    /// spaced phases from the window's start (F0 included; see [`cycle_on_samples`]).
+    pub predicted_cycle: Vec<f64>,
     /// Free VMI flywheels: the quasi-static `b(omega)` at the speed nodes, and its time average
     /// over the window (the take's effective inertance; `b` is then the one at the inner stop).
     pub b_omega: Option<(Vec<InertancePoint>, Estimate)>,
@@ -594,7 +597,7 @@ pub fn friction_share_of(p: f64) -> f64 {
 
 /// The periodic series of one cycle `cycle` (its points equally spaced over `per` seconds)
 /// on `len` samples `dt` apart, by linear interpolation in phase.
-fn cycle_on_samples(cycle: &[f64], per: f64, len: usize, dt: f64) -> Vec<f64> {
+pub fn cycle_on_samples(cycle: &[f64], per: f64, len: usize, dt: f64) -> Vec<f64> {
     let points = cycle.len();
     // The phase's whole and fractional parts by conversions to integers, which equal `trunc` and
     // `floor` for these non-negative values below 2^52 (without SSE4.1 those two are software
@@ -1994,6 +1997,7 @@ fn finish(
         flywheel_friction_share: col_of(6).map(|c| Estimate::new(friction_share_of(q[6]), cov.se(c))),
         predicted,
         predicted_force,
+        predicted_cycle: cycle,
         b_omega,
         sliders,
         evaluations: bench.evaluations.get() + other_evaluations,

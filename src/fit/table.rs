@@ -97,6 +97,9 @@ pub fn to_csv(fits: &[TakeFit], g_rad_per_m: f64) -> String {
     out
 }
 
+/// The `fits.parquet` column of the fitted model's settled cycle (`Diagnostics::model_cycle_n`).
+pub const MODEL_CYCLE: &str = "model_cycle_n";
+
 /// The `fits` data frame: the CSV columns (typed) plus take_id, 95 % intervals, holdout and
 /// diagnostics.
 pub fn fits_frame(fits: &[TakeFit], g: f64) -> PolarsResult<DataFrame> {
@@ -176,6 +179,10 @@ pub fn fits_frame(fits: &[TakeFit], g: f64) -> PolarsResult<DataFrame> {
         f64col("model_vmi_lag_s", &|f| f.diagnostics.model_sliders.map(|v| v.lag_s)),
         strcol("message", &|f| f.message.clone()),
     ]);
+    // One period of the fitted model's settled force per take (a list; null without one).
+    let cycles: ListChunked =
+        fits.iter().map(|f| f.diagnostics.model_cycle_n.as_ref().map(|c| Series::new(PlSmallStr::EMPTY, c))).collect();
+    cols.push(cycles.with_name(MODEL_CYCLE.into()).into_column());
     DataFrame::new(fits.len(), cols)
 }
 

@@ -62,6 +62,10 @@ pub struct TakeData<'a> {
     pub run: RunName,
     pub series: &'a TakeSeries,
     pub model_force_n: Option<&'a [f64]>,
+    /// `TakeInput::model_departure_nrmse`.
+    pub model_departure_nrmse: Option<f64>,
+    /// `TakeInput::analysis_window` (`None`: cut here).
+    pub analysis_window: Option<signal::FitWindow>,
     pub fit: Option<&'a FitRow>,
 }
 
@@ -106,6 +110,33 @@ pub fn time_history(d: &TakeData) -> PlotFigure {
     }
 }
 
+/// The model figure's sentence on an overlay that draws the fitter's settled cycle over the
+/// window (`TakeInput::model_departure_nrmse`), with how far the bench simulated from rest
+/// departs from it there; where that is more than [`SENSITIVE_DEPARTURE`] times the fit's NRMSE,
+/// that the model's motion at this drive is sensitive to its start or its drive.
+fn overlay_of_the_settled_cycle(departure: f64, fit_nrmse: Option<f64>) -> String {
+    let mut text = format!(
+        ". Over that window the overlay is that prediction, the model's settled cycle on the window's periodic drive. Before and after it, the overlay is the same model (b, c, f and its split, the compliance and the dead band the force saw, reported or not) simulated from rest on the low-passed measured displacement. Inside the window that simulation departs from the settled cycle by NRMSE {}",
+        sig(departure, 3)
+    );
+    if fit_nrmse.is_some_and(|fit| departure > SENSITIVE_DEPARTURE * fit) {
+        text.push_str(&format!(
+            ", more than {SENSITIVE_DEPARTURE} times the fit's NRMSE: at this drive the model's motion is sensitive to how it starts or to small differences in its drive (a start-up transient that outlasts the cycles before the window, more than one periodic motion, or none that the bench settles into), so the simulation from rest is no test of the fit"
+        ));
+    }
+    text
+}
+
+/// Departure of the simulation from rest from the settled cycle, as a multiple of the fit's
+/// NRMSE, past which the model figure calls the drive's motion sensitive. On the thesis
+/// campaign (seed 1), 41 of 269 takes are past it: 16 VF, VFMax and VFMin sines at 3-8 mm and
+/// 0.2-1 Hz, 17 of the 22 VF triangles (the measured drive's corners against the window's
+/// band-limited periodic one), and 8 CF and Enco sines at 5-10 Hz, where the displacement noise
+/// drives the stiff spring. On the shipped sample campaign (`data/`) 7 of 9: its 1 Hz takes have
+/// four cycles and analyse the last two, where the start-up's ringing has not died out, and
+/// CF-sin15-5 is one of the 5-10 Hz kind.
+const SENSITIVE_DEPARTURE: f64 = 2.0;
+
 /// Measured force with the fitted model overlaid, and the residual. The residual panel states
 /// its r.m.s. and NRMSE over the fitter's analysis window (shaded), the samples over which the
 /// table's NRMSE is computed, beside that NRMSE; the caption gives the whole-record r.m.s.,
@@ -127,7 +158,10 @@ pub fn model_overlay(d: &TakeData) -> Option<PlotFigure> {
             if parts.is_empty() { String::new() } else { format!(" (fit: {})", parts.join(", ")) }
         })
         .unwrap_or_default();
-    let window = signal::fit_window(&d.run, d.take_id, s).ok().filter(|w| w.start + w.len <= resid.len());
+    let window = d
+        .analysis_window
+        .or_else(|| signal::fit_window(&d.run, d.take_id, s).ok())
+        .filter(|w| w.start + w.len <= resid.len());
     let a = Panel::new("(a) measured force and fitted bench model", Axis::new("time t (s)"), Axis::new("force F (N)"))
         .with(Series::line(
             "measured F",
@@ -172,10 +206,12 @@ pub fn model_overlay(d: &TakeData) -> Option<PlotFigure> {
                 sig(t1, 4),
                 w.cycles,
                 other.map(|n| format!(" as default fit options cut it (the fit used {n} samples)")).unwrap_or_default(),
-                if d.fit.is_some_and(|f| f.model.b_kg.is_some()) {
-                    ". The overlay is the model of that prediction (b, c, f and its split, the compliance and the dead band the force saw, reported or not), simulated from rest on the low-passed measured displacement"
+                if let Some(departure) = d.model_departure_nrmse {
+                    overlay_of_the_settled_cycle(departure, d.fit.and_then(|f| f.nrmse))
+                } else if d.fit.is_some_and(|f| f.model.b_kg.is_some()) {
+                    ". The overlay is the model of that prediction (b, c, f and its split, the compliance and the dead band the force saw, reported or not), simulated from rest on the low-passed measured displacement".to_string()
                 } else {
-                    ". The overlay draws the reported parameters (friction at the motor, an undetermined k_e as rigid, an undetermined backlash as zero), simulated from rest on the low-passed measured displacement, so the two can differ"
+                    ". The overlay draws the reported parameters (friction at the motor, an undetermined k_e as rigid, an undetermined backlash as zero), simulated from rest on the low-passed measured displacement, so the two can differ".to_string()
                 },
                 sig(rms_all, 3)
             )

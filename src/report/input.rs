@@ -11,7 +11,8 @@ use crate::store::{TakeRecord, TakeSeries};
 ///
 /// - `takes`: for each `rec` of `store.takes()`, `series = store.read_take(&rec)`, and
 ///   `model_force_n` = `crate::model::bench::simulate_bench(params of its fit row, rig, dt,
-///   &series.displacement_m).force_n` (same length as `series.t_s`), `None` without a fit;
+///   &series.displacement_m).force_n` (same length as `series.t_s`; over the analysis window
+///   the fitter's settled cycle where the store has it), `None` without a fit;
 ///   `encoder_alignment` from the fitter when it exports one (else the report estimates an offset).
 /// - `fits`: the rows of `fits.parquet` (or the `fit` CSV through `read_fit_csv`).
 /// - `catalog`: one `CatalogRow` per catalog entry (file, parsed run and take, status, message).
@@ -85,8 +86,16 @@ pub struct TakeInput {
     pub record: TakeRecord,
     pub series: TakeSeries,
     /// Force of the fitted bench model at each sample of `series.t_s`, N
-    /// (`crate::model::bench::simulate_bench(..).force_n`); `None` when there is no fit.
+    /// (`crate::model::bench::simulate_bench(..).force_n`, over the analysis window the fitter's
+    /// settled cycle where the store has it, see `load::overlay_force`); `None` when there is no fit.
     pub model_force_n: Option<Vec<f64>>,
+    /// Where `model_force_n` draws the fitter's settled cycle over the analysis window: the
+    /// NRMSE (against the measured force's spread) by which the bench simulated from rest departs
+    /// from that cycle there.
+    pub model_departure_nrmse: Option<f64>,
+    /// The fitter's analysis window (`signal::fit_window`), where the loader found it; the
+    /// figures cut it themselves otherwise.
+    pub analysis_window: Option<super::signal::FitWindow>,
     /// How the encoder's DAQ clock maps onto the MTS clock, as found by the fitter; `None` lets the
     /// report estimate a pure offset itself by cross-correlation.
     pub encoder_alignment: Option<EncoderAlignment>,
@@ -165,6 +174,10 @@ pub struct FitRow {
     pub model: FittedModel,
     /// The encoder log's clock as the fitter aligned it (fits.parquet only, encoder takes).
     pub encoder_clock: Option<FittedClock>,
+    /// One period of that model's settled force, N, on equally spaced phases from the first
+    /// sample of the analysis window: the cycle the fit's prediction and `nrmse` come from
+    /// (fits.parquet only, where the output-error stage ran).
+    pub model_cycle_n: Option<Vec<f64>>,
 }
 
 /// The encoder's DAQ clock as the fitter aligned it (`fit::encoder::EncoderFit`):
@@ -250,6 +263,7 @@ impl FitRow {
             flags: Vec::new(),
             model: FittedModel::default(),
             encoder_clock: None,
+            model_cycle_n: None,
         }
     }
 
@@ -417,6 +431,7 @@ pub fn read_fit_csv(text: &str, file: &str) -> Result<Vec<FitRow>, FitCsvError> 
             flags: cell(24).split(';').map(str::trim).filter(|f| !f.is_empty()).map(String::from).collect(),
             model: FittedModel::default(),
             encoder_clock: None,
+            model_cycle_n: None,
         });
     }
     Ok(rows)

@@ -11,6 +11,8 @@ use super::ReportError;
 use super::input::{
     BOmegaBin, Campaign, CatalogRow, FIT_COLUMNS, FitRow, FitStatus, FittedClock, FittedModel, TakeInput, TakeSource,
 };
+use super::signal::{FitWindow, fit_window, rms_and_nrmse};
+use crate::fit::output_error::cycle_on_samples;
 use crate::fit::vmi::{SliderStops, VmiShape};
 use crate::model::DeviceParams;
 use crate::model::bench::simulate_bench_force;
@@ -44,6 +46,7 @@ pub fn fit_rows(df: &DataFrame) -> Vec<FitRow> {
     .iter()
     .map(|n| f(n))
     .collect();
+    let cycles = model_cycles(df);
     let clock: Vec<Vec<Option<f64>>> =
         ["encoder_offset_s", "encoder_rate_ppm", "encoder_mid_log_s", "encoder_angle_scale"]
             .iter()
@@ -72,6 +75,7 @@ pub fn fit_rows(df: &DataFrame) -> Vec<FitRow> {
                 }
                 _ => None,
             };
+            r.model_cycle_n = cycles.get(i).cloned().flatten();
             r.model = FittedModel {
                 b_kg: model[0][i],
                 c_ns_per_m: model[1][i],
@@ -87,6 +91,21 @@ pub fn fit_rows(df: &DataFrame) -> Vec<FitRow> {
                 },
             };
             Some(r)
+        })
+        .collect()
+}
+
+/// The fitted models' settled cycles by row (`fit::table::MODEL_CYCLE`; empty in a store written
+/// before that column).
+fn model_cycles(df: &DataFrame) -> Vec<Option<Vec<f64>>> {
+    let Some(list) = df.column(crate::fit::table::MODEL_CYCLE).ok().and_then(|c| c.list().ok()) else {
+        return Vec::new();
+    };
+    (0..list.len())
+        .map(|i| {
+            let cycle = list.get_as_series(i)?;
+            let values = cycle.f64().ok()?;
+            (values.null_count() == 0 && !values.is_empty()).then(|| values.into_no_null_iter().collect())
         })
         .collect()
 }
@@ -138,16 +157,39 @@ pub fn device_of(row: &FitRow, rig: &RigConstants) -> Option<DeviceParams> {
 
 /// The overlay's model force on a take's samples (uniform step `dt_s`): the bench of
 /// [`device_of`] simulated from rest on the measured displacement, low-passed at
-/// [`overlay_cutoff_hz`]. `None` without a device or a step.
+/// [`overlay_cutoff_hz`], and over the fitter's analysis window `window` (`signal::fit_window`)
+/// the fitter's settled cycle where the row has it (`FitRow::model_cycle_n`), periodically
+/// extended as the fit's prediction is. With that, the NRMSE by which the simulation from rest
+/// departs from the cycle over the window (its spread that of the measured force there). `None`
+/// without a device or a step.
+///
+/// Why the cycle: at some drives the model's motion depends on how it starts. On the thesis
+/// device (VFMax, 3 mm / 0.5 Hz) the bench simulated from rest on the true drive settles into a
+/// periodic motion whose force differs by NRMSE 0.12 from the one it settles into with b 0.1 %
+/// higher, and by 0.38 on the same drive low-passed; at 5 mm / 0.7 Hz it settles into none.
+/// The measurement is one of those motions; the fitter's cycle is the one it matched.
 pub fn overlay_force(
     fit: &FitRow,
     rig: &RigConstants,
     series: &crate::store::TakeSeries,
     dt_s: f64,
-) -> Option<Vec<f64>> {
+    window: Option<&FitWindow>,
+) -> Option<(Vec<f64>, Option<f64>)> {
     let d = device_of(fit, rig).filter(|_| dt_s > 0.0)?;
     let drive = lowpass(&series.displacement_m, dt_s, overlay_cutoff_hz(fit, &d, dt_s));
-    Some(simulate_bench_force(&d, rig, dt_s, &drive))
+    let mut force = simulate_bench_force(&d, rig, dt_s, &drive);
+    let departure = fit.model_cycle_n.as_deref().zip(window).and_then(|(cycle, w)| {
+        if w.cycles == 0 || w.start + w.len > force.len() || cycle.is_empty() {
+            return None;
+        }
+        let period_s = w.len as f64 * dt_s / w.cycles as f64;
+        let settled = cycle_on_samples(cycle, period_s, w.len, dt_s);
+        let from_rest: Vec<f64> = force[w.range()].iter().zip(&settled).map(|(r, c)| r - c).collect();
+        let (_, departure) = rms_and_nrmse(&series.force_n[w.range()], &from_rest, 0..w.len);
+        force[w.range()].copy_from_slice(&settled);
+        Some(departure)
+    });
+    Some((force, departure))
 }
 
 /// Cut-off of the overlay's drive: the drive cutoff of the take's frequency, and for a triangle
@@ -251,14 +293,27 @@ impl TakeSource for StoreCampaign {
         } else {
             0.0
         };
-        let model_force_n = fit.and_then(|f| overlay_force(f, &self.rig, &series, dt));
+        // The fitter's analysis window, once for the overlay and the figures.
+        let analysis_window = fit.and_then(|f| fit_window(&f.run(), &f.take_id(), &series).ok());
+        let overlay = fit.and_then(|f| overlay_force(f, &self.rig, &series, dt, analysis_window.as_ref()));
+        let (model_force_n, model_departure_nrmse) = match overlay {
+            Some((force, departure)) => (Some(force), departure),
+            None => (None, None),
+        };
         let encoder_alignment = fit.and_then(|f| {
             let clock = f.encoder_clock?;
             let ends = |t: &[f64]| Some((*t.first()?, *t.last()?));
             let (mts, daq) = (ends(&series.t_s)?, ends(&series.encoder.as_ref()?.t_s)?);
             Some(clock.alignment(0.5 / f.frequency_hz, mts, daq))
         });
-        Ok(Cow::Owned(TakeInput { record, series, model_force_n, encoder_alignment }))
+        Ok(Cow::Owned(TakeInput {
+            record,
+            series,
+            model_force_n,
+            model_departure_nrmse,
+            analysis_window,
+            encoder_alignment,
+        }))
     }
 }
 
@@ -394,9 +449,22 @@ mod tests {
         (dg.model_flywheel_friction_share, dg.model_k_e_n_per_m, dg.backlash_force_mm) =
             (Some(0.25), Some(2.0e6), Some(0.1));
         dg.model_sliders = Some(vf_sliders());
-        let df = table::fits_frame(&[tf], RigConstants::default().transmission_rad_per_m()).unwrap();
+        let cycle = vec![3.0, 41.5, -0.25, -38.0];
+        dg.model_cycle_n = Some(cycle.clone());
+        // A second take without an output-error model: no cycle.
+        let mut plain = tf.clone();
+        plain.take = 2;
+        plain.diagnostics = Default::default();
+        let mut df = table::fits_frame(&[tf, plain], RigConstants::default().transmission_rad_per_m()).unwrap();
+        // Through the store's Parquet writer and reader, as the report reads it.
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("fits.parquet");
+        crate::store::parquet_io::write_parquet_atomic(&path, &mut df).unwrap();
+        let df = crate::store::parquet_io::read_parquet(&path).unwrap();
         let rows = fit_rows(&df);
         assert_eq!(rows[0].model, FittedModel { sliders: Some(vf_sliders()), ..row_with_model().model });
+        assert_eq!(rows[0].model_cycle_n.as_deref(), Some(&cycle[..]));
+        assert_eq!(rows[1].model_cycle_n, None);
         // The CSV keeps design.md's columns only.
         assert!(!table::COLUMNS.iter().any(|c| c.starts_with("model_")));
         // A frame without those columns (an older store) loads with an empty model.
@@ -412,7 +480,9 @@ mod tests {
             "model_vmi_omega_on_rad_s",
             "model_vmi_omega_full_rad_s",
             "model_vmi_lag_s",
+            table::MODEL_CYCLE,
         ]);
         assert_eq!(fit_rows(&old)[0].model, FittedModel::default());
+        assert_eq!(fit_rows(&old)[0].model_cycle_n, None);
     }
 }

@@ -273,6 +273,8 @@ fn run_unit(
             run: t.record.run,
             series: &t.series,
             model_force_n: t.model_force_n.as_deref(),
+            model_departure_nrmse: t.model_departure_nrmse,
+            analysis_window: t.analysis_window,
             fit: fit_of.get(&(t.record.run.id(), t.record.take)).copied(),
         }
     }
