@@ -176,8 +176,8 @@ pub struct FitRow {
     pub encoder_clock: Option<FittedClock>,
     /// One period of that model's settled force, N, on equally spaced phases from the first
     /// sample of the analysis window: the cycle the fit's prediction and `nrmse` come from
-    /// (fits.parquet only, where the output-error stage ran).
-    pub model_cycle_n: Option<Vec<f64>>,
+    /// (fits.parquet only, where the output-error stage ran; single precision as stored).
+    pub model_cycle_n: Option<Vec<f32>>,
 }
 
 /// The encoder's DAQ clock as the fitter aligned it (`fit::encoder::EncoderFit`):

@@ -97,14 +97,14 @@ pub fn fit_rows(df: &DataFrame) -> Vec<FitRow> {
 
 /// The fitted models' settled cycles by row (`fit::table::MODEL_CYCLE`; empty in a store written
 /// before that column).
-fn model_cycles(df: &DataFrame) -> Vec<Option<Vec<f64>>> {
+fn model_cycles(df: &DataFrame) -> Vec<Option<Vec<f32>>> {
     let Some(list) = df.column(crate::fit::table::MODEL_CYCLE).ok().and_then(|c| c.list().ok()) else {
         return Vec::new();
     };
     (0..list.len())
         .map(|i| {
             let cycle = list.get_as_series(i)?;
-            let values = cycle.f64().ok()?;
+            let values = cycle.f32().ok()?;
             (values.null_count() == 0 && !values.is_empty()).then(|| values.into_no_null_iter().collect())
         })
         .collect()
@@ -183,7 +183,8 @@ pub fn overlay_force(
             return None;
         }
         let period_s = w.len as f64 * dt_s / w.cycles as f64;
-        let settled = cycle_on_samples(cycle, period_s, w.len, dt_s);
+        let cycle: Vec<f64> = cycle.iter().map(|&v| f64::from(v)).collect();
+        let settled = cycle_on_samples(&cycle, period_s, w.len, dt_s);
         let from_rest: Vec<f64> = force[w.range()].iter().zip(&settled).map(|(r, c)| r - c).collect();
         let (_, departure) = rms_and_nrmse(&series.force_n[w.range()], &from_rest, 0..w.len);
         force[w.range()].copy_from_slice(&settled);
@@ -449,7 +450,7 @@ mod tests {
         (dg.model_flywheel_friction_share, dg.model_k_e_n_per_m, dg.backlash_force_mm) =
             (Some(0.25), Some(2.0e6), Some(0.1));
         dg.model_sliders = Some(vf_sliders());
-        let cycle = vec![3.0, 41.5, -0.25, -38.0];
+        let cycle = vec![3.0f32, 41.5, -0.25, -38.0];
         dg.model_cycle_n = Some(cycle.clone());
         // A second take without an output-error model: no cycle.
         let mut plain = tf.clone();
