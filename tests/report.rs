@@ -945,8 +945,9 @@ fn over_the_window_the_overlay_is_the_fitters_settled_cycle_where_the_start_deci
     // The thesis VFMax flywheel at 5 mm / 0.7 Hz, a take as synth writes it (its step, start and
     // cycles): simulated from rest the model's motion depends on how it starts, and the bench
     // drawn from rest on the low-passed measured drive is not the motion measured. Of three
-    // noise draws the fit matched this one (NRMSE 0.014 against 0.06-0.3 for fits that landed
-    // in another motion). At 8 mm / 0.5 Hz the simulation from rest is the motion measured.
+    // noise draws the fit matched this one (NRMSE 0.014 against 0.08 and 0.13 for the fits of
+    // the others, which landed in another motion). At 8 mm / 0.5 Hz the simulation from rest
+    // is the motion measured.
     let (truth, _) = thesis_truth(Config::VFMax, None);
     let rig = RigConstants::default();
     let dt = 1.0 / rig.mts_rate_hz;
