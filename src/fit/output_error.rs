@@ -550,6 +550,17 @@ impl<'a> PeriodicBench<'a> {
         out
     }
 
+    /// Sum of squared whitened differences of a simulated cycle's even harmonics `2..=K` from the
+    /// measured ones (those the fit leaves out, see [`PeriodicBench::residuals`]).
+    fn even_cost(&self, cycle: &[f64]) -> f64 {
+        let h = self.harmonics_of_cycle(cycle);
+        let noise = self.noise.as_deref();
+        (2..=self.k_max)
+            .step_by(2)
+            .map(|k| ((self.measured[k] - h[k]) * super::linear::row_weight(noise, k)).norm_sqr())
+            .sum()
+    }
+
     /// Number of whitened residual rows: real and imaginary parts of the odd harmonics.
     pub fn rows(&self) -> usize {
         2 * (1..=self.k_max).step_by(2).count()
@@ -1960,6 +1971,15 @@ fn finish(
             bench.cycle_force(&q0)
         }
     };
+    // The odd harmonics do not tell the motion from its mirror image; the measured even ones do.
+    // Thesis campaigns, seeds 1-6: 50 of 1614 takes predicted by the mirror image, no status
+    // changed, NRMSE lower on 46 of them (VFMax-sin3-0.5 of seed 2 0.381 -> 0.060), F0 nearer
+    // the truth (there -0.52 -> -0.07 N, with a standard error of 0.006 N; the p90 error of all
+    // takes' F0 0.024-0.032 -> 0.023-0.029 N).
+    let cycle0 = match mirror_cycle(bench, &q, &end, resumed_pre) {
+        Some(mirror) if bench.even_cost(&mirror) < MIRROR_GAIN * bench.even_cost(&cycle0) => mirror,
+        _ => cycle0,
+    };
     let m = prep.window.len as f64;
     let mean0 = cycle0.iter().sum::<f64>() / cycle0.len() as f64;
     let f0 = prep.f_harm[0].re / m - mean0;
@@ -2003,6 +2023,29 @@ fn finish(
         evaluations: bench.evaluations.get() + other_evaluations,
         reduced_chi2: cov.chi2 / cov.dof as f64,
     })
+}
+
+/// Most that the measured even harmonics' misfit of the optimum's mirror-image motion may be,
+/// as a share of the motion's own, for the prediction to be the mirror image.
+const MIRROR_GAIN: f64 = 0.5;
+
+/// The optimum's mirror-image motion (see [`PeriodicBench::residuals`]), its averaged cycle less
+/// the offset: `q` simulated from the mirrored state where the optimum's run ended (`end`, the
+/// last sample of a cycle), half a period on, with `pre` cycles of pre-roll. `None` without a
+/// gap (one motion) or on an odd number of points a cycle.
+fn mirror_cycle(bench: &PeriodicBench, q: &[f64; NP], end: &BenchState, pre: usize) -> Option<Vec<f64>> {
+    let one = bench.one_input_period();
+    let half = one.len() / 2;
+    if q[5] == 0.0 || !one.len().is_multiple_of(2) {
+        return None;
+    }
+    let mut input = Vec::with_capacity((pre + bench.plan.avg + 1) * one.len());
+    input.extend_from_slice(&one[half - 1..]);
+    for _ in 0..pre + bench.plan.avg {
+        input.extend_from_slice(one);
+    }
+    let (cycles, _) = bench.simulated_on_input(&[*q], &input, Some(&end.mirrored()), bench.substeps_of(q));
+    Some(cycles[0].iter().map(|v| v - q[4]).collect())
 }
 
 /// Whether the converged-step shift `shift` of the `free` parameters of `q` is finite and

@@ -467,6 +467,22 @@ pub struct BenchState {
     sliders: Option<(f64, f64)>,
 }
 
+impl BenchState {
+    /// The mirror image of this state: spring force, place in the gap, flywheel speed and face of
+    /// the other sign, the sliders' radius and rate as they are. Under a drive with
+    /// `S(t + T/2) = -S(t)` the bench's periodic motions come in pairs `F(t)`, `-F(t + T/2)`
+    /// (load-cell offset aside); this is the state of the other of the pair half a period on.
+    pub fn mirrored(&self) -> BenchState {
+        BenchState {
+            spring_force_n: -self.spring_force_n,
+            gap_m: -self.gap_m,
+            flywheel_speed_m_s: -self.flywheel_speed_m_s,
+            face: -self.face,
+            sliders: self.sliders,
+        }
+    }
+}
+
 impl Core {
     /// The bench at rest at displacement `s0` (model.md's start: `x_n = y = S[0]`, the flywheel
     /// centred in the gap).
@@ -1778,6 +1794,52 @@ mod tests {
         let (warm, cold) =
             (worst(&resumed(&nearby)[points..], &own[points..]), worst(&from_rest[points..], &own[points..]));
         assert!(warm < 0.1 * cold, "one cycle after the resumed start {warm} N off, from rest {cold} N");
+    }
+
+    #[test]
+    fn the_mirrored_state_runs_the_mirror_image_motion() {
+        // A drive with S(t + T/2) = -S(t) exactly (the second half of each cycle the first's
+        // negatives) and a device with a gap, friction at both bearings and no offset: from
+        // the mirrored end state, at the drive's phase half a period on, the bench's force is
+        // the negative of the force it continues with from the end state itself, sample for
+        // sample: the motion `-F(t + T/2)`.
+        let device = DeviceParams { load_cell_offset_n: 0.0, ..cf() };
+        let (points, dt) = (256, 1.0 / 256.0);
+        let half: Vec<f64> =
+            (0..points / 2).map(|i| 5e-3 * (2.0 * std::f64::consts::PI * i as f64 / points as f64).sin()).collect();
+        let one: Vec<f64> = half.iter().copied().chain(half.iter().map(|v| -v)).collect();
+        let cycles = |n: usize, lead: &[f64]| -> Vec<f64> {
+            lead.iter().copied().chain((0..n).flat_map(|_| one.iter().copied())).collect()
+        };
+        let rig = RigConstants::default();
+        let options = BenchOptions::default();
+        let from_rest = cycles(6, &[]);
+        let (_, ends) =
+            simulate_bench_forces_from(std::slice::from_ref(&device), &[&from_rest], None, &rig, dt, &options);
+        let end = ends[0];
+        assert_eq!(end.mirrored().mirrored(), end);
+        let on = cycles(2, &one[points - 1..]);
+        let mirror = cycles(2, &one[points / 2 - 1..]);
+        let (on_f, _) =
+            simulate_bench_forces_from(std::slice::from_ref(&device), &[&on], Some(&[end]), &rig, dt, &options);
+        let (mirror_f, _) = simulate_bench_forces_from(
+            std::slice::from_ref(&device),
+            &[&mirror],
+            Some(&[end.mirrored()]),
+            &rig,
+            dt,
+            &options,
+        );
+        let scale = on_f[0].iter().fold(0.0f64, |m, v| m.max(v.abs()));
+        let worst = mirror_f[0].iter().zip(&on_f[0]).map(|(m, f)| (m + f).abs()).fold(0.0f64, f64::max);
+        // To 3e-5 of the peak force (8 mN of 247 N: the integrator's event tests are not exactly
+        // odd in the sign); the state mirrored at the wrong phase is off by 342 N.
+        assert!(scale > 10.0 && worst < 1e-4 * scale, "off by {worst} N of {scale} N");
+        // And it is another motion: the force is not its own mirror image (F(t) = -F(t + T/2)).
+        let own = (0..on_f[0].len() - points / 2)
+            .map(|j| (on_f[0][j] + on_f[0][j + points / 2]).abs())
+            .fold(0.0f64, f64::max);
+        assert!(own > 1e-3 * scale, "the motion is its own mirror image ({own} N)");
     }
 
     fn cf() -> DeviceParams {
