@@ -207,8 +207,13 @@ fn input_harmonics(prep: &Prepared, points: usize) -> usize {
 /// The input of a run resumed at the end of a cycle of `one`: its last sample, then `cycles`
 /// periods.
 fn resumed(one: &[f64], cycles: usize) -> Vec<f64> {
-    let mut input = Vec::with_capacity(cycles * one.len() + 1);
-    input.push(one[one.len() - 1]);
+    cycles_after(&one[one.len() - 1..], one, cycles)
+}
+
+/// `lead` (the samples of `one` from where a run resumes), then `cycles` periods of `one`.
+fn cycles_after(lead: &[f64], one: &[f64], cycles: usize) -> Vec<f64> {
+    let mut input = Vec::with_capacity(cycles * one.len() + lead.len());
+    input.extend_from_slice(lead);
     for _ in 0..cycles {
         input.extend_from_slice(one);
     }
@@ -2039,11 +2044,7 @@ fn mirror_cycle(bench: &PeriodicBench, q: &[f64; NP], end: &BenchState, pre: usi
     if q[5] == 0.0 || !one.len().is_multiple_of(2) {
         return None;
     }
-    let mut input = Vec::with_capacity((pre + bench.plan.avg + 1) * one.len());
-    input.extend_from_slice(&one[half - 1..]);
-    for _ in 0..pre + bench.plan.avg {
-        input.extend_from_slice(one);
-    }
+    let input = cycles_after(&one[half - 1..], one, pre + bench.plan.avg);
     let (cycles, _) = bench.simulated_on_input(&[*q], &input, Some(&end.mirrored()), bench.substeps_of(q));
     Some(cycles[0].iter().map(|v| v - q[4]).collect())
 }
