@@ -404,3 +404,28 @@ k_e_n_per_m,k_e_se,f0_n,backlash_mm,backlash_se,backlash_deg,j_kg_m2,nrmse,r2,n_
     assert_eq!(row.len(), 25);
     assert_eq!(&row[..4], &["CF-sin10-1", "1", "CF", "sin"]);
 }
+
+#[test]
+fn f0s_interval_holds_the_true_offset_where_the_models_mean_moves_with_the_displacement_noise() {
+    // The thesis CF device at 8 mm / 0.5 Hz, 20 cycles as on the thesis campaign, where the
+    // model's mean force moves with the displacement noise that drives it: F0 (the measured mean
+    // less the model's) is off by several times the force noise's standard error. With that
+    // alone as F0's, two of these four were outside their 95 % interval (z 8.1 and 5.7); with the
+    // model's mean's spread over the standard errors' draws, the largest |z| is 1.3.
+    let rig = RigConstants::default();
+    let mut p = DeviceParams::thesis_default(Config::CF, &rig);
+    p.load_cell_offset_n = -7.5;
+    let r = run(Config::CF, Wave::Sin, 8.0, 0.5);
+    let mut lines = Vec::new();
+    for seed in [31u64, 32, 33, 34] {
+        let series = synth_take(&p, &r, 20, seed, false);
+        let fit = fit_take(&r, 1, &r.id(), &series, &rig, &FitOptions::default());
+        let f0 = fit.f0.expect("F0 fitted");
+        let z = (f0.value - p.load_cell_offset_n) / f0.se;
+        lines.push(format!("seed {seed}: F0 {:.4} +- {:.4} N, z {z:.2}, {:?}", f0.value, f0.se, fit.status));
+        assert!(z.abs() <= 1.96, "{}", lines.join("\n"));
+        // An interval that says something: under 3 % of the force noise (1.5 N: 45 mN).
+        assert!(f0.se < 0.03 * MeasurementParams::default().force_noise_n, "{}", lines.join("\n"));
+    }
+    eprintln!("{}", lines.join("\n"));
+}

@@ -499,10 +499,11 @@ impl<'a> PeriodicBench<'a> {
         members
     }
 
-    /// Residuals of runs on inputs of their own (one plan's points per cycle; runs with inputs
-    /// of one length are simulated together, in batches of [`BATCH`]), in order; from rest, or
-    /// all resumed from `start` (their inputs then begin with the sample before the first cycle).
-    fn residuals_on(&self, runs: &[(Vec<f64>, [f64; NP])], start: Option<&BenchState>) -> Vec<Vec<f64>> {
+    /// The averaged cycles ([`PeriodicBench::cycle_of`]) of runs on inputs of their own (one
+    /// plan's points per cycle; runs with inputs of one length are simulated together, in batches
+    /// of [`BATCH`]), in order; from rest, or all resumed from `start` (their inputs then begin
+    /// with the sample before the first cycle).
+    fn cycles_on(&self, runs: &[(Vec<f64>, [f64; NP])], start: Option<&BenchState>) -> Vec<Vec<f64>> {
         self.evaluations.set(self.evaluations.get() + runs.len());
         let mut out: Vec<Vec<f64>> = vec![Vec::new(); runs.len()];
         let mut lengths: Vec<usize> = runs.iter().map(|(input, _)| input.len()).collect();
@@ -525,16 +526,11 @@ impl<'a> PeriodicBench<'a> {
                     &self.options_for(len),
                 );
                 for (&i, force) in chunk.iter().zip(&forces) {
-                    out[i] = self.residuals_of_force(force);
+                    out[i] = self.cycle_of(force);
                 }
             }
         }
         out
-    }
-
-    /// Whitened residual rows of a simulated force (its last `avg` cycles, see [`PeriodicBench::cycle_of`]).
-    fn residuals_of_force(&self, force: &[f64]) -> Vec<f64> {
-        self.residuals_of_cycle(&self.cycle_of(force))
     }
 
     /// Whitened residual rows of a simulated cycle.
@@ -1895,6 +1891,8 @@ fn finish(
     // with a shorter pre-roll ([`covariance_resumed_preroll`]).
     let (plan, end) = (bench.plan, best.end);
     let resumed_pre = covariance_resumed_preroll(plan.pre);
+    // The model's mean force in the standard errors' runs, for F0's (see [`ModelMeans`]).
+    let model_means = std::cell::RefCell::new(ModelMeans::default());
     // Covariance: see `uncertainty::simulated_fit_covariance` (the bench rerun with drawn
     // displacement noise, small parameter moves for the simulation's jitter, a longer
     // pre-roll and, where it is held, another friction split). A longer pre-roll than the fit's
@@ -1915,7 +1913,17 @@ fn finish(
                 (resumed(&one, pre + plan.avg), p)
             })
             .collect();
-        bench.residuals_on(&runs, Some(&end))
+        let cycles = bench.cycles_on(&runs, Some(&end));
+        let mut means = model_means.borrow_mut();
+        for (case, cycle) in cases.iter().zip(&cycles) {
+            let mean = mean_of(cycle);
+            if case.s_harm.is_some() {
+                means.draws.push(mean);
+            } else if case.pre_roll > plan.pre && means.longer_preroll.is_none() {
+                means.longer_preroll = Some(mean);
+            }
+        }
+        cycles.iter().map(|c| bench.residuals_of_cycle(c)).collect()
     };
     let rows: Vec<usize> = (1..=bench.k_max).step_by(2).flat_map(|k| [k, k]).collect();
     // The simulated cycle at the optimum, from the first batch (the Jacobian's, centred there).
@@ -1927,6 +1935,7 @@ fn finish(
         let cycles = bench.simulated_on_input(&qs, &jacobian_input, Some(&end), bench.substeps_of(&q)).0;
         if qs.first() == Some(&q) && at_optimum.borrow().is_none() {
             *at_optimum.borrow_mut() = Some(cycles[0].clone());
+            model_means.borrow_mut().optimum = Some(mean_of(&cycles[0]));
         }
         cycles.iter().map(|c| bench.residuals_of_cycle(c)).collect()
     };
@@ -1940,7 +1949,9 @@ fn finish(
     let halved_step_residuals = |p: &[f64]| {
         bench.evaluations.set(bench.evaluations.get() + 1);
         let p: [f64; NP] = p.try_into().expect("a full parameter vector");
-        halved.residuals_on_input(&[p], &halved_input, Some(&end)).remove(0)
+        let cycle = halved.cycles_on_input(&[p], &halved_input, Some(&end)).remove(0);
+        model_means.borrow_mut().halved_step = Some(mean_of(&cycle));
+        halved.residuals_of_cycle(&cycle)
     };
     let sim = SimulatedFit {
         q: &q,
@@ -1986,10 +1997,10 @@ fn finish(
         _ => cycle0,
     };
     let m = prep.window.len as f64;
-    let mean0 = cycle0.iter().sum::<f64>() / cycle0.len() as f64;
-    let f0 = prep.f_harm[0].re / m - mean0;
+    let f0 = prep.f_harm[0].re / m - mean_of(&cycle0);
     let noise_n = prep.force_noise_std().unwrap_or(1.0).max(1e-6);
-    let f0_se = prep.f_noise.as_ref().map(|p| p[0].sqrt() / m).unwrap_or(noise_n / m.sqrt());
+    let f0_noise_se = prep.f_noise.as_ref().map(|p| p[0].sqrt() / m).unwrap_or(noise_n / m.sqrt());
+    let f0_se = (f0_noise_se.powi(2) + model_means.take().variance()).sqrt();
     let cycle: Vec<f64> = cycle0.iter().map(|v| v + f0).collect();
     let predicted = bench.harmonics_of_cycle(&cycle);
     let predicted_force = bench.window_force_of_cycle(&cycle, prep.window.len, prep.window.dt_s);
@@ -2028,6 +2039,55 @@ fn finish(
         evaluations: bench.evaluations.get() + other_evaluations,
         reduced_chi2: cov.chi2 / cov.dof as f64,
     })
+}
+
+/// The model's mean force (with its offset) in the runs of the standard errors ([`finish`]),
+/// from which F0's uncertainty beyond the force noise comes: F0 is the measured mean less the
+/// model's, and the model's mean moves with the displacement noise that drives it, with the
+/// parameters, and with the pre-roll and the integration step. Thesis campaigns, seeds 1-6: with
+/// the noise's part alone F0's 95 % interval covered the truth on 71 % of the takes (at the drives
+/// where the bench has several periodic motions, down to 62 % for VFMax), with these 96 % (95-97 %
+/// in each configuration), the median |error| / se 0.59 (0.67 for a normal error).
+///
+/// The parameters' part `g^T C g` (the mean's gradient from the Jacobian's secants, the
+/// parameters' covariance) was tried as well: at those drives the secants of the mean jump with
+/// the motion, and it made F0's standard error 10-300 times its actual error on the VF
+/// triangles and on VFMax at 3 mm (up to 2.3 N for 0.003 N). The draws' random parameter moves
+/// (of the secants' size) carry the mean's response to the parameters instead.
+#[derive(Default)]
+struct ModelMeans {
+    /// The optimum resumed as the Jacobian's runs are (the cycle F0 is taken from).
+    optimum: Option<f64>,
+    /// The displacement-noise draws, each with its random parameter move.
+    draws: Vec<f64>,
+    /// The optimum with a longer pre-roll and with the integration step halved.
+    longer_preroll: Option<f64>,
+    halved_step: Option<f64>,
+}
+
+impl ModelMeans {
+    /// The variance of the model's mean force at the optimum (see
+    /// [`super::uncertainty::offset_model_variance`]); zero where the optimum's run is missing.
+    fn variance(&self) -> f64 {
+        let Some(optimum) = self.optimum else {
+            return 0.0;
+        };
+        let draws: Vec<f64> = self.draws.iter().map(|m| m - optimum).collect();
+        // The converged step's change is 4/3 of the halved step's (second order, as the residuals').
+        let systematic: Vec<f64> = [
+            self.longer_preroll.map(|m| m - optimum),
+            self.halved_step.map(|m| super::uncertainty::converged_step_change_of(m - optimum)),
+        ]
+        .into_iter()
+        .flatten()
+        .collect();
+        super::uncertainty::offset_model_variance(&draws, &systematic)
+    }
+}
+
+/// The mean of a cycle's samples.
+fn mean_of(cycle: &[f64]) -> f64 {
+    cycle.iter().sum::<f64>() / cycle.len().max(1) as f64
 }
 
 /// Most that the measured even harmonics' misfit of the optimum's mirror-image motion may be,

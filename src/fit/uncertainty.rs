@@ -492,7 +492,27 @@ pub fn simulated_fit_covariance(
 /// it is halved: the integrator is second order, `r(h) = r(0) + C h^2`, so
 /// `r(0) - r(h) = 4/3 (r(h/2) - r(h))`.
 pub fn converged_step_change(halved_step_change: &DVector<f64>) -> DVector<f64> {
-    halved_step_change * (4.0 / 3.0)
+    halved_step_change * CONVERGED_PER_HALVED
+}
+
+/// [`converged_step_change`] of one quantity.
+pub fn converged_step_change_of(halved_step_change: f64) -> f64 {
+    halved_step_change * CONVERGED_PER_HALVED
+}
+
+/// `r(0) - r(h)` per `r(h/2) - r(h)` for a second-order integrator.
+const CONVERGED_PER_HALVED: f64 = 4.0 / 3.0;
+
+/// The variance of a quantity of a simulated fit's model (its mean force, which F0 is the
+/// measured mean less) beyond the force noise: the mean square of its changes over the
+/// displacement-noise draws (`draws`, each with its random parameter move, see
+/// [`simulated_fit_covariance`]) and the square of each measured systematic change
+/// (`systematic`: a longer pre-roll, a converged step), as the parameters carry theirs
+/// ([`add_systematic_shifts`]). A NaN (a run that failed) leaves it unknown: zero.
+pub fn offset_model_variance(draws: &[f64], systematic: &[f64]) -> f64 {
+    let noise = if draws.is_empty() { 0.0 } else { draws.iter().map(|d| d * d).sum::<f64>() / draws.len() as f64 };
+    let total = noise + systematic.iter().map(|d| d * d).sum::<f64>();
+    if total.is_nan() { 0.0 } else { total }
 }
 
 /// The shift of the least-squares optimum (`J^T r = 0`, residual Jacobian `J`) when the residuals
@@ -714,6 +734,15 @@ mod tests {
         let moved = &theta_h + &shift;
         assert!((&theta_h - &theta_converged).norm() > 0.05, "the step's error biases the fit");
         assert!((&moved - &theta_converged).norm() < 1e-12, "{moved} vs {theta_converged}");
+    }
+
+    #[test]
+    fn the_offsets_model_variance_adds_the_draws_and_the_systematic_changes() {
+        // By hand: the draws' mean square (1 + 1 + 4 + 0) / 4 = 1.5, the systematic changes
+        // 9 + 0.25; without draws, the systematic alone; a NaN leaves nothing.
+        assert!((offset_model_variance(&[1.0, -1.0, 2.0, 0.0], &[3.0, -0.5]) - 10.75).abs() < 1e-12);
+        assert!((offset_model_variance(&[], &[3.0]) - 9.0).abs() < 1e-12);
+        assert_eq!(offset_model_variance(&[f64::NAN], &[1.0]), 0.0);
     }
 
     #[test]
