@@ -183,6 +183,19 @@ def truth_by_take(truth_path):
     return {t.get("take_id") or t["run_id"]: t for t in takes}
 
 
+def true_value(t, col):
+    """The true value of a fits.csv column for a take of truth.json. A VF take's `b_kg` is the
+    time average of its inertance over the cycles after the first (`vmi.b_mean_kg`), which the
+    fitted VF `b_kg` stands for; the take's own `b_kg` is the inertance at rest (sliders at the
+    inner stop)."""
+    src = t.get("fit_truth") or t.get("truth") or t
+    if col == "b_kg":
+        mean = num((src.get("vmi") or {}).get("b_mean_kg"))
+        if mean is not None:
+            return mean
+    return num(src.get(col))
+
+
 def our_fits(fits_csv):
     """benchproc's fits.csv rows by take id (`run_id`, `run_id_takeN` for repeats)."""
     ours = {}
@@ -202,7 +215,7 @@ def coverage(by_id, table, col):
     standard errors of the truth (NaN where there are none)."""
     inside = total = 0
     for tid, t in by_id.items():
-        true = num((t.get("fit_truth") or t.get("truth") or t).get(col))
+        true = true_value(t, col)
         if true is None or true == 0 or tid not in table:
             continue
         est, se = num(table[tid].get(col)), num(table[tid].get(standard_error_column(col)))
@@ -217,7 +230,7 @@ def error_stats(by_id, table, col):
     """(takes reported, median, 90th percentile) of the relative error of `col` against truth."""
     errs = []
     for tid, t in by_id.items():
-        true = num((t.get("fit_truth") or t.get("truth") or t).get(col))
+        true = true_value(t, col)
         if true is None or true == 0 or tid not in table:
             continue
         est = num(table[tid].get(col))

@@ -115,6 +115,12 @@ fn truth_matches_the_files_written() {
     assert!(t.takes.iter().any(|k| k.servo.velocity_limited && k.servo.shortfall > 0.05), "a tracking-error case");
     assert!(t.takes.iter().filter(|k| k.encoder.is_some()).count() == 2);
     assert!(t.takes.iter().any(|k| k.vmi.as_ref().is_some_and(|v| v.b_max_kg > v.b_min_kg)));
+    // A free VMI flywheel's time-average inertance lies strictly between the least and the most
+    // it reached where the sliders moved (the sliders spend time at neither stop alone).
+    for v in t.takes.iter().filter_map(|k| k.vmi.as_ref()).filter(|v| v.b_max_kg > v.b_min_kg) {
+        let mean = v.b_mean_kg.expect("the time-average inertance");
+        assert!(v.b_min_kg < mean && mean < v.b_max_kg, "{v:?}");
+    }
     assert_eq!(t.takes.iter().filter(|k| k.warm_up.is_some()).count(), 1, "only the first take is cold");
 }
 

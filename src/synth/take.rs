@@ -61,6 +61,11 @@ pub struct VmiTruth {
     pub b_max_kg: f64,
     pub gamma_min_mm: f64,
     pub gamma_max_mm: f64,
+    /// The time average of the inertance over the cycles after the first, kg: what a VF take's
+    /// fitted `b_kg` stands for (the time average of its model's `b(omega)`), where the take's
+    /// `b_kg` is the inertance at rest. `None` in a truth written before it was recorded.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub b_mean_kg: Option<f64>,
 }
 
 /// The encoder log of a take and how its clock relates to the MTS clock.
@@ -244,7 +249,7 @@ pub fn generate(spec: &TakeSpec, p: &SynthParams, campaign_seed: u64, place: &Ta
         None => (None, None),
     };
 
-    // servo truth over the cycles after the first
+    // servo and VMI truth over the cycles after the first
     let from = ((exc.start_s + 1.0 / run.frequency_hz) / dt).ceil() as usize;
     let to = ((exc.end_s() / dt).floor() as usize).min(n - 1);
     let (lo, hi) = if from < to {
@@ -258,7 +263,11 @@ pub fn generate(spec: &TakeSpec, p: &SynthParams, campaign_seed: u64, place: &Ta
     let vmi = response.gamma_m.as_ref().map(|gm| {
         let (bl, bh) = response.inertance_kg.iter().fold((f64::MAX, f64::MIN), |(l, h), b| (l.min(*b), h.max(*b)));
         let (gl, gh) = gm.iter().fold((f64::MAX, f64::MIN), |(l, h), x| (l.min(*x), h.max(*x)));
-        VmiTruth { b_min_kg: bl, b_max_kg: bh, gamma_min_mm: gl * 1e3, gamma_max_mm: gh * 1e3 }
+        let b_mean_kg = (from < to).then(|| {
+            let cycles = &response.inertance_kg[from..=to];
+            cycles.iter().sum::<f64>() / cycles.len() as f64
+        });
+        VmiTruth { b_min_kg: bl, b_max_kg: bh, gamma_min_mm: gl * 1e3, gamma_max_mm: gh * 1e3, b_mean_kg }
     });
     let w = 2.0 * std::f64::consts::PI * run.frequency_hz;
     let truth = TakeTruth {
