@@ -956,7 +956,8 @@ fn fit_take_inner(
             }
         }
         if let Some((points, effective)) = oe.b_omega.as_ref().filter(|_| b_verdict.ok() && !misfit) {
-            // The take's b of a VF take is the time average of b(omega) (`oe.b` is the one at the inner stop).
+            // The take's b of a VF take is the time average of its model's inertance (`oe.b` is the
+            // one at the inner stop).
             out.b_omega = points.clone();
             b = *effective;
         }

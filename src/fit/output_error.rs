@@ -30,7 +30,7 @@ use super::vmi::{SliderStops, VmiShape};
 use super::{FitError, FitOptions, InertancePoint, Prepared};
 use crate::model::{
     BenchOptions, BenchState, DeviceParams, integration_step_s, lanes_side_by_side, simulate_bench_force_with,
-    simulate_bench_forces_from,
+    simulate_bench_forces_from, simulate_bench_with,
 };
 use crate::profile::{self, Stage};
 use crate::rig::RigConstants;
@@ -292,6 +292,16 @@ impl<'a> PeriodicBench<'a> {
     /// of the compared cycles only (the last `avg`, all that [`PeriodicBench::cycle_of`] reads).
     fn options_for(&self, len: usize) -> BenchOptions {
         BenchOptions { record_from_sample: len.saturating_sub(self.plan.avg * self.plan.points), ..self.options() }
+    }
+
+    /// The time average of the inertance over the compared cycles of `p`'s simulation from rest
+    /// (the plan's pre-roll), kg: a free VMI flywheel's sliders lag the speed, so this is not the
+    /// average of the quasi-static law `b(omega)` over the speeds (see [`vmi_inertance`]).
+    fn mean_inertance_kg(&self, p: &[f64]) -> f64 {
+        self.evaluations.set(self.evaluations.get() + 1);
+        let response = simulate_bench_with(&self.device(p), self.rig, self.dt_sim, &self.input, &self.options(), None);
+        let compared = &response.inertance_kg[self.input.len().saturating_sub(self.plan.avg * self.plan.points)..];
+        compared.iter().sum::<f64>() / compared.len().max(1) as f64
     }
 
     /// The integration step the simulation of `p` takes, s.
@@ -2021,7 +2031,14 @@ fn finish(
     } else {
         None
     };
-    let b_omega = bench.stops.map(|stops| vmi_inertance(prep, bench.rig, &q, free, &cov.matrix, &stops, vf_nodes));
+    let b_omega = bench.stops.map(|stops| {
+        let (points, law_mean) = vmi_inertance(prep, bench.rig, &q, free, &cov.matrix, &stops, vf_nodes);
+        // The take's b: the simulated inertance's time average, with the law's average's error.
+        // Thesis campaigns, seeds 1-6, against the law's average: the VF sines at 1.5-3 Hz 1.0 %
+        // -> 0.006 % from the truth's time average (coverage 20 -> 100 %), b's coverage over all
+        // takes 88-90 -> 96-100 %; only VF b_kg changed, no status.
+        (points, Estimate::new(bench.mean_inertance_kg(&q), law_mean.se))
+    });
     let sliders = free.contains(&(SHAPE + 1)).then(|| VmiShape::from_vector(q[0], &q[SHAPE..]));
     Ok(OutputErrorFit {
         b: Estimate::new(q[0].abs(), se(0)),
@@ -2126,7 +2143,10 @@ fn shift_is_local(shift: &DVector<f64>, q: &[f64; NP], free: &[usize], typical: 
 
 /// `b(omega)` of a free VMI flywheel at `nodes` speeds equally spaced up to the take's peak
 /// flywheel speed (the quasi-static law of the fitted shape, `vmi::VmiShape::inertance_at`), and
-/// its time average over the window's speeds, each with its standard error from the covariance
+/// its average over the window's speeds (whose standard error [`finish`] gives the take's `b`,
+/// the simulated inertance's time average, see [`PeriodicBench::mean_inertance_kg`]: the sliders
+/// lag the speed, and at 15 mm / 2 Hz on the thesis device the law's average was 1.5 % below the
+/// true time average, 16 standard errors), each with its standard error from the covariance
 /// `cov` of the `free` parameters (delta method, central differences of the closed-form law).
 /// Shape entries not free (the sliders not needed, or the increment held) count as exact.
 fn vmi_inertance(
@@ -3022,7 +3042,28 @@ mod tests {
                 }
                 let (lo, hi) = (shape.b_min_kg, shape.b_min_kg + shape.increment_kg);
                 assert!(effective.value > lo && effective.value < hi, "{effective:?}");
+                // The take's b is the time average of the true inertance over the window, which
+                // the sliders' lag keeps above the average of the quasi-static law over the speeds.
+                let mean = true_mean_inertance(&p, amp, hz, 6, 30.0);
+                eprintln!("{amp} m / {hz} Hz: b {effective:?}, true time average {mean}");
+                assert!(
+                    (effective.value / mean - 1.0).abs() < 1e-3 && covers(&effective, mean),
+                    "{effective:?} vs {mean}: {at}"
+                );
             }
+        }
+
+        /// The time average of the inertance over the window of [`take_after`]'s take, from the
+        /// simulation of the truth at the data rate with the synthetic campaign's step.
+        fn true_mean_inertance(p: &DeviceParams, amp: f64, freq: f64, cycles: usize, pre: f64) -> f64 {
+            let fs = 2048.0;
+            let per = fs / freq;
+            let n = ((cycles as f64 + pre) * per).round() as usize + 1;
+            let s: Vec<f64> = (0..n).map(|i| amp * (2.0 * std::f64::consts::PI * freq * i as f64 / fs).sin()).collect();
+            let options = crate::synth::take::synthetic_bench_options();
+            let response = crate::model::simulate_bench_with(p, &RigConstants::default(), 1.0 / fs, &s, &options, None);
+            let (start, len) = ((pre * per).round() as usize, (cycles as f64 * per).round() as usize);
+            response.inertance_kg[start..start + len].iter().sum::<f64>() / len as f64
         }
 
         /// A VF take too slow for the sliders to leave the inner stop (3 mm / 1 Hz: 14 rad/s peak
