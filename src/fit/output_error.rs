@@ -2036,7 +2036,7 @@ fn finish(
         // The take's b: the simulated inertance's time average, with the law's average's error.
         // Thesis campaigns, seeds 1-6, against the law's average: the VF sines at 1.5-3 Hz 1.0 %
         // -> 0.006 % from the truth's time average (coverage 20 -> 100 %), b's coverage over all
-        // takes 88-90 -> 96-100 %; only VF b_kg changed, no status.
+        // takes 88-90 -> 95.5-100 %; only VF b_kg changed, no status.
         (points, Estimate::new(bench.mean_inertance_kg(&q), law_mean.se))
     });
     let sliders = free.contains(&(SHAPE + 1)).then(|| VmiShape::from_vector(q[0], &q[SHAPE..]));
