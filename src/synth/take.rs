@@ -62,8 +62,8 @@ pub struct VmiTruth {
     pub gamma_min_mm: f64,
     pub gamma_max_mm: f64,
     /// The time average of the inertance over the cycles after the first, kg: what a VF take's
-    /// fitted `b_kg` stands for (the time average of its model's `b(omega)`), where the take's
-    /// `b_kg` is the inertance at rest. `None` in a truth written before it was recorded.
+    /// fitted `b_kg` stands for (the time average of its fitted model's inertance), where the
+    /// take's `b_kg` is the inertance at rest. `None` in a truth written before it was recorded.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub b_mean_kg: Option<f64>,
 }
