@@ -300,8 +300,7 @@ impl<'a> PeriodicBench<'a> {
     fn mean_inertance_kg(&self, p: &[f64]) -> f64 {
         self.evaluations.set(self.evaluations.get() + 1);
         let response = simulate_bench_with(&self.device(p), self.rig, self.dt_sim, &self.input, &self.options(), None);
-        let compared = &response.inertance_kg[self.input.len().saturating_sub(self.plan.avg * self.plan.points)..];
-        compared.iter().sum::<f64>() / compared.len().max(1) as f64
+        mean_of(&response.inertance_kg[self.input.len().saturating_sub(self.plan.avg * self.plan.points)..])
     }
 
     /// The integration step the simulation of `p` takes, s.
@@ -2102,9 +2101,9 @@ impl ModelMeans {
     }
 }
 
-/// The mean of a cycle's samples.
-fn mean_of(cycle: &[f64]) -> f64 {
-    cycle.iter().sum::<f64>() / cycle.len().max(1) as f64
+/// The mean of a series' samples (zero for none).
+fn mean_of(samples: &[f64]) -> f64 {
+    samples.iter().sum::<f64>() / samples.len().max(1) as f64
 }
 
 /// Most that the measured even harmonics' misfit of the optimum's mirror-image motion may be,
@@ -2236,6 +2235,18 @@ mod tests {
             p.flywheel_friction_n / f,
         ]);
         x
+    }
+
+    /// The data rate of the tests' takes, Hz.
+    const FS: f64 = 2048.0;
+
+    /// A sine drive of `pre` cycles and then `cycles` more at [`FS`], from zero: its samples, and
+    /// where the window of the last `cycles` starts and how long it is.
+    fn sine_drive(amp: f64, freq: f64, cycles: usize, pre: f64) -> (Vec<f64>, usize, usize) {
+        let per = FS / freq;
+        let n = ((cycles as f64 + pre) * per).round() as usize + 1;
+        let s = (0..n).map(|i| amp * (2.0 * std::f64::consts::PI * freq * i as f64 / FS).sin()).collect();
+        (s, (pre * per).round() as usize, (cycles as f64 * per).round() as usize)
     }
 
     /// A take simulated by the model itself (noise added to the force), cut to whole cycles.
@@ -2374,17 +2385,12 @@ mod tests {
 
     /// [`take`] with the window starting `pre` cycles after the drive.
     fn take_after(p: &DeviceParams, amp: f64, freq: f64, cycles: usize, noise: f64, seed: u64, pre: f64) -> Prepared {
-        let fs = 2048.0;
+        let (s, start, len) = sine_drive(amp, freq, cycles, pre);
         let rig = RigConstants::default();
-        let per = fs / freq;
-        let n = ((cycles as f64 + pre) * per).round() as usize + 1;
-        let s: Vec<f64> = (0..n).map(|i| amp * (2.0 * std::f64::consts::PI * freq * i as f64 / fs).sin()).collect();
-        let force = simulate_bench_force_with(p, &rig, 1.0 / fs, &s, &crate::synth::take::synthetic_bench_options());
+        let force = simulate_bench_force_with(p, &rig, 1.0 / FS, &s, &crate::synth::take::synthetic_bench_options());
         let mut g = crate::fit::testutil::gauss(seed);
         let force: Vec<f64> = force.iter().map(|f| f + noise * g()).collect();
-        let start = (pre * per).round() as usize;
-        let len = (cycles as f64 * per).round() as usize;
-        let w = CycleWindow { len, n_cycles: cycles, dt_s: 1.0 / fs };
+        let w = CycleWindow { len, n_cycles: cycles, dt_s: 1.0 / FS };
         Prepared::new(w, start, s[start..start + len].to_vec(), force[start..start + len].to_vec(), 0.0, 200.0)
     }
 
@@ -3056,14 +3062,10 @@ mod tests {
         /// The time average of the inertance over the window of [`take_after`]'s take, from the
         /// simulation of the truth at the data rate with the synthetic campaign's step.
         fn true_mean_inertance(p: &DeviceParams, amp: f64, freq: f64, cycles: usize, pre: f64) -> f64 {
-            let fs = 2048.0;
-            let per = fs / freq;
-            let n = ((cycles as f64 + pre) * per).round() as usize + 1;
-            let s: Vec<f64> = (0..n).map(|i| amp * (2.0 * std::f64::consts::PI * freq * i as f64 / fs).sin()).collect();
+            let (s, start, len) = sine_drive(amp, freq, cycles, pre);
             let options = crate::synth::take::synthetic_bench_options();
-            let response = crate::model::simulate_bench_with(p, &RigConstants::default(), 1.0 / fs, &s, &options, None);
-            let (start, len) = ((pre * per).round() as usize, (cycles as f64 * per).round() as usize);
-            response.inertance_kg[start..start + len].iter().sum::<f64>() / len as f64
+            let response = crate::model::simulate_bench_with(p, &RigConstants::default(), 1.0 / FS, &s, &options, None);
+            mean_of(&response.inertance_kg[start..start + len])
         }
 
         /// A VF take too slow for the sliders to leave the inner stop (3 mm / 1 Hz: 14 rad/s peak
