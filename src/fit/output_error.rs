@@ -2180,13 +2180,7 @@ fn vmi_inertance(
                 (value(&up) - value(&down)) / (2.0 * h)
             })
             .collect();
-        let mut var = 0.0;
-        for (a, &(ca, _)) in relevant.iter().enumerate() {
-            for (b, &(cb, _)) in relevant.iter().enumerate() {
-                var += grad[a] * grad[b] * cov[(ca, cb)];
-            }
-        }
-        Estimate::new(value(q), var.max(0.0).sqrt())
+        Estimate::new(value(q), super::uncertainty::propagated_se(&grad, |a, b| cov[(relevant[a].0, relevant[b].0)]))
     };
     let points = (0..nodes)
         .map(|j| {

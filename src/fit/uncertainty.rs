@@ -112,6 +112,24 @@ impl Covariance {
     }
 }
 
+/// Standard error of a function of the parameters by the delta method: `sqrt(g^T C g)` for its
+/// gradient `grad` and the parameters' covariance `cov(a, b)`. A parameter the function does not
+/// depend on (a zero gradient entry) adds nothing, whatever its variance: the speeds of VMI
+/// sliders that never leave the inner stop have an infinite one (a zero Jacobian column, see
+/// [`normal_inverse`]), and `0 * inf` had made the whole variance NaN, which `f64::max` turned
+/// into a standard error of zero (thesis campaigns, seeds 1-6: 3 VF takes reported `b_se` 0). A
+/// variance that is still not a number is an undetermined direction the function depends on:
+/// infinite.
+pub fn propagated_se(grad: &[f64], cov: impl Fn(usize, usize) -> f64) -> f64 {
+    let mut var = 0.0;
+    for (a, &ga) in grad.iter().enumerate().filter(|(_, g)| **g != 0.0) {
+        for (b, &gb) in grad.iter().enumerate().filter(|(_, g)| **g != 0.0) {
+            var += ga * gb * cov(a, b);
+        }
+    }
+    if var.is_nan() { f64::INFINITY } else { var.max(0.0).sqrt() }
+}
+
 /// How the residuals were scaled before the fit.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Whitening {
@@ -743,6 +761,26 @@ mod tests {
         assert!((offset_model_variance(&[1.0, -1.0, 2.0, 0.0], &[3.0, -0.5]) - 10.75).abs() < 1e-12);
         assert!((offset_model_variance(&[], &[3.0]) - 9.0).abs() < 1e-12);
         assert_eq!(offset_model_variance(&[f64::NAN], &[1.0]), 0.0);
+    }
+
+    #[test]
+    fn a_propagated_error_ignores_the_parameters_the_function_does_not_depend_on() {
+        // The covariance of an inertance (variance 4) beside a slider speed the data never saw,
+        // infinite as `normal_inverse` gives it for a zero Jacobian column. By hand: g = (1, 0):
+        // sqrt(4) = 2; g = (2, 0): 4 (the old sum made `0 * 0 * inf` NaN, and then a zero).
+        let cov = [[4.0, 0.0], [0.0, f64::INFINITY]];
+        let at = |a: usize, b: usize| cov[a][b];
+        assert!((propagated_se(&[1.0, 0.0], at) - 2.0).abs() < 1e-12);
+        assert!((propagated_se(&[2.0, 0.0], at) - 4.0).abs() < 1e-12);
+        assert_eq!(propagated_se(&[0.0, 0.0], at), 0.0);
+        // Depending on the undetermined speed: infinite.
+        assert_eq!(propagated_se(&[1.0, 1e-3], at), f64::INFINITY);
+        // Correlated, by hand: g = (1, 1), C = [[4, -1], [-1, 1]]: 4 - 2 + 1 = 3.
+        let finite = [[4.0, -1.0], [-1.0, 1.0]];
+        assert!((propagated_se(&[1.0, 1.0], |a, b| finite[a][b]) - 3f64.sqrt()).abs() < 1e-12);
+        // A variance that is not a number where the function depends on it: not known, infinite.
+        let nan = [[4.0, f64::NAN], [f64::NAN, 1.0]];
+        assert_eq!(propagated_se(&[1.0, 1.0], |a, b| nan[a][b]), f64::INFINITY);
     }
 
     #[test]

@@ -93,15 +93,12 @@ pub fn fit_vf(prep: &Prepared, rig: &RigConstants, opts: &FitOptions) -> Result<
     let predicted_force: Vec<f64> =
         inertial_t.iter().zip(v.iter()).map(|(i, x)| i + c_ * x + f_ * super::linear::sign(*x) + f0_).collect();
     let mean: f64 = (0..nodes).map(|j| mean_phi[j] * sol.theta[j]).sum();
-    let mut var = 0.0;
-    for a in 0..nodes {
-        for b in 0..nodes {
-            var += mean_phi[a] * mean_phi[b] * sol.cov.matrix[(a, b)];
-        }
-    }
     Ok(Some(VfFit {
         points,
-        b_effective: Estimate::new(mean, var.max(0.0).sqrt()),
+        b_effective: Estimate::new(
+            mean,
+            super::uncertainty::propagated_se(&mean_phi[..nodes], |a, b| sol.cov.matrix[(a, b)]),
+        ),
         c: Estimate::new(sol.theta[nodes], sol.cov.se(nodes)),
         f: Estimate::new(sol.theta[nodes + 1], sol.cov.se(nodes + 1)),
         f0: Estimate::new(sol.theta[nodes + 2], sol.cov.se(nodes + 2)),
