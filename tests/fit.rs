@@ -3,6 +3,7 @@
 //! displacement noise and (for encoder takes) a quantised encoder on its own clock.
 //! Parameter values differ from the documented defaults and between tests.
 
+use benchproc::fit::vmi::{SliderStops, VmiShape};
 use benchproc::fit::{FitOptions, Status, TakeFit, fit_take, refit_encoder, table};
 use benchproc::model::measurement::{EncoderClock, MeasurementParams, NoiseRng, encoder_counts};
 use benchproc::model::{DeviceParams, Excitation, ServoParams, simulate_bench_with};
@@ -428,4 +429,69 @@ fn f0s_interval_holds_the_true_offset_where_the_models_mean_moves_with_the_displ
         assert!(f0.se < 0.03 * MeasurementParams::default().force_noise_n, "{}", lines.join("\n"));
     }
     eprintln!("{}", lines.join("\n"));
+}
+
+#[test]
+fn a_vf_take_whose_sliders_barely_leave_the_inner_stop_is_fitted_with_them_from_the_campaigns_law() {
+    // The thesis VF flywheel at 5 mm / 1 Hz, 40 cycles as on the thesis campaign (VF-sin5-1): the
+    // peak speed, 22.7 rad/s, is just above the 20 rad/s where the sliders leave the inner stop,
+    // and they move about a millimetre (b 463.8 -> 467.3 kg). From the campaign's hint (the VFMin
+    // device and the sliders' increment, nothing about their speeds) no slider shape of the
+    // take's own grid gains, the fit keeps them locked and puts the swing into c and f. With the
+    // law of the sliders as the campaign's other VF takes give it (the median of their fits), the
+    // take's refit has them free, and c and f cover the truth.
+    let rig = RigConstants::default();
+    let p = DeviceParams::thesis_default(Config::VF, &rig);
+    let r = run(Config::VF, Wave::Sin, 5.0, 1.0);
+    let g = rig.transmission_rad_per_m();
+    let v = p.vmi.as_ref().expect("the VF device has sliders");
+    let b = |gamma: f64| v.inertia_kg_m2(gamma) * g * g;
+    let locked = VmiShape {
+        b_min_kg: b(v.gamma_min_m),
+        increment_kg: b(v.gamma_max_m) - b(v.gamma_min_m),
+        omega_on_rad_s: 1.0,
+        omega_full_rad_s: 2.0,
+        lag_s: 0.0,
+    };
+    // As the campaign pools it from the VFMin takes (`fit::cli`), within 0.1 %.
+    let hint = DeviceParams {
+        inertance_kg: locked.b_min_kg * 1.0003,
+        damping_ns_per_m: 1.0005 * p.damping_ns_per_m,
+        motor_friction_n: 0.999 * p.motor_friction_n,
+        vmi: locked.to_params(g, &SliderStops::assumed()),
+        ..p.clone()
+    };
+    // The seed-1 thesis campaign's law (truth 20 and 60 rad/s, 0.082 s).
+    let law = VmiShape { omega_on_rad_s: 20.2, omega_full_rad_s: 60.0, lag_s: 0.081, ..locked };
+    let (c_true, f_true) = (p.damping_ns_per_m, p.friction_n());
+    let mut lines = Vec::new();
+    let mut locked_missed = 0;
+    for seed in [51u64, 52] {
+        let series = synth_take(&p, &r, 40, seed, false);
+        let z = |fit: &TakeFit| {
+            let (c, f) = (fit.c.expect("c fitted"), fit.f.expect("f fitted"));
+            ((c.value - c_true) / c.se, (f.value - f_true) / f.se)
+        };
+        let own = FitOptions { start_hint: Some(hint.clone()), ..FitOptions::default() };
+        let before = fit_take(&r, 1, &r.id(), &series, &rig, &own);
+        let refit = fit_take(&r, 1, &r.id(), &series, &rig, &FitOptions { slider_shape_hint: Some(law), ..own });
+        let ((zc0, zf0), (zc, zf)) = (z(&before), z(&refit));
+        lines.push(format!(
+            "seed {seed}: own grid: sliders {:?}, z c {zc0:.2} f {zf0:.2}, chi2 {:?}; \
+             from the law: sliders {:?}, z c {zc:.2} f {zf:.2}, chi2 {:?}",
+            before.diagnostics.model_sliders.is_some(),
+            before.diagnostics.reduced_chi2,
+            refit.diagnostics.model_sliders.is_some(),
+            refit.diagnostics.reduced_chi2,
+        ));
+        let at = lines.join("\n");
+        // The premise: from the take's own grid the sliders stay locked.
+        assert!(before.diagnostics.model_sliders.is_none(), "{at}");
+        locked_missed += usize::from(zc0.abs() > 1.96 || zf0.abs() > 1.96);
+        assert!(refit.diagnostics.model_sliders.is_some(), "{at}");
+        assert!(zc.abs() <= 1.96 && zf.abs() <= 1.96, "{at}");
+        assert!(refit.diagnostics.reduced_chi2 < before.diagnostics.reduced_chi2, "{at}");
+    }
+    eprintln!("{}", lines.join("\n"));
+    assert!(locked_missed > 0, "premise: the locked fit misses c or f\n{}", lines.join("\n"));
 }

@@ -189,15 +189,36 @@ pub fn fit_campaign(
     let pooled_now = pooled::pooled_parameters(&fits);
     let prior = pooled::find(&pooled_now, "all", "k_e_n_per_m").map(|k| k.estimate);
     let with_prior = FitOptions { series_stiffness_prior: prior.or(opts.series_stiffness_prior), ..opts.clone() };
-    let third_fits: Vec<(usize, TakeFit)> =
-        longest_first(takes, (0..takes.len()).filter(|&i| third(&takes[i])).collect())
-            .par_iter()
-            .with_max_len(1)
-            .map(|&i| (i, fit_later(i, &with_prior)))
-            .collect();
+    // The VF takes fitted with the sliders locked whose force they left unexplained (see
+    // [`slider_refits`]) again, from the law of the sliders the other VF takes agree on; the
+    // refit is kept where it fits better. They run beside the third pass's takes.
+    let (law, refit) = slider_refits(takes, &fits, &hints, &rig.constants);
+    let mut jobs: Vec<(usize, bool)> = refit
+        .iter()
+        .map(|&i| (i, true))
+        .chain((0..takes.len()).filter(|&i| third(&takes[i])).map(|i| (i, false)))
+        .collect();
+    jobs.sort_by(|a, b| expected_cost(&takes[b.0]).total_cmp(&expected_cost(&takes[a.0])));
+    let third_fits: Vec<(usize, bool, TakeFit)> = jobs
+        .par_iter()
+        .with_max_len(1)
+        .map(|&(i, refit)| {
+            if refit {
+                let opts = FitOptions { start_hint: hints[i].clone(), slider_shape_hint: law, ..opts.clone() };
+                return (i, true, fit_one(&takes[i], &opts));
+            }
+            (i, false, fit_later(i, &with_prior))
+        })
+        .collect();
     pb.finish_and_clear();
-    for (i, f) in third_fits {
-        fits[i] = f;
+    for (i, refit, f) in third_fits {
+        if refit {
+            let old =
+                std::mem::replace(&mut fits[i], super::TakeFit::empty(&takes[i].run, takes[i].take, &takes[i].take_id));
+            fits[i] = better_of(old, f);
+        } else {
+            fits[i] = f;
+        }
     }
     if prior.is_some() {
         let redo: Vec<usize> = (0..takes.len())
@@ -246,6 +267,75 @@ fn is_anchor(r: &TakeRecord) -> bool {
     use crate::runname::Config;
     !matches!(r.run.config, Config::VF | Config::Enco) && (1.0..=2.0).contains(&r.run.frequency_hz)
 }
+
+/// The law of the sliders (their speeds and lag, the increment) that the campaign's well-fitted
+/// VF takes agree on, and the VF takes to fit again from it: those fitted with the sliders locked
+/// whose reduced chi-square stayed above [`SLIDER_REFIT_CHI2`], and whose drive's peak flywheel
+/// speed passes the law's `w_on` (below it the sliders cannot move).
+///
+/// A take's own search starts its sliders from a grid of shapes on the scale of the take's peak
+/// speed, evaluated at the hint's `b`, `c` and `f`, and frees them only where one gains clearly
+/// there. Where the peak speed is just above `w_on` (the thesis flywheel: 20 rad/s; VF-sin5-1
+/// peaks at 22.7 rad/s), the sliders move about a millimetre (b 463.8 -> 467.3 kg), no grid shape
+/// gained, and the swing went into c and f: on VF-sin5-1 of every thesis campaign c +0.14 % and
+/// f -0.6 %, at z up to +4.5 and -4.6. The VF takes that do free the sliders find one law: on
+/// seed 1 the 22 sines at 0.6-2 Hz with a reduced chi-square up to 2 gave `w_on` 18.5-21.0 rad/s,
+/// `w_full` 57.3-61.1 rad/s and a lag of 0.077-0.089 s (truth 20, 60, 0.082).
+///
+/// `None` and no takes where fewer than [`SLIDER_LAW_TAKES`] VF takes give the law.
+fn slider_refits(
+    takes: &[TakeRecord],
+    fits: &[TakeFit],
+    hints: &[Option<crate::model::DeviceParams>],
+    rig: &crate::rig::RigConstants,
+) -> (Option<super::vmi::VmiShape>, Vec<usize>) {
+    use crate::runname::{Config, Wave};
+    let vf = |i: usize| takes[i].run.config == Config::VF && fits[i].status != Status::Failed;
+    let chi2 = |i: usize| fits[i].diagnostics.reduced_chi2.unwrap_or(f64::INFINITY);
+    let laws: Vec<super::vmi::VmiShape> = (0..takes.len())
+        .filter(|&i| vf(i) && fits[i].status == Status::Ok && chi2(i) <= SLIDER_LAW_CHI2)
+        .filter_map(|i| fits[i].diagnostics.model_sliders)
+        .collect();
+    if laws.len() < SLIDER_LAW_TAKES {
+        return (None, Vec::new());
+    }
+    let median = |value: &dyn Fn(&super::vmi::VmiShape) -> f64| {
+        let mut v: Vec<f64> = laws.iter().map(value).collect();
+        v.sort_by(f64::total_cmp);
+        v[v.len() / 2]
+    };
+    let law = super::vmi::VmiShape {
+        b_min_kg: median(&|l| l.b_min_kg),
+        increment_kg: median(&|l| l.increment_kg),
+        omega_on_rad_s: median(&|l| l.omega_on_rad_s),
+        omega_full_rad_s: median(&|l| l.omega_full_rad_s),
+        lag_s: median(&|l| l.lag_s),
+    };
+    let peak_speed = |r: &crate::runname::RunName| {
+        let (a, f) = (r.amplitude_mm * 1e-3, r.frequency_hz);
+        rig.transmission_rad_per_m()
+            * if r.wave == Wave::Tri { 4.0 * a * f } else { 2.0 * std::f64::consts::PI * a * f }
+    };
+    let refit = (0..takes.len())
+        .filter(|&i| {
+            vf(i)
+                && hints[i].is_some()
+                && fits[i].diagnostics.model_sliders.is_none()
+                && chi2(i).is_finite()
+                && chi2(i) > SLIDER_REFIT_CHI2
+                && peak_speed(&takes[i].run) > law.omega_on_rad_s
+        })
+        .collect();
+    (Some(law), refit)
+}
+
+/// Reduced chi-square of a VF take fitted with its sliders locked above which the campaign fits
+/// it again from the sliders' law ([`slider_refits`]); a converged fit reproduces the force to 1-2.
+const SLIDER_REFIT_CHI2: f64 = 2.0;
+
+/// Most reduced chi-square, and fewest takes, of the VF fits the sliders' law is the median of.
+const SLIDER_LAW_CHI2: f64 = 2.0;
+const SLIDER_LAW_TAKES: usize = 3;
 
 /// Reduced chi-square above which the campaign refits a take from its configuration's hint
 /// (kept where it reproduces the force better). A converged fit reproduces the force to ~1-2.
@@ -455,4 +545,80 @@ fn write_atomic(path: &std::path::Path, bytes: &[u8]) -> std::io::Result<()> {
     let tmp = path.with_file_name(format!(".{name}.tmp{}", std::process::id()));
     std::fs::write(&tmp, bytes)?;
     std::fs::rename(&tmp, path)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::fit::vmi::VmiShape;
+    use crate::rig::RigConstants;
+    use crate::runname::{Config, RunName, Wave};
+
+    fn record(config: Config, amplitude_mm: f64, frequency_hz: f64) -> TakeRecord {
+        let run = RunName { config, wave: Wave::Sin, amplitude_mm, frequency_hz };
+        TakeRecord {
+            run,
+            take: 1,
+            take_id: run.to_string(),
+            series_path: String::new(),
+            encoder_path: None,
+            source_hashes: Vec::new(),
+        }
+    }
+
+    fn fitted(r: &TakeRecord, status: Status, chi2: f64, sliders: Option<VmiShape>) -> TakeFit {
+        let mut f = TakeFit::empty(&r.run, r.take, &r.take_id);
+        f.status = status;
+        f.diagnostics.reduced_chi2 = Some(chi2);
+        f.diagnostics.model_sliders = sliders;
+        f
+    }
+
+    fn law(on: f64, full: f64, lag: f64) -> VmiShape {
+        VmiShape { b_min_kg: 464.0, increment_kg: 65.6, omega_on_rad_s: on, omega_full_rad_s: full, lag_s: lag }
+    }
+
+    #[test]
+    fn the_sliders_law_is_the_median_of_the_good_vf_fits_and_refits_the_locked_ones_it_reaches() {
+        let rig = RigConstants::default();
+        let takes = vec![
+            record(Config::VF, 10.0, 1.0),
+            record(Config::VF, 10.0, 1.5),
+            record(Config::VF, 10.0, 2.0),
+            // Not in the law: a reduced chi-square above 2, and a flagged fit.
+            record(Config::VF, 15.0, 2.0),
+            record(Config::VF, 8.0, 2.0),
+            // Locked, unexplained, peak speed 2 pi 5 mm 1 Hz G = 22.7 rad/s above w_on: refitted.
+            record(Config::VF, 5.0, 1.0),
+            // Locked but peaking at 6.8 rad/s, below w_on; locked and explained; without a hint;
+            // not a VF take.
+            record(Config::VF, 3.0, 0.5),
+            record(Config::VF, 8.0, 0.6),
+            record(Config::VF, 10.0, 0.5),
+            record(Config::VFMin, 5.0, 1.0),
+        ];
+        let fits = vec![
+            fitted(&takes[0], Status::Ok, 1.2, Some(law(19.5, 61.0, 0.084))),
+            fitted(&takes[1], Status::Ok, 0.9, Some(law(20.0, 59.0, 0.080))),
+            fitted(&takes[2], Status::Ok, 2.0, Some(law(20.5, 60.0, 0.082))),
+            fitted(&takes[3], Status::Ok, 2.5, Some(law(30.0, 90.0, 0.2))),
+            fitted(&takes[4], Status::Flagged, 1.0, Some(law(30.0, 90.0, 0.2))),
+            fitted(&takes[5], Status::Ok, 3.0, None),
+            fitted(&takes[6], Status::Ok, 4.0, None),
+            fitted(&takes[7], Status::Ok, 1.9, None),
+            fitted(&takes[8], Status::Ok, 3.0, None),
+            fitted(&takes[9], Status::Ok, 3.0, None),
+        ];
+        let hint = Some(crate::model::DeviceParams::thesis_default(Config::VFMin, &rig));
+        let mut hints = vec![hint; takes.len()];
+        hints[8] = None;
+        let (found, refit) = slider_refits(&takes, &fits, &hints, &rig);
+        let found = found.expect("three good VF fits give the law");
+        assert_eq!((found.omega_on_rad_s, found.omega_full_rad_s, found.lag_s), (20.0, 60.0, 0.082));
+        assert_eq!(refit, vec![5]);
+        // Fewer than three good fits: no law, nothing refitted.
+        let mut few = fits.clone();
+        few[2].status = Status::Flagged;
+        assert_eq!(slider_refits(&takes, &few, &hints, &rig), (None, Vec::new()));
+    }
 }

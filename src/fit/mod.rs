@@ -119,6 +119,10 @@ pub struct FitOptions {
     /// grid): the campaign's second pass gives the takes the search missed the pooled
     /// parameters of their configuration (`cli::fit_campaign`).
     pub start_hint: Option<DeviceParams>,
+    /// The sliders' law (their speeds and lag) the campaign's VF takes agree on, for the refit of a
+    /// VF take that was fitted with them locked (`cli::fit_campaign`): its search starts from that
+    /// shape instead of the grid's (`output_error::fit_output_error`).
+    pub slider_shape_hint: Option<vmi::VmiShape>,
 }
 
 impl Default for FitOptions {
@@ -142,6 +146,7 @@ impl Default for FitOptions {
             vf_nodes: 6,
             series_stiffness_prior: None,
             start_hint: None,
+            slider_shape_hint: None,
         }
     }
 }

@@ -1542,8 +1542,16 @@ pub fn fit_output_error(
         ]);
         q
     });
-    let shape0 = match (stops, hint_base) {
-        (Some(_), Some(q)) if fit_b && b0 > 0.0 => {
+    let shape0 = match (stops, hint_base, opts.slider_shape_hint) {
+        // The campaign's refit of a VF take fitted with the sliders locked: from the law the
+        // other VF takes agree on, with the hint's increment (see `cli::fit_campaign`).
+        (Some(_), Some(_), Some(law)) if fit_b && b0 > 0.0 => [
+            hint_increment.unwrap_or(law.increment_kg),
+            law.omega_on_rad_s,
+            law.omega_full_rad_s - law.omega_on_rad_s,
+            law.lag_s,
+        ],
+        (Some(_), Some(q), _) if fit_b && b0 > 0.0 => {
             let incs: Vec<f64> = match hint_increment {
                 Some(i) => vec![i],
                 None => SLIDER_INCREMENT.iter().map(|r| r * b0).collect(),
@@ -1552,7 +1560,7 @@ pub fn fit_output_error(
             let deltas: &[f64] = if q[5] > 0.0 { &[q[5]] } else { &SLIDER_DELTAS_M };
             slider_start(&coarse, &q, deltas, &incs, 0.0, omega_peak, hint_increment.is_some())
         }
-        (Some(_), None) if fit_b => {
+        (Some(_), None, _) if fit_b => {
             let mut q = [0.0; NP];
             let compliance = 0.02 / (b0.max(1.0) * omega * omega);
             q[..7].copy_from_slice(&[b0, c_start, f_start, compliance, 0.0, 0.0, opts.flywheel_friction_share]);
