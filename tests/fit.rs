@@ -431,6 +431,30 @@ fn f0s_interval_holds_the_true_offset_where_the_models_mean_moves_with_the_displ
     eprintln!("{}", lines.join("\n"));
 }
 
+/// The campaign's start for a VF take of the device `p` (`fit::cli`): the locked flywheel
+/// (VFMin) as its takes pool it, within 0.1 %, with the sliders' increment `b(VFMax) - b(VFMin)`
+/// and nothing about their speeds; and that locked shape.
+fn vf_campaign_hint(p: &DeviceParams, rig: &RigConstants) -> (DeviceParams, VmiShape) {
+    let g = rig.transmission_rad_per_m();
+    let v = p.vmi.as_ref().expect("the VF device has sliders");
+    let b = |gamma: f64| v.inertia_kg_m2(gamma) * g * g;
+    let locked = VmiShape {
+        b_min_kg: b(v.gamma_min_m),
+        increment_kg: b(v.gamma_max_m) - b(v.gamma_min_m),
+        omega_on_rad_s: 1.0,
+        omega_full_rad_s: 2.0,
+        lag_s: 0.0,
+    };
+    let hint = DeviceParams {
+        inertance_kg: locked.b_min_kg * 1.0003,
+        damping_ns_per_m: 1.0005 * p.damping_ns_per_m,
+        motor_friction_n: 0.999 * p.motor_friction_n,
+        vmi: locked.to_params(g, &SliderStops::assumed()),
+        ..p.clone()
+    };
+    (hint, locked)
+}
+
 #[test]
 fn a_vf_take_whose_sliders_barely_leave_the_inner_stop_is_fitted_with_them_from_the_campaigns_law() {
     // The thesis VF flywheel at 5 mm / 1 Hz, 40 cycles as on the thesis campaign (VF-sin5-1): the
@@ -443,24 +467,7 @@ fn a_vf_take_whose_sliders_barely_leave_the_inner_stop_is_fitted_with_them_from_
     let rig = RigConstants::default();
     let p = DeviceParams::thesis_default(Config::VF, &rig);
     let r = run(Config::VF, Wave::Sin, 5.0, 1.0);
-    let g = rig.transmission_rad_per_m();
-    let v = p.vmi.as_ref().expect("the VF device has sliders");
-    let b = |gamma: f64| v.inertia_kg_m2(gamma) * g * g;
-    let locked = VmiShape {
-        b_min_kg: b(v.gamma_min_m),
-        increment_kg: b(v.gamma_max_m) - b(v.gamma_min_m),
-        omega_on_rad_s: 1.0,
-        omega_full_rad_s: 2.0,
-        lag_s: 0.0,
-    };
-    // As the campaign pools it from the VFMin takes (`fit::cli`), within 0.1 %.
-    let hint = DeviceParams {
-        inertance_kg: locked.b_min_kg * 1.0003,
-        damping_ns_per_m: 1.0005 * p.damping_ns_per_m,
-        motor_friction_n: 0.999 * p.motor_friction_n,
-        vmi: locked.to_params(g, &SliderStops::assumed()),
-        ..p.clone()
-    };
+    let (hint, locked) = vf_campaign_hint(&p, &rig);
     // The seed-1 thesis campaign's law (truth 20 and 60 rad/s, 0.082 s).
     let law = VmiShape { omega_on_rad_s: 20.2, omega_full_rad_s: 60.0, lag_s: 0.081, ..locked };
     let (c_true, f_true) = (p.damping_ns_per_m, p.friction_n());
@@ -494,4 +501,35 @@ fn a_vf_take_whose_sliders_barely_leave_the_inner_stop_is_fitted_with_them_from_
     }
     eprintln!("{}", lines.join("\n"));
     assert!(locked_missed > 0, "premise: the locked fit misses c or f\n{}", lines.join("\n"));
+}
+
+#[test]
+fn a_vf_triangle_take_is_simulated_finely_enough_at_its_reversals_to_reproduce_the_force() {
+    // The thesis VF flywheel at 15 mm / 0.6 Hz, 24 cycles as on the thesis campaign
+    // (VF-tri15-0.6). At each reversal the velocity jumps, the flywheel crosses the backlash gap
+    // and strikes the other face; with a sine's integration step the simulator's error at those
+    // impacts left this take at reduced chi-squares of 50-83 on the thesis campaigns (flagged
+    // `model_misfit` on five of six, b, c and f empty). With the triangle's finer step
+    // (`output_error::TRIANGLE_STEP_REFINEMENT`) it is fitted to the noise's order.
+    let rig = RigConstants::default();
+    let p = DeviceParams::thesis_default(Config::VF, &rig);
+    let r = run(Config::VF, Wave::Tri, 15.0, 0.6);
+    let (hint, _) = vf_campaign_hint(&p, &rig);
+    let (c_true, f_true) = (p.damping_ns_per_m, p.friction_n());
+    let mut lines = Vec::new();
+    for seed in [61u64, 62] {
+        let series = synth_take(&p, &r, 24, seed, false);
+        let opts = FitOptions { start_hint: Some(hint.clone()), ..FitOptions::default() };
+        let fit = fit_take(&r, 1, &r.id(), &series, &rig, &opts);
+        lines.push(format!(
+            "seed {seed}: {:?} {:?}, chi2 {:?}, c {:?}, f {:?}",
+            fit.status, fit.flags, fit.diagnostics.reduced_chi2, fit.c, fit.f
+        ));
+        let at = lines.join("\n");
+        assert!(fit.diagnostics.reduced_chi2.is_some_and(|c| c < 10.0), "{at}");
+        assert!(!fit.flags.iter().any(|f| f == "model_misfit"), "{at}");
+        let (c, f) = (fit.c.expect("c reported"), fit.f.expect("f reported"));
+        assert!((c.value - c_true).abs() <= 1.96 * c.se && (f.value - f_true).abs() <= 1.96 * f.se, "{at}");
+    }
+    eprintln!("{}", lines.join("\n"));
 }

@@ -37,7 +37,7 @@ use rustfft::num_complex::Complex64;
 
 use crate::model::DeviceParams;
 use crate::rig::RigConstants;
-use crate::runname::{Config, RunName};
+use crate::runname::{Config, RunName, Wave};
 use crate::store::TakeSeries;
 use spectral::{CycleWindow, forward, forward_half};
 use uncertainty::Estimate;
@@ -365,6 +365,9 @@ pub struct Prepared {
     /// Periodic (noise-free) velocity and its amplitude.
     pub velocity_m_s: Vec<f64>,
     pub amplitude_m: f64,
+    /// The drive's wave (the run name's; a sine where none is known): the output-error fit
+    /// simulates a triangle's reversals with a finer step.
+    pub wave: Wave,
 }
 
 impl Prepared {
@@ -407,6 +410,7 @@ impl Prepared {
             excluded: Vec::new(),
             velocity_m_s: velocity,
             amplitude_m: 0.5 * (hi - lo),
+            wave: Wave::Sin,
         }
     }
 
@@ -535,14 +539,9 @@ impl Prepared {
     /// The same window with a different force (e.g. hum removed).
     pub fn with_force(&self, force: Vec<f64>, cutoff_hz: f64) -> Prepared {
         if self.window.harmonic_limit(cutoff_hz).max(1) != self.k_max || force.len() != self.window.len {
-            return Prepared::new(
-                self.window,
-                self.start,
-                self.displacement_m.clone(),
-                force,
-                self.mismatch,
-                cutoff_hz,
-            );
+            let prep =
+                Prepared::new(self.window, self.start, self.displacement_m.clone(), force, self.mismatch, cutoff_hz);
+            return Prepared { wave: self.wave, ..prep };
         }
         // The displacement's side (its harmonics, noise, velocity and amplitude) is that of `self`:
         // only the force's is new (the numbers of `Prepared::new`, without its three transforms
@@ -566,6 +565,7 @@ impl Prepared {
             excluded: Vec::new(),
             velocity_m_s: self.velocity_m_s.clone(),
             amplitude_m: self.amplitude_m,
+            wave: self.wave,
         }
     }
 
@@ -782,7 +782,7 @@ pub fn prepare(
     out.frequency_measured_hz = Some(window.fundamental_hz());
     out.n_samples = len;
     out.cycles_used = n_cycles;
-    Ok((Prepared::new(window, start, s, force, mismatch, opts.cutoff_hz), cmd))
+    Ok((Prepared { wave: run.wave, ..Prepared::new(window, start, s, force, mismatch, opts.cutoff_hz) }, cmd))
 }
 
 /// Cycle length in samples of the window, and the number of whole cycles measured.

@@ -71,6 +71,24 @@ pub struct OutputErrorFit {
 /// events fall between the points and are located by interpolation.
 const POINTS_PER_HARMONIC: usize = 6;
 
+/// Integration steps of a triangle take's fine simulation (LM, the settled pre-roll, the standard
+/// errors; not the grid's and the polish's ranking) per step the simulator picks for a sine
+/// ([`step_refinement`]). At a triangle's reversal the velocity jumps, the flywheel crosses the
+/// backlash gap and strikes the other face hard, and the simulator restarts with a first-order
+/// step after each contact: with the sines' step that error left the VF triangle takes of the
+/// thesis campaigns at reduced chi-squares of 10-750 (Enco-tri10-0.5: 22), a model error that no
+/// search removed, and about a third of them flagged `model_misfit`. Seeds 1-6, with half the
+/// step: ok takes 1045 -> 1075 (4-8 VF triangles a seed flagged -> ok, one the other way), b's
+/// p90 error 0.27-0.31 -> 0.22-0.29 %, f's 0.44-0.84 -> 0.47-0.75 %; the fit's simulated steps
+/// +3.3 % (seed 1). Halved in the ranking as well: ok 1077, steps +8.3 %; a quarter of the step
+/// everywhere: ok 1080, steps +25 %.
+pub const TRIANGLE_STEP_REFINEMENT: usize = 2;
+
+/// Integration steps per simulator-picked step for a take driven by `wave`.
+fn step_refinement(wave: crate::runname::Wave) -> usize {
+    if wave == crate::runname::Wave::Tri { TRIANGLE_STEP_REFINEMENT } else { 1 }
+}
+
 /// Fewest integration steps per cycle of the simulation LM and the standard errors use (the
 /// grid's ranking keeps the plan's points). At 5-10 Hz the plan has 128-256 points per cycle,
 /// and a backlash contact at 0.2-0.3 m/s closes the 0.2 mm gap within one step: on the thesis
@@ -181,6 +199,8 @@ pub struct PeriodicBench<'a> {
     /// Slider stops of a free VMI flywheel (configuration `VF`): the shape entries of the
     /// parameter vector then describe its sliders.
     stops: Option<SliderStops>,
+    /// Integration steps per step the simulator would pick (`model::BenchOptions::refinement`).
+    refinement: usize,
     pub evaluations: std::cell::Cell<usize>,
 }
 
@@ -250,6 +270,7 @@ impl<'a> PeriodicBench<'a> {
             max_step_s: if plan.min_steps > plan.points { period_s / plan.min_steps as f64 } else { 0.0 },
             substeps: 0,
             stops: None,
+            refinement: 1,
             evaluations: std::cell::Cell::new(0),
         }
     }
@@ -271,8 +292,20 @@ impl<'a> PeriodicBench<'a> {
         self
     }
 
+    /// The same bench simulating with `refinement` integration steps per step the simulator
+    /// picks (see [`TRIANGLE_STEP_REFINEMENT`]).
+    fn with_refinement(mut self, refinement: usize) -> PeriodicBench<'a> {
+        self.refinement = refinement;
+        self
+    }
+
     fn options(&self) -> BenchOptions {
-        BenchOptions { max_step_s: self.max_step_s, substeps: self.substeps, ..BenchOptions::default() }
+        BenchOptions {
+            max_step_s: self.max_step_s,
+            substeps: self.substeps,
+            refinement: self.refinement,
+            ..BenchOptions::default()
+        }
     }
 
     /// The same bench simulating every parameter vector with the integration step of `p` (its
@@ -1446,7 +1479,9 @@ pub fn fit_output_error(
         .on_window_phases(prep, WINDOW_PHASES_CAP);
     let ranking = SimPlan::new(prep, k_max, POINTS_PER_HARMONIC, preroll_cycles(b_decay, c_decay, f_hz, 6.0), 1);
     let stops = start.vmi.as_ref().map(SliderStops::of);
-    let mut bench = PeriodicBench::new(prep, rig, fine, opts.flywheel_friction_share).with_sliders(stops);
+    let mut bench = PeriodicBench::new(prep, rig, fine, opts.flywheel_friction_share)
+        .with_sliders(stops)
+        .with_refinement(step_refinement(prep.wave));
     let mut coarse = PeriodicBench::new(prep, rig, ranking, opts.flywheel_friction_share).with_sliders(stops);
     // Effective noise (displacement noise through the dynamic stiffness), first with the
     // rigid-form stiffness, after the grid with the series spring of the best grid point.

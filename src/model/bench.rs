@@ -92,6 +92,11 @@ pub struct BenchOptions {
     /// `max_step_s` pick). A search that ranks nearby points on one time grid sets it, so that the
     /// points advance side by side and the ranking does not jump where a point's own pick would.
     pub substeps: usize,
+    /// Integration steps per step that [`substeps_per_sample`] and `max_step_s` pick (zero or
+    /// one: that step); not with `substeps`, which is the count itself. The backlash impacts at a
+    /// triangle's reversals, where the velocity jumps, need a finer step than a sine's gentle
+    /// ones (see `fit::output_error::TRIANGLE_STEP_REFINEMENT`).
+    pub refinement: usize,
 }
 
 /// Simulate the one-DOF bench (model.md) for displacement samples at a uniform step dt_s,
@@ -139,7 +144,7 @@ fn substeps(params: &DeviceParams, rig: &RigConstants, dt_s: f64, options: &Benc
         return options.substeps;
     }
     let by_step = if options.max_step_s > 0.0 { (dt_s / options.max_step_s).ceil().max(1.0) as usize } else { 1 };
-    substeps_per_sample(params, rig, dt_s).max(by_step)
+    substeps_per_sample(params, rig, dt_s).max(by_step) * options.refinement.max(1)
 }
 
 /// [`simulate_bench`] with non-model options and, if asked, the energy book-keeping.
@@ -2114,6 +2119,17 @@ mod tests {
             assert_eq!(integration_step_s(&p, &rig, dt, &fixed), dt / m as f64);
             let by_step = simulate_bench_force_with(&p, &rig, dt, &s, &fixed);
             assert_eq!(by_step, force(dt / m as f64), "{m} substeps");
+        }
+        // A refinement divides the step picked (by the device, or by `max_step_s`), and takes
+        // exactly the steps of that shorter longest step; with fixed substeps it does nothing.
+        for refinement in [2, 3] {
+            let refined = BenchOptions { refinement, ..BenchOptions::default() };
+            assert_eq!(integration_step_s(&p, &rig, dt, &refined), dt / (own * refinement) as f64);
+            assert_eq!(simulate_bench_force_with(&p, &rig, dt, &s, &refined), force(h / refinement as f64));
+            let capped = BenchOptions { max_step_s: dt / 3.0, ..refined };
+            assert_eq!(integration_step_s(&p, &rig, dt, &capped), dt / (3 * refinement) as f64);
+            let fixed = BenchOptions { substeps: own + 1, ..refined };
+            assert_eq!(integration_step_s(&p, &rig, dt, &fixed), dt / (own + 1) as f64);
         }
     }
 
