@@ -533,3 +533,29 @@ fn a_vf_triangle_take_is_simulated_finely_enough_at_its_reversals_to_reproduce_t
     }
     eprintln!("{}", lines.join("\n"));
 }
+
+#[test]
+fn a_vf_take_below_the_laws_w_on_is_fitted_with_the_sliders_locked() {
+    // The thesis VF flywheel at 10 mm / 0.2 Hz: the peak speed, 9.1 rad/s, is far below the
+    // 20 rad/s where the sliders leave the inner stop. Started from the campaign's law
+    // (`fit::cli`), the take needs no slider grid of its own: its sliders are held at the inner
+    // stop, and b, c and f are the locked flywheel's.
+    let rig = RigConstants::default();
+    let p = DeviceParams::thesis_default(Config::VF, &rig);
+    let r = run(Config::VF, Wave::Sin, 10.0, 0.2);
+    let (hint, locked) = vf_campaign_hint(&p, &rig);
+    let law = VmiShape { omega_on_rad_s: 20.2, omega_full_rad_s: 60.0, lag_s: 0.081, ..locked };
+    let series = synth_take(&p, &r, 8, 71, false);
+    let opts = FitOptions { start_hint: Some(hint), slider_shape_hint: Some(law), ..FitOptions::default() };
+    let fit = fit_take(&r, 1, &r.id(), &series, &rig, &opts);
+    let at = format!(
+        "{:?} {:?} chi2 {:?} b {:?} c {:?} f {:?}",
+        fit.status, fit.flags, fit.diagnostics.reduced_chi2, fit.b, fit.c, fit.f
+    );
+    eprintln!("{at}");
+    assert!(fit.diagnostics.model_sliders.is_none(), "{at}");
+    assert!(fit.diagnostics.reduced_chi2.is_some_and(|c| c < 3.0), "{at}");
+    let (c, f) = (fit.c.expect("c reported"), fit.f.expect("f reported"));
+    assert!((c.value - p.damping_ns_per_m).abs() <= 1.96 * c.se, "{at}");
+    assert!((f.value - p.friction_n()).abs() <= 1.96 * f.se, "{at}");
+}

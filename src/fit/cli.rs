@@ -130,7 +130,9 @@ pub fn fit_campaign(
     // series stiffness pooled over the takes that measure it (below), and fitted before it was
     // known they had to be read, prepared and put through the encoder stage a second time (the
     // thesis campaign's 41 encoder takes: 1.0-1.5 s of a 9-10 s fit).
-    let third = |r: &TakeRecord| later(r) && r.encoder_path.is_some();
+    // So do the VF takes that do not give the sliders' law (`gives_slider_law`): they start from
+    // the law the others give (`slider_refits`), known after the second pass.
+    let third = |r: &TakeRecord| later(r) && (r.encoder_path.is_some() || (is_vf(r) && !gives_slider_law(r)));
     let mut jobs: Vec<(usize, bool)> = missed
         .iter()
         .map(|&i| (i, true))
@@ -141,9 +143,21 @@ pub fn fit_campaign(
     // The take is read once for both searches.
     let fit_later = |i: usize, opts: &FitOptions| -> TakeFit {
         let series = store.read_take(&takes[i]);
-        let hinted = hints[i]
-            .as_ref()
-            .map(|h| fit_read(&takes[i], &series, &FitOptions { start_hint: Some(h.clone()), ..opts.clone() }));
+        let hinted = hints[i].as_ref().map(|h| {
+            let from_hint = FitOptions { start_hint: Some(h.clone()), ..opts.clone() };
+            let fit = fit_read(&takes[i], &series, &from_hint);
+            // A VF sine that the campaign's sliders' law left far from the force (above the
+            // restart chi-square) is fitted from its own slider grid as well, the better fit kept:
+            // at the drives where the bench settles into other periodic motions (the VF family at
+            // 3-5 mm and 0.3-1 Hz) the sliders held locked below the law's `w_on` reached 55-66
+            // where the grid's shape gave 6-12 (VF-sin3-0.6 of seed 5, VF-sin5-0.6 of seed 6).
+            let unexplained = fit.diagnostics.reduced_chi2.is_none_or(|c| c > super::output_error::RESTART_CHI2);
+            if from_hint.slider_shape_hint.is_some() && unexplained && takes[i].run.wave == crate::runname::Wave::Sin {
+                better_of(fit, fit_read(&takes[i], &series, &FitOptions { slider_shape_hint: None, ..from_hint }))
+            } else {
+                fit
+            }
+        });
         // Where the rigid form gives no inertia, the take's own search would hold b at zero, the
         // model error the hint's nuisance b removes (`fit_output_error`): the hinted fit stays.
         // So it does for a triangle: its rigid form is dominated by the reversal transients, and
@@ -189,10 +203,12 @@ pub fn fit_campaign(
     let pooled_now = pooled::pooled_parameters(&fits);
     let prior = pooled::find(&pooled_now, "all", "k_e_n_per_m").map(|k| k.estimate);
     let with_prior = FitOptions { series_stiffness_prior: prior.or(opts.series_stiffness_prior), ..opts.clone() };
-    // The VF takes fitted with the sliders locked whose force they left unexplained (see
-    // [`slider_refits`]) again, from the law of the sliders the other VF takes agree on; the
-    // refit is kept where it fits better. They run beside the third pass's takes.
+    // The law of the sliders the second pass's VF takes agree on (`gives_slider_law`): the third
+    // pass's VF takes start from it, and those of the second pass it left unexplained (see
+    // [`slider_refits`]) are fitted again from it, beside the third pass's takes, the refit kept
+    // where it fits better.
     let (law, refit) = slider_refits(takes, &fits, &hints, &rig.constants);
+    let with_law = FitOptions { slider_shape_hint: law, ..with_prior.clone() };
     let mut jobs: Vec<(usize, bool)> = refit
         .iter()
         .map(|&i| (i, true))
@@ -207,7 +223,7 @@ pub fn fit_campaign(
                 let opts = FitOptions { start_hint: hints[i].clone(), slider_shape_hint: law, ..opts.clone() };
                 return (i, true, fit_one(&takes[i], &opts));
             }
-            (i, false, fit_later(i, &with_prior))
+            (i, false, fit_later(i, if is_vf(&takes[i]) { &with_law } else { &with_prior }))
         })
         .collect();
     pb.finish_and_clear();
@@ -256,6 +272,28 @@ fn expected_cost(r: &TakeRecord) -> f64 {
 fn longest_first(takes: &[TakeRecord], mut indices: Vec<usize>) -> Vec<usize> {
     indices.sort_by(|&a, &b| expected_cost(&takes[b]).total_cmp(&expected_cost(&takes[a])));
     indices
+}
+
+/// Whether a take is of the free VMI flywheel (VF).
+fn is_vf(r: &TakeRecord) -> bool {
+    r.run.config == crate::runname::Config::VF
+}
+
+/// VF takes of the second pass of [`fit_campaign`], whose fits give the sliders' law
+/// ([`slider_refits`]) that the campaign's other VF takes then start from (the third pass): sines
+/// of at least 8 mm at 1 Hz or more, whose peak flywheel speed (36 rad/s and up on the thesis
+/// bench) takes the sliders well out. On the thesis campaigns these are six takes, whose fits find
+/// the thesis law (seed 1: w_on 18.5-20.3, w_full 58.8-60.1 rad/s, lag 0.080-0.088 s; truth 20,
+/// 60, 0.082).
+///
+/// The other VF takes then need no slider grid of their own: where the drive's peak speed stays
+/// below the law's `w_on` the sliders cannot move and the take is fitted with them locked, and
+/// above it the search starts from the law. Thesis campaigns, seeds 1-6, against each VF take's
+/// own grid (and the refits of [`slider_refits`] on all of them): the fit's simulated steps -7 to
+/// -10 %, ok takes 1080 -> 1081, the p90 error of f 0.47-0.75 -> 0.48-0.62 %, VF coverage of b
+/// 98.6 -> 99.2 %.
+fn gives_slider_law(r: &TakeRecord) -> bool {
+    is_vf(r) && r.run.wave == crate::runname::Wave::Sin && r.run.amplitude_mm >= 8.0 && r.run.frequency_hz >= 1.0
 }
 
 /// Takes of the first pass of [`fit_campaign`]: 1-2 Hz, not VF (their hint is the locked

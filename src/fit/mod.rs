@@ -119,9 +119,10 @@ pub struct FitOptions {
     /// grid): the campaign's second pass gives the takes the search missed the pooled
     /// parameters of their configuration (`cli::fit_campaign`).
     pub start_hint: Option<DeviceParams>,
-    /// The sliders' law (their speeds and lag) the campaign's VF takes agree on, for the refit of a
-    /// VF take that was fitted with them locked (`cli::fit_campaign`): its search starts from that
-    /// shape instead of the grid's (`output_error::fit_output_error`).
+    /// The sliders' law (their speeds and lag) the campaign's VF takes agree on (`cli::fit_campaign`):
+    /// a VF take's search from the hint starts from that shape instead of its own slider grid's,
+    /// with the sliders locked where the take's peak speed stays below the law's `w_on`
+    /// (`output_error::fit_output_error`).
     pub slider_shape_hint: Option<vmi::VmiShape>,
 }
 

@@ -1578,14 +1578,20 @@ pub fn fit_output_error(
         q
     });
     let shape0 = match (stops, hint_base, opts.slider_shape_hint) {
-        // The campaign's refit of a VF take fitted with the sliders locked: from the law the
-        // other VF takes agree on, with the hint's increment (see `cli::fit_campaign`).
-        (Some(_), Some(_), Some(law)) if fit_b && b0 > 0.0 => [
-            hint_increment.unwrap_or(law.increment_kg),
-            law.omega_on_rad_s,
-            law.omega_full_rad_s - law.omega_on_rad_s,
-            law.lag_s,
-        ],
+        // The law the campaign's VF takes agree on (`cli::fit_campaign`), with the hint's
+        // increment; the sliders locked where the take's peak speed stays below its `w_on`.
+        (Some(_), Some(_), Some(law)) if fit_b && b0 > 0.0 => {
+            if omega_peak < law.omega_on_rad_s {
+                [0.0; super::vmi::SHAPE_LEN]
+            } else {
+                [
+                    hint_increment.unwrap_or(law.increment_kg),
+                    law.omega_on_rad_s,
+                    law.omega_full_rad_s - law.omega_on_rad_s,
+                    law.lag_s,
+                ]
+            }
+        }
         (Some(_), Some(q), _) if fit_b && b0 > 0.0 => {
             let incs: Vec<f64> = match hint_increment {
                 Some(i) => vec![i],
