@@ -138,7 +138,7 @@ pub fn fit_campaign(
         .map(|&i| (i, true))
         .chain((0..takes.len()).filter(|&i| later(&takes[i]) && !third(&takes[i])).map(|i| (i, false)))
         .collect();
-    jobs.sort_by(|a, b| expected_cost(&takes[b.0]).total_cmp(&expected_cost(&takes[a.0])));
+    longest_jobs_first(takes, &mut jobs);
     // A later take: from its configuration's hint, and by its own search as well where needed.
     // The take is read once for both searches.
     let fit_later = |i: usize, opts: &FitOptions| -> TakeFit {
@@ -188,15 +188,7 @@ pub fn fit_campaign(
             (i, false, fit_later(i, opts))
         })
         .collect();
-    for (i, refit, f) in second_fits {
-        if refit {
-            let old =
-                std::mem::replace(&mut fits[i], super::TakeFit::empty(&takes[i].run, takes[i].take, &takes[i].take_id));
-            fits[i] = better_of(old, f);
-        } else {
-            fits[i] = f;
-        }
-    }
+    keep_fits(&mut fits, takes, second_fits);
     // The takes with an encoder log: the series stiffness of the device (pooled over the takes
     // that measure it) turns the measured force into elastic deflection. The later ones are
     // fitted with it; those fitted before (anchors) have their encoder stage again.
@@ -214,7 +206,7 @@ pub fn fit_campaign(
         .map(|&i| (i, true))
         .chain((0..takes.len()).filter(|&i| third(&takes[i])).map(|i| (i, false)))
         .collect();
-    jobs.sort_by(|a, b| expected_cost(&takes[b.0]).total_cmp(&expected_cost(&takes[a.0])));
+    longest_jobs_first(takes, &mut jobs);
     let third_fits: Vec<(usize, bool, TakeFit)> = jobs
         .par_iter()
         .with_max_len(1)
@@ -227,15 +219,7 @@ pub fn fit_campaign(
         })
         .collect();
     pb.finish_and_clear();
-    for (i, refit, f) in third_fits {
-        if refit {
-            let old =
-                std::mem::replace(&mut fits[i], super::TakeFit::empty(&takes[i].run, takes[i].take, &takes[i].take_id));
-            fits[i] = better_of(old, f);
-        } else {
-            fits[i] = f;
-        }
-    }
+    keep_fits(&mut fits, takes, third_fits);
     if prior.is_some() {
         let redo: Vec<usize> = (0..takes.len())
             .filter(|&i| takes[i].encoder_path.is_some() && !third(&takes[i]) && fits[i].k_e.is_none())
@@ -264,7 +248,7 @@ pub fn fit_campaign(
 /// Only the order depends on it: each take's fit is its own.
 fn expected_cost(r: &TakeRecord) -> f64 {
     let per_cycle = 1.0 / r.run.frequency_hz.max(1e-3);
-    if r.run.config == crate::runname::Config::VF { 2.0 * per_cycle } else { per_cycle }
+    if is_vf(r) { 2.0 * per_cycle } else { per_cycle }
 }
 
 /// The takes `indices` in the order a pass fits them: the longest expected first, so that the
@@ -296,6 +280,25 @@ fn gives_slider_law(r: &TakeRecord) -> bool {
     is_vf(r) && r.run.wave == crate::runname::Wave::Sin && r.run.amplitude_mm >= 8.0 && r.run.frequency_hz >= 1.0
 }
 
+/// A pass's jobs `(take, refit)` in the order [`longest_first`] gives their takes.
+fn longest_jobs_first(takes: &[TakeRecord], jobs: &mut [(usize, bool)]) {
+    jobs.sort_by(|a, b| expected_cost(&takes[b.0]).total_cmp(&expected_cost(&takes[a.0])));
+}
+
+/// A pass's fits into `fits`: a take's fit, or a refit (`true`) kept where it fits better than
+/// the fit it has ([`better_of`]).
+fn keep_fits(fits: &mut [TakeFit], takes: &[TakeRecord], pass: Vec<(usize, bool, TakeFit)>) {
+    for (i, refit, f) in pass {
+        if refit {
+            let old =
+                std::mem::replace(&mut fits[i], super::TakeFit::empty(&takes[i].run, takes[i].take, &takes[i].take_id));
+            fits[i] = better_of(old, f);
+        } else {
+            fits[i] = f;
+        }
+    }
+}
+
 /// Takes of the first pass of [`fit_campaign`]: 1-2 Hz, not VF (their hint is the locked
 /// flywheel's) nor Enco (the bare shaft's inertia is below the noise; their hint is the CF
 /// device's spring, damping and friction). At 1-2 Hz the inertial force is well above the noise
@@ -319,11 +322,13 @@ fn is_anchor(r: &TakeRecord) -> bool {
 /// gained, and the swing went into c and f: on VF-sin5-1 of every thesis campaign c +0.14 % and
 /// f -0.6 %, at z up to +4.5 and -4.6. The VF takes that do free the sliders find one law: on
 /// seed 1 the 22 sines at 0.6-2 Hz with a reduced chi-square up to 2 gave `w_on` 18.5-21.0 rad/s,
-/// `w_full` 57.3-61.1 rad/s and a lag of 0.077-0.089 s (truth 20, 60, 0.082). Thesis campaigns,
-/// seeds 1-6: VF-sin5-1 c and f within 1.5 standard errors (z up to +4.5 and -4.6 before), 1-3
-/// other locked sines a seed nearer the force; and VF-tri15-0.5, whose own law left it at
-/// reduced chi-squares of 58-167 (`model_misfit` on five seeds), at 8-20 and `ok`. The fit's
-/// simulated steps +0.7 to +3.3 % against the locked takes' refits alone.
+/// `w_full` 57.3-61.1 rad/s and a lag of 0.077-0.089 s (truth 20, 60, 0.082). The campaign takes
+/// it from the second pass's VF takes ([`gives_slider_law`]); the third pass's start from it, and
+/// the second pass's it leaves unexplained are refitted from it. Refitted from it after every VF
+/// take's own search (thesis campaigns, seeds 1-6): VF-sin5-1 c and f within 1.5 standard errors
+/// (z up to +4.5 and -4.6 before), 1-3 other locked sines a seed nearer the force, and
+/// VF-tri15-0.5, whose own law left it at reduced chi-squares of 58-167 (`model_misfit` on five
+/// seeds), at 8-20 and `ok`.
 ///
 /// `None` and no takes where fewer than [`SLIDER_LAW_TAKES`] VF takes give the law.
 fn slider_refits(
@@ -332,8 +337,8 @@ fn slider_refits(
     hints: &[Option<crate::model::DeviceParams>],
     rig: &crate::rig::RigConstants,
 ) -> (Option<super::vmi::VmiShape>, Vec<usize>) {
-    use crate::runname::{Config, Wave};
-    let vf = |i: usize| takes[i].run.config == Config::VF && fits[i].status != Status::Failed;
+    use crate::runname::Wave;
+    let vf = |i: usize| is_vf(&takes[i]) && fits[i].status != Status::Failed;
     let chi2 = |i: usize| fits[i].diagnostics.reduced_chi2.unwrap_or(f64::INFINITY);
     let laws: Vec<super::vmi::VmiShape> = (0..takes.len())
         .filter(|&i| vf(i) && fits[i].status == Status::Ok && chi2(i) <= SLIDER_LAW_CHI2)
