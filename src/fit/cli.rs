@@ -88,16 +88,20 @@ pub fn fit_campaign(
     // of the second pass's 13-14 s; now the two end within 0.05 s of each other).
     //
     // Two passes (and a third for the later takes with an encoder log, below). First the anchor
-    // takes (`is_anchor`: 1-2 Hz, where b, c, f and k_e are best determined), each by its own
-    // search from its rigid form. Then the others, from the device their configuration's anchors
-    // agree on (`configuration_hint`), which takes a third of the simulations of an own search; a
-    // take is searched from its own rigid form as well only where that hint is missing or left a
-    // reduced chi-square above 20. Free VMI flywheels (VF) are all in the second pass: their start
-    // is the VFMin device with the VFMax increment, far better than their own rigid form (thesis
-    // campaign: an own first pass left 3 in 4 above 2).
+    // takes (`is_anchor`: 1-2 Hz, where b, c, f and k_e are best determined): the leaders of each
+    // configuration (`anchor_leaders`) by their own search from their rigid form, then the other
+    // anchors from the device the leaders agree on (see `anchor_leaders`). Then the others, from
+    // the device their configuration's anchors agree on (`configuration_hint`), which takes a
+    // third of the simulations of an own search; a take is searched from its own rigid form as
+    // well only where that hint is missing or left a reduced chi-square above 20. Free VMI
+    // flywheels (VF) are all in the second pass: their start is the VFMin device with the VFMax
+    // increment, far better than their own rigid form (thesis campaign: an own first pass left 3
+    // in 4 above 2).
     let later = |r: &TakeRecord| opts.output_error && !is_anchor(r);
     let mut fits: Vec<TakeFit> = takes.iter().map(|r| super::TakeFit::empty(&r.run, r.take, &r.take_id)).collect();
-    let first: Vec<(usize, TakeFit)> = longest_first(takes, (0..takes.len()).filter(|&i| !later(&takes[i])).collect())
+    let anchors: Vec<usize> = (0..takes.len()).filter(|&i| !later(&takes[i])).collect();
+    let leaders = if opts.output_error { anchor_leaders(takes, &anchors) } else { anchors.clone() };
+    let leading: Vec<(usize, TakeFit)> = longest_first(takes, leaders.clone())
         .par_iter()
         .with_max_len(1)
         .map(|&i| {
@@ -106,15 +110,44 @@ pub fn fit_campaign(
             (i, f)
         })
         .collect();
-    for (i, f) in first {
+    for (i, f) in leading {
+        fits[i] = f;
+    }
+    // The other anchors from the leaders' device, and by their own search as well where that
+    // start is missing or left the force unexplained (a reduced chi-square above
+    // `HINT_REFIT_CHI2`, the bound the leaders' own searches are refitted above, see `missed`).
+    let followers: Vec<usize> = anchors.iter().copied().filter(|i| !leaders.contains(i)).collect();
+    let pooled_leaders = pooled::pooled_parameters(&fits);
+    let following: Vec<(usize, TakeFit)> = longest_first(takes, followers)
+        .par_iter()
+        .with_max_len(1)
+        .map(|&i| {
+            let series = store.read_take(&takes[i]);
+            let hint = configuration_hint(&fits, &pooled_leaders, takes[i].run.config, &rig.constants, opts);
+            let f = match hint {
+                Some(h) => {
+                    let fit = fit_read(&takes[i], &series, &FitOptions { start_hint: Some(h), ..opts.clone() });
+                    let explained = fit.status != Status::Failed
+                        && fit.diagnostics.reduced_chi2.is_some_and(|c| c <= HINT_REFIT_CHI2);
+                    if explained { fit } else { better_of(fit, fit_read(&takes[i], &series, opts)) }
+                }
+                None => fit_read(&takes[i], &series, opts),
+            };
+            pb.inc(1);
+            (i, f)
+        })
+        .collect();
+    for (i, f) in following {
         fits[i] = f;
     }
     let pooled_first = pooled::pooled_parameters(&fits);
     let hints: Vec<Option<crate::model::DeviceParams>> =
         fits.iter().map(|f| configuration_hint(&fits, &pooled_first, f.run.config, &rig.constants, opts)).collect();
-    // Anchor takes whose own search missed (reduced chi-square above `HINT_REFIT_CHI2`) again,
-    // from the device the anchors of their configuration agree on; the refit is kept where it fits
-    // better. Only where the rigid form gives the flywheel inertia, as it does at 1-2 Hz on every
+    // Anchor takes left unexplained (reduced chi-square above `HINT_REFIT_CHI2`) again, from the
+    // device all the anchors of their configuration agree on; the refit is kept where it fits
+    // better (a follower's fits from the leaders' start and its own search left 1-2 such takes a
+    // seed that this refit improved: thesis campaigns, seeds 1-6, without it the p90 error of f
+    // 0.541 -> 0.565 %). Only where the rigid form gives the flywheel inertia, as it does at 1-2 Hz on every
     // configuration but the encoder takes' bare shaft (which is not an anchor). They need only the
     // first pass's hints, so they run beside the second pass's takes (one pool, no idle tail).
     let missed: Vec<usize> = (0..takes.len())
@@ -297,6 +330,49 @@ fn keep_fits(fits: &mut [TakeFit], takes: &[TakeRecord], pass: Vec<(usize, bool,
             fits[i] = f;
         }
     }
+}
+
+/// Anchors of a configuration fitted by their own search in the first pass of [`fit_campaign`]
+/// ([`anchor_leaders`]).
+const ANCHOR_LEADERS: usize = 2;
+
+/// The anchors (`anchors`, see [`is_anchor`]) that the first pass of [`fit_campaign`] fits by
+/// their own search: of each configuration, [`ANCHOR_LEADERS`] at its lowest anchor frequency,
+/// those of the amplitudes nearest its anchors' median amplitude, or all of its anchors where
+/// there are at most one more than that. The configuration's other anchors start from the device
+/// the leaders agree on: its anchors share the device (b, c, f, k_e and the gap), and an own
+/// search (a grid of gaps and compliances and LM from three of its points) costs 2-3 times a
+/// hinted fit. Thesis campaigns, seeds 1-6, against all anchors by their own search: simulated
+/// steps -10 to -18 %, ok takes 1081 -> 1082, the anchors' median and p90 errors of b
+/// 0.010 / 0.025 -> 0.011 / 0.028 %, coverage of b and c unchanged (100 and 99 %); over all
+/// takes the p90 errors of b, c, f 0.240 / 0.326 / 0.527 -> 0.245 / 0.338 / 0.541 %, coverage
+/// 97.8 / 97.8 / 97.7 -> 98.0 / 97.8 / 97.9 %.
+fn anchor_leaders(takes: &[TakeRecord], anchors: &[usize]) -> Vec<usize> {
+    let mut configs: Vec<crate::runname::Config> = anchors.iter().map(|&i| takes[i].run.config).collect();
+    configs.sort_by_key(|c| c.to_string());
+    configs.dedup();
+    let mut leaders = Vec::new();
+    for config in configs {
+        let mut of: Vec<usize> = anchors.iter().copied().filter(|&i| takes[i].run.config == config).collect();
+        if of.len() <= ANCHOR_LEADERS + 1 {
+            leaders.extend(of);
+            continue;
+        }
+        let mut amplitudes: Vec<f64> = of.iter().map(|&i| takes[i].run.amplitude_mm).collect();
+        amplitudes.sort_by(f64::total_cmp);
+        let median_mm = amplitudes[amplitudes.len() / 2];
+        let lowest_hz = of.iter().map(|&i| takes[i].run.frequency_hz).fold(f64::INFINITY, f64::min);
+        let key = |i: usize| {
+            let r = &takes[i].run;
+            (r.frequency_hz - lowest_hz, (r.amplitude_mm - median_mm).abs(), takes[i].take)
+        };
+        of.sort_by(|&a, &b| {
+            let (ka, kb) = (key(a), key(b));
+            ka.0.total_cmp(&kb.0).then(ka.1.total_cmp(&kb.1)).then(ka.2.cmp(&kb.2))
+        });
+        leaders.extend(of.into_iter().take(ANCHOR_LEADERS));
+    }
+    leaders
 }
 
 /// Takes of the first pass of [`fit_campaign`]: 1-2 Hz, not VF (their hint is the locked
@@ -635,6 +711,26 @@ mod tests {
 
     fn law(on: f64, full: f64, lag: f64) -> VmiShape {
         VmiShape { b_min_kg: 464.0, increment_kg: 65.6, omega_on_rad_s: on, omega_full_rad_s: full, lag_s: lag }
+    }
+
+    #[test]
+    fn a_configurations_leading_anchors_are_at_its_lowest_anchor_frequency_nearest_its_median_amplitude() {
+        // CF: ten anchors, 1 and 2 Hz at 3-15 mm (median 8 mm): 8 and 10 mm at 1 Hz (10 mm is
+        // 2 mm from the median, 5 mm is 3). VFMax: three anchors, at most one more than the
+        // leaders, all of them lead.
+        let mut takes: Vec<TakeRecord> = Vec::new();
+        for frequency_hz in [2.0, 1.0] {
+            for amplitude_mm in [3.0, 5.0, 8.0, 10.0, 15.0] {
+                takes.push(record(Config::CF, amplitude_mm, frequency_hz));
+            }
+        }
+        for (amplitude_mm, frequency_hz) in [(3.0, 2.0), (15.0, 1.0), (8.0, 2.0)] {
+            takes.push(record(Config::VFMax, amplitude_mm, frequency_hz));
+        }
+        let anchors: Vec<usize> = (0..takes.len()).collect();
+        let names: Vec<String> =
+            anchor_leaders(&takes, &anchors).into_iter().map(|i| takes[i].take_id.clone()).collect();
+        assert_eq!(names, ["CF-sin8-1", "CF-sin10-1", "VFMax-sin3-2", "VFMax-sin15-1", "VFMax-sin8-2"]);
     }
 
     #[test]
