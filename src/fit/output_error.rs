@@ -1778,13 +1778,21 @@ pub fn fit_output_error(
             vfree.push(SHAPE);
         }
         vfree.extend([SHAPE + 1, SHAPE + 2, SHAPE + 3]);
-        // First the shape's speeds and lag with damping and friction (the inertia's own
-        // parameters), then everything: in one go LM wandered off to sliders that never move
-        // (w_on 12x the truth on a 15 mm / 2 Hz take, with the constant inertia of the mean).
+        // From a grid's shape, first the shape's speeds and lag with damping and friction (the
+        // inertia's own parameters), then everything: in one go LM wandered off to sliders that
+        // never move (w_on 12x the truth on a 15 mm / 2 Hz take, with the constant inertia of the
+        // mean). From the campaign's law, everything at once: the law is the shape of the
+        // campaign's fast VF sines (thesis campaigns, seeds 1-6: simulated steps -1.7 to -2.7 %,
+        // no status changed, the VF takes' coverage of b, c, f 97.8 / 98.0 / 98.0 ->
+        // 97.3 / 98.5 / 98.7 %, the p90 errors of all takes' b, c, f 0.245 / 0.338 / 0.541 ->
+        // 0.244 / 0.333 / 0.541 %).
         let shape_first = [1, 2, SHAPE + 1, SHAPE + 2, SHAPE + 3];
-        let first = solve(&bench, best.q, &shape_first, typical, LM_ITERATIONS)
-            .filter(|s| s.cost <= best.cost)
-            .unwrap_or_else(|| best.clone());
+        let first = if opts.slider_shape_hint.is_some() {
+            None
+        } else {
+            solve(&bench, best.q, &shape_first, typical, LM_ITERATIONS).filter(|s| s.cost <= best.cost)
+        }
+        .unwrap_or_else(|| best.clone());
         let s = solve(&bench, first.q, &vfree, typical, 2 * LM_ITERATIONS)
             .filter(|s| s.cost <= first.cost)
             .unwrap_or(first);
