@@ -308,15 +308,17 @@ impl<'a> PeriodicBench<'a> {
         }
     }
 
-    /// The same bench simulating every parameter vector with the integration step of `p` (its
-    /// evaluations counted apart). The polish ranks points 2 % apart on it: with each point's own
-    /// step, those whose compliance crossed a step count ran alone beside the others' lanes (9 % of
-    /// the polish's steps, at ten times a lane's cost per step) and their cost jumped with it.
-    /// Thesis campaigns, seeds 1-6: fit 0.5-4 % faster, ok takes 1037 as before, median and p90
-    /// errors of b, c, f and k_e within the seeds' spread of each other.
-    fn on_one_grid(&self, p: &[f64]) -> PeriodicBench<'a> {
+    /// The same bench simulating every parameter vector with `substeps` integration steps per
+    /// point (its evaluations counted apart): LM's trial and the moved points beside it take the
+    /// trial's ([`PeriodicBench::substeps_of`]), the polish's points one ([`POLISH_SUBSTEPS`]).
+    /// With each point's own step, the polish's points whose compliance crossed a step count ran
+    /// alone beside the others' lanes (9 % of the polish's steps, at ten times a lane's cost per
+    /// step) and their cost jumped with it (thesis campaigns, seeds 1-6, with the start's step
+    /// for all: fit 0.5-4 % faster, ok takes 1037 as before, median and p90 errors of b, c, f
+    /// and k_e within the seeds' spread of each other).
+    fn on_one_grid(&self, substeps: usize) -> PeriodicBench<'a> {
         let mut one = self.clone();
-        one.substeps = self.substeps_of(p);
+        one.substeps = substeps;
         one.evaluations.set(0);
         one
     }
@@ -980,6 +982,17 @@ const NELDER_MEAD_EVALUATIONS: usize = 16;
 /// times; four of them led to a better fine cost, by 0.5-7.6 chi-square units in 20-256 rows.
 /// Skipping them saved 2.7 % of the fit's simulated steps.
 const POLISH_RANKING_AGREEMENT: f64 = 10.0;
+
+/// Integration steps per point of the ranking plan (six a compared harmonic) in the polish's
+/// simulations: one, whatever the series resonance and the spring's time constant ask of the
+/// fine bench (`model::substeps_per_sample`: several at 0.05-0.5 Hz). The polish only ranks points 2 %
+/// apart for the basin LM then finishes in on the fine bench (kept only where it fits better
+/// there), and the coarse step's error is nearly the same at neighbouring points. Thesis
+/// campaigns, seeds 1-6, against the start's own step: simulated steps -20 to -21 % (the
+/// polish's -73 %), no status changed, p90 errors of b, c, f 0.244 / 0.333 / 0.541 ->
+/// 0.248 / 0.326 / 0.526 %, coverage 97.8 / 97.9 / 98.1 -> 97.6 / 97.8 / 97.8 %; with half or
+/// a quarter of the own step's substeps: -8 to -11 % and -17 to -19 %, errors and coverage alike.
+const POLISH_SUBSTEPS: usize = 1;
 
 /// Pre-roll cycles of the polish's simulations, resumed from where the simulation of its start
 /// ended (`model::BenchState`): none, the compared cycle follows at once. The polish only ranks
@@ -1688,9 +1701,9 @@ pub fn fit_output_error(
         let polishing = profile::enter(Stage::Polish);
         // The simplex's origin is the start, whose ranking cost decides whether the polish runs. The
         // polish's points are simulated from where the start's simulation ended (see
-        // `model::BenchState`), with a short pre-roll, and all with the start's integration step
-        // ([`PeriodicBench::on_one_grid`]).
-        let ranking = coarse.on_one_grid(&base);
+        // `model::BenchState`), with a short pre-roll, and all on one time grid
+        // ([`PeriodicBench::on_one_grid`], [`POLISH_SUBSTEPS`]).
+        let ranking = coarse.on_one_grid(POLISH_SUBSTEPS);
         let (origin_cost, origin_end) = ranking.cost_and_end(&base);
         let ranks_alike = origin_cost <= POLISH_RANKING_AGREEMENT * best.cost.max(bench.rows() as f64);
         let ranking_costs = |xs: &[Vec<f64>]| {
@@ -2325,8 +2338,9 @@ mod tests {
 
     #[test]
     fn one_grid_takes_the_step_of_its_point_for_all() {
-        // The polish's bench: every vector with the step of the start, the start's numbers as on
-        // the bench itself (a stiffer spring alone would take more substeps).
+        // One time grid for all, that of a point (as LM's trial and its moved points take): every
+        // vector with the step of that point, its numbers as on the bench itself (a stiffer spring
+        // alone would take more substeps).
         let p = truth();
         let prep = take(&p, 0.008, 2.0, 3, 1.0, 7);
         let rig = RigConstants::default();
@@ -2335,7 +2349,7 @@ mod tests {
         let mut stiffer = x;
         stiffer[3] *= 0.5;
         assert!(bench.integration_step_s(&stiffer) < bench.integration_step_s(&x), "the stiffer spring's own step");
-        let ranking = bench.on_one_grid(&x);
+        let ranking = bench.on_one_grid(bench.substeps_of(&x));
         assert_eq!(ranking.integration_step_s(&stiffer), bench.integration_step_s(&x));
         assert_eq!(ranking.costs(&[x]), bench.costs(&[x]));
         assert_ne!(ranking.costs(&[stiffer]), bench.costs(&[stiffer]));
@@ -2372,7 +2386,7 @@ mod tests {
         let column = free.iter().position(|&i| i == 3).expect("the compliance is free");
         assert!(bench.substeps_of(&moved[column]) < bench.substeps_of(&q), "premise: the step crosses");
         let problem = Problem::new(&bench, q, &free, typical, 1, false, None);
-        let on_trials_grid = bench.on_one_grid(&q).residuals_many(&moved);
+        let on_trials_grid = bench.on_one_grid(bench.substeps_of(&q)).residuals_many(&moved);
         let own_grids = bench.residuals_many(&moved);
         assert_eq!(problem.speculated, on_trials_grid);
         assert_ne!(problem.speculated[column], own_grids[column]);
