@@ -147,9 +147,10 @@ pub fn fit_campaign(
     // device all the anchors of their configuration agree on; the refit is kept where it fits
     // better (a follower's fits from the leaders' start and its own search left 1-2 such takes a
     // seed that this refit improved: thesis campaigns, seeds 1-6, without it the p90 error of f
-    // 0.541 -> 0.565 %). Only where the rigid form gives the flywheel inertia, as it does at 1-2 Hz on every
-    // configuration but the encoder takes' bare shaft (which is not an anchor). They need only the
-    // first pass's hints, so they run beside the second pass's takes (one pool, no idle tail).
+    // 0.541 -> 0.565 %). Only where the rigid form gives the flywheel inertia, as it does at
+    // 1-2 Hz on every configuration but the encoder takes' bare shaft (which is not an anchor).
+    // They need only the first pass's hints, so they run beside the second pass's takes (one
+    // pool, no idle tail).
     let missed: Vec<usize> = (0..takes.len())
         .filter(|&i| {
             !later(&takes[i])
