@@ -1302,7 +1302,9 @@ fn simulate_in_lanes(
         // `widest` at a time side by side (`run_lanes`), then four, two, one. With eight, five to
         // seven go as eight; three go as four; the last of them more than once (its copies'
         // forces dropped): eight lanes in AVX-512 or four in AVX2 cost about what one core alone
-        // does, and two lanes and one alone together twice that (micro bench, CF device).
+        // does, and two lanes and one alone together twice that (micro bench, CF device). Where
+        // lanes pack (`eight`), two go as four as well: two in locals took 21.8 ns a step against
+        // 16.8 for four packed (CF 10 mm / 0.1 Hz; VF 0.5 Hz 40 against 36), the same numbers.
         let (eight, avx512) = (lanes.widest == 8, lanes.avx512);
         let mut at = 0;
         while at < members.len() {
@@ -1312,6 +1314,7 @@ fn simulate_in_lanes(
                 5.. if eight => (left, 8),
                 4.. => (4, 4),
                 3 => (3, 4),
+                2 if eight => (2, 4),
                 2 => (2, 2),
                 _ => (1, 1),
             };
@@ -1468,9 +1471,10 @@ mod tests {
             substeps.iter().any(|&m| m != substeps[0]),
             "premise: the batch holds several substep counts {substeps:?}"
         );
-        // Batches whose last group of lanes is three or five to seven (they run as four or eight,
-        // the last lane repeated): small moves of one device, as a Jacobian's columns.
-        for n in [3usize, 5, 7] {
+        // Batches whose last group of lanes is two or three (they run as four where lanes pack) or
+        // five to seven (as eight), the last lane repeated: small moves of one device, as a
+        // Jacobian's columns.
+        for n in [2usize, 3, 5, 7] {
             let moves: Vec<DeviceParams> = (0..n)
                 .map(|j| DeviceParams { damping_ns_per_m: cf().damping_ns_per_m * (1.0 + 1e-3 * j as f64), ..cf() })
                 .collect();
