@@ -312,8 +312,12 @@ def main():
             fit2 = measure([BIN, "fit", "--store", store, "--out", ours_csv, "--quiet"], "fit rerun")
             results[rerun_key].append(sum_runs(ing2, fit2))
             results["  of which ingest rerun"].append(ing2)
-        print(f"round {rnd + 1}: peer {results['peer'][-1]['wall_s']:.2f} s, "
-              f"benchproc {results['benchproc ingest+fit'][-1]['wall_s']:.2f} s", flush=True)
+        # The ratio within the round as well: the machine's speed drifts between rounds (a shared
+        # host), and the two tools of one round ran minutes apart.
+        peer_run, ours_run = results["peer"][-1], results["benchproc ingest+fit"][-1]
+        print(f"round {rnd + 1}: peer {peer_run['wall_s']:.2f} s, benchproc {ours_run['wall_s']:.2f} s "
+              f"(ratio wall {peer_run['wall_s'] / ours_run['wall_s']:.1f}x, "
+              f"CPU {peer_run['cpu_s'] / max(ours_run['cpu_s'], 1e-9):.1f}x)", flush=True)
 
     print()
     print(f"{'task':28} {'wall s':>9} {'CPU s':>9} {'peak MiB':>9}   (best of {a.rounds})")

@@ -431,6 +431,30 @@ fn f0s_interval_holds_the_true_offset_where_the_models_mean_moves_with_the_displ
     eprintln!("{}", lines.join("\n"));
 }
 
+#[test]
+fn another_draw_seed_moves_a_takes_standard_errors_within_their_precision_and_not_its_estimates() {
+    // The thesis CF device at 8 mm / 0.5 Hz, where the displacement noise through the simulation
+    // is much of the variance (see the F0 test above). The draws (`FitOptions::draw_seed`) enter
+    // the covariance alone: the take's estimates stay, and its standard errors move by what 32
+    // draws leave open, a variance known to 25 % and so a standard error to about 12 %: here
+    // within three times that.
+    let rig = RigConstants::default();
+    let p = DeviceParams::thesis_default(Config::CF, &rig);
+    let r = run(Config::CF, Wave::Sin, 8.0, 0.5);
+    let series = synth_take(&p, &r, 20, 31, false);
+    let base = fit_take(&r, 1, &r.id(), &series, &rig, &FitOptions::default());
+    let other = fit_take(&r, 1, &r.id(), &series, &rig, &FitOptions { draw_seed: 7, ..FitOptions::default() });
+    let mut moved = 0;
+    for (name, a, b) in [("c", base.c, other.c), ("f", base.f, other.f), ("F0", base.f0, other.f0)] {
+        let (a, b) = (a.expect("fitted"), b.expect("fitted"));
+        eprintln!("{name}: {} +- {} against {} +- {}", a.value, a.se, b.value, b.se);
+        assert_eq!(a.value, b.value, "{name}");
+        assert!((b.se / a.se - 1.0).abs() < 0.36, "{name}: se {} against {}", b.se, a.se);
+        moved += usize::from(b.se != a.se);
+    }
+    assert!(moved > 0, "the seed changed no standard error");
+}
+
 /// The campaign's start for a VF take of the device `p` (`fit::cli`): the locked flywheel
 /// (VFMin) as its takes pool it, within 0.1 %, with the sliders' increment `b(VFMax) - b(VFMin)`
 /// and nothing about their speeds; and that locked shape.

@@ -34,6 +34,14 @@ pub struct FitArgs {
     /// Rigid form only: skip the output-error stage (faster, no k_e or backlash from force).
     #[arg(long)]
     pub rigid_only: bool,
+    /// Seed of the standard errors' Monte-Carlo draws (the displacement noise drawn into the
+    /// simulation, and small parameter moves). The standard errors are estimates from 32 draws,
+    /// good to about 12 %; through the campaign's pooled starts the estimates move as well.
+    /// Fitting again with another seed shows how far the results hinge on the draws: on the
+    /// thesis campaigns (seeds 1-6), with seeds 1-3 against 0, the p90 error of f was 0.59-0.62 %
+    /// against 0.53 %, and 6-8 of 1614 takes changed status (1082-1083 ok throughout).
+    #[arg(long, default_value_t = 0)]
+    pub draw_seed: u64,
 }
 
 /// What `fit` reports.
@@ -622,7 +630,7 @@ pub fn run_cli(args: FitArgs, g: GlobalOpts) -> anyhow::Result<Outcome> {
     let root = args.store.clone().unwrap_or_else(|| PathBuf::from(DEFAULT_STORE));
     let store = Store::open(&root)?;
     let rig = crate::rig::RigConfig::load_or_default(args.rig.as_deref())?;
-    let opts = FitOptions { output_error: !args.rigid_only, ..FitOptions::default() };
+    let opts = FitOptions { output_error: !args.rigid_only, draw_seed: args.draw_seed, ..FitOptions::default() };
     let csv_path = args.out.clone().unwrap_or_else(|| store.path("fits.csv"));
     let summary = fit_store(&store, &rig, &opts, &csv_path, g.quiet || g.json)?;
     if let Some(table) = crate::profile::table() {

@@ -124,6 +124,10 @@ pub struct FitOptions {
     /// with the sliders locked where the take's peak speed stays below the law's `w_on`
     /// (`output_error::fit_output_error`).
     pub slider_shape_hint: Option<vmi::VmiShape>,
+    /// Seed of the standard errors' Monte-Carlo draws (displacement noise and small parameter
+    /// moves, `uncertainty::simulated_fit_covariance`); 0, the default, gives each take the
+    /// draws of its own fixed seed.
+    pub draw_seed: u64,
 }
 
 impl Default for FitOptions {
@@ -148,6 +152,7 @@ impl Default for FitOptions {
             series_stiffness_prior: None,
             start_hint: None,
             slider_shape_hint: None,
+            draw_seed: 0,
         }
     }
 }

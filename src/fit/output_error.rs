@@ -1817,12 +1817,12 @@ pub fn fit_output_error(
         };
         // A shape the covariance cannot resolve (the Jacobian singular) is held as found.
         let other = coarse.evaluations.get();
-        match finish(prep, &bench, s.clone(), &vfree, typical, other, opts.vf_nodes) {
+        match finish(prep, &bench, s.clone(), &vfree, typical, other, opts) {
             Err(FitError::Singular(_)) => best = s,
             done => return done,
         }
     }
-    finish(prep, &bench, best, &free, typical, coarse.evaluations.get(), opts.vf_nodes)
+    finish(prep, &bench, best, &free, typical, coarse.evaluations.get(), opts)
 }
 
 /// The start of a nuisance inertance where the campaign knows the series stiffness `k_e` but no
@@ -1947,7 +1947,8 @@ fn slider_start(
 
 /// Standard errors at the optimum, the offset from the mean force, and the prediction.
 /// `other_evaluations`: simulations run on other benches (the grid's), for the count;
-/// `vf_nodes`: speeds of the `b(omega)` of a bench with sliders.
+/// `opts`: the speed nodes of the `b(omega)` of a bench with sliders (`vf_nodes`) and the seed of
+/// the standard errors' draws (`draw_seed`).
 fn finish(
     prep: &Prepared,
     bench: &PeriodicBench,
@@ -1955,7 +1956,7 @@ fn finish(
     free: &[usize],
     typical: [f64; NP],
     other_evaluations: usize,
-    vf_nodes: usize,
+    opts: &FitOptions,
 ) -> Result<OutputErrorFit, FitError> {
     let _stage = profile::enter(Stage::Covariance);
     let q = best.q;
@@ -2046,6 +2047,7 @@ fn finish(
         friction_share: friction_share_of(q[6]),
         share_free: free.contains(&6),
         input_harmonics: input_harmonics(prep, plan.points),
+        draw_seed: opts.draw_seed,
     };
     let (cov, mut to_converged) = super::uncertainty::simulated_fit_covariance(prep, &sim)?;
     // A shift that is not finite, or that leaves the region where one Gauss-Newton step can be
@@ -2101,7 +2103,7 @@ fn finish(
         None
     };
     let b_omega = bench.stops.map(|stops| {
-        let (points, law_mean) = vmi_inertance(prep, bench.rig, &q, free, &cov.matrix, &stops, vf_nodes);
+        let (points, law_mean) = vmi_inertance(prep, bench.rig, &q, free, &cov.matrix, &stops, opts.vf_nodes);
         // The take's b: the simulated inertance's time average, with the law's average's error.
         // Thesis campaigns, seeds 1-6, against the law's average: the VF sines at 1.5-3 Hz 1.0 %
         // -> 0.006 % from the truth's time average (coverage 20 -> 100 %), b's coverage over all

@@ -422,6 +422,8 @@ pub struct SimulatedFit<'a> {
     pub share_free: bool,
     /// Highest displacement harmonic the reruns' inputs carry (the noise draws stop there).
     pub input_harmonics: usize,
+    /// Seed of the draws (`FitOptions::draw_seed`; 0 the default).
+    pub draw_seed: u64,
 }
 
 /// Relative half-width of the Jacobian's central secants for simulated fits: the contact and
@@ -466,8 +468,9 @@ pub fn simulated_fit_covariance(
     // the jitter were noise in the data. The two are independent and of zero mean, so the draws'
     // mean outer product is the sum of theirs (drawn apart, they cost twice the simulations: 64
     // of a hinted fit's ~100).
-    let mut rng = crate::model::measurement::NoiseRng::new(prep.window.len as u64 ^ 0x6a17);
-    let inputs = prep.displacement_noise_draws(DISPLACEMENT_DRAWS, prep.window.len as u64, fit.input_harmonics);
+    let seed = prep.window.len as u64 ^ draw_seed_mix(fit.draw_seed);
+    let mut rng = crate::model::measurement::NoiseRng::new(seed ^ 0x6a17);
+    let inputs = prep.displacement_noise_draws(DISPLACEMENT_DRAWS, seed, fit.input_harmonics);
     let mut moves: Vec<(Vec<f64>, DVector<f64>)> = Vec::with_capacity(inputs.len());
     for _ in &inputs {
         let mut q = fit.q.to_vec();
@@ -504,6 +507,12 @@ pub fn simulated_fit_covariance(
         if fit.share_free { Vec::new() } else { vec![(&reruns[1] - &reruns[2]) / (hi - lo)] };
     add_systematic_shifts(&mut cov, &j, &r, &split, &[longer, converged])?;
     Ok((cov, to_converged))
+}
+
+/// The bits a draw seed (`FitOptions::draw_seed`) flips in a take's own seeds: none for 0, so that
+/// the default reproduces the draws of a fit without one.
+fn draw_seed_mix(draw_seed: u64) -> u64 {
+    draw_seed.wrapping_mul(0x9e37_79b9_7f4a_7c15)
 }
 
 /// The residual change from the integration step `h` to a converged one, from the change when
