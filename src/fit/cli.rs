@@ -37,9 +37,10 @@ pub struct FitArgs {
     /// Seed of the standard errors' Monte-Carlo draws (the displacement noise drawn into the
     /// simulation, and small parameter moves). The standard errors are estimates from 32 draws,
     /// good to about 12 %; through the campaign's pooled starts the estimates move as well.
-    /// Fitting again with another seed shows how far the results hinge on the draws: on the
-    /// thesis campaigns (seeds 1-6), with seeds 1-3 against 0, the p90 error of f was 0.59-0.62 %
-    /// against 0.53 %, and 6-8 of 1614 takes changed status (1082-1083 ok throughout).
+    /// Fitting again with another seed (on a copy of the store, whose fits.parquet the fit
+    /// rewrites) shows how far the results hinge on the draws: on the thesis campaigns (seeds
+    /// 1-6), with seeds 1-3 against 0, the p90 error of f was 0.59-0.62 % against 0.53 %, and
+    /// 6-8 of 1614 takes changed status (1082-1083 ok throughout).
     #[arg(long, default_value_t = 0)]
     pub draw_seed: u64,
 }
