@@ -44,6 +44,11 @@ pub struct NightlyArgs {
 struct State {
     /// Hash of everything the fit reads: the takes' source hashes, rig, benchproc version.
     fit_key: String,
+    /// Hash of `fits.parquet` as the last nightly fit left it: fits written since then by hand
+    /// (`fit` with other options, such as `--draw-seed`) are fitted again. Empty in a state
+    /// written before it was recorded; the fits found then are taken as that night's.
+    #[serde(default)]
+    fits_hash: String,
     /// Hash of everything the report reads: fit tables, catalog, report folder.
     report_key: String,
 }
@@ -93,6 +98,12 @@ fn fit_key(store: &Store, rig: &RigConfig) -> anyhow::Result<String> {
     Ok(h.finalize().to_hex().to_string())
 }
 
+fn fits_hash(store: &Store) -> String {
+    let mut h = blake3::Hasher::new();
+    hash_file(&mut h, &store.path("fits.parquet"));
+    h.finalize().to_hex().to_string()
+}
+
 fn report_key(store: &Store, out: &Path) -> String {
     let mut h = blake3::Hasher::new();
     h.update(env!("CARGO_PKG_VERSION").as_bytes());
@@ -128,11 +139,17 @@ pub fn nightly(args: &NightlyArgs, g: GlobalOpts) -> anyhow::Result<NightlySumma
     // 2. Fit, when any take (or the rig, or benchproc) changed.
     let key = fit_key(&store, &rig)?;
     let fits_there = store.path("fits.parquet").is_file();
-    let (fit, fit_takes, fit_failed) = if args.force || key != state.fit_key || !fits_there {
+    let fits_now = fits_hash(&store);
+    if state.fits_hash.is_empty() {
+        state.fits_hash = fits_now.clone();
+    }
+    let rewritten = fits_now != state.fits_hash;
+    let (fit, fit_takes, fit_failed) = if args.force || key != state.fit_key || !fits_there || rewritten {
         let opts = crate::fit::FitOptions::default();
         let csv = store.path("fits.csv");
         let s = crate::fit::fit_store(&store, &rig, &opts, &csv, g.quiet)?;
         state.fit_key = key;
+        state.fits_hash = fits_hash(&store);
         ("fitted".to_string(), s.takes, s.failed)
     } else {
         ("unchanged".to_string(), 0, 0)

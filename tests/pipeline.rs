@@ -74,6 +74,17 @@ fn nightly_then_rerun_redoes_nothing_then_export_round_trips() {
     let third: serde_json::Value = serde_json::from_str(&out).unwrap();
     assert_eq!(third["fit"], "unchanged", "the takes did not change: {out}");
 
+    // Fits written by hand since (another draw seed): the next night fits again, the one after
+    // that not.
+    let (code, out, err) = run(&["fit", "--store", s, "--draw-seed", "1", "--quiet"]);
+    assert_eq!(code, 0, "{out}\n{err}");
+    for expected in ["fitted", "unchanged"] {
+        let (code, out, err) = run(&["nightly", d, "--store", s, "--out", r, "--json"]);
+        assert_eq!(code, 1, "the bad file is still there: {out}\n{err}");
+        let night: serde_json::Value = serde_json::from_str(&out).unwrap();
+        assert_eq!(night["fit"], expected, "{out}");
+    }
+
     // Export writes one file per configuration that the simulator reads back.
     let params = tmp.path().join("params");
     let (code, out, err) = run(&["export", "--store", s, "--out", params.to_str().unwrap()]);
