@@ -136,7 +136,8 @@ pub fn nightly(args: &NightlyArgs, g: GlobalOpts) -> anyhow::Result<NightlySumma
     let mut state: State =
         std::fs::read_to_string(&state_path).ok().and_then(|t| serde_json::from_str(&t).ok()).unwrap_or_default();
 
-    // 2. Fit, when any take (or the rig, or benchproc) changed.
+    // 2. Fit, when any take (or the rig, or benchproc) changed, or the fits were written since by
+    // hand.
     let key = fit_key(&store, &rig)?;
     let fits_there = store.path("fits.parquet").is_file();
     let fits_now = fits_hash(&store);
